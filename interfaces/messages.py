@@ -1,0 +1,131 @@
+"""Typed messages: the fixed contract every node speaks (Player's idea of an interface).
+
+Units are SI throughout: metres, radians, seconds, metres per second, radians per second.
+Angles are counter-clockwise positive; a bearing is measured from the robot's (or sensor's)
+forward axis, left positive. ``stamp`` is the sender's clock in seconds (simulated time in
+simulation, the monotonic clock on the robot); ``tick`` is the lockstep tick the sample belongs
+to (0 in real-time mode, where it only counts samples).
+
+Every message is a frozen ``msgspec.Struct`` with a ``tag`` so a sample on the wrong key is
+refused by type, not misread. Encoding and validation live in :mod:`interfaces.codec`.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import msgspec
+
+N_SONARS = 16
+"""Sonars in the ring (the paper's robot)."""
+
+
+class Message(msgspec.Struct, frozen=True, tag=True, forbid_unknown_fields=True):
+    """Base of every message; ``tag=True`` writes the class name into the encoding."""
+
+
+class CmdVel(Message, frozen=True):
+    """Velocity command to the base: forward speed (m/s) and yaw rate (rad/s)."""
+
+    linear: float
+    angular: float
+    tick: int = 0
+    stamp: float = 0.0
+
+
+class Odometry(Message, frozen=True):
+    """The base's dead-reckoned pose (m, m, rad) in its odometry frame and its velocity."""
+
+    x: float
+    y: float
+    theta: float
+    linear: float
+    angular: float
+    stamp: float
+    tick: int = 0
+
+
+class SonarScan(Message, frozen=True):
+    """One complete ring scan: ``ranges`` (m) and ``ages`` (s since each sonar's reading).
+
+    A sonar that saw nothing within its range reports ``max_range``; a sonar whose reading is
+    stale (older than the driver's limit) is flagged in ``valid`` and must not be used.
+    """
+
+    ranges: list[float]
+    ages: list[float]
+    valid: list[bool]
+    max_range: float
+    stamp: float
+    tick: int = 0
+
+
+class SonarGeometry(Message, frozen=True):
+    """Where each sonar looks: mounting angle (rad, robot frame), beam width (rad), range (m)."""
+
+    angles: list[float]
+    beam_width: float
+    min_range: float
+    max_range: float
+
+
+BlobColour = Literal["box", "goal"]
+
+
+class Blob(Message, frozen=True):
+    """A colour blob seen by the camera (Player blobfinder-like).
+
+    ``bearing`` (rad) from the camera axis, left positive; ``size`` the apparent width (rad);
+    ``range`` (m) estimated from apparent size and the object's known width.
+    """
+
+    colour: BlobColour
+    bearing: float
+    size: float
+    range: float
+
+
+class BlobList(Message, frozen=True):
+    """All blobs of one camera frame (possibly none)."""
+
+    blobs: list[Blob]
+    stamp: float
+    tick: int = 0
+
+
+class EStop(Message, frozen=True):
+    """Emergency stop: while ``engaged`` the base holds zero velocity whatever it is sent."""
+
+    engaged: bool
+    reason: str = ""
+    stamp: float = 0.0
+
+
+class Fault(Message, frozen=True):
+    """A driver's fault report (e.g. an axis error); ``active`` False clears it."""
+
+    source: str
+    message: str
+    active: bool
+    stamp: float = 0.0
+
+
+class ControllerState(Message, frozen=True):
+    """What the controller is doing: sub-task, discrete state, chosen action, counters."""
+
+    subtask: str
+    state: int
+    action: int
+    episode: int
+    step: int
+    paused: bool
+    reason: str
+    stamp: float
+    tick: int = 0
+
+
+class SimClock(Message, frozen=True):
+    """Simulated time published by the simulator: tick number and time (s)."""
+
+    tick: int
+    t: float

@@ -1,0 +1,1 @@
+"""The ``sspql`` console command: one entry point with a subcommand per process and job."""
