@@ -1,0 +1,20 @@
+"""``sspql bench <name>``: benchmarks that reproduce the paper and measure the service."""
+
+from __future__ import annotations
+
+from interfaces.commands import CommandTable, dispatch
+
+BENCHMARKS: CommandTable = {
+    "paper": ("bench.paper:main", "Figs. 9-11: SSPQL vs Q-learning on approach a/b and turn"),
+    "compare": ("bench.compare:main", "every learner on any Discrete Gymnasium env"),
+    "planning": ("bench.planning:main", "replan time at 1e3..1e6 states vs bare Dijkstra"),
+    "latency": ("bench.latency:main", "Zenoh round trip and control-loop latency"),
+    "drivers": ("bench.drivers:main", "CAN command-to-wire, sonar scan rate, camera time"),
+    "journal": ("bench.journal:main", "journal cost per transition, restart-to-resume time"),
+    "recording": ("bench.recording:main", "Rerun logging overhead and .rrd size"),
+}
+
+
+def main(argv: list[str]) -> int:
+    """Run one benchmark by name."""
+    return dispatch("sspql bench", BENCHMARKS, argv)
