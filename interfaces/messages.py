@@ -129,3 +129,58 @@ class SimClock(Message, frozen=True):
 
     tick: int
     t: float
+
+
+class SimTruth(Message, frozen=True):
+    """The simulator's ground truth after ``tick`` (world frame, m and rad).
+
+    Only the simulator knows it: in simulation it, not the controller's estimate, decides
+    whether an episode succeeded (``box_in_goal``); viewers draw the true poses from it.
+    """
+
+    episode: int
+    tick: int
+    box_in_goal: bool
+    robot_x: float
+    robot_y: float
+    robot_theta: float
+    box_x: float
+    box_y: float
+    box_theta: float
+    stamp: float
+
+
+class EpisodeRequest(Message, frozen=True):
+    """Ask the simulator to end its current episode and start ``episode`` (a query payload).
+
+    ``reason`` says why the previous one ended (e.g. ``"goal"``, ``"limit"``,
+    ``"interrupted"``, ``"start"``).
+    """
+
+    episode: int
+    reason: str
+    stamp: float = 0.0
+
+
+class EpisodeStart(Message, frozen=True):
+    """The simulator's answer to an :class:`EpisodeRequest`: the new episode has started.
+
+    ``tick`` is the first tick of the new episode; ``previous_box_in_goal`` is the truth at
+    the end of the episode just ended.
+    """
+
+    episode: int
+    scenario: str
+    tick: int
+    previous_box_in_goal: bool
+    stamp: float = 0.0
+
+
+class NodeStatus(Message, frozen=True):
+    """A node's health, published about once a second: what it is doing and the samples it
+    dropped as malformed, per key (never acted on)."""
+
+    node: str
+    state: str
+    dropped: dict[str, int]
+    stamp: float

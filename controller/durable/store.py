@@ -1,0 +1,363 @@
+"""Durable learning: a learner whose every transition survives a crash, restored on start.
+
+A learner directory holds ``journal.sqlite`` (every transition and episode end, see
+:mod:`controller.durable.journal`) and ``snapshot-<seq>.snap`` files (the learner after row
+``seq``, see :mod:`controller.durable.snapshot`). The learner's state after row ``n`` is
+*defined* as: a fresh learner, with rows 1..n applied in order and the RNG state of row ``n``.
+A snapshot is a shortcut to it; restoring is "newest intact snapshot, then replay the rows
+after its ``seq``" (or replay from row 1 if every snapshot is damaged), which equals the
+learner that never stopped because applying a row (``observe``, ``end_episode``) is
+deterministic and the RNG state travels with every row.
+
+How the controller node uses :class:`DurableLearner` (one per learned sub-task, each in its
+own directory ``<state_dir>/<subtask>``)::
+
+    learner = DurableLearner(state_dir / "approach", spec, snapshot_every=10)
+    # learner.progress says where it stopped: steps, episodes, an open episode's last step.
+    a = learner.act(s)                    # choose; nothing is recorded yet
+    ...run primitive a to completion, observe s_next, reward, terminated...
+    learner.record_step(s, a, r, s_next, terminated)   # learned AND durable on return
+    a = learner.act(s_next)               # only now the next action
+    ...
+    learner.end_episode()                 # on goal, failure or truncation; snapshots every N
+    ...
+    learner.snapshot(); learner.close()   # on SIGTERM (optional: the journal has it all)
+
+"Acted on" means a transition whose outcome chose the next action: since ``record_step``
+commits before the next ``act``, no such transition is ever lost. A primitive interrupted by
+a crash has no outcome and is not a transition; after the restart the learner draws its
+next action from the RNG state of the last row, as if the interrupted choice never happened.
+
+Not thread-safe: one thread (the controller loop) calls a learner.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import msgspec
+import numpy as np
+
+from controller.durable.journal import Journal, JournalError, Kind, Record
+from controller.durable.snapshot import SnapshotStore
+
+JOURNAL_NAME = "journal.sqlite"
+"""The journal's file name inside a learner directory."""
+
+log = logging.getLogger(__name__)
+
+
+class StateError(RuntimeError):
+    """A learner directory that cannot be restored as asked; the text says what to do."""
+
+
+class AgentSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """How the learner of a directory is built: the arguments of
+    :func:`controller.learning.make_agent`. Stored in the journal, so a directory can be
+    restored (``sspql state show|export``) without the deployment file, and a deployment whose
+    learner differs from the stored one is refused instead of silently mixing experience."""
+
+    name: str
+    n_states: int
+    n_actions: int
+    seed: int = 0
+    params: dict[str, Any] = {}
+
+    def __post_init__(self) -> None:
+        if self.n_states < 1 or self.n_actions < 1:
+            raise ValueError(f"AgentSpec needs n_states >= 1 and n_actions >= 1, got "
+                             f"{self.n_states} and {self.n_actions}")
+
+
+class Agent(Protocol):
+    """What the durable store needs of a learner (``controller.learning`` agents)."""
+
+    def act(self, s: int) -> int: ...
+
+    def greedy(self, s: int) -> int: ...
+
+    def observe(self, s: int, a: int, r: float, s_next: int, terminated: bool) -> None: ...
+
+    def end_episode(self) -> None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class Progress:
+    """Where learning stands after the newest journal row.
+
+    ``episode_steps`` counts steps since the last episode end (0 between episodes);
+    ``last_step`` is the newest step row while its episode is still open (the caller decides
+    whether an interrupted episode goes on or ends), else None.
+    """
+
+    seq: int
+    steps: int
+    episodes: int
+    episode_steps: int
+    last_step: Record | None
+
+
+@dataclass(frozen=True, slots=True)
+class RestoreReport:
+    """How a learner was rebuilt: from which snapshot, how many rows replayed, in how long."""
+
+    snapshot: Path | None
+    snapshot_seq: int
+    replayed: int
+    seconds: float
+
+
+@dataclass(slots=True)
+class Restored:
+    """A learner rebuilt from a directory, with its progress and how it was rebuilt."""
+
+    spec: AgentSpec
+    agent: Agent
+    progress: Progress
+    report: RestoreReport
+    rng: str
+    """The RNG state (JSON) after the newest row: what a snapshot at ``progress.seq`` holds."""
+
+
+def build_agent(spec: AgentSpec) -> Agent:
+    """A fresh learner for ``spec`` from the learner registry."""
+    from controller.learning import make_agent
+
+    agent: Agent = make_agent(spec.name, spec.n_states, spec.n_actions, seed=spec.seed,
+                              **spec.params)
+    return agent
+
+
+def agent_arrays(agent: Agent) -> dict[str, np.ndarray]:
+    """The learner's learned state as named arrays (Q, counts, episode counters, ...)."""
+    state: dict[str, np.ndarray] = agent.state_dict()  # type: ignore[attr-defined]
+    return state
+
+
+def load_arrays(agent: Agent, arrays: Mapping[str, np.ndarray]) -> None:
+    """Put a snapshot's arrays back into a fresh learner of the same spec."""
+    agent.load_state_dict(dict(arrays))  # type: ignore[attr-defined]
+
+
+def rng_state(agent: Agent) -> str:
+    """The learner's RNG state as JSON text."""
+    return json.dumps(agent.rng.bit_generator.state)  # type: ignore[attr-defined]
+
+
+def set_rng_state(agent: Agent, state: str) -> None:
+    """Restore an RNG state saved by :func:`rng_state`."""
+    agent.rng.bit_generator.state = json.loads(state)  # type: ignore[attr-defined]
+
+
+def is_learner_dir(directory: Path) -> bool:
+    """True if ``directory`` holds a learner journal."""
+    return (directory / JOURNAL_NAME).is_file()
+
+
+def learner_dirs(state_dir: Path) -> Iterator[Path]:
+    """The learner directories of a state directory: itself if it is one, else its
+    sub-directories that are (one per learned sub-task), in name order."""
+    if is_learner_dir(state_dir):
+        yield state_dir
+    elif state_dir.is_dir():
+        yield from (d for d in sorted(state_dir.iterdir()) if is_learner_dir(d))
+
+
+def stored_spec(journal: Journal) -> AgentSpec | None:
+    """The learner spec a journal was written with (None for a new journal)."""
+    text = journal.meta("spec")
+    return None if text is None else msgspec.json.decode(text, type=AgentSpec)
+
+
+def restore(journal: Journal, snapshots: SnapshotStore, spec: AgentSpec) -> Restored:
+    """Rebuild the learner of ``spec`` after the newest row of ``journal``."""
+    started = time.perf_counter()
+    agent = build_agent(spec)
+    snapshot = snapshots.load_latest()
+    if snapshot is not None and snapshot.seq > journal.last_seq:
+        raise StateError(
+            f"{snapshot.path} covers row {snapshot.seq} but {journal.path} ends at row "
+            f"{journal.last_seq}: the journal was truncated or replaced; restore it or run "
+            f"`sspql state reset {journal.path.parent}`"
+        )
+    if snapshot is not None:
+        if snapshot.meta.get("spec") != msgspec.to_builtins(spec):
+            raise StateError(f"{snapshot.path} was written by another learner spec")
+        load_arrays(agent, snapshot.arrays)
+        seq0, rng = snapshot.seq, str(snapshot.meta["rng"])
+        steps, episodes = int(snapshot.meta["steps"]), int(snapshot.meta["episodes"])
+        episode_steps = int(snapshot.meta["episode_steps"])
+    else:
+        seq0, rng, steps, episodes, episode_steps = 0, rng_state(agent), 0, 0, 0
+    replayed = 0
+    last_step: Record | None = None
+    for record in journal.records(after=seq0):
+        if record.kind is Kind.STEP:
+            assert record.state is not None and record.action is not None
+            assert record.reward is not None and record.next_state is not None
+            agent.observe(record.state, record.action, record.reward, record.next_state,
+                          bool(record.terminated))
+            steps += 1
+            episode_steps += 1
+            last_step = record
+        else:
+            agent.end_episode()
+            episodes += 1
+            episode_steps = 0
+            last_step = None
+        rng = record.rng
+        replayed += 1
+    if last_step is None and episode_steps:
+        last_step = _last_step(journal)
+    set_rng_state(agent, rng)
+    progress = Progress(journal.last_seq, steps, episodes, episode_steps, last_step)
+    report = RestoreReport(snapshot.path if snapshot else None, seq0, replayed,
+                           time.perf_counter() - started)
+    return Restored(spec, agent, progress, report, rng)
+
+
+def _last_step(journal: Journal) -> Record | None:
+    """The newest row if it is a step (an open episode whose steps all precede the snapshot)."""
+    after = max(journal.last_seq - 1, 0)
+    newest = next(journal.records(after=after), None)
+    return newest if newest is not None and newest.kind is Kind.STEP else None
+
+
+def open_read_only(directory: Path) -> Restored:
+    """Restore a learner directory without writing to it (for ``sspql state show|export``)."""
+    with Journal(directory / JOURNAL_NAME, read_only=True) as journal:
+        spec = stored_spec(journal)
+        if spec is None:
+            raise StateError(f"{directory}: the journal names no learner spec")
+        return restore(journal, SnapshotStore(directory), spec)
+
+
+class DurableLearner:
+    """A learner whose transitions are journaled before the next action and which resumes
+    where it stopped (see the module docstring for the calling sequence)."""
+
+    def __init__(
+        self,
+        directory: Path | str,
+        spec: AgentSpec,
+        *,
+        snapshot_every: int = 10,
+        keep_snapshots: int = 2,
+    ) -> None:
+        """Open or create the learner directory and restore its learner.
+
+        ``snapshot_every``: write a snapshot after every this many episodes (>= 1).
+        Raises :class:`StateError` when the directory holds another learner's experience.
+        """
+        if snapshot_every < 1:
+            raise ValueError(f"snapshot_every must be >= 1, got {snapshot_every}")
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.snapshot_every = snapshot_every
+        self._snapshots = SnapshotStore(self.directory, keep=keep_snapshots)
+        self._snapshots.remove_temporaries()
+        self._journal = Journal(self.directory / JOURNAL_NAME)
+        try:
+            stored = stored_spec(self._journal)
+            if stored is None:
+                self._journal.set_meta("spec", msgspec.json.encode(spec).decode())
+            elif stored != spec:
+                raise StateError(
+                    f"{self.directory} holds the experience of learner {stored}, but the "
+                    f"configuration asks for {spec}: point state_dir elsewhere or run "
+                    f"`sspql state reset {self.directory}`"
+                )
+            restored = restore(self._journal, self._snapshots, spec)
+        except BaseException:
+            self._journal.close()
+            raise
+        self.spec = spec
+        self.agent = restored.agent
+        self.report = restored.report
+        """How this learner was restored (snapshot, rows replayed, seconds)."""
+        self._rng = restored.rng
+        p = restored.progress
+        self._steps, self._episodes, self._episode_steps = p.steps, p.episodes, p.episode_steps
+        self._last_step = p.last_step
+        self._snapshot_seq = restored.report.snapshot_seq
+        if restored.report.replayed:
+            log.info("%s: restored from %s + %d journal rows in %.3f s (%d steps, %d episodes)",
+                     self.directory, restored.report.snapshot or "no snapshot",
+                     restored.report.replayed, restored.report.seconds, p.steps, p.episodes)
+
+    @property
+    def progress(self) -> Progress:
+        """Steps, episodes and the open episode's last step, as of the newest journal row."""
+        return Progress(self._journal.last_seq, self._steps, self._episodes,
+                        self._episode_steps, self._last_step)
+
+    def act(self, s: int) -> int:
+        """The learner's (exploring) choice in state ``s``; record its outcome before the next."""
+        return self.agent.act(s)
+
+    def greedy(self, s: int) -> int:
+        """The learned policy's action in ``s`` (no exploration)."""
+        return self.agent.greedy(s)
+
+    def record_step(self, s: int, a: int, r: float, s_next: int, terminated: bool) -> int:
+        """Learn the transition and journal it; it is durable when this returns. Returns its
+        sequence number. A :class:`JournalError` means the disk failed: stop the robot."""
+        self.agent.observe(s, a, r, s_next, terminated)
+        self._rng = rng_state(self.agent)
+        record = self._journal.append_step(s, a, r, s_next, terminated, self._rng)
+        self._steps += 1
+        self._episode_steps += 1
+        self._last_step = record
+        return record.seq
+
+    def end_episode(self) -> int:
+        """End the episode (the learner replans) and journal it; snapshot every
+        ``snapshot_every`` episodes. Returns the row's sequence number."""
+        self.agent.end_episode()
+        self._rng = rng_state(self.agent)
+        record = self._journal.append_episode_end(self._rng)
+        self._episodes += 1
+        self._episode_steps = 0
+        self._last_step = None
+        if self._episodes % self.snapshot_every == 0:
+            self.snapshot()
+        return record.seq
+
+    def snapshot(self) -> Path | None:
+        """Snapshot the learner as of the newest row (None if no row since the last one)."""
+        seq = self._journal.last_seq
+        if seq == self._snapshot_seq and self._snapshots.paths():
+            return None
+        meta = {
+            "spec": msgspec.to_builtins(self.spec),
+            "steps": self._steps,
+            "episodes": self._episodes,
+            "episode_steps": self._episode_steps,
+            "rng": self._rng,
+            "wall_time": time.time(),
+        }
+        path = self._snapshots.write(seq, meta, agent_arrays(self.agent))
+        self._snapshot_seq = seq
+        return path
+
+    def close(self) -> None:
+        """Close the journal (every recorded row is already durable)."""
+        self._journal.close()
+
+    def __enter__(self) -> DurableLearner:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+__all__ = [
+    "AgentSpec", "DurableLearner", "JournalError", "Progress", "RestoreReport", "Restored",
+    "StateError", "learner_dirs", "open_read_only",
+]

@@ -1,0 +1,290 @@
+"""The box-pushing task as a tick-based state machine: search -> approach -> turn -> push.
+
+``search`` and ``push`` are rules (:mod:`controller.task.rules`); ``approach`` and ``turn``
+are learned. A learning step is one motion primitive run to completion: when it ends, the state
+is read from the perception's estimates, the sub-task's reward and termination come from the
+discretiser, the agent observes the transition and picks the next primitive. Sub-task
+episodes end on termination or the step limit; a failed ``turn`` (the robot left region "A")
+or ``push`` (the box was lost) goes back to ``approach``. The whole task is done when the
+estimated box is in the estimated goal.
+
+The same object runs in-process (``sspql inprocess``) and inside the Zenoh controller node:
+it only sees odometry, camera blobs and sonar, and only answers velocity commands.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Protocol
+
+import msgspec
+
+from controller.task.discretiser import Discretiser
+from controller.task.perception import Perception
+from controller.task.primitives import PrimitiveExecutor
+from controller.task.rules import PushOutcome, PushRule, SearchRule
+from interfaces.messages import BlobList, CmdVel, Odometry, SonarScan
+
+
+class Agent(Protocol):
+    """What the task needs of a learner (``controller.learning`` agents satisfy it)."""
+
+    def act(self, s: int) -> int: ...
+
+    def observe(self, s: int, a: int, r: float, s_next: int, terminated: bool) -> None: ...
+
+    def end_episode(self) -> None: ...
+
+
+class Subtask(StrEnum):
+    """The phases of the task."""
+
+    SEARCH = "search"
+    APPROACH = "approach"
+    TURN = "turn"
+    PUSH = "push"
+    DONE = "done"
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """One learning step of ``approach`` (432 states) or ``turn`` (24 states)."""
+
+    subtask: Subtask
+    s: int
+    a: int
+    r: float
+    s_next: int
+    terminated: bool
+
+
+@dataclass(frozen=True, slots=True)
+class EpisodeEnd:
+    """The end of one sub-task episode.
+
+    ``outcome``: "goal" (reached), "failed" (turn left "A", push lost the box), "truncated"
+    (step or time limit) or "interrupted" (paused: not a real episode, leave it out of counts).
+    ``steps`` counts learning steps (0 for the rule sub-tasks); ``ticks`` control periods.
+    """
+
+    subtask: Subtask
+    steps: int
+    ticks: int
+    outcome: str
+    episode: int
+    """The whole-task episode this sub-task episode belongs to."""
+
+
+class TaskConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Step limits of the learned sub-tasks (learning steps per sub-task episode)."""
+
+    approach_max_steps: int = 500
+    turn_max_steps: int = 100
+
+    def __post_init__(self) -> None:
+        for name in self.__struct_fields__:
+            if getattr(self, name) < 1:
+                raise ValueError(f"TaskConfig.{name} must be >= 1, got {getattr(self, name)}")
+
+
+class BoxPushTask:
+    """Search, approach (learned), turn (learned) and push, one control tick at a time."""
+
+    def __init__(
+        self,
+        approach_agent: Agent,
+        turn_agent: Agent,
+        *,
+        config: TaskConfig | None = None,
+        perception: Perception | None = None,
+        executor: PrimitiveExecutor | None = None,
+        search: SearchRule | None = None,
+        push: PushRule | None = None,
+        on_step: Callable[[Transition], None] | None = None,
+        on_episode: Callable[[EpisodeEnd], None] | None = None,
+    ) -> None:
+        self.config = config or TaskConfig()
+        self.perception = perception or Perception()
+        self.discretiser: Discretiser = self.perception.discretiser
+        self.executor = executor or PrimitiveExecutor()
+        self.search = search or SearchRule(self.executor)
+        self.push = push or PushRule()
+        self.agents = {Subtask.APPROACH: approach_agent, Subtask.TURN: turn_agent}
+        self.on_step = on_step
+        self.on_episode = on_episode
+        self.subtask = Subtask.SEARCH
+        self.episode = 0
+        self.paused = False
+        self.pause_reason = ""
+        self.state = -1
+        """The last full state id (0..431) read at a learning-step boundary; -1 before any."""
+        self.action = -1
+        """The primitive running now; -1 when none."""
+        self.steps = 0
+        """Learning steps of the current sub-task episode."""
+        self._ticks = 0
+        self._pending: tuple[int, int] | None = None
+
+    @property
+    def done(self) -> bool:
+        """Whether the estimated box is in the goal (the task episode is over)."""
+        return self.subtask is Subtask.DONE
+
+    def reset(self) -> None:
+        """Start a new task episode in a new scene: forget the objects, search again."""
+        if self.subtask is not Subtask.DONE and self.subtask is not Subtask.SEARCH:
+            self._end_episode("interrupted", learn=False)
+        self.perception.reset()
+        self.episode += 1
+        self._enter(Subtask.SEARCH)
+
+    def pause(self, reason: str) -> None:
+        """Stop commanding and learning (stale sensors): the running sub-task is interrupted.
+
+        The running primitive is dropped without a transition, and the sub-task episode is
+        reported as "interrupted" so counts can leave it out.
+        """
+        if self.paused:
+            return
+        self.paused, self.pause_reason = True, reason
+        if self.subtask is Subtask.DONE:
+            return
+        if self.subtask is not Subtask.SEARCH:
+            self._end_episode("interrupted", learn=False)
+        self._enter(Subtask.SEARCH)
+
+    def resume(self) -> None:
+        """Command again; the task re-localises (search) and starts a fresh sub-task episode."""
+        self.paused, self.pause_reason = False, ""
+
+    def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None) -> CmdVel:
+        """Fuse this tick's sensors and return the velocity command for it."""
+        if self.paused or self.subtask is Subtask.DONE:
+            return _stop(odom)
+        self.perception.update(odom, blobs)
+        self._ticks += 1
+        if self.subtask is Subtask.SEARCH:
+            command = self.search.update(odom, self.perception)
+            if not self.search.done:
+                return command
+            self._end_episode("goal", learn=False)
+            self._enter(Subtask.APPROACH)
+        if self.subtask is Subtask.PUSH:
+            return self._push(odom)
+        return self._learned(odom, sonar)
+
+    # -- sub-tasks --------------------------------------------------------------------------
+
+    def _learned(self, odom: Odometry, sonar: SonarScan | None) -> CmdVel:
+        """approach/turn: run the primitive; at its end record the step and choose the next."""
+        if not self.executor.done:
+            return self.executor.update(odom, sonar)
+        for _ in range(len(Subtask)):  # an episode may end at once and hand over
+            subtask = self.subtask
+            if subtask not in self.agents:
+                return self._push(odom) if subtask is Subtask.PUSH else _stop(odom)
+            state = self.perception.state(odom)
+            local = self._local(subtask, state)
+            self.state = state
+            if self._pending is not None:
+                if self._finish_step(subtask, local, state):
+                    continue
+            else:
+                reward, terminated = self._outcome(subtask, state)
+                if terminated:  # already there at the start: an episode of no steps
+                    self._hand_over(subtask, state, _ending(reward), learn=False)
+                    continue
+            action = int(self.agents[subtask].act(local))
+            self._pending = (local, action)
+            self.action = action
+            self.executor.start(action, odom)
+            return self.executor.update(odom, sonar)
+        return _stop(odom)
+
+    def _finish_step(self, subtask: Subtask, local: int, state: int) -> bool:
+        """Report the finished primitive; True when it ended the sub-task episode."""
+        assert self._pending is not None
+        s, a = self._pending
+        self._pending = None
+        self.action = -1
+        reward, terminated = self._outcome(subtask, state)
+        self.agents[subtask].observe(s, a, reward, local, terminated)
+        self.steps += 1
+        if self.on_step is not None:
+            self.on_step(Transition(subtask, s, a, reward, local, terminated))
+        if terminated:
+            self._hand_over(subtask, state, _ending(reward), learn=True)
+            return True
+        limit = (
+            self.config.approach_max_steps
+            if subtask is Subtask.APPROACH
+            else self.config.turn_max_steps
+        )
+        if self.steps >= limit:
+            self._hand_over(subtask, state, "truncated", learn=True)
+            return True
+        return False
+
+    def _hand_over(self, subtask: Subtask, state: int, outcome: str, *, learn: bool) -> None:
+        """End the sub-task episode and enter the sub-task that follows ``outcome``."""
+        self._end_episode(outcome, learn=learn)
+        if subtask is Subtask.APPROACH:
+            self._enter(Subtask.TURN if outcome == "goal" else Subtask.APPROACH)
+        elif outcome == "goal":
+            self._enter(Subtask.PUSH)
+        else:
+            in_a = self.discretiser.in_region_a(state)
+            self._enter(Subtask.TURN if in_a else Subtask.APPROACH)
+
+    def _push(self, odom: Odometry) -> CmdVel:
+        command = self.push.update(odom, self.perception)
+        if self.push.outcome is PushOutcome.SUCCESS:
+            self._end_episode("goal", learn=False)
+            self._enter(Subtask.DONE)
+        elif self.push.outcome is PushOutcome.FAILED:
+            self._end_episode("failed", learn=False)
+            self._enter(Subtask.APPROACH)
+        return command
+
+    # -- bookkeeping --------------------------------------------------------------------------
+
+    def _outcome(self, subtask: Subtask, state: int) -> tuple[float, bool]:
+        if subtask is Subtask.APPROACH:
+            return self.discretiser.approach_outcome(state)
+        return self.discretiser.turn_outcome(state)
+
+    def _local(self, subtask: Subtask, state: int) -> int:
+        return state if subtask is Subtask.APPROACH else self.discretiser.turn_index(state)
+
+    def _enter(self, subtask: Subtask) -> None:
+        self.subtask = subtask
+        self.steps = 0
+        self._ticks = 0
+        self._pending = None
+        self.action = -1
+        self.executor.stop()
+        if subtask is Subtask.SEARCH:
+            self.search.reset()
+        elif subtask is Subtask.PUSH:
+            self.push.reset()
+
+    def _end_episode(self, outcome: str, *, learn: bool) -> None:
+        agent = self.agents.get(self.subtask)
+        if learn and agent is not None:
+            agent.end_episode()
+        if self.on_episode is not None:
+            self.on_episode(
+                EpisodeEnd(self.subtask, self.steps, self._ticks, outcome, self.episode)
+            )
+
+
+def _ending(reward: float) -> str:
+    """The outcome of a terminated learned sub-task: reward 1 is the goal, 0 a failure."""
+    return "goal" if reward > 0.0 else "failed"
+
+
+def _stop(odom: Odometry) -> CmdVel:
+    return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
+

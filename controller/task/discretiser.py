@@ -1,0 +1,204 @@
+"""States of the box-pushing task (SPEC "States", Fig. 8): rings x bearing sectors x headings.
+
+The robot's position in the task frame (box at the origin, goal on +x) falls in a distance
+ring from the box and a 30-degree bearing sector (sector k covers [30k, 30k + 30) degrees);
+cell = ring * 12 + sector. Its task-frame heading falls in one of 12 sectors centred on 30h
+degrees (sector 0 is [-15, 15): facing the goal direction). State = cell * 12 + heading: 432
+states with the default 3 rings.
+
+Region "A" is the cell pair behind the box (ring 0, sectors 5 and 6: bearing 150..210 deg).
+The ``turn`` sub-task lives there: turn index = (sector - 5) * 12 + heading, 24 states.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import msgspec
+import numpy as np
+
+from controller.task.frame import TaskFrame
+
+N_SECTORS = 12
+"""Bearing sectors of the robot seen from the box (30 degrees each)."""
+
+N_HEADINGS = 12
+"""Heading sectors of the robot in the task frame (30 degrees each)."""
+
+SECTOR_WIDTH = 2.0 * math.pi / N_SECTORS
+HEADING_WIDTH = 2.0 * math.pi / N_HEADINGS
+
+REGION_A_SECTORS = (5, 6)
+"""Bearing sectors of region "A" in ring 0: 150..180 and 180..210 degrees, behind the box."""
+
+N_TURN_STATES = len(REGION_A_SECTORS) * N_HEADINGS
+"""States of the ``turn`` sub-task (24)."""
+
+GOAL_HEADING = 0
+"""The heading sector that completes ``turn``: facing the goal direction."""
+
+
+class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Ring bounds (m from the box centre); ring i is [bound[i-1], bound[i]), the last is open.
+
+    The defaults give ring 0: [0, 0.65), ring 1: [0.65, 1.2), ring 2: [1.2, inf).
+    """
+
+    ring_bounds: tuple[float, ...] = (0.65, 1.2)
+
+    def __post_init__(self) -> None:
+        bounds = self.ring_bounds
+        if not bounds:
+            raise ValueError("DiscretiserConfig.ring_bounds needs at least one bound")
+        if not all(math.isfinite(b) and b > 0.0 for b in bounds):
+            raise ValueError(f"DiscretiserConfig.ring_bounds must be finite and > 0: {bounds}")
+        if any(b2 <= b1 for b1, b2 in zip(bounds, bounds[1:], strict=False)):
+            raise ValueError(f"DiscretiserConfig.ring_bounds must increase strictly: {bounds}")
+
+
+class StateParts(NamedTuple):
+    """A state id split into its ring, bearing sector and heading sector."""
+
+    ring: int
+    sector: int
+    heading: int
+
+
+class Outcome(NamedTuple):
+    """What a learning step landing in a state pays and whether it ends the sub-task."""
+
+    reward: float
+    terminated: bool
+
+
+class Discretiser:
+    """Maps task-frame poses to state ids and says what each state means for the sub-tasks."""
+
+    def __init__(self, config: DiscretiserConfig | None = None) -> None:
+        self.config = config or DiscretiserConfig()
+        self.n_rings = len(self.config.ring_bounds) + 1
+        self.n_cells = self.n_rings * N_SECTORS
+        self.n_states = self.n_cells * N_HEADINGS
+
+    # -- pose -> state -------------------------------------------------------------------------
+
+    def ring(self, distance: float) -> int:
+        """The ring (0 = nearest) of a distance (m) from the box centre."""
+        if not distance >= 0.0:
+            raise ValueError(f"distance must be >= 0, got {distance}")
+        for index, bound in enumerate(self.config.ring_bounds):
+            if distance < bound:
+                return index
+        return self.n_rings - 1
+
+    @staticmethod
+    def sector(bearing: float) -> int:
+        """The bearing sector of a task-frame bearing (rad): k covers [30k, 30k + 30) deg."""
+        _check_finite("bearing", bearing)
+        return int((bearing % (2.0 * math.pi)) // SECTOR_WIDTH) % N_SECTORS
+
+    @staticmethod
+    def heading_sector(heading: float) -> int:
+        """The heading sector of a task-frame heading (rad): h is centred on 30h degrees."""
+        _check_finite("heading", heading)
+        shifted = (heading + HEADING_WIDTH / 2.0) % (2.0 * math.pi)
+        return int(shifted // HEADING_WIDTH) % N_HEADINGS
+
+    def state(self, x: float, y: float, heading: float) -> int:
+        """The state id of a task-frame pose (m, m, rad)."""
+        _check_finite("x", x)
+        _check_finite("y", y)
+        ring = self.ring(math.hypot(x, y))
+        sector = self.sector(math.atan2(y, x))
+        return self.compose(ring, sector, self.heading_sector(heading))
+
+    def state_in(self, frame: TaskFrame, x: float, y: float, theta: float) -> int:
+        """The state id of a robot pose (m, m, rad) given in the frame ``frame`` was built in."""
+        return self.state(*frame.pose(x, y, theta))
+
+    # -- ids -----------------------------------------------------------------------------------
+
+    def compose(self, ring: int, sector: int, heading: int) -> int:
+        """The state id of (ring, sector, heading)."""
+        if not 0 <= ring < self.n_rings:
+            raise ValueError(f"ring must be in 0..{self.n_rings - 1}, got {ring}")
+        if not 0 <= sector < N_SECTORS:
+            raise ValueError(f"sector must be in 0..{N_SECTORS - 1}, got {sector}")
+        if not 0 <= heading < N_HEADINGS:
+            raise ValueError(f"heading must be in 0..{N_HEADINGS - 1}, got {heading}")
+        return (ring * N_SECTORS + sector) * N_HEADINGS + heading
+
+    def parts(self, state: int) -> StateParts:
+        """The (ring, sector, heading) of a state id."""
+        self._check_state(state)
+        cell, heading = divmod(int(state), N_HEADINGS)
+        ring, sector = divmod(cell, N_SECTORS)
+        return StateParts(ring, sector, heading)
+
+    # -- region A and the sub-tasks --------------------------------------------------------------
+
+    def in_region_a(self, state: int) -> bool:
+        """Whether the robot's cell is region "A" (ring 0, behind the box)."""
+        ring, sector, _ = self.parts(state)
+        return ring == 0 and sector in REGION_A_SECTORS
+
+    def region_a_states(self) -> list[int]:
+        """Every state id whose cell is region "A" (24 with 12 headings)."""
+        return [
+            self.compose(0, sector, heading)
+            for sector in REGION_A_SECTORS
+            for heading in range(N_HEADINGS)
+        ]
+
+    def turn_index(self, state: int) -> int:
+        """The ``turn`` state (0..23) of a state in region "A".
+
+        For a state outside "A" (a ``turn`` episode that left it) the index of the "A" cell on
+        the same side of the box's rear axis is returned (sector 5 for bearings below 180
+        degrees, 6 otherwise) with the same heading, so that the failure step still has a valid
+        ``turn`` observation; :meth:`turn_outcome` marks that step terminal.
+        """
+        ring, sector, heading = self.parts(state)
+        if ring != 0 or sector not in REGION_A_SECTORS:
+            sector = REGION_A_SECTORS[0] if sector < N_SECTORS // 2 else REGION_A_SECTORS[1]
+        return (sector - REGION_A_SECTORS[0]) * N_HEADINGS + heading
+
+    def turn_state(self, index: int) -> int:
+        """The full state id of a ``turn`` state (0..23): undoes :meth:`turn_index` in "A"."""
+        if not 0 <= index < N_TURN_STATES:
+            raise ValueError(f"turn index must be in 0..{N_TURN_STATES - 1}, got {index}")
+        offset, heading = divmod(int(index), N_HEADINGS)
+        return self.compose(0, REGION_A_SECTORS[0] + offset, heading)
+
+    def approach_outcome(self, state: int) -> Outcome:
+        """``approach``: reward 1 and the end when the robot's cell is region "A"."""
+        reached = self.in_region_a(state)
+        return Outcome(1.0 if reached else 0.0, reached)
+
+    def turn_outcome(self, state: int) -> Outcome:
+        """``turn``: reward 1 in "A" facing the goal; leaving "A" ends it with reward 0."""
+        if not self.in_region_a(state):
+            return Outcome(0.0, True)
+        aligned = self.parts(state).heading == GOAL_HEADING
+        return Outcome(1.0 if aligned else 0.0, aligned)
+
+    def approach_goal_states(self) -> list[int]:
+        """The goal states of ``approach`` (for SSPQL's planner): all of region "A"."""
+        return self.region_a_states()
+
+    @staticmethod
+    def turn_goal_states() -> list[int]:
+        """The goal states of ``turn`` as turn indices: "A" with heading sector 0."""
+        return [offset * N_HEADINGS + GOAL_HEADING for offset in range(len(REGION_A_SECTORS))]
+
+    def _check_state(self, state: int) -> None:
+        if isinstance(state, bool) or not isinstance(state, int | np.integer):
+            raise TypeError(f"state must be an int, got {type(state).__name__}")
+        if not 0 <= state < self.n_states:
+            raise ValueError(f"state must be in 0..{self.n_states - 1}, got {state}")
+
+
+def _check_finite(name: str, value: float) -> None:
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")

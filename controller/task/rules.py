@@ -1,0 +1,156 @@
+"""The two hand-written sub-tasks of the paper: ``search`` and ``push`` (no learning).
+
+``search`` turns in place until the perception has located box and goal; after each full
+revolution without success it drives a short way forward (a box can hide the goal marker from
+one spot) and turns again. ``push`` drives into the box towards the goal, steering so that
+robot, box and goal stay in a line, until the estimated box is inside the goal area.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import Enum
+
+import msgspec
+
+from controller.task.frame import wrap_angle
+from controller.task.perception import Perception
+from controller.task.primitives import Primitive, PrimitiveExecutor
+from interfaces.messages import CmdVel, Odometry
+
+
+def _clamp(value: float, limit: float) -> float:
+    return max(-limit, min(limit, value))
+
+
+def _check_positive(owner: str, struct: msgspec.Struct) -> None:
+    for name in struct.__struct_fields__:
+        value = getattr(struct, name)
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"{owner}.{name} must be finite and > 0, got {value}")
+
+
+class SearchConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """How ``search`` looks around."""
+
+    turn_rate: float = 0.8
+    """Yaw rate (rad/s) of the search turn; slow enough for the camera to catch blobs."""
+    revolution: float = 2.0 * math.pi
+    """Turned angle (rad) after which the robot moves before turning again."""
+
+    def __post_init__(self) -> None:
+        _check_positive("SearchConfig", self)
+
+
+class SearchRule:
+    """Turn in place until box and goal are located (``done``)."""
+
+    def __init__(self, executor: PrimitiveExecutor, config: SearchConfig | None = None) -> None:
+        self.config = config or SearchConfig()
+        self.executor = executor
+        self.done = False
+        self._turned = 0.0
+        self._last_theta: float | None = None
+
+    def reset(self) -> None:
+        """Start searching afresh."""
+        self.done = False
+        self._turned = 0.0
+        self._last_theta = None
+
+    def update(self, odom: Odometry, perception: Perception) -> CmdVel:
+        """The command for this tick; zero (and ``done``) once the perception has located both."""
+        if perception.located():
+            self.done = True
+            return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
+        if not self.executor.done:
+            return self.executor.update(odom)
+        if self._last_theta is not None:
+            self._turned += abs(wrap_angle(odom.theta - self._last_theta))
+        self._last_theta = odom.theta
+        if self._turned >= self.config.revolution:
+            self._turned = 0.0
+            self._last_theta = None
+            self.executor.start(Primitive.FORWARD, odom)
+            return self.executor.update(odom)
+        return CmdVel(linear=0.0, angular=self.config.turn_rate, tick=odom.tick, stamp=odom.stamp)
+
+
+class PushOutcome(Enum):
+    """Where a push stands."""
+
+    RUNNING = "running"
+    SUCCESS = "success"
+    FAILED = "failed"
+
+
+class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Speeds, gains and end conditions of ``push`` (SI units)."""
+
+    speed: float = 0.15
+    """Forward speed (m/s) while pushing."""
+    align_gain: float = 1.0
+    """Heading offset per radian of robot-box versus box-goal misalignment."""
+    max_offset: float = math.radians(40.0)
+    """Largest heading offset (rad) the alignment correction asks for."""
+    heading_gain: float = 2.5
+    """Yaw rate per radian of heading error (1/s)."""
+    max_angular: float = 0.8
+    """Yaw-rate limit (rad/s)."""
+    goal_tolerance: float = 0.2
+    """Estimated box-to-goal distance (m) that counts as the box in the goal."""
+    lost_distance: float = 0.8
+    """Robot-to-box distance (m) beyond which the push has lost the box."""
+    lost_angle: float = math.radians(70.0)
+    """Bearing (rad) of the box off the robot's heading beyond which the push has lost it."""
+    time_limit: float = 60.0
+    """Seconds after which an unfinished push fails."""
+
+    def __post_init__(self) -> None:
+        _check_positive("PushConfig", self)
+
+
+class PushRule:
+    """Drive the box into the goal along the box-goal line; ``outcome`` says how it went."""
+
+    def __init__(self, config: PushConfig | None = None) -> None:
+        self.config = config or PushConfig()
+        self.outcome = PushOutcome.RUNNING
+        self._t0: float | None = None
+
+    def reset(self) -> None:
+        """Begin a new push."""
+        self.outcome = PushOutcome.RUNNING
+        self._t0 = None
+
+    def update(self, odom: Odometry, perception: Perception) -> CmdVel:
+        """The command for this tick; zero once ``outcome`` is no longer RUNNING."""
+        cfg = self.config
+        if self._t0 is None:
+            self._t0 = odom.stamp
+        box, goal = perception.box, perception.goal
+        stop = CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
+        if self.outcome is not PushOutcome.RUNNING:
+            return stop
+        if box is None or goal is None or odom.stamp - self._t0 >= cfg.time_limit:
+            self.outcome = PushOutcome.FAILED
+            return stop
+        if math.hypot(goal.x - box.x, goal.y - box.y) <= cfg.goal_tolerance:
+            self.outcome = PushOutcome.SUCCESS
+            return stop
+        to_box = math.atan2(box.y - odom.y, box.x - odom.x)
+        box_to_goal = math.atan2(goal.y - box.y, goal.x - box.x)
+        off_heading = wrap_angle(to_box - odom.theta)
+        if (
+            math.hypot(box.x - odom.x, box.y - odom.y) > cfg.lost_distance
+            or abs(off_heading) > cfg.lost_angle
+        ):
+            self.outcome = PushOutcome.FAILED
+            return stop
+        # Push towards the box, over-steering past it so the robot swings back behind the
+        # box-goal line: the box then moves along that line (SPEC "push" rule).
+        offset = _clamp(cfg.align_gain * wrap_angle(to_box - box_to_goal), cfg.max_offset)
+        error = wrap_angle(to_box + offset - odom.theta)
+        angular = _clamp(cfg.heading_gain * error, cfg.max_angular)
+        linear = cfg.speed * max(0.0, math.cos(error))
+        return CmdVel(linear=linear, angular=angular, tick=odom.tick, stamp=odom.stamp)

@@ -1,0 +1,311 @@
+"""The 16-sonar ring: MAVLink 2 over a serial port in, complete ``SonarScan`` messages out.
+
+The ring's microcontroller reports each sonar as a DISTANCE_SENSOR (``id`` 0-15,
+``current_distance`` in cm; a value past ``max_distance`` means nothing in range) or the whole
+ring as one OBSTACLE_DISTANCE (``distances`` in cm at ``angle_offset + i * increment`` degrees,
+clockwise in the body FRD frame; 65535 unknown, ``max_distance + 1`` nothing seen). Both are
+accepted, also mixed.
+
+- :class:`SonarAssembler` keeps each sonar's latest reading and builds scans: every scan has
+  all 16 sonars with their age; a sonar silent for ``stale_after`` s is reported invalid (at
+  ``max_range``), never its old reading forever.
+- :class:`SonarLink` owns the serial port through pymavlink: line noise and bad CRCs arrive as
+  pymavlink's BAD_DATA and are counted; a read error (unplugged port) or a silent line closes
+  the port and reopens it with exponential back-off. Nothing here raises into the node.
+- :class:`SonarRingReader` joins the two for the node loop; the emulator on a pseudo-terminal
+  (``sim.emulators.sonar_ring``) feeds the same path the real ring does.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import msgspec
+
+from drivers.mavlink import mavutil
+from interfaces.messages import N_SONARS, SonarGeometry, SonarScan
+
+log = logging.getLogger(__name__)
+
+UNKNOWN_DISTANCE = 65535
+"""OBSTACLE_DISTANCE bin value for "no information"."""
+
+
+def _default_angles() -> list[float]:
+    return [360.0 * i / N_SONARS for i in range(N_SONARS)]
+
+
+class SonarDriverConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Port, ring geometry (degrees CCW from forward, metres) and timing (s) of the sonar driver.
+
+    ``max_scan_interval`` bounds the time between scans when some sonars are silent;
+    ``reopen_after_silence`` reopens a port that delivered no byte for that long.
+    """
+
+    port: str = "/dev/ttyACM0"
+    baud: int = 115200
+    angles_deg: list[float] = msgspec.field(default_factory=_default_angles)
+    beam_width_deg: float = 15.0
+    min_range: float = 0.1
+    max_range: float = 5.0
+    stale_after: float = 0.5
+    max_scan_interval: float = 0.25
+    reconnect_initial: float = 0.1
+    reconnect_max: float = 2.0
+    reopen_after_silence: float = 3.0
+
+    def __post_init__(self) -> None:
+        if len(self.angles_deg) != N_SONARS:
+            raise ValueError(f"SonarDriverConfig.angles_deg needs {N_SONARS} angles")
+        if not 0 <= self.min_range < self.max_range:
+            raise ValueError("SonarDriverConfig needs 0 <= min_range < max_range")
+        for name in (
+            "stale_after",
+            "max_scan_interval",
+            "reconnect_initial",
+            "reconnect_max",
+            "reopen_after_silence",
+        ):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SonarDriverConfig.{name} must be positive")
+
+    def geometry(self) -> SonarGeometry:
+        """The ring as the :class:`SonarGeometry` message (radians)."""
+        return SonarGeometry(
+            angles=[math.radians(a) for a in self.angles_deg],
+            beam_width=math.radians(self.beam_width_deg),
+            min_range=self.min_range,
+            max_range=self.max_range,
+        )
+
+
+@dataclass
+class SonarStats:
+    """Counters of everything that came over the line, good or bad."""
+
+    messages: int = 0
+    readings: int = 0
+    bad_data: int = 0
+    crc_errors: int = 0
+    bad_ids: int = 0
+    other_messages: int = 0
+    io_errors: int = 0
+    reconnects: int = 0
+    scans: int = 0
+
+
+class SonarAssembler:
+    """Latest reading per sonar -> complete scans with ages and staleness."""
+
+    def __init__(self, config: SonarDriverConfig, stats: SonarStats | None = None) -> None:
+        self.config = config
+        self.stats = stats or SonarStats()
+        self._ranges = [config.max_range] * N_SONARS
+        self._seen: list[float | None] = [None] * N_SONARS
+        self._updated = [False] * N_SONARS
+        self._last_scan: float | None = None
+        # CCW mounting angles (deg) for mapping OBSTACLE_DISTANCE bins to sonars
+        self._angles = [a % 360.0 for a in config.angles_deg]
+
+    def reading(self, sonar: int, distance_cm: int, max_cm: int, now: float) -> None:
+        """One sonar's distance in cm (past ``max_cm``: nothing in range) received at ``now``."""
+        if not 0 <= sonar < N_SONARS:
+            self.stats.bad_ids += 1
+            return
+        cfg = self.config
+        metres = cfg.max_range if distance_cm > max_cm else distance_cm / 100.0
+        self._ranges[sonar] = min(max(metres, cfg.min_range), cfg.max_range)
+        self._seen[sonar] = now
+        self._updated[sonar] = True
+        self.stats.readings += 1
+
+    def distance_sensor(self, message: Any, now: float) -> None:
+        """Apply a DISTANCE_SENSOR message (one sonar, selected by ``id``)."""
+        self.reading(message.id, message.current_distance, message.max_distance, now)
+
+    def obstacle_distance(self, message: Any, now: float) -> None:
+        """Apply an OBSTACLE_DISTANCE message: each known bin updates the sonar it points at."""
+        increment = message.increment_f or float(message.increment)
+        if increment <= 0:
+            self.stats.bad_data += 1
+            return
+        best: dict[int, int] = {}
+        for index, distance in enumerate(message.distances):
+            if distance == UNKNOWN_DISTANCE:
+                continue
+            ccw = -(message.angle_offset + index * increment) % 360.0
+            sonar = self._nearest_sonar(ccw, 0.5 * increment)
+            if sonar is not None:
+                best[sonar] = min(distance, best.get(sonar, distance))
+        for sonar, distance in best.items():
+            self.reading(sonar, distance, message.max_distance, now)
+
+    def _nearest_sonar(self, ccw: float, tolerance: float) -> int | None:
+        gaps = [abs((angle - ccw + 180.0) % 360.0 - 180.0) for angle in self._angles]
+        nearest = min(range(N_SONARS), key=gaps.__getitem__)
+        return nearest if gaps[nearest] <= tolerance + 1e-6 else None
+
+    def due(self, now: float) -> bool:
+        """True when every live sonar reported since the last scan, or the interval ran out."""
+        if self._last_scan is None:
+            return any(self._updated)
+        if now - self._last_scan >= self.config.max_scan_interval:
+            return True
+        live = [i for i in range(N_SONARS) if self._live(i, now)]
+        return bool(live) and all(self._updated[i] for i in live)
+
+    def _live(self, sonar: int, now: float) -> bool:
+        seen = self._seen[sonar]
+        return seen is not None and now - seen <= self.config.stale_after
+
+    def scan(self, now: float) -> SonarScan:
+        """All 16 sonars now: range (m), age (s), valid (heard within ``stale_after``)."""
+        started = self._last_scan if self._last_scan is not None else now
+        ages = [now - (seen if seen is not None else started) for seen in self._seen]
+        valid = [self._live(i, now) for i in range(N_SONARS)]
+        ranges = [
+            r if ok else self.config.max_range for r, ok in zip(self._ranges, valid, strict=True)
+        ]
+        self._updated = [False] * N_SONARS
+        self._last_scan = now
+        self.stats.scans += 1
+        return SonarScan(
+            ranges=ranges, ages=ages, valid=valid, max_range=self.config.max_range, stamp=now
+        )
+
+
+Connect = Callable[[str, int], Any]
+"""Opens a MAVLink connection (``mavutil.mavlink_connection`` or a test's stand-in)."""
+
+
+def _open_serial(port: str, baud: int) -> Any:
+    return mavutil.mavlink_connection(port, baud=baud, robust_parsing=True)
+
+
+class SonarLink:
+    """The serial port as a stream of MAVLink messages that survives noise and unplugging."""
+
+    def __init__(
+        self,
+        config: SonarDriverConfig,
+        stats: SonarStats | None = None,
+        *,
+        connect: Connect = _open_serial,
+    ) -> None:
+        self.config = config
+        self.stats = stats or SonarStats()
+        self._connect = connect
+        self._connection: Any = None
+        self._backoff = config.reconnect_initial
+        self._next_attempt = -math.inf
+        self._last_byte = 0.0
+
+    @property
+    def connected(self) -> bool:
+        """True while the port is open."""
+        return self._connection is not None
+
+    def poll(self, timeout: float, now: Callable[[], float]) -> list[Any]:
+        """Messages that arrived within ``timeout`` s (BAD_DATA counted, not returned)."""
+        if self._connection is None and not self._reconnect(now()):
+            time.sleep(timeout)
+            return []
+        connection = self._connection
+        messages: list[Any] = []
+        try:
+            readable, _, _ = select.select([connection.fd], [], [], timeout)
+            if not readable:
+                if now() - self._last_byte > self.config.reopen_after_silence:
+                    self._drop(f"no data for {self.config.reopen_after_silence:g} s")
+                return messages
+            self._last_byte = now()
+            for _ in range(4096):
+                message = connection.recv_msg()
+                if message is None:
+                    break
+                if message.get_type() == "BAD_DATA":
+                    self._bad(message)
+                else:
+                    self.stats.messages += 1
+                    messages.append(message)
+        except (OSError, ValueError, mavutil.mavlink.MAVError) as error:
+            # pyserial's SerialException is an OSError; EIO when the port goes away
+            self.stats.io_errors += 1
+            self._drop(f"read failed: {error}")
+        return messages
+
+    def close(self) -> None:
+        """Close the port (the next poll reopens it)."""
+        if self._connection is not None:
+            try:
+                self._connection.close()
+            except OSError as error:
+                log.debug("closing %s: %s", self.config.port, error)
+            self._connection = None
+
+    def _bad(self, message: Any) -> None:
+        reason = str(getattr(message, "reason", ""))
+        if "CRC" in reason:
+            self.stats.crc_errors += 1
+        else:
+            self.stats.bad_data += 1
+        log.debug("bad MAVLink data on %s: %s", self.config.port, reason)
+
+    def _drop(self, why: str) -> None:
+        log.warning("sonar port %s: %s; reconnecting", self.config.port, why)
+        self.close()
+        self._next_attempt = -math.inf
+
+    def _reconnect(self, now: float) -> bool:
+        if now < self._next_attempt:
+            return False
+        try:
+            self._connection = self._connect(self.config.port, self.config.baud)
+        except (OSError, ValueError) as error:
+            self._next_attempt = now + self._backoff
+            log.warning(
+                "cannot open sonar port %s (%s); retrying in %.1f s",
+                self.config.port,
+                error,
+                self._backoff,
+            )
+            self._backoff = min(2.0 * self._backoff, self.config.reconnect_max)
+            return False
+        self.stats.reconnects += 1
+        self._backoff = self.config.reconnect_initial
+        self._last_byte = now
+        log.info("sonar port %s open", self.config.port)
+        return True
+
+
+class SonarRingReader:
+    """Serial link plus assembler: call :meth:`poll` in the node loop, publish what it returns."""
+
+    def __init__(self, config: SonarDriverConfig, *, connect: Connect = _open_serial) -> None:
+        self.config = config
+        self.stats = SonarStats()
+        self.link = SonarLink(config, self.stats, connect=connect)
+        self.assembler = SonarAssembler(config, self.stats)
+
+    def poll(self, timeout: float, now: Callable[[], float]) -> SonarScan | None:
+        """Read what arrived within ``timeout`` s; a scan when one is due, else None."""
+        for message in self.link.poll(timeout, now):
+            kind = message.get_type()
+            if kind == "DISTANCE_SENSOR":
+                self.assembler.distance_sensor(message, now())
+            elif kind == "OBSTACLE_DISTANCE":
+                self.assembler.obstacle_distance(message, now())
+            else:
+                self.stats.other_messages += 1
+        t = now()
+        return self.assembler.scan(t) if self.assembler.due(t) else None
+
+    def close(self) -> None:
+        """Close the port."""
+        self.link.close()

@@ -1,0 +1,436 @@
+"""The plumbing every node shares: validated inputs through one inbox, staleness, shutdown.
+
+Zenoh runs subscriber and queryable callbacks on its own threads, so a callback here only
+appends the raw sample to a bounded :class:`queue.Queue` and returns: it never blocks,
+decodes or acts. The node's loop (the main thread) takes events out with
+:meth:`Node.next_event`, which validates each payload through :func:`interfaces.codec.decode`.
+A sample that fails is dropped, counted per key and logged (rate-limited) with its key; the
+loop never sees it. Every node holds a liveliness token ``alive/<name>`` while it runs and
+publishes a :class:`~interfaces.messages.NodeStatus` (with its drop counts) once a second.
+
+SIGINT and SIGTERM only set a flag (:class:`Shutdown`) that the loop polls, so a signal is
+handled between two loop iterations, where the node can still stop its motors and close its
+session: the handler itself never touches a lock the loop may hold.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from types import FrameType
+from typing import Generic, TypeVar
+
+import zenoh
+
+from interfaces.codec import MAX_PAYLOAD_BYTES, MessageError, decode, encode
+from interfaces.keys import Keys, check_name
+from interfaces.messages import Message, NodeStatus
+from interfaces.session import ZenohConfig, open_session
+
+M = TypeVar("M", bound=Message)
+
+INBOX_SIZE = 4096
+"""Samples buffered between Zenoh's threads and the loop; past it samples are dropped."""
+
+LOG_INTERVAL_S = 5.0
+"""At most one log line per key per this many seconds about dropped samples."""
+
+STATUS_PERIOD_S = 1.0
+"""How often a node publishes its :class:`~interfaces.messages.NodeStatus`."""
+
+OVERFLOW = "inbox overflow"
+"""Reason logged for samples dropped because the loop fell behind."""
+
+
+@dataclass(frozen=True, slots=True)
+class Received(Generic[M]):
+    """A validated sample: the key it arrived on and its message."""
+
+    key: str
+    message: M
+
+
+@dataclass(frozen=True, slots=True)
+class Presence:
+    """A liveliness token appeared (``alive``) or disappeared; ``node`` is its node name."""
+
+    node: str
+    alive: bool
+
+
+@dataclass(slots=True)
+class Request(Generic[M]):
+    """A validated query; answer it exactly once with :meth:`reply` or :meth:`fail`."""
+
+    key: str
+    message: M
+    query: zenoh.Query
+
+    def reply(self, message: Message) -> None:
+        """Send ``message`` as the reply and finalise the query (so the getter stops waiting)."""
+        with self.query:
+            self.query.reply(self.key, encode(message))
+
+    def fail(self, reason: str) -> None:
+        """Reply with an error text and finalise the query."""
+        with self.query:
+            self.query.reply_err(reason.encode())
+
+
+Event = Received[Message] | Presence | Request[Message]
+"""What :meth:`Node.next_event` returns."""
+
+
+@dataclass(slots=True)
+class DropLog:
+    """Counts dropped samples per key and logs them, at most once per key per interval."""
+
+    logger: logging.Logger
+    interval_s: float = LOG_INTERVAL_S
+    counts: dict[str, int] = field(default_factory=dict)
+    _last_log: dict[str, float] = field(default_factory=dict)
+    _unlogged: dict[str, int] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def record(self, key: str, reason: str) -> None:
+        """Count one dropped sample on ``key`` and log why (rate-limited). Thread-safe."""
+        now = time.monotonic()
+        with self._lock:
+            self.counts[key] = self.counts.get(key, 0) + 1
+            self._unlogged[key] = self._unlogged.get(key, 0) + 1
+            last = self._last_log.get(key)
+            if last is not None and now - last < self.interval_s:
+                return
+            self._last_log[key] = now
+            unlogged, self._unlogged[key] = self._unlogged[key], 0
+        self.logger.warning(
+            "dropped %d sample(s) on %s (total %d): %s", unlogged, key, self.counts[key], reason
+        )
+
+    @property
+    def total(self) -> int:
+        """Samples dropped on every key so far."""
+        with self._lock:
+            return sum(self.counts.values())
+
+    def snapshot(self) -> dict[str, int]:
+        """A copy of the per-key counts."""
+        with self._lock:
+            return dict(self.counts)
+
+
+class Freshness:
+    """When each watched key last delivered a valid sample, to tell which inputs are stale."""
+
+    def __init__(self, limits_s: dict[str, float]) -> None:
+        for key, limit in limits_s.items():
+            if not limit > 0:
+                raise ValueError(f"staleness limit for {key!r} must be > 0 s, got {limit}")
+        self.limits_s = dict(limits_s)
+        self._seen: dict[str, float] = {}
+
+    def seen(self, key: str, now: float) -> None:
+        """Record a valid sample on ``key`` at monotonic time ``now`` (s)."""
+        if key in self.limits_s:
+            self._seen[key] = now
+
+    def stale(self, now: float) -> list[str]:
+        """The watched keys with no sample yet or none within their limit, in watch order."""
+        return [
+            key
+            for key, limit in self.limits_s.items()
+            if key not in self._seen or now - self._seen[key] > limit
+        ]
+
+    def forget(self) -> None:
+        """Treat every key as never seen (e.g. after its driver was lost)."""
+        self._seen.clear()
+
+
+class Shutdown:
+    """Set by SIGINT/SIGTERM (while installed) or by :meth:`request`; the loop polls it.
+
+    The handler only sets a :class:`threading.Event` the loop never waits on, so it cannot
+    deadlock against the interrupted main thread.
+    """
+
+    def __init__(self, event: threading.Event | None = None) -> None:
+        self.event = event if event is not None else threading.Event()
+        self.signal: int | None = None
+
+    def request(self, signum: int | None = None) -> None:
+        """Ask the loop to stop (``signum`` records which signal did it, if any)."""
+        self.signal = signum
+        self.event.set()
+
+    @property
+    def requested(self) -> bool:
+        """True once a stop was requested."""
+        return self.event.is_set()
+
+    @contextlib.contextmanager
+    def handling_signals(self) -> Iterator[Shutdown]:
+        """Install SIGINT/SIGTERM handlers for the block (main thread only; else a no-op)."""
+        if threading.current_thread() is not threading.main_thread():
+            yield self
+            return
+
+        def handler(signum: int, _frame: FrameType | None) -> None:
+            self.request(signum)
+
+        previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield self
+        finally:
+            for sig, old in previous.items():
+                signal.signal(sig, old)
+
+
+@dataclass(frozen=True, slots=True)
+class NodeHooks:
+    """Optional callbacks for a supervisor (e.g. systemd notify): ``ready`` once the node is
+    declared and serving, ``watchdog`` on every loop iteration (at least every poll period)."""
+
+    ready: Callable[[], None] | None = None
+    watchdog: Callable[[], None] | None = None
+
+    def notify_ready(self) -> None:
+        """Call ``ready`` if given."""
+        if self.ready is not None:
+            self.ready()
+
+    def kick(self) -> None:
+        """Call ``watchdog`` if given."""
+        if self.watchdog is not None:
+            self.watchdog()
+
+
+_SAMPLE, _QUERY, _PRESENCE, _REPLY = range(4)
+
+
+class Node:
+    """One node's Zenoh endpoint: typed subscriptions, queryables and liveliness into one inbox.
+
+    Build it with :func:`open_node`. ``next_event`` is for the node's loop thread only.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        name: str,
+        *,
+        shutdown: Shutdown | None = None,
+        inbox_size: int = INBOX_SIZE,
+    ) -> None:
+        self.session = session
+        self.keys = keys
+        self.name = check_name("node name", name)
+        self.shutdown = shutdown if shutdown is not None else Shutdown()
+        self.log = logging.getLogger(f"sspql.{name}")
+        self.drops = DropLog(self.log)
+        self._inbox: queue.Queue[tuple[int, str, object]] = queue.Queue(maxsize=inbox_size)
+        self._kinds: dict[str, type[Message]] = {}
+        self._declared: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = []
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._status_due = 0.0
+        self._token = session.liveliness().declare_token(keys.alive(name))
+
+    # -- inputs --
+    def _expect(self, key: str, kind: type[Message]) -> None:
+        """Register ``kind`` as the one message type accepted on ``key``."""
+        known = self._kinds.setdefault(key, kind)
+        if known is not kind:
+            raise ValueError(f"{key!r} already carries {known.__name__}, not {kind.__name__}")
+
+    def subscribe(self, key: str, kind: type[Message]) -> None:
+        """Deliver samples on ``key`` that validate as ``kind`` as :class:`Received` events."""
+        self._expect(key, kind)
+        self._declared.append(
+            self.session.declare_subscriber(key, lambda sample: self._push(_SAMPLE, key, sample))
+        )
+
+    def serve(self, key: str, kind: type[Message]) -> None:
+        """Deliver queries on ``key`` whose payload validates as ``kind`` as :class:`Request`."""
+        self._expect(key, kind)
+        self._declared.append(
+            self.session.declare_queryable(key, lambda query: self._push(_QUERY, key, query))
+        )
+
+    def serve_constant(self, key: str, message: Message) -> None:
+        """Answer every query on ``key`` with ``message`` straight from Zenoh's thread.
+
+        Safe in a callback: the reply is pre-encoded and sending it does not wait on the loop.
+        """
+        payload = encode(message)
+
+        def answer(query: zenoh.Query) -> None:
+            with query:
+                query.reply(key, payload)
+
+        self._declared.append(self.session.declare_queryable(key, answer))
+
+    def ask(self, key: str, message: Message, reply_kind: type[Message], timeout_s: float) -> None:
+        """Query ``key`` with ``message`` without waiting: each valid reply arrives later as a
+        :class:`Received` event on ``key``; an error reply is counted and logged as a drop.
+        Nothing arrives if no queryable answers within ``timeout_s``: the caller retries."""
+        self._expect(key, reply_kind)
+        self.session.get(
+            key,
+            lambda reply: self._push(_REPLY, key, reply),
+            payload=encode(message),
+            timeout=timeout_s,
+        )
+
+    def watch_liveliness(self) -> None:
+        """Deliver appearance and loss of every other node's token as :class:`Presence` events.
+
+        Tokens already present are reported at once (``history``).
+        """
+        self._declared.append(
+            self.session.liveliness().declare_subscriber(
+                self.keys.alive_all,
+                lambda sample: self._push(_PRESENCE, str(sample.key_expr), sample.kind),
+                history=True,
+            )
+        )
+
+    def _push(self, kind: int, key: str, item: object) -> None:
+        """Zenoh-thread side: enqueue without blocking; count the sample if the inbox is full."""
+        try:
+            self._inbox.put_nowait((kind, key, item))
+        except queue.Full:
+            self.drops.record(key, OVERFLOW)
+            if isinstance(item, zenoh.Query):
+                item.drop()
+
+    def next_event(self, timeout: float) -> Event | None:
+        """The next valid event, or None when ``timeout`` (s) passes without one."""
+        deadline = time.monotonic() + timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            try:
+                if remaining > 0:
+                    kind, key, item = self._inbox.get(timeout=remaining)
+                else:
+                    kind, key, item = self._inbox.get_nowait()
+            except queue.Empty:
+                return None
+            event = self._validate(kind, key, item)
+            if event is not None:
+                return event
+
+    def _validate(self, kind: int, key: str, item: object) -> Event | None:
+        if kind == _PRESENCE:
+            assert isinstance(item, zenoh.SampleKind)
+            try:
+                node = self.keys.node_of(key)
+            except ValueError as error:
+                self.drops.record(key, str(error))
+                return None
+            return None if node == self.name else Presence(node, item == zenoh.SampleKind.PUT)
+        if kind == _REPLY:
+            assert isinstance(item, zenoh.Reply)
+            if item.ok is None:
+                failure = item.err
+                text = "" if failure is None else str(failure.payload.to_bytes())
+                self.drops.record(key, f"error reply: {text}")
+                return None
+            item = item.ok
+        if kind in (_SAMPLE, _REPLY):
+            assert isinstance(item, zenoh.Sample)
+            message = self._decode(key, item.payload, str(item.key_expr))
+            return None if message is None else Received(key, message)
+        assert isinstance(item, zenoh.Query)
+        message = self._decode(key, item.payload, key)
+        if message is None:
+            with item:
+                item.reply_err(b"malformed request")
+            return None
+        return Request(key, message, item)
+
+    def _decode(self, key: str, payload: zenoh.ZBytes | None, actual_key: str) -> Message | None:
+        """The message of ``payload`` or None (counted on ``key``, logged with ``actual_key``)."""
+        if payload is None:
+            self.drops.record(key, f"{actual_key}: no payload")
+            return None
+        if len(payload) > MAX_PAYLOAD_BYTES:  # refuse before copying it out of Zenoh
+            self.drops.record(key, f"{actual_key}: {len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
+            return None
+        try:
+            return decode(payload.to_bytes(), self._kinds[key])
+        except MessageError as error:
+            self.drops.record(key, f"{actual_key}: {error}")
+            return None
+
+    # -- outputs --
+    def publish(self, key: str, message: Message) -> None:
+        """Publish ``message`` on ``key`` (express: sent at once, not batched)."""
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            publisher = self._publishers[key] = self.session.declare_publisher(key, express=True)
+        publisher.put(encode(message))
+
+    def report(self, state: str, now: float, *, force: bool = False) -> None:
+        """Publish this node's :class:`NodeStatus` if a period passed since the last (or
+        ``force``); ``now`` is monotonic seconds."""
+        if not force and now < self._status_due:
+            return
+        self._status_due = now + STATUS_PERIOD_S
+        self.publish(
+            self.keys.status(self.name),
+            NodeStatus(node=self.name, state=state, dropped=self.drops.snapshot(), stamp=now),
+        )
+
+    @property
+    def stopping(self) -> bool:
+        """True once shutdown was requested (signal or caller)."""
+        return self.shutdown.requested
+
+    def close(self) -> None:
+        """Undeclare everything this node declared (its token last)."""
+        for entity in self._declared:
+            entity.undeclare()
+        for publisher in self._publishers.values():
+            publisher.undeclare()
+        self._token.undeclare()
+        self._declared.clear()
+        self._publishers.clear()
+
+
+@contextlib.contextmanager
+def open_node(
+    zenoh_config: ZenohConfig,
+    keys: Keys,
+    name: str,
+    *,
+    stop: threading.Event | None = None,
+) -> Iterator[Node]:
+    """Open a session, declare the node and its token, and handle SIGINT/SIGTERM for the block.
+
+    On exit everything is undeclared and the session closed, so the process never hangs on a
+    declared callback. ``stop`` lets a caller (a test, a supervisor thread) end the loop too.
+    """
+    shutdown = Shutdown(stop)
+    with shutdown.handling_signals(), open_session(zenoh_config) as session:
+        node = Node(session, keys, name, shutdown=shutdown)
+        try:
+            yield node
+        finally:
+            node.close()
+            if node.drops.counts:
+                node.log.warning("malformed samples dropped, per key: %s", node.drops.snapshot())
+
+
+def configure_logging(level: str = "INFO") -> None:
+    """Log to stderr with timestamps and the node's logger name (for the ``main`` functions)."""
+    logging.basicConfig(
+        level=level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
+

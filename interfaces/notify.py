@@ -1,0 +1,147 @@
+"""systemd's notify protocol (``sd_notify``) without libsystemd: readiness, watchdog, status.
+
+A unit with ``Type=notify`` is "started" only when the service sends ``READY=1``, so a node
+calls :meth:`Notifier.ready` once its activation succeeded (drivers opened, session up, state
+restored), never before. With ``WatchdogSec=`` systemd sets ``WATCHDOG_USEC`` and kills and
+restarts a service that stays silent longer than that: the node's *control loop* calls
+:meth:`Notifier.kick` every iteration, which sends ``WATCHDOG=1`` at most every half interval
+(the cadence ``sd_watchdog_enabled(3)`` recommends), so a hung loop stops the pings and is
+restarted, while a healthy one costs one clock read per tick. ``STATUS=`` lines show in
+``systemctl status``; ``STOPPING=1`` is sent when the node begins its shutdown (on SIGTERM).
+
+Outside systemd (``NOTIFY_SOCKET`` unset) every method is a no-op, so nodes call them
+unconditionally. Socket addresses starting with ``@`` are Linux abstract-namespace sockets.
+
+Typical use in a node's ``main``::
+
+    notifier = Notifier.from_environment()
+    ...activate...
+    notifier.ready("controller: learning, episode 12")
+    while not stop.is_set():          # SIGTERM handler sets ``stop``
+        ...one control tick...
+        notifier.kick()
+    notifier.stopping()
+    ...deactivate, close...
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import time
+from collections.abc import Callable, Mapping
+
+Clock = Callable[[], float]
+"""A monotonic clock in seconds."""
+
+log = logging.getLogger(__name__)
+
+
+class Notifier:
+    """Sends notify messages to the socket systemd gave this service (or nothing outside it)."""
+
+    def __init__(
+        self,
+        socket_path: str | None,
+        watchdog_usec: int | None = None,
+        *,
+        clock: Clock = time.monotonic,
+    ) -> None:
+        """``socket_path`` is ``NOTIFY_SOCKET`` (None: disabled); ``watchdog_usec`` is the
+        watchdog timeout in microseconds (None or 0: no watchdog)."""
+        if watchdog_usec is not None and watchdog_usec < 0:
+            raise ValueError(f"watchdog_usec must be >= 0, got {watchdog_usec}")
+        self._address = _socket_address(socket_path) if socket_path else None
+        self._socket: socket.socket | None = None
+        self.watchdog_interval: float | None = (
+            watchdog_usec / 2e6 if watchdog_usec and self._address is not None else None
+        )
+        """Seconds between two ``WATCHDOG=1`` (half the timeout), None when there is no
+        watchdog."""
+        self._clock = clock
+        self._last_kick: float | None = None
+
+    @classmethod
+    def from_environment(cls, environ: Mapping[str, str] | None = None) -> Notifier:
+        """A notifier configured the way systemd starts the service.
+
+        ``WATCHDOG_USEC`` applies only when ``WATCHDOG_PID`` is unset or is this process (a
+        child of the service must not ping on its behalf).
+        """
+        env = os.environ if environ is None else environ
+        watchdog_usec: int | None = None
+        pid = env.get("WATCHDOG_PID")
+        if env.get("WATCHDOG_USEC") and (not pid or pid == str(os.getpid())):
+            try:
+                watchdog_usec = int(env["WATCHDOG_USEC"])
+            except ValueError as error:
+                raise ValueError(
+                    f"WATCHDOG_USEC must be an integer, got {env['WATCHDOG_USEC']!r}"
+                ) from error
+        return cls(env.get("NOTIFY_SOCKET") or None, watchdog_usec)
+
+    @property
+    def enabled(self) -> bool:
+        """True when running under systemd with a notify socket."""
+        return self._address is not None
+
+    def ready(self, status: str | None = None) -> None:
+        """Activation succeeded: systemd considers the unit started from now on."""
+        self._send("READY=1", status)
+        self._last_kick = self._clock()
+
+    def status(self, text: str) -> None:
+        """A one-line human status shown by ``systemctl status``."""
+        self._send(None, text)
+
+    def kick(self) -> bool:
+        """Call once per control-loop iteration: sends ``WATCHDOG=1`` when half the watchdog
+        interval has passed since the last one. Returns True when it sent."""
+        if self.watchdog_interval is None:
+            return False
+        now = self._clock()
+        if self._last_kick is not None and now - self._last_kick < self.watchdog_interval:
+            return False
+        self._send("WATCHDOG=1", None)
+        self._last_kick = now
+        return True
+
+    def stopping(self, status: str | None = None) -> None:
+        """Shutdown has begun (sent from the SIGTERM path, before deactivating)."""
+        self._send("STOPPING=1", status)
+
+    def close(self) -> None:
+        """Release the socket (further messages reopen it)."""
+        if self._socket is not None:
+            self._socket.close()
+            self._socket = None
+
+    def __enter__(self) -> Notifier:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _send(self, assignment: str | None, status: str | None) -> None:
+        if self._address is None:
+            return
+        lines = [assignment] if assignment else []
+        if status is not None:
+            lines.append("STATUS=" + status.replace("\n", " "))
+        if self._socket is None:
+            self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+        try:
+            self._socket.sendto("\n".join(lines).encode(), self._address)
+        except OSError as error:
+            # A lost notification must not crash the node; a silent watchdog restarts it.
+            log.warning("sd_notify %r failed: %s", lines, error)
+
+
+def _socket_address(path: str) -> str | bytes:
+    """``NOTIFY_SOCKET`` as a ``sendto`` address: ``@name`` is the abstract socket ``\\0name``."""
+    if path.startswith("@"):
+        return b"\0" + path[1:].encode()
+    if not path.startswith("/"):
+        raise ValueError(f"NOTIFY_SOCKET must be an absolute path or start with '@', got {path!r}")
+    return path

@@ -1,0 +1,522 @@
+"""Rerun recording set-up shared by every process of a run.
+
+One run is one recording: every process calls :func:`init` with the same application id and
+recording id (the launcher makes one with :func:`new_recording_id` and hands it to each
+process), so the viewer shows them as one recording. The sink says where the data goes:
+
+- ``file[:PATH]``: an ``.rrd`` file, by default ``DIR/recording.rrd`` in the run's output
+  directory. Two processes cannot write one ``.rrd`` (each writes its own stream header and
+  footer; tried: the result does not decode), so under the launcher each process writes its
+  part ``DIR/recording.<role>.rrd`` (:func:`part_path`) and the launcher joins the parts into
+  ``DIR/recording.rrd`` with :func:`merge_parts` (``rerun rrd merge``) when the run ends.
+- ``connect[:ADDR]``: stream to a running viewer (``HOST:PORT``, ``PORT`` or a
+  ``rerun+http://HOST:PORT/proxy`` URL; default ``127.0.0.1:9876``).
+- ``off``: nothing is recorded.
+
+Recording must never stop control: when rerun cannot be imported, the output file cannot be
+written or no viewer listens (rerun's own connect blocks for 5 s), :func:`init` logs one
+warning and returns a disabled :class:`Recording` whose methods do nothing.
+
+Logging must never stall control either: per-tick and per-step rows go into
+:class:`Channel` buffers (plain Python tuples, a few microseconds each) that are turned into
+columns and sent with ``send_columns`` in batches (every ``flush_rows`` rows or
+``flush_seconds`` of wall time, so a viewer still sees the run live). Each row is stamped with
+the three timelines of :class:`Stamp`: simulated time, learning step and episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+APP_ID = "sspql"
+"""Application id of every recording of this project (the viewer groups recordings by it)."""
+
+RECORDING_FILE = "recording.rrd"
+"""File name of a run's recording inside its output directory."""
+
+SIM_TIME, STEP, EPISODE = "sim_time", "step", "episode"
+"""The timelines: simulated time (s, from the message stamps), learning step, task episode."""
+
+DEFAULT_VIEWER = "127.0.0.1:9876"
+"""Where ``connect`` finds a viewer by default (``rerun`` listens there)."""
+
+CONNECT_TIMEOUT_S = 0.5
+"""How long :func:`init` waits for a viewer to accept a connection before giving up."""
+
+CLOSE_TIMEOUT_S = 5.0
+"""Longest wait for buffered data to reach its sink when a recording closes."""
+
+
+class Stamp(NamedTuple):
+    """When a row happened: simulated time (s) and, where the process knows them (the
+    controller), the learning step and the task episode. The simulator knows only time."""
+
+    sim_time: float
+    step: int | None = None
+    episode: int | None = None
+
+
+Columns = Iterable[Any]
+"""What an archetype's ``.columns(...)`` returns (rerun ``ComponentColumn`` objects)."""
+
+Render = Callable[[list[Any]], Iterable[tuple[str, Columns]]]
+"""Turns a batch of buffered rows into ``(entity path, columns)`` pairs, one partition per row."""
+
+
+class Channel:
+    """A buffer of rows of one kind (e.g. odometry poses) sent together with ``send_columns``.
+
+    ``render`` receives the rows appended since the last flush, in order, and returns the
+    columns for each entity it draws; each column must be partitioned into exactly one
+    (possibly empty) batch per row. ``counters`` says whether rows carry step and episode.
+    """
+
+    def __init__(self, recording: Recording, render: Render, *, counters: bool) -> None:
+        self._recording = recording
+        self._render = render
+        self._counters = counters
+        self._stamps: list[Stamp] = []
+        self._rows: list[Any] = []
+
+    def append(self, stamp: Stamp, row: Any) -> None:
+        """Buffer one row; it is sent at the recording's next flush."""
+        if not self._recording.enabled:
+            return
+        if self._counters and (stamp.step is None or stamp.episode is None):
+            raise ValueError(f"this channel needs step and episode in its stamps, got {stamp}")
+        self._recording._buffer(self._stamps, self._rows, stamp, row)
+
+    def drain(self, stream: Any, rr: Any) -> None:
+        """Render and send the buffered rows (called by :meth:`Recording.flush`, locked)."""
+        if not self._rows:
+            return
+        stamps, rows = self._stamps, self._rows
+        self._stamps, self._rows = [], []
+        indexes = [rr.TimeColumn(SIM_TIME, duration=[s.sim_time for s in stamps])]
+        if self._counters:
+            indexes.append(rr.TimeColumn(STEP, sequence=[s.step for s in stamps]))
+            indexes.append(rr.TimeColumn(EPISODE, sequence=[s.episode for s in stamps]))
+        for path, columns in self._render(rows):
+            stream.send_columns(path, indexes=indexes, columns=columns)
+
+
+class Recording:
+    """One process's handle on the run's recording, or a disabled stand-in doing nothing.
+
+    ``sdk`` is the rerun module for recorders to build archetypes with (None when
+    disabled). Use it as a context manager, or call :meth:`close`, so buffered rows are sent
+    and the file gets its footer.
+    """
+
+    def __init__(
+        self,
+        stream: Any = None,
+        sdk: Any = None,
+        *,
+        target: str = "off",
+        flush_rows: int = 2000,
+        flush_seconds: float = 0.5,
+    ) -> None:
+        if flush_rows < 1 or not flush_seconds > 0.0:
+            raise ValueError(
+                f"flush_rows must be >= 1 and flush_seconds > 0, got {flush_rows}, {flush_seconds}"
+            )
+        self.stream = stream
+        self.sdk = sdk
+        self.target = target
+        """Human-readable sink: a file path, a viewer address or ``off``."""
+        self.enabled = stream is not None
+        self._lock = threading.Lock()
+        self._channels: list[Channel] = []
+        self._flush_rows = flush_rows
+        self._flush_seconds = flush_seconds
+        self._pending = 0
+        self._first_pending = 0.0
+
+    @property
+    def recording_id(self) -> str | None:
+        """The shared recording id, or None when disabled."""
+        return str(self.stream.get_recording_id()) if self.enabled else None
+
+    def channel(self, render: Render, *, counters: bool = True) -> Channel:
+        """A new row buffer drawn by ``render`` (see :class:`Channel`)."""
+        channel = Channel(self, render, counters=counters)
+        self._channels.append(channel)
+        return channel
+
+    def static(self, path: str, *archetypes: Any) -> None:
+        """Log geometry that never changes (walls, cells) once, outside every timeline."""
+        if self.enabled:
+            self.stream.log(path, *archetypes, static=True)
+
+    def log(self, path: str, stamp: Stamp, *archetypes: Any) -> None:
+        """Log one row now, at ``stamp`` (for rare, bulky rows such as a Q table)."""
+        if not self.enabled:
+            return
+        with self._lock:
+            self.stream.reset_time()
+            self.stream.set_time(SIM_TIME, duration=stamp.sim_time)
+            if stamp.step is not None:
+                self.stream.set_time(STEP, sequence=stamp.step)
+            if stamp.episode is not None:
+                self.stream.set_time(EPISODE, sequence=stamp.episode)
+            self.stream.log(path, *archetypes)
+
+    def _buffer(self, stamps: list[Stamp], rows: list[Any], stamp: Stamp, row: Any) -> None:
+        """Append a channel's row; flush when enough rows or wall time have gathered."""
+        now = time.monotonic()
+        with self._lock:
+            stamps.append(stamp)
+            rows.append(row)
+            if self._pending == 0:
+                self._first_pending = now
+            self._pending += 1
+            due = (
+                self._pending >= self._flush_rows
+                or now - self._first_pending >= self._flush_seconds
+            )
+        if due:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send every buffered row (call at episode ends; also happens on its own)."""
+        if not self.enabled:
+            return
+        with self._lock:
+            for channel in self._channels:
+                channel.drain(self.stream, self.sdk)
+            self._pending = 0
+
+    def close(self) -> None:
+        """Send what is buffered, wait for it to reach the sink and close the sink."""
+        if not self.enabled:
+            return
+        self.flush()
+        try:
+            self.stream.flush(timeout_sec=CLOSE_TIMEOUT_S)
+        except RuntimeError as error:  # a viewer that went away: nothing more to do
+            log.warning("Rerun: not all data reached %s: %s", self.target, error)
+        self.stream.disconnect()
+        self.enabled = False
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+# -- sinks --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Sink:
+    """A parsed sink: ``kind`` is a key of :data:`SINKS`; ``target`` its argument or ''."""
+
+    kind: str
+    target: str = ""
+
+
+class SinkUnavailable(Exception):
+    """The sink cannot be used here (unwritable file, no viewer); the text says why."""
+
+
+def parse_sink(text: str) -> Sink:
+    """Parse ``file[:PATH]``, ``connect[:ADDR]`` or ``off``; ValueError names a bad one."""
+    kind, _, target = text.partition(":")
+    if kind not in SINKS:
+        raise ValueError(f"unknown Rerun sink {text!r}: use {', '.join(_SINK_FORMS)}")
+    if kind == "off" and target:
+        raise ValueError(f"Rerun sink 'off' takes no argument, got {text!r}")
+    return Sink(kind, target)
+
+
+def _file_sink(stream: Any, target: str, out_dir: Path | None, layout: Any) -> str:
+    """Write to ``target`` or ``out_dir/recording.rrd``, checking first that it can be written."""
+    if target:
+        path = Path(target)
+    elif out_dir is not None:
+        path = out_dir / RECORDING_FILE
+    else:
+        raise ValueError("Rerun sink 'file' needs a path (file:PATH) or an output directory")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.open("wb").close()
+    except OSError as error:
+        raise SinkUnavailable(f"cannot write {path}: {error.strerror or error}") from error
+    stream.save(path, default_blueprint=layout)
+    return str(path)
+
+
+def _connect_sink(stream: Any, target: str, out_dir: Path | None, layout: Any) -> str:
+    """Stream to a viewer, after checking one accepts connections (rerun would block 5 s)."""
+    url, host, port = viewer_url(target or DEFAULT_VIEWER)
+    try:
+        with socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S):
+            pass
+    except OSError as error:
+        raise SinkUnavailable(
+            f"no Rerun viewer listens at {host}:{port} ({error}); start one with `rerun`"
+        ) from error
+    stream.connect_grpc(url, default_blueprint=layout)
+    return url
+
+
+SinkOpener = Callable[[Any, str, Path | None, Any], str]
+"""Attaches a sink to a rerun stream: (stream, argument, output directory, blueprint) ->
+a description of where the data goes."""
+
+SINKS: dict[str, SinkOpener | None] = {
+    "file": _file_sink,
+    "connect": _connect_sink,
+    "off": None,
+}
+"""Recording sinks by name (None: record nothing)."""
+
+_SINK_FORMS = ("file[:PATH]", "connect[:HOST:PORT]", "off")
+
+
+def viewer_url(address: str) -> tuple[str, str, int]:
+    """The gRPC URL, host and port of a viewer given as URL, ``HOST:PORT`` or ``PORT``."""
+    if "://" in address:
+        rest = address.split("://", 1)[1].split("/", 1)[0]
+        host, _, port_text = rest.rpartition(":")
+        url = address
+    else:
+        host, _, port_text = address.rpartition(":")
+        host = host or "127.0.0.1"
+        url = ""
+    if not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise ValueError(f"Rerun viewer address {address!r} needs a port (HOST:PORT)")
+    port = int(port_text)
+    return url or f"rerun+http://{host}:{port}/proxy", host, port
+
+
+def new_recording_id() -> str:
+    """A fresh recording id for a run (a UUIDv4, as rerun expects)."""
+    return str(uuid.uuid4())
+
+
+def init(
+    app_id: str,
+    recording_id: str,
+    sink: str | Sink = "file",
+    *,
+    out_dir: str | Path | None = None,
+    layout: bool = True,
+) -> Recording:
+    """Open this process's part of the run's recording.
+
+    ``sink`` as in :func:`parse_sink`; a bare ``file`` writes ``out_dir/recording.rrd``.
+    ``layout`` sends the project's default blueprint. Never raises for an unavailable rerun,
+    an unwritable file or an absent viewer: it warns and returns a disabled recording.
+    """
+    parsed = parse_sink(sink) if isinstance(sink, str) else sink
+    opener = SINKS[parsed.kind]
+    if opener is None:
+        return Recording()
+    directory = Path(out_dir) if out_dir is not None else None
+    try:
+        sdk = _import_rerun()
+    except ImportError as error:
+        return _disabled(f"the rerun SDK cannot be imported ({error})")
+    stream = sdk.RecordingStream(app_id, recording_id=recording_id)
+    stream.set_log_tick_enabled(False)  # only our timelines: sim_time, step, episode
+    stream.set_log_time_enabled(False)
+    blueprint = _default_blueprint() if layout else None
+    try:
+        target = opener(stream, parsed.target, directory, blueprint)
+    except SinkUnavailable as error:
+        return _disabled(str(error))
+    log.info("Rerun recording %s -> %s", recording_id, target)
+    return Recording(stream, sdk, target=target)
+
+
+def _import_rerun() -> Any:
+    """The rerun SDK module (a function so tests can make it unavailable)."""
+    return importlib.import_module("rerun")
+
+
+def _default_blueprint() -> Any:
+    from interfaces.blueprint import default_blueprint
+
+    return default_blueprint()
+
+
+def _disabled(reason: str) -> Recording:
+    log.warning("Rerun recording is off: %s. Control goes on without it.", reason)
+    return Recording()
+
+
+# -- command-line flags shared by the nodes ----------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--rerun`` and ``--recording-id`` to a node's argument parser."""
+    parser.add_argument(
+        "--rerun",
+        default="file",
+        metavar="SINK",
+        help="where to record: file[:PATH] (default: OUT/recording.rrd), "
+        "connect[:HOST:PORT] (a running viewer) or off",
+    )
+    parser.add_argument(
+        "--recording-id",
+        default=None,
+        help="recording id shared by every process of the run (default: a new one)",
+    )
+
+
+def from_arguments(args: argparse.Namespace, *, out_dir: str | Path | None) -> Recording:
+    """Open the recording the flags of :func:`add_arguments` ask for."""
+    return init(APP_ID, args.recording_id or new_recording_id(), args.rerun, out_dir=out_dir)
+
+
+# -- parts of a multi-process run ----------------------------------------------------------------
+
+
+def part_path(out_dir: str | Path, role: str) -> Path:
+    """Where one process (``role``, e.g. ``controller``) of a launched run writes its part."""
+    return Path(out_dir) / f"recording.{role}.rrd"
+
+
+def rerun_cli() -> str | None:
+    """Path of the ``rerun`` command-line tool shipped with the SDK, or None."""
+    try:
+        package = importlib.import_module("rerun_cli")
+    except ImportError:
+        return shutil.which("rerun")
+    bundled = Path(str(package.__file__)).parent / "rerun"
+    return str(bundled) if bundled.exists() else shutil.which("rerun")
+
+
+def merge_parts(parts: Sequence[str | Path], out: str | Path) -> bool:
+    """Join the parts of a run into ``out`` (``rerun rrd merge``) and delete them.
+
+    Returns False (with a warning, parts kept: the viewer opens them together too) when the
+    tool is missing or fails, or no part exists.
+    """
+    existing = [str(p) for p in parts if Path(p).is_file()]
+    tool = rerun_cli()
+    if not existing or tool is None:
+        log.warning("Rerun: nothing merged into %s (parts %s, tool %s)", out, existing, tool)
+        return False
+    result = subprocess.run(
+        [tool, "rrd", "merge", "-o", str(out), *existing],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if result.returncode != 0:
+        log.warning("Rerun: merging %s failed: %s", existing, result.stderr.strip()[-500:])
+        return False
+    for part in existing:
+        Path(part).unlink()
+    return True
+
+
+# -- sspql view ----------------------------------------------------------------------------------
+
+
+def recording_files(path: str | Path) -> list[Path]:
+    """The ``.rrd`` files of a run: ``DIR/recording.rrd``, else its parts; a file as given."""
+    target = Path(path)
+    if target.is_file():
+        return [target]
+    merged = target / RECORDING_FILE
+    if merged.is_file():
+        return [merged]
+    return sorted(target.glob("recording.*.rrd"))
+
+
+def has_display() -> bool:
+    """Whether a native viewer window can open here (Linux needs X11 or Wayland)."""
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def viewer_command(files: Sequence[Path], *, web_port: int | None = None) -> list[str]:
+    """The ``rerun`` command opening ``files``: natively, or as a web viewer on loopback."""
+    tool = rerun_cli() or "rerun"
+    command = [tool, *map(str, files)]
+    if web_port is not None:
+        command += ["--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web_port)]
+    return command
+
+
+def headless_help(files: Sequence[Path]) -> str:
+    """What to do where no window can open."""
+    names = " ".join(str(f) for f in files)
+    return (
+        "No display here (DISPLAY and WAYLAND_DISPLAY are unset), so no viewer window opens.\n"
+        f"Recording: {names}\n"
+        "  - copy it to a machine with a display and run: rerun " + " ".join(f.name for f in files)
+        + "  (pip install 'rerun-sdk==0.41.*')\n"
+        "  - or serve a web viewer from here: sspql view DIR --web 9090, then on your machine\n"
+        "    ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 THIS_HOST and open "
+        "http://127.0.0.1:9090"
+    )
+
+
+def view_main(argv: list[str]) -> int:
+    """``sspql view DIR``: open a run's recording in the Rerun viewer."""
+    parser = argparse.ArgumentParser(prog="sspql view", description=view_main.__doc__)
+    parser.add_argument("path", help="a run's output directory or an .rrd file")
+    parser.add_argument(
+        "--web", type=int, metavar="PORT", default=None, help="serve a web viewer on this port"
+    )
+    args = parser.parse_args(argv)
+    files = recording_files(args.path)
+    if not files:
+        print(f"sspql view: no Rerun recording in {args.path}", file=sys.stderr)
+        return 1
+    if args.web is None and not has_display():
+        print(headless_help(files))
+        return 0
+    return run_viewer(viewer_command(files, web_port=args.web))
+
+
+def run_viewer(command: list[str]) -> int:
+    """Run the viewer until it is closed; its exit code."""
+    return subprocess.call(command)
+
+
+# -- drawing helpers shared by the recorders -----------------------------------------------------
+
+
+def planar(x: Any, y: Any, z: float = 0.0) -> np.ndarray:
+    """(n, 3) float32 points at height ``z`` (m) from arrays of x and y (the views are 3D)."""
+    x = np.asarray(x, dtype=np.float32)
+    return np.stack([x, np.asarray(y, dtype=np.float32), np.full_like(x, z)], axis=-1)
+
+
+def yaw_quaternions(theta: Any) -> np.ndarray:
+    """(n, 4) quaternions (x, y, z, w) of rotations by ``theta`` (rad) about +z."""
+    half = 0.5 * np.asarray(theta, dtype=np.float64)
+    zeros = np.zeros_like(half)
+    return np.stack([zeros, zeros, np.sin(half), np.cos(half)], axis=-1).astype(np.float32)
+
+
+def circle(x: float, y: float, radius: float, points: int = 33) -> np.ndarray:
+    """A closed polygon (points, 3) approximating a circle of ``radius`` (m) around (x, y)."""
+    angles = np.linspace(0.0, 2.0 * np.pi, points)
+    return planar(x + radius * np.cos(angles), y + radius * np.sin(angles))

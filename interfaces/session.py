@@ -1,0 +1,108 @@
+"""Zenoh session set-up from configuration: loopback only unless configured otherwise.
+
+A default Zenoh peer listens on every interface and finds peers by multicast; a robot's
+control network must not. :func:`zenoh_config` therefore always sets the endpoints
+explicitly, turns multicast scouting and gossip off, and refuses endpoints off the loopback
+interface unless ``allow_remote`` says the deployment means it (e.g. a router on the robot's
+LAN, with the ACL and TLS of a Zenoh configuration file loaded through ``config_file``).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+import zenoh
+
+DEFAULT_PORT = 7447
+"""Zenoh's customary port; the sim base listens on it unless told otherwise."""
+
+LOOPBACK_HOSTS = frozenset({"localhost"})
+"""Host names accepted as loopback besides literal 127.0.0.0/8 and ::1 addresses."""
+
+RETRY_PERIOD_MS = 100
+"""First reconnect delay: short, because data published before the route exists is lost."""
+
+
+class ZenohConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """How a node joins the Zenoh network.
+
+    ``listen`` / ``connect`` are Zenoh endpoints such as ``tcp/127.0.0.1:7447``. Settings
+    here override the same keys of ``config_file`` (a Zenoh JSON5 file, for ACL or TLS).
+    ``low_latency`` selects Zenoh's low-latency transport (every peer must agree on it).
+    """
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] = []
+    connect: list[str] = []
+    config_file: str = ""
+    allow_remote: bool = False
+    low_latency: bool = False
+
+
+def endpoint_host(endpoint: str) -> str:
+    """The host part of a Zenoh endpoint ``proto/host:port[#config]``; ValueError if malformed."""
+    proto, sep, address = endpoint.partition("/")
+    if not sep or not proto or not address:
+        raise ValueError(f"Zenoh endpoint {endpoint!r} is not of the form proto/host:port")
+    address = address.split("#", 1)[0].split("?", 1)[0]
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise ValueError(f"Zenoh endpoint {endpoint!r} has no host:port")
+    return host.strip("[]")
+
+
+def is_loopback(endpoint: str) -> bool:
+    """True if ``endpoint`` names the loopback interface (127.0.0.0/8, ::1 or localhost)."""
+    host = endpoint_host(endpoint)
+    if host in LOOPBACK_HOSTS:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def loopback(port: int) -> str:
+    """The TCP endpoint on 127.0.0.1 at ``port``."""
+    if not 0 < port < 65536:
+        raise ValueError(f"port {port} is outside 1..65535")
+    return f"tcp/127.0.0.1:{port}"
+
+
+def zenoh_config(config: ZenohConfig) -> zenoh.Config:
+    """The ``zenoh.Config`` for ``config``; ValueError on a non-loopback endpoint unless allowed."""
+    for endpoint in (*config.listen, *config.connect):
+        if not config.allow_remote and not is_loopback(endpoint):
+            raise ValueError(
+                f"Zenoh endpoint {endpoint!r} is not on loopback; set allow_remote to use it"
+            )
+    if config.config_file:
+        path = Path(config.config_file)
+        if not path.is_file():
+            raise ValueError(f"Zenoh config_file {str(path)!r} does not exist")
+        conf = zenoh.Config.from_file(str(path))
+    else:
+        conf = zenoh.Config()
+    settings: dict[str, object] = {
+        "mode": config.mode,
+        "scouting/multicast/enabled": False,
+        "scouting/gossip/enabled": False,
+        "listen/endpoints": list(config.listen),
+        "connect/endpoints": list(config.connect),
+        "connect/retry": {"period_init_ms": RETRY_PERIOD_MS},
+    }
+    if config.low_latency:
+        settings["transport/unicast/lowlatency"] = True
+        settings["transport/unicast/qos/enabled"] = False
+    for key, value in settings.items():
+        conf.insert_json5(key, json.dumps(value))
+    return conf
+
+
+def open_session(config: ZenohConfig) -> zenoh.Session:
+    """Open a Zenoh session for ``config``; use it in a ``with`` block so it is always closed."""
+    return zenoh.open(zenoh_config(config))

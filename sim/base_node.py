@@ -1,0 +1,371 @@
+"""``sspql sim-base``: the loopback simulated base, a driver node backed by the world model.
+
+It provides the base, sonar and camera interfaces from :class:`~sim.world.World`,
+:class:`~sim.sensors.SonarRing` and :class:`~sim.sensors.Camera`: each tick it publishes
+sonar, blobs, the ground truth and odometry (odometry last: it completes the tick) and the
+simulated clock, and it takes ``cmd_vel``. Two time modes:
+
+- **lockstep**: the world steps tick ``k`` only when the ``cmd_vel`` stamped ``k`` arrives,
+  so a run is a function of its seed, as fast as both processes allow. While it waits, the
+  tick's samples are re-published every ``resend_s`` (a late controller, or a sample lost
+  before the route existed, is caught up this way). Time is frozen meanwhile: nothing moves.
+- **realtime**: the world steps every ``dt`` of wall time with the latest command.
+
+Safety holds in both (:class:`~interfaces.safety.Deadman`): speeds are clamped; no command
+for ``deadman_s``, an e-stop or shutdown gives zero velocity (in lockstep the odometry then
+reports the base at rest while it waits). Episodes: the ``sim/reset`` queryable takes an
+:class:`~interfaces.messages.EpisodeRequest`, reports the truth of the episode just ended and
+resets the world to the next scenario; each episode's noise is seeded from ``(seed, episode)``
+so it does not depend on what came before.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import msgspec
+import numpy as np
+
+from interfaces.keys import Keys
+from interfaces.messages import (
+    BlobList,
+    CmdVel,
+    EpisodeRequest,
+    EpisodeStart,
+    EStop,
+    Message,
+    Odometry,
+    SimClock,
+    SimTruth,
+    SonarScan,
+)
+from interfaces.node import Event, Node, NodeHooks, Received, Request, configure_logging, open_node
+from interfaces.safety import Deadman
+from interfaces.session import DEFAULT_PORT, ZenohConfig, loopback
+from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
+from sim.world import SCENARIOS, World, WorldConfig
+
+POLL_S = 0.05
+"""Longest wait for an event, so stop requests and watchdog kicks are never late."""
+
+
+class SimBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The simulated base node. Times in seconds, speeds in m/s and rad/s.
+
+    ``scenarios``: episode ``n`` starts from ``SCENARIOS[scenarios[n % len(scenarios)]]``.
+    ``resend_s``: lockstep only, how often a tick's samples are re-published while waiting.
+    """
+
+    robot: str = "sim"
+    name: str = "sim-base"
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    seed: int = 0
+    scenarios: list[str] = ["a", "b"]
+    deadman_s: float = 0.5
+    resend_s: float = 0.1
+    max_linear: float = 0.5
+    max_angular: float = 2.0
+    world: WorldConfig = WorldConfig()
+    sonar: SonarConfig = SonarConfig()
+    camera: CameraConfig = CameraConfig()
+
+    def __post_init__(self) -> None:
+        if not self.scenarios:
+            raise ValueError("SimBaseConfig.scenarios must name at least one scenario")
+        for name in self.scenarios:
+            if name not in SCENARIOS:
+                raise ValueError(
+                    f"SimBaseConfig.scenarios: unknown scenario {name!r} (known: "
+                    f"{', '.join(sorted(SCENARIOS))})"
+                )
+        if not (math.isfinite(self.resend_s) and self.resend_s > 0):
+            raise ValueError(f"SimBaseConfig.resend_s must be > 0, got {self.resend_s}")
+        if self.seed < 0:
+            raise ValueError(f"SimBaseConfig.seed must be >= 0, got {self.seed}")
+
+
+class SimBaseRecorder(Protocol):
+    """What the base reports to an optional recorder (e.g. Rerun), after each tick's step."""
+
+    def on_tick(self, world: World, sonar: SonarScan, blobs: BlobList) -> None: ...
+
+    def on_episode(self, start: EpisodeStart) -> None: ...
+
+
+@dataclass(slots=True)
+class SimBaseResult:
+    """What a run of the base did; ``loop_latency_s`` is lockstep only: per tick, from its
+    samples leaving the base to its command arriving (ticks that needed a resend left out)."""
+
+    ticks: int
+    episodes: int
+    wall_s: float
+    dropped: dict[str, int]
+    loop_latency_s: list[float] = field(default_factory=list)
+
+
+def episode_seed(seed: int, episode: int, stream: int) -> int:
+    """A seed for ``stream`` (0 world, 1 sonar, 2 camera) of ``episode``, independent of the
+    episodes before it."""
+    state = np.random.SeedSequence([seed, episode, stream]).generate_state(1)
+    return int(state[0])
+
+
+class SimBase:
+    """World, sensors and safety of the base; the loop (:func:`run_sim_base`) feeds it events.
+
+    ``tick`` counts ticks over the whole run (it is never reset, so a command for a tick of an
+    earlier episode can never match); published stamps are ``tick * dt``.
+    """
+
+    def __init__(self, config: SimBaseConfig, node: Node, recorder: SimBaseRecorder | None) -> None:
+        self.config = config
+        self.node = node
+        self.keys = node.keys
+        self.recorder = recorder
+        self.lockstep = config.mode == "lockstep"
+        self.world = World(config.world)
+        self.geometry = default_sonar_geometry()
+        self.sonar = SonarRing(self.geometry, config=config.sonar)
+        self.camera = Camera(config.camera)
+        self.deadman = Deadman(
+            config.deadman_s, config.max_linear, config.max_angular, logger=node.log
+        )
+        self.tick = 0
+        self.episode = -1
+        self.episodes_started = 0
+        self.latencies: list[float] = []
+        self._samples: list[tuple[str, Message]] = []
+        self._published_at = 0.0
+        self._resent = False
+        self.resend_due = math.inf
+        self.start_episode(0)
+
+    @property
+    def time(self) -> float:
+        """Simulated time of the run (s)."""
+        return self.tick * self.config.world.dt
+
+    def start_episode(self, episode: int) -> EpisodeStart:
+        """Reset world and sensors to the scenario of ``episode``, seeded from it."""
+        previous = self.world.box_in_goal() if self.episode >= 0 else False
+        name = self.config.scenarios[episode % len(self.config.scenarios)]
+        scenario = SCENARIOS[name]
+        seed = self.config.seed
+        self.world.reset(
+            robot=scenario.robot,
+            box=scenario.box,
+            goal=scenario.goal,
+            seed=episode_seed(seed, episode, 0),
+        )
+        self.sonar = SonarRing(
+            self.geometry, config=self.config.sonar, seed=episode_seed(seed, episode, 1)
+        )
+        self.camera = Camera(self.config.camera, seed=episode_seed(seed, episode, 2))
+        self.episode = episode
+        self.episodes_started += 1
+        self.node.log.info("episode %d: scenario %r at tick %d", episode, name, self.tick)
+        start = EpisodeStart(
+            episode=episode,
+            scenario=name,
+            tick=self.tick,
+            previous_box_in_goal=previous,
+            stamp=self.time,
+        )
+        if self.recorder is not None:
+            self.recorder.on_episode(start)
+        return start
+
+    # -- one tick --
+    def sense(self, now: float) -> None:
+        """Read every sensor of the current tick and publish it (odometry last)."""
+        stamp = {"tick": self.tick, "stamp": self.time}
+        sonar = msgspec.structs.replace(self.sonar.scan(self.world), **stamp)
+        blobs = msgspec.structs.replace(self.camera.observe(self.world), **stamp)
+        robot, box = self.world.robot, self.world.box
+        truth = SimTruth(
+            episode=self.episode,
+            tick=self.tick,
+            box_in_goal=self.world.box_in_goal(),
+            robot_x=robot.x,
+            robot_y=robot.y,
+            robot_theta=robot.theta,
+            box_x=box.x,
+            box_y=box.y,
+            box_theta=box.theta,
+            stamp=self.time,
+        )
+        self._samples = [
+            (self.keys.sonar_ranges, sonar),
+            (self.keys.camera_blobs, blobs),
+            (self.keys.sim_truth, truth),
+            (self.keys.odom, self.odometry(now)),
+        ]
+        if self.recorder is not None:
+            self.recorder.on_tick(self.world, sonar, blobs)
+        self._publish(now)
+        self.node.publish(self.keys.sim_clock, SimClock(tick=self.tick, t=self.time))
+        self._resent = False
+
+    def odometry(self, now: float) -> Odometry:
+        """The world's odometry at this tick; at rest while the base is halted."""
+        odom = msgspec.structs.replace(self.world.odometry(), tick=self.tick, stamp=self.time)
+        if self.deadman.apply(now).halted:
+            odom = msgspec.structs.replace(odom, linear=0.0, angular=0.0)
+        return odom
+
+    def _publish(self, now: float) -> None:
+        self._published_at = now
+        for key, message in self._samples:
+            self.node.publish(key, message)
+        self.resend_due = now + self.config.resend_s if self.lockstep else math.inf
+
+    def resend(self, now: float) -> None:
+        """Lockstep: publish the current tick's samples again (odometry refreshed)."""
+        self._samples[-1] = (self.keys.odom, self.odometry(now))
+        self._publish(now)
+        self._resent = True
+
+    def step(self, now: float) -> None:
+        """Advance the world one ``dt`` with what the deadman allows, then sense."""
+        applied = self.deadman.apply(now)
+        self.world.step(applied.linear, applied.angular)
+        self.tick += 1
+        self.sense(now)
+
+    # -- events --
+    def handle(self, event: Event, now: float) -> None:
+        """Act on one validated event from the node's inbox."""
+        if isinstance(event, Request) and isinstance(event.message, EpisodeRequest):
+            self.tick += 1  # the new episode's first tick: no old command can match it
+            event.reply(self.start_episode(event.message.episode))
+            self.sense(now)
+        elif isinstance(event, Received) and isinstance(event.message, CmdVel):
+            self.command(event.message, now)
+        elif isinstance(event, Received) and isinstance(event.message, EStop):
+            self.deadman.estop(event.message)
+
+    def command(self, command: CmdVel, now: float) -> None:
+        """Take a command; in lockstep, the one for the current tick also steps the world."""
+        if not self.lockstep:
+            self.deadman.accept(command, now)
+            return
+        if command.tick != self.tick:
+            return  # an answer to a tick already stepped (a resend crossed it): ignore
+        if not self._resent:
+            self.latencies.append(now - self._published_at)
+        self.deadman.accept(command, now)
+        self.step(now)
+
+    @property
+    def state(self) -> str:
+        """A one-line state for the node's status."""
+        halted = self.deadman.apply(time.monotonic()).halted
+        return f"episode {self.episode} tick {self.tick}" + (f" halted: {halted}" if halted else "")
+
+    def halt(self, now: float) -> None:
+        """Exit path: hold zero velocity and tell listeners the base is at rest."""
+        self.deadman.shutdown()
+        self.node.publish(self.keys.odom, self.odometry(now))
+
+
+def run_sim_base(
+    config: SimBaseConfig,
+    zenoh: ZenohConfig,
+    *,
+    hooks: NodeHooks | None = None,
+    recorder: SimBaseRecorder | None = None,
+    stop: threading.Event | None = None,
+) -> SimBaseResult:
+    """Run the simulated base until SIGINT/SIGTERM or ``stop``; returns what it did."""
+    hooks = hooks or NodeHooks()
+    keys = Keys(config.robot)
+    started = time.monotonic()
+    with open_node(zenoh, keys, config.name, stop=stop) as node:
+        base = SimBase(config, node, recorder)
+        node.subscribe(keys.cmd_vel, CmdVel)
+        node.subscribe(keys.estop, EStop)
+        node.serve(keys.sim_reset, EpisodeRequest)
+        node.serve_constant(keys.sonar_geometry, base.geometry)
+        hooks.notify_ready()
+        node.log.info("%s base %r up (%s)", config.mode, config.robot, zenoh_summary(zenoh))
+        try:
+            _loop(base, node, hooks)
+        finally:
+            base.halt(time.monotonic())
+            node.report("stopped", time.monotonic(), force=True)
+        return SimBaseResult(
+            ticks=base.tick,
+            episodes=base.episodes_started,
+            wall_s=time.monotonic() - started,
+            dropped=node.drops.snapshot(),
+            loop_latency_s=base.latencies,
+        )
+
+
+def _loop(base: SimBase, node: Node, hooks: NodeHooks) -> None:
+    """The node's loop: events as they come; resends (lockstep) or the wall-clock tick."""
+    dt = base.config.world.dt
+    next_tick = time.monotonic()
+    base.sense(next_tick)
+    while not node.stopping:
+        hooks.kick()
+        now = time.monotonic()
+        due = base.resend_due if base.lockstep else next_tick
+        event = node.next_event(min(max(due - now, 0.0), POLL_S))
+        now = time.monotonic()
+        if event is not None:
+            base.handle(event, now)
+        if base.lockstep:
+            if now >= base.resend_due:
+                base.resend(now)
+        elif now >= next_tick:
+            base.step(now)
+            next_tick = max(next_tick + dt, now)  # after a stall, restart the rhythm
+        node.report(base.state, now)
+
+
+def zenoh_summary(zenoh: ZenohConfig) -> str:
+    """The endpoints of a Zenoh config, for a log line."""
+    return f"listen {zenoh.listen or '-'}, connect {zenoh.connect or '-'}"
+
+
+def parse_args(argv: list[str]) -> tuple[SimBaseConfig, ZenohConfig, str]:
+    """The base's config, Zenoh config and log level from the command line."""
+    parser = argparse.ArgumentParser(prog="sspql sim-base", description=__doc__.split("\n")[0])
+    parser.add_argument("--robot", default="sim", help="robot name in the key expressions")
+    parser.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--scenarios", default="a,b", help="comma-separated scenario names, cycled per episode"
+    )
+    parser.add_argument("--deadman", type=float, default=0.5, help="seconds without cmd_vel")
+    parser.add_argument("--listen", action="append", help="Zenoh endpoint to listen on")
+    parser.add_argument("--connect", action="append", help="Zenoh endpoint to connect to")
+    parser.add_argument("--log-level", default="INFO")
+    args = parser.parse_args(argv)
+    try:
+        config = SimBaseConfig(
+            robot=args.robot,
+            mode=args.mode,
+            seed=args.seed,
+            scenarios=[name for name in args.scenarios.split(",") if name],
+            deadman_s=args.deadman,
+        )
+    except ValueError as error:
+        parser.error(str(error))
+    listen = args.listen if args.listen or args.connect else [loopback(DEFAULT_PORT)]
+    return config, ZenohConfig(listen=listen, connect=args.connect or []), args.log_level
+
+
+def main(argv: list[str]) -> int:
+    """``sspql sim-base [options]``."""
+    config, zenoh, level = parse_args(argv)
+    configure_logging(level)
+    run_sim_base(config, zenoh)
+    return 0

@@ -1,0 +1,114 @@
+"""What the simulator records: the true world under ``world/truth`` (world frame, SI units).
+
+Only the simulator knows the truth, so only it logs it; the controller draws what it believes
+(``world/odometry``, ``world/estimate``) into the same map, and the two drift apart visibly.
+The room's walls and uneven floor never change and are logged once as static data; the
+true robot and box poses are buffered every tick and sent as columns; the goal is logged at
+each reset. The simulator knows no learning steps, so its rows are on ``sim_time`` only.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from interfaces.recording import Recording, Stamp, circle, planar, yaw_quaternions
+from sim.world import Pose, WorldConfig
+
+ROBOT_COLOUR = (150, 150, 150)
+BOX_COLOUR = (230, 120, 20)
+GOAL_COLOUR = (40, 180, 60)
+WALL_COLOUR = (90, 90, 90)
+FLOOR_COLOUR = (120, 100, 60, 60)
+LINE = 0.015
+"""Line radius (m) of drawn outlines."""
+
+
+class SimRecorder:
+    """Logs the true walls, floor, goal, box and robot of one simulated world."""
+
+    def __init__(self, recording: Recording, config: WorldConfig | None = None) -> None:
+        self._recording = recording
+        self._config = config or WorldConfig()
+        self._poses = recording.channel(self._render_poses, counters=False)
+        if recording.enabled:
+            self._log_static(recording.sdk)
+
+    def _log_static(self, rr: Any) -> None:
+        c = self._config
+        w, h = c.room_width, c.room_height
+        self._recording.static(
+            "world/truth/walls",
+            rr.LineStrips3D(
+                [planar([0.0, w, w, 0.0, 0.0], [0.0, 0.0, h, h, 0.0])],
+                radii=2 * LINE,
+                colors=[WALL_COLOUR],
+            ),
+        )
+        if c.floor_patches:
+            patches = c.floor_patches
+            self._recording.static(
+                "world/truth/floor",
+                rr.Boxes3D(
+                    centers=planar(
+                        [(p.x_min + p.x_max) / 2 for p in patches],
+                        [(p.y_min + p.y_max) / 2 for p in patches],
+                        -0.01,
+                    ),
+                    half_sizes=[
+                        ((p.x_max - p.x_min) / 2, (p.y_max - p.y_min) / 2, 0.005) for p in patches
+                    ],
+                    colors=[FLOOR_COLOUR],
+                    fill_mode="solid",
+                    labels=["uneven floor"] * len(patches),
+                    show_labels=False,
+                ),
+            )
+        self._recording.static(
+            "world/truth/robot", rr.Points3D.from_fields(radii=c.robot_radius, colors=ROBOT_COLOUR)
+        )
+        self._recording.static(
+            "world/truth/robot/heading", rr.Arrows3D.from_fields(colors=ROBOT_COLOUR, radii=LINE)
+        )
+        half = c.box_side / 2
+        self._recording.static(
+            "world/truth/box",
+            rr.Boxes3D.from_fields(half_sizes=[(half, half, half)], colors=BOX_COLOUR),
+        )
+
+    def goal(self, t: float, goal: tuple[float, float]) -> None:
+        """The goal area (centre in m) of the episode starting at simulated time ``t`` (s)."""
+        if not self._recording.enabled:
+            return
+        rr = self._recording.sdk
+        self._recording.log(
+            "world/truth/goal",
+            Stamp(t),
+            rr.LineStrips3D(
+                [circle(goal[0], goal[1], self._config.goal_radius)],
+                radii=LINE,
+                colors=[GOAL_COLOUR],
+                labels=["goal"],
+            ),
+        )
+
+    def poses(self, t: float, robot: Pose, box: Pose) -> None:
+        """The true robot and box poses after the tick ending at simulated time ``t`` (s)."""
+        self._poses.append(Stamp(t), (robot.x, robot.y, robot.theta, box.x, box.y, box.theta))
+
+    def _render_poses(self, rows: list[tuple[float, ...]]) -> list[tuple[str, Any]]:
+        rr = self._recording.sdk
+        rx, ry, rth, bx, by, bth = np.asarray(rows, dtype=np.float64).T
+        robot = planar(rx, ry)
+        heading = planar(self._config.robot_radius * np.cos(rth), self._config.robot_radius
+                         * np.sin(rth))
+        half = self._config.box_side / 2
+        return [
+            ("world/truth/robot", rr.Points3D.columns(positions=robot)),
+            ("world/truth/robot/heading", rr.Arrows3D.columns(origins=robot, vectors=heading)),
+            (
+                "world/truth/box",
+                rr.Boxes3D.columns(centers=planar(bx, by, half), quaternions=yaw_quaternions(bth)),
+            ),
+        ]

@@ -1,0 +1,253 @@
+"""Sensor models of the simulated robot: the ring of sonars and the colour camera.
+
+Both read the world's truth and report what the real sensors would: the messages of
+:mod:`interfaces.messages` (``SonarScan``, ``BlobList``) with noise, dropouts, missed
+detections and occlusion, all drawn from the sensor's own seed. Sensor geometry is
+configuration (``SonarGeometry``, :class:`CameraConfig`).
+
+Bearings are relative to the robot's forward axis, left positive (rad); ranges in metres.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, NamedTuple
+
+import msgspec
+
+from interfaces.messages import N_SONARS, Blob, BlobList, SonarGeometry, SonarScan
+from sim.geometry import ray_to_room, ray_to_square, square_angular_extent, wrap_angle
+from sim.noise import NormalStream
+from sim.validation import check_positive, check_range
+from sim.world import World, WorldConfig
+
+
+def default_sonar_geometry() -> SonarGeometry:
+    """The paper's ring: 16 sonars evenly spaced from straight ahead counter-clockwise,
+    15 degree beams, 0.1 to 5.0 m."""
+    return SonarGeometry(
+        angles=[2.0 * math.pi * i / N_SONARS for i in range(N_SONARS)],
+        beam_width=math.radians(15.0),
+        min_range=0.1,
+        max_range=5.0,
+    )
+
+
+class SonarConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Noise and mounting of the sonars.
+
+    ``range_std`` (m) plus ``range_std_rel`` times the range is the Gaussian noise of a
+    reading; ``dropout_prob`` the chance a sonar returns no reading (``valid`` False);
+    ``rays_per_beam`` rays spread across the beam width (the nearest echo wins);
+    ``mount_radius`` (m) how far from the robot centre the transducers sit (ranges are measured
+    from the transducer, as the real ring reports them).
+    """
+
+    range_std: float = 0.01
+    range_std_rel: float = 0.01
+    dropout_prob: float = 0.02
+    rays_per_beam: int = 5
+    mount_radius: float = 0.18
+
+    def __post_init__(self) -> None:
+        check_range("SonarConfig.range_std", self.range_std, 0.0, 1.0)
+        check_range("SonarConfig.range_std_rel", self.range_std_rel, 0.0, 1.0)
+        check_range("SonarConfig.dropout_prob", self.dropout_prob, 0.0, 1.0)
+        check_range("SonarConfig.rays_per_beam", self.rays_per_beam, 1, 64)
+        check_range("SonarConfig.mount_radius", self.mount_radius, 0.0, 1.0)
+
+
+def _check_sonar_geometry(geometry: SonarGeometry) -> None:
+    """Raise ``ValueError`` for a geometry no ring could have."""
+    if not geometry.angles:
+        raise ValueError("SonarGeometry.angles must list at least one sonar")
+    for i, angle in enumerate(geometry.angles):
+        check_range(f"SonarGeometry.angles[{i}]", angle)
+    check_range("SonarGeometry.beam_width", geometry.beam_width, 0.0, math.pi, low_open=True)
+    check_range("SonarGeometry.min_range", geometry.min_range, 0.0)
+    check_range("SonarGeometry.max_range", geometry.max_range, geometry.min_range, low_open=True)
+
+
+class SonarRing:
+    """A ring of sonars ray-cast against the walls and the box.
+
+    Each sonar casts ``rays_per_beam`` rays across its beam and reports the nearest echo plus
+    noise, clamped to [min_range, max_range]; nothing within range reads ``max_range``. A
+    dropout reports ``max_range`` with ``valid`` False. Every reading is fresh (age 0).
+    """
+
+    def __init__(
+        self,
+        geometry: SonarGeometry | None = None,
+        *,
+        config: SonarConfig | None = None,
+        seed: int | None = None,
+    ) -> None:
+        self.geometry = geometry or default_sonar_geometry()
+        _check_sonar_geometry(self.geometry)
+        self.config = config or SonarConfig()
+        self._normal = NormalStream(seed)
+        n = self.config.rays_per_beam
+        width = self.geometry.beam_width
+        offsets = [0.0] if n == 1 else [width * (i / (n - 1) - 0.5) for i in range(n)]
+        # Rotation (cos, sin) of each ray of a beam from the beam's axis.
+        self._ray_turns = [(math.cos(o), math.sin(o)) for o in offsets]
+
+    def scan(self, world: World) -> SonarScan:
+        """One full ring reading of ``world`` at its current time."""
+        geometry, cfg = self.geometry, self.config
+        robot = world.robot
+        box = world.box_square
+        width, height = world.config.room_width, world.config.room_height
+        dropouts = self._normal.rng.random(len(geometry.angles)).tolist()
+        ranges: list[float] = []
+        valid: list[bool] = []
+        for mount, dropout in zip(geometry.angles, dropouts, strict=True):
+            axis = robot.theta + mount
+            ax, ay = math.cos(axis), math.sin(axis)
+            ox, oy = robot.x + cfg.mount_radius * ax, robot.y + cfg.mount_radius * ay
+            if dropout < cfg.dropout_prob:
+                ranges.append(geometry.max_range)
+                valid.append(False)
+                continue
+            echo = math.inf
+            for turn_cos, turn_sin in self._ray_turns:
+                dx, dy = ax * turn_cos - ay * turn_sin, ay * turn_cos + ax * turn_sin
+                wall = ray_to_room(ox, oy, dx, dy, width, height)
+                echo = min(echo, wall, ray_to_square(ox, oy, dx, dy, box))
+            if echo > geometry.max_range:
+                reading = geometry.max_range
+            else:
+                noisy = echo + (cfg.range_std + cfg.range_std_rel * echo) * self._normal()
+                reading = min(max(noisy, geometry.min_range), geometry.max_range)
+            ranges.append(reading)
+            valid.append(True)
+        return SonarScan(
+            ranges=ranges,
+            ages=[0.0] * len(ranges),
+            valid=valid,
+            max_range=geometry.max_range,
+            stamp=world.time,
+            tick=world.tick,
+        )
+
+
+class CameraConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The colour camera: mounted at the robot centre looking forward.
+
+    ``fov`` (rad) horizontal field of view; ``max_range`` (m) farthest object centre still
+    segmented; ``bearing_std`` (rad) noise of a blob's bearing; ``size_std`` relative noise
+    of its apparent width; ``miss_prob`` chance an object in view is not detected in a frame.
+    """
+
+    fov: float = math.radians(60.0)
+    max_range: float = 4.0
+    bearing_std: float = 0.01
+    size_std: float = 0.05
+    miss_prob: float = 0.05
+
+    def __post_init__(self) -> None:
+        check_range("CameraConfig.fov", self.fov, 0.0, math.pi, low_open=True, high_open=True)
+        check_positive("CameraConfig.max_range", self.max_range)
+        check_range("CameraConfig.bearing_std", self.bearing_std, 0.0, 0.5)
+        check_range("CameraConfig.size_std", self.size_std, 0.0, 0.5)
+        check_range("CameraConfig.miss_prob", self.miss_prob, 0.0, 1.0)
+
+
+ObjectKind = Literal["box", "goal"]
+
+
+class ObjectView(NamedTuple):
+    """An object's noise-free image in the camera: its right and left edge bearings (rad,
+    camera frame, left positive, clipped to the field of view) and the distance (m) from the
+    camera to its centre."""
+
+    colour: ObjectKind
+    right: float
+    left: float
+    distance: float
+
+
+def camera_view(world: World, config: CameraConfig) -> list[ObjectView]:
+    """What the camera sees of ``world``, without noise: box and goal marker when their
+    centre is within range, part of them is within the field of view, and (for the goal
+    marker) the line of sight to its centre is not blocked by the box.
+
+    The box is its square's silhouette; the goal marker is a vertical cylinder of diameter
+    ``goal_marker_width`` standing at the goal centre (seen through, not an obstacle).
+    """
+    robot = world.robot
+    box = world.box_square
+    views: list[ObjectView] = []
+    box_distance = math.hypot(box.x - robot.x, box.y - robot.y)
+    extent = square_angular_extent(robot.x, robot.y, box)
+    if extent is not None and box_distance <= config.max_range:
+        right = wrap_angle(extent[0] - robot.theta)
+        views.extend(_clip("box", right, right + extent[1] - extent[0], box_distance, config))
+    gx, gy = world.goal
+    goal_distance = math.hypot(gx - robot.x, gy - robot.y)
+    radius = 0.5 * world.config.goal_marker_width
+    if radius < goal_distance <= config.max_range:
+        dx, dy = (gx - robot.x) / goal_distance, (gy - robot.y) / goal_distance
+        if ray_to_square(robot.x, robot.y, dx, dy, box) >= goal_distance:
+            centre = wrap_angle(math.atan2(dy, dx) - robot.theta)
+            half = math.asin(radius / goal_distance)
+            views.extend(_clip("goal", centre - half, centre + half, goal_distance, config))
+    return views
+
+
+def _clip(
+    colour: ObjectKind, right: float, left: float, distance: float, config: CameraConfig
+) -> list[ObjectView]:
+    """The part of [right, left] inside the field of view, as zero or one view."""
+    half_fov = 0.5 * config.fov
+    right, left = max(right, -half_fov), min(left, half_fov)
+    return [ObjectView(colour, right, left, distance)] if right < left else []
+
+
+class Camera:
+    """The colour camera with blob segmentation: ``observe`` returns one blob per object seen.
+
+    A blob's bearing is that of the middle image column of the object's visible angular
+    interval (a pinhole camera: the mean of the edges' tangents, as a blobfinder's centroid
+    gives it) plus noise, its size the interval's width with noise, and its range is computed
+    back from that noisy size and the object's known width (so it is noisy, and biased when
+    the box is seen corner-on or cut by the image edge): the distance to the object's centre.
+    """
+
+    def __init__(self, config: CameraConfig | None = None, *, seed: int | None = None) -> None:
+        self.config = config or CameraConfig()
+        self._normal = NormalStream(seed)
+
+    def observe(self, world: World) -> BlobList:
+        """The blobs of one frame of ``world`` at its current time."""
+        cfg = self.config
+        rng = self._normal.rng
+        blobs: list[Blob] = []
+        for view in camera_view(world, cfg):
+            if rng.random() < cfg.miss_prob:
+                continue
+            centre = math.atan(0.5 * (math.tan(view.right) + math.tan(view.left)))
+            bearing = centre + cfg.bearing_std * self._normal()
+            size = max((view.left - view.right) * (1.0 + cfg.size_std * self._normal()), 1e-4)
+            blobs.append(
+                Blob(
+                    colour=view.colour,
+                    bearing=bearing,
+                    size=size,
+                    range=range_from_size(view.colour, size, world.config),
+                )
+            )
+        return BlobList(blobs=blobs, stamp=world.time, tick=world.tick)
+
+
+def range_from_size(colour: ObjectKind, size: float, config: WorldConfig) -> float:
+    """Distance (m) to the centre of an object of apparent width ``size`` (rad).
+
+    Box: a face of side ``box_side`` seen face-on, its centre half a side behind the face.
+    Goal marker: a cylinder of diameter ``goal_marker_width``.
+    """
+    if colour == "box":
+        half = 0.5 * config.box_side
+        return half / math.tan(0.5 * size) + half
+    return 0.5 * config.goal_marker_width / math.sin(0.5 * size)

@@ -1,0 +1,392 @@
+"""The deployment file (``config/*.toml``): one typed, validated description of a deployment.
+
+Each component owns its configuration struct beside its code (``ZenohConfig`` in
+:mod:`interfaces.session`, ``SimBaseConfig`` in :mod:`sim.base_node`, ``CanBaseConfig`` in
+:mod:`drivers.can_base`, the task's structs in :mod:`controller.task`, ...); this module
+composes them into :class:`Deployment` and adds what belongs to the deployment as a whole:
+the robot's name, the Zenoh session of each node, the state directory, logging, and checks
+*across* components (the controller's speeds within the base's limits, the perceived box the
+size of the simulated one, exactly one base).
+
+Decoding refuses unknown keys, wrong types and out-of-range values, and says where::
+
+    config/robot.toml: drivers.can_base.limits: LimitsConfig.max_linear must be positive, got -1.0
+    config/sim.toml: controller.primitives.max_linnear: unknown key (expected one of: ...)
+
+Relative paths in the file (``state.dir``, Zenoh ``config_file``, ``zenoh_files``, a DBC) are
+relative to the directory of the file itself, so ``config/robot.toml`` and its installed copy
+``/etc/sspql/robot.toml`` both find their ``zenoh/`` files next to them.
+
+``sspql config check FILE`` validates a file without starting anything: it decodes it, checks
+the files it names exist and that each Zenoh file is a valid Zenoh configuration, and builds
+the learners in memory. Exit code 0 when valid, 1 with one precise message when not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+
+import msgspec
+
+from controller.task.behaviour import TaskConfig
+from controller.task.discretiser import DiscretiserConfig
+from controller.task.perception import PerceptionConfig
+from controller.task.primitives import GuardConfig, PrimitiveConfig
+from controller.task.rules import PushConfig, SearchConfig
+from drivers.can_base import CanBaseConfig
+from interfaces.keys import check_name
+from interfaces.session import ZenohConfig, is_loopback
+from sim.base_node import SimBaseConfig
+
+LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
+
+
+class ConfigError(ValueError):
+    """A deployment file that must not be started; the text names the file and key path."""
+
+
+class StateConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Where the learned state lives (one sub-directory per learned sub-task) and how often
+    it is snapshotted (every ``snapshot_every`` episodes; the ``keep_snapshots`` newest kept)."""
+
+    dir: str = "/var/lib/sspql"
+    snapshot_every: int = 10
+    keep_snapshots: int = 2
+
+    def __post_init__(self) -> None:
+        if not self.dir:
+            raise ValueError("StateConfig.dir must not be empty")
+        if self.snapshot_every < 1:
+            raise ValueError(f"StateConfig.snapshot_every must be >= 1, got {self.snapshot_every}")
+        if self.keep_snapshots < 2:
+            raise ValueError(
+                f"StateConfig.keep_snapshots must be >= 2 (a previous snapshot to fall back "
+                f"on), got {self.keep_snapshots}"
+            )
+
+
+class LoggingConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Log level of every node (logs go to stderr: journald under systemd)."""
+
+    level: LogLevel = "INFO"
+
+
+LearnerParam = Union[bool, int, float, str, list[int]]  # noqa: UP007 - msgspec needs a union
+
+
+class LearnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One learner: its registry name in :func:`controller.learning.make_agent`, its seed and
+    its keyword parameters (``alpha``, ``gamma``, ``epsilon``, ``w_ssp``, ...), which the
+    learner itself validates (``sspql config check`` builds it to find out)."""
+
+    name: str = "sspql"
+    seed: int = 0
+    params: dict[str, LearnerParam] = {}
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"LearnerConfig.seed must be >= 0, got {self.seed}")
+
+
+class LearningConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The learners of the two learned sub-tasks."""
+
+    approach: LearnerConfig = LearnerConfig(seed=0)
+    turn: LearnerConfig = LearnerConfig(seed=1)
+
+
+class ControllerSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The controller node: task, perception, motion primitives, safety guard, learners."""
+
+    name: str = "controller"
+    task: TaskConfig = TaskConfig()
+    discretiser: DiscretiserConfig = DiscretiserConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+    primitives: PrimitiveConfig = PrimitiveConfig()
+    guard: GuardConfig = GuardConfig()
+    search: SearchConfig = SearchConfig()
+    push: PushConfig = PushConfig()
+    learning: LearningConfig = LearningConfig()
+
+    def __post_init__(self) -> None:
+        check_name("ControllerSection.name", self.name)
+
+
+class DriversSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The hardware drivers this deployment runs (absent: not run)."""
+
+    can_base: CanBaseConfig | None = None
+
+
+NODE_NAMES = {"controller": "controller", "sim": "sim-base", "can_base": "can-base"}
+"""Section -> node name (the node's liveliness token, its key in ``zenoh``)."""
+
+
+class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A whole deployment: what runs, how the nodes meet, where state lives.
+
+    ``zenoh``: the Zenoh session of each node by node name; ``default`` applies to nodes not
+    listed. ``zenoh_files``: per node, a Zenoh JSON5 file (its credentials under an ACL)
+    used instead of its session's ``config_file``.
+    """
+
+    robot: str = "sim"
+    zenoh: dict[str, ZenohConfig] = {}
+    zenoh_files: dict[str, str] = {}
+    state: StateConfig = StateConfig()
+    logging: LoggingConfig = LoggingConfig()
+    controller: ControllerSection = ControllerSection()
+    sim: SimBaseConfig | None = None
+    drivers: DriversSection = DriversSection()
+
+    def __post_init__(self) -> None:
+        check_name("robot", self.robot)
+        nodes = set(self.nodes())
+        for where in ("zenoh", "zenoh_files"):
+            for node in getattr(self, where):
+                if node not in nodes and not (where == "zenoh" and node == "default"):
+                    raise ValueError(
+                        f"{where}.{node}: no such node in this deployment (nodes: "
+                        f"{', '.join(sorted(nodes))}{', default' if where == 'zenoh' else ''})"
+                    )
+        for node in nodes:
+            _check_loopback(node, self.zenoh_for(node))
+        if self.sim is not None and self.drivers.can_base is not None:
+            raise ValueError("sim and drivers.can_base both provide the base: keep one")
+        if self.sim is None and self.drivers.can_base is None:
+            raise ValueError("nothing provides the base: add a [sim] or [drivers.can_base] table")
+        if self.sim is not None and self.sim.robot not in (self.robot, SimBaseConfig().robot):
+            raise ValueError(
+                f"sim.robot is {self.sim.robot!r} but robot is {self.robot!r}: set the robot "
+                f"name once, at the top"
+            )
+        self._check_speeds()
+        if self.sim is not None:
+            _check_equal("sim.world.box_side", self.sim.world.box_side,
+                         "controller.perception.box_side", self.controller.perception.box_side)
+            _check_equal("sim.camera.fov", self.sim.camera.fov,
+                         "controller.perception.fov", self.controller.perception.fov)
+
+    def nodes(self) -> Iterator[str]:
+        """The node names this deployment runs."""
+        yield self.controller.name
+        if self.sim is not None:
+            yield NODE_NAMES["sim"]
+        if self.drivers.can_base is not None:
+            yield NODE_NAMES["can_base"]
+
+    def zenoh_for(self, node: str) -> ZenohConfig:
+        """The Zenoh session of ``node``: its own entry or ``default``, with its file."""
+        session = self.zenoh.get(node) or self.zenoh.get("default") or ZenohConfig()
+        file = self.zenoh_files.get(node)
+        return session if file is None else msgspec.structs.replace(session, config_file=file)
+
+    def sim_base(self) -> SimBaseConfig:
+        """The simulated base's configuration with the deployment's robot name."""
+        if self.sim is None:
+            raise ValueError("this deployment has no [sim] base")
+        return msgspec.structs.replace(self.sim, robot=self.robot)
+
+    def base_limits(self) -> tuple[str, float, float]:
+        """(key path, max linear m/s, max angular rad/s) of the base that executes commands."""
+        if self.drivers.can_base is not None:
+            limits = self.drivers.can_base.limits
+            return "drivers.can_base.limits", limits.max_linear, limits.max_angular
+        assert self.sim is not None
+        return "sim", self.sim.max_linear, self.sim.max_angular
+
+    def _check_speeds(self) -> None:
+        """The controller must not ask for more than the base executes (it would be clamped
+        and every primitive would run slower than it was tuned for)."""
+        where, max_linear, max_angular = self.base_limits()
+        asked = {
+            "controller.primitives.max_linear": (self.controller.primitives.max_linear,
+                                                 max_linear, "max_linear"),
+            "controller.push.speed": (self.controller.push.speed, max_linear, "max_linear"),
+            "controller.primitives.max_angular": (self.controller.primitives.max_angular,
+                                                  max_angular, "max_angular"),
+            "controller.push.max_angular": (self.controller.push.max_angular, max_angular,
+                                            "max_angular"),
+            "controller.search.turn_rate": (self.controller.search.turn_rate, max_angular,
+                                            "max_angular"),
+        }
+        for key, (value, limit, name) in asked.items():
+            if value > limit:
+                raise ValueError(f"{key} ({value:g}) exceeds the base's limit {where}.{name} "
+                                 f"({limit:g}): the base would clamp it")
+
+
+def _check_loopback(node: str, session: ZenohConfig) -> None:
+    for endpoint in (*session.listen, *session.connect):
+        try:
+            local = is_loopback(endpoint)
+        except ValueError as error:
+            raise ValueError(f"zenoh.{node}: {error}") from None
+        if not local and not session.allow_remote:
+            raise ValueError(f"zenoh.{node}: endpoint {endpoint!r} is not on loopback; set "
+                             "allow_remote = true (with an ACL or TLS config_file) to use it")
+
+
+def _check_equal(key: str, value: float, other_key: str, other: float) -> None:
+    if not math.isclose(value, other, rel_tol=1e-9):
+        raise ValueError(f"{key} ({value:g}) differs from {other_key} ({other:g}): they "
+                         "describe the same thing")
+
+
+# ------------------------------------------------------------------------------- loading
+
+
+def load(path: Path | str) -> Deployment:
+    """Decode and validate a deployment file; relative paths become relative to its folder.
+
+    Raises :class:`ConfigError` naming the file, the key path and what was expected.
+    """
+    path = Path(path)
+    try:
+        text = path.read_bytes()
+    except OSError as error:
+        raise ConfigError(f"{path}: cannot read: {error.strerror}") from None
+    try:
+        deployment = msgspec.toml.decode(text, type=Deployment)
+    except msgspec.ValidationError as error:
+        raise ConfigError(f"{path}: {explain(error)}") from None
+    except msgspec.DecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    return _resolve_paths(deployment, path.parent)
+
+
+def explain(error: msgspec.ValidationError) -> str:
+    """msgspec's "message - at `$.a.b`" as "a.b: message", listing the allowed keys of an
+    unknown one."""
+    message, _, where = str(error).rpartition(" - at `")
+    if not _:
+        message, where = str(error), "$`"
+    path = where.rstrip("`").removeprefix("$").lstrip(".")
+    unknown = message.startswith("Object contains unknown field `")
+    if unknown:
+        field = message.split("`")[1]
+        allowed = _fields_at(Deployment, path)
+        path = f"{path}.{field}" if path else field
+        message = "unknown key" + (f" (expected one of: {', '.join(allowed)})" if allowed else "")
+    return f"{path}: {message}" if path else message
+
+
+def _fields_at(root: type, path: str) -> list[str]:
+    """Field names of the struct at ``path`` (e.g. ``controller.primitives``), or []."""
+    kind: Any = root
+    for part in (p for p in path.replace("[", ".[").split(".") if p):
+        kind = _struct_of(kind)
+        if kind is None:
+            return []
+        if part.startswith("["):
+            continue
+        hints = get_type_hints(kind)
+        if part not in hints:
+            return []
+        kind = hints[part]
+        if get_origin(kind) is dict:
+            kind = get_args(kind)[1]
+            continue
+    struct = _struct_of(kind)
+    return list(struct.__struct_fields__) if struct is not None else []
+
+
+def _struct_of(kind: Any) -> Any:
+    """The Struct type inside ``kind`` (through Optional, list, tuple), or None."""
+    if isinstance(kind, type) and issubclass(kind, msgspec.Struct):
+        return kind
+    for arg in get_args(kind):
+        found = _struct_of(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _resolve_paths(deployment: Deployment, base: Path) -> Deployment:
+    """Make the file's relative paths relative to ``base`` (the file's directory)."""
+
+    def resolve(value: str) -> str:
+        return value if not value or Path(value).is_absolute() else str((base / value).resolve())
+
+    zenoh = {
+        node: msgspec.structs.replace(session, config_file=resolve(session.config_file))
+        for node, session in deployment.zenoh.items()
+    }
+    files = {node: resolve(file) for node, file in deployment.zenoh_files.items()}
+    state = msgspec.structs.replace(deployment.state, dir=resolve(deployment.state.dir))
+    drivers = deployment.drivers
+    if drivers.can_base is not None and drivers.can_base.dbc:
+        can_base = msgspec.structs.replace(drivers.can_base, dbc=resolve(drivers.can_base.dbc))
+        drivers = msgspec.structs.replace(drivers, can_base=can_base)
+    return msgspec.structs.replace(deployment, zenoh=zenoh, zenoh_files=files, state=state,
+                                   drivers=drivers)
+
+
+# ------------------------------------------------------------------------------- checking
+
+
+def check(path: Path | str) -> Deployment:
+    """Everything ``sspql config check`` verifies, short of starting a node."""
+    deployment = load(path)
+    for node in deployment.nodes():
+        file = deployment.zenoh_for(node).config_file
+        if file:
+            _check_zenoh_file(path, node, Path(file))
+    if deployment.drivers.can_base is not None and deployment.drivers.can_base.dbc:
+        dbc = Path(deployment.drivers.can_base.dbc)
+        if not dbc.is_file():
+            raise ConfigError(f"{path}: drivers.can_base.dbc: no such file {dbc}")
+    for subtask in ("approach", "turn"):
+        _check_learner(path, subtask, getattr(deployment.controller.learning, subtask))
+    return deployment
+
+
+def _check_zenoh_file(path: Path | str, node: str, file: Path) -> None:
+    import zenoh
+
+    if not file.is_file():
+        raise ConfigError(f"{path}: Zenoh file of node {node}: no such file {file}")
+    try:
+        zenoh.Config.from_file(str(file))
+    except Exception as error:  # zenoh raises its own ZError for any bad key or value
+        raise ConfigError(f"{path}: Zenoh file {file} of node {node}: {error}") from None
+
+
+def _check_learner(path: Path | str, subtask: str, learner: LearnerConfig) -> None:
+    """Build the learner in memory, so a bad name or parameter is refused now."""
+    from controller.learning import make_agent
+
+    try:
+        make_agent(learner.name, 24, 4, seed=learner.seed, **learner.params)
+    except (TypeError, ValueError, KeyError) as error:
+        raise ConfigError(f"{path}: controller.learning.{subtask}: {error}") from None
+
+
+def summary(deployment: Deployment) -> str:
+    """One line about a valid deployment, for ``config check``."""
+    return (f"robot {deployment.robot!r}; nodes: {', '.join(deployment.nodes())}; "
+            f"state in {deployment.state.dir}")
+
+
+def main(argv: list[str]) -> int:
+    """``sspql config check FILE...``: exit 0 if every file is valid, else 1."""
+    parser = argparse.ArgumentParser(prog="sspql config", description="check deployment files")
+    commands = parser.add_subparsers(dest="command", required=True)
+    checker = commands.add_parser("check", help="validate without starting anything")
+    checker.add_argument("files", nargs="+", type=Path, metavar="FILE")
+    args = parser.parse_args(argv)
+    status = 0
+    for file in args.files:
+        try:
+            deployment = check(file)
+        except ConfigError as error:
+            print(error, file=sys.stderr)
+            status = 1
+        else:
+            print(f"{file}: OK ({summary(deployment)})")
+    return status

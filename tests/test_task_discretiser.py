@@ -1,0 +1,122 @@
+"""States, region "A" and the sub-task rewards (SPEC "States", Fig. 8)."""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import pytest
+
+from controller.task.discretiser import Discretiser, DiscretiserConfig
+
+EPS = 1e-9
+
+
+@pytest.fixture
+def disc() -> Discretiser:
+    return Discretiser()
+
+
+def test_default_sizes(disc: Discretiser) -> None:
+    assert (disc.n_rings, disc.n_cells, disc.n_states) == (3, 36, 432)
+
+
+def test_ring_boundaries(disc: Discretiser) -> None:
+    assert disc.ring(0.0) == 0
+    assert disc.ring(0.65 - EPS) == 0
+    assert disc.ring(0.65) == 1
+    assert disc.ring(1.2 - EPS) == 1
+    assert disc.ring(1.2) == 2
+    assert disc.ring(100.0) == 2
+
+
+def test_bearing_sector_boundaries(disc: Discretiser) -> None:
+    for k in range(12):
+        start = math.radians(30 * k)
+        assert disc.sector(start + 1e-6) == k
+        assert disc.sector(start + math.radians(30) - 1e-6) == k
+    assert disc.sector(-1e-6) == 11
+    assert disc.sector(math.pi) == 6
+    assert disc.sector(math.pi - 1e-6) == 5
+
+
+def test_heading_sectors_are_centred(disc: Discretiser) -> None:
+    assert disc.heading_sector(0.0) == 0
+    assert disc.heading_sector(math.radians(14.9)) == 0
+    assert disc.heading_sector(math.radians(-14.9)) == 0
+    assert disc.heading_sector(math.radians(15.1)) == 1
+    assert disc.heading_sector(math.radians(-15.1)) == 11
+    assert disc.heading_sector(math.pi) == 6
+    assert disc.heading_sector(math.radians(90)) == 3
+
+
+def test_state_ids_cover_0_to_431(disc: Discretiser) -> None:
+    ids = {disc.compose(r, s, h) for r in range(3) for s in range(12) for h in range(12)}
+    assert ids == set(range(432))
+    assert disc.parts(disc.compose(2, 7, 11)) == (2, 7, 11)
+
+
+def test_state_of_a_pose(disc: Discretiser) -> None:
+    # 0.5 m straight behind the box (bearing 180 deg), facing the goal: region A, heading 0.
+    state = disc.state(-0.5, 0.0, 0.0)
+    assert disc.parts(state) == (0, 6, 0)
+    assert disc.in_region_a(state)
+    # 0.5 m behind-left (bearing 170 deg): sector 5, still A
+    x, y = 0.5 * math.cos(math.radians(170)), 0.5 * math.sin(math.radians(170))
+    assert disc.parts(disc.state(x, y, math.pi / 2)) == (0, 5, 3)
+
+
+def test_region_a(disc: Discretiser) -> None:
+    a_states = disc.region_a_states()
+    assert len(a_states) == 24
+    assert all(disc.in_region_a(s) for s in a_states)
+    assert sum(disc.in_region_a(s) for s in range(432)) == 24
+    assert not disc.in_region_a(disc.compose(1, 6, 0))  # ring 1 behind: not A
+    assert not disc.in_region_a(disc.compose(0, 4, 0))
+
+
+def test_turn_index_round_trip(disc: Discretiser) -> None:
+    indices = [disc.turn_index(s) for s in disc.region_a_states()]
+    assert sorted(indices) == list(range(24))
+    assert all(disc.turn_state(disc.turn_index(s)) == s for s in disc.region_a_states())
+    assert disc.turn_index(disc.compose(0, 5, 3)) == 3
+    assert disc.turn_index(disc.compose(0, 6, 3)) == 15
+    # outside A: the A cell on the same side, same heading
+    assert disc.turn_index(disc.compose(1, 4, 2)) == 2
+    assert disc.turn_index(disc.compose(0, 8, 2)) == 14
+
+
+def test_approach_outcome(disc: Discretiser) -> None:
+    assert disc.approach_outcome(disc.compose(0, 6, 7)) == (1.0, True)
+    assert disc.approach_outcome(disc.compose(1, 6, 0)) == (0.0, False)
+    assert set(disc.approach_goal_states()) == set(disc.region_a_states())
+
+
+def test_turn_outcome(disc: Discretiser) -> None:
+    assert disc.turn_outcome(disc.compose(0, 5, 0)) == (1.0, True)
+    assert disc.turn_outcome(disc.compose(0, 6, 3)) == (0.0, False)
+    assert disc.turn_outcome(disc.compose(0, 7, 0)) == (0.0, True)  # left A: failure
+    assert Discretiser.turn_goal_states() == [0, 12]
+
+
+def test_bad_input_is_refused(disc: Discretiser) -> None:
+    with pytest.raises(ValueError, match="state must be in 0..431"):
+        disc.parts(432)
+    with pytest.raises(TypeError, match="state must be an int"):
+        disc.parts(1.5)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="turn index"):
+        disc.turn_state(24)
+    with pytest.raises(ValueError, match="finite"):
+        disc.state(math.nan, 0.0, 0.0)
+
+
+def test_config_validation_and_custom_rings() -> None:
+    with pytest.raises(ValueError, match="increase strictly"):
+        DiscretiserConfig(ring_bounds=(1.0, 0.5))
+    with pytest.raises(ValueError, match="> 0"):
+        DiscretiserConfig(ring_bounds=(-1.0,))
+    with pytest.raises(msgspec.ValidationError, match="increase strictly"):
+        msgspec.json.decode(b'{"ring_bounds": [2.0, 1.0]}', type=DiscretiserConfig)
+    custom = Discretiser(DiscretiserConfig(ring_bounds=(0.5, 1.0, 2.0)))
+    assert custom.n_states == 4 * 12 * 12
+    assert custom.ring(1.5) == 2
