@@ -51,7 +51,10 @@ from drivers.odrive import (
     FrameError,
     InputMode,
 )
+from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, run_driver
+from interfaces.keys import Keys
 from interfaces.messages import CmdVel, EStop, Fault, Odometry
+from interfaces.node import Event, Node, Received, configure_logging
 from interfaces.safety import Deadman
 
 log = logging.getLogger(__name__)
@@ -114,7 +117,10 @@ class SafetyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 class CanBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Everything the CAN base driver needs; ``dbc`` empty means the repository's DBC."""
+    """Everything the CAN base driver needs; ``dbc`` empty means the repository's DBC.
+
+    ``bus_reset_s``: bus errors with no frame received for this long reopen the bus.
+    """
 
     bus: CanBusConfig = CanBusConfig()
     dbc: str = ""
@@ -126,6 +132,7 @@ class CanBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     safety: SafetyConfig = SafetyConfig()
     control_rate: float = 50.0
     odometry_rate: float = 20.0
+    bus_reset_s: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("left_node", "right_node"):
@@ -178,6 +185,7 @@ class CanBase:
         *,
         on_fault: Callable[[Fault], None] | None = None,
         codec: CanSimpleCodec | None = None,
+        source: str = "can-base",
     ) -> None:
         self.config = config
         self.bus = bus
@@ -189,6 +197,7 @@ class CanBase:
         self._axes = {config.left_node: self.left, config.right_node: self.right}
         self.stats = CanStats()
         self.on_fault = on_fault or (lambda fault: None)
+        self.source = source
         self.armed = False
         self.estopped = False
         self.fault: str | None = None
@@ -456,13 +465,13 @@ class CanBase:
         self._set_state(AxisState.IDLE)
         self.armed = False
         self._last_recovery = now
-        self.on_fault(Fault(source="can_base", message=problem, active=True, stamp=now))
+        self.on_fault(Fault(source=self.source, message=problem, active=True, stamp=now))
 
     def _recover(self, now: float) -> None:
         if self._health(now) is None:
             log.info("fault cleared (%s); waiting to be re-armed", self.fault)
             self.on_fault(
-                Fault(source="can_base", message=f"cleared: {self.fault}", active=False, stamp=now)
+                Fault(source=self.source, message=f"cleared: {self.fault}", active=False, stamp=now)
             )
             self.fault = None
             return
@@ -474,3 +483,166 @@ class CanBase:
 
 def _step_towards(current: float, target: float, max_step: float) -> float:
     return current + max(-max_step, min(max_step, target - current))
+
+
+SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
+"""python-can interfaces whose channel is a serial device path."""
+
+NAME = "can-base"
+"""Node name: liveliness token ``alive/can-base``, fault key ``fault/can-base``."""
+
+
+class CanBaseDriver:
+    """The CAN base as a node component: bus and receive thread per lifecycle, Zenoh I/O.
+
+    A receive thread drains the bus into :class:`CanBase` (which is thread-safe); the node's
+    loop thread applies ``cmd_vel`` the moment it arrives (the frame leaves in the same call),
+    runs the periodic step and publishes odometry and faults.
+    """
+
+    def __init__(self, config: CanBaseConfig, keys: Keys) -> None:
+        self.config = config
+        self.keys = keys
+        self.base: CanBase | None = None
+        self._bus: can.BusABC | None = None
+        self._node: Node | None = None
+        self._rx: threading.Thread | None = None
+        self._rx_stop = threading.Event()
+        self._next_step = 0.0
+        self._next_odometry = 0.0
+        self._quiet_since: float | None = None
+        self._seen = (0, 0)
+
+    # lifecycle
+    def on_configure(self) -> None:
+        self._bus = self.config.bus.open()
+        self.base = CanBase(self.config, self._bus, on_fault=self._publish_fault, source=NAME)
+
+    def on_activate(self) -> None:
+        assert self.base is not None
+        now = time.monotonic()
+        self.base.start(now)
+        self._next_step = self._next_odometry = now
+        self._quiet_since = None
+        self._rx_stop.clear()
+        self._rx = threading.Thread(target=self._receive_loop, name="can-rx", daemon=True)
+        self._rx.start()
+
+    def on_deactivate(self) -> None:
+        if self.base is not None:
+            self.base.stop()
+        self._stop_receiving()
+
+    def on_cleanup(self) -> None:
+        self._close()
+
+    def on_error(self, error: BaseException) -> bool:
+        if self.base is not None:
+            self.base.stop()  # best effort: the bus may be what failed
+        self._stop_receiving()
+        self._close()
+        return True
+
+    # node
+    def declare(self, node: Node) -> None:
+        self._node = node
+        node.subscribe(self.keys.cmd_vel, CmdVel)
+        node.subscribe(self.keys.estop, EStop)
+
+    def handle(self, event: Event, now: float) -> None:
+        if self.base is None or not isinstance(event, Received):
+            return
+        if isinstance(event.message, CmdVel):
+            self.base.command(event.message, now)
+        elif isinstance(event.message, EStop):
+            self.base.set_estop(event.message, now)
+
+    def cycle(self, node: Node, now: float) -> float:
+        assert self.base is not None
+        if now >= self._next_step:
+            self.base.step(now)
+            self._next_step = max(self._next_step + 1.0 / self.config.control_rate, now)
+            self._check_bus(now)
+        if now >= self._next_odometry:
+            odometry = self.base.odometry(now)
+            if odometry is not None:
+                node.publish(self.keys.odom, odometry)
+            self._next_odometry = max(self._next_odometry + 1.0 / self.config.odometry_rate, now)
+        return min(self._next_step, self._next_odometry) - time.monotonic()
+
+    def status(self) -> str:
+        if self.base is None:
+            return "no bus"
+        stats = self.base.stats
+        state = (
+            "fault: " + self.base.fault
+            if self.base.fault
+            else ("armed" if self.base.armed else "disarmed")
+        )
+        return (
+            f"{state}; frames in {stats.frames_in} out {stats.frames_out}; unknown "
+            f"{stats.unknown_frames} malformed {stats.malformed_frames} error frames "
+            f"{stats.error_frames} bus errors {stats.bus_errors} send errors {stats.send_errors}"
+        )
+
+    # internals
+    def _receive_loop(self) -> None:
+        base = self.base
+        assert base is not None
+        while not self._rx_stop.is_set():
+            errors = base.stats.bus_errors
+            base.receive(0.05, time.monotonic)
+            if base.stats.bus_errors > errors:
+                self._rx_stop.wait(0.05)  # a failing adapter: do not spin
+
+    def _check_bus(self, now: float) -> None:
+        """Raise (to reopen the bus) after ``bus_reset_s`` of errors without a frame."""
+        assert self.base is not None
+        stats = self.base.stats
+        seen = (stats.frames_in, stats.bus_errors + stats.send_errors)
+        if seen[0] != self._seen[0] or seen[1] == self._seen[1]:
+            self._quiet_since = None
+        elif self._quiet_since is None:
+            self._quiet_since = now
+        elif now - self._quiet_since > self.config.bus_reset_s:
+            raise RuntimeError(f"CAN bus failing for {self.config.bus_reset_s:g} s: reopening")
+        self._seen = seen
+
+    def _stop_receiving(self) -> None:
+        self._rx_stop.set()
+        if self._rx is not None:
+            self._rx.join(timeout=2.0)
+            self._rx = None
+
+    def _close(self) -> None:
+        if self._bus is not None:
+            try:
+                self._bus.shutdown()
+            except _BUS_ERRORS as error:
+                log.warning("closing the CAN bus: %s", error)
+        self._bus = None
+        self.base = None
+
+    def _publish_fault(self, fault: Fault) -> None:
+        if self._node is not None:
+            self._node.publish(self.keys.fault(NAME), fault)
+
+
+def main(argv: list[str]) -> int:
+    """``sspql driver can-base [--config FILE] [options]``."""
+    parser = driver_arguments("sspql driver can-base", __doc__.split("\n")[0])
+    args = parser.parse_args(argv)
+    try:
+        setup = apply_overrides(load_setup(args.config, "can_base", CanBaseConfig, NAME), args)
+    except ValueError as error:
+        parser.error(str(error))
+    config: CanBaseConfig = setup.section
+    if config.bus.interface in SERIAL_INTERFACES:  # the channel is a device path
+        channel = resolve_path(config.bus.channel, setup.base_dir)
+        config = msgspec.structs.replace(
+            config, bus=msgspec.structs.replace(config.bus, channel=channel)
+        )
+    config = msgspec.structs.replace(config, dbc=resolve_path(config.dbc, setup.base_dir))
+    configure_logging(setup.log_level)
+    run_driver(CanBaseDriver(config, Keys(setup.robot)), setup.zenoh, Keys(setup.robot), NAME)
+    return 0

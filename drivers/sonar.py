@@ -29,7 +29,10 @@ from typing import Any
 import msgspec
 
 from drivers.mavlink import mavutil
+from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, run_driver
+from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, SonarGeometry, SonarScan
+from interfaces.node import Event, Node, configure_logging
 
 log = logging.getLogger(__name__)
 
@@ -110,6 +113,7 @@ class SonarAssembler:
         self._seen: list[float | None] = [None] * N_SONARS
         self._updated = [False] * N_SONARS
         self._last_scan: float | None = None
+        self._epoch: float | None = None  # first time anything happened: age of the unheard
         # CCW mounting angles (deg) for mapping OBSTACLE_DISTANCE bins to sonars
         self._angles = [a % 360.0 for a in config.angles_deg]
 
@@ -118,6 +122,8 @@ class SonarAssembler:
         if not 0 <= sonar < N_SONARS:
             self.stats.bad_ids += 1
             return
+        if self._epoch is None:
+            self._epoch = now
         cfg = self.config
         metres = cfg.max_range if distance_cm > max_cm else distance_cm / 100.0
         self._ranges[sonar] = min(max(metres, cfg.min_range), cfg.max_range)
@@ -135,12 +141,14 @@ class SonarAssembler:
         if increment <= 0:
             self.stats.bad_data += 1
             return
+        # a bin belongs to the sonar whose beam (or, for coarse bins, whose bin) covers it
+        tolerance = 0.5 * max(increment, self.config.beam_width_deg)
         best: dict[int, int] = {}
         for index, distance in enumerate(message.distances):
             if distance == UNKNOWN_DISTANCE:
                 continue
             ccw = -(message.angle_offset + index * increment) % 360.0
-            sonar = self._nearest_sonar(ccw, 0.5 * increment)
+            sonar = self._nearest_sonar(ccw, tolerance)
             if sonar is not None:
                 best[sonar] = min(distance, best.get(sonar, distance))
         for sonar, distance in best.items():
@@ -166,8 +174,10 @@ class SonarAssembler:
 
     def scan(self, now: float) -> SonarScan:
         """All 16 sonars now: range (m), age (s), valid (heard within ``stale_after``)."""
-        started = self._last_scan if self._last_scan is not None else now
-        ages = [now - (seen if seen is not None else started) for seen in self._seen]
+        if self._epoch is None:
+            self._epoch = now
+        epoch = self._epoch
+        ages = [now - (seen if seen is not None else epoch) for seen in self._seen]
         valid = [self._live(i, now) for i in range(N_SONARS)]
         ranges = [
             r if ok else self.config.max_range for r, ok in zip(self._ranges, valid, strict=True)
@@ -309,3 +319,72 @@ class SonarRingReader:
     def close(self) -> None:
         """Close the port."""
         self.link.close()
+
+
+NAME = "sonar"
+"""Node name (liveliness token ``alive/sonar``)."""
+
+
+class SonarDriver:
+    """The sonar ring as a node component: scans on ``sonar/ranges``, geometry on query."""
+
+    def __init__(self, config: SonarDriverConfig, keys: Keys) -> None:
+        self.config = config
+        self.keys = keys
+        self.reader: SonarRingReader | None = None
+
+    def on_configure(self) -> None:
+        self.reader = SonarRingReader(self.config)  # the port opens (and reopens) in poll
+
+    def on_activate(self) -> None:
+        """Nothing to start: the ring streams by itself."""
+
+    def on_deactivate(self) -> None:
+        """Nothing to stop."""
+
+    def on_cleanup(self) -> None:
+        if self.reader is not None:
+            self.reader.close()
+        self.reader = None
+
+    def on_error(self, error: BaseException) -> bool:
+        self.on_cleanup()
+        return True
+
+    def declare(self, node: Node) -> None:
+        node.serve_constant(self.keys.sonar_geometry, self.config.geometry())
+
+    def handle(self, event: Event, now: float) -> None:
+        """The ring takes no commands."""
+
+    def cycle(self, node: Node, now: float) -> float:
+        assert self.reader is not None
+        scan = self.reader.poll(0.02, time.monotonic)
+        if scan is not None:
+            node.publish(self.keys.sonar_ranges, scan)
+        return 0.0
+
+    def status(self) -> str:
+        if self.reader is None:
+            return "no port"
+        stats = self.reader.stats
+        return (
+            f"{'open' if self.reader.link.connected else 'closed'}; scans {stats.scans} "
+            f"messages {stats.messages} bad data {stats.bad_data} bad CRC {stats.crc_errors} "
+            f"bad ids {stats.bad_ids} io errors {stats.io_errors} reconnects {stats.reconnects}"
+        )
+
+
+def main(argv: list[str]) -> int:
+    """``sspql driver sonar [--config FILE] [options]``."""
+    parser = driver_arguments("sspql driver sonar", __doc__.split("\n")[0])
+    args = parser.parse_args(argv)
+    try:
+        setup = apply_overrides(load_setup(args.config, "sonar", SonarDriverConfig, NAME), args)
+    except ValueError as error:
+        parser.error(str(error))
+    config: SonarDriverConfig = setup.section
+    config = msgspec.structs.replace(config, port=resolve_path(config.port, setup.base_dir))
+    configure_logging(setup.log_level)
+    run_driver(SonarDriver(config, Keys(setup.robot)), setup.zenoh, Keys(setup.robot), NAME)
+    return 0

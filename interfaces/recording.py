@@ -110,12 +110,19 @@ class Channel:
             return
         stamps, rows = self._stamps, self._rows
         self._stamps, self._rows = [], []
-        indexes = [rr.TimeColumn(SIM_TIME, duration=[s.sim_time for s in stamps])]
+        times = np.fromiter((s.sim_time for s in stamps), dtype=np.float64, count=len(stamps))
+        indexes = [rr.TimeColumn(SIM_TIME, duration=nanoseconds(times))]
         if self._counters:
-            indexes.append(rr.TimeColumn(STEP, sequence=[s.step for s in stamps]))
-            indexes.append(rr.TimeColumn(EPISODE, sequence=[s.episode for s in stamps]))
+            for name, field in ((STEP, 1), (EPISODE, 2)):
+                values = np.fromiter((s[field] for s in stamps), dtype=np.int64, count=len(stamps))
+                indexes.append(rr.TimeColumn(name, sequence=values))
         for path, columns in self._render(rows):
             stream.send_columns(path, indexes=indexes, columns=columns)
+
+
+def nanoseconds(seconds: np.ndarray) -> np.ndarray:
+    """Seconds as ``timedelta64[ns]``, rounded (rerun itself would truncate 0.3 s to 0.299...)."""
+    return np.round(seconds * 1e9).astype(np.int64).astype("timedelta64[ns]")
 
 
 class Recording:
@@ -132,8 +139,8 @@ class Recording:
         sdk: Any = None,
         *,
         target: str = "off",
-        flush_rows: int = 2000,
-        flush_seconds: float = 0.5,
+        flush_rows: int = 5000,
+        flush_seconds: float = 1.0,
     ) -> None:
         if flush_rows < 1 or not flush_seconds > 0.0:
             raise ValueError(
@@ -173,7 +180,7 @@ class Recording:
             return
         with self._lock:
             self.stream.reset_time()
-            self.stream.set_time(SIM_TIME, duration=stamp.sim_time)
+            self.stream.set_time(SIM_TIME, duration=nanoseconds(np.array([stamp.sim_time]))[0])
             if stamp.step is not None:
                 self.stream.set_time(STEP, sequence=stamp.step)
             if stamp.episode is not None:
@@ -433,6 +440,51 @@ def merge_parts(parts: Sequence[str | Path], out: str | Path) -> bool:
     return True
 
 
+# -- reading a recording back ------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class EntityInfo:
+    """What a recording holds for one entity: temporal rows, whether it has static data, and
+    the timelines its temporal rows are on."""
+
+    rows: int
+    static: bool
+    timelines: frozenset[str]
+
+
+def summarise(path: str | Path) -> dict[str, EntityInfo]:
+    """Every entity of the (first) recording in an ``.rrd`` file, by path (``/world/...``)."""
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, int] = {}
+    static: dict[str, bool] = {}
+    timelines: dict[str, set[str]] = {}
+    for chunk in RrdReader(str(path)).stream():
+        entity = chunk.entity_path
+        rows.setdefault(entity, 0)
+        static.setdefault(entity, False)
+        timelines.setdefault(entity, set())
+        if chunk.is_static:
+            static[entity] = True
+        else:
+            rows[entity] += chunk.num_rows
+            timelines[entity].update(chunk.timeline_names)
+    return {e: EntityInfo(rows[e], static[e], frozenset(timelines[e])) for e in sorted(rows)}
+
+
+def timeline_values(path: str | Path, entity: str, timeline: str) -> list[Any]:
+    """The ``timeline`` value of every temporal row of ``entity`` (sequences as ints, times
+    as ``timedelta``), in file order."""
+    from rerun.chunk import RrdReader
+
+    values: list[Any] = []
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path == entity and not chunk.is_static:
+            values += chunk.to_record_batch().column(timeline).to_pylist()
+    return values
+
+
 # -- sspql view ----------------------------------------------------------------------------------
 
 
@@ -471,6 +523,7 @@ def headless_help(files: Sequence[Path]) -> str:
         f"Recording: {names}\n"
         "  - copy it to a machine with a display and run: rerun " + " ".join(f.name for f in files)
         + "  (pip install 'rerun-sdk==0.41.*')\n"
+        "  - or list what it holds: sspql view DIR --summary\n"
         "  - or serve a web viewer from here: sspql view DIR --web 9090, then on your machine\n"
         "    ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 THIS_HOST and open "
         "http://127.0.0.1:9090"
@@ -484,11 +537,22 @@ def view_main(argv: list[str]) -> int:
     parser.add_argument(
         "--web", type=int, metavar="PORT", default=None, help="serve a web viewer on this port"
     )
+    parser.add_argument(
+        "--summary", action="store_true", help="print the entities and timelines, open nothing"
+    )
     args = parser.parse_args(argv)
     files = recording_files(args.path)
     if not files:
         print(f"sspql view: no Rerun recording in {args.path}", file=sys.stderr)
         return 1
+    if args.summary:
+        for file in files:
+            print(f"{file}:")
+            for entity, info in summarise(file).items():
+                timelines = ", ".join(sorted(info.timelines)) or "-"
+                kind = " + static" if info.static else ""
+                print(f"  {entity}: {info.rows} rows on {timelines}{kind}")
+        return 0
     if args.web is None and not has_display():
         print(headless_help(files))
         return 0

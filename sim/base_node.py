@@ -65,7 +65,7 @@ class SimBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     name: str = "sim-base"
     mode: Literal["lockstep", "realtime"] = "lockstep"
     seed: int = 0
-    scenarios: list[str] = ["a", "b"]
+    scenarios: tuple[str, ...] = ("a", "b")
     deadman_s: float = 0.5
     resend_s: float = 0.1
     max_linear: float = 0.5
@@ -354,7 +354,7 @@ def parse_args(argv: list[str]) -> tuple[SimBaseConfig, ZenohConfig, str]:
             robot=args.robot,
             mode=args.mode,
             seed=args.seed,
-            scenarios=[name for name in args.scenarios.split(",") if name],
+            scenarios=tuple(name for name in args.scenarios.split(",") if name),
             deadman_s=args.deadman,
         )
     except ValueError as error:

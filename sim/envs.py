@@ -78,26 +78,31 @@ class TaskSimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 raise ValueError(f"TaskSimConfig.{name} must be >= 1")
 
 
-def forward_sonars(geometry: SonarGeometry, guard: GuardConfig) -> SonarGeometry:
-    """The sonars of ``geometry`` inside the guard's forward cone: all the guard reads.
+def guarded_sonars(geometry: SonarGeometry, guard: GuardConfig) -> SonarGeometry:
+    """The sonars of ``geometry`` inside the guard's cones (ahead and behind): all it reads.
 
     Scanning only these keeps the in-process loop fast (a ray cast per beam ray is the
     costliest part of a tick); the guard gives the same answer.
     """
     angles = [
-        a for a in geometry.angles if abs(math.remainder(a, 2.0 * math.pi)) <= guard.half_angle
+        a
+        for a in geometry.angles
+        if min(
+            abs(math.remainder(a, 2.0 * math.pi)), abs(math.remainder(a + math.pi, 2.0 * math.pi))
+        )
+        <= guard.half_angle
     ]
     return msgspec.structs.replace(geometry, angles=angles)
 
 
 class TaskSim:
-    """World, camera, forward sonars, perception and primitive executor, stepped in-process."""
+    """World, camera, guarded sonars, perception and primitive executor, stepped in-process."""
 
     def __init__(self, config: TaskSimConfig | None = None) -> None:
         self.config = cfg = config or TaskSimConfig()
         self.discretiser = Discretiser(cfg.discretiser)
         self.perception = Perception(cfg.perception, self.discretiser)
-        self.sonar_geometry = forward_sonars(default_sonar_geometry(), cfg.guard)
+        self.sonar_geometry = guarded_sonars(default_sonar_geometry(), cfg.guard)
         self.executor = PrimitiveExecutor(
             cfg.primitives, guard=SonarGuard(self.sonar_geometry, cfg.guard)
         )
@@ -159,17 +164,15 @@ class TaskSim:
         robot = world.robot
         return self.discretiser.state_in(frame, robot.x, robot.y, robot.theta)
 
-    def perceive_truth(self, sigma: float = 0.05) -> None:
-        """Seed the estimates from the truth (no search), as a well-localised robot would have
-        them: for sampling the transition model robot pose by robot pose."""
-        odom, robot, world = self.world.odometry(), self.world.robot, self.world
-        for colour, (x, y) in (("box", (world.box.x, world.box.y)), ("goal", world.goal)):
-            # Odometry equals the truth right after a reset: the point maps 1:1.
-            dx, dy = x - robot.x, y - robot.y
-            rot = odom.theta - robot.theta
-            px = odom.x + math.cos(rot) * dx - math.sin(rot) * dy
-            py = odom.y + math.sin(rot) * dx + math.cos(rot) * dy
-            self.perception.seed(colour, px, py, sigma, odom.stamp)  # type: ignore[arg-type]
+    def perceive_truth(self, rng: np.random.Generator, sigma: float) -> None:
+        """Seed the estimates from the truth plus Gaussian noise of std ``sigma`` (m), as a
+        robot that has already located both objects would hold them. Call right after
+        :meth:`place`, while odometry still equals the true pose."""
+        world, stamp = self.world, self.world.time
+        bx, by = np.array([world.box.x, world.box.y]) + rng.normal(0.0, sigma, 2)
+        gx, gy = np.array(world.goal) + rng.normal(0.0, sigma, 2)
+        self.perception.seed("box", float(bx), float(by), sigma, stamp)
+        self.perception.seed("goal", float(gx), float(gy), sigma, stamp)
 
 
 def jittered(pose: Pose, rng: np.random.Generator, position: float, heading: float) -> Pose:
@@ -267,11 +270,14 @@ class BoxPushApproachEnv(_BoxPushEnv):
 class BoxPushTurnEnv(_BoxPushEnv):
     """``turn``: in region "A", turn until facing the goal direction (24 states).
 
-    ``reset`` puts the robot at a random pose inside "A" (true geometry), searches, then turns
-    it to a random task-frame heading. Reward 1 with heading sector 0 in "A" (terminated);
-    leaving "A" terminates with reward 0 (the observation is then the "A" cell on the same
-    side, see :meth:`Discretiser.turn_index`).
+    ``reset`` puts the robot at a random pose inside "A" (true geometry) with box and goal
+    already located, then turns it to a random task-frame heading. Reward 1 with heading
+    sector 0 in "A" (terminated); leaving "A" terminates with reward 0 (the observation is then
+    the "A" cell on the same side, see :meth:`Discretiser.turn_index`).
     """
+
+    seed_sigma = 0.05
+    """Standard deviation (m) of the start estimates of box and goal around the truth."""
 
     def __init__(self, config: TaskSimConfig | None = None) -> None:
         super().__init__(config)
@@ -289,8 +295,10 @@ class BoxPushTurnEnv(_BoxPushEnv):
         x, y = frame.inverse_point(distance * math.cos(bearing), distance * math.sin(bearing))
         robot = Pose(x, y, rng.uniform(-math.pi, math.pi))
         sim.place(robot, box, scenario.goal, seed)
-        if not sim.search():
-            return False
+        # From inside "A" the box hides the goal marker, so the search rule cannot work here:
+        # start as ``approach`` ends, with both objects located (estimates seeded near the
+        # truth with the uncertainty a search leaves).
+        sim.perceive_truth(rng, self.seed_sigma)
         heading = rng.uniform(-math.pi, math.pi)
         odom = sim.world.odometry()
         turn = math.remainder(

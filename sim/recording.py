@@ -13,8 +13,9 @@ from typing import Any
 
 import numpy as np
 
+from interfaces.messages import BlobList, EpisodeStart, SonarScan
 from interfaces.recording import Recording, Stamp, circle, planar, yaw_quaternions
-from sim.world import Pose, WorldConfig
+from sim.world import Pose, World, WorldConfig
 
 ROBOT_COLOUR = (150, 150, 150)
 BOX_COLOUR = (230, 120, 20)
@@ -26,12 +27,17 @@ LINE = 0.015
 
 
 class SimRecorder:
-    """Logs the true walls, floor, goal, box and robot of one simulated world."""
+    """Logs the true walls, floor, goal, box and robot of one simulated world.
+
+    :meth:`goal` and :meth:`poses` take plain data; :meth:`on_tick` and :meth:`on_episode`
+    are the hooks of ``sim.base_node.SimBaseRecorder``.
+    """
 
     def __init__(self, recording: Recording, config: WorldConfig | None = None) -> None:
         self._recording = recording
         self._config = config or WorldConfig()
         self._poses = recording.channel(self._render_poses, counters=False)
+        self._goal_due = True
         if recording.enabled:
             self._log_static(recording.sdk)
 
@@ -92,6 +98,17 @@ class SimRecorder:
                 labels=["goal"],
             ),
         )
+
+    def on_episode(self, start: EpisodeStart) -> None:
+        """A new episode (the world was just reset): its goal is logged with the next tick."""
+        self._goal_due = True
+
+    def on_tick(self, world: World, sonar: SonarScan, blobs: BlobList) -> None:
+        """After a tick: the true poses at the tick's stamp (the base's run-wide time)."""
+        if self._goal_due:
+            self._goal_due = False
+            self.goal(sonar.stamp, world.goal)
+        self.poses(sonar.stamp, world.robot, world.box)
 
     def poses(self, t: float, robot: Pose, box: Pose) -> None:
         """The true robot and box poses after the tick ending at simulated time ``t`` (s)."""

@@ -15,7 +15,8 @@ Decoding refuses unknown keys, wrong types and out-of-range values, and says whe
 
 Relative paths in the file (``state.dir``, Zenoh ``config_file``, ``zenoh_files``, a DBC) are
 relative to the directory of the file itself, so ``config/robot.toml`` and its installed copy
-``/etc/sspql/robot.toml`` both find their ``zenoh/`` files next to them.
+``/etc/sspql/robot.toml`` both find their ``zenoh/`` files next to them. ``$VAR`` in a path is
+expanded (e.g. systemd's ``${CREDENTIALS_DIRECTORY}``).
 
 ``sspql config check FILE`` validates a file without starting anything: it decodes it, checks
 the files it names exist and that each Zenoh file is a valid Zenoh configuration, and builds
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -34,9 +36,9 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 import msgspec
 
 from controller.task.behaviour import TaskConfig
-from controller.task.discretiser import DiscretiserConfig
+from controller.task.discretiser import N_TURN_STATES, Discretiser, DiscretiserConfig
 from controller.task.perception import PerceptionConfig
-from controller.task.primitives import GuardConfig, PrimitiveConfig
+from controller.task.primitives import GuardConfig, Primitive, PrimitiveConfig
 from controller.task.rules import PushConfig, SearchConfig
 from drivers.can_base import CanBaseConfig
 from interfaces.keys import check_name
@@ -154,8 +156,12 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                         f"{where}.{node}: no such node in this deployment (nodes: "
                         f"{', '.join(sorted(nodes))}{', default' if where == 'zenoh' else ''})"
                     )
-        for node in nodes:
-            _check_loopback(node, self.zenoh_for(node))
+        sessions = [self.zenoh_for(node) for node in sorted(nodes)]
+        for node, session in zip(sorted(nodes), sessions, strict=True):
+            _check_loopback(node, session)
+        if not any(session.listen or session.connect for session in sessions):
+            raise ValueError("zenoh: no node listens or connects anywhere (multicast scouting is "
+                             "off), so the nodes cannot meet: give one node a listen endpoint")
         if self.sim is not None and self.drivers.can_base is not None:
             raise ValueError("sim and drivers.can_base both provide the base: keep one")
         if self.sim is None and self.drivers.can_base is None:
@@ -311,6 +317,7 @@ def _resolve_paths(deployment: Deployment, base: Path) -> Deployment:
     """Make the file's relative paths relative to ``base`` (the file's directory)."""
 
     def resolve(value: str) -> str:
+        value = os.path.expandvars(value)
         return value if not value or Path(value).is_absolute() else str((base / value).resolve())
 
     zenoh = {
@@ -341,8 +348,13 @@ def check(path: Path | str) -> Deployment:
         dbc = Path(deployment.drivers.can_base.dbc)
         if not dbc.is_file():
             raise ConfigError(f"{path}: drivers.can_base.dbc: no such file {dbc}")
-    for subtask in ("approach", "turn"):
-        _check_learner(path, subtask, getattr(deployment.controller.learning, subtask))
+    n_states = {
+        "approach": Discretiser(deployment.controller.discretiser).n_states,
+        "turn": N_TURN_STATES,
+    }
+    for subtask, states in n_states.items():
+        learner = getattr(deployment.controller.learning, subtask)
+        _check_learner(path, subtask, learner, states)
     return deployment
 
 
@@ -357,12 +369,12 @@ def _check_zenoh_file(path: Path | str, node: str, file: Path) -> None:
         raise ConfigError(f"{path}: Zenoh file {file} of node {node}: {error}") from None
 
 
-def _check_learner(path: Path | str, subtask: str, learner: LearnerConfig) -> None:
+def _check_learner(path: Path | str, subtask: str, learner: LearnerConfig, n_states: int) -> None:
     """Build the learner in memory, so a bad name or parameter is refused now."""
     from controller.learning import make_agent
 
     try:
-        make_agent(learner.name, 24, 4, seed=learner.seed, **learner.params)
+        make_agent(learner.name, n_states, len(Primitive), seed=learner.seed, **learner.params)
     except (TypeError, ValueError, KeyError) as error:
         raise ConfigError(f"{path}: controller.learning.{subtask}: {error}") from None
 

@@ -1,10 +1,11 @@
 """Atomic, checksummed snapshots of the learner: arrays plus a JSON header in one file.
 
-A snapshot is written to a temporary file, fsynced, renamed over its final name and the
-directory fsynced, so a crash leaves either the old set of snapshots or the new one, never a
-half-written file under a snapshot name. Each file holds a SHA-256 of its payload: a snapshot
-damaged later (a truncated copy, a bad sector) is detected on load, logged as a warning, and
-the previous one is used instead. The newest ``keep`` snapshots are kept.
+A snapshot is written with the learners' own atomic write (temporary file, fsync, rename,
+directory fsync: :func:`controller.learning.state.write_atomic`), so a crash leaves either
+the old set of snapshots or the new one, never a half-written file under a snapshot name.
+Each file holds a SHA-256 of its payload: a snapshot damaged later (a truncated copy, a bad
+sector) is detected on load, logged as a warning, and the previous one is used instead. The
+newest ``keep`` snapshots are kept.
 
 File layout: ``MAGIC`` (8 bytes) | SHA-256 of the payload (32) | payload length (8, little
 endian) | payload, where the payload is a NumPy ``.npz`` archive (no pickles) whose
@@ -18,7 +19,6 @@ import hashlib
 import io
 import json
 import logging
-import os
 import re
 import zipfile
 from collections.abc import Mapping
@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from controller.learning.state import write_atomic
 
 MAGIC = b"SSPQLSN1"
 _HEADER = len(MAGIC) + 32 + 8
@@ -55,8 +57,9 @@ def encode(meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> bytes:
     if _META in arrays:
         raise ValueError(f"array name {_META!r} is reserved for the header")
     buffer = io.BytesIO()
-    header = np.frombuffer(json.dumps(dict(meta), sort_keys=True).encode(), dtype=np.uint8)
-    np.savez(buffer, **{_META: header}, **{k: np.asarray(v) for k, v in arrays.items()})
+    entries: dict[str, Any] = {k: np.asarray(v) for k, v in arrays.items()}
+    entries[_META] = np.frombuffer(json.dumps(dict(meta), sort_keys=True).encode(), np.uint8)
+    np.savez(buffer, **entries)
     payload = buffer.getvalue()
     return MAGIC + hashlib.sha256(payload).digest() + len(payload).to_bytes(8, "little") + payload
 
@@ -104,15 +107,8 @@ class SnapshotStore:
         """Atomically write the snapshot covering journal rows up to ``seq``; prune old ones."""
         if seq < 0:
             raise ValueError(f"seq must be >= 0, got {seq}")
-        data = encode({**meta, "seq": seq}, arrays)
         final = self.directory / f"snapshot-{seq:012d}.snap"
-        temporary = final.with_suffix(".tmp")
-        with open(temporary, "wb") as file:
-            file.write(data)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, final)
-        _fsync_directory(self.directory)
+        write_atomic(final, encode({**meta, "seq": seq}, arrays))
         for old in self.paths()[self.keep :]:
             old.unlink()
         return final
@@ -131,17 +127,8 @@ class SnapshotStore:
         return None
 
     def remove_temporaries(self) -> None:
-        """Delete half-written ``.tmp`` files a crash during :meth:`write` left behind."""
+        """Delete half-written temporary files a kill during :meth:`write` left behind."""
         if self.directory.is_dir():
-            for path in self.directory.glob("snapshot-*.tmp"):
+            for path in self.directory.glob(".snapshot-*.tmp"):
                 with contextlib.suppress(FileNotFoundError):
                     path.unlink()
-
-
-def _fsync_directory(directory: Path) -> None:
-    """Make a rename in ``directory`` durable."""
-    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -36,16 +36,17 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import msgspec
 import numpy as np
 
 from controller.durable.journal import Journal, JournalError, Kind, Record
 from controller.durable.snapshot import SnapshotStore
+from controller.learning import Agent, agent_from_state, decode_state, encode_state, make_agent
 
 JOURNAL_NAME = "journal.sqlite"
 """The journal's file name inside a learner directory."""
@@ -67,24 +68,13 @@ class AgentSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     n_states: int
     n_actions: int
     seed: int = 0
+    goal_states: list[int] | None = None
     params: dict[str, Any] = {}
 
-    def __post_init__(self) -> None:
-        if self.n_states < 1 or self.n_actions < 1:
-            raise ValueError(f"AgentSpec needs n_states >= 1 and n_actions >= 1, got "
-                             f"{self.n_states} and {self.n_actions}")
-
-
-class Agent(Protocol):
-    """What the durable store needs of a learner (``controller.learning`` agents)."""
-
-    def act(self, s: int) -> int: ...
-
-    def greedy(self, s: int) -> int: ...
-
-    def observe(self, s: int, a: int, r: float, s_next: int, terminated: bool) -> None: ...
-
-    def end_episode(self) -> None: ...
+    def build(self) -> Agent:
+        """A fresh learner (ValueError/TypeError from the registry on a bad spec)."""
+        return make_agent(self.name, self.n_states, self.n_actions, seed=self.seed,
+                          goal_states=self.goal_states, **self.params)
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,34 +115,24 @@ class Restored:
     """The RNG state (JSON) after the newest row: what a snapshot at ``progress.seq`` holds."""
 
 
-def build_agent(spec: AgentSpec) -> Agent:
-    """A fresh learner for ``spec`` from the learner registry."""
-    from controller.learning import make_agent
-
-    agent: Agent = make_agent(spec.name, spec.n_states, spec.n_actions, seed=spec.seed,
-                              **spec.params)
-    return agent
+def encode_agent(agent: Agent) -> np.ndarray:
+    """The learner's complete state in its own file format, as a byte array for a snapshot."""
+    return np.frombuffer(encode_state(agent.state_dict()), dtype=np.uint8)
 
 
-def agent_arrays(agent: Agent) -> dict[str, np.ndarray]:
-    """The learner's learned state as named arrays (Q, counts, episode counters, ...)."""
-    state: dict[str, np.ndarray] = agent.state_dict()  # type: ignore[attr-defined]
-    return state
-
-
-def load_arrays(agent: Agent, arrays: Mapping[str, np.ndarray]) -> None:
-    """Put a snapshot's arrays back into a fresh learner of the same spec."""
-    agent.load_state_dict(dict(arrays))  # type: ignore[attr-defined]
+def decode_agent(data: np.ndarray) -> Agent:
+    """The learner :func:`encode_agent` stored (ValueError if it is not one)."""
+    return agent_from_state(decode_state(data.tobytes()))
 
 
 def rng_state(agent: Agent) -> str:
-    """The learner's RNG state as JSON text."""
-    return json.dumps(agent.rng.bit_generator.state)  # type: ignore[attr-defined]
+    """The learner's RNG state as JSON text (what each journal row carries)."""
+    return json.dumps(agent.rng_state)
 
 
 def set_rng_state(agent: Agent, state: str) -> None:
     """Restore an RNG state saved by :func:`rng_state`."""
-    agent.rng.bit_generator.state = json.loads(state)  # type: ignore[attr-defined]
+    agent.rng_state = json.loads(state)
 
 
 def is_learner_dir(directory: Path) -> bool:
@@ -178,7 +158,6 @@ def stored_spec(journal: Journal) -> AgentSpec | None:
 def restore(journal: Journal, snapshots: SnapshotStore, spec: AgentSpec) -> Restored:
     """Rebuild the learner of ``spec`` after the newest row of ``journal``."""
     started = time.perf_counter()
-    agent = build_agent(spec)
     snapshot = snapshots.load_latest()
     if snapshot is not None and snapshot.seq > journal.last_seq:
         raise StateError(
@@ -189,11 +168,12 @@ def restore(journal: Journal, snapshots: SnapshotStore, spec: AgentSpec) -> Rest
     if snapshot is not None:
         if snapshot.meta.get("spec") != msgspec.to_builtins(spec):
             raise StateError(f"{snapshot.path} was written by another learner spec")
-        load_arrays(agent, snapshot.arrays)
+        agent = decode_agent(snapshot.arrays["agent"])
         seq0, rng = snapshot.seq, str(snapshot.meta["rng"])
         steps, episodes = int(snapshot.meta["steps"]), int(snapshot.meta["episodes"])
         episode_steps = int(snapshot.meta["episode_steps"])
     else:
+        agent = spec.build()
         seq0, rng, steps, episodes, episode_steps = 0, rng_state(agent), 0, 0, 0
     replayed = 0
     last_step: Record | None = None
@@ -342,7 +322,7 @@ class DurableLearner:
             "rng": self._rng,
             "wall_time": time.time(),
         }
-        path = self._snapshots.write(seq, meta, agent_arrays(self.agent))
+        path = self._snapshots.write(seq, meta, {"agent": encode_agent(self.agent)})
         self._snapshot_seq = seq
         return path
 
@@ -357,7 +337,3 @@ class DurableLearner:
         self.close()
 
 
-__all__ = [
-    "AgentSpec", "DurableLearner", "JournalError", "Progress", "RestoreReport", "Restored",
-    "StateError", "learner_dirs", "open_read_only",
-]

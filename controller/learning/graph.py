@@ -34,7 +34,7 @@ def edge_costs(
     """Eq. 1 for every edge leaving ``states`` (sorted, unique): (source, target, cost*)."""
     rows = model.rows(states)
     keep = rows.state != rows.next_state
-    s, s2, a, n = (column[keep] for column in rows)
+    s, s2, a, n = rows.state[keep], rows.next_state[keep], rows.action[keep], rows.n[keep]
     if s.size == 0:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, np.zeros(0, dtype=np.float64)

@@ -1,14 +1,16 @@
 """The learned transition model (SPEC eq. 2), shared by every model-based learner.
 
-Counts ``N(s, a, s')`` of observed transitions, stored sparsely: memory grows with the number of
+Counts ``N(s, a, s')`` of observed transitions, and beside each count the sum of its rewards and
+the number of times it terminated an episode (what Dyna-Q and prioritized sweeping replay; the
+SSP planners read only the counts). Stored sparsely: memory grows with the number of
 distinct transitions seen (plus a dense ``N(s, a)`` table the size of Q), never with
 states x states, so the same code serves 432 states and 1,000,000.
 
-Storage: one sorted ``int64`` array of keys ``(s * S + s') * A + a`` with a parallel array of
-counts, plus a small dict of keys first seen since the last merge. The key order groups rows by
-state, then next state, then action, so every query the planners make (all transitions of a
-state, all actions joining a pair of states) is a contiguous slice found by binary search, and
-merging new keys is one vectorised insert.
+Storage: one sorted ``int64`` array of keys ``(s * S + s') * A + a`` with parallel arrays of
+counts, reward sums and termination counts, plus a small dict of keys first seen since the
+last merge. The key order groups rows by state, then next state, then action, so every query
+the planners make (all transitions of a state, all actions joining a pair of states) is a
+contiguous slice found by binary search, and merging new keys is one vectorised insert.
 """
 
 from __future__ import annotations
@@ -26,12 +28,29 @@ _KEY_LIMIT = 2**62
 
 
 class Transitions(NamedTuple):
-    """Rows of the model, ordered by state, then next state, then action (all ``int64``)."""
+    """Rows of the model, ordered by state, then next state, then action."""
 
     state: IntArray
     next_state: IntArray
     action: IntArray
-    count: IntArray
+    n: IntArray
+    """``N(s, a, s')``, the number of times the row's transition was seen."""
+    reward_sum: FloatArray
+    """Sum of the rewards of the row's transitions (mean reward = reward_sum / count)."""
+    terminal_count: IntArray
+    """How many of the row's transitions terminated the episode."""
+
+
+class Outcomes(NamedTuple):
+    """The seen outcomes of one ``(s, a)``: what a Dyna or sweeping backup needs."""
+
+    next_state: IntArray
+    p: FloatArray
+    """``P(s'|s, a)`` (eq. 2)."""
+    reward: FloatArray
+    """Mean reward of ``s --a--> s'``."""
+    terminal: FloatArray
+    """Fraction of ``s --a--> s'`` transitions that terminated the episode."""
 
 
 class TransitionModel:
@@ -56,35 +75,43 @@ class TransitionModel:
         self._visits: IntArray = np.zeros(n_states * n_actions, dtype=np.int64)
         self._keys: IntArray = np.zeros(0, dtype=np.int64)
         self._counts: IntArray = np.zeros(0, dtype=np.int64)
-        self._pending: dict[int, int] = {}
+        self._rewards: FloatArray = np.zeros(0, dtype=np.float64)
+        self._terminals: IntArray = np.zeros(0, dtype=np.int64)
+        self._pending: dict[int, list[float]] = {}  # key -> [count, reward sum, terminations]
         self._reverse: tuple[IntArray, IntArray] | None = None
 
     # ----------------------------------------------------------------------------- updates
 
-    def observe(self, s: int, a: int, s_next: int) -> None:
+    def observe(self, s: int, a: int, s_next: int, reward: float = 0.0,
+                terminated: bool = False) -> None:
         """Count one transition ``s --a--> s_next``. O(log m) for m distinct transitions."""
         self._visits[s * self.n_actions + a] += 1
         key = (s * self.n_states + s_next) * self.n_actions + a
         pending = self._pending.get(key)
         if pending is not None:
-            self._pending[key] = pending + 1
+            pending[0] += 1
+            pending[1] += reward
+            pending[2] += terminated
             return
         i = int(np.searchsorted(self._keys, key))
         if i < self._keys.size and self._keys[i] == key:
             self._counts[i] += 1
+            self._rewards[i] += reward
+            self._terminals[i] += terminated
         else:
-            self._pending[key] = 1
+            self._pending[key] = [1, reward, int(terminated)]
 
     def _merge(self) -> None:
         """Fold the keys first seen since the last merge into the sorted arrays."""
         if not self._pending:
             return
         keys = np.fromiter(sorted(self._pending), dtype=np.int64, count=len(self._pending))
-        counts = np.fromiter((self._pending[int(k)] for k in keys), dtype=np.int64,
-                             count=keys.size)
+        stats = np.array([self._pending[int(k)] for k in keys], dtype=np.float64)
         where = np.searchsorted(self._keys, keys)
         self._keys = np.insert(self._keys, where, keys)
-        self._counts = np.insert(self._counts, where, counts)
+        self._counts = np.insert(self._counts, where, stats[:, 0].astype(np.int64))
+        self._rewards = np.insert(self._rewards, where, stats[:, 1])
+        self._terminals = np.insert(self._terminals, where, stats[:, 2].astype(np.int64))
         self._pending.clear()
         self._reverse = None
 
@@ -105,7 +132,8 @@ class TransitionModel:
     @property
     def nbytes(self) -> int:
         """Bytes held by the model's arrays (the pending dict is bounded by one merge)."""
-        return self._visits.nbytes + self._keys.nbytes + self._counts.nbytes
+        return sum(x.nbytes for x in (self._visits, self._keys, self._counts, self._rewards,
+                                      self._terminals))
 
     def count(self, s: int, a: int, s_next: int) -> int:
         """``N(s, a, s')``."""
@@ -121,10 +149,18 @@ class TransitionModel:
 
     def successors(self, s: int, a: int) -> tuple[IntArray, FloatArray]:
         """Next states seen after ``(s, a)`` and their probabilities (empty if untried)."""
+        outcomes = self.outcomes(s, a)
+        return outcomes.next_state, outcomes.p
+
+    def outcomes(self, s: int, a: int) -> Outcomes:
+        """What was seen to follow ``(s, a)``: next states, probabilities, mean rewards and
+        termination frequencies (all empty if untried)."""
         rows = self.rows(np.array([s]))
         mine = rows.action == a
-        visits = self._visits[s * self.n_actions + a]
-        return rows.next_state[mine], rows.count[mine] / max(int(visits), 1)
+        n = rows.n[mine]
+        return Outcomes(rows.next_state[mine], n / max(int(n.sum()), 1),
+                        rows.reward_sum[mine] / np.maximum(n, 1), rows.terminal_count[mine] /
+                        np.maximum(n, 1))
 
     def row_indices(self, states: npt.ArrayLike) -> IntArray:
         """Indices (into the merged arrays) of every row whose state is in ``states``.
@@ -147,15 +183,14 @@ class TransitionModel:
     def rows(self, states: npt.ArrayLike | None = None) -> Transitions:
         """The rows of ``states`` (sorted, unique), or of every state when None."""
         self._merge()
-        if states is None:
-            return self._decode(self._keys, self._counts)
-        index = self.row_indices(states)
-        return self._decode(self._keys[index], self._counts[index])
+        index = np.arange(self._keys.size) if states is None else self.row_indices(states)
+        return self._decode(index)
 
-    def _decode(self, keys: IntArray, counts: IntArray) -> Transitions:
-        pair, action = np.divmod(keys, self.n_actions)
+    def _decode(self, index: IntArray) -> Transitions:
+        pair, action = np.divmod(self._keys[index], self.n_actions)
         state, next_state = np.divmod(pair, self.n_states)
-        return Transitions(state, next_state, action, counts)
+        return Transitions(state, next_state, action, self._counts[index],
+                           self._rewards[index], self._terminals[index])
 
     def best_actions(
         self, states: npt.ArrayLike, next_states: npt.ArrayLike
@@ -197,15 +232,16 @@ class TransitionModel:
             self._reverse = (order, next_of_row[order])
         order, sorted_next = self._reverse
         lo, hi = np.searchsorted(sorted_next, [s_next, s_next + 1])
-        rows = self._decode(self._keys[order[lo:hi]], self._counts[order[lo:hi]])
+        rows = self._decode(order[lo:hi])
         return rows.state, rows.action
 
     # ----------------------------------------------------------------------------- state
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """The counts as arrays (keys and counts); ``N(s, a)`` is derived on load."""
+        """The model as arrays; ``N(s, a)`` is derived again on load."""
         self._merge()
-        return {"model_keys": self._keys.copy(), "model_counts": self._counts.copy()}
+        return {"model_keys": self._keys.copy(), "model_counts": self._counts.copy(),
+                "model_rewards": self._rewards.copy(), "model_terminals": self._terminals.copy()}
 
     @classmethod
     def from_arrays(
@@ -213,15 +249,22 @@ class TransitionModel:
     ) -> TransitionModel:
         """Rebuild a model saved by :meth:`to_arrays`, checking that the arrays are sane."""
         model = cls(n_states, n_actions, mu=mu)
-        keys = np.asarray(arrays["model_keys"])
-        counts = np.asarray(arrays["model_counts"])
-        if keys.dtype != np.int64 or counts.dtype != np.int64 or keys.shape != counts.shape \
-                or keys.ndim != 1:
-            raise ValueError("model arrays must be two int64 vectors of equal length")
+        keys, counts, rewards, terminals = (
+            np.asarray(arrays[name]) for name in
+            ("model_keys", "model_counts", "model_rewards", "model_terminals"))
+        if (keys.ndim != 1 or any(x.shape != keys.shape for x in (counts, rewards, terminals))
+                or keys.dtype != np.int64 or counts.dtype != np.int64
+                or rewards.dtype != np.float64 or terminals.dtype != np.int64):
+            raise ValueError("model arrays must be int64 keys, counts, terminations and float64 "
+                             "rewards, all vectors of one length")
         if keys.size and (keys[0] < 0 or keys[-1] >= n_states * n_states * n_actions
-                          or np.any(np.diff(keys) <= 0) or np.any(counts < 1)):
-            raise ValueError("model keys must be sorted, unique and in range, counts >= 1")
+                          or np.any(np.diff(keys) <= 0) or np.any(counts < 1)
+                          or np.any(terminals < 0) or np.any(terminals > counts)
+                          or not np.all(np.isfinite(rewards))):
+            raise ValueError("model keys must be sorted, unique and in range, counts >= 1, "
+                             "0 <= terminations <= counts, rewards finite")
         model._keys, model._counts = keys.copy(), counts.copy()
+        model._rewards, model._terminals = rewards.copy(), terminals.copy()
         sa = (keys // (n_states * n_actions)) * n_actions + keys % n_actions
         model._visits = np.bincount(sa, weights=counts, minlength=n_states * n_actions
                                     ).astype(np.int64)
@@ -239,7 +282,8 @@ class TransitionModel:
         *,
         mu: float = 1e-6,
     ) -> TransitionModel:
-        """A model holding the given counts (duplicates add up): for tests and benchmarks."""
+        """A model holding the given counts (duplicates add up, rewards 0): for tests and
+        benchmarks that need a model of a known shape without simulating it."""
         s, a, s2, n = (np.asarray(x, dtype=np.int64) for x in (state, action, next_state, count))
         for name, values, bound in (("state", s, n_states), ("action", a, n_actions),
                                     ("next_state", s2, n_states)):
@@ -249,5 +293,7 @@ class TransitionModel:
             raise ValueError("counts must be >= 1")
         keys, inverse = np.unique((s * n_states + s2) * n_actions + a, return_inverse=True)
         counts = np.bincount(inverse, weights=n).astype(np.int64)
-        return cls.from_arrays(n_states, n_actions,
-                               {"model_keys": keys, "model_counts": counts}, mu=mu)
+        return cls.from_arrays(n_states, n_actions, {
+            "model_keys": keys, "model_counts": counts,
+            "model_rewards": np.zeros(keys.size), "model_terminals": np.zeros_like(counts)},
+            mu=mu)

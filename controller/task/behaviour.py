@@ -287,4 +287,3 @@ def _ending(reward: float) -> str:
 
 def _stop(odom: Odometry) -> CmdVel:
     return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
-

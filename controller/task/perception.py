@@ -39,18 +39,29 @@ class PerceptionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     range_sigma_per_metre: float = 0.06
     """...growing by this much (m) per metre of range (range comes from apparent size)."""
     box_side: float = 0.3
+    goal_marker_width: float = 0.4
+    """Diameter (m) of the goal's marker cylinder."""
+    robot_radius: float = 0.18
+    """Radius (m) of the robot's disc: the box's centre is never nearer than this plus half
+    its side (the robot would overlap it), so a robot driving into the box pushes the
+    estimate ahead of it..."""
+    contact_memory: float = 0.5
+    """...as long as the box was seen within this many seconds (a box not seen where the
+    estimate says is probably not there)."""
     """Edge (m) of the square box, whose range is computed here from the blob's apparent
     width: that width lies between the side (seen face-on) and the diagonal (corner-on)."""
     fov: float = math.radians(60.0)
     """The camera's horizontal field of view (rad)."""
-    edge_margin: float = math.radians(1.0)
-    """Blobs reaching within this (rad) of the image edge are cut off, their range too long:
-    they are not used."""
+    edge_margin: float = math.radians(4.0)
+    """Blobs reaching within this (rad) of the image edge are cut off: their size, hence
+    range, is wrong, so they count for their bearing only (see :meth:`Perception.measurement`)."""
+    clipped_range_sigma: float = 1.0
+    """Range standard deviation (m) of a cut-off blob: large enough to carry no range."""
     drift_rate: float = 1e-5
     """Variance growth (m^2/s) of every estimate per axis, robot standing still."""
     drive_noise: float = 4e-3
     """Variance growth (m^2 per metre driven) from odometry's distance and yaw drift."""
-    turn_noise: float = 5e-3
+    turn_noise: float = 2e-2
     """Heading variance (rad^2 per radian turned) of odometry; it displaces an object by its
     distance times the heading error."""
     box_contact_noise: float = 5e-2
@@ -61,13 +72,17 @@ class PerceptionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     located_sigma: float = 0.2
     """Largest standard deviation (m) along any axis for an object to count as located."""
     gate: float = 25.0
-    """Squared Mahalanobis distance of a measurement beyond which the filter re-initialises."""
+    """Squared Mahalanobis distance beyond which a measurement is an outlier."""
+    restart_after: int = 3
+    """Consecutive outliers after which the filter restarts at the latest (the box moved)."""
 
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"PerceptionConfig.{name} must be finite and > 0, got {value}")
+        if self.edge_margin >= 0.5 * self.fov:
+            raise ValueError("PerceptionConfig.edge_margin must be less than half the fov")
 
 
 class Estimate(NamedTuple):
@@ -93,7 +108,12 @@ class Estimate(NamedTuple):
 
 
 class ObjectFilter:
-    """A static 2D point tracked by a filterpy KalmanFilter (F = H = I)."""
+    """A static 2D point tracked by a filterpy KalmanFilter (F = H = I).
+
+    Process noise is accumulated per tick and applied as one predict step when the estimate
+    is next corrected or read: the same result as a predict every tick, at a fraction of the
+    cost (the in-process loop runs this thousands of times per second).
+    """
 
     def __init__(self) -> None:
         self.kf = KalmanFilter(dim_x=2, dim_z=2)
@@ -101,30 +121,67 @@ class ObjectFilter:
         self.kf.H = np.eye(2)
         self.initialised = False
         self.seen = 0.0
+        self._pending = 0.0
+        self._outliers = 0
+
+    @property
+    def position(self) -> tuple[float, float]:
+        """The estimated point (m); meaningful once ``initialised``."""
+        x, y = self.kf.x
+        return float(x), float(y)
+
+    def keep_away(self, x: float, y: float, distance: float) -> None:
+        """Move the estimate radially out to ``distance`` (m) from (x, y) if it is nearer: a
+        solid object cannot overlap the robot, so a robot driving into it pushes it ahead."""
+        if not self.initialised:
+            return
+        ex, ey = self.position
+        gap = math.hypot(ex - x, ey - y)
+        if gap >= distance:
+            return
+        if gap < 1e-9:
+            return
+        scale = distance / gap
+        self.kf.x = np.array([x + (ex - x) * scale, y + (ey - y) * scale])
 
     def grow(self, variance: float) -> None:
-        """The predict step: add ``variance`` (m^2) per axis to the covariance."""
-        if self.initialised and variance > 0.0:
-            self.kf.predict(Q=np.eye(2) * variance)
+        """Add ``variance`` (m^2) per axis of process noise (applied lazily)."""
+        if self.initialised:
+            self._pending += variance
 
-    def correct(self, z: np.ndarray, r: np.ndarray, gate: float, stamp: float) -> None:
-        """Fuse a point measurement ``z`` with covariance ``r``; restart on a gross outlier."""
-        self.seen = stamp
+    def _predict(self) -> None:
+        if self._pending > 0.0:
+            self.kf.predict(Q=np.eye(2) * self._pending)
+            self._pending = 0.0
+
+    def correct(
+        self, z: np.ndarray, r: np.ndarray, stamp: float, gate: float, restart_after: int
+    ) -> None:
+        """Fuse a point measurement ``z`` with covariance ``r``. A measurement beyond ``gate``
+        (squared Mahalanobis distance) is dropped, unless it is the ``restart_after``-th such
+        in a row: then the filter restarts there (the object really moved)."""
+        self._predict()
         if self.initialised:
             innovation = z - self.kf.x
             if float(innovation @ np.linalg.solve(self.kf.P + r, innovation)) <= gate:
                 self.kf.update(z, R=r)
+                self.seen, self._outliers = stamp, 0
+                return
+            self._outliers += 1
+            if self._outliers < restart_after:
                 return
         self.kf.x = z.copy()
         self.kf.P = r.copy()
         self.initialised = True
+        self.seen, self._outliers = stamp, 0
 
     def estimate(self) -> Estimate | None:
         """The current estimate, or None before the first measurement."""
         if not self.initialised:
             return None
-        x, y = self.kf.x
-        return Estimate(float(x), float(y), self.kf.P.copy(), self.seen)
+        self._predict()
+        x, y = self.position
+        return Estimate(x, y, self.kf.P.copy(), self.seen)
 
 
 class Perception:
@@ -149,12 +206,11 @@ class Perception:
         from the pose in ``odom``)."""
         self._predict(odom)
         cfg = self.config
-        half_view = 0.5 * cfg.fov - cfg.edge_margin
         for blob in blobs.blobs if blobs is not None else ():
-            if abs(blob.bearing) + 0.5 * blob.size >= half_view:
-                continue
-            z, r = self.measurement(odom, blob)
-            self._filters[blob.colour].correct(z, r, cfg.gate, odom.stamp)
+            measured = self.measurement(odom, blob)
+            if measured is not None:
+                z, r = measured
+                self._filters[blob.colour].correct(z, r, odom.stamp, cfg.gate, cfg.restart_after)
 
     def _predict(self, odom: Odometry) -> None:
         """Process noise for the odometry motion (and time) since the previous update."""
@@ -168,7 +224,7 @@ class Perception:
         for colour, target in self._filters.items():
             if not target.initialised:
                 continue
-            x, y = target.kf.x
+            x, y = target.position
             distance = math.hypot(x - odom.x, y - odom.y)
             variance = (
                 cfg.drift_rate * elapsed
@@ -178,21 +234,63 @@ class Perception:
             if colour == "box" and distance < cfg.contact_distance:
                 variance += cfg.box_contact_noise * driven
             target.grow(variance)
+        box = self._filters["box"]
+        if odom.stamp - box.seen <= cfg.contact_memory:
+            box.keep_away(odom.x, odom.y, cfg.robot_radius + 0.5 * cfg.box_side)
 
-    def measurement(self, odom: Odometry, blob: Blob) -> tuple[np.ndarray, np.ndarray]:
-        """A blob as a point (m, odometry frame) and its covariance (m^2), linearised.
+    def measurement(self, odom: Odometry, blob: Blob) -> tuple[np.ndarray, np.ndarray] | None:
+        """A blob as a point (m, odometry frame) and its covariance (m^2), linearised through
+        the polar-to-Cartesian map; None when the blob says nothing usable yet.
 
         The camera sits at the robot's centre looking forward (``sim.sensors.CameraConfig``).
         """
-        cfg = self.config
-        angle = odom.theta + blob.bearing
+        polar = self._polar(odom, blob)
+        if polar is None:
+            return None
+        rng, sigma_r, bearing, sigma_b = polar
+        angle = odom.theta + bearing
         c, s = math.cos(angle), math.sin(angle)
-        rng, spread = self._box_range(blob.size) if blob.colour == "box" else (blob.range, 0.0)
         z = np.array([odom.x + rng * c, odom.y + rng * s])
-        sigma_r = math.hypot(cfg.range_sigma + cfg.range_sigma_per_metre * rng, spread)
         jacobian = np.array([[c, -rng * s], [s, rng * c]])
-        polar = np.diag([sigma_r * sigma_r, cfg.bearing_sigma * cfg.bearing_sigma])
-        return z, jacobian @ polar @ jacobian.T
+        covariance = np.diag([sigma_r * sigma_r, sigma_b * sigma_b])
+        return z, jacobian @ covariance @ jacobian.T
+
+    def _polar(self, odom: Odometry, blob: Blob) -> tuple[float, float, float, float] | None:
+        """Range (m), bearing (rad) and their standard deviations (m, rad) of a blob.
+
+        A whole blob: range from its apparent size. A blob cut off at both image edges is a box
+        filling the view: its face is nearer than the distance at which it exactly fills the
+        view, and no nearer than touching the robot. A blob cut off at one edge has one true
+        edge, the inner one; the object's centre lies half its angular width (at the current
+        estimate's range) beyond it; the range is the estimate's, ``clipped_range_sigma``. It
+        says nothing about an object not seen before.
+        """
+        cfg = self.config
+        half_view = 0.5 * cfg.fov - cfg.edge_margin
+        low, high = blob.bearing - 0.5 * blob.size, blob.bearing + 0.5 * blob.size
+        cut_low, cut_high = low <= -half_view, high >= half_view
+        if not (cut_low or cut_high):
+            rng, spread = self._box_range(blob.size) if blob.colour == "box" else (blob.range, 0.0)
+            sigma_r = math.hypot(cfg.range_sigma + cfg.range_sigma_per_metre * rng, spread)
+            return rng, sigma_r, blob.bearing, cfg.bearing_sigma
+        half = 0.5 * cfg.box_side
+        if blob.colour == "box" and cut_low and cut_high:
+            nearest = cfg.robot_radius + half
+            farthest = half / math.tan(0.5 * cfg.fov) + half
+            return 0.5 * (nearest + farthest), 0.5 * (farthest - nearest), 0.0, cfg.bearing_sigma
+        known = self._filters[blob.colour]
+        if not known.initialised or (cut_low and cut_high):
+            return None
+        x, y = known.position
+        rng = max(math.hypot(x - odom.x, y - odom.y), cfg.robot_radius + half)
+        if blob.colour == "box":  # half width between face-on (half) and corner-on (diagonal)
+            narrow, wide = math.atan(half / rng), math.atan(min(math.sqrt(2.0) * half / rng, 10.0))
+        else:
+            narrow = wide = math.asin(min(0.5 * cfg.goal_marker_width / rng, 1.0))
+        offset = 0.5 * (narrow + wide)
+        bearing = high - offset if cut_low else low + offset
+        sigma_b = math.hypot(cfg.bearing_sigma, 0.5 * (wide - narrow))
+        return rng, cfg.clipped_range_sigma, bearing, sigma_b
 
     def _box_range(self, size: float) -> tuple[float, float]:
         """Range (m) to the box centre from its apparent width ``size`` (rad), and the
@@ -249,4 +347,4 @@ class Perception:
             raise ValueError(f"colour must be 'box' or 'goal', got {colour!r}")
         if not (math.isfinite(sigma) and sigma > 0.0):
             raise ValueError(f"sigma must be finite and > 0, got {sigma}")
-        self._filters[colour].correct(np.array([x, y]), np.eye(2) * sigma * sigma, -1.0, stamp)
+        self._filters[colour].correct(np.array([x, y]), np.eye(2) * sigma * sigma, stamp, -1.0, 1)

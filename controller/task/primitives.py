@@ -83,12 +83,12 @@ class PrimitiveConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 class GuardConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The sonar safety stop of forward drives."""
+    """The sonar safety stop of drives: what is too close in the direction of travel."""
 
     stop_range: float = 0.12
-    """A valid sonar reading below this (m) inside the cone stops a forward drive."""
+    """A valid sonar reading below this (m) inside the watched cone stops the drive."""
     half_angle: float = math.radians(25.0)
-    """Half-width (rad) of the cone ahead whose sonars are watched."""
+    """Half-width (rad) of the cone, ahead for forward drives and behind for backward ones."""
 
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:
@@ -98,20 +98,22 @@ class GuardConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 class SonarGuard:
-    """Says when something is too close ahead, from the sonars that look forward."""
+    """Says when something is too close ahead of (or behind) a drive, from the sonars looking
+    that way."""
 
     def __init__(self, geometry: SonarGeometry, config: GuardConfig | None = None) -> None:
         self.config = config or GuardConfig()
-        self.ahead = [
-            index
-            for index, angle in enumerate(geometry.angles)
-            if abs(wrap_angle(angle)) <= self.config.half_angle
+        half = self.config.half_angle
+        self.ahead = [i for i, a in enumerate(geometry.angles) if abs(wrap_angle(a)) <= half]
+        self.behind = [
+            i for i, a in enumerate(geometry.angles) if abs(wrap_angle(a + math.pi)) <= half
         ]
 
-    def blocked(self, scan: SonarScan) -> bool:
-        """Whether a valid forward reading is under ``stop_range``."""
+    def blocked(self, scan: SonarScan, *, forward: bool = True) -> bool:
+        """Whether a valid reading in the cone ahead (``forward``) or behind is too close."""
         limit = self.config.stop_range
-        return any(scan.valid[i] and scan.ranges[i] < limit for i in self.ahead)
+        watched = self.ahead if forward else self.behind
+        return any(scan.valid[i] and scan.ranges[i] < limit for i in watched)
 
 
 def _drive(error: float, gain: float, floor: float, limit: float) -> float:
@@ -123,8 +125,8 @@ class PrimitiveExecutor:
     """Runs one primitive at a time on odometry: ``start``, then ``update`` every tick.
 
     ``done`` turns True when the target is reached, the robot is blocked (no progress for
-    ``stall_window`` s), the ``timeout`` passes, the sonar ``guard`` sees an obstacle ahead of
-    a forward drive or :meth:`stop` is called; ``timed_out`` tells the failures apart from
+    ``stall_window`` s), the ``timeout`` passes, the sonar ``guard`` sees an obstacle in the
+    direction of a drive or :meth:`stop` is called; ``timed_out`` tells the failures apart from
     success. A finished executor commands zero velocity.
     """
 
@@ -178,14 +180,25 @@ class PrimitiveExecutor:
 
     @property
     def needs_sonar(self) -> bool:
-        """Whether :meth:`update` uses a sonar scan this tick (a guarded forward drive)."""
-        return self.guard is not None and not self.done and self.primitive is Primitive.FORWARD
+        """Whether :meth:`update` uses a sonar scan this tick (a guarded drive)."""
+        return (
+            self.guard is not None
+            and not self.done
+            and self.primitive is not None
+            and self.primitive.is_translation
+        )
 
     def update(self, odom: Odometry, sonar: SonarScan | None = None) -> CmdVel:
         """The command for this tick (zero once ``done``); ``sonar`` feeds the guard."""
         if self.done or self.primitive is None:
             return self._command(0.0, 0.0, odom)
-        if sonar is not None and self.needs_sonar and self.guard and self.guard.blocked(sonar):
+        forward = self.primitive is Primitive.FORWARD
+        if (
+            sonar is not None
+            and self.needs_sonar
+            and self.guard is not None
+            and self.guard.blocked(sonar, forward=forward)
+        ):
             self.stop()
             return self._command(0.0, 0.0, odom)
         cfg = self.config

@@ -89,9 +89,9 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     speed: float = 0.15
     """Forward speed (m/s) while pushing."""
-    align_gain: float = 1.0
+    align_gain: float = 1.5
     """Heading offset per radian of robot-box versus box-goal misalignment."""
-    max_offset: float = math.radians(40.0)
+    max_offset: float = math.radians(20.0)
     """Largest heading offset (rad) the alignment correction asks for."""
     heading_gain: float = 2.5
     """Yaw rate per radian of heading error (1/s)."""
@@ -116,12 +116,19 @@ class PushRule:
     def __init__(self, config: PushConfig | None = None) -> None:
         self.config = config or PushConfig()
         self.outcome = PushOutcome.RUNNING
+        self.reason = ""
+        """Why the push ended (for logs and the controller's state)."""
         self._t0: float | None = None
 
     def reset(self) -> None:
         """Begin a new push."""
         self.outcome = PushOutcome.RUNNING
+        self.reason = ""
         self._t0 = None
+
+    def _end(self, outcome: PushOutcome, reason: str, odom: Odometry) -> CmdVel:
+        self.outcome, self.reason = outcome, reason
+        return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
 
     def update(self, odom: Odometry, perception: Perception) -> CmdVel:
         """The command for this tick; zero once ``outcome`` is no longer RUNNING."""
@@ -129,24 +136,20 @@ class PushRule:
         if self._t0 is None:
             self._t0 = odom.stamp
         box, goal = perception.box, perception.goal
-        stop = CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
         if self.outcome is not PushOutcome.RUNNING:
-            return stop
-        if box is None or goal is None or odom.stamp - self._t0 >= cfg.time_limit:
-            self.outcome = PushOutcome.FAILED
-            return stop
+            return self._end(self.outcome, self.reason, odom)
+        if box is None or goal is None:
+            return self._end(PushOutcome.FAILED, "box or goal unknown", odom)
+        if odom.stamp - self._t0 >= cfg.time_limit:
+            return self._end(PushOutcome.FAILED, "time limit", odom)
         if math.hypot(goal.x - box.x, goal.y - box.y) <= cfg.goal_tolerance:
-            self.outcome = PushOutcome.SUCCESS
-            return stop
+            return self._end(PushOutcome.SUCCESS, "box in goal", odom)
         to_box = math.atan2(box.y - odom.y, box.x - odom.x)
         box_to_goal = math.atan2(goal.y - box.y, goal.x - box.x)
-        off_heading = wrap_angle(to_box - odom.theta)
-        if (
-            math.hypot(box.x - odom.x, box.y - odom.y) > cfg.lost_distance
-            or abs(off_heading) > cfg.lost_angle
-        ):
-            self.outcome = PushOutcome.FAILED
-            return stop
+        if math.hypot(box.x - odom.x, box.y - odom.y) > cfg.lost_distance:
+            return self._end(PushOutcome.FAILED, "box too far", odom)
+        if abs(wrap_angle(to_box - odom.theta)) > cfg.lost_angle:
+            return self._end(PushOutcome.FAILED, "box off to the side", odom)
         # Push towards the box, over-steering past it so the robot swings back behind the
         # box-goal line: the box then moves along that line (SPEC "push" rule).
         offset = _clamp(cfg.align_gain * wrap_angle(to_box - box_to_goal), cfg.max_offset)

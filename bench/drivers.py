@@ -1,0 +1,329 @@
+"""``sspql bench drivers``: command-to-wire latency, sonar scan rate and age, camera time.
+
+- **CAN**: a ``cmd_vel`` published on Zenoh to the CAN base driver node, until its
+  ``Set_Input_Vel`` frame is on the bus, over python-can's ``virtual`` bus and over the SLCAN
+  pseudo-terminal of the HIL run (the ODrive emulator answers on the same bus, so the driver is
+  armed and its watchdog content). Commands alternate between two speeds one acceleration
+  step apart, so the first frame carrying the new speed is the command's, not a periodic
+  rewrite. Also the driver's own share: ``CanBase.command`` to the frame on the bus.
+- **Sonar**: the emulated ring writes a 16-sonar DISTANCE_SENSOR cycle every 100 ms into a
+  pty; the driver's reader publishes scans. Scan rate, and the age of a cycle from its first
+  byte written to the scan that carries it.
+- **Camera**: segmentation time per 640x480 frame of rendered scenes, and the whole pipeline
+  through the frame file (write, read, segment).
+
+Results go to ``DIR/drivers.json`` and are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import can
+import numpy as np
+import zenoh
+
+from drivers.camera import BlobSegmenter, CameraPipeline
+from drivers.can_base import CanBase, CanBaseConfig, CanBaseDriver, CanBusConfig
+from drivers.frames import FrameFileSource, FrameFileWriter
+from drivers.kinematics import DiffDrive
+from drivers.odrive import Cmd, split_id
+from drivers.runner import run_driver
+from drivers.sonar import SonarDriverConfig, SonarRingReader
+from interfaces.codec import encode
+from interfaces.keys import Keys
+from interfaces.messages import N_SONARS, CmdVel, SonarScan
+from interfaces.session import ZenohConfig, loopback, open_session
+from sim.emulators.odrive import OdrivePair
+from sim.emulators.slcan import SlcanPty
+from sim.emulators.sonar_ring import SonarRingPty
+from sim.render import FrameRenderer
+from sim.world import Pose, World
+
+
+def summary(samples: list[float]) -> dict[str, float]:
+    """p50, p90, p99, mean and max of ``samples`` (s), in milliseconds."""
+    values = np.array(samples) * 1e3
+    return {
+        "n": float(len(values)),
+        "p50_ms": float(np.percentile(values, 50)),
+        "p90_ms": float(np.percentile(values, 90)),
+        "p99_ms": float(np.percentile(values, 99)),
+        "mean_ms": float(values.mean()),
+        "max_ms": float(values.max()),
+    }
+
+
+# -- CAN -----------------------------------------------------------------------------------
+
+
+class WireTap:
+    """Records when each new left-wheel ``Set_Input_Vel`` value appears on the bus."""
+
+    def __init__(self, node_id: int) -> None:
+        self.node_id = node_id
+        self.arrivals: list[tuple[float, float]] = []
+        self._last: float | None = None
+        self._lock = threading.Lock()
+
+    def see(self, frame: can.Message) -> None:
+        node, cmd = split_id(frame.arbitration_id)
+        if node != self.node_id or cmd != Cmd.SET_INPUT_VEL or frame.is_extended_id:
+            return
+        value = float(np.frombuffer(bytes(frame.data[:4]), dtype="<f4")[0])
+        if value != self._last:
+            with self._lock:
+                self.arrivals.append((time.perf_counter(), value))
+            self._last = value
+
+    def first_after(self, start: float, value: float, timeout: float) -> float | None:
+        """Seconds from ``start`` to the first arrival of ``value`` after it."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                for stamp, seen in self.arrivals:
+                    if stamp >= start and abs(seen - value) < 1e-6:
+                        return stamp - start
+            time.sleep(0.0002)
+        return None
+
+
+@contextmanager
+def emulated_bus(transport: str) -> Iterator[tuple[CanBusConfig, WireTap, OdrivePair]]:
+    """A bus for the driver plus, on the far side, the ODrive emulator and a wire tap."""
+    tap = WireTap(0)
+    stop = threading.Event()
+    if transport == "virtual":
+        channel = f"bench-{uuid.uuid4().hex}"
+        far: can.BusABC = can.Bus(interface="virtual", channel=channel)
+        config = CanBusConfig(interface="virtual", channel=channel)
+    else:
+        far = SlcanPty()
+        config = CanBusConfig(interface="slcan", channel=far.path, options={"sleep_after_open": 0})
+    odrive = OdrivePair(far, (0, 1))
+
+    def serve() -> None:
+        while not stop.is_set():
+            frame = far.recv(timeout=0.0005)
+            while frame is not None:
+                tap.see(frame)
+                odrive.handle(frame)
+                frame = far.recv(timeout=0.0)
+            odrive.advance(time.monotonic())
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        yield config, tap, odrive
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        far.shutdown()
+
+
+def can_latency(transport: str, samples: int, port: int) -> dict[str, dict[str, float]]:
+    """cmd_vel publish -> frame on the wire through the driver node, and the driver alone."""
+    results: dict[str, dict[str, float]] = {}
+    speeds = (0.100, 0.110)  # 0.01 m/s apart: within one 20 ms acceleration step
+    with emulated_bus(transport) as (bus_config, tap, _odrive):
+        config = CanBaseConfig(bus=bus_config)
+        drive = DiffDrive(config.kinematics)
+        targets = [drive.motor_velocities(speed, 0.0)[0] for speed in speeds]
+        keys = Keys("bench")
+        stop = threading.Event()
+        node = threading.Thread(
+            target=run_driver,
+            args=(
+                CanBaseDriver(config, keys),
+                ZenohConfig(connect=[loopback(port)]),
+                keys,
+                "can-base",
+            ),
+            kwargs={"stop": stop},
+            daemon=True,
+        )
+        with open_session(ZenohConfig(listen=[loopback(port)])) as session:
+            publisher = session.declare_publisher(keys.cmd_vel, express=True)
+            node.start()
+            try:
+                # warm up: wait until the route exists and the base is armed and following
+                warm = _wait(lambda: _publish_until(publisher, tap, speeds[0], targets[0]), 10.0)
+                if not warm:
+                    raise RuntimeError(f"CAN driver over {transport} never answered")
+                delays = []
+                for index in range(samples):
+                    which = (index + 1) % 2
+                    payload = encode(CmdVel(speeds[which], 0.0))
+                    start = time.perf_counter()
+                    publisher.put(payload)
+                    delay = tap.first_after(start, targets[which], 1.0)
+                    if delay is not None:
+                        delays.append(delay)
+                    time.sleep(0.01)
+                results["zenoh_to_wire"] = summary(delays)
+            finally:
+                stop.set()
+                node.join(timeout=10)
+                publisher.undeclare()
+    with emulated_bus(transport) as (bus_config, tap, _odrive):
+        config = CanBaseConfig(bus=bus_config)
+        bus = config.bus.open()
+        try:
+            base = CanBase(config, bus)
+            base.start(time.monotonic())
+            delays = []
+            for index in range(samples):
+                which = (index + 1) % 2
+                start = time.perf_counter()
+                base.command(CmdVel(speeds[which], 0.0), time.monotonic())
+                delay = tap.first_after(start, targets[which], 1.0)
+                if delay is not None:
+                    delays.append(delay)
+                base.receive(0.0, time.monotonic)
+                base.step(time.monotonic())
+                time.sleep(0.01)
+            results["driver_to_wire"] = summary(delays)
+        finally:
+            bus.shutdown()
+    return results
+
+
+def _publish_until(publisher: zenoh.Publisher, tap: WireTap, speed: float, target: float) -> bool:
+    start = time.perf_counter()
+    publisher.put(encode(CmdVel(speed, 0.0)))
+    return tap.first_after(start - 0.05, target, 0.05) is not None
+
+
+def _wait(condition: Callable[[], bool], timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+    return False
+
+
+# -- sonar ---------------------------------------------------------------------------------
+
+
+def sonar_rate_and_age(seconds: float) -> dict[str, float | dict[str, float]]:
+    """Scans per second and cycle-written -> scan-published age over ``seconds``."""
+    config = SonarDriverConfig()
+    ring = SonarRingPty(config.geometry())
+    reader = SonarRingReader(SonarDriverConfig(port=ring.path))
+    written: dict[int, float] = {}
+    stop = threading.Event()
+
+    def emit() -> None:
+        cycle = 0
+        next_time = time.monotonic()
+        while not stop.is_set():
+            ranges = [1.0 + 0.01 * (cycle % 300)] + [2.0] * (N_SONARS - 1)
+            scan = SonarScan(
+                ranges=ranges,
+                ages=[0.0] * N_SONARS,
+                valid=[True] * N_SONARS,
+                max_range=5.0,
+                stamp=0.0,
+            )
+            written[cycle % 300] = time.monotonic()
+            ring.send_scan(scan, cycle * 100)
+            cycle += 1
+            next_time += 0.1
+            stop.wait(max(0.0, next_time - time.monotonic()))
+
+    thread = threading.Thread(target=emit, daemon=True)
+    ages: list[float] = []
+    oldest: list[float] = []
+    scans = 0
+    try:
+        thread.start()
+        start = time.monotonic()
+        first: float | None = None
+        while time.monotonic() - start < seconds:
+            scan = reader.poll(0.05, time.monotonic)
+            if scan is None or not all(scan.valid):
+                continue
+            scans += 1
+            first = scan.stamp if first is None else first
+            cycle = round((scan.ranges[0] - 1.0) / 0.01)
+            if cycle in written:
+                ages.append(scan.stamp - written[cycle])
+            oldest.append(max(scan.ages))
+        span = time.monotonic() - (first if first is not None else start)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        reader.close()
+        ring.close()
+    return {
+        "scan_rate_hz": scans / span if span > 0 else 0.0,
+        "cycle_to_scan": summary(ages),
+        "oldest_reading_age": summary(oldest),
+        "bad_data": float(reader.stats.bad_data + reader.stats.crc_errors),
+    }
+
+
+# -- camera --------------------------------------------------------------------------------
+
+
+def camera_time(frames: int, out: Path) -> dict[str, dict[str, float]]:
+    """Segmentation time per 640x480 frame, and the frame-file pipeline's time per frame."""
+    world = World(seed=0)
+    renderer = FrameRenderer(seed=0)
+    rng = np.random.default_rng(0)
+    images = []
+    for _ in range(16):
+        pose = Pose(
+            float(rng.uniform(0.5, 1.5)),
+            float(rng.uniform(1.0, 3.0)),
+            float(rng.uniform(-0.6, 0.6)),
+        )
+        world.reset(robot=pose, box=Pose(2.0, 2.0, 0.0))
+        images.append(renderer.render(world))
+    segmenter = BlobSegmenter()
+    times = []
+    for index in range(frames):
+        start = time.perf_counter()
+        segmenter.segment(images[index % len(images)])
+        times.append(time.perf_counter() - start)
+    writer = FrameFileWriter(out / "bench.frame")
+    pipeline = CameraPipeline(FrameFileSource(writer.path), BlobSegmenter())
+    through = []
+    try:
+        for index in range(min(frames, 200)):
+            start = time.perf_counter()
+            writer.write(images[index % len(images)], time.monotonic())
+            if pipeline.poll(0.5) is not None:
+                through.append(time.perf_counter() - start)
+    finally:
+        pipeline.close()
+        writer.close()
+    return {"segment_640x480": summary(times), "write_read_segment": summary(through)}
+
+
+def main(argv: list[str]) -> int:
+    """Run the three measurements, print them and write ``DIR/drivers.json``."""
+    parser = argparse.ArgumentParser(prog="sspql bench drivers", description=__doc__)
+    parser.add_argument("--out", type=Path, required=True, help="directory for drivers.json")
+    parser.add_argument("--samples", type=int, default=300, help="commands per CAN transport")
+    parser.add_argument("--sonar-seconds", type=float, default=5.0)
+    parser.add_argument("--frames", type=int, default=500)
+    parser.add_argument("--port", type=int, default=7460, help="loopback port for Zenoh")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, object] = {
+        "can_virtual": can_latency("virtual", args.samples, args.port),
+        "can_slcan_pty": can_latency("slcan", args.samples, args.port + 1),
+        "sonar": sonar_rate_and_age(args.sonar_seconds),
+        "camera": camera_time(args.frames, args.out),
+    }
+    (args.out / "drivers.json").write_text(json.dumps(results, indent=2))
+    print(json.dumps(results, indent=2))
+    return 0

@@ -1,0 +1,136 @@
+"""``sspql bench journal``: what durable learning costs per transition and per restart.
+
+- **Per transition**: :meth:`DurableLearner.record_step` on the task's learner (SSPQL, 432
+  states x 4 actions): the Q and model update, the RNG state, and the SQLite commit with its
+  fsync (WAL, ``synchronous=FULL``); and the bare journal append alone, to separate the disk's
+  share. Also ``end_episode`` (the replan plus one journaled row).
+- **Restart to resume**: opening a learner directory whose newest snapshot is followed by ``N``
+  journal rows (``N`` = 0, 1000, 10000 by default): snapshot load plus replay, i.e. the time
+  from process start-up to the first action, excluding Python's own start.
+
+Transitions are synthetic (uniform next states, seeded); an episode ends on one of the 24
+region-A states or after 50 steps, so replans happen as often as in the task. The state
+directory is a temporary directory on the same filesystem as ``--out`` (the fsync cost is the
+disk's). Results go to ``DIR/journal.json`` and are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from controller.durable import AgentSpec, DurableLearner
+from controller.durable.journal import Journal
+from controller.task.discretiser import Discretiser
+from controller.task.primitives import Primitive
+
+EPISODE_STEPS = 50
+
+
+def _spec() -> AgentSpec:
+    discretiser = Discretiser()
+    return AgentSpec("sspql", discretiser.n_states, len(Primitive), seed=0,
+                     goal_states=discretiser.region_a_states())
+
+
+def _percentiles(samples: list[float]) -> dict[str, float]:
+    """n, p50, p99, mean and max of ``samples`` (s), in microseconds."""
+    us = np.asarray(samples) * 1e6
+    return {"n": len(us), "p50_us": float(np.percentile(us, 50)),
+            "p99_us": float(np.percentile(us, 99)), "mean_us": float(us.mean()),
+            "max_us": float(us.max())}
+
+
+def _learn(learner: DurableLearner, steps: int, rng: np.random.Generator,
+           timings: dict[str, list[float]] | None = None) -> None:
+    """``steps`` synthetic transitions, timing record_step and end_episode if asked."""
+    goals = set(learner.spec.goal_states or ())
+    s, in_episode = int(rng.integers(learner.spec.n_states)), 0
+    for _ in range(steps):
+        a = learner.act(s)
+        s_next = int(rng.integers(learner.spec.n_states))
+        terminated = s_next in goals
+        started = time.perf_counter()
+        learner.record_step(s, a, float(terminated), s_next, terminated)
+        if timings is not None:
+            timings["record_step"].append(time.perf_counter() - started)
+        s, in_episode = s_next, in_episode + 1
+        if terminated or in_episode == EPISODE_STEPS:
+            started = time.perf_counter()
+            learner.end_episode()
+            if timings is not None:
+                timings["end_episode"].append(time.perf_counter() - started)
+            s, in_episode = int(rng.integers(learner.spec.n_states)), 0
+
+
+def per_transition(root: Path, steps: int) -> dict[str, dict[str, float]]:
+    """Latency of record_step, end_episode and a bare journal append."""
+    timings: dict[str, list[float]] = {"record_step": [], "end_episode": []}
+    with DurableLearner(root / "cost", _spec(), snapshot_every=10**9) as learner:
+        _learn(learner, steps, np.random.default_rng(1), timings)
+    bare: list[float] = []
+    with Journal(root / "bare.sqlite") as journal:
+        for k in range(steps):
+            started = time.perf_counter()
+            journal.append_step(k % 432, k % 4, 0.0, (k + 1) % 432, False, "{}")
+            bare.append(time.perf_counter() - started)
+    return {name: _percentiles(samples)
+            for name, samples in {**timings, "journal_append": bare}.items()}
+
+
+def restart(root: Path, replay_rows: list[int], repeats: int) -> list[dict[str, float]]:
+    """Time to open a learner whose snapshot is followed by each number of journal rows."""
+    results = []
+    for rows in replay_rows:
+        directory = root / f"restart-{rows}"
+        rng = np.random.default_rng(2)
+        with DurableLearner(directory, _spec(), snapshot_every=10**9) as learner:
+            _learn(learner, 2000, rng)  # some experience in the snapshot
+            learner.snapshot()
+            snapshot_seq = learner.progress.seq
+            while learner.progress.seq - snapshot_seq < rows:
+                _learn(learner, 1, rng)
+            target = learner.progress.seq
+        seconds, replayed = [], 0
+        for _ in range(repeats):
+            started = time.perf_counter()
+            with DurableLearner(directory, _spec()) as resumed:
+                seconds.append(time.perf_counter() - started)
+                replayed = resumed.report.replayed
+                assert resumed.progress.seq == target
+        results.append({"rows_after_snapshot": replayed,
+                        "median_ms": statistics.median(seconds) * 1e3,
+                        "max_ms": max(seconds) * 1e3})
+    return results
+
+
+def main(argv: list[str]) -> int:
+    """``sspql bench journal --out DIR [--steps N] [--replay 0,1000,10000]``."""
+    parser = argparse.ArgumentParser(prog="sspql bench journal", description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, required=True, help="results directory")
+    parser.add_argument("--steps", type=int, default=2000, help="transitions timed")
+    parser.add_argument("--replay", default="0,1000,10000",
+                        help="comma-separated journal rows after the snapshot")
+    parser.add_argument("--repeats", type=int, default=3, help="restarts timed per size")
+    args = parser.parse_args(argv)
+    replay = [int(n) for n in args.replay.split(",") if n]
+    args.out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=args.out, prefix="journal-bench-") as scratch:
+        results = {
+            "per_transition": per_transition(Path(scratch), args.steps),
+            "restart_to_resume": restart(Path(scratch), replay, args.repeats),
+        }
+    (args.out / "journal.json").write_text(json.dumps(results, indent=2) + "\n")
+    for name, stats in results["per_transition"].items():
+        print(f"{name:>15}: p50 {stats['p50_us']:8.0f} us   p99 {stats['p99_us']:8.0f} us   "
+              f"max {stats['max_us']:8.0f} us   (n={stats['n']:.0f})")
+    for entry in results["restart_to_resume"]:
+        print(f"restart + replay of {entry['rows_after_snapshot']:>6.0f} rows: "
+              f"median {entry['median_ms']:8.1f} ms   max {entry['max_ms']:8.1f} ms")
+    return 0

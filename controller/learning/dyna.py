@@ -1,0 +1,79 @@
+"""Dyna-Q (Sutton 1990): Q-learning plus ``n_planning`` simulated updates per real step.
+
+Each simulated update picks a previously tried ``(s, a)`` uniformly, samples ``s'`` from the
+learned ``P(.|s, a)`` (eq. 2, the model every learner shares) and applies the Q update with the
+transition's mean reward and termination frequency.
+
+The samples come from a planning generator of their own, seeded from the agent's seed and saved
+with the agent: ``observe`` stays a deterministic function of the agent's state and its
+arguments, and never touches the action generator (``rng_state``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from controller.learning.base import QLearningConfig
+from controller.learning.modelbased import ModelAgent
+from controller.learning.state import AgentState
+
+
+class DynaQConfig(QLearningConfig, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Parameters of Dyna-Q (gamma, alpha, epsilon: the paper's, for a like-for-like test)."""
+
+    n_planning: int = 10
+    """Simulated updates per real step, >= 0 (0 is Q-learning); 10 as in Sutton's examples."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.n_planning < 0:
+            raise ValueError(f"n_planning must be >= 0, got {self.n_planning}")
+
+
+class DynaQAgent(ModelAgent):
+    """Dyna-Q on the shared learned model; the policy is argmax Q."""
+
+    name = "dyna_q"
+    config: DynaQConfig
+    config_type = DynaQConfig
+
+    def __init__(self, n_states: int, n_actions: int, *, seed: int = 0,
+                 goal_states: Iterable[int] | None = None,
+                 config: DynaQConfig | None = None) -> None:
+        super().__init__(n_states, n_actions, seed=seed, goal_states=goal_states, config=config)
+        self._planning_rng = np.random.default_rng(np.random.SeedSequence([self.seed, 1]))
+        self._tried = np.zeros(0, dtype=np.int64)  # sorted flat indices s * A + a
+
+    def _learn(self, s: int, a: int, r: float, s_next: int, terminated: bool) -> None:
+        super()._learn(s, a, r, s_next, terminated)
+        pair = s * self.n_actions + a
+        if self.model.visits[s, a] == 1:
+            self._tried = np.insert(self._tried, np.searchsorted(self._tried, pair), pair)
+        for _ in range(self.config.n_planning):
+            self._simulated_update()
+
+    def _simulated_update(self) -> None:
+        rng = self._planning_rng
+        s, a = divmod(int(self._tried[rng.integers(self._tried.size)]), self.n_actions)
+        outcome = self.model.outcomes(s, a)
+        i = min(int(np.searchsorted(np.cumsum(outcome.p), rng.random(), side="right")),
+                outcome.p.size - 1)
+        s_next = int(outcome.next_state[i])
+        bootstrap = (1.0 - outcome.terminal[i]) * self.config.gamma * float(self.q[s_next].max())
+        target = float(outcome.reward[i]) + bootstrap
+        self.q[s, a] += self.config.alpha * (target - self.q[s, a])
+
+    def _state_meta(self) -> dict[str, Any]:
+        return {**super()._state_meta(),
+                "planning_rng": dict(self._planning_rng.bit_generator.state)}
+
+    def _load_state(self, state: AgentState) -> None:
+        super()._load_state(state)
+        self._tried = np.flatnonzero(self.model.visits.ravel() > 0).astype(np.int64)
+        try:
+            self._planning_rng.bit_generator.state = state.meta["planning_rng"]
+        except (TypeError, ValueError, KeyError) as error:
+            raise ValueError(f"agent state has no valid planning_rng: {error}") from error

@@ -1,0 +1,578 @@
+"""What the controller records: what it senses, believes, decides and has learned.
+
+:class:`ControllerRecorder` turns plain data (messages, estimates, state ids, arrays) into
+Rerun entities; :class:`TaskRecording` feeds it from a running :class:`BoxPushTask` and its
+agents (tick, step and episode-end hooks) and keeps the step and episode counters.
+
+Entities (units m and rad; ``world/`` in the odometry frame, which the simulator starts at
+the true pose, so it overlays ``world/truth`` until odometry drifts; ``task/`` and
+``learning/plan`` in the task frame of SPEC eq. 6, box at the origin, goal on +x):
+
+- every tick, buffered and sent as columns: the odometry pose as the transform of
+  ``world/odometry``, ``world/sonar`` and ``world/camera``, whose own geometry is in the robot
+  frame (a static marker and ``/heading``; the rays that saw something; the static
+  ``world/camera/fov`` wedge and ``world/camera/blobs``);
+- every ``estimate_period`` of simulated time and at every learning step:
+  ``world/estimate/box`` and ``world/estimate/goal`` with ``.../ellipse`` (the ``n_sigma``
+  uncertainty ellipses of the Kalman filters);
+- every learning step: ``learning/transition`` (text and the numbers), ``task/robot`` (+
+  ``/heading``), ``task/cell`` (the current cell highlighted), ``task/state``,
+  ``world/estimate/task_frame``, ``learning/q`` and ``learning/vssp`` (one series per action),
+  ``learning/plan`` (the stochastic shortest path through the cells) with
+  ``learning/plan/value`` (its Vssp) and ``learning/plan/cost``;
+- at episode ends: ``learning/steps/<subtask>``, ``learning/episodes`` (text),
+  ``learning/graph/<subtask>`` (the learned transition graph) and
+  ``learning/q_table/<subtask>``;
+- static: ``task/frame``, ``task/box``, ``task/cells`` (all 36), ``task/region_a``;
+  ``task/subtask`` whenever the sub-task changes.
+
+A plan is a fresh path of bounded length each step (never a growing one), and the graph and Q
+tables, which grow with what was learned, are logged only at episode ends.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from controller.task.behaviour import BoxPushTask, EpisodeEnd, Subtask, Transition
+from controller.task.discretiser import N_HEADINGS, N_SECTORS, REGION_A_SECTORS, Discretiser
+from controller.task.primitives import Primitive
+from interfaces.messages import BlobList, Odometry, SonarScan
+from interfaces.recording import Recording, Stamp, planar, yaw_quaternions
+
+ACTION_NAMES = [primitive.name.lower() for primitive in Primitive]
+"""Series names of the per-action plots, in action-id order."""
+
+ODOMETRY_COLOUR = (40, 110, 230)
+ESTIMATE_COLOURS = {"box": (230, 120, 20), "goal": (40, 180, 60)}
+ELLIPSE_ALPHA = 70
+SONAR_COLOUR = (200, 60, 200)
+CAMERA_COLOUR = (230, 200, 40)
+CELL_COLOUR = (170, 170, 170)
+REGION_A_COLOUR = (40, 180, 60)
+HIGHLIGHT_COLOUR = (230, 40, 40)
+PLAN_COLOUR = (40, 110, 230)
+LINE = 0.01
+"""Line radius (m) of thin outlines."""
+
+TIME_TOLERANCE = 1e-6
+"""Seconds of float error tolerated when comparing simulated times (stamps are tick * dt)."""
+
+UP = np.array([0.0, 0.0, 1.0], dtype=np.float32)
+
+ARC_POINTS = 7
+"""Points per arc of a cell outline (every 5 degrees of a 30-degree sector)."""
+
+OPEN_RING_DEPTH = 0.6
+"""How far (m) beyond its inner bound the open outer ring is drawn."""
+
+HEADING_OFFSET = 0.06
+"""A state is drawn this far (m) from its cell centre, towards its heading, so the states of
+one cell (and the path through them) stay apart."""
+
+
+class PointEstimate(Protocol):
+    """An estimated position (m) with its 2x2 covariance (m^2), e.g. ``perception.box``."""
+
+    @property
+    def x(self) -> float: ...
+
+    @property
+    def y(self) -> float: ...
+
+    @property
+    def covariance(self) -> np.ndarray: ...
+
+
+class ControllerRecorder:
+    """Logs the controller's view of one run; every method is a no-op when recording is off.
+
+    ``sonar_angles`` (rad, robot frame) and ``sonar_mount_radius`` (m) place the sonar rays;
+    ``camera_fov`` (rad) and ``camera_range`` (m) draw the camera's view.
+    """
+
+    def __init__(
+        self,
+        recording: Recording,
+        discretiser: Discretiser | None = None,
+        *,
+        sonar_angles: Sequence[float],
+        camera_fov: float,
+        camera_range: float,
+        robot_radius: float = 0.18,
+        sonar_mount_radius: float | None = None,
+        box_side: float = 0.3,
+        n_sigma: float = 2.0,
+    ) -> None:
+        for name, value in (("camera_fov", camera_fov), ("camera_range", camera_range),
+                            ("robot_radius", robot_radius), ("n_sigma", n_sigma)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        self._rec = recording
+        self.discretiser = discretiser or Discretiser()
+        self._sonar_angles = np.asarray(sonar_angles, dtype=np.float64)
+        self._camera_fov = camera_fov
+        self._camera_range = camera_range
+        self._robot_radius = robot_radius
+        self._mount = robot_radius if sonar_mount_radius is None else sonar_mount_radius
+        self._n_sigma = n_sigma
+        self._box_side = box_side
+        self._subtask = ""
+        self._outlines = cell_outlines(self.discretiser)
+        self._positions = state_positions(self.discretiser)
+        channel = recording.channel
+        self._ticks = channel(self._render_ticks)
+        self._estimates = channel(self._render_estimates)
+        self._transitions = channel(self._render_transitions)
+        self._task = channel(self._render_task)
+        self._frame = channel(self._render_frame)
+        self._values = channel(self._render_values)
+        self._plans = channel(self._render_plans)
+        if recording.enabled:
+            self._log_static(recording.sdk)
+
+    @property
+    def enabled(self) -> bool:
+        """Whether anything is recorded (callers may skip gathering data when not)."""
+        return self._rec.enabled
+
+    # -- every tick ------------------------------------------------------------------------------
+
+    def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None
+             ) -> None:
+        """One control tick: the odometry pose, the sonar rays that saw something and the
+        camera's blobs (a missing scan or frame draws none). One buffered row per tick (a few
+        microseconds); all the geometry is computed, vectorised, at flush."""
+        if not self._rec.enabled:
+            return
+        ranges: tuple[float, ...] = ()
+        seen: tuple[bool, ...] = ()
+        if scan is not None:
+            ranges = tuple(scan.ranges)
+            limit = scan.max_range
+            seen = tuple(v and r < limit for r, v in zip(ranges, scan.valid, strict=True))
+        view = () if blobs is None else tuple((b.colour, b.bearing, b.range) for b in blobs.blobs)
+        self._ticks.append(at, (odom.x, odom.y, odom.theta, ranges, seen, view))
+
+    def estimates(self, at: Stamp, box: PointEstimate | None, goal: PointEstimate | None) -> None:
+        """The filtered box and goal positions with their covariances (None: not seen yet,
+        nothing drawn). Shown until the next call: callers may sample it less than every tick."""
+        if self._rec.enabled:
+            self._estimates.append(at, (_moments(box), _moments(goal)))
+
+    # -- every learning step -----------------------------------------------------------------
+
+    def subtask(self, at: Stamp, subtask: str) -> None:
+        """The current sub-task; logged when it changes."""
+        if subtask != self._subtask and self._rec.enabled:
+            self._subtask = subtask
+            self._rec.log("task/subtask", at, self._rec.sdk.TextLog(f"sub-task: {subtask}"))
+
+    def transition(
+        self, at: Stamp, subtask: str, s: int, a: int, r: float, s_next: int, terminated: bool
+    ) -> None:
+        """One learning step as the learner saw it (states in the sub-task's own numbering)."""
+        self._transitions.append(at, (subtask, s, a, r, s_next, terminated))
+
+    def task_state(self, at: Stamp, state: int, pose: tuple[float, float, float]) -> None:
+        """The full discrete state (0..431) and the robot's task-frame pose (m, m, rad)."""
+        self._task.append(at, (state, *pose))
+
+    def task_frame(self, at: Stamp, box: tuple[float, float], goal: tuple[float, float]) -> None:
+        """The task frame (eq. 6) in the map: axes at the estimated box, x towards the goal."""
+        self._frame.append(at, (*box, *goal))
+
+    def values(self, at: Stamp, q: Sequence[float], vssp: Sequence[float]) -> None:
+        """Q(s, .) and Vssp(s, .) of the current state, one value per action."""
+        if len(q) != len(ACTION_NAMES) or len(vssp) != len(ACTION_NAMES):
+            raise ValueError(f"q and vssp need {len(ACTION_NAMES)} values, got {len(q)}, "
+                             f"{len(vssp)}")
+        self._values.append(at, (*q, *vssp))
+
+    def plan(self, at: Stamp, path: Sequence[int], value: float, cost: float) -> None:
+        """The stochastic shortest path from the current state (full state ids, possibly
+        empty), its Vssp and its eq. 1 cost."""
+        self._plans.append(at, (tuple(path), value, cost))
+
+    # -- at episode ends ---------------------------------------------------------------------
+
+    def episode_end(
+        self, at: Stamp, subtask: str, steps: int, ticks: int, outcome: str, *, learned: bool
+    ) -> None:
+        """A sub-task episode ended after ``steps`` learning steps (``ticks`` control
+        periods); ``learned`` sub-tasks get a point on ``learning/steps/<subtask>``. Sends
+        everything buffered, so a viewer is up to date at every episode end."""
+        if not self._rec.enabled:
+            return
+        rr = self._rec.sdk
+        if learned:
+            self._rec.log(f"learning/steps/{subtask}", at, rr.Scalars(float(steps)))
+        self._rec.log(
+            "learning/episodes",
+            at,
+            rr.TextLog(f"episode {at.episode}: {subtask} {outcome} after {steps} steps, "
+                       f"{ticks} ticks"),
+        )
+        self._rec.flush()
+
+    def model(
+        self,
+        at: Stamp,
+        subtask: str,
+        state: npt.ArrayLike,
+        next_state: npt.ArrayLike,
+        q_table: npt.ArrayLike,
+    ) -> None:
+        """The learned transition graph (edges ``state -> next_state``, full state ids, any
+        action) and the sub-task's Q table (states x actions). Bulk data: episode ends only."""
+        if not self._rec.enabled:
+            return
+        rr = self._rec.sdk
+        pairs = np.unique(np.stack([np.asarray(state), np.asarray(next_state)], axis=1), axis=0)
+        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+        nodes = np.unique(pairs)
+        positions = self._positions[nodes]
+        self._rec.log(
+            f"learning/graph/{subtask}",
+            at,
+            # The graph view draws +y downwards: mirror y so it matches the task view.
+            rr.GraphNodes([str(n) for n in nodes], positions=positions * (1.0, -1.0)),
+            rr.GraphEdges([(str(a), str(b)) for a, b in pairs], graph_type="directed"),
+        )
+        table = np.asarray(q_table, dtype=np.float32)
+        self._rec.log(
+            f"learning/q_table/{subtask}", at, rr.Tensor(table, dim_names=("state", "action"))
+        )
+
+    # -- rendering -----------------------------------------------------------------------------
+
+    def _log_static(self, rr: Any) -> None:
+        static = self._rec.static
+        r = self._robot_radius
+        static("world/odometry", rr.Points3D([(0, 0, 0.01)], radii=0.04, colors=ODOMETRY_COLOUR))
+        static("world/odometry/heading", rr.Arrows3D(
+            vectors=[(r, 0, 0)], origins=[(0, 0, 0.01)], radii=LINE, colors=ODOMETRY_COLOUR))
+        static("world/sonar", rr.Arrows3D.from_fields(
+            origins=[(0, 0, 0.02)], radii=0.005, colors=SONAR_COLOUR))
+        half, reach = self._camera_fov / 2, self._camera_range
+        wedge = planar([0, reach * math.cos(half), reach * math.cos(half), 0],
+                       [0, reach * math.sin(half), -reach * math.sin(half), 0], 0.01)
+        static("world/camera/fov", rr.LineStrips3D([wedge], radii=LINE, colors=CAMERA_COLOUR))
+        static("world/camera/blobs", rr.Points3D.from_fields(radii=0.05))
+        static("world/estimate/task_frame", rr.Arrows3D.from_fields(
+            radii=LINE, colors=[(230, 40, 40), (40, 180, 60)], labels=["task x (to goal)", "y"]))
+        for name, colour in ESTIMATE_COLOURS.items():
+            static(f"world/estimate/{name}",
+                   rr.Points3D.from_fields(radii=0.03, colors=colour, labels=f"{name} estimate"))
+            static(f"world/estimate/{name}/ellipse", rr.Ellipsoids3D.from_fields(
+                colors=(*colour, ELLIPSE_ALPHA), fill_mode="solid"))
+        axes = planar([0.5, 0.0], [0.0, 0.5])
+        static("task/frame", rr.Arrows3D(
+            vectors=axes, colors=[(230, 40, 40), (40, 180, 60)], labels=["x: to goal", "y"]))
+        half = self._box_side / 2
+        static("task/box", rr.Boxes3D(half_sizes=[(half, half, half)], centers=[(0, 0, half)],
+                                      colors=ESTIMATE_COLOURS["box"]))
+        static("task/cells", rr.LineStrips3D(
+            list(self._outlines), radii=0.004, colors=CELL_COLOUR,
+            labels=[f"cell {c}" for c in range(len(self._outlines))], show_labels=False))
+        region_a = [self._outlines[sector] for sector in REGION_A_SECTORS]
+        static("task/region_a", rr.LineStrips3D(
+            region_a, radii=0.012, colors=REGION_A_COLOUR, labels=["A", "A"]))
+        static("task/cell", rr.LineStrips3D.from_fields(radii=0.015, colors=HIGHLIGHT_COLOUR))
+        static("task/robot", rr.Points3D.from_fields(radii=0.05, colors=ODOMETRY_COLOUR))
+        static("task/robot/heading", rr.Arrows3D.from_fields(radii=LINE, colors=ODOMETRY_COLOUR))
+        static("learning/plan", rr.LineStrips3D.from_fields(radii=0.01, colors=PLAN_COLOUR))
+        for path in ("learning/q", "learning/vssp"):
+            static(path, rr.SeriesLines(names=ACTION_NAMES))
+
+    def _render_ticks(self, rows: list[tuple[Any, ...]]) -> list[tuple[str, Any]]:
+        rr = self._rec.sdk
+        x, y, theta = np.asarray([row[:3] for row in rows], dtype=np.float64).T
+        # The robot-mounted entities carry the odometry pose as their transform, so their own
+        # geometry (marker, rays, view wedge, blobs) is in the robot frame: static or small.
+        pose = rr.Transform3D.columns(translation=planar(x, y), quaternion=yaw_quaternions(theta))
+        return [
+            ("world/odometry", pose),
+            ("world/sonar", [*pose, *self._sonar_columns(rr, rows)]),
+            ("world/camera", pose),
+            ("world/camera/blobs", self._blob_columns(rr, rows)),
+        ]
+
+    def _render_estimates(self, rows: list[tuple[Any, ...]]) -> list[tuple[str, Any]]:
+        rr = self._rec.sdk
+        return [
+            *self._estimate_columns(rr, "box", [row[0] for row in rows]),
+            *self._estimate_columns(rr, "goal", [row[1] for row in rows]),
+        ]
+
+    def _sonar_columns(self, rr: Any, rows: list[tuple[Any, ...]]) -> Any:
+        """Rays (robot frame) from the centre through each transducer to its echo."""
+        n = self._sonar_angles.size
+        scanned = np.asarray([bool(row[3]) for row in rows])
+        ranges = np.zeros((len(rows), n))
+        seen = np.zeros((len(rows), n), dtype=bool)
+        if scanned.any():
+            ranges[scanned] = [row[3] for row in rows if row[3]]
+            seen[scanned] = [row[4] for row in rows if row[3]]
+        angles = np.broadcast_to(self._sonar_angles, seen.shape)[seen]
+        reach = self._mount + ranges[seen]
+        vectors = planar(reach * np.cos(angles), reach * np.sin(angles))
+        return rr.Arrows3D.columns(vectors=vectors).partition(seen.sum(axis=1))
+
+    def _blob_columns(self, rr: Any, rows: list[tuple[Any, ...]]) -> Any:
+        """Each blob (robot frame) at its bearing and range, in its object's colour."""
+        blobs = [blob for row in rows for blob in row[5]]
+        bearing = np.asarray([b[1] for b in blobs], dtype=np.float64)
+        rng = np.asarray([b[2] for b in blobs], dtype=np.float64)
+        points = planar(rng * np.cos(bearing), rng * np.sin(bearing), 0.05)
+        colours = np.asarray([ESTIMATE_COLOURS.get(b[0], CAMERA_COLOUR) for b in blobs],
+                             dtype=np.uint8).reshape(-1, 3)
+        counts = [len(row[5]) for row in rows]
+        return rr.Points3D.columns(positions=points, colors=colours).partition(counts)
+
+    def _estimate_columns(
+        self, rr: Any, name: str, moments: list[tuple[float, ...] | None]
+    ) -> list[tuple[str, Any]]:
+        """The estimate's point and its ``n_sigma`` ellipse (a flat ellipsoid: 2D views draw
+        +y down, and Ellipses2D cannot rotate)."""
+        known = np.asarray([m is not None for m in moments])
+        values = np.asarray([m for m in moments if m is not None], dtype=np.float64)
+        x, y, a, b, d = values.reshape(-1, 5).T
+        covariance = np.stack([np.stack([a, b], -1), np.stack([b, d], -1)], -2)
+        eigenvalues, eigenvectors = np.linalg.eigh(covariance)
+        major = eigenvectors[:, :, 1]
+        semi = self._n_sigma * np.sqrt(np.clip(eigenvalues, 0.0, None))
+        half_sizes = np.stack([semi[:, 1], semi[:, 0], np.full_like(x, 0.002)], axis=-1)
+        centres = planar(x, y, 0.02)
+        angle = np.arctan2(major[:, 1], major[:, 0])
+        lengths = known.astype(np.int64)
+        return [
+            (f"world/estimate/{name}", rr.Points3D.columns(positions=centres).partition(lengths)),
+            (f"world/estimate/{name}/ellipse", rr.Ellipsoids3D.columns(
+                centers=centres, half_sizes=half_sizes, quaternions=yaw_quaternions(angle)
+            ).partition(lengths)),
+        ]
+
+    def _render_transitions(self, rows: list[tuple[Any, ...]]) -> list[tuple[str, Any]]:
+        rr = self._rec.sdk
+        text = [
+            f"{sub} s={s} a={ACTION_NAMES[a]} r={r:g} s'={s2}" + (" (end)" if done else "")
+            for sub, s, a, r, s2, done in rows
+        ]
+        subtask, s, a, r, s2, done = zip(*rows, strict=True)
+        numbers = rr.AnyValues.columns(
+            subtask=list(subtask), state=np.asarray(s), action=np.asarray(a),
+            reward=np.asarray(r, dtype=np.float64), next_state=np.asarray(s2),
+            terminated=np.asarray(done, dtype=bool),
+        )
+        return [("learning/transition", [*rr.TextLog.columns(text=text), *numbers])]
+
+    def _render_task(self, rows: list[tuple[float, ...]]) -> list[tuple[str, Any]]:
+        rr = self._rec.sdk
+        state = np.asarray([row[0] for row in rows], dtype=np.int64)
+        x, y, heading = np.asarray([row[1:] for row in rows]).T
+        cells = state // N_HEADINGS
+        at = planar(x, y, 0.05)
+        arrow = planar(0.15 * np.cos(heading), 0.15 * np.sin(heading))
+        outlines = self._outlines[cells]
+        return [
+            ("task/robot", rr.Points3D.columns(positions=at, labels=[f"s={s}" for s in state])),
+            ("task/robot/heading", rr.Arrows3D.columns(origins=at, vectors=arrow)),
+            ("task/cell", rr.LineStrips3D.columns(strips=outlines + np.float32(0.003) * UP)),
+            ("task/state", rr.Scalars.columns(scalars=state.astype(np.float64))),
+        ]
+
+    def _render_frame(self, rows: list[tuple[float, ...]]) -> list[tuple[str, Any]]:
+        rr = self._rec.sdk
+        bx, by, gx, gy = np.asarray(rows).T
+        direction = np.arctan2(gy - by, gx - bx)
+        x_axis = planar(0.5 * np.cos(direction), 0.5 * np.sin(direction))
+        y_axis = planar(-0.5 * np.sin(direction), 0.5 * np.cos(direction))
+        origins = np.repeat(planar(bx, by, 0.03), 2, axis=0)
+        vectors = np.stack([x_axis, y_axis], axis=1).reshape(-1, 3)
+        columns = rr.Arrows3D.columns(origins=origins, vectors=vectors)
+        return [("world/estimate/task_frame", columns.partition([2] * len(rows)))]
+
+    def _render_values(self, rows: list[tuple[float, ...]]) -> list[tuple[str, Any]]:
+        rr = self._rec.sdk
+        values = np.asarray(rows, dtype=np.float64)
+        n = len(ACTION_NAMES)
+        lengths = [n] * len(rows)
+        return [
+            ("learning/q",
+             rr.Scalars.columns(scalars=values[:, :n].ravel()).partition(lengths)),
+            ("learning/vssp",
+             rr.Scalars.columns(scalars=values[:, n:].ravel()).partition(lengths)),
+        ]
+
+    def _render_plans(self, rows: list[tuple[Any, ...]]) -> list[tuple[str, Any]]:
+        rr = self._rec.sdk
+        points = [self._positions[list(path)] for path, _, _ in rows if path]
+        strips = [planar(p[:, 0], p[:, 1], 0.04) for p in points]
+        labels = [f"Vssp {value:.3g}, cost {cost:.3g}" for path, value, cost in rows if path]
+        lengths = [1 if path else 0 for path, _, _ in rows]
+        value = np.asarray([row[1] for row in rows], dtype=np.float64)
+        cost = np.asarray([row[2] for row in rows], dtype=np.float64)
+        cost[~np.isfinite(cost)] = np.nan  # no path: a gap in the plot
+        return [
+            ("learning/plan",
+             rr.LineStrips3D.columns(strips=strips, labels=labels).partition(lengths)),
+            ("learning/plan/value", rr.Scalars.columns(scalars=value)),
+            ("learning/plan/cost", rr.Scalars.columns(scalars=cost)),
+        ]
+
+
+# -- geometry of the task view ---------------------------------------------------------------
+
+
+def ring_radii(discretiser: Discretiser) -> list[tuple[float, float]]:
+    """Inner and outer drawing radius (m) of each ring; the open outer ring gets a depth."""
+    bounds = [0.0, *discretiser.config.ring_bounds]
+    return [
+        (bounds[i], bounds[i + 1] if i + 1 < len(bounds) else bounds[i] + OPEN_RING_DEPTH)
+        for i in range(discretiser.n_rings)
+    ]
+
+
+def cell_outlines(discretiser: Discretiser) -> np.ndarray:
+    """(cells, points, 3) closed outlines of the position cells in the task frame, indexed by
+    cell id = ring * 12 + sector (sector k spans bearings [30k, 30k + 30) degrees)."""
+    outlines = []
+    for inner, outer in ring_radii(discretiser):
+        for sector in range(N_SECTORS):
+            arc = np.linspace(sector, sector + 1, ARC_POINTS) * (2.0 * np.pi / N_SECTORS)
+            radius = np.concatenate([np.full(ARC_POINTS, inner), np.full(ARC_POINTS, outer),
+                                     [inner]])
+            angle = np.concatenate([arc, arc[::-1], arc[:1]])
+            outlines.append(planar(radius * np.cos(angle), radius * np.sin(angle)))
+    return np.stack(outlines)
+
+
+def state_positions(discretiser: Discretiser) -> np.ndarray:
+    """(states, 2) task-frame points (m) standing for each full state id: its cell's centre,
+    moved ``HEADING_OFFSET`` towards its heading sector."""
+    radii = ring_radii(discretiser)
+    positions = np.empty((discretiser.n_states, 2))
+    for state in range(discretiser.n_states):
+        ring, sector, heading = discretiser.parts(state)
+        radius = sum(radii[ring]) / 2.0
+        bearing = (sector + 0.5) * 2.0 * np.pi / N_SECTORS
+        facing = heading * 2.0 * np.pi / N_HEADINGS
+        positions[state] = (
+            radius * np.cos(bearing) + HEADING_OFFSET * np.cos(facing),
+            radius * np.sin(bearing) + HEADING_OFFSET * np.sin(facing),
+        )
+    return positions
+
+
+# -- feeding the recorder from a running task -------------------------------------------------
+
+
+class TaskRecording:
+    """Hooks a :class:`ControllerRecorder` to a :class:`BoxPushTask` and its agents.
+
+    Pass :meth:`on_step` and :meth:`on_episode` as the task's callbacks (or call them from
+    yours) and call :meth:`tick` right after every ``task.tick``: the callbacks fire inside
+    ``task.tick``, before this tick's odometry is known here, so they only queue their event
+    and :meth:`tick` records it with the odometry and estimates the task just used. Learning
+    steps are counted over the whole run (the ``step`` timeline); the ``episode`` timeline is
+    the task's episode.
+    """
+
+    def __init__(
+        self, recorder: ControllerRecorder, task: BoxPushTask, *, estimate_period: float = 0.3
+    ) -> None:
+        if not estimate_period >= 0.0:
+            raise ValueError(f"estimate_period must be >= 0 s, got {estimate_period}")
+        self.recorder = recorder
+        self.task = task
+        self.estimate_period = estimate_period
+        """Simulated seconds between two recorded estimates (reading them costs the filter a
+        predict step each time: every tick would be ~15 us of the loop)."""
+        self.step = 0
+        self._events: list[tuple[int, Transition | EpisodeEnd]] = []
+        self._estimated_at = -math.inf
+
+    def on_step(self, transition: Transition) -> None:
+        """Queue a finished learning step (recorded at the next :meth:`tick`)."""
+        self.step += 1
+        if self.recorder.enabled:
+            self._events.append((self.step, transition))
+
+    def on_episode(self, end: EpisodeEnd) -> None:
+        """Queue a finished sub-task episode (recorded at the next :meth:`tick`)."""
+        if self.recorder.enabled and end.outcome != "interrupted":
+            self._events.append((self.step, end))
+
+    def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None) -> None:
+        """Record this tick's sensors and beliefs, then the steps and episodes it finished."""
+        recorder = self.recorder
+        if not recorder.enabled:
+            return
+        task = self.task
+        at = Stamp(odom.stamp, self.step, task.episode)
+        recorder.subtask(at, str(task.subtask))
+        recorder.tick(at, odom, sonar, blobs)
+        events, self._events = self._events, []
+        if events or odom.stamp - self._estimated_at >= self.estimate_period - TIME_TOLERANCE:
+            self._estimated_at = odom.stamp
+            recorder.estimates(at, task.perception.box, task.perception.goal)
+        for step, event in events:
+            stamp = Stamp(odom.stamp, step, task.episode)
+            if isinstance(event, Transition):
+                self._record_step(stamp, odom, event)
+            else:
+                self._record_episode(stamp, event)
+
+    def _record_step(self, at: Stamp, odom: Odometry, t: Transition) -> None:
+        """The transition, the state it led to, Q and Vssp there and the plan from there."""
+        recorder, task = self.recorder, self.task
+        recorder.transition(at, str(t.subtask), t.s, t.a, t.r, t.s_next, t.terminated)
+        perception = task.perception
+        if task.state >= 0 and perception.box is not None and perception.goal is not None:
+            recorder.task_state(at, task.state, perception.task_pose(odom))
+            recorder.task_frame(at, perception.box.point, perception.goal.point)
+        agent = task.agents[t.subtask]
+        plan = getattr(agent, "plan", None)
+        vssp = [0.0] * len(ACTION_NAMES)
+        if plan is not None:
+            vssp = [plan.value(t.s_next, a) for a in range(len(ACTION_NAMES))]
+            path = [self._full(t.subtask, s) for s in plan.path(t.s_next)]
+            recorder.plan(at, path, max(vssp), plan.cost(t.s_next))
+        q = getattr(agent, "q", None)
+        if q is not None:
+            recorder.values(at, [float(v) for v in np.asarray(q)[t.s_next]], vssp)
+
+    def _record_episode(self, at: Stamp, end: EpisodeEnd) -> None:
+        """Steps of a sub-task episode; for a learned one also its model and Q table."""
+        recorder = self.recorder
+        agent = self.task.agents.get(end.subtask)
+        recorder.episode_end(at, str(end.subtask), end.steps, end.ticks, end.outcome,
+                             learned=agent is not None)
+        model, q = getattr(agent, "model", None), getattr(agent, "q", None)
+        if model is not None and q is not None:
+            rows = model.rows()
+            recorder.model(at, str(end.subtask), self._full(end.subtask, rows.state),
+                           self._full(end.subtask, rows.next_state), q)
+
+    def _full(self, subtask: Subtask, local: Any) -> Any:
+        """Full state ids (0..431) of the sub-task's own state ids (an int or an array)."""
+        if subtask is not Subtask.TURN:
+            return local
+        turn_state = self.recorder.discretiser.turn_state
+        if isinstance(local, np.ndarray):
+            return np.asarray([turn_state(int(s)) for s in local], dtype=np.int64)
+        return turn_state(int(local))
+
+
+def _moments(estimate: PointEstimate | None) -> tuple[float, ...] | None:
+    """(x, y, var_x, cov_xy, var_y) of an estimate, or None."""
+    if estimate is None:
+        return None
+    a, b, _, d = estimate.covariance.ravel().tolist()
+    return (estimate.x, estimate.y, a, b, d)

@@ -1,0 +1,154 @@
+"""systemd's notify protocol against a fake ``NOTIFY_SOCKET`` (a unix datagram socket here)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from interfaces.notify import Notifier
+
+
+@pytest.fixture
+def notify_socket(tmp_path: Path) -> Iterator[tuple[str, socket.socket]]:
+    """A datagram socket standing in for systemd's: (its NOTIFY_SOCKET value, the socket)."""
+    path = tmp_path / "notify"
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(str(path))
+    server.settimeout(5.0)
+    try:
+        yield str(path), server
+    finally:
+        server.close()
+
+
+def _receive(server: socket.socket) -> str:
+    return server.recv(4096).decode()
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_without_notify_socket_every_call_is_a_no_op() -> None:
+    notifier = Notifier.from_environment({"WATCHDOG_USEC": "1000000"})
+    assert not notifier.enabled and notifier.watchdog_interval is None
+    notifier.ready("up")
+    notifier.status("working")
+    assert notifier.kick() is False
+    notifier.stopping()
+
+
+def test_ready_status_stopping_messages(notify_socket: tuple[str, socket.socket]) -> None:
+    path, server = notify_socket
+    with Notifier.from_environment({"NOTIFY_SOCKET": path}) as notifier:
+        notifier.ready("controller: restored 12 episodes")
+        assert _receive(server) == "READY=1\nSTATUS=controller: restored 12 episodes"
+        notifier.status("episode 13\nstep 4")
+        assert _receive(server) == "STATUS=episode 13 step 4"
+        notifier.stopping()
+        assert _receive(server) == "STOPPING=1"
+
+
+def test_watchdog_cadence_is_half_of_watchdog_usec(
+    notify_socket: tuple[str, socket.socket],
+) -> None:
+    path, server = notify_socket
+    clock = FakeClock()
+    with Notifier(path, 2_000_000, clock=clock) as notifier:  # WatchdogSec=2s
+        assert notifier.watchdog_interval == 1.0
+        notifier.ready()
+        _receive(server)
+        sent = []
+        for _ in range(32):  # an 8 Hz loop kicking every tick for 4 s
+            clock.now += 0.125
+            sent.append(notifier.kick())
+        assert sent == ([False] * 7 + [True]) * 4  # once per second, not once per tick
+        assert [_receive(server) for _ in range(4)] == ["WATCHDOG=1"] * 4
+
+
+def test_watchdog_for_another_pid_is_ignored_and_bad_values_refused() -> None:
+    env = {"NOTIFY_SOCKET": "@sspql-test", "WATCHDOG_USEC": "500000", "WATCHDOG_PID": "1"}
+    assert Notifier.from_environment(env).watchdog_interval is None
+    env["WATCHDOG_PID"] = str(os.getpid())
+    assert Notifier.from_environment(env).watchdog_interval == 0.25
+    with pytest.raises(ValueError, match="WATCHDOG_USEC must be an integer"):
+        Notifier.from_environment({"NOTIFY_SOCKET": "/run/x", "WATCHDOG_USEC": "soon"})
+    with pytest.raises(ValueError, match="absolute path or start with '@'"):
+        Notifier("relative/socket")
+
+
+def test_abstract_namespace_socket() -> None:
+    name = f"sspql-notify-test-{os.getpid()}"
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(b"\0" + name.encode())
+    server.settimeout(5.0)
+    try:
+        with Notifier.from_environment({"NOTIFY_SOCKET": "@" + name}) as notifier:
+            notifier.ready()
+        assert _receive(server) == "READY=1"
+    finally:
+        server.close()
+
+
+# A service main the way a node writes it: activate, READY, loop kicking the watchdog,
+# STOPPING when SIGTERM arrives (through the nodes' own Shutdown flag).
+SERVICE = textwrap.dedent(
+    """
+    import time
+    from interfaces.node import Shutdown
+    from interfaces.notify import Notifier
+
+    notifier = Notifier.from_environment()
+    shutdown = Shutdown()
+    with shutdown.handling_signals():
+        time.sleep(0.2)                       # activation
+        notifier.ready("test service up")
+        while not shutdown.requested:
+            time.sleep(0.01)                  # one control tick
+            notifier.kick()
+        notifier.stopping("SIGTERM")
+    """
+)
+
+
+def test_a_service_process_ready_watchdog_and_stopping_on_sigterm(
+    notify_socket: tuple[str, socket.socket],
+) -> None:
+    path, server = notify_socket
+    started = time.monotonic()
+    child = subprocess.Popen(  # noqa: S603 - our own code
+        [sys.executable, "-c", SERVICE],
+        env={**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000"},
+    )
+    try:
+        assert _receive(server) == "READY=1\nSTATUS=test service up"
+        assert time.monotonic() - started >= 0.2  # not before activation
+        stamps = []
+        for _ in range(6):
+            assert _receive(server) == "WATCHDOG=1"
+            stamps.append(time.monotonic())
+        gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+        assert all(0.07 <= gap <= 0.3 for gap in gaps), gaps  # every ~100 ms (half of 200)
+        child.send_signal(signal.SIGTERM)
+        message = _receive(server)
+        while message == "WATCHDOG=1":
+            message = _receive(server)
+        assert message == "STOPPING=1\nSTATUS=SIGTERM"
+        assert child.wait(timeout=10) == 0
+    finally:
+        if child.poll() is None:
+            child.kill()
+        child.wait(timeout=10)

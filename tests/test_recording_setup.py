@@ -1,0 +1,305 @@
+"""Recording set-up (interfaces.recording): sinks, the disabled fallbacks, parts and viewing."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from interfaces import recording
+from interfaces.recording import (
+    APP_ID,
+    Recording,
+    Sink,
+    Stamp,
+    init,
+    merge_parts,
+    new_recording_id,
+    parse_sink,
+    part_path,
+    recording_files,
+    rerun_cli,
+    summarise,
+    timeline_values,
+    view_main,
+    viewer_url,
+)
+
+
+def verify(path: Path) -> None:
+    """``rerun rrd verify`` accepts the file."""
+    tool = rerun_cli()
+    assert tool is not None
+    result = subprocess.run(
+        [tool, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=30
+    )
+    assert result.returncode == 0, result.stderr
+
+
+def scalars(rec: Recording, path: str, values: list[float]) -> None:
+    """Buffer ``values`` as a scalar series, one row per value, on all three timelines."""
+    channel = rec.channel(lambda rows: [(path, rr.Scalars.columns(scalars=np.asarray(rows)))])
+    for i, value in enumerate(values):
+        channel.append(Stamp(0.1 * i, i, 0), value)
+
+
+# -- parsing -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("file", Sink("file")),
+        ("file:/tmp/x.rrd", Sink("file", "/tmp/x.rrd")),
+        ("connect", Sink("connect")),
+        ("connect:127.0.0.1:9877", Sink("connect", "127.0.0.1:9877")),
+        ("off", Sink("off")),
+    ],
+)
+def test_sinks_parse(text: str, expected: Sink) -> None:
+    assert parse_sink(text) == expected
+
+
+@pytest.mark.parametrize("text", ["spawn", "", "off:now", "FILE"])
+def test_bad_sinks_are_refused_by_name(text: str) -> None:
+    with pytest.raises(ValueError, match="sink"):
+        parse_sink(text)
+
+
+def test_viewer_addresses() -> None:
+    assert viewer_url("9000") == ("rerun+http://127.0.0.1:9000/proxy", "127.0.0.1", 9000)
+    assert viewer_url("localhost:9001")[1:] == ("localhost", 9001)
+    url = "rerun+http://127.0.0.1:9002/proxy"
+    assert viewer_url(url) == (url, "127.0.0.1", 9002)
+    with pytest.raises(ValueError, match="port"):
+        viewer_url("localhost")
+
+
+# -- recording to a file -------------------------------------------------------------------------
+
+
+def test_file_sink_writes_rows_on_every_timeline(tmp_path: Path) -> None:
+    rid = new_recording_id()
+    with init(APP_ID, rid, "file", out_dir=tmp_path) as rec:
+        assert rec.enabled and rec.recording_id == rid
+        scalars(rec, "plots/x", [1.0, 2.0, 3.0])
+        rec.log("plots/event", Stamp(0.3, 3, 1), rr.TextLog("hello"))
+        rec.static("walls", rr.LineStrips3D([[(0, 0, 0), (1, 0, 0)]]))
+    path = tmp_path / "recording.rrd"
+    verify(path)
+    contents = summarise(path)
+    assert contents["/plots/x"].rows == 3
+    assert contents["/plots/x"].timelines == {"sim_time", "step", "episode"}
+    assert contents["/walls"].static
+    assert timeline_values(path, "/plots/x", "step") == [0, 1, 2]
+    # 0.3 s is 300 ms exactly, not 299.999999 (rerun alone would truncate the float)
+    assert timeline_values(path, "/plots/event", "sim_time")[0].microseconds == 300_000
+
+
+def test_channel_needs_counters_it_declared(tmp_path: Path) -> None:
+    with init(APP_ID, new_recording_id(), "file", out_dir=tmp_path) as rec:
+        channel = rec.channel(lambda rows: [], counters=True)
+        with pytest.raises(ValueError, match="step and episode"):
+            channel.append(Stamp(0.0), 1.0)
+
+
+def test_file_sink_needs_a_path_or_directory() -> None:
+    with pytest.raises(ValueError, match="output directory"):
+        init(APP_ID, new_recording_id(), "file")
+
+
+def test_off_records_nothing_and_needs_no_rerun(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(recording, "_import_rerun", _no_rerun)
+    rec = init(APP_ID, new_recording_id(), "off")
+    assert not rec.enabled and rec.recording_id is None
+    scalars(rec, "plots/x", [1.0])
+    rec.flush()
+    rec.close()
+
+
+# -- what must not stop control ------------------------------------------------------------------
+
+
+def _no_rerun() -> None:
+    raise ImportError("No module named 'rerun'")
+
+
+def test_missing_rerun_warns_and_disables(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    monkeypatch.setattr(recording, "_import_rerun", _no_rerun)
+    with caplog.at_level(logging.WARNING, logger="interfaces.recording"):
+        rec = init(APP_ID, new_recording_id(), "file", out_dir=tmp_path)
+    assert not rec.enabled
+    assert "rerun SDK cannot be imported" in caplog.text
+    assert "Control goes on" in caplog.text
+    scalars(rec, "plots/x", [1.0, 2.0])  # a no-op, not an error
+    assert not (tmp_path / "recording.rrd").exists()
+
+
+def test_unwritable_output_warns_and_disables(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    blocker = tmp_path / "not-a-directory"
+    blocker.write_text("a file where the run directory should be")
+    with caplog.at_level(logging.WARNING, logger="interfaces.recording"):
+        rec = init(APP_ID, new_recording_id(), "file", out_dir=blocker / "run")
+    assert not rec.enabled
+    assert f"cannot write {blocker / 'run' / 'recording.rrd'}" in caplog.text
+    scalars(rec, "plots/x", [1.0])
+
+
+def test_connect_without_viewer_warns_at_once(
+    loopback_port: int, caplog: pytest.LogCaptureFixture
+) -> None:
+    started = time.monotonic()
+    with caplog.at_level(logging.WARNING, logger="interfaces.recording"):
+        rec = init(APP_ID, new_recording_id(), f"connect:127.0.0.1:{loopback_port}")
+    assert time.monotonic() - started < 2.0  # rerun's own connect would block for 5 s
+    assert not rec.enabled
+    assert f"no Rerun viewer listens at 127.0.0.1:{loopback_port}" in caplog.text
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the server writes none
+def test_connect_streams_to_a_listening_server(loopback_port: int, tmp_path: Path) -> None:
+    """A headless gRPC server (`rerun --serve-grpc --save`, no viewer window) stands in for a
+    viewer: what the SDK streams arrives there."""
+    tool = rerun_cli()
+    assert tool is not None
+    saved = tmp_path / "served.rrd"
+    server = subprocess.Popen(
+        [tool, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(loopback_port),
+         "--save", str(saved)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 20.0
+        rec = Recording()
+        while not rec.enabled and time.monotonic() < deadline:
+            logging.disable(logging.WARNING)  # the retries' warnings until it listens
+            try:
+                rec = init(APP_ID, new_recording_id(), f"connect:{loopback_port}")
+            finally:
+                logging.disable(logging.NOTSET)
+        assert rec.enabled, "the gRPC server never listened"
+        with rec:
+            scalars(rec, "plots/streamed", [1.0, 2.0, 3.0, 4.0])
+    finally:
+        server.send_signal(signal.SIGINT)  # Ctrl-C: the server finishes its file
+        server.wait(timeout=10)
+    assert summarise(saved)["/plots/streamed"].rows == 4
+
+
+# -- one recording from two processes ------------------------------------------------------------
+
+PART_SCRIPT = """
+import sys
+import numpy as np
+import rerun as rr
+from interfaces.recording import APP_ID, Stamp, init
+role, rid, path = sys.argv[1:4]
+with init(APP_ID, rid, "file:" + path) as rec:
+    channel = rec.channel(
+        lambda rows: [(f"{role}/x", rr.Scalars.columns(scalars=np.asarray(rows)))],
+        counters=False)
+    for i in range(50):
+        channel.append(Stamp(0.1 * i), float(i))
+"""
+
+
+def test_parts_of_two_processes_merge_into_one_recording(tmp_path: Path) -> None:
+    rid = new_recording_id()
+    parts = [part_path(tmp_path, role) for role in ("controller", "sim")]
+    children = [
+        subprocess.Popen([sys.executable, "-c", PART_SCRIPT, role, rid, str(part)])
+        for role, part in zip(("controller", "sim"), parts, strict=True)
+    ]
+    try:
+        assert [child.wait(timeout=60) for child in children] == [0, 0]
+    finally:
+        for child in children:
+            child.kill()
+            child.wait()
+    out = tmp_path / "recording.rrd"
+    assert merge_parts(parts, out)
+    assert not any(part.exists() for part in parts)
+    verify(out)
+    from rerun.chunk import RrdReader
+
+    stores = RrdReader(str(out)).recordings()
+    assert [(s.application_id, s.recording_id) for s in stores] == [(APP_ID, rid)]
+    contents = summarise(out)
+    assert contents["/controller/x"].rows == contents["/sim/x"].rows == 50
+    assert recording_files(tmp_path) == [out]
+
+
+def test_merging_nothing_keeps_going(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING, logger="interfaces.recording"):
+        assert not merge_parts([tmp_path / "recording.controller.rrd"], tmp_path / "out.rrd")
+    assert "nothing merged" in caplog.text
+
+
+# -- sspql view ----------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def run_dir(tmp_path: Path) -> Path:
+    with init(APP_ID, new_recording_id(), "file", out_dir=tmp_path) as rec:
+        scalars(rec, "plots/x", [1.0, 2.0])
+    return tmp_path
+
+
+def test_view_without_display_says_how(
+    run_dir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(recording, "has_display", lambda: False)
+    monkeypatch.setattr(recording, "run_viewer", _no_viewer)
+    assert view_main([str(run_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "No display here" in out and str(run_dir / "recording.rrd") in out
+    assert "--web" in out and "--summary" in out
+
+
+def test_view_with_display_opens_the_recording(
+    run_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    commands: list[list[str]] = []
+    monkeypatch.setattr(recording, "has_display", lambda: True)
+    monkeypatch.setattr(recording, "run_viewer", lambda command: commands.append(command) or 0)
+    assert view_main([str(run_dir)]) == 0
+    assert view_main([str(run_dir), "--web", "9090"]) == 0
+    native, web = commands
+    assert native[1:] == [str(run_dir / "recording.rrd")]
+    assert web[1:3] == [str(run_dir / "recording.rrd"), "--serve-web"]
+    assert "127.0.0.1" in web and "9090" in web
+
+
+def test_view_opens_unmerged_parts_together(tmp_path: Path) -> None:
+    for role in ("controller", "sim"):
+        with init(APP_ID, "same-run", f"file:{part_path(tmp_path, role)}") as rec:
+            scalars(rec, f"{role}/x", [1.0])
+    assert [p.name for p in recording_files(tmp_path)] == [
+        "recording.controller.rrd",
+        "recording.sim.rrd",
+    ]
+
+
+def test_view_summary_and_missing_recording(
+    run_dir: Path, tmp_path_factory: pytest.TempPathFactory, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert view_main([str(run_dir), "--summary"]) == 0
+    assert "/plots/x: 2 rows on episode, sim_time, step" in capsys.readouterr().out
+    assert view_main([str(tmp_path_factory.mktemp("empty"))]) == 1
+    assert "no Rerun recording" in capsys.readouterr().err
+
+
+def _no_viewer(command: list[str]) -> int:
+    raise AssertionError(f"a test must never start a viewer: {command}")
