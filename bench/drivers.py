@@ -33,7 +33,6 @@ import zenoh
 from drivers.camera import BlobSegmenter, CameraPipeline
 from drivers.can_base import CanBase, CanBaseConfig, CanBaseDriver, CanBusConfig
 from drivers.frames import FrameFileSource, FrameFileWriter
-from drivers.kinematics import DiffDrive
 from drivers.odrive import Cmd, split_id
 from drivers.runner import run_driver
 from drivers.sonar import SonarDriverConfig, SonarRingReader
@@ -46,6 +45,9 @@ from sim.emulators.slcan import SlcanPty
 from sim.emulators.sonar_ring import SonarRingPty
 from sim.render import FrameRenderer
 from sim.world import Pose, World
+
+PAUSE_S = 0.05
+"""Between two commands: longer than the control period, shorter than the deadman."""
 
 
 def summary(samples: list[float]) -> dict[str, float]:
@@ -65,11 +67,11 @@ def summary(samples: list[float]) -> dict[str, float]:
 
 
 class WireTap:
-    """Records when each new left-wheel ``Set_Input_Vel`` value appears on the bus."""
+    """Records when the left wheel's ``Set_Input_Vel`` changes value on the bus."""
 
     def __init__(self, node_id: int) -> None:
         self.node_id = node_id
-        self.arrivals: list[tuple[float, float]] = []
+        self.changes: list[float] = []
         self._last: float | None = None
         self._lock = threading.Lock()
 
@@ -80,17 +82,17 @@ class WireTap:
         value = float(np.frombuffer(bytes(frame.data[:4]), dtype="<f4")[0])
         if value != self._last:
             with self._lock:
-                self.arrivals.append((time.perf_counter(), value))
+                self.changes.append(time.perf_counter())
             self._last = value
 
-    def first_after(self, start: float, value: float, timeout: float) -> float | None:
-        """Seconds from ``start`` to the first arrival of ``value`` after it."""
+    def first_after(self, start: float, timeout: float) -> float | None:
+        """Seconds from ``start`` to the first change after it (None within ``timeout`` s)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             with self._lock:
-                for stamp, seen in self.arrivals:
-                    if stamp >= start and abs(seen - value) < 1e-6:
-                        return stamp - start
+                later = [stamp for stamp in self.changes[-4:] if stamp >= start]
+            if later:
+                return later[0] - start
             time.sleep(0.0002)
         return None
 
@@ -131,11 +133,11 @@ def emulated_bus(transport: str) -> Iterator[tuple[CanBusConfig, WireTap, Odrive
 def can_latency(transport: str, samples: int, port: int) -> dict[str, dict[str, float]]:
     """cmd_vel publish -> frame on the wire through the driver node, and the driver alone."""
     results: dict[str, dict[str, float]] = {}
-    speeds = (0.100, 0.110)  # 0.01 m/s apart: within one 20 ms acceleration step
+    # Two speeds, a pause longer than the control period between commands: the ramp towards
+    # one is complete before the next command, so the first change after a publish is its.
+    speeds = (0.100, 0.110)
     with emulated_bus(transport) as (bus_config, tap, _odrive):
         config = CanBaseConfig(bus=bus_config)
-        drive = DiffDrive(config.kinematics)
-        targets = [drive.motor_velocities(speed, 0.0)[0] for speed in speeds]
         keys = Keys("bench")
         stop = threading.Event()
         node = threading.Thread(
@@ -154,7 +156,7 @@ def can_latency(transport: str, samples: int, port: int) -> dict[str, dict[str, 
             node.start()
             try:
                 # warm up: wait until the route exists and the base is armed and following
-                warm = _wait(lambda: _publish_until(publisher, tap, speeds[0], targets[0]), 10.0)
+                warm = _wait(lambda: _publish_until(publisher, tap, speeds[0]), 10.0)
                 if not warm:
                     raise RuntimeError(f"CAN driver over {transport} never answered")
                 delays = []
@@ -163,10 +165,10 @@ def can_latency(transport: str, samples: int, port: int) -> dict[str, dict[str, 
                     payload = encode(CmdVel(speeds[which], 0.0))
                     start = time.perf_counter()
                     publisher.put(payload)
-                    delay = tap.first_after(start, targets[which], 1.0)
+                    delay = tap.first_after(start, 1.0)
                     if delay is not None:
                         delays.append(delay)
-                    time.sleep(0.01)
+                    time.sleep(PAUSE_S)
                 results["zenoh_to_wire"] = summary(delays)
             finally:
                 stop.set()
@@ -183,22 +185,32 @@ def can_latency(transport: str, samples: int, port: int) -> dict[str, dict[str, 
                 which = (index + 1) % 2
                 start = time.perf_counter()
                 base.command(CmdVel(speeds[which], 0.0), time.monotonic())
-                delay = tap.first_after(start, targets[which], 1.0)
+                delay = tap.first_after(start, 1.0)
                 if delay is not None:
                     delays.append(delay)
-                base.receive(0.0, time.monotonic)
-                base.step(time.monotonic())
-                time.sleep(0.01)
+                _settle(base, PAUSE_S)
             results["driver_to_wire"] = summary(delays)
         finally:
             bus.shutdown()
     return results
 
 
-def _publish_until(publisher: zenoh.Publisher, tap: WireTap, speed: float, target: float) -> bool:
+def _publish_until(publisher: zenoh.Publisher, tap: WireTap, speed: float) -> bool:
+    """Publish ``speed`` and tell whether the driver put a changed frame on the bus for it."""
     start = time.perf_counter()
     publisher.put(encode(CmdVel(speed, 0.0)))
-    return tap.first_after(start - 0.05, target, 0.05) is not None
+    seen = tap.first_after(start, 0.05) is not None
+    publisher.put(encode(CmdVel(0.0, 0.0)))
+    time.sleep(PAUSE_S)
+    return seen
+
+
+def _settle(base: CanBase, seconds: float) -> None:
+    """Run the base's receive and periodic step for ``seconds`` (50 Hz, as its node would)."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        base.receive(0.005, time.monotonic)
+        base.step(time.monotonic())
 
 
 def _wait(condition: Callable[[], bool], timeout: float) -> bool:

@@ -5,8 +5,9 @@
   fsync (WAL, ``synchronous=FULL``); and the bare journal append alone, to separate the disk's
   share. Also ``end_episode`` (the replan plus one journaled row).
 - **Restart to resume**: opening a learner directory whose newest snapshot is followed by ``N``
-  journal rows (``N`` = 0, 1000, 10000 by default): snapshot load plus replay, i.e. the time
-  from process start-up to the first action, excluding Python's own start.
+  transitions (``N`` = 0, 1000, 10000 by default, plus their episode-end rows): snapshot load
+  plus replay, i.e. the time from process start-up to the first action, excluding Python's
+  own start.
 
 Transitions are synthetic (uniform next states, seeded); an episode ends on one of the 24
 region-A states or after 50 steps, so replans happen as often as in the task. The state
@@ -84,27 +85,30 @@ def per_transition(root: Path, steps: int) -> dict[str, dict[str, float]]:
             for name, samples in {**timings, "journal_append": bare}.items()}
 
 
-def restart(root: Path, replay_rows: list[int], repeats: int) -> list[dict[str, float]]:
-    """Time to open a learner whose snapshot is followed by each number of journal rows."""
+def restart(root: Path, replay_steps: list[int], repeats: int) -> list[dict[str, float]]:
+    """Time to open a learner whose snapshot is followed by each number of transitions (and
+    the episode ends among them)."""
     results = []
-    for rows in replay_rows:
-        directory = root / f"restart-{rows}"
+    for steps in replay_steps:
+        directory = root / f"restart-{steps}"
         rng = np.random.default_rng(2)
-        with DurableLearner(directory, _spec(), snapshot_every=10**9) as learner:
+        learner = DurableLearner(directory, _spec(), snapshot_every=10**9)
+        try:
             _learn(learner, 2000, rng)  # some experience in the snapshot
             learner.snapshot()
-            snapshot_seq = learner.progress.seq
-            while learner.progress.seq - snapshot_seq < rows:
-                _learn(learner, 1, rng)
+            _learn(learner, steps, rng)
             target = learner.progress.seq
+        finally:
+            learner.close()  # as a kill would: no snapshot of the last ``steps``
         seconds, replayed = [], 0
         for _ in range(repeats):
             started = time.perf_counter()
-            with DurableLearner(directory, _spec()) as resumed:
-                seconds.append(time.perf_counter() - started)
-                replayed = resumed.report.replayed
-                assert resumed.progress.seq == target
-        results.append({"rows_after_snapshot": replayed,
+            resumed = DurableLearner(directory, _spec())
+            seconds.append(time.perf_counter() - started)
+            replayed = resumed.report.replayed
+            assert resumed.progress.seq == target
+            resumed.close()
+        results.append({"steps_after_snapshot": steps, "rows_after_snapshot": replayed,
                         "median_ms": statistics.median(seconds) * 1e3,
                         "max_ms": max(seconds) * 1e3})
     return results
@@ -116,21 +120,21 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, required=True, help="results directory")
     parser.add_argument("--steps", type=int, default=2000, help="transitions timed")
     parser.add_argument("--replay", default="0,1000,10000",
-                        help="comma-separated journal rows after the snapshot")
+                        help="comma-separated transitions journaled after the snapshot")
     parser.add_argument("--repeats", type=int, default=3, help="restarts timed per size")
     args = parser.parse_args(argv)
     replay = [int(n) for n in args.replay.split(",") if n]
     args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=args.out, prefix="journal-bench-") as scratch:
-        results = {
-            "per_transition": per_transition(Path(scratch), args.steps),
-            "restart_to_resume": restart(Path(scratch), replay, args.repeats),
-        }
+        costs = per_transition(Path(scratch), args.steps)
+        restarts = restart(Path(scratch), replay, args.repeats)
+    results = {"per_transition": costs, "restart_to_resume": restarts}
     (args.out / "journal.json").write_text(json.dumps(results, indent=2) + "\n")
-    for name, stats in results["per_transition"].items():
+    for name, stats in costs.items():
         print(f"{name:>15}: p50 {stats['p50_us']:8.0f} us   p99 {stats['p99_us']:8.0f} us   "
               f"max {stats['max_us']:8.0f} us   (n={stats['n']:.0f})")
-    for entry in results["restart_to_resume"]:
-        print(f"restart + replay of {entry['rows_after_snapshot']:>6.0f} rows: "
+    for entry in restarts:
+        print(f"restart + replay of {entry['steps_after_snapshot']:>6.0f} steps "
+              f"({entry['rows_after_snapshot']:.0f} rows): "
               f"median {entry['median_ms']:8.1f} ms   max {entry['max_ms']:8.1f} ms")
     return 0

@@ -169,3 +169,12 @@ def run_policy(env: gym.Env, policy: npt.NDArray[np.int64], episodes: int, seed:
             done = terminated or truncated
         steps.append(count)
     return steps
+
+
+def make_env(task: str) -> gym.Env:
+    """The registered env of ``task`` ("approach_a", "approach_b" or "turn")."""
+    if task == "turn":
+        return gym.make("sspql/BoxPushTurn-v0")
+    if task not in ("approach_a", "approach_b"):
+        raise ValueError(f"task must be approach_a, approach_b or turn, got {task!r}")
+    return gym.make("sspql/BoxPushApproach-v0", initial_config=task[-1])

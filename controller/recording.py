@@ -42,7 +42,7 @@ import numpy.typing as npt
 from controller.task.behaviour import BoxPushTask, EpisodeEnd, Subtask, Transition
 from controller.task.discretiser import N_HEADINGS, N_SECTORS, REGION_A_SECTORS, Discretiser
 from controller.task.primitives import Primitive
-from interfaces.messages import BlobList, Odometry, SonarScan
+from interfaces.messages import N_SONARS, BlobList, Odometry, SonarScan
 from interfaces.recording import Recording, Stamp, planar, yaw_quaternions
 
 ACTION_NAMES = [primitive.name.lower() for primitive in Primitive]
@@ -70,6 +70,12 @@ ARC_POINTS = 7
 
 OPEN_RING_DEPTH = 0.6
 """How far (m) beyond its inner bound the open outer ring is drawn."""
+
+DEFAULT_SONAR_ANGLES = tuple(2.0 * math.pi * i / N_SONARS for i in range(N_SONARS))
+"""The paper's ring: 16 sonars evenly spaced from straight ahead, counter-clockwise (rad)."""
+
+CAMERA_DRAW_RANGE = 4.0
+"""How far (m) the camera's view wedge is drawn when the caller does not say."""
 
 HEADING_OFFSET = 0.06
 """A state is drawn this far (m) from its cell centre, towards its heading, so the states of
@@ -101,9 +107,9 @@ class ControllerRecorder:
         recording: Recording,
         discretiser: Discretiser | None = None,
         *,
-        sonar_angles: Sequence[float],
-        camera_fov: float,
-        camera_range: float,
+        sonar_angles: Sequence[float] = DEFAULT_SONAR_ANGLES,
+        camera_fov: float = math.radians(60.0),
+        camera_range: float = CAMERA_DRAW_RANGE,
         robot_radius: float = 0.18,
         sonar_mount_radius: float | None = None,
         box_side: float = 0.3,
@@ -146,18 +152,9 @@ class ControllerRecorder:
     def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None
              ) -> None:
         """One control tick: the odometry pose, the sonar rays that saw something and the
-        camera's blobs (a missing scan or frame draws none). One buffered row per tick (a few
-        microseconds); all the geometry is computed, vectorised, at flush."""
-        if not self._rec.enabled:
-            return
-        ranges: tuple[float, ...] = ()
-        seen: tuple[bool, ...] = ()
-        if scan is not None:
-            ranges = tuple(scan.ranges)
-            limit = scan.max_range
-            seen = tuple(v and r < limit for r, v in zip(ranges, scan.valid, strict=True))
-        view = () if blobs is None else tuple((b.colour, b.bearing, b.range) for b in blobs.blobs)
-        self._ticks.append(at, (odom.x, odom.y, odom.theta, ranges, seen, view))
+        camera's blobs (a missing scan or frame draws none). The messages themselves are
+        buffered (they are immutable): all the geometry is computed, vectorised, at flush."""
+        self._ticks.append(at, (odom, scan, blobs))
 
     def estimates(self, at: Stamp, box: PointEstimate | None, goal: PointEstimate | None) -> None:
         """The filtered box and goal positions with their covariances (None: not seen yet,
@@ -290,18 +287,47 @@ class ControllerRecorder:
         for path in ("learning/q", "learning/vssp"):
             static(path, rr.SeriesLines(names=ACTION_NAMES))
 
-    def _render_ticks(self, rows: list[tuple[Any, ...]]) -> list[tuple[str, Any]]:
+    def _render_ticks(
+        self, rows: list[tuple[Odometry, SonarScan | None, BlobList | None]]
+    ) -> list[tuple[str, Any]]:
         rr = self._rec.sdk
-        x, y, theta = np.asarray([row[:3] for row in rows], dtype=np.float64).T
+        x, y, theta = np.asarray([(o.x, o.y, o.theta) for o, _, _ in rows], dtype=np.float64).T
         # The robot-mounted entities carry the odometry pose as their transform, so their own
         # geometry (marker, rays, view wedge, blobs) is in the robot frame: static or small.
         pose = rr.Transform3D.columns(translation=planar(x, y), quaternion=yaw_quaternions(theta))
         return [
             ("world/odometry", pose),
-            ("world/sonar", [*pose, *self._sonar_columns(rr, rows)]),
+            ("world/sonar", [*pose, *self._sonar_columns(rr, [scan for _, scan, _ in rows])]),
             ("world/camera", pose),
-            ("world/camera/blobs", self._blob_columns(rr, rows)),
+            ("world/camera/blobs", self._blob_columns(rr, [blobs for _, _, blobs in rows])),
         ]
+
+    def _sonar_columns(self, rr: Any, scans: list[SonarScan | None]) -> Any:
+        """Rays (robot frame) from the centre through each transducer to its echo; invalid
+        readings and those that saw nothing (``max_range``) are left out."""
+        n = self._sonar_angles.size
+        ranges = np.full((len(scans), n), np.inf)
+        valid = np.zeros((len(scans), n), dtype=bool)
+        for i, scan in enumerate(scans):
+            if scan is not None:
+                ranges[i], valid[i] = scan.ranges, scan.valid
+                ranges[i, ranges[i] >= scan.max_range] = np.inf
+        seen = valid & np.isfinite(ranges)
+        angles = np.broadcast_to(self._sonar_angles, seen.shape)[seen]
+        reach = self._mount + ranges[seen]
+        vectors = planar(reach * np.cos(angles), reach * np.sin(angles))
+        return rr.Arrows3D.columns(vectors=vectors).partition(seen.sum(axis=1))
+
+    def _blob_columns(self, rr: Any, frames: list[BlobList | None]) -> Any:
+        """Each blob (robot frame) at its bearing and range, in its object's colour."""
+        blobs = [blob for frame in frames if frame is not None for blob in frame.blobs]
+        bearing = np.asarray([b.bearing for b in blobs], dtype=np.float64)
+        rng = np.asarray([b.range for b in blobs], dtype=np.float64)
+        points = planar(rng * np.cos(bearing), rng * np.sin(bearing), 0.05)
+        colours = np.asarray([ESTIMATE_COLOURS.get(b.colour, CAMERA_COLOUR) for b in blobs],
+                             dtype=np.uint8).reshape(-1, 3)
+        counts = [0 if frame is None else len(frame.blobs) for frame in frames]
+        return rr.Points3D.columns(positions=points, colors=colours).partition(counts)
 
     def _render_estimates(self, rows: list[tuple[Any, ...]]) -> list[tuple[str, Any]]:
         rr = self._rec.sdk
@@ -309,31 +335,6 @@ class ControllerRecorder:
             *self._estimate_columns(rr, "box", [row[0] for row in rows]),
             *self._estimate_columns(rr, "goal", [row[1] for row in rows]),
         ]
-
-    def _sonar_columns(self, rr: Any, rows: list[tuple[Any, ...]]) -> Any:
-        """Rays (robot frame) from the centre through each transducer to its echo."""
-        n = self._sonar_angles.size
-        scanned = np.asarray([bool(row[3]) for row in rows])
-        ranges = np.zeros((len(rows), n))
-        seen = np.zeros((len(rows), n), dtype=bool)
-        if scanned.any():
-            ranges[scanned] = [row[3] for row in rows if row[3]]
-            seen[scanned] = [row[4] for row in rows if row[3]]
-        angles = np.broadcast_to(self._sonar_angles, seen.shape)[seen]
-        reach = self._mount + ranges[seen]
-        vectors = planar(reach * np.cos(angles), reach * np.sin(angles))
-        return rr.Arrows3D.columns(vectors=vectors).partition(seen.sum(axis=1))
-
-    def _blob_columns(self, rr: Any, rows: list[tuple[Any, ...]]) -> Any:
-        """Each blob (robot frame) at its bearing and range, in its object's colour."""
-        blobs = [blob for row in rows for blob in row[5]]
-        bearing = np.asarray([b[1] for b in blobs], dtype=np.float64)
-        rng = np.asarray([b[2] for b in blobs], dtype=np.float64)
-        points = planar(rng * np.cos(bearing), rng * np.sin(bearing), 0.05)
-        colours = np.asarray([ESTIMATE_COLOURS.get(b[0], CAMERA_COLOUR) for b in blobs],
-                             dtype=np.uint8).reshape(-1, 3)
-        counts = [len(row[5]) for row in rows]
-        return rr.Points3D.columns(positions=points, colors=colours).partition(counts)
 
     def _estimate_columns(
         self, rr: Any, name: str, moments: list[tuple[float, ...] | None]
@@ -576,3 +577,21 @@ def _moments(estimate: PointEstimate | None) -> tuple[float, ...] | None:
         return None
     a, b, _, d = estimate.covariance.ravel().tolist()
     return (estimate.x, estimate.y, a, b, d)
+
+
+def task_recording(
+    recording: Recording, task: BoxPushTask, *, sonar_angles: Sequence[float] | None = None
+) -> TaskRecording:
+    """The recorder of a controller running ``task``: camera view, robot and box sizes from
+    the task's perception model, its discretiser's cells; the default sonar ring unless
+    ``sonar_angles`` (rad, e.g. the base's ``SonarGeometry.angles``) says otherwise."""
+    model = task.perception.config
+    recorder = ControllerRecorder(
+        recording,
+        task.discretiser,
+        sonar_angles=DEFAULT_SONAR_ANGLES if sonar_angles is None else sonar_angles,
+        camera_fov=model.fov,
+        robot_radius=model.robot_radius,
+        box_side=model.box_side,
+    )
+    return TaskRecording(recorder, task)

@@ -34,7 +34,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import can
@@ -48,13 +48,14 @@ from drivers.odrive import (
     CanSimpleCodec,
     Cmd,
     ControlMode,
-    FrameError,
     InputMode,
+    MalformedFrame,
+    UnknownFrame,
 )
 from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, run_driver
 from interfaces.keys import Keys
 from interfaces.messages import CmdVel, EStop, Fault, Odometry
-from interfaces.node import Event, Node, Received, configure_logging
+from interfaces.node import DropLog, Event, Node, Received, configure_logging
 from interfaces.safety import Deadman
 
 log = logging.getLogger(__name__)
@@ -172,7 +173,6 @@ class CanStats:
     commands: int = 0
     refused_commands: int = 0
     faults: int = 0
-    last_send_time: float = field(default=0.0)
 
 
 class CanBase:
@@ -196,6 +196,7 @@ class CanBase:
         self.right = AxisStatus(config.right_node, "right")
         self._axes = {config.left_node: self.left, config.right_node: self.right}
         self.stats = CanStats()
+        self.drops = DropLog(log)  # rate-limited warnings about ignored frames
         self.on_fault = on_fault or (lambda fault: None)
         self.source = source
         self.armed = False
@@ -297,16 +298,20 @@ class CanBase:
                 return
             try:
                 decoded = self.codec.decode(frame)
-            except FrameError as error:
-                if "unknown command" in str(error) or "extended id" in str(error):
-                    self.stats.unknown_frames += 1
-                else:
-                    self.stats.malformed_frames += 1
-                log.debug("ignored frame %s: %s", frame, error)
+            except UnknownFrame as error:
+                self.stats.unknown_frames += 1
+                self.drops.record("unknown CAN frames", str(error))
+                return
+            except MalformedFrame as error:
+                self.stats.malformed_frames += 1
+                self.drops.record("malformed CAN frames", str(error))
                 return
             axis = self._axes.get(decoded.node_id)
             if axis is None or decoded.cmd not in (Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES):
                 self.stats.unknown_frames += 1
+                self.drops.record(
+                    "unknown CAN frames", f"{decoded.cmd.name} of node {decoded.node_id}"
+                )
                 return
             if decoded.cmd is Cmd.HEARTBEAT:
                 axis.last_heartbeat = now
@@ -422,7 +427,6 @@ class CanBase:
             log.warning("CAN send error (%d so far): %s", self.stats.send_errors, error)
             return
         self.stats.frames_out += 1
-        self.stats.last_send_time = time.perf_counter()
 
     def _integrate(self) -> None:
         left, right = self.left, self.right

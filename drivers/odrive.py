@@ -69,6 +69,14 @@ class FrameError(ValueError):
     """A received frame that is not a CAN Simple message we understand (the text says why)."""
 
 
+class UnknownFrame(FrameError):
+    """Not one of our commands at all: an extended id, an error frame, an unknown cmd_id."""
+
+
+class MalformedFrame(FrameError):
+    """One of our commands with a payload that does not decode (too short, garbage)."""
+
+
 def arbitration_id(node_id: int, cmd: int) -> int:
     """The 11-bit id of command ``cmd`` for axis ``node_id``."""
     if not 0 <= node_id <= MAX_NODE_ID:
@@ -117,27 +125,27 @@ class CanSimpleCodec:
         )
 
     def decode(self, frame: can.Message) -> Frame:
-        """Decode a received frame, or raise :class:`FrameError` (never anything else)."""
+        """Decode a received frame, or raise :class:`UnknownFrame` / :class:`MalformedFrame`."""
         if frame.is_error_frame:
-            raise FrameError("error frame")
+            raise UnknownFrame("error frame")
         if frame.is_extended_id:
-            raise FrameError(f"extended id {frame.arbitration_id:#010x}")
+            raise UnknownFrame(f"extended id {frame.arbitration_id:#010x}")
         node_id, cmd_id = split_id(frame.arbitration_id)
         try:
             cmd = Cmd(cmd_id)
         except ValueError:
-            raise FrameError(f"unknown command {cmd_id:#04x} from node {node_id}") from None
+            raise UnknownFrame(f"unknown command {cmd_id:#04x} from node {node_id}") from None
         message = self._messages[cmd]
         if frame.is_remote_frame:
             return Frame(node_id, cmd, {})
         if len(frame.data) < message.length:
-            raise FrameError(
+            raise MalformedFrame(
                 f"{message.name} from node {node_id}: {len(frame.data)} bytes, "
                 f"needs {message.length}"
             )
         try:
             values = message.decode(bytes(frame.data), decode_choices=False)
         except Exception as error:  # cantools raises several types for bad payloads
-            raise FrameError(f"{message.name} from node {node_id}: {error}") from error
+            raise MalformedFrame(f"{message.name} from node {node_id}: {error}") from error
         assert isinstance(values, dict)
         return Frame(node_id, cmd, {name: float(v) for name, v in values.items()})  # type: ignore[arg-type]

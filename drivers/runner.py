@@ -85,10 +85,10 @@ def run_driver(
                 event = node.next_event(max(0.0, min(wait, POLL_S)))
                 if event is not None:
                     component.handle(event, time.monotonic())
-                node.report(f"{lifecycle.state.value}; {component.status()}", now)
+                node.report(lambda: f"{lifecycle.state.value}; {component.status()}", now)
         finally:
             lifecycle.shutdown()
-            node.report(f"stopped; {component.status()}", time.monotonic(), force=True)
+            node.report(lambda: f"stopped; {component.status()}", time.monotonic(), force=True)
         return lifecycle.state
 
 

@@ -32,7 +32,7 @@ from drivers.mavlink import mavutil
 from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, run_driver
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, SonarGeometry, SonarScan
-from interfaces.node import Event, Node, configure_logging
+from interfaces.node import DropLog, Event, Node, configure_logging
 
 log = logging.getLogger(__name__)
 
@@ -211,6 +211,7 @@ class SonarLink:
         self.config = config
         self.stats = stats or SonarStats()
         self._connect = connect
+        self._drops = DropLog(log)  # rate-limited warnings about bad data
         self._connection: Any = None
         self._backoff = config.reconnect_initial
         self._next_attempt = -math.inf
@@ -263,9 +264,10 @@ class SonarLink:
         reason = str(getattr(message, "reason", ""))
         if "CRC" in reason:
             self.stats.crc_errors += 1
+            self._drops.record(f"{self.config.port} (bad CRC)", reason)
         else:
             self.stats.bad_data += 1
-        log.debug("bad MAVLink data on %s: %s", self.config.port, reason)
+            self._drops.record(f"{self.config.port} (line noise)", reason)
 
     def _drop(self, why: str) -> None:
         log.warning("sonar port %s: %s; reconnecting", self.config.port, why)

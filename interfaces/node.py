@@ -15,6 +15,7 @@ session: the handler itself never touches a lock the loop may hold.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
 import queue
@@ -23,9 +24,11 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import FrameType
 from typing import Generic, TypeVar
 
+import msgspec
 import zenoh
 
 from interfaces.codec import MAX_PAYLOAD_BYTES, MessageError, decode, encode
@@ -43,6 +46,9 @@ LOG_INTERVAL_S = 5.0
 
 STATUS_PERIOD_S = 1.0
 """How often a node publishes its :class:`~interfaces.messages.NodeStatus`."""
+
+TIMINGS_KEPT = 100_000
+"""Durations a :class:`Timings` keeps: enough for percentiles, bounded for a daemon."""
 
 OVERFLOW = "inbox overflow"
 """Reason logged for samples dropped because the loop fell behind."""
@@ -151,6 +157,21 @@ class Freshness:
     def forget(self) -> None:
         """Treat every key as never seen (e.g. after its driver was lost)."""
         self._seen.clear()
+
+
+class Timings:
+    """The latest ``capacity`` durations (s) of something, for percentiles in bounded memory."""
+
+    def __init__(self, capacity: int = TIMINGS_KEPT) -> None:
+        self._values: collections.deque[float] = collections.deque(maxlen=capacity)
+
+    def add(self, seconds: float) -> None:
+        """Keep one duration (the oldest goes once ``capacity`` are kept)."""
+        self._values.append(seconds)
+
+    def values(self) -> list[float]:
+        """The kept durations, oldest first."""
+        return list(self._values)
 
 
 class Shutdown:
@@ -370,23 +391,30 @@ class Node:
             return None
 
     # -- outputs --
-    def publish(self, key: str, message: Message) -> None:
-        """Publish ``message`` on ``key`` (express: sent at once, not batched)."""
+    def publish(self, key: str, message: Message, *, batched: bool = False) -> None:
+        """Publish ``message`` on ``key``: at once (Zenoh "express") unless ``batched``.
+
+        A batched sample costs the caller less and waits in Zenoh's batch until the next
+        express sample (or Zenoh's own flush) sends everything queued, in order: publish a
+        group of samples batched and the last one express to send them in one write.
+        Decided per key when the key is first published.
+        """
         publisher = self._publishers.get(key)
         if publisher is None:
-            publisher = self._publishers[key] = self.session.declare_publisher(key, express=True)
+            publisher = self.session.declare_publisher(key, express=not batched)
+            self._publishers[key] = publisher
         publisher.put(encode(message))
 
-    def report(self, state: str, now: float, *, force: bool = False) -> None:
+    def report(self, describe: Callable[[], str], now: float, *, force: bool = False) -> None:
         """Publish this node's :class:`NodeStatus` if a period passed since the last (or
-        ``force``); ``now`` is monotonic seconds."""
+        ``force``), its state line from ``describe()``; ``now`` is monotonic seconds."""
         if not force and now < self._status_due:
             return
         self._status_due = now + STATUS_PERIOD_S
-        self.publish(
-            self.keys.status(self.name),
-            NodeStatus(node=self.name, state=state, dropped=self.drops.snapshot(), stamp=now),
+        status = NodeStatus(
+            node=self.name, state=describe(), dropped=self.drops.snapshot(), stamp=now
         )
+        self.publish(self.keys.status(self.name), status)
 
     @property
     def stopping(self) -> bool:
@@ -434,3 +462,11 @@ def configure_logging(level: str = "INFO") -> None:
         level=level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
 
+
+
+def write_result(path: str | Path, result: msgspec.Struct) -> None:
+    """Write a node's result struct as JSON to ``path`` atomically (write, then rename)."""
+    target = Path(path)
+    partial = target.with_name(target.name + ".partial")
+    partial.write_bytes(msgspec.json.encode(result))
+    partial.replace(target)

@@ -22,6 +22,10 @@ Typical use in a node's ``main``::
         notifier.kick()
     notifier.stopping()
     ...deactivate, close...
+
+or, with the nodes' loop of :mod:`interfaces.node`:
+``NodeHooks(ready=notifier.ready, watchdog=notifier.kick)``, then ``notifier.stopping()`` once
+the loop returns.
 """
 
 from __future__ import annotations
@@ -95,17 +99,17 @@ class Notifier:
         """A one-line human status shown by ``systemctl status``."""
         self._send(None, text)
 
-    def kick(self) -> bool:
+    def kick(self) -> None:
         """Call once per control-loop iteration: sends ``WATCHDOG=1`` when half the watchdog
-        interval has passed since the last one. Returns True when it sent."""
+        interval has passed since the last one (the loop must iterate faster than that).
+        Fits :class:`interfaces.node.NodeHooks` as its ``watchdog``."""
         if self.watchdog_interval is None:
-            return False
+            return
         now = self._clock()
         if self._last_kick is not None and now - self._last_kick < self.watchdog_interval:
-            return False
+            return
         self._send("WATCHDOG=1", None)
         self._last_kick = now
-        return True
 
     def stopping(self, status: str | None = None) -> None:
         """Shutdown has begun (sent from the SIGTERM path, before deactivating)."""

@@ -7,8 +7,8 @@ process), so the viewer shows them as one recording. The sink says where the dat
 - ``file[:PATH]``: an ``.rrd`` file, by default ``DIR/recording.rrd`` in the run's output
   directory. Two processes cannot write one ``.rrd`` (each writes its own stream header and
   footer; tried: the result does not decode), so under the launcher each process writes its
-  part ``DIR/recording.<role>.rrd`` (:func:`part_path`) and the launcher joins the parts into
-  ``DIR/recording.rrd`` with :func:`merge_parts` (``rerun rrd merge``) when the run ends.
+  part ``DIR/recording.<role>.rrd`` and the launcher joins the parts into
+  ``DIR/recording.rrd`` (``rerun rrd merge``) when the run ends: :class:`RunRecording`.
 - ``connect[:ADDR]``: stream to a running viewer (``HOST:PORT``, ``PORT`` or a
   ``rerun+http://HOST:PORT/proxy`` URL; default ``127.0.0.1:9876``).
 - ``off``: nothing is recorded.
@@ -18,8 +18,8 @@ written or no viewer listens (rerun's own connect blocks for 5 s), :func:`init` 
 warning and returns a disabled :class:`Recording` whose methods do nothing.
 
 Logging must never stall control either: per-tick and per-step rows go into
-:class:`Channel` buffers (plain Python tuples, a few microseconds each) that are turned into
-columns and sent with ``send_columns`` in batches (every ``flush_rows`` rows or
+:class:`Channel` buffers (plain Python tuples, a few microseconds each) that a sender thread
+turns into columns and sends with ``send_columns`` in batches (every ``flush_rows`` rows or
 ``flush_seconds`` of wall time, so a viewer still sees the run live). Each row is stamped with
 the three timelines of :class:`Stamp`: simulated time, learning step and episode.
 """
@@ -86,7 +86,9 @@ class Channel:
 
     ``render`` receives the rows appended since the last flush, in order, and returns the
     columns for each entity it draws; each column must be partitioned into exactly one
-    (possibly empty) batch per row. ``counters`` says whether rows carry step and episode.
+    (possibly empty) batch per row. It runs on the recording's sender thread, so it may only
+    read what does not change after construction. ``counters`` says whether rows carry step
+    and episode.
     """
 
     def __init__(self, recording: Recording, render: Render, *, counters: bool) -> None:
@@ -104,12 +106,16 @@ class Channel:
             raise ValueError(f"this channel needs step and episode in its stamps, got {stamp}")
         self._recording._buffer(self._stamps, self._rows, stamp, row)
 
-    def drain(self, stream: Any, rr: Any) -> None:
-        """Render and send the buffered rows (called by :meth:`Recording.flush`, locked)."""
-        if not self._rows:
-            return
-        stamps, rows = self._stamps, self._rows
+    def take(self) -> tuple[list[Stamp], list[Any]]:
+        """The buffered stamps and rows, leaving the buffer empty (under the recording's lock)."""
+        taken = self._stamps, self._rows
         self._stamps, self._rows = [], []
+        return taken
+
+    def send(self, stream: Any, rr: Any, stamps: list[Stamp], rows: list[Any]) -> None:
+        """Render ``rows`` and send them with their time columns."""
+        if not rows:
+            return
         times = np.fromiter((s.sim_time for s in stamps), dtype=np.float64, count=len(stamps))
         indexes = [rr.TimeColumn(SIM_TIME, duration=nanoseconds(times))]
         if self._counters:
@@ -129,8 +135,10 @@ class Recording:
     """One process's handle on the run's recording, or a disabled stand-in doing nothing.
 
     ``sdk`` is the rerun module for recorders to build archetypes with (None when
-    disabled). Use it as a context manager, or call :meth:`close`, so buffered rows are sent
-    and the file gets its footer.
+    disabled). Buffered rows are rendered and sent by a sender thread, woken every
+    ``flush_rows`` rows, ``flush_seconds`` of wall time or :meth:`flush`: in a node that waits
+    for its peer between ticks the work happens while it waits. Use the recording as a context
+    manager, or call :meth:`close`, so the last rows are sent and the file gets its footer.
     """
 
     def __init__(
@@ -152,11 +160,18 @@ class Recording:
         """Human-readable sink: a file path, a viewer address or ``off``."""
         self.enabled = stream is not None
         self._lock = threading.Lock()
+        self._sending = threading.Lock()
+        self._wake = threading.Event()
+        self._closing = False
         self._channels: list[Channel] = []
         self._flush_rows = flush_rows
         self._flush_seconds = flush_seconds
         self._pending = 0
         self._first_pending = 0.0
+        self._sender: threading.Thread | None = None
+        if self.enabled:
+            self._sender = threading.Thread(target=self._send_loop, name="rerun-send", daemon=True)
+            self._sender.start()
 
     @property
     def recording_id(self) -> str | None:
@@ -166,7 +181,8 @@ class Recording:
     def channel(self, render: Render, *, counters: bool = True) -> Channel:
         """A new row buffer drawn by ``render`` (see :class:`Channel`)."""
         channel = Channel(self, render, counters=counters)
-        self._channels.append(channel)
+        with self._lock:
+            self._channels.append(channel)
         return channel
 
     def static(self, path: str, *archetypes: Any) -> None:
@@ -178,17 +194,17 @@ class Recording:
         """Log one row now, at ``stamp`` (for rare, bulky rows such as a Q table)."""
         if not self.enabled:
             return
-        with self._lock:
-            self.stream.reset_time()
-            self.stream.set_time(SIM_TIME, duration=nanoseconds(np.array([stamp.sim_time]))[0])
-            if stamp.step is not None:
-                self.stream.set_time(STEP, sequence=stamp.step)
-            if stamp.episode is not None:
-                self.stream.set_time(EPISODE, sequence=stamp.episode)
-            self.stream.log(path, *archetypes)
+        # rerun's time is per thread: set all three so none is left from an earlier row
+        self.stream.reset_time()
+        self.stream.set_time(SIM_TIME, duration=nanoseconds(np.array([stamp.sim_time]))[0])
+        if stamp.step is not None:
+            self.stream.set_time(STEP, sequence=stamp.step)
+        if stamp.episode is not None:
+            self.stream.set_time(EPISODE, sequence=stamp.episode)
+        self.stream.log(path, *archetypes)
 
     def _buffer(self, stamps: list[Stamp], rows: list[Any], stamp: Stamp, row: Any) -> None:
-        """Append a channel's row; flush when enough rows or wall time have gathered."""
+        """Append a channel's row; wake the sender when enough rows or wall time gathered."""
         now = time.monotonic()
         with self._lock:
             stamps.append(stamp)
@@ -201,22 +217,42 @@ class Recording:
                 or now - self._first_pending >= self._flush_seconds
             )
         if due:
-            self.flush()
+            self._wake.set()
 
     def flush(self) -> None:
-        """Send every buffered row (call at episode ends; also happens on its own)."""
-        if not self.enabled:
-            return
-        with self._lock:
-            for channel in self._channels:
-                channel.drain(self.stream, self.sdk)
-            self._pending = 0
+        """Have everything buffered sent soon (on the sender thread; returns at once)."""
+        if self.enabled:
+            self._wake.set()
+
+    def _send_pending(self) -> None:
+        """Take every channel's rows (briefly locked) and send them (unlocked)."""
+        with self._sending:
+            with self._lock:
+                batches = [(channel, *channel.take()) for channel in self._channels]
+                self._pending = 0
+            for channel, stamps, rows in batches:
+                channel.send(self.stream, self.sdk, stamps, rows)
+
+    def _send_loop(self) -> None:
+        while not self._closing:
+            self._wake.wait()
+            self._wake.clear()
+            try:
+                self._send_pending()
+            except Exception:  # a recorder's bug must not stop control: stop recording
+                log.exception("Rerun: sending failed; recording stops here, control goes on")
+                self.enabled = False
+                return
 
     def close(self) -> None:
         """Send what is buffered, wait for it to reach the sink and close the sink."""
-        if not self.enabled:
+        if self._sender is None or self._closing:
             return
-        self.flush()
+        self._closing = True
+        self._wake.set()
+        self._sender.join()
+        if self.enabled:  # the sender did not fail
+            self._send_pending()
         try:
             self.stream.flush(timeout_sec=CLOSE_TIMEOUT_S)
         except RuntimeError as error:  # a viewer that went away: nothing more to do
@@ -376,14 +412,14 @@ def _disabled(reason: str) -> Recording:
 # -- command-line flags shared by the nodes ----------------------------------------------------
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--rerun`` and ``--recording-id`` to a node's argument parser."""
+def add_arguments(parser: argparse.ArgumentParser, *, default: str = "off") -> None:
+    """Add ``--rerun SINK`` and ``--recording-id ID`` to a node's or launcher's parser."""
     parser.add_argument(
         "--rerun",
-        default="file",
+        default=default,
         metavar="SINK",
-        help="where to record: file[:PATH] (default: OUT/recording.rrd), "
-        "connect[:HOST:PORT] (a running viewer) or off",
+        help=f"where to record: file[:PATH], connect[:HOST:PORT] (a running viewer) or off "
+        f"(default: {default})",
     )
     parser.add_argument(
         "--recording-id",
@@ -392,17 +428,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def from_arguments(args: argparse.Namespace, *, out_dir: str | Path | None) -> Recording:
+def from_arguments(args: argparse.Namespace, *, out_dir: str | Path | None = None) -> Recording:
     """Open the recording the flags of :func:`add_arguments` ask for."""
     return init(APP_ID, args.recording_id or new_recording_id(), args.rerun, out_dir=out_dir)
 
 
-# -- parts of a multi-process run ----------------------------------------------------------------
+# -- the recording of a launched multi-process run -----------------------------------------------
 
 
-def part_path(out_dir: str | Path, role: str) -> Path:
-    """Where one process (``role``, e.g. ``controller``) of a launched run writes its part."""
-    return Path(out_dir) / f"recording.{role}.rrd"
+class RunRecording:
+    """One recording for the processes of a launched run.
+
+    :meth:`arguments` gives each process its flags: the shared recording id, and for a file
+    sink its own part (``recording.<role>.rrd`` beside the target, which is
+    ``out_dir/recording.rrd`` unless ``file:PATH`` names one); ``connect`` and ``off`` are
+    passed on as they are. :meth:`finish`, once the processes have exited, merges the parts
+    into the target.
+    """
+
+    def __init__(self, sink: str, out_dir: str | Path, recording_id: str | None = None) -> None:
+        self.sink = parse_sink(sink)
+        self.recording_id = recording_id or new_recording_id()
+        self.target = Path(self.sink.target) if self.sink.target else Path(out_dir) / RECORDING_FILE
+        self._parts: list[Path] = []
+
+    def arguments(self, role: str) -> list[str]:
+        """The ``--rerun`` and ``--recording-id`` flags of process ``role``."""
+        if self.sink.kind != "file":
+            sink = self.sink.kind + (f":{self.sink.target}" if self.sink.target else "")
+            return ["--rerun", sink, "--recording-id", self.recording_id]
+        part = self.target.with_name(f"{self.target.stem}.{role}.rrd")
+        self._parts.append(part)
+        return ["--rerun", f"file:{part}", "--recording-id", self.recording_id]
+
+    def finish(self) -> Path | None:
+        """Merge the parts into the target; the merged file, or None (nothing to merge, or
+        merging failed: the parts stay, and ``sspql view`` opens them together)."""
+        if self.sink.kind != "file" or not self._parts:
+            return None
+        return self.target if merge_parts(self._parts, self.target) else None
 
 
 def rerun_cli() -> str | None:
@@ -489,7 +553,8 @@ def timeline_values(path: str | Path, entity: str, timeline: str) -> list[Any]:
 
 
 def recording_files(path: str | Path) -> list[Path]:
-    """The ``.rrd`` files of a run: ``DIR/recording.rrd``, else its parts; a file as given."""
+    """The ``.rrd`` files of a run: ``DIR/recording.rrd``, else its unmerged parts
+    (``DIR/recording.<role>.rrd``); a file as given."""
     target = Path(path)
     if target.is_file():
         return [target]

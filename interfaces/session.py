@@ -9,6 +9,7 @@ LAN, with the ACL and TLS of a Zenoh configuration file loaded through ``config_
 
 from __future__ import annotations
 
+import argparse
 import ipaddress
 import json
 from pathlib import Path
@@ -106,3 +107,29 @@ def zenoh_config(config: ZenohConfig) -> zenoh.Config:
 def open_session(config: ZenohConfig) -> zenoh.Session:
     """Open a Zenoh session for ``config``; use it in a ``with`` block so it is always closed."""
     return zenoh.open(zenoh_config(config))
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """The Zenoh options every node's command line shares."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--listen", action="append", default=[], help="endpoint to listen on")
+    group.add_argument("--connect", action="append", default=[], help="endpoint to connect to")
+    group.add_argument("--zenoh-config", default="", help="Zenoh JSON5 file (ACL, TLS, router)")
+    group.add_argument(
+        "--low-latency", action="store_true", help="Zenoh's low-latency transport (all peers)"
+    )
+
+
+def zenoh_from_args(args: argparse.Namespace, *, listens: bool) -> ZenohConfig:
+    """The :class:`ZenohConfig` of parsed :func:`add_zenoh_arguments` options. Without
+    endpoints, a node that ``listens`` (a driver) listens on, and any other connects to,
+    127.0.0.1:7447."""
+    listen, connect = list(args.listen), list(args.connect)
+    if not listen and not connect:
+        (listen if listens else connect).append(loopback(DEFAULT_PORT))
+    return ZenohConfig(
+        listen=listen,
+        connect=connect,
+        config_file=args.zenoh_config,
+        low_latency=args.low_latency,
+    )

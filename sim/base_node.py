@@ -25,7 +25,6 @@ import argparse
 import math
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import msgspec
@@ -44,9 +43,22 @@ from interfaces.messages import (
     SimTruth,
     SonarScan,
 )
-from interfaces.node import Event, Node, NodeHooks, Received, Request, configure_logging, open_node
+from interfaces.node import (
+    Event,
+    Node,
+    NodeHooks,
+    Received,
+    Request,
+    Timings,
+    configure_logging,
+    open_node,
+    write_result,
+)
+from interfaces.recording import add_arguments as add_recording_arguments
+from interfaces.recording import from_arguments as open_recording
 from interfaces.safety import Deadman
-from interfaces.session import DEFAULT_PORT, ZenohConfig, loopback
+from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
+from sim.recording import SimRecorder
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import SCENARIOS, World, WorldConfig
 
@@ -97,16 +109,16 @@ class SimBaseRecorder(Protocol):
     def on_episode(self, start: EpisodeStart) -> None: ...
 
 
-@dataclass(slots=True)
-class SimBaseResult:
-    """What a run of the base did; ``loop_latency_s`` is lockstep only: per tick, from its
-    samples leaving the base to its command arriving (ticks that needed a resend left out)."""
+class SimBaseResult(msgspec.Struct):
+    """What a run of the base did; ``loop_latency_s`` is lockstep only: per tick (the latest
+    100,000), from its samples leaving the base to its command arriving (ticks that needed a
+    resend left out)."""
 
     ticks: int
     episodes: int
     wall_s: float
     dropped: dict[str, int]
-    loop_latency_s: list[float] = field(default_factory=list)
+    loop_latency_s: list[float]
 
 
 def episode_seed(seed: int, episode: int, stream: int) -> int:
@@ -139,7 +151,7 @@ class SimBase:
         self.tick = 0
         self.episode = -1
         self.episodes_started = 0
-        self.latencies: list[float] = []
+        self.latencies = Timings()
         self._samples: list[tuple[str, Message]] = []
         self._published_at = 0.0
         self._resent = False
@@ -206,11 +218,11 @@ class SimBase:
             (self.keys.sim_truth, truth),
             (self.keys.odom, self.odometry(now)),
         ]
-        if self.recorder is not None:
-            self.recorder.on_tick(self.world, sonar, blobs)
         self._publish(now)
         self.node.publish(self.keys.sim_clock, SimClock(tick=self.tick, t=self.time))
         self._resent = False
+        if self.recorder is not None:  # after publishing: overlaps the controller's tick
+            self.recorder.on_tick(self.world, sonar, blobs)
 
     def odometry(self, now: float) -> Odometry:
         """The world's odometry at this tick; at rest while the base is halted."""
@@ -220,9 +232,11 @@ class SimBase:
         return odom
 
     def _publish(self, now: float) -> None:
-        self._published_at = now
-        for key, message in self._samples:
-            self.node.publish(key, message)
+        self._published_at = time.monotonic()  # the loop latency starts as the samples leave
+        *first, (last_key, last) = self._samples
+        for key, message in first:
+            self.node.publish(key, message, batched=True)
+        self.node.publish(last_key, last)  # express: sends the batch with it
         self.resend_due = now + self.config.resend_s if self.lockstep else math.inf
 
     def resend(self, now: float) -> None:
@@ -258,7 +272,7 @@ class SimBase:
         if command.tick != self.tick:
             return  # an answer to a tick already stepped (a resend crossed it): ignore
         if not self._resent:
-            self.latencies.append(now - self._published_at)
+            self.latencies.add(now - self._published_at)
         self.deadman.accept(command, now)
         self.step(now)
 
@@ -298,13 +312,13 @@ def run_sim_base(
             _loop(base, node, hooks)
         finally:
             base.halt(time.monotonic())
-            node.report("stopped", time.monotonic(), force=True)
+            node.report(lambda: "stopped", time.monotonic(), force=True)
         return SimBaseResult(
             ticks=base.tick,
             episodes=base.episodes_started,
             wall_s=time.monotonic() - started,
             dropped=node.drops.snapshot(),
-            loop_latency_s=base.latencies,
+            loop_latency_s=base.latencies.values(),
         )
 
 
@@ -327,7 +341,7 @@ def _loop(base: SimBase, node: Node, hooks: NodeHooks) -> None:
         elif now >= next_tick:
             base.step(now)
             next_tick = max(next_tick + dt, now)  # after a stall, restart the rhythm
-        node.report(base.state, now)
+        node.report(lambda: base.state, now)
 
 
 def zenoh_summary(zenoh: ZenohConfig) -> str:
@@ -335,8 +349,8 @@ def zenoh_summary(zenoh: ZenohConfig) -> str:
     return f"listen {zenoh.listen or '-'}, connect {zenoh.connect or '-'}"
 
 
-def parse_args(argv: list[str]) -> tuple[SimBaseConfig, ZenohConfig, str]:
-    """The base's config, Zenoh config and log level from the command line."""
+def parse_args(argv: list[str]) -> tuple[SimBaseConfig, ZenohConfig, argparse.Namespace]:
+    """The base's config, Zenoh config and the remaining options from the command line."""
     parser = argparse.ArgumentParser(prog="sspql sim-base", description=__doc__.split("\n")[0])
     parser.add_argument("--robot", default="sim", help="robot name in the key expressions")
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
@@ -345,9 +359,10 @@ def parse_args(argv: list[str]) -> tuple[SimBaseConfig, ZenohConfig, str]:
         "--scenarios", default="a,b", help="comma-separated scenario names, cycled per episode"
     )
     parser.add_argument("--deadman", type=float, default=0.5, help="seconds without cmd_vel")
-    parser.add_argument("--listen", action="append", help="Zenoh endpoint to listen on")
-    parser.add_argument("--connect", action="append", help="Zenoh endpoint to connect to")
+    add_zenoh_arguments(parser)
     parser.add_argument("--log-level", default="INFO")
+    add_recording_arguments(parser)
+    parser.add_argument("--result", default="", help="write the run's result (JSON) here")
     args = parser.parse_args(argv)
     try:
         config = SimBaseConfig(
@@ -359,13 +374,16 @@ def parse_args(argv: list[str]) -> tuple[SimBaseConfig, ZenohConfig, str]:
         )
     except ValueError as error:
         parser.error(str(error))
-    listen = args.listen if args.listen or args.connect else [loopback(DEFAULT_PORT)]
-    return config, ZenohConfig(listen=listen, connect=args.connect or []), args.log_level
+    return config, zenoh_from_args(args, listens=True), args
 
 
 def main(argv: list[str]) -> int:
     """``sspql sim-base [options]``."""
-    config, zenoh, level = parse_args(argv)
-    configure_logging(level)
-    run_sim_base(config, zenoh)
+    config, zenoh, args = parse_args(argv)
+    configure_logging(args.log_level)
+    with open_recording(args) as recording:
+        recorder = SimRecorder(recording, config.world) if recording.enabled else None
+        result = run_sim_base(config, zenoh, recorder=recorder)
+    if args.result:
+        write_result(args.result, result)
     return 0

@@ -37,7 +37,7 @@ class SimRecorder:
         self._recording = recording
         self._config = config or WorldConfig()
         self._poses = recording.channel(self._render_poses, counters=False)
-        self._goal_due = True
+        self._goal_due = False
         if recording.enabled:
             self._log_static(recording.sdk)
 
@@ -112,11 +112,13 @@ class SimRecorder:
 
     def poses(self, t: float, robot: Pose, box: Pose) -> None:
         """The true robot and box poses after the tick ending at simulated time ``t`` (s)."""
-        self._poses.append(Stamp(t), (robot.x, robot.y, robot.theta, box.x, box.y, box.theta))
+        self._poses.append(Stamp(t), (robot, box))  # immutable: taken apart at flush
 
-    def _render_poses(self, rows: list[tuple[float, ...]]) -> list[tuple[str, Any]]:
+    def _render_poses(self, rows: list[tuple[Pose, Pose]]) -> list[tuple[str, Any]]:
         rr = self._recording.sdk
-        rx, ry, rth, bx, by, bth = np.asarray(rows, dtype=np.float64).T
+        rx, ry, rth, bx, by, bth = np.asarray(
+            [(r.x, r.y, r.theta, b.x, b.y, b.theta) for r, b in rows], dtype=np.float64
+        ).T
         robot = planar(rx, ry)
         heading = planar(self._config.robot_radius * np.cos(rth), self._config.robot_radius
                          * np.sin(rth))

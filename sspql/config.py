@@ -6,7 +6,7 @@ Each component owns its configuration struct beside its code (``ZenohConfig`` in
 composes them into :class:`Deployment` and adds what belongs to the deployment as a whole:
 the robot's name, the Zenoh session of each node, the state directory, logging, and checks
 *across* components (the controller's speeds within the base's limits, the perceived box the
-size of the simulated one, exactly one base).
+size of the simulated one, either the simulator or the drivers serving the controller).
 
 Decoding refuses unknown keys, wrong types and out-of-range values, and says where::
 
@@ -18,9 +18,10 @@ relative to the directory of the file itself, so ``config/robot.toml`` and its i
 ``/etc/sspql/robot.toml`` both find their ``zenoh/`` files next to them. ``$VAR`` in a path is
 expanded (e.g. systemd's ``${CREDENTIALS_DIRECTORY}``).
 
-``sspql config check FILE`` validates a file without starting anything: it decodes it, checks
-the files it names exist and that each Zenoh file is a valid Zenoh configuration, and builds
-the learners in memory. Exit code 0 when valid, 1 with one precise message when not.
+``sspql config check FILE`` validates a file without starting anything: it decodes it (which
+also validates the learners' parameters through :func:`controller.learning.learner_config`)
+and checks that the files it names exist and that each Zenoh file is a valid Zenoh
+configuration. Exit code 0 when valid, 1 with one precise message when not.
 """
 
 from __future__ import annotations
@@ -31,19 +32,26 @@ import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+from typing import Literal, Union
 
 import msgspec
 
+from controller.durable import AgentSpec
+from controller.learning import learner_config
+from controller.node import ControllerNodeConfig
 from controller.task.behaviour import TaskConfig
 from controller.task.discretiser import N_TURN_STATES, Discretiser, DiscretiserConfig
 from controller.task.perception import PerceptionConfig
 from controller.task.primitives import GuardConfig, Primitive, PrimitiveConfig
 from controller.task.rules import PushConfig, SearchConfig
+from drivers.camera import CameraDriverConfig
 from drivers.can_base import CanBaseConfig
+from drivers.runner import resolve_path
+from drivers.sonar import SonarDriverConfig
 from interfaces.keys import check_name
 from interfaces.session import ZenohConfig, is_loopback
 from sim.base_node import SimBaseConfig
+from sspql.explain import explain
 
 LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
 
@@ -83,8 +91,8 @@ LearnerParam = Union[bool, int, float, str, list[int]]  # noqa: UP007 - msgspec 
 
 class LearnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One learner: its registry name in :func:`controller.learning.make_agent`, its seed and
-    its keyword parameters (``alpha``, ``gamma``, ``epsilon``, ``w_ssp``, ...), which the
-    learner itself validates (``sspql config check`` builds it to find out)."""
+    its keyword parameters (``alpha``, ``gamma``, ``epsilon``, ``w_ssp``, ...), validated by
+    the learner registry when the file is read."""
 
     name: str = "sspql"
     seed: int = 0
@@ -93,6 +101,7 @@ class LearnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def __post_init__(self) -> None:
         if self.seed < 0:
             raise ValueError(f"LearnerConfig.seed must be >= 0, got {self.seed}")
+        learner_config(self.name, **self.params)  # ValueError naming a bad name or parameter
 
 
 class LearningConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -102,11 +111,22 @@ class LearningConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     turn: LearnerConfig = LearnerConfig(seed=1)
 
 
-class ControllerSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The controller node: task, perception, motion primitives, safety guard, learners."""
+_NODE = ControllerNodeConfig()
+"""The controller node's defaults, so this file's defaults can never drift from them."""
 
-    name: str = "controller"
-    task: TaskConfig = TaskConfig()
+
+class ControllerSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The controller node: its run limits (see :class:`ControllerNodeConfig`), task,
+    perception, motion primitives, safety guard and learners. Its robot name, mode, whether a
+    simulator runs and which drivers it waits for follow from the rest of the deployment."""
+
+    name: str = _NODE.name
+    episodes: int = _NODE.episodes
+    max_episode_ticks: int = _NODE.max_episode_ticks
+    stale_s: float = _NODE.stale_s
+    reset_timeout_s: float = _NODE.reset_timeout_s
+    episodes_file: str = _NODE.episodes_file
+    task: TaskConfig = _NODE.task
     discretiser: DiscretiserConfig = DiscretiserConfig()
     perception: PerceptionConfig = PerceptionConfig()
     primitives: PrimitiveConfig = PrimitiveConfig()
@@ -120,13 +140,16 @@ class ControllerSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
 
 
 class DriversSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The hardware drivers this deployment runs (absent: not run)."""
+    """The hardware drivers this deployment runs (a table absent: that driver is not run)."""
 
     can_base: CanBaseConfig | None = None
+    sonar: SonarDriverConfig | None = None
+    camera: CameraDriverConfig | None = None
 
 
-NODE_NAMES = {"controller": "controller", "sim": "sim-base", "can_base": "can-base"}
-"""Section -> node name (the node's liveliness token, its key in ``zenoh``)."""
+DRIVER_NODES = {"can_base": "can-base", "sonar": "sonar", "camera": "camera"}
+"""``drivers`` table -> the driver's node name (``sspql driver <name>``, its key in
+``zenoh``)."""
 
 
 class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -156,14 +179,11 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                         f"{where}.{node}: no such node in this deployment (nodes: "
                         f"{', '.join(sorted(nodes))}{', default' if where == 'zenoh' else ''})"
                     )
-        sessions = [self.zenoh_for(node) for node in sorted(nodes)]
-        for node, session in zip(sorted(nodes), sessions, strict=True):
-            _check_loopback(node, session)
-        if not any(session.listen or session.connect for session in sessions):
-            raise ValueError("zenoh: no node listens or connects anywhere (multicast scouting is "
-                             "off), so the nodes cannot meet: give one node a listen endpoint")
-        if self.sim is not None and self.drivers.can_base is not None:
-            raise ValueError("sim and drivers.can_base both provide the base: keep one")
+        for node in sorted(nodes):
+            _check_session(node, self.zenoh_for(node))
+        if self.sim is not None and self.drivers != DriversSection():
+            raise ValueError("sim and drivers both serve the controller: keep [sim] or the "
+                             "[drivers.*] tables, not both")
         if self.sim is None and self.drivers.can_base is None:
             raise ValueError("nothing provides the base: add a [sim] or [drivers.can_base] table")
         if self.sim is not None and self.sim.robot not in (self.robot, SimBaseConfig().robot):
@@ -171,6 +191,7 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 f"sim.robot is {self.sim.robot!r} but robot is {self.robot!r}: set the robot "
                 f"name once, at the top"
             )
+        self.controller_node()
         self._check_speeds()
         if self.sim is not None:
             _check_equal("sim.world.box_side", self.sim.world.box_side,
@@ -179,12 +200,40 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                          "controller.perception.fov", self.controller.perception.fov)
 
     def nodes(self) -> Iterator[str]:
-        """The node names this deployment runs."""
+        """The node names this deployment runs: the controller, then what it waits for."""
         yield self.controller.name
+        yield from self.driver_nodes()
+
+    def driver_nodes(self) -> Iterator[str]:
+        """The nodes serving the controller: the simulated base or the hardware drivers."""
         if self.sim is not None:
-            yield NODE_NAMES["sim"]
-        if self.drivers.can_base is not None:
-            yield NODE_NAMES["can_base"]
+            yield self.sim.name
+        for section, node in DRIVER_NODES.items():
+            if getattr(self.drivers, section) is not None:
+                yield node
+
+    def controller_node(self) -> ControllerNodeConfig:
+        """The controller node's configuration (validated by it)."""
+        c = self.controller
+        return ControllerNodeConfig(
+            robot=self.robot, name=c.name,
+            mode=self.sim.mode if self.sim is not None else "realtime",
+            sim=self.sim is not None, drivers=tuple(self.driver_nodes()),
+            learner=c.learning.approach.name, seed=c.learning.approach.seed,
+            episodes=c.episodes, max_episode_ticks=c.max_episode_ticks, stale_s=c.stale_s,
+            reset_timeout_s=c.reset_timeout_s, episodes_file=c.episodes_file, task=c.task,
+        )
+
+    def agent_spec(self, subtask: Literal["approach", "turn"]) -> AgentSpec:
+        """The durable learner of ``subtask``: its learner, the task's states and goals."""
+        learner: LearnerConfig = getattr(self.controller.learning, subtask)
+        discretiser = Discretiser(self.controller.discretiser)
+        if subtask == "approach":
+            n_states, goals = discretiser.n_states, discretiser.approach_goal_states()
+        else:
+            n_states, goals = N_TURN_STATES, Discretiser.turn_goal_states()
+        return AgentSpec(learner.name, n_states, len(Primitive), seed=learner.seed,
+                         goal_states=goals, params=dict(learner.params))
 
     def zenoh_for(self, node: str) -> ZenohConfig:
         """The Zenoh session of ``node``: its own entry or ``default``, with its file."""
@@ -227,7 +276,11 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                                  f"({limit:g}): the base would clamp it")
 
 
-def _check_loopback(node: str, session: ZenohConfig) -> None:
+def _check_session(node: str, session: ZenohConfig) -> None:
+    """A node's session must reach the others, on loopback unless remote access is meant."""
+    if not (session.listen or session.connect):
+        raise ValueError(f"zenoh.{node}: the node neither listens nor connects; with "
+                         "multicast scouting off it would meet no other node")
     for endpoint in (*session.listen, *session.connect):
         try:
             local = is_loopback(endpoint)
@@ -260,65 +313,18 @@ def load(path: Path | str) -> Deployment:
     try:
         deployment = msgspec.toml.decode(text, type=Deployment)
     except msgspec.ValidationError as error:
-        raise ConfigError(f"{path}: {explain(error)}") from None
+        raise ConfigError(f"{path}: {explain(error, msgspec.toml.decode(text), Deployment)}"
+                          ) from None
     except msgspec.DecodeError as error:
         raise ConfigError(f"{path}: not valid TOML: {error}") from None
     return _resolve_paths(deployment, path.parent)
-
-
-def explain(error: msgspec.ValidationError) -> str:
-    """msgspec's "message - at `$.a.b`" as "a.b: message", listing the allowed keys of an
-    unknown one."""
-    message, _, where = str(error).rpartition(" - at `")
-    if not _:
-        message, where = str(error), "$`"
-    path = where.rstrip("`").removeprefix("$").lstrip(".")
-    unknown = message.startswith("Object contains unknown field `")
-    if unknown:
-        field = message.split("`")[1]
-        allowed = _fields_at(Deployment, path)
-        path = f"{path}.{field}" if path else field
-        message = "unknown key" + (f" (expected one of: {', '.join(allowed)})" if allowed else "")
-    return f"{path}: {message}" if path else message
-
-
-def _fields_at(root: type, path: str) -> list[str]:
-    """Field names of the struct at ``path`` (e.g. ``controller.primitives``), or []."""
-    kind: Any = root
-    for part in (p for p in path.replace("[", ".[").split(".") if p):
-        kind = _struct_of(kind)
-        if kind is None:
-            return []
-        if part.startswith("["):
-            continue
-        hints = get_type_hints(kind)
-        if part not in hints:
-            return []
-        kind = hints[part]
-        if get_origin(kind) is dict:
-            kind = get_args(kind)[1]
-            continue
-    struct = _struct_of(kind)
-    return list(struct.__struct_fields__) if struct is not None else []
-
-
-def _struct_of(kind: Any) -> Any:
-    """The Struct type inside ``kind`` (through Optional, list, tuple), or None."""
-    if isinstance(kind, type) and issubclass(kind, msgspec.Struct):
-        return kind
-    for arg in get_args(kind):
-        found = _struct_of(arg)
-        if found is not None:
-            return found
-    return None
 
 
 def _resolve_paths(deployment: Deployment, base: Path) -> Deployment:
     """Make the file's relative paths relative to ``base`` (the file's directory)."""
 
     def resolve(value: str) -> str:
-        value = os.path.expandvars(value)
-        return value if not value or Path(value).is_absolute() else str((base / value).resolve())
+        return resolve_path(os.path.expandvars(value), base)
 
     zenoh = {
         node: msgspec.structs.replace(session, config_file=resolve(session.config_file))
@@ -326,12 +332,14 @@ def _resolve_paths(deployment: Deployment, base: Path) -> Deployment:
     }
     files = {node: resolve(file) for node, file in deployment.zenoh_files.items()}
     state = msgspec.structs.replace(deployment.state, dir=resolve(deployment.state.dir))
+    controller = msgspec.structs.replace(
+        deployment.controller, episodes_file=resolve(deployment.controller.episodes_file))
     drivers = deployment.drivers
     if drivers.can_base is not None and drivers.can_base.dbc:
         can_base = msgspec.structs.replace(drivers.can_base, dbc=resolve(drivers.can_base.dbc))
         drivers = msgspec.structs.replace(drivers, can_base=can_base)
     return msgspec.structs.replace(deployment, zenoh=zenoh, zenoh_files=files, state=state,
-                                   drivers=drivers)
+                                   controller=controller, drivers=drivers)
 
 
 # ------------------------------------------------------------------------------- checking
@@ -348,13 +356,6 @@ def check(path: Path | str) -> Deployment:
         dbc = Path(deployment.drivers.can_base.dbc)
         if not dbc.is_file():
             raise ConfigError(f"{path}: drivers.can_base.dbc: no such file {dbc}")
-    n_states = {
-        "approach": Discretiser(deployment.controller.discretiser).n_states,
-        "turn": N_TURN_STATES,
-    }
-    for subtask, states in n_states.items():
-        learner = getattr(deployment.controller.learning, subtask)
-        _check_learner(path, subtask, learner, states)
     return deployment
 
 
@@ -367,16 +368,6 @@ def _check_zenoh_file(path: Path | str, node: str, file: Path) -> None:
         zenoh.Config.from_file(str(file))
     except Exception as error:  # zenoh raises its own ZError for any bad key or value
         raise ConfigError(f"{path}: Zenoh file {file} of node {node}: {error}") from None
-
-
-def _check_learner(path: Path | str, subtask: str, learner: LearnerConfig, n_states: int) -> None:
-    """Build the learner in memory, so a bad name or parameter is refused now."""
-    from controller.learning import make_agent
-
-    try:
-        make_agent(learner.name, n_states, len(Primitive), seed=learner.seed, **learner.params)
-    except (TypeError, ValueError, KeyError) as error:
-        raise ConfigError(f"{path}: controller.learning.{subtask}: {error}") from None
 
 
 def summary(deployment: Deployment) -> str:

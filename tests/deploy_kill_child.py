@@ -56,7 +56,7 @@ class Learner(Protocol):
 
     def record_step(self, s: int, a: int, r: float, s_next: int, terminated: bool) -> int: ...
 
-    def end_episode(self) -> int: ...
+    def end_episode(self) -> None: ...
 
     @property
     def steps(self) -> int: ...
@@ -106,10 +106,9 @@ class MemoryLearner:
         self._episode.append(self.transitions[-1])
         return len(self.transitions)
 
-    def end_episode(self) -> int:
+    def end_episode(self) -> None:
         self.agent.end_episode()
         self._episode = []
-        return 0
 
     @property
     def steps(self) -> int:
@@ -143,7 +142,6 @@ def main(argv: list[str]) -> int:
     with DurableLearner(directory, SPEC, snapshot_every=3) as learner:
         print("ready", learner.progress.steps, flush=True)
         learn(Durable(learner), total)
-        learner.snapshot()
     print("done", flush=True)
     return 0
 

@@ -134,9 +134,8 @@ def test_damaged_newest_snapshot_falls_back_to_the_previous_with_a_warning(
     data = bytearray(newest.read_bytes())
     data[len(data) // 2] ^= 0x01  # one flipped bit
     newest.write_bytes(bytes(data))
-    with caplog.at_level(logging.WARNING):
-        with DurableLearner(directory, SPEC) as learner:
-            report = learner.report
+    with caplog.at_level(logging.WARNING), DurableLearner(directory, SPEC) as learner:
+        report = learner.report
     assert report.snapshot == previous and report.replayed > 0
     assert f"{newest} is damaged (checksum mismatch)" in caplog.text
     _assert_same_learner(directory, 300)
@@ -226,3 +225,16 @@ def test_state_show_export_and_reset(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert sorted(p.name for p in state_dir.rglob("*") if p.is_file()) == ["notes.txt"]
     assert state_main(["show", str(state_dir)]) == 1
     assert "no learner journal" in capsys.readouterr().err
+
+
+def test_a_refused_transition_is_not_journaled_and_observe_is_record_step(
+    tmp_path: Path,
+) -> None:
+    with DurableLearner(tmp_path / "turn", SPEC) as learner:
+        with pytest.raises(ValueError, match="next state must be in"):
+            learner.record_step(0, 1, 0.0, 99, False)
+        assert learner.progress.seq == 0
+        learner.observe(0, 1, 0.0, 1, False)  # the name BoxPushTask calls
+        assert learner.progress.steps == 1
+    with Journal(tmp_path / "turn" / JOURNAL_NAME, read_only=True) as journal:
+        assert [(r.state, r.next_state) for r in journal.records()] == [(0, 1)]

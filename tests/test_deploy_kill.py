@@ -88,7 +88,7 @@ def test_sigkill_at_random_moments_loses_nothing_and_counts_nothing_twice(
 
     # The kills landed while learning: each run resumed further along.
     assert len(resumed_at) == KILLS
-    assert resumed_at == sorted(resumed_at) and len(set(resumed_at)) > KILLS // 2
+    assert resumed_at == sorted(resumed_at) and len(set(resumed_at)) >= 5
 
     reference = MemoryLearner()
     learn(reference, TOTAL_STEPS)

@@ -8,13 +8,17 @@ import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
+from interfaces.node import NodeHooks
 from interfaces.notify import Notifier
+from interfaces.session import ZenohConfig, loopback
+from sim.base_node import SimBaseConfig, run_sim_base
 
 
 @pytest.fixture
@@ -47,7 +51,7 @@ def test_without_notify_socket_every_call_is_a_no_op() -> None:
     assert not notifier.enabled and notifier.watchdog_interval is None
     notifier.ready("up")
     notifier.status("working")
-    assert notifier.kick() is False
+    notifier.kick()
     notifier.stopping()
 
 
@@ -71,12 +75,16 @@ def test_watchdog_cadence_is_half_of_watchdog_usec(
         assert notifier.watchdog_interval == 1.0
         notifier.ready()
         _receive(server)
+        server.setblocking(False)
         sent = []
         for _ in range(32):  # an 8 Hz loop kicking every tick for 4 s
             clock.now += 0.125
-            sent.append(notifier.kick())
-        assert sent == ([False] * 7 + [True]) * 4  # once per second, not once per tick
-        assert [_receive(server) for _ in range(4)] == ["WATCHDOG=1"] * 4
+            notifier.kick()
+            try:
+                sent.append(_receive(server))
+            except BlockingIOError:
+                sent.append("")
+        assert sent == ([""] * 7 + ["WATCHDOG=1"]) * 4  # once per second, not once per tick
 
 
 def test_watchdog_for_another_pid_is_ignored_and_bad_values_refused() -> None:
@@ -152,3 +160,31 @@ def test_a_service_process_ready_watchdog_and_stopping_on_sigterm(
         if child.poll() is None:
             child.kill()
         child.wait(timeout=10)
+
+
+def test_a_real_node_loop_drives_ready_and_the_watchdog(
+    notify_socket: tuple[str, socket.socket], loopback_port: int
+) -> None:
+    """The simulated base node's loop through NodeHooks: READY once it serves, then a
+    WATCHDOG every half interval from its loop."""
+    path, server = notify_socket
+    notifier = Notifier(path, 400_000)
+    hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
+    stop = threading.Event()
+    node = threading.Thread(target=run_sim_base, args=(
+        SimBaseConfig(mode="realtime"), ZenohConfig(listen=[loopback(loopback_port)])),
+        kwargs={"hooks": hooks, "stop": stop})
+    node.start()
+    try:
+        assert _receive(server) == "READY=1"
+        stamps = []
+        for _ in range(4):
+            assert _receive(server) == "WATCHDOG=1"
+            stamps.append(time.monotonic())
+        gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+        assert all(0.15 <= gap <= 0.5 for gap in gaps), gaps  # every ~200 ms
+    finally:
+        stop.set()
+        node.join(timeout=10)
+        notifier.close()
+    assert not node.is_alive()

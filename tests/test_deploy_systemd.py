@@ -69,7 +69,7 @@ def test_every_unit_is_a_supervised_hardened_notify_service() -> None:
 
 
 def test_each_driver_gets_only_its_own_devices_and_groups() -> None:
-    assert DRIVER_INSTANCES == sorted(DRIVERS)  # one instance per registered driver
+    assert sorted(DRIVERS) == DRIVER_INSTANCES  # one instance per registered driver
     assert _settings(SYSTEMD / "sspql-driver@.service")["DevicePolicy"] == ["closed"]
     expected = {
         "can-base": ({"char-ttyACM rw", "char-ttyUSB rw"}, ["dialout"]),

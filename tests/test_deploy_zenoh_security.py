@@ -18,8 +18,9 @@ from conftest import ROOT, free_port
 
 from interfaces.codec import decode, encode
 from interfaces.keys import Keys
-from interfaces.messages import CmdVel, SonarScan
-from interfaces.session import ZenohConfig, loopback, open_session
+from interfaces.messages import CmdVel, Odometry, SonarScan
+from interfaces.session import ZenohConfig, is_loopback, loopback, open_session
+from sim.base_node import SimBaseConfig, run_sim_base
 
 ZENOH = ROOT / "config" / "zenoh"
 KEYS = Keys("robot1")
@@ -136,6 +137,46 @@ def test_without_the_acl_the_same_intruder_would_move_the_base() -> None:
         assert base.commands == [0.4, 0.4, 0.4]
 
 
+def test_acl_with_the_simulated_base_only_the_controller_makes_it_move() -> None:
+    """The same, end to end: the real simulated base node (real time) behind the ACL router,
+    watched through its odometry by a viewer."""
+    port = free_port()
+    credentials = str(ZENOH / "credentials.example.txt")
+    odometry: list[Odometry] = []
+    stop = threading.Event()
+    with (
+        _router(ZENOH / "router-acl.json5", port,
+                **{"transport/auth/usrpwd/dictionary_file": credentials}),
+        _client(port, "viewer") as viewer,
+    ):
+        viewer.declare_subscriber(
+            KEYS.odom, lambda s: odometry.append(decode(s.payload.to_bytes(), Odometry)))
+        base_session = ZenohConfig(mode="client", connect=[loopback(port)],
+                                   config_file=str(ZENOH / "acl" / "base.json5"))
+        base = threading.Thread(target=run_sim_base, args=(
+            SimBaseConfig(robot=KEYS.robot, mode="realtime"), base_session), kwargs={"stop": stop})
+        base.start()
+        try:
+            _wait(lambda: len(odometry) >= 3, "the base's odometry")
+            with _client(port, "sonar") as intruder:  # a genuine node, but not the controller
+                seen = len(odometry)
+                while len(odometry) < seen + 15:  # 1.5 s of base ticks under its commands
+                    intruder.put(KEYS.cmd_vel, encode(CmdVel(linear=0.3, angular=0.0)))
+                    time.sleep(0.05)
+                assert all(o.linear == 0.0 for o in odometry[seen:])
+                assert {(o.x, o.y) for o in odometry[seen:]} == {(odometry[0].x, odometry[0].y)}
+            with _client(port, "controller") as controller:
+                deadline = time.monotonic() + DEADLINE_S
+                while not odometry[-1].linear > 0.0:
+                    assert time.monotonic() < deadline, "the controller's command did not arrive"
+                    controller.put(KEYS.cmd_vel, encode(CmdVel(linear=0.3, angular=0.0)))
+                    time.sleep(0.05)
+        finally:
+            stop.set()
+            base.join(timeout=10)
+        assert not base.is_alive()
+
+
 @pytest.mark.parametrize("password", ["wrong", None])
 def test_a_session_without_valid_credentials_is_refused(
     tmp_path: Path, password: str | None
@@ -145,11 +186,25 @@ def test_a_session_without_valid_credentials_is_refused(
     file = tmp_path / "intruder.json5"
     auth = {} if password is None else {"usrpwd": {"user": "controller", "password": password}}
     file.write_text(json.dumps({"transport": {"auth": auth}}))
-    with _router(ZENOH / "router-acl.json5", port,
-                 **{"transport/auth/usrpwd/dictionary_file": credentials}):
-        with pytest.raises(zenoh.ZError, match="Unable to connect"):
-            open_session(ZenohConfig(mode="client", connect=[loopback(port)],
-                                     config_file=str(file)))
+    with (
+        _router(ZENOH / "router-acl.json5", port,
+                **{"transport/auth/usrpwd/dictionary_file": credentials}),
+        pytest.raises(zenoh.ZError, match="Unable to connect"),
+    ):
+        open_session(ZenohConfig(mode="client", connect=[loopback(port)], config_file=str(file)))
+
+
+@pytest.mark.parametrize("file", sorted(ZENOH.rglob("*.json5")),
+                         ids=lambda p: str(p.relative_to(ZENOH)))
+def test_every_zenoh_example_is_valid_and_stays_on_loopback(file: Path) -> None:
+    config = zenoh.Config.from_file(str(file))  # Zenoh refuses unknown keys and bad values
+    for key in ("listen/endpoints", "connect/endpoints"):
+        endpoints = json.loads(config.get_json(key))
+        for endpoint in endpoints if isinstance(endpoints, list) else []:
+            assert is_loopback(endpoint), f"{file.name}: {key} has {endpoint}"
+    if "acl" not in file.parts:  # a whole node or router configuration, not credentials only
+        assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+        assert json.loads(config.get_json("scouting/gossip/enabled")) is False
 
 
 def _contract_keys() -> dict[str, str]:

@@ -403,3 +403,19 @@ def test_slcan_pty_carries_frames_both_ways_through_python_cans_slcan() -> None:
         bus.shutdown()
         emulator.close()
     assert emulator.device.malformed_lines == 0  # everything the driver sent parsed
+
+
+def test_bus_from_python_cans_own_configuration(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Empty interface and channel: python-can's environment (or can.conf) decides."""
+    channel = f"env-{uuid.uuid4().hex}"
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", channel)
+    bus = CanBusConfig(interface="", channel="", bitrate=0).open()
+    other = can.Bus(interface="virtual", channel=channel)
+    try:
+        bus.send(CanSimpleCodec().encode(1, Cmd.CLEAR_ERRORS))
+        frame = other.recv(timeout=1.0)
+        assert frame is not None and frame.arbitration_id == 0x038
+    finally:
+        bus.shutdown()
+        other.shutdown()

@@ -112,7 +112,8 @@ def test_random_ties_are_seeded() -> None:
 
 
 def test_registry_names_every_learner() -> None:
-    assert {"qlearning", "sspql"} <= set(LEARNERS)
+    assert set(LEARNERS) == {"qlearning", "sspql", "sspql_exact", "dyna_q",
+                             "prioritized_sweeping"}
 
 
 @pytest.mark.parametrize(("call", "error", "match"), [

@@ -13,6 +13,7 @@ import pytest
 
 from controller.learning import (
     Agent,
+    SSPAgent,
     SSPQLAgent,
     agent_from_state,
     decode_state,
@@ -23,7 +24,9 @@ from controller.learning import (
 )
 
 PARAMS = [("qlearning", {}), ("sspql", {}), ("sspql", {"replan": "step", "omega": 0.4}),
-          ("sspql", {"goal_rule": "terminal", "action_costs": [1.0, 2.0, 1.0, 2.0]})]
+          ("sspql", {"goal_rule": "terminal", "action_costs": [1.0, 2.0, 1.0, 2.0]}),
+          ("sspql_exact", {"replan": 3}), ("dyna_q", {"n_planning": 3}),
+          ("prioritized_sweeping", {"n_backups": 2})]
 
 
 def trained(name: str, params: dict) -> tuple[Agent, gym.Env]:
@@ -61,7 +64,7 @@ def test_round_trip_mid_episode_restores_behaviour_exactly(name: str, params: di
     assert (copy.episodes, copy.steps, copy.seed) == (agent.episodes, agent.steps, agent.seed)
     assert run(copy, 300, seed=2) == run(agent, 300, seed=2)
     np.testing.assert_array_equal(copy.q, agent.q)
-    if isinstance(agent, SSPQLAgent) and isinstance(copy, SSPQLAgent):
+    if isinstance(agent, SSPAgent) and isinstance(copy, SSPAgent):
         for key, array in agent.plan.to_arrays().items():
             np.testing.assert_array_equal(copy.plan.to_arrays()[key], array)
 
@@ -145,7 +148,7 @@ def test_tampered_arrays_are_refused() -> None:
     with pytest.raises(ValueError, match="'q'"):
         agent_from_state(state)
     state = make_agent("sspql", 4, 2).state_dict()
-    state.arrays["plan_values"] = np.full(4, 2.0)
+    state.arrays["plan_hop_p"] = np.full(4, 2.0)
     with pytest.raises(ValueError, match="plan"):
         agent_from_state(state)
     state = make_agent("sspql", 4, 2).state_dict()

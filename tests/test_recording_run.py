@@ -1,9 +1,9 @@
 """A short in-process run through the controller and simulator recorders, read back.
 
-World, sensors, BoxPushTask and SSPQL agents are the real ones; the loop stands in for the
-Zenoh nodes (same calls, one process). Short sub-task step limits make several sub-task
-episodes end in a few thousand ticks; the scene is reset every ``TICKS_PER_EPISODE`` ticks
-so the run spans several task episodes.
+World, sensors, BoxPushTask and SSPQL agents are the real ones; the lockstep loop of
+``bench.recording`` stands in for the Zenoh nodes (same calls, one process). Short sub-task
+step limits make several sub-task episodes end in a few thousand ticks; the scene is reset
+every ``TICKS_PER_EPISODE`` ticks, so the run spans several task episodes.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.learning import make_agent
-from controller.recording import ControllerRecorder, TaskRecording, cell_outlines
-from controller.task import BoxPushTask, Discretiser, EpisodeEnd, TaskConfig, Transition
+from bench.recording import LockstepRun, lockstep_run
+from controller.recording import cell_outlines
+from controller.task import Discretiser, EpisodeEnd, TaskConfig, Transition
 from interfaces.recording import (
     APP_ID,
     EntityInfo,
@@ -29,12 +29,10 @@ from interfaces.recording import (
     summarise,
     timeline_values,
 )
-from sim.recording import SimRecorder
-from sim.sensors import Camera, SonarRing, default_sonar_geometry
-from sim.world import SCENARIOS, World
 
 TASK_EPISODES = 3
 TICKS_PER_EPISODE = 700
+LIMITS = TaskConfig(approach_max_steps=12, turn_max_steps=6)
 
 ALL_TIMELINES = {"sim_time", "step", "episode"}
 
@@ -49,62 +47,18 @@ class Run:
     ends: list[EpisodeEnd] = field(default_factory=list)
 
 
-def run_task(rec: Recording, task_episodes: int, seed: int = 0) -> tuple[list, list]:
-    """Run the task for ``task_episodes`` scenes; the transitions and episode ends seen."""
-    discretiser = Discretiser()
-    approach = make_agent("sspql", discretiser.n_states, 4, seed=seed,
-                          goal_states=discretiser.approach_goal_states())
-    turn = make_agent("sspql", 24, 4, seed=seed + 1, goal_states=discretiser.turn_goal_states())
-    task = BoxPushTask(approach, turn, config=TaskConfig(approach_max_steps=12, turn_max_steps=6))
-    world = World(seed=seed)
-    sonar, camera = SonarRing(seed=seed + 2), Camera(seed=seed + 3)
-    sim = SimRecorder(rec, world.config)
-    hooks = TaskRecording(
-        ControllerRecorder(rec, task.discretiser, sonar_angles=default_sonar_geometry().angles,
-                           camera_fov=camera.config.fov, camera_range=camera.config.max_range),
-        task,
-    )
-    steps: list[Transition] = []
-    ends: list[EpisodeEnd] = []
-
-    def on_step(t: Transition) -> None:
-        steps.append(t)
-        hooks.on_step(t)
-
-    def on_episode(end: EpisodeEnd) -> None:
-        ends.append(end)
-        hooks.on_episode(end)
-
-    task.on_step, task.on_episode = on_step, on_episode
-    time = 0.0
-    for episode in range(task_episodes):
-        scenario = SCENARIOS["ab"[episode % 2]]
-        world.reset(robot=scenario.robot, box=scenario.box, goal=scenario.goal)
-        task.reset()
-        sim.goal(time, world.goal)
-        for _ in range(TICKS_PER_EPISODE):
-            odom = world.odometry()
-            odom = type(odom)(**{**_fields(odom), "stamp": time})  # run-wide time, as the base
-            blobs, scan = camera.observe(world), sonar.scan(world)
-            command = task.tick(odom, blobs, scan)
-            hooks.tick(odom, blobs, scan)
-            world.step(command.linear, command.angular)
-            time += world.config.dt
-            sim.poses(time, world.robot, world.box)
-    return steps, ends
-
-
-def _fields(message: object) -> dict[str, object]:
-    return {name: getattr(message, name) for name in message.__struct_fields__}  # type: ignore[attr-defined]
+def run_task(rec: Recording, task_episodes: int) -> LockstepRun:
+    """``task_episodes`` scenes of ``TICKS_PER_EPISODE`` ticks with short step limits."""
+    return lockstep_run(rec, ticks=task_episodes * TICKS_PER_EPISODE,
+                        episode_ticks=TICKS_PER_EPISODE, task_config=LIMITS)
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
     out = tmp_path_factory.mktemp("run")
-    with init(APP_ID, new_recording_id(), "file", out_dir=out) as rec:
-        steps, ends = run_task(rec, TASK_EPISODES)
+    result = run_task(init(APP_ID, new_recording_id(), "file", out_dir=out), TASK_EPISODES)
     path = out / "recording.rrd"
-    yield Run(path, summarise(path), steps, ends)
+    yield Run(path, summarise(path), result.steps, result.ends)
 
 
 def test_rerun_accepts_the_file(run: Run) -> None:
@@ -210,8 +164,6 @@ def test_cells_cover_every_position_cell() -> None:
 
 def test_recording_off_runs_the_same_task(tmp_path: Path) -> None:
     """Recording never changes control: the same seed gives the same transitions."""
-    with init(APP_ID, new_recording_id(), "off") as rec:
-        steps_off, _ = run_task(rec, 1)
-    with init(APP_ID, new_recording_id(), "file", out_dir=tmp_path) as rec:
-        steps_on, _ = run_task(rec, 1)
-    assert steps_off == steps_on and len(steps_on) > 5
+    off = run_task(init(APP_ID, new_recording_id(), "off"), 1)
+    on = run_task(init(APP_ID, new_recording_id(), "file", out_dir=tmp_path), 1)
+    assert off.steps == on.steps and len(on.steps) > 5

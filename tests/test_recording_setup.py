@@ -17,13 +17,13 @@ from interfaces import recording
 from interfaces.recording import (
     APP_ID,
     Recording,
+    RunRecording,
     Sink,
     Stamp,
     init,
     merge_parts,
     new_recording_id,
     parse_sink,
-    part_path,
     recording_files,
     rerun_cli,
     summarise,
@@ -192,10 +192,21 @@ def test_connect_streams_to_a_listening_server(loopback_port: int, tmp_path: Pat
         assert rec.enabled, "the gRPC server never listened"
         with rec:
             scalars(rec, "plots/streamed", [1.0, 2.0, 3.0, 4.0])
+        while time.monotonic() < deadline and _rows(saved, "/plots/streamed") < 4:
+            time.sleep(0.05)  # the server writes what it received a moment later
+        assert _rows(saved, "/plots/streamed") == 4
     finally:
-        server.send_signal(signal.SIGINT)  # Ctrl-C: the server finishes its file
+        server.send_signal(signal.SIGINT)
         server.wait(timeout=10)
-    assert summarise(saved)["/plots/streamed"].rows == 4
+
+
+def _rows(path: Path, entity: str) -> int:
+    """Rows of ``entity`` in a file the server is still writing (0 while unreadable)."""
+    try:
+        info = summarise(path).get(entity)
+    except (OSError, ValueError):
+        return 0
+    return info.rows if info else 0
 
 
 # -- one recording from two processes ------------------------------------------------------------
@@ -216,11 +227,14 @@ with init(APP_ID, rid, "file:" + path) as rec:
 
 
 def test_parts_of_two_processes_merge_into_one_recording(tmp_path: Path) -> None:
-    rid = new_recording_id()
-    parts = [part_path(tmp_path, role) for role in ("controller", "sim")]
+    run = RunRecording("file", tmp_path)
+    flags = {role: run.arguments(role) for role in ("controller", "sim")}
+    assert flags["sim"] == ["--rerun", f"file:{tmp_path / 'recording.sim.rrd'}",
+                            "--recording-id", run.recording_id]
     children = [
-        subprocess.Popen([sys.executable, "-c", PART_SCRIPT, role, rid, str(part)])
-        for role, part in zip(("controller", "sim"), parts, strict=True)
+        subprocess.Popen([sys.executable, "-c", PART_SCRIPT, role, run.recording_id,
+                          args[1].removeprefix("file:")])
+        for role, args in flags.items()
     ]
     try:
         assert [child.wait(timeout=60) for child in children] == [0, 0]
@@ -228,17 +242,25 @@ def test_parts_of_two_processes_merge_into_one_recording(tmp_path: Path) -> None
         for child in children:
             child.kill()
             child.wait()
-    out = tmp_path / "recording.rrd"
-    assert merge_parts(parts, out)
-    assert not any(part.exists() for part in parts)
+    out = run.finish()
+    assert out == tmp_path / "recording.rrd"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["recording.rrd"]  # parts merged
     verify(out)
     from rerun.chunk import RrdReader
 
     stores = RrdReader(str(out)).recordings()
-    assert [(s.application_id, s.recording_id) for s in stores] == [(APP_ID, rid)]
+    assert [(s.application_id, s.recording_id) for s in stores] == [(APP_ID, run.recording_id)]
     contents = summarise(out)
     assert contents["/controller/x"].rows == contents["/sim/x"].rows == 50
     assert recording_files(tmp_path) == [out]
+
+
+def test_run_passes_other_sinks_on(tmp_path: Path) -> None:
+    connect = RunRecording("connect:9000", tmp_path, recording_id="r1")
+    assert connect.arguments("sim") == ["--rerun", "connect:9000", "--recording-id", "r1"]
+    assert connect.finish() is None
+    named = RunRecording(f"file:{tmp_path / 'x.rrd'}", tmp_path)
+    assert named.arguments("sim")[1] == f"file:{tmp_path / 'x.sim.rrd'}"
 
 
 def test_merging_nothing_keeps_going(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
@@ -283,8 +305,9 @@ def test_view_with_display_opens_the_recording(
 
 
 def test_view_opens_unmerged_parts_together(tmp_path: Path) -> None:
+    run = RunRecording("file", tmp_path)
     for role in ("controller", "sim"):
-        with init(APP_ID, "same-run", f"file:{part_path(tmp_path, role)}") as rec:
+        with init(APP_ID, run.recording_id, run.arguments(role)[1]) as rec:
             scalars(rec, f"{role}/x", [1.0])
     assert [p.name for p in recording_files(tmp_path)] == [
         "recording.controller.rrd",

@@ -74,7 +74,7 @@ def export(directory: Path, out: Path) -> tuple[Path, Path]:
     state = agent.state_dict()
     policy = np.array([int(np.argmax(agent.policy_values(s))) for s in range(agent.n_states)],
                       dtype=np.int64)
-    arrays: dict[str, np.ndarray] = {**state.arrays, "policy": policy}
+    arrays: dict[str, Any] = {**state.arrays, "policy": policy}
     document: dict[str, Any] = {
         "spec": msgspec.to_builtins(restored.spec),
         "progress": _progress(restored),

@@ -74,18 +74,28 @@ class Journal:
         """Open (creating unless ``read_only``) the journal at ``path``."""
         self.path = Path(path)
         self.read_only = read_only
+        if read_only and not self.path.exists():
+            raise JournalError(f"{self.path}: no journal here")
         try:
-            if read_only:
-                if not self.path.exists():
-                    raise JournalError(f"{self.path}: no journal here")
-                self._db = sqlite3.connect(
-                    f"file:{self.path}?mode=ro", uri=True, isolation_level=None,
-                    check_same_thread=False,
-                )
-            else:
-                self._db = sqlite3.connect(
-                    self.path, isolation_level=None, check_same_thread=False
-                )
+            self._db = (
+                sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True,
+                                isolation_level=None, check_same_thread=False)
+                if read_only
+                else sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            )
+        except sqlite3.DatabaseError as error:
+            raise JournalError(f"{self.path}: {error}") from error
+        try:
+            self.last_seq: int = self._prepare()
+            """Sequence number of the newest row (0 when empty)."""
+        except BaseException:
+            self._db.close()
+            raise
+
+    def _prepare(self) -> int:
+        """Set WAL and full sync, create the tables, check the schema; the newest seq."""
+        try:
+            if not self.read_only:
                 mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
                 if mode != "wal":
                     raise JournalError(f"{self.path}: SQLite refused WAL mode (got {mode!r})")
@@ -101,8 +111,7 @@ class Journal:
             row = self._db.execute("SELECT COALESCE(MAX(seq), 0) FROM journal").fetchone()
         except sqlite3.DatabaseError as error:
             raise JournalError(f"{self.path}: {error}") from error
-        self.last_seq: int = row[0]
-        """Sequence number of the newest row (0 when empty)."""
+        return int(row[0])
 
     def meta(self, key: str) -> str | None:
         """A metadata value (e.g. the learner spec), None when unset."""

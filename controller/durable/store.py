@@ -10,18 +10,22 @@ learner that never stopped because applying a row (``observe``, ``end_episode``)
 deterministic and the RNG state travels with every row.
 
 How the controller node uses :class:`DurableLearner` (one per learned sub-task, each in its
-own directory ``<state_dir>/<subtask>``)::
+own directory ``<state.dir>/<subtask>``, spec from ``Deployment.agent_spec(subtask)``)::
 
-    learner = DurableLearner(state_dir / "approach", spec, snapshot_every=10)
-    # learner.progress says where it stopped: steps, episodes, an open episode's last step.
-    a = learner.act(s)                    # choose; nothing is recorded yet
-    ...run primitive a to completion, observe s_next, reward, terminated...
-    learner.record_step(s, a, r, s_next, terminated)   # learned AND durable on return
-    a = learner.act(s_next)               # only now the next action
-    ...
-    learner.end_episode()                 # on goal, failure or truncation; snapshots every N
-    ...
-    learner.snapshot(); learner.close()   # on SIGTERM (optional: the journal has it all)
+    with DurableLearner(state_dir / "approach", spec, snapshot_every=10) as learner:
+        # learner.progress says where it stopped: steps, episodes, an open episode's last step
+        a = learner.act(s)                # choose; nothing is recorded yet
+        ...run primitive a to completion, observe s_next, reward, terminated...
+        learner.record_step(s, a, r, s_next, terminated)   # learned AND durable on return
+        a = learner.act(s_next)           # only now the next action
+        ...
+        learner.end_episode()             # goal, failure or truncation; snapshots every N
+    # leaving the block (SIGTERM path) snapshots and closes; a crash loses nothing either
+
+A DurableLearner has the agent methods :class:`~controller.task.behaviour.BoxPushTask` calls
+(``act``, ``observe`` = ``record_step``, ``end_episode``), so the task takes it in place of a
+bare agent: ``BoxPushTask(approach_learner, turn_learner, ...)``, whose step order (observe
+the transition, then act) is exactly the durable order.
 
 "Acted on" means a transition whose outcome chose the next action: since ``record_step``
 commits before the next ``act``, no such transition is ever lost. A primitive interrupted by
@@ -44,7 +48,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from controller.durable.journal import Journal, JournalError, Kind, Record
+from controller.durable.journal import Journal, Kind, Record
 from controller.durable.snapshot import SnapshotStore
 from controller.learning import Agent, agent_from_state, decode_state, encode_state, make_agent
 
@@ -287,7 +291,8 @@ class DurableLearner:
 
     def record_step(self, s: int, a: int, r: float, s_next: int, terminated: bool) -> int:
         """Learn the transition and journal it; it is durable when this returns. Returns its
-        sequence number. A :class:`JournalError` means the disk failed: stop the robot."""
+        sequence number. A transition the learner refuses (ValueError/TypeError) is not
+        journaled; a :class:`JournalError` means the disk failed: stop the robot."""
         self.agent.observe(s, a, r, s_next, terminated)
         self._rng = rng_state(self.agent)
         record = self._journal.append_step(s, a, r, s_next, terminated, self._rng)
@@ -296,18 +301,22 @@ class DurableLearner:
         self._last_step = record
         return record.seq
 
-    def end_episode(self) -> int:
+    def observe(self, s: int, a: int, r: float, s_next: int, terminated: bool) -> None:
+        """:meth:`record_step` under the learners' name, so a DurableLearner is a drop-in
+        agent for :class:`controller.task.behaviour.BoxPushTask`."""
+        self.record_step(s, a, r, s_next, terminated)
+
+    def end_episode(self) -> None:
         """End the episode (the learner replans) and journal it; snapshot every
-        ``snapshot_every`` episodes. Returns the row's sequence number."""
+        ``snapshot_every`` episodes."""
         self.agent.end_episode()
         self._rng = rng_state(self.agent)
-        record = self._journal.append_episode_end(self._rng)
+        self._journal.append_episode_end(self._rng)
         self._episodes += 1
         self._episode_steps = 0
         self._last_step = None
         if self._episodes % self.snapshot_every == 0:
             self.snapshot()
-        return record.seq
 
     def snapshot(self) -> Path | None:
         """Snapshot the learner as of the newest row (None if no row since the last one)."""
@@ -333,7 +342,12 @@ class DurableLearner:
     def __enter__(self) -> DurableLearner:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, kind: type[BaseException] | None, *exc: object) -> None:
+        """Snapshot (a faster next start) unless leaving on an error, then close."""
+        try:
+            if kind is None:
+                self.snapshot()
+        finally:
+            self.close()
 
 

@@ -1,4 +1,5 @@
-"""Learners for a discrete world: Q-learning, SSPQL (Kwon et al., IROS 2007) and baselines.
+"""Learners for a discrete world: Q-learning, SSPQL (Kwon et al., IROS 2007), an exact-SSP
+variant of it, Dyna-Q and prioritized sweeping.
 
 One API for every learner (see README.md beside this file)::
 
@@ -15,6 +16,8 @@ One API for every learner (see README.md beside this file)::
 from __future__ import annotations
 
 from controller.learning.base import Agent, QLearningConfig
+from controller.learning.dyna import DynaQAgent, DynaQConfig
+from controller.learning.exact import ExactSSPPlanner, ExactSSPQLAgent, ExactSSPQLConfig
 from controller.learning.model import TransitionModel
 from controller.learning.planner import Plan, SSPPlanner
 from controller.learning.qlearning import QLearningAgent
@@ -27,13 +30,21 @@ from controller.learning.registry import (
 )
 from controller.learning.sspql import SSPAgent, SSPConfig, SSPQLAgent, SSPQLConfig
 from controller.learning.state import AgentState, decode_state, encode_state
+from controller.learning.sweeping import PrioritizedSweepingAgent, PrioritizedSweepingConfig
 from controller.learning.training import episode_seed, train
 
 __all__ = [
     "LEARNERS",
     "Agent",
     "AgentState",
+    "DynaQAgent",
+    "DynaQConfig",
+    "ExactSSPPlanner",
+    "ExactSSPQLAgent",
+    "ExactSSPQLConfig",
     "Plan",
+    "PrioritizedSweepingAgent",
+    "PrioritizedSweepingConfig",
     "QLearningAgent",
     "QLearningConfig",
     "SSPAgent",

@@ -79,6 +79,7 @@ class TransitionModel:
         self._terminals: IntArray = np.zeros(0, dtype=np.int64)
         self._pending: dict[int, list[float]] = {}  # key -> [count, reward sum, terminations]
         self._reverse: tuple[IntArray, IntArray] | None = None
+        self._outcomes: dict[int, Outcomes] = {}
 
     # ----------------------------------------------------------------------------- updates
 
@@ -86,6 +87,7 @@ class TransitionModel:
                 terminated: bool = False) -> None:
         """Count one transition ``s --a--> s_next``. O(log m) for m distinct transitions."""
         self._visits[s * self.n_actions + a] += 1
+        self._outcomes.pop(s * self.n_actions + a, None)
         key = (s * self.n_states + s_next) * self.n_actions + a
         pending = self._pending.get(key)
         if pending is not None:
@@ -154,13 +156,25 @@ class TransitionModel:
 
     def outcomes(self, s: int, a: int) -> Outcomes:
         """What was seen to follow ``(s, a)``: next states, probabilities, mean rewards and
-        termination frequencies (all empty if untried)."""
-        rows = self.rows(np.array([s]))
-        mine = rows.action == a
-        n = rows.n[mine]
-        return Outcomes(rows.next_state[mine], n / max(int(n.sum()), 1),
-                        rows.reward_sum[mine] / np.maximum(n, 1), rows.terminal_count[mine] /
-                        np.maximum(n, 1))
+        termination frequencies (all empty if untried).
+
+        Cached per pair until the pair is observed again: Dyna and sweeping backups ask for
+        the same pairs many times between real steps.
+        """
+        pair = s * self.n_actions + a
+        cached = self._outcomes.get(pair)
+        if cached is not None:
+            return cached
+        self._merge()
+        span = self.n_states * self.n_actions
+        lo, hi = np.searchsorted(self._keys, (s * span, (s + 1) * span))
+        mine = lo + np.flatnonzero(self._keys[lo:hi] % self.n_actions == a)
+        n = self._counts[mine]
+        outcome = Outcomes((self._keys[mine] // self.n_actions) % self.n_states,
+                           n / max(int(self._visits[pair]), 1),
+                           self._rewards[mine] / n, self._terminals[mine] / n)
+        self._outcomes[pair] = outcome
+        return outcome
 
     def row_indices(self, states: npt.ArrayLike) -> IntArray:
         """Indices (into the merged arrays) of every row whose state is in ``states``.

@@ -4,8 +4,7 @@ One multi-source Dijkstra from the goal set over the reversed eq. 1 graph
 (``scipy.sparse.csgraph.dijkstra``, a binary heap in C: ``O((m + n) log n)``) gives every state
 its successor on its cheapest path to a goal. Then eq. 3: each hop ``s_k -> s_k+1`` uses the
 action with the largest ``P(s_k+1|s_k, a)`` (ties: lowest index) and
-``Vssp(s_1, a_1) = prod_k P(s_k+1|s_k, a_k)``, computed for all states at once by pointer
-jumping along the successor tree (``O(n log depth)``).
+``Vssp(s_1, a_1) = prod_k P(s_k+1|s_k, a_k)``, evaluated on demand (see :class:`Plan`).
 """
 
 from __future__ import annotations
@@ -21,20 +20,25 @@ from controller.learning.model import FloatArray, IntArray, TransitionModel
 class Plan:
     """Every state's stochastic shortest path to the goal set, frozen at planning time.
 
-    Arrays (length ``n_states``): ``successor`` (next state on the path, -1 at goals and where
-    no path exists), ``first_action`` (eq. 3's action for the first hop, -1 likewise),
-    ``costs`` (eq. 1 path cost; 0 at goals, inf without a path) and ``values`` (eq. 3's
-    ``Vssp(s, first_action[s])``, in [0, 1]; 0 at goals and without a path).
+    Arrays (length ``n_states``, read-only): ``successor`` (next state on the path, -1 at goals
+    and where no path exists), ``first_action`` (eq. 3's action for the first hop, -1
+    likewise), ``costs`` (the path's cost; 0 at goals, inf without a path) and ``hop_p``
+    (``P(successor | s, first_action)``, the first hop's factor of eq. 3).
+
+    ``Vssp`` (eq. 3) is the product of ``hop_p`` along the path, computed on demand with a memo
+    (``V(s) = hop_p(s) * V(successor(s))``, 1 at a goal): a replan costs nothing for the
+    states the robot never visits, and every way of asking gives the same floats.
     """
 
     def __init__(self, successor: IntArray, first_action: IntArray, costs: FloatArray,
-                 values: FloatArray) -> None:
+                 hop_p: FloatArray) -> None:
         self.successor = successor
         self.first_action = first_action
         self.costs = costs
-        self.values = values
-        for array in (successor, first_action, costs, values):
+        self.hop_p = hop_p
+        for array in (successor, first_action, costs, hop_p):
             array.flags.writeable = False
+        self._reach: FloatArray | None = None  # memo of the path products, NaN = unknown
 
     @classmethod
     def empty(cls, n_states: int) -> Plan:
@@ -61,53 +65,57 @@ class Plan:
         return [int(self.first_action[state]) for state in self.path(s)[:-1]]
 
     def cost(self, s: int) -> float:
-        """Eq. 1 cost of the path from ``s`` (0 at a goal, inf when no path)."""
+        """Cost of the path from ``s`` (0 at a goal, inf when no path)."""
         return float(self.costs[s])
 
     def value(self, s: int, a: int) -> float:
         """``Vssp(s, a)`` of eq. 3: the path's probability for its first action, else 0."""
-        return float(self.values[s]) if a == self.first_action[s] else 0.0
+        if a != self.first_action[s] or a < 0:
+            return 0.0
+        return self._path_probability(int(s))
+
+    @property
+    def values(self) -> FloatArray:
+        """``Vssp(s, first_action[s])`` of every state (0 at goals and without a path)."""
+        return np.array([self.value(s, int(a)) for s, a in enumerate(self.first_action)])
+
+    def _path_probability(self, s: int) -> float:
+        if self._reach is None:
+            self._reach = np.full(self.n_states, np.nan)
+        reach = self._reach
+        chain = []
+        while np.isnan(reach[s]):
+            after = int(self.successor[s])
+            if after < 0:
+                reach[s] = 1.0 if np.isfinite(self.costs[s]) else 0.0
+                break
+            chain.append(s)
+            s = after
+        for state in reversed(chain):
+            reach[state] = self.hop_p[state] * reach[self.successor[state]]
+        return float(reach[chain[0]]) if chain else float(reach[s])
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The plan's arrays, for saving an agent."""
         return {"plan_successor": self.successor, "plan_first_action": self.first_action,
-                "plan_costs": self.costs, "plan_values": self.values}
+                "plan_costs": self.costs, "plan_hop_p": self.hop_p}
 
     @classmethod
     def from_arrays(cls, n_states: int, n_actions: int,
                     arrays: dict[str, np.ndarray]) -> Plan:
         """Rebuild a saved plan, checking shapes, dtypes and ranges."""
-        successor = np.asarray(arrays["plan_successor"])
-        first_action = np.asarray(arrays["plan_first_action"])
-        costs = np.asarray(arrays["plan_costs"])
-        values = np.asarray(arrays["plan_values"])
-        for name, array, dtype in (("successor", successor, np.int64),
-                                   ("first_action", first_action, np.int64),
-                                   ("costs", costs, np.float64),
-                                   ("values", values, np.float64)):
+        checked = []
+        for name, dtype in (("successor", np.int64), ("first_action", np.int64),
+                            ("costs", np.float64), ("hop_p", np.float64)):
+            array = np.asarray(arrays[f"plan_{name}"])
             if array.dtype != dtype or array.shape != (n_states,):
                 raise ValueError(f"plan {name} must be {np.dtype(dtype)} of shape ({n_states},)")
+            checked.append(array.copy())
+        successor, first_action, costs, hop_p = checked
         if (successor.min() < -1 or successor.max() >= n_states or first_action.min() < -1
-                or first_action.max() >= n_actions or values.min() < 0 or values.max() > 1):
+                or first_action.max() >= n_actions or hop_p.min() < 0 or hop_p.max() > 1):
             raise ValueError("plan arrays out of range")
-        return cls(successor.copy(), first_action.copy(), costs.copy(), values.copy())
-
-
-def _path_products(successor: IntArray, factor: FloatArray) -> FloatArray:
-    """``prod`` of ``factor`` along each state's successor chain, its root included.
-
-    Roots (``successor == -1``) must have factor 0 or 1, so that multiplying by a root more
-    than once changes nothing. Pointer jumping: after round ``k`` every state holds the
-    product over its next ``2**k`` hops, so a tree of depth ``d`` takes ``log2(d)`` rounds.
-    """
-    pointer = np.where(successor >= 0, successor, np.arange(successor.size))
-    product = factor.copy()
-    while True:
-        jumped = pointer[pointer]
-        if np.array_equal(jumped, pointer):
-            return product
-        product = product * product[pointer]
-        pointer = jumped
+        return cls(successor, first_action, costs, hop_p)
 
 
 class SSPPlanner:
@@ -136,12 +144,9 @@ class SSPPlanner:
         # In the reversed graph a state's predecessor is its successor on the forward path.
         successor = np.where(predecessor >= 0, predecessor, -1).astype(np.int64)
         self._update_hops(model, successor, changed)
-        hop_p = np.where(successor >= 0, self._hop_p, 0.0)
-        hop_p[goals] = 1.0
-        values = _path_products(successor, hop_p)
-        values[goals] = 0.0
-        first_action = np.where(successor >= 0, self._hop_action, -1)
-        return Plan(successor, first_action, costs, values)
+        on_path = successor >= 0
+        return Plan(successor, np.where(on_path, self._hop_action, -1), costs,
+                    np.where(on_path, self._hop_p, 0.0))
 
     def _update_hops(self, model: TransitionModel, successor: IntArray,
                      changed: IntArray) -> None:

@@ -11,11 +11,15 @@ import numpy as np
 
 from controller.learning.base import Agent, QLearningConfig
 from controller.learning.checks import check_count, check_index
+from controller.learning.dyna import DynaQAgent
+from controller.learning.exact import ExactSSPQLAgent
 from controller.learning.qlearning import QLearningAgent
 from controller.learning.sspql import SSPQLAgent
 from controller.learning.state import AgentState, decode_state
+from controller.learning.sweeping import PrioritizedSweepingAgent
 
-LEARNERS: dict[str, type[Agent]] = {cls.name: cls for cls in (QLearningAgent, SSPQLAgent)}
+LEARNERS: dict[str, type[Agent]] = {cls.name: cls for cls in (
+    QLearningAgent, SSPQLAgent, ExactSSPQLAgent, DynaQAgent, PrioritizedSweepingAgent)}
 """Learner name -> agent class. Each class's ``config_type`` lists its parameters."""
 
 
@@ -40,6 +44,16 @@ def make_agent(name: Literal["qlearning"], n_states: int, n_actions: int, *, see
 @overload
 def make_agent(name: Literal["sspql"], n_states: int, n_actions: int, *, seed: int = 0,
                goal_states: Iterable[int] | None = None, **params: Any) -> SSPQLAgent: ...
+@overload
+def make_agent(name: Literal["sspql_exact"], n_states: int, n_actions: int, *, seed: int = 0,
+               goal_states: Iterable[int] | None = None, **params: Any) -> ExactSSPQLAgent: ...
+@overload
+def make_agent(name: Literal["dyna_q"], n_states: int, n_actions: int, *, seed: int = 0,
+               goal_states: Iterable[int] | None = None, **params: Any) -> DynaQAgent: ...
+@overload
+def make_agent(name: Literal["prioritized_sweeping"], n_states: int, n_actions: int, *,
+               seed: int = 0, goal_states: Iterable[int] | None = None,
+               **params: Any) -> PrioritizedSweepingAgent: ...
 @overload
 def make_agent(name: str, n_states: int, n_actions: int, *, seed: int = 0,
                goal_states: Iterable[int] | None = None, **params: Any) -> Agent: ...

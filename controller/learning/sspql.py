@@ -114,7 +114,7 @@ class SSPAgent(ModelAgent):
         values = super()._values(s)
         a = int(self.plan.first_action[s])
         if a >= 0:
-            values[a] += self.bonus_weight(s, a) * float(self.plan.values[s])
+            values[a] += self.bonus_weight(s, a) * self.plan.value(s, a)
         return values
 
     # ------------------------------------------------------------------------ learning

@@ -1,5 +1,12 @@
 """The box-pushing task: task frame, states, motion primitives, perception and the sub-tasks."""
 
+from controller.task.agents import (
+    PAPER_PARAMS,
+    SSPQL_PARAMS,
+    make_approach_agent,
+    make_turn_agent,
+    task_params,
+)
 from controller.task.behaviour import (
     Agent,
     BoxPushTask,
@@ -28,6 +35,8 @@ from controller.task.rules import PushConfig, PushOutcome, PushRule, SearchConfi
 
 __all__ = [
     "N_TURN_STATES",
+    "PAPER_PARAMS",
+    "SSPQL_PARAMS",
     "Agent",
     "BoxPushTask",
     "Discretiser",
@@ -52,5 +61,8 @@ __all__ = [
     "TaskConfig",
     "TaskFrame",
     "Transition",
+    "make_approach_agent",
+    "make_turn_agent",
+    "task_params",
     "wrap_angle",
 ]

@@ -211,7 +211,7 @@ def run_hil_world(
             if truth is not None:
                 node.publish(keys.sim_truth, truth)
                 _serve(hil, node)
-            node.report(f"episode {hil.episode} tick {hil.world.tick}", now)
+            node.report(lambda: f"episode {hil.episode} tick {hil.world.tick}", now)
 
 
 def _serve(hil: HilWorld, node: Node) -> None:

@@ -4,7 +4,8 @@ python-can's ``virtual`` bus reaches only the same process and ``udp_multicast``
 machine, and there is no SocketCAN here. A serial-line CAN adapter needs neither: the driver
 opens python-can's ``slcan`` interface on the pty's slave path exactly as it would open a real
 CANable on ``/dev/ttyACM0``, and :class:`SlcanPty` plays the adapter on the master side. It is
-itself a python-can bus, so the ODrive emulator runs unchanged on it or on ``virtual``.
+itself a python-can bus, so the ODrive emulator runs unchanged on it or on ``virtual``. The
+pty end is :class:`~sim.emulators.pty.Pty` (raw, non-blocking, never tears a line).
 
 The adapter protocol (Lawicel SLCAN, the subset python-can's ``slcan`` uses): ``O``/``L`` open
 the channel, ``C`` closes it, ``Sn`` sets the bitrate, ``V``/``N`` ask version and serial
@@ -16,16 +17,13 @@ open, as on a real adapter.
 
 from __future__ import annotations
 
-import contextlib
-import errno
 import logging
-import os
-import select
-import tty
 from collections import deque
 from pathlib import Path
 
 import can
+
+from sim.emulators.pty import Pty
 
 log = logging.getLogger(__name__)
 
@@ -37,33 +35,29 @@ _MAX_LINE = 64
 class SlcanPty(can.BusABC):
     """The adapter end of an SLCAN link; the driver opens :attr:`path` with ``interface="slcan"``.
 
-    ``link`` optionally names a symlink to the pty (a stable path, like udev's
-    ``/dev/serial/by-id``). The slave side is kept open here too, so the link survives the
-    driver closing and reopening it.
+    ``link`` optionally names a stable symlink to the pty (see :class:`~sim.emulators.pty.Pty`).
     """
 
     def __init__(self, link: str | Path | None = None, **kwargs: object) -> None:
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # no echo, no CR->NL translation before the driver opens it
-        os.set_blocking(self._master, False)
-        self.path = os.ttyname(self._slave)
-        self.link = Path(link) if link is not None else None
-        if self.link is not None:
-            self.link.unlink(missing_ok=True)
-            self.link.symlink_to(self.path)
+        self.pty = Pty(link)
+        self.path = self.pty.path
+        self.link = self.pty.link
         self.channel_open = False
         self.bitrate_command = ""
         self.malformed_lines = 0
-        self.dropped_frames = 0
+        self.closed_drops = 0
         self._buffer = bytearray()
         self._frames: deque[can.Message] = deque()
         super().__init__(channel=self.path, **kwargs)  # type: ignore[arg-type]
 
+    @property
+    def dropped_frames(self) -> int:
+        """Frames not delivered: the channel was closed, or the driver stopped reading."""
+        return self.closed_drops + self.pty.dropped
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if not self._frames:
-            readable, _, _ = select.select([self._master], [], [], timeout)
-            if readable:
-                self._read_available()
+            self._take(self.pty.read(timeout))
         if self._frames:
             return self._frames.popleft(), False
         return None, False
@@ -71,36 +65,25 @@ class SlcanPty(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Pass a frame to the driver (dropped, and counted, while the channel is closed)."""
         if not self.channel_open:
-            self.dropped_frames += 1
+            self.closed_drops += 1
             return
         if msg.is_extended_id:
             head = f"{'R' if msg.is_remote_frame else 'T'}{msg.arbitration_id:08X}{msg.dlc:d}"
         else:
             head = f"{'r' if msg.is_remote_frame else 't'}{msg.arbitration_id:03X}{msg.dlc:d}"
         body = "" if msg.is_remote_frame else msg.data.hex().upper()
-        self._write((head + body).encode() + _OK, timeout if timeout is not None else 0.05)
+        self.pty.write((head + body).encode() + _OK)
 
     def shutdown(self) -> None:
-        """Close both ends of the pty and remove the symlink."""
+        """Close the pty and remove the symlink."""
         super().shutdown()
-        for fd in (self._master, self._slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-        if self.link is not None:
-            self.link.unlink(missing_ok=True)
+        self.pty.close()
 
     def write_raw(self, data: bytes) -> None:
         """Put bytes on the line as they are (tests use it to inject line noise)."""
-        self._write(data, 0.05)
+        self.pty.write(data)
 
-    def _read_available(self) -> None:
-        try:
-            chunk = os.read(self._master, 4096)
-        except BlockingIOError:
-            return
-        except OSError as error:  # EIO: nobody holds the slave (cannot happen while we do)
-            log.debug("slcan pty read: %s", error)
-            return
+    def _take(self, chunk: bytes) -> None:
         self._buffer.extend(chunk)
         while True:
             end = self._buffer.find(_OK)
@@ -122,46 +105,27 @@ class SlcanPty(can.BusABC):
                 self._reject(text)
                 return
             self._frames.append(frame)
-            self._write(b"z\r" if kind in ("t", "r") else b"Z\r", 0.05)
+            self.pty.write(b"z\r" if kind in ("t", "r") else b"Z\r")
         elif text in ("O", "L"):
             self.channel_open = True
-            self._write(_OK, 0.05)
+            self.pty.write(_OK)
         elif text == "C":
             self.channel_open = False
-            self._write(_OK, 0.05)
+            self.pty.write(_OK)
         elif kind in ("S", "s", "Y") or text == "":
             self.bitrate_command = text or self.bitrate_command
-            self._write(_OK, 0.05)
+            self.pty.write(_OK)
         elif text == "V":
-            self._write(b"V1013\r", 0.05)
+            self.pty.write(b"V1013\r")
         elif text == "N":
-            self._write(b"NSSPQ\r", 0.05)
+            self.pty.write(b"NSSPQ\r")
         else:
             self._reject(text)
 
     def _reject(self, text: str) -> None:
         self.malformed_lines += 1
         log.debug("slcan: bad line %r", text)
-        self._write(_ERROR, 0.05)
-
-    def _write(self, data: bytes, timeout: float) -> None:
-        """Write all of ``data`` or drop the rest if the driver stops reading for ``timeout``."""
-        view = memoryview(data)
-        while view:
-            try:
-                written = os.write(self._master, view)
-            except BlockingIOError:
-                _, writable, _ = select.select([], [self._master], [], timeout)
-                if not writable:
-                    self.dropped_frames += 1
-                    return
-                continue
-            except OSError as error:
-                if error.errno != errno.EIO:
-                    raise
-                self.dropped_frames += 1
-                return
-            view = view[written:]
+        self.pty.write(_ERROR)
 
 
 def _parse_frame(text: str) -> can.Message | None:

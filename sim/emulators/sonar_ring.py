@@ -6,17 +6,14 @@ dropout sends nothing for that sonar, so it ages on the driver's side), or one
 OBSTACLE_DISTANCE for the ring, or both. The driver opens :attr:`SonarRingPty.link` (a stable
 symlink, like ``/dev/serial/by-id/...``) or :attr:`SonarRingPty.path`. Tests add line noise
 with :meth:`write_raw` and pull the plug with :meth:`unplug` / :meth:`replug` (a new pty
-behind the same symlink, as a USB device re-enumerating).
+behind the same symlink, as a USB device re-enumerating). The pty end is
+:class:`~sim.emulators.pty.Pty`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
-import os
-import select
-import tty
 from pathlib import Path
 from typing import Literal
 
@@ -24,6 +21,7 @@ import msgspec
 
 from drivers.mavlink import mavlink
 from interfaces.messages import SonarGeometry, SonarScan
+from sim.emulators.pty import Pty
 
 log = logging.getLogger(__name__)
 
@@ -55,33 +53,27 @@ class SonarRingPty:
         self._mav = mavlink.MAVLink(
             None, srcSystem=self.config.system_id, srcComponent=self.config.component_id
         )
-        self.dropped_writes = 0
-        self.bytes_written = 0
-        self._fds: tuple[int, int] | None = None
+        self.unplugged_writes = 0
+        self._pty: Pty | None = None
         self.path = ""
         self.replug()
+
+    @property
+    def dropped_writes(self) -> int:
+        """Writes lost: while unplugged, or while the driver was not reading."""
+        return self.unplugged_writes + (self._pty.dropped if self._pty is not None else 0)
 
     def replug(self) -> None:
         """(Re)create the pty and point the symlink at it."""
         self.unplug()
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        os.set_blocking(master, False)
-        self._fds = (master, slave)
-        self.path = os.ttyname(slave)
-        if self.link is not None:
-            self.link.unlink(missing_ok=True)
-            self.link.symlink_to(self.path)
+        self._pty = Pty(self.link)
+        self.path = self._pty.path
 
     def unplug(self) -> None:
         """Close the pty (the driver's reads fail) and remove the symlink."""
-        if self._fds is not None:
-            for fd in self._fds:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
-            self._fds = None
-        if self.link is not None:
-            self.link.unlink(missing_ok=True)
+        if self._pty is not None:
+            self._pty.close()
+            self._pty = None
 
     close = unplug
 
@@ -96,21 +88,10 @@ class SonarRingPty:
 
     def write_raw(self, data: bytes) -> None:
         """Put bytes on the line as they are (whole, or not at all if the reader is stuck)."""
-        if self._fds is None:
-            self.dropped_writes += 1
+        if self._pty is None:
+            self.unplugged_writes += 1
             return
-        master = self._fds[0]
-        view = memoryview(data)
-        while view:
-            try:
-                written = os.write(master, view)
-            except BlockingIOError:
-                if not select.select([], [master], [], 0.05)[1]:
-                    self.dropped_writes += 1
-                    return
-                continue
-            view = view[written:]
-            self.bytes_written += written
+        self._pty.write(data)
 
     def _limits_cm(self) -> tuple[int, int]:
         return round(self.geometry.min_range * 100), round(self.geometry.max_range * 100)

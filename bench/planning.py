@@ -1,0 +1,179 @@
+"""``sspql bench planning``: replanning at scale, next to bare Dijkstra on the same graph.
+
+For each size ``n`` (default 10^3 .. 10^6 states, 4 actions) a learned model is built with 1 to
+3 successors per state-action pair (counts 1..9), in one of two shapes:
+
+- ``random``: successors uniform over all states (the issue's random sparse model);
+- ``grid``: a square torus where each action mostly moves to its neighbour and sometimes slips
+  to another (a robot-like model; neighbours are close in memory, so Dijkstra itself is fast).
+
+The planner (:class:`controller.learning.SSPPlanner`, eq. 1 omega 1, 10 goal states) plans once
+cold, then ``--rounds`` times after an "episode" of ``--episode`` observed transitions (90% on
+known transitions, 10% new ones), which is what SSPQL's replan at an episode end costs. Beside
+it: ``scipy.sparse.csgraph.dijkstra`` alone on the planner's own graph, with the same arguments
+(goal set as sources, ``min_only``, predecessors). Medians are reported, plus the memory of the
+model and graph against the states x states a dense model would need.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.sparse.csgraph import dijkstra
+
+from controller.learning import SSPPlanner, TransitionModel
+from sim.progress import ProgressBar
+
+N_ACTIONS = 4
+N_GOALS = 10
+SHAPES = ("random", "grid")
+
+
+def random_model(n: int, shape: str, rng: np.random.Generator) -> TransitionModel:
+    """A learned model of ``n`` states: every pair tried, 1 to 3 successors each."""
+    pairs = n * N_ACTIONS
+    outcomes = rng.integers(1, 4, size=pairs)
+    pair = np.repeat(np.arange(pairs), outcomes)
+    state, action = np.divmod(pair, N_ACTIONS)
+    return TransitionModel.from_counts(n, N_ACTIONS, state, action,
+                                       successors(n, shape, state, action, rng),
+                                       rng.integers(1, 10, size=pair.size))
+
+
+def successors(n: int, shape: str, state: np.ndarray, action: np.ndarray,
+               rng: np.random.Generator) -> np.ndarray:
+    """Next states of the given pairs: uniform (``random``) or mostly a neighbour (``grid``)."""
+    if shape == "random":
+        return rng.integers(0, n, size=state.size)
+    side = int(round(np.sqrt(n)))
+    moves = np.array([1, -1, side, -side])
+    slip = rng.random(state.size) < 0.2
+    move = np.where(slip, moves[rng.integers(0, 4, size=state.size)], moves[action])
+    return (state + move) % n
+
+
+def episode(model: TransitionModel, shape: str, steps: int, rng: np.random.Generator) -> None:
+    """``steps`` observations: 90% repeat a known transition, 10% are new ones."""
+    n = model.n_states
+    rows = model.rows()
+    known = rng.integers(0, rows.state.size, size=steps)
+    new = rng.random(steps) < 0.1
+    state = np.where(new, rng.integers(0, n, size=steps), rows.state[known])
+    action = np.where(new, rng.integers(0, N_ACTIONS, size=steps), rows.action[known])
+    fresh = successors(n, shape, state, action, rng)
+    target = np.where(new, fresh, rows.next_state[known])
+    for s, a, s2 in zip(state.tolist(), action.tolist(), target.tolist(), strict=True):
+        model.observe(s, a, s2)
+
+
+def measure(n: int, shape: str, rounds: int, episode_steps: int, seed: int) -> dict[str, Any]:
+    """Cold plan, warm replans and bare Dijkstra for one model size and shape."""
+    rng = np.random.default_rng([seed, n, SHAPES.index(shape)])
+    model = random_model(n, shape, rng)
+    goals = rng.choice(n, size=min(N_GOALS, n), replace=False)
+    planner = SSPPlanner(n, N_ACTIONS, omega=1.0, action_costs=np.ones(N_ACTIONS))
+    start = time.perf_counter()
+    plan = planner.plan(model, goals)
+    cold = time.perf_counter() - start
+    warm, bare = [], []
+    for _ in range(rounds):
+        episode(model, shape, episode_steps, rng)
+        start = time.perf_counter()
+        plan = planner.plan(model, goals)
+        warm.append(time.perf_counter() - start)
+        graph = planner.graph.reversed_matrix()
+        start = time.perf_counter()
+        dijkstra(graph, directed=True, indices=goals, min_only=True, return_predecessors=True)
+        bare.append(time.perf_counter() - start)
+    reachable = int(np.isfinite(plan.costs).sum())
+    return {
+        "states": n,
+        "shape": shape,
+        "transitions": model.n_transitions,
+        "edges": planner.graph.n_edges,
+        "reachable": reachable,
+        "cold_s": cold,
+        "replan_s": statistics.median(warm),
+        "dijkstra_s": statistics.median(bare),
+        "ratio": statistics.median(warm) / statistics.median(bare),
+        "model_bytes": model.nbytes,
+        "graph_bytes": planner.graph.nbytes,
+        "bytes_per_transition": (model.nbytes + planner.graph.nbytes) / model.n_transitions,
+        "dense_bytes": 8 * n * n,
+    }
+
+
+def plot(results: list[dict[str, Any]], path: Path) -> None:
+    """Replan, cold plan and bare Dijkstra time against the number of states, per shape."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for axis, shape in zip(axes, SHAPES, strict=True):
+        rows = [r for r in results if r["shape"] == shape]
+        if not rows:
+            continue
+        states = [r["states"] for r in rows]
+        for key, label in (("replan_s", "replan after an episode"), ("cold_s", "cold plan"),
+                           ("dijkstra_s", "bare scipy dijkstra")):
+            axis.plot(states, [r[key] for r in rows], marker="o", label=label)
+        axis.set_xscale("log")
+        axis.set_yscale("log")
+        axis.set_xlabel("states (4 actions, 1-3 successors each)")
+        axis.set_ylabel("seconds")
+        axis.set_title(f"{shape} model")
+        axis.grid(True, which="both", alpha=0.3)
+        axis.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=90)
+    plt.close(figure)
+
+
+def main(argv: list[str]) -> int:
+    """Command line: ``sspql bench planning --out DIR [--sizes 1000,...]``."""
+    parser = argparse.ArgumentParser(prog="sspql bench planning",
+                                     description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", default="1000,10000,100000,1000000",
+                        help="comma-separated numbers of states")
+    parser.add_argument("--shapes", default=",".join(SHAPES))
+    parser.add_argument("--rounds", type=int, default=5, help="replans measured per size")
+    parser.add_argument("--episode", type=int, default=1000,
+                        help="observations between two replans")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("runs/bench"))
+    args = parser.parse_args(argv)
+    sizes = [int(x) for x in args.sizes.split(",")]
+    shapes = [x for x in args.shapes.split(",") if x]
+    if any(x not in SHAPES for x in shapes) or any(n < N_GOALS for n in sizes):
+        parser.error(f"shapes are {SHAPES}; sizes must be >= {N_GOALS}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    progress = ProgressBar(len(sizes) * len(shapes), "planning")
+    results = []
+    for shape in shapes:
+        for n in sizes:
+            progress.update(0, f"{shape} {n} states")
+            results.append(measure(n, shape, args.rounds, args.episode, args.seed))
+            progress.update(1)
+    progress.close()
+    (args.out / "planning.json").write_text(json.dumps({"results": results}, indent=1) + "\n")
+    plot(results, args.out / "planning.png")
+    for r in results:
+        print(f"{r['shape']:6s} {r['states']:>8d} states {r['transitions']:>9d} transitions: "
+              f"replan {1e3 * r['replan_s']:8.2f} ms, bare dijkstra {1e3 * r['dijkstra_s']:8.2f}"
+              f" ms, ratio {r['ratio']:.2f}, cold {1e3 * r['cold_s']:8.1f} ms, "
+              f"{r['bytes_per_transition']:.0f} B/transition")
+    print(f"wrote {args.out / 'planning.json'} and planning.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

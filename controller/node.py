@@ -1,0 +1,588 @@
+"""``sspql controller``: perception, task, learners and motion primitives as one Zenoh node.
+
+It subscribes to odometry, sonar and camera blobs (and, against a simulator, the ground truth),
+runs :class:`~controller.task.BoxPushTask` once per odometry tick and publishes ``cmd_vel``
+and its :class:`~interfaces.messages.ControllerState`.
+
+- **lockstep**: a tick is computed when odometry, sonar, blobs (and truth) of the same tick
+  are in; a tick the base publishes again (it resends while waiting) gets the same answer
+  again, never a second task tick, so a run is a function of its seeds.
+- **realtime**: every odometry sample is a tick, with the latest sonar and any new blobs.
+
+Safety: the controller pauses (zero velocity, no learning) while odometry or sonar is older
+than ``stale_s`` or a configured driver's liveliness token is absent, and resumes when both
+are back. The episode running at that moment is recorded as interrupted, not as a result.
+
+Episodes against a simulator (``sim``): the controller asks the simulator's ``sim/reset``
+queryable to start each episode; an episode ends when the truth says the box is in the goal
+(success), when the task believes it is done (success only if the truth agrees) or after
+``max_episode_ticks``. Without a simulator an episode ends when the task is done. Every
+episode is appended as a JSON line to ``episodes_file`` when one is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import math
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+from typing import Literal, Protocol
+
+import msgspec
+
+from controller.learning import make_agent
+from controller.recording import task_recording
+from controller.task import BoxPushTask, Discretiser, EpisodeEnd, Subtask, TaskConfig, Transition
+from controller.task.discretiser import N_TURN_STATES
+from controller.task.primitives import Primitive
+from interfaces.keys import Keys
+from interfaces.messages import (
+    BlobList,
+    CmdVel,
+    ControllerState,
+    EpisodeRequest,
+    EpisodeStart,
+    Message,
+    Odometry,
+    SimTruth,
+    SonarScan,
+)
+from interfaces.node import (
+    Event,
+    Freshness,
+    Node,
+    NodeHooks,
+    Presence,
+    Received,
+    Timings,
+    configure_logging,
+    open_node,
+    write_result,
+)
+from interfaces.recording import add_arguments as add_recording_arguments
+from interfaces.recording import from_arguments as open_recording
+from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
+
+POLL_S = 0.05
+"""Longest wait for an event, so staleness, stop requests and watchdog kicks are never late."""
+
+SUBTASKS = (Subtask.SEARCH, Subtask.APPROACH, Subtask.TURN, Subtask.PUSH)
+"""The sub-tasks an episode's counts are reported for, in order."""
+
+LEARNED = frozenset({Subtask.APPROACH, Subtask.TURN})
+"""The sub-tasks whose steps are learning steps (search and push are counted in ticks)."""
+
+CHECK_PERIOD_S = 0.02
+"""How often staleness and liveliness are looked at (well under any staleness limit)."""
+
+
+class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The controller node. Times in seconds.
+
+    ``episodes``: stop after this many finished (not interrupted) episodes; 0 runs until
+    stopped. ``max_episode_ticks``: end an episode after this many control ticks (0: never).
+    ``drivers``: the nodes whose liveliness tokens must be present to command.
+    """
+
+    robot: str = "sim"
+    name: str = "controller"
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    sim: bool = True
+    drivers: tuple[str, ...] = ("sim-base",)
+    learner: str = "sspql"
+    seed: int = 0
+    episodes: int = 0
+    max_episode_ticks: int = 0
+    stale_s: float = 0.5
+    reset_timeout_s: float = 1.0
+    episodes_file: str = ""
+    task: TaskConfig = TaskConfig()
+
+    def __post_init__(self) -> None:
+        for name in ("stale_s", "reset_timeout_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ControllerNodeConfig.{name} must be > 0 s, got {value}")
+        for name in ("episodes", "max_episode_ticks", "seed"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"ControllerNodeConfig.{name} must be >= 0")
+        if self.mode == "lockstep" and not self.sim:
+            raise ValueError("ControllerNodeConfig: lockstep needs a simulator (sim = true)")
+
+
+class EpisodeRecord(msgspec.Struct, frozen=True):
+    """One whole-task episode as the controller saw it.
+
+    ``outcome``: "goal" (the truth saw the box in the goal), "task" (the task believed it was
+    done), "limit" (``max_episode_ticks``) or "interrupted" (paused: not a learning result).
+    ``steps``: learning steps of approach and turn; ``ticks``: control ticks per sub-task.
+    """
+
+    episode: int
+    scenario: str
+    outcome: str
+    success: bool
+    steps: dict[str, int]
+    ticks: dict[str, int]
+    wall_s: float
+
+
+class TaskObserver(Protocol):
+    """What a recorder (e.g. ``controller.recording.TaskRecording``) gets from the task."""
+
+    def on_step(self, transition: Transition) -> None: ...
+
+    def on_episode(self, end: EpisodeEnd) -> None: ...
+
+    def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None) -> None: ...
+
+
+class ControllerResult(msgspec.Struct):
+    """What a controller run did; ``tick_compute_s``: per answered tick (the latest 100,000),
+    from its last sample leaving the inbox to its command being sent."""
+
+    episodes: list[EpisodeRecord]
+    dropped: dict[str, int]
+    ticks: int
+    wall_s: float
+    tick_compute_s: list[float]
+
+
+def make_task(config: ControllerNodeConfig) -> BoxPushTask:
+    """The task with a fresh ``config.learner`` for approach (432 states) and turn (24)."""
+    discretiser = Discretiser()
+    n_actions = len(Primitive)
+    approach = make_agent(
+        config.learner,
+        discretiser.n_states,
+        n_actions,
+        seed=config.seed,
+        goal_states=discretiser.approach_goal_states(),
+    )
+    turn = make_agent(
+        config.learner,
+        N_TURN_STATES,
+        n_actions,
+        seed=config.seed + 1,
+        goal_states=Discretiser.turn_goal_states(),
+    )
+    return BoxPushTask(approach, turn, config=config.task)
+
+
+class _Episode:
+    """Counts of the episode running now."""
+
+    def __init__(self, number: int, scenario: str, now: float) -> None:
+        self.number = number
+        self.scenario = scenario
+        self.started = now
+        self.steps: Counter[str] = Counter()
+        self.ticks: Counter[str] = Counter()
+
+    def record(self, outcome: str, success: bool, now: float) -> EpisodeRecord:
+        return EpisodeRecord(
+            episode=self.number,
+            scenario=self.scenario,
+            outcome=outcome,
+            success=success,
+            steps={str(s): self.steps[str(s)] for s in SUBTASKS if s in LEARNED},
+            ticks={str(s): self.ticks[str(s)] for s in SUBTASKS},
+            wall_s=now - self.started,
+        )
+
+
+class Controller:
+    """The controller's logic between the node's inbox and the task; no loop, no sleeping.
+
+    ``phase``: "idle" (no episode; one is started when not paused), "starting" (waiting for
+    the simulator's reply), "running", "finished" (every episode asked for is done).
+    """
+
+    def __init__(
+        self,
+        config: ControllerNodeConfig,
+        node: Node,
+        task: BoxPushTask,
+        observer: TaskObserver | None = None,
+    ) -> None:
+        self.config = config
+        self.node = node
+        self.keys = node.keys
+        self.task = task
+        self.observer = observer
+        self.lockstep = config.mode == "lockstep"
+        task.on_step = self._on_step
+        task.on_episode = self._on_episode
+        watched = {self.keys.odom: config.stale_s, self.keys.sonar_ranges: config.stale_s}
+        self.freshness = Freshness(watched)
+        self.required = [self.keys.odom, self.keys.sonar_ranges, self.keys.camera_blobs]
+        if config.sim:
+            self.required.append(self.keys.sim_truth)
+        self.latest: dict[str, Message] = {}
+        self.present: set[str] = set()
+        self.phase = "idle"
+        self.paused = False
+        self.reason = ""
+        self.episode: _Episode | None = None
+        self.next_episode = 0
+        self.end_reason = "start"
+        self.reset_due = math.inf
+        self.records: list[EpisodeRecord] = []
+        self.completed = 0
+        self.answered_tick = -1
+        self.last_command: CmdVel | None = None
+        self.used_blobs: BlobList | None = None
+        self.learning_steps = 0
+        self.ticks = 0
+        self._check_due = -math.inf
+        self.compute = Timings()
+        self._episodes_file = Path(config.episodes_file) if config.episodes_file else None
+
+    # -- events --
+    def handle(self, event: Event, now: float) -> None:
+        """Act on one validated event of the node's inbox."""
+        if isinstance(event, Presence):
+            if event.alive:
+                self.present.add(event.node)
+            else:
+                self.present.discard(event.node)
+            self.node.log.info("node %s %s", event.node, "up" if event.alive else "lost")
+            self.check(now, force=True)
+            return
+        assert isinstance(event, Received)
+        message = event.message
+        if isinstance(message, EpisodeStart):
+            self._started(message, now)
+            return
+        self.freshness.seen(event.key, now)
+        self.latest[event.key] = message
+        if self.paused:
+            self.check(now, force=True)  # fresh data may lift the pause before this tick
+        odom = self.latest.get(self.keys.odom)
+        if not isinstance(odom, Odometry):
+            return
+        if self._complete(odom.tick) if self.lockstep else event.key == self.keys.odom:
+            self._on_tick(odom, event.key, now)
+
+    def _complete(self, tick: int) -> bool:
+        """Lockstep: every required sample of ``tick`` is in."""
+        for key in self.required:
+            message = self.latest.get(key)
+            if message is None or getattr(message, "tick", None) != tick:
+                return False
+        return True
+
+    def check(self, now: float, *, force: bool = False) -> None:
+        """Pause or resume on staleness and liveliness; start or retry an episode.
+
+        Looked at every :data:`CHECK_PERIOD_S` at most unless ``force`` (cheap on the tick path).
+        """
+        if not force and now < self._check_due:
+            return
+        self._check_due = now + CHECK_PERIOD_S
+        reason = self._pause_reason(now)
+        if reason and not self.paused:
+            self._pause(reason, now)
+        elif not reason and self.paused:
+            self._resume()
+        elif reason != self.reason:
+            self.reason = reason
+            self._publish_state(None)
+        if self.paused or self.phase == "finished":
+            return
+        if self.phase == "idle" or (self.phase == "starting" and now >= self.reset_due):
+            self._start_next(now)
+
+    def _pause_reason(self, now: float) -> str:
+        parts = []
+        missing = [name for name in self.config.drivers if name not in self.present]
+        if missing:
+            parts.append(f"driver {', '.join(missing)} not alive")
+        stale = self.freshness.stale(now)
+        if stale:
+            names = ", ".join(key.rsplit("/", 2)[-2] for key in stale)  # base, sonar
+            parts.append(f"no fresh {names} data for {self.config.stale_s:g} s")
+        return "; ".join(parts)
+
+    # -- pause and resume --
+    def _pause(self, reason: str, now: float) -> None:
+        self.node.log.warning("paused: %s", reason)
+        self.paused, self.reason = True, reason
+        self.task.pause(reason)
+        if self.phase == "running":
+            self._finish("interrupted", False, now)
+        elif self.phase == "starting":
+            self.phase = "idle"
+        self._stop_motors()
+        self._publish_state(None)
+
+    def _resume(self) -> None:
+        self.node.log.info("resumed")
+        self.paused, self.reason = False, ""
+        self.task.resume()
+        self._publish_state(None)
+
+    # -- episodes --
+    def _start_next(self, now: float) -> None:
+        number = self.next_episode
+        if not self.config.sim:
+            self._begin(number, "", self.answered_tick + 1, now)
+            return
+        self.node.ask(
+            self.keys.sim_reset,
+            EpisodeRequest(episode=number, reason=self.end_reason),
+            EpisodeStart,
+            self.config.reset_timeout_s,
+        )
+        self.phase = "starting"
+        self.reset_due = now + self.config.reset_timeout_s
+
+    def _started(self, start: EpisodeStart, now: float) -> None:
+        if self.phase != "starting" or start.episode != self.next_episode:
+            return  # the answer to a request given up on
+        self._begin(start.episode, start.scenario, start.tick, now)
+
+    def _begin(self, number: int, scenario: str, first_tick: int, now: float) -> None:
+        self.node.log.info("episode %d started (scenario %r)", number, scenario)
+        self.episode = _Episode(number, scenario, now)
+        self.next_episode = number + 1
+        self.answered_tick = first_tick - 1
+        self.last_command = None
+        self.phase = "running"
+
+    def _finish(self, outcome: str, success: bool, now: float) -> None:
+        assert self.episode is not None
+        record = self.episode.record(outcome, success, now)
+        self.task.reset()  # ends a running sub-task (counted above) and searches anew
+        self.episode = None
+        self.end_reason = outcome
+        self.records.append(record)
+        if outcome != "interrupted":
+            self.completed += 1
+        self.node.log.info(
+            "episode %d: %s%s, steps %s, ticks %s",
+            record.episode,
+            outcome,
+            " (box in goal)" if success else "",
+            record.steps,
+            sum(record.ticks.values()),
+        )
+        if self._episodes_file is not None:
+            with self._episodes_file.open("ab") as out:
+                out.write(msgspec.json.encode(record) + b"\n")
+        done = self.config.episodes and self.completed >= self.config.episodes
+        self.phase = "finished" if done else "idle"
+
+    # -- ticks --
+    def _on_tick(self, odom: Odometry, trigger: str, now: float) -> None:
+        if self.lockstep and odom.tick <= self.answered_tick:
+            repeated = odom.tick == self.answered_tick and trigger == self.keys.odom
+            if repeated and self.last_command is not None:  # the base asks again: same answer
+                self.node.publish(self.keys.cmd_vel, self.last_command)
+            return
+        if self.paused or self.phase != "running":
+            if not self.lockstep:  # in lockstep, not answering freezes the world
+                self._command(_zero(odom))
+            return
+        assert self.episode is not None
+        truth = self.latest.get(self.keys.sim_truth) if self.config.sim else None
+        in_goal = isinstance(truth, SimTruth) and truth.box_in_goal
+        if in_goal:
+            self._end_at(odom, "goal", True, now)
+            return
+        if self.config.max_episode_ticks and self.episode.ticks.total() >= (
+            self.config.max_episode_ticks
+        ):
+            self._end_at(odom, "limit", False, now)
+            return
+        blobs = self.latest.get(self.keys.camera_blobs)
+        fresh_blobs = None
+        if isinstance(blobs, BlobList) and blobs is not self.used_blobs:
+            fresh_blobs = self.used_blobs = blobs  # a camera frame is fused once
+        sonar = self.latest.get(self.keys.sonar_ranges)
+        scan = sonar if isinstance(sonar, SonarScan) else None
+        subtask = str(self.task.subtask)
+        command = self.task.tick(odom, fresh_blobs, scan)
+        self.episode.ticks[subtask] += 1
+        self.ticks += 1
+        done = self.task.done
+        if not done:  # answer first: the observer (recording) then overlaps the base's step
+            self._command(msgspec.structs.replace(command, tick=odom.tick, stamp=odom.stamp))
+            self.compute.add(time.monotonic() - now)
+        if self.observer is not None:
+            self.observer.tick(odom, fresh_blobs, scan)
+        if done:
+            self._end_at(odom, "task", in_goal or not self.config.sim, now)
+            return
+        self._publish_state(odom)
+
+    def _end_at(self, odom: Odometry, outcome: str, success: bool, now: float) -> None:
+        """End the episode at this tick: the tick is not answered in lockstep (the reset
+        follows), a zero command is sent in real time."""
+        self._finish(outcome, success, now)
+        if not self.lockstep:
+            self._command(_zero(odom))
+        self._publish_state(odom)
+
+    def _command(self, command: CmdVel) -> None:
+        self.node.publish(self.keys.cmd_vel, command)
+        self.answered_tick = command.tick
+        self.last_command = command
+
+    def _stop_motors(self) -> None:
+        """Send zero velocity now (pause and exit)."""
+        odom = self.latest.get(self.keys.odom)
+        tick = odom.tick if isinstance(odom, Odometry) else 0
+        self.node.publish(self.keys.cmd_vel, CmdVel(linear=0.0, angular=0.0, tick=tick))
+
+    def _publish_state(self, odom: Odometry | None) -> None:
+        if odom is None:
+            latest = self.latest.get(self.keys.odom)
+            odom = latest if isinstance(latest, Odometry) else None
+        self.node.publish(
+            self.keys.controller_state,
+            ControllerState(
+                subtask=str(self.task.subtask),
+                state=self.task.state,
+                action=self.task.action,
+                episode=self.episode.number if self.episode else self.next_episode,
+                step=self.learning_steps,
+                paused=self.paused,
+                reason=self.reason,
+                stamp=odom.stamp if odom else 0.0,
+                tick=odom.tick if odom else 0,
+            ),
+        )
+
+    # -- task callbacks --
+    def _on_step(self, transition: Transition) -> None:
+        self.learning_steps += 1
+        if self.episode is not None:
+            self.episode.steps[str(transition.subtask)] += 1
+        if self.observer is not None:
+            self.observer.on_step(transition)
+
+    def _on_episode(self, end: EpisodeEnd) -> None:
+        if self.observer is not None:
+            self.observer.on_episode(end)
+
+    @property
+    def state(self) -> str:
+        """A one-line state for the node's status."""
+        if self.paused:
+            return f"paused: {self.reason}"
+        episode = self.episode.number if self.episode else self.next_episode
+        return f"{self.phase} episode {episode} {self.task.subtask}"
+
+    def shutdown(self) -> None:
+        """Exit path: motors stopped first, then the state says so."""
+        self._stop_motors()
+        self.paused, self.reason = True, "shutdown"
+        self._publish_state(None)
+
+
+def _zero(odom: Odometry) -> CmdVel:
+    return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
+
+
+def run_controller(
+    config: ControllerNodeConfig,
+    zenoh: ZenohConfig,
+    *,
+    hooks: NodeHooks | None = None,
+    observer: Callable[[BoxPushTask], TaskObserver] | None = None,
+    stop: threading.Event | None = None,
+) -> ControllerResult:
+    """Run the controller until its episodes are done, SIGINT/SIGTERM, or ``stop``.
+
+    ``observer`` builds a recorder for the task (called once the task exists).
+    """
+    hooks = hooks or NodeHooks()
+    keys = Keys(config.robot)
+    task = make_task(config)
+    started = time.monotonic()
+    with open_node(zenoh, keys, config.name, stop=stop) as node:
+        controller = Controller(config, node, task, observer(task) if observer else None)
+        for key, kind in (
+            (keys.odom, Odometry),
+            (keys.sonar_ranges, SonarScan),
+            (keys.camera_blobs, BlobList),
+        ):
+            node.subscribe(key, kind)
+        if config.sim:
+            node.subscribe(keys.sim_truth, SimTruth)
+        node.watch_liveliness()
+        hooks.notify_ready()
+        try:
+            while not node.stopping and controller.phase != "finished":
+                hooks.kick()
+                event = node.next_event(POLL_S)
+                now = time.monotonic()
+                if event is not None:
+                    controller.handle(event, now)
+                controller.check(now)
+                node.report(lambda: controller.state, now)
+        finally:
+            controller.shutdown()
+            node.report(lambda: "stopped", time.monotonic(), force=True)
+        return ControllerResult(
+            episodes=controller.records,
+            dropped=node.drops.snapshot(),
+            ticks=controller.ticks,
+            wall_s=time.monotonic() - started,
+            tick_compute_s=controller.compute.values(),
+        )
+
+
+def parse_args(argv: list[str]) -> tuple[ControllerNodeConfig, ZenohConfig, argparse.Namespace]:
+    """The controller's config, Zenoh config and the remaining options from the command line."""
+    parser = argparse.ArgumentParser(prog="sspql controller", description=__doc__.split("\n")[0])
+    parser.add_argument("--robot", default="sim", help="robot name in the key expressions")
+    parser.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    parser.add_argument("--no-sim", action="store_true", help="no simulator (a real robot)")
+    parser.add_argument(
+        "--drivers", default="sim-base", help="comma-separated driver nodes that must be alive"
+    )
+    parser.add_argument("--learner", default="sspql")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--episodes", type=int, default=0, help="0: run until stopped")
+    parser.add_argument("--max-episode-ticks", type=int, default=0, help="0: no limit")
+    parser.add_argument("--stale", type=float, default=0.5, help="seconds before data is stale")
+    parser.add_argument("--episodes-file", default="", help="append episode records (JSON lines)")
+    add_zenoh_arguments(parser)
+    parser.add_argument("--log-level", default="INFO")
+    add_recording_arguments(parser)
+    parser.add_argument("--result", default="", help="write the run's result (JSON) here")
+    args = parser.parse_args(argv)
+    try:
+        config = ControllerNodeConfig(
+            robot=args.robot,
+            mode=args.mode,
+            sim=not args.no_sim,
+            drivers=tuple(name for name in args.drivers.split(",") if name),
+            learner=args.learner,
+            seed=args.seed,
+            episodes=args.episodes,
+            max_episode_ticks=args.max_episode_ticks,
+            stale_s=args.stale,
+            episodes_file=args.episodes_file,
+        )
+    except ValueError as error:
+        parser.error(str(error))
+    return config, zenoh_from_args(args, listens=False), args
+
+
+def main(argv: list[str]) -> int:
+    """``sspql controller [options]``."""
+    config, zenoh, args = parse_args(argv)
+    configure_logging(args.log_level)
+    with open_recording(args) as recording:
+        observer = functools.partial(task_recording, recording) if recording.enabled else None
+        result = run_controller(config, zenoh, observer=observer)
+    if args.result:
+        write_result(args.result, result)
+    return 0

@@ -1,0 +1,431 @@
+"""``sspql sim``: the controller and the simulated base as two processes on loopback Zenoh.
+
+The launcher picks a free port on 127.0.0.1, starts ``sspql sim-base`` listening on it and
+``sspql controller`` connecting to it (``sys.executable -m sspql.cli``, each in its own
+session, with the parent-death signal set so neither outlives the launcher), and follows the
+controller's episode records (``DIR/episodes.jsonl``) for a progress bar on stderr. When the
+controller has run its episodes it exits by itself; then the base is stopped. On SIGINT or
+SIGTERM, a child's failure or the timeout, the controller is stopped first (it sends zero
+velocity, then closes its session), then the base; a child that does not exit in time is
+killed. ``DIR/summary.json`` holds the steps per sub-task and episode, the wall time and the
+lockstep ticks per second; each child's log is ``DIR/<node>.log``.
+
+Both nodes record to one Rerun recording (``--rerun``, default ``file``): the launcher hands
+them one recording id, each writes its part, and the parts are merged into
+``DIR/recording.rrd`` once both have exited (:class:`interfaces.recording.RunRecording`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any, Literal, TypeVar
+
+import msgspec
+import numpy as np
+
+from controller.node import LEARNED, SUBTASKS, ControllerResult, EpisodeRecord
+from interfaces.node import Shutdown
+from interfaces.recording import RunRecording, parse_sink
+from interfaces.recording import add_arguments as add_recording_arguments
+from interfaces.session import loopback
+from sim.base_node import SimBaseResult
+
+R = TypeVar("R", bound=msgspec.Struct)
+
+POLL_S = 0.1
+"""How often the launcher looks at its children and the episode records."""
+
+STOP_GRACE_S = 5.0
+"""How long a child may take to exit after SIGTERM before it is killed."""
+
+PR_SET_PDEATHSIG = 1
+"""Linux ``prctl`` option: the signal a child gets when its parent dies."""
+
+
+class SimRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One ``sspql sim`` run. ``max_episode_ticks`` bounds an episode (0: none); ``timeout_s``
+    the whole run (0: none); ``port`` 0 picks a free one."""
+
+    out: str
+    episodes: int = 5
+    seed: int = 0
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    learner: str = "sspql"
+    scenarios: str = "a,b"
+    max_episode_ticks: int = 15000
+    timeout_s: float = 0.0
+    port: int = 0
+    low_latency: bool = False
+    log_level: str = "INFO"
+    rerun: str = "file"
+    """Rerun sink of the run (``interfaces.recording.parse_sink``)."""
+    recording_id: str = ""
+    """Recording id shared by both nodes ('' : a new one)."""
+
+    def __post_init__(self) -> None:
+        parse_sink(self.rerun)  # ValueError naming a bad sink
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if self.max_episode_ticks < 0 or self.timeout_s < 0 or self.seed < 0:
+            raise ValueError("max_episode_ticks, timeout_s and seed must be >= 0")
+
+
+class RunFailed(RuntimeError):
+    """A child process failed or the run timed out; the text says which."""
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the launcher dies, whatever kills it."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+class Child:
+    """One node process, logging to ``log_path``; stopped by SIGTERM, killed if it lingers.
+
+    With ``stdin`` the child gets a pipe that :meth:`stop` closes first (a polite stop for
+    helpers that wait on their standard input)."""
+
+    def __init__(self, name: str, args: list[str], log_path: Path, *, stdin: bool = False) -> None:
+        self.name = name
+        self.log_path = log_path
+        self._log: IO[bytes] = log_path.open("wb")
+        self.process = subprocess.Popen(  # noqa: S603 - our own entry point
+            [sys.executable, "-m", "sspql.cli", *args],
+            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            start_new_session=True,
+            preexec_fn=_die_with_parent if sys.platform == "linux" else None,  # noqa: PLW1509
+        )
+
+    def exited(self) -> int | None:
+        """The exit code if the process has ended, else None."""
+        return self.process.poll()
+
+    def stop(self) -> int:
+        """SIGTERM, wait up to :data:`STOP_GRACE_S`, then SIGKILL; returns the exit code."""
+        if self.process.stdin is not None:
+            with contextlib.suppress(OSError):
+                self.process.stdin.close()
+        if self.process.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout=STOP_GRACE_S)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(self.process.pid, signal.SIGKILL)
+                self.process.wait()
+        self._log.close()
+        return self.process.returncode
+
+    def tail(self, lines: int = 15) -> str:
+        """The end of the child's log, for error messages."""
+        text = self.log_path.read_text(errors="replace").splitlines()
+        return "\n".join(f"  {self.name}: {line}" for line in text[-lines:])
+
+
+def result_path(out: Path, node: str) -> Path:
+    """Where a node writes its result (JSON) when it exits."""
+    return out / f"{node}.result.json"
+
+
+def node_args(
+    config: SimRunConfig, endpoint: str, out: Path, recording: RunRecording
+) -> dict[str, list[str]]:
+    """Command lines of the base (listening) and the controller (connecting)."""
+    common = ["--seed", str(config.seed), "--mode", config.mode, "--log-level", config.log_level]
+    if config.low_latency:
+        common.append("--low-latency")
+    return {
+        "sim-base": [
+            "sim-base",
+            "--listen",
+            endpoint,
+            "--scenarios",
+            config.scenarios,
+            "--result",
+            str(result_path(out, "sim-base")),
+            *recording.arguments("sim-base"),
+            *common,
+        ],
+        "controller": [
+            "controller",
+            "--connect",
+            endpoint,
+            "--learner",
+            config.learner,
+            "--episodes",
+            str(config.episodes),
+            "--max-episode-ticks",
+            str(config.max_episode_ticks),
+            "--episodes-file",
+            str(out / "episodes.jsonl"),
+            "--result",
+            str(result_path(out, "controller")),
+            *recording.arguments("controller"),
+            *common,
+        ],
+    }
+
+
+@contextlib.contextmanager
+def running(
+    config: SimRunConfig, out: Path, recording: RunRecording
+) -> Iterator[dict[str, Child]]:
+    """Start base then controller; on leaving, stop the controller first, then the base."""
+    endpoint = loopback(config.port or free_port())
+    children: dict[str, Child] = {}
+    try:
+        for name, args in node_args(config, endpoint, out, recording).items():
+            children[name] = Child(name, args, out / f"{name}.log")
+        yield children
+    finally:
+        for name in ("controller", "sim-base"):
+            if name in children:
+                children[name].stop()
+
+
+class Progress:
+    """A one-line progress bar on stderr (a line per episode when stderr is not a terminal)."""
+
+    WIDTH = 30
+
+    def __init__(self, total: int, stream: IO[str] = sys.stderr) -> None:
+        self.total = total
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.started = time.monotonic()
+
+    def update(self, records: list[EpisodeRecord], new: list[EpisodeRecord]) -> None:
+        """Redraw with ``records`` so far; ``new`` are the records added since last time."""
+        done = sum(1 for r in records if r.outcome != "interrupted")
+        elapsed = time.monotonic() - self.started
+        if self.tty:
+            filled = self.WIDTH * done // self.total
+            bar = "#" * filled + "." * (self.WIDTH - filled)
+            print(f"\r[{bar}] {done}/{self.total} episodes  {elapsed:5.1f} s", end="",
+                  file=self.stream, flush=True)
+            return
+        for record in new:
+            print(f"episode {record.episode}: {record.outcome} after "
+                  f"{sum(record.ticks.values())} ticks ({done}/{self.total}, {elapsed:.1f} s)",
+                  file=self.stream, flush=True)
+
+    def close(self) -> None:
+        """End the bar's line."""
+        if self.tty:
+            print(file=self.stream, flush=True)
+
+
+def read_records(path: Path) -> list[EpisodeRecord]:
+    """Every complete line of the controller's episode records (a partial last line waits)."""
+    if not path.exists():
+        return []
+    lines = path.read_bytes().split(b"\n")[:-1]
+    return [msgspec.json.decode(line, type=EpisodeRecord) for line in lines if line]
+
+
+def summarise(
+    records: list[EpisodeRecord],
+    wall_s: float,
+    controller: ControllerResult | None = None,
+    base: SimBaseResult | None = None,
+) -> dict[str, Any]:
+    """The summary: steps per sub-task per finished episode (learning steps of approach and
+    turn, control ticks of the rule sub-tasks search and push), ticks, outcomes, rates, and
+    from the nodes' results (when they wrote one) their dropped samples and loop latency."""
+    finished = [r for r in records if r.outcome != "interrupted"]
+    steps = {
+        str(s): [(r.steps if s in LEARNED else r.ticks)[str(s)] for r in finished]
+        for s in SUBTASKS
+    }
+    total_ticks = sum(sum(r.ticks.values()) for r in records)
+    episode_wall = sum(r.wall_s for r in records)
+    return {
+        "steps": steps,
+        "steps_unit": {str(s): "learning steps" if s in LEARNED else "ticks" for s in SUBTASKS},
+        "ticks": [sum(r.ticks.values()) for r in finished],
+        "outcomes": [r.outcome for r in finished],
+        "success": [r.success for r in finished],
+        "scenarios": [r.scenario for r in finished],
+        "interrupted": [r.episode for r in records if r.outcome == "interrupted"],
+        "wall_s": wall_s,
+        "ticks_per_s": total_ticks / episode_wall if episode_wall > 0 else 0.0,
+        "dropped": {
+            name: result.dropped
+            for name, result in (("controller", controller), ("sim-base", base))
+            if result is not None
+        },
+        "loop_latency_us": percentiles_us(base.loop_latency_s) if base else {},
+    }
+
+
+def percentiles_us(samples_s: list[float]) -> dict[str, float]:
+    """p50 and p99 of ``samples_s`` (seconds) in microseconds; empty without samples."""
+    if not samples_s:
+        return {}
+    p50, p99 = np.percentile(np.asarray(samples_s) * 1e6, [50, 99])
+    return {"p50": float(p50), "p99": float(p99)}
+
+
+def read_result(path: Path, kind: type[R]) -> R | None:
+    """A node's result file, or None if it wrote none (it was killed)."""
+    if not path.exists():
+        return None
+    return msgspec.json.decode(path.read_bytes(), type=kind)
+
+
+def run_sim(config: SimRunConfig, *, shutdown: Shutdown | None = None) -> dict[str, Any]:
+    """Run the two nodes until the controller has its episodes; returns the summary, also
+    written to ``out/summary.json``. Raises :class:`RunFailed` on a child failure or timeout,
+    and KeyboardInterrupt when stopped by a signal (the children are stopped in any case)."""
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    records_path = out / "episodes.jsonl"
+    for stale in (records_path, result_path(out, "controller"), result_path(out, "sim-base")):
+        stale.unlink(missing_ok=True)
+    shutdown = shutdown or Shutdown()
+    started = time.monotonic()
+    deadline = started + config.timeout_s if config.timeout_s else math.inf
+    progress = Progress(config.episodes)
+    records: list[EpisodeRecord] = []
+    recording = RunRecording(config.rerun, out, config.recording_id or None)
+    with (
+        contextlib.ExitStack() as finishing,
+        shutdown.handling_signals(),
+        running(config, out, recording) as children,
+    ):
+        finishing.callback(recording.finish)  # once both nodes have exited, even on failure
+        try:
+            while True:
+                latest = read_records(records_path)
+                if len(latest) != len(records):
+                    progress.update(latest, latest[len(records):])
+                    records = latest
+                controller_rc = children["controller"].exited()
+                if controller_rc == 0:
+                    break
+                for child in children.values():
+                    code = child.exited()
+                    if code is not None:
+                        raise RunFailed(f"{child.name} exited with {code}:\n{child.tail()}")
+                if shutdown.requested:
+                    raise KeyboardInterrupt
+                if time.monotonic() > deadline:
+                    raise RunFailed(f"timed out after {config.timeout_s:g} s")
+                time.sleep(POLL_S)
+        finally:
+            progress.close()
+    summary = summarise(
+        read_records(records_path),
+        time.monotonic() - started,
+        read_result(result_path(out, "controller"), ControllerResult),
+        read_result(result_path(out, "sim-base"), SimBaseResult),
+    )
+    (out / "summary.json").write_text(json_text(summary))
+    return summary
+
+
+def json_text(value: Any) -> str:
+    """Pretty JSON with a final newline."""
+    return msgspec.json.format(msgspec.json.encode(value), indent=2).decode() + "\n"
+
+
+def format_summary(summary: dict[str, Any], out: Path) -> str:
+    """A readable table of the run: one row per episode, then totals."""
+    steps = summary["steps"]
+    names = list(steps)
+    header = f"{'episode':>7}  {'scenario':>8}  {'outcome':>8}  " + "  ".join(
+        f"{name:>8}" for name in names
+    )
+    rows = [header]
+    for i, outcome in enumerate(summary["outcomes"]):
+        row = f"{i:>7}  {summary['scenarios'][i]:>8}  {outcome:>8}  "
+        rows.append(row + "  ".join(f"{steps[name][i]:>8}" for name in names))
+    successes = sum(summary["success"])
+    rows += [
+        "(approach and turn: learning steps; search and push: control ticks)",
+        f"box in goal in {successes} of {len(summary['outcomes'])} episodes"
+        + (f", {len(summary['interrupted'])} interrupted" if summary["interrupted"] else ""),
+        f"wall {summary['wall_s']:.1f} s, {summary['ticks_per_s']:.0f} ticks/s"
+        + _latency_text(summary["loop_latency_us"]),
+        f"malformed samples dropped: {sum(sum(d.values()) for d in summary['dropped'].values())}"
+        f"; written {out / 'summary.json'}",
+    ]
+    return "\n".join(rows)
+
+
+def _latency_text(latency: dict[str, float]) -> str:
+    if not latency:
+        return ""
+    return f", loop latency p50 {latency['p50']:.0f} us, p99 {latency['p99']:.0f} us"
+
+
+def main(argv: list[str]) -> int:
+    """``sspql sim --episodes E --seed S --out DIR``."""
+    parser = argparse.ArgumentParser(prog="sspql sim", description=__doc__.split("\n")[0])
+    parser.add_argument("--out", required=True, help="output directory")
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    parser.add_argument("--learner", default="sspql")
+    parser.add_argument("--scenarios", default="a,b", help="scenarios cycled per episode")
+    parser.add_argument(
+        "--max-episode-ticks", type=int, default=15000, help="end an episode after N ticks"
+    )
+    parser.add_argument("--timeout", type=float, default=0.0, help="give up after N s (0: never)")
+    parser.add_argument("--port", type=int, default=0, help="loopback port (0: a free one)")
+    parser.add_argument("--low-latency", action="store_true", help="Zenoh low-latency transport")
+    parser.add_argument("--log-level", default="INFO", help="the nodes' log level")
+    add_recording_arguments(parser, default="file")
+    args = parser.parse_args(argv)
+    try:
+        config = SimRunConfig(
+            out=args.out,
+            episodes=args.episodes,
+            seed=args.seed,
+            mode=args.mode,
+            learner=args.learner,
+            scenarios=args.scenarios,
+            max_episode_ticks=args.max_episode_ticks,
+            timeout_s=args.timeout,
+            port=args.port,
+            low_latency=args.low_latency,
+            log_level=args.log_level,
+            rerun=args.rerun,
+            recording_id=args.recording_id or "",
+        )
+    except ValueError as error:
+        parser.error(str(error))
+    try:
+        summary = run_sim(config)
+    except RunFailed as error:
+        print(f"sspql sim: {error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("sspql sim: stopped; both nodes shut down", file=sys.stderr)
+        return 130
+    print(format_summary(summary, Path(config.out)))
+    return 0

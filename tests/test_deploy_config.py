@@ -1,0 +1,202 @@
+"""The deployment file: the examples are valid, and every kind of mistake is refused with the
+file, the key path and what was expected."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import ROOT
+
+from controller.task.discretiser import N_TURN_STATES, Discretiser
+from drivers.cli import DRIVERS
+from interfaces.session import ZenohConfig
+from sspql.config import DRIVER_NODES, ConfigError, check, load, main
+
+EXAMPLES = sorted((ROOT / "config").glob("*.toml"))
+
+MINIMAL = """
+[sim]
+[zenoh.sim-base]
+listen = ["tcp/127.0.0.1:7447"]
+[zenoh.default]
+connect = ["tcp/127.0.0.1:7447"]
+"""
+"""The smallest valid deployment: the simulated base listening, the controller connecting."""
+
+HARDWARE = """
+[drivers.can_base]
+[zenoh.controller]
+listen = ["tcp/127.0.0.1:7447"]
+[zenoh.default]
+connect = ["tcp/127.0.0.1:7447"]
+"""
+
+
+def _write(tmp_path: Path, text: str, name: str = "deploy.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _refused(tmp_path: Path, text: str) -> str:
+    """The message a deployment file made of ``text`` is refused with."""
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as error:
+        check(path)
+    message = str(error.value)
+    assert message.startswith(f"{path}: "), message
+    return message.removeprefix(f"{path}: ")
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
+def test_every_example_deployment_is_valid(path: Path) -> None:
+    deployment = check(path)
+    assert deployment.controller.name in deployment.nodes()
+
+
+def test_examples_cover_sim_robot_and_hil() -> None:
+    assert {p.name for p in EXAMPLES} >= {"sim.toml", "robot.toml", "hil.toml"}
+    robot = load(ROOT / "config" / "robot.toml")
+    assert sorted(robot.driver_nodes()) == sorted(DRIVERS)  # every driver runs on the robot
+    assert set(DRIVER_NODES.values()) == set(DRIVERS)
+    for node in robot.nodes():  # nothing leaves the machine by default
+        session = robot.zenoh_for(node)
+        assert not session.allow_remote
+        assert all("127.0.0.1" in e for e in (*session.listen, *session.connect))
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("bogus = 1\n" + MINIMAL,
+         "bogus: unknown key (expected one of: robot, zenoh, zenoh_files, state, logging, "
+         "controller, sim, drivers)"),
+        (MINIMAL + "[controller.primitives]\nmax_linnear = 0.2\n",
+         "controller.primitives.max_linnear: unknown key (expected one of: forward_distance,"),
+        (MINIMAL + "[zenoh.controller]\nmode = 'peer'\nlisten_on = []\n",
+         "zenoh.controller.listen_on: unknown key (expected one of: mode, listen, connect,"),
+        (MINIMAL + "[state]\nsnapshot_every = 'often'\n",
+         "state.snapshot_every: Expected `int`, got `str`"),
+        (MINIMAL + "[state]\nkeep_snapshots = 1\n",
+         "state: StateConfig.keep_snapshots must be >= 2"),
+        (MINIMAL + "[logging]\nlevel = 'LOUD'\n",
+         "logging.level: Invalid enum value 'LOUD' (expected one of: 'DEBUG', 'INFO', "
+         "'WARNING', 'ERROR')"),
+        (MINIMAL + "[zenoh.controller]\nmode = 'router'\nconnect = [1]\n",
+         "zenoh.controller.connect[0]: Expected `str`, got `int`"),
+        (MINIMAL + "[controller.learning.approach]\nparams = { alhpa = 0.5 }\n",
+         "controller.learning.approach: unknown parameter 'alhpa' for learner 'sspql'"),
+        (MINIMAL + "[controller.learning.turn]\nparams = { epsilon = 1.5 }\n",
+         "controller.learning.turn: learner 'sspql': epsilon must be in [0.0, 1.0], got 1.5"),
+        (MINIMAL + "[controller.learning.turn]\nname = 'sarsa'\n",
+         "controller.learning.turn: unknown learner 'sarsa'"),
+        (HARDWARE + "[drivers.can_base.limits]\nmax_linear = -1.0\n",
+         "drivers.can_base.limits: LimitsConfig.max_linear must be positive, got -1.0"),
+        (MINIMAL + "[sim.world]\ndt = 0.0\n", "sim.world: WorldConfig.dt must be in"),
+        ("robot = 'my robot'\n" + MINIMAL, "robot 'my robot' must be letters, digits"),
+    ],
+    ids=["top-level", "nested", "zenoh", "type", "range", "literal", "list-item",
+         "learner-param",
+         "learner-range", "learner-name", "driver-range", "sim-range", "robot-name"],
+)
+def test_mistakes_are_refused_with_the_key_path_and_what_was_expected(
+    tmp_path: Path, text: str, expected: str
+) -> None:
+    assert expected in _refused(tmp_path, text)
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        (MINIMAL + "[controller.primitives]\nmax_linear = 0.8\n",
+         "controller.primitives.max_linear (0.8) exceeds the base's limit sim.max_linear (0.5)"),
+        (HARDWARE + "[controller.search]\nturn_rate = 3.0\n",
+         "controller.search.turn_rate (3) exceeds the base's limit "
+         "drivers.can_base.limits.max_angular (2)"),
+        (MINIMAL + "[drivers.sonar]\n", "sim and drivers both serve the controller"),
+        ("[zenoh.default]\nlisten = ['tcp/127.0.0.1:7447']\n", "nothing provides the base"),
+        ("[sim]\n[zenoh.sim-base]\nlisten = ['tcp/127.0.0.1:7447']\n",
+         "zenoh.controller: the node neither listens nor connects"),
+        (MINIMAL + "[zenoh.camera]\nlisten = ['tcp/127.0.0.1:7448']\n",
+         "zenoh.camera: no such node in this deployment (nodes: controller, sim-base, default)"),
+        (MINIMAL.replace("127.0.0.1:7447\"]\n[zenoh.default]", "0.0.0.0:7447\"]\n[zenoh.default]"),
+         "zenoh.sim-base: endpoint 'tcp/0.0.0.0:7447' is not on loopback; set allow_remote"),
+        (MINIMAL + "[sim.world]\nbox_side = 0.4\n",
+         "sim.world.box_side (0.4) differs from controller.perception.box_side (0.3)"),
+        (MINIMAL + "[zenoh_files]\ncontroller = 'missing.json5'\n",
+         "Zenoh file of node controller: no such file"),
+    ],
+    ids=["speed", "yaw-rate", "sim-and-drivers", "no-base", "cannot-meet", "unknown-node",
+         "not-loopback", "box-size", "zenoh-file"],
+)
+def test_inconsistent_deployments_are_refused(tmp_path: Path, text: str, expected: str) -> None:
+    assert expected in _refused(tmp_path, text)
+
+
+def test_toml_syntax_errors_and_missing_files(tmp_path: Path) -> None:
+    assert "not valid TOML" in _refused(tmp_path, "[sim\n")
+    with pytest.raises(ConfigError, match="cannot read"):
+        load(tmp_path / "absent.toml")
+
+
+def test_a_zenoh_file_with_a_bad_key_is_refused(tmp_path: Path) -> None:
+    _write(tmp_path, "{ mode: 'peer', bogus: 1 }", "zenoh.json5")
+    message = _refused(tmp_path, MINIMAL + "[zenoh_files]\ncontroller = 'zenoh.json5'\n")
+    assert "of node controller" in message and "unknown field `bogus`" in message
+
+
+def test_paths_are_relative_to_the_file_and_expand_variables(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("CREDENTIALS_DIRECTORY", str(tmp_path / "credentials"))
+    (tmp_path / "credentials").mkdir()
+    _write(tmp_path, "{ mode: 'client' }", "credentials/zenoh.json5")
+    folder = tmp_path / "etc"
+    folder.mkdir()
+    _write(folder, "{ mode: 'peer' }", "peer.json5")
+    path = _write(folder, MINIMAL + "[state]\ndir = 'state'\n[zenoh_files]\n"
+                  "controller = '${CREDENTIALS_DIRECTORY}/zenoh.json5'\n"
+                  "sim-base = 'peer.json5'\n")
+    deployment = check(path)
+    assert deployment.state.dir == str(folder / "state")
+    assert deployment.zenoh_for("controller").config_file == str(tmp_path / "credentials" /
+                                                                "zenoh.json5")
+    assert deployment.zenoh_for("sim-base") == ZenohConfig(
+        listen=["tcp/127.0.0.1:7447"], config_file=str(folder / "peer.json5"))
+
+
+def test_the_deployment_derives_each_nodes_configuration() -> None:
+    sim = load(ROOT / "config" / "sim.toml")
+    node = sim.controller_node()
+    assert (node.robot, node.sim, node.drivers, node.mode) == ("sim", True, ("sim-base",),
+                                                              "lockstep")
+    assert sim.sim_base().robot == "sim"
+    approach, turn = sim.agent_spec("approach"), sim.agent_spec("turn")
+    assert approach.n_states == Discretiser().n_states and approach.n_actions == 4
+    assert approach.goal_states == Discretiser().approach_goal_states()
+    assert (turn.n_states, turn.seed) == (N_TURN_STATES, 1)
+    assert approach.params == {"alpha": 0.8, "gamma": 0.8, "epsilon": 0.1}
+    approach.build()  # the registry accepts it
+    robot = load(ROOT / "config" / "robot.toml").controller_node()
+    assert (robot.sim, robot.mode, robot.drivers) == (False, "realtime",
+                                                      ("can-base", "sonar", "camera"))
+
+
+def test_config_check_command_exit_codes(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    good = ROOT / "config" / "sim.toml"
+    bad = _write(tmp_path, MINIMAL + "[state]\nsnapshot_every = 0\n")
+    assert main(["check", str(good)]) == 0
+    assert "sim.toml: OK (robot 'sim'; nodes: controller, sim-base" in capsys.readouterr().out
+    assert main(["check", str(good), str(bad)]) == 1
+    captured = capsys.readouterr()
+    assert f"{bad}: state: StateConfig.snapshot_every must be >= 1, got 0" in captured.err
+    # ...and through the real entry point, without starting anything.
+    result = subprocess.run(  # noqa: S603
+        [sys.executable, "-m", "sspql.cli", "config", "check", str(bad)],
+        capture_output=True, text=True, timeout=60, cwd=ROOT,
+    )
+    assert result.returncode == 1 and "snapshot_every must be >= 1" in result.stderr

@@ -1,0 +1,147 @@
+"""BoxPushTask: the tick-based search -> approach -> turn -> push state machine."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from controller.task import (
+    BoxPushTask,
+    Discretiser,
+    EpisodeEnd,
+    PrimitiveExecutor,
+    SonarGuard,
+    Subtask,
+    Transition,
+    make_approach_agent,
+    make_turn_agent,
+)
+from interfaces.messages import Odometry
+from sim.sensors import Camera, SonarRing
+from sim.world import Pose, World
+
+
+class Scripted:
+    """An agent that always answers the same action and records what it is told."""
+
+    def __init__(self, action: int) -> None:
+        self.action = action
+        self.observed: list[tuple[int, int, float, int, bool]] = []
+        self.episodes = 0
+
+    def act(self, s: int) -> int:
+        return self.action
+
+    def observe(self, s: int, a: int, r: float, s_next: int, terminated: bool) -> None:
+        self.observed.append((s, a, r, s_next, terminated))
+
+    def end_episode(self) -> None:
+        self.episodes += 1
+
+
+def run_task(task: BoxPushTask, world: World, ticks: int, seed: int) -> int:
+    """Tick the task against ``world`` until the box is in the goal; returns the ticks used."""
+    camera, sonar = Camera(seed=seed), SonarRing(seed=seed + 1)
+    for tick in range(1, ticks + 1):
+        scan = sonar.scan(world) if task.executor.needs_sonar else None
+        command = task.tick(world.odometry(), camera.observe(world), scan)
+        world.step(command.linear, command.angular)
+        if world.box_in_goal():
+            return tick
+    return ticks
+
+
+def test_a_whole_episode_on_a_seeded_world() -> None:
+    """Behind-left of the box (one cell from "A"): search, approach, turn, push into the goal."""
+    world = World(seed=4)
+    world.reset(robot=Pose(1.35, 2.45, -0.4), box=Pose(2.0, 2.0, 0.0))
+    steps: list[Transition] = []
+    ends: list[EpisodeEnd] = []
+    guard = SonarGuard(SonarRing().geometry)
+    task = BoxPushTask(
+        make_approach_agent("sspql", seed=0),
+        make_turn_agent("sspql", seed=1),
+        executor=PrimitiveExecutor(guard=guard),
+        on_step=steps.append,
+        on_episode=ends.append,
+    )
+    ticks = run_task(task, world, 8000, seed=2)
+    assert world.box_in_goal(), f"box at {world.box} after {ticks} ticks"
+    assert ends[0].subtask is Subtask.SEARCH and ends[0].outcome == "goal"
+    kinds = [end.subtask for end in ends]
+    assert Subtask.APPROACH in kinds and Subtask.TURN in kinds and Subtask.PUSH in kinds
+    disc = Discretiser()
+    for step in steps:
+        size = disc.n_states if step.subtask is Subtask.APPROACH else 24
+        assert 0 <= step.s < size and 0 <= step.s_next < size and 0 <= step.a < 4
+    approach_steps = [s for s in steps if s.subtask is Subtask.APPROACH]
+    assert approach_steps[-1].terminated and approach_steps[-1].r == 1.0
+    assert all(s.r == 0.0 for s in approach_steps[:-1])
+
+
+def test_pause_interrupts_without_learning_and_resume_searches_again() -> None:
+    world = World(seed=0)
+    world.reset(robot=Pose(1.0, 2.6, -0.3), box=Pose(2.0, 2.0, 0.0))
+    ends: list[EpisodeEnd] = []
+    approach, turn = Scripted(3), Scripted(3)  # keep turning right: never reaches "A"
+    task = BoxPushTask(approach, turn, on_episode=ends.append)
+    camera = Camera(seed=1)
+    for _ in range(400):
+        command = task.tick(world.odometry(), camera.observe(world), None)
+        world.step(command.linear, command.angular)
+        if task.subtask is Subtask.APPROACH and len(approach.observed) >= 3:
+            break
+    assert task.subtask is Subtask.APPROACH
+    observed = len(approach.observed)
+    task.pause("odometry stale")
+    assert task.paused and task.pause_reason == "odometry stale"
+    assert ends[-1].subtask is Subtask.APPROACH and ends[-1].outcome == "interrupted"
+    assert approach.episodes == 0  # an interrupted episode is not a learning episode
+    odom = world.odometry()
+    for _ in range(20):
+        command = task.tick(odom, camera.observe(world), None)
+        assert (command.linear, command.angular) == (0.0, 0.0)
+    assert len(approach.observed) == observed
+    task.resume()
+    assert task.subtask is Subtask.SEARCH
+    for _ in range(400):
+        command = task.tick(world.odometry(), camera.observe(world), None)
+        world.step(command.linear, command.angular)
+        if task.subtask is Subtask.APPROACH:
+            break
+    assert task.subtask is Subtask.APPROACH
+
+
+def test_approach_truncates_at_its_step_limit() -> None:
+    from controller.task import TaskConfig
+
+    world = World(seed=0)
+    world.reset(robot=Pose(1.0, 2.6, -0.3), box=Pose(2.0, 2.0, 0.0))
+    ends: list[EpisodeEnd] = []
+    approach = Scripted(3)
+    task = BoxPushTask(
+        approach, Scripted(3), config=TaskConfig(approach_max_steps=4), on_episode=ends.append
+    )
+    camera = Camera(seed=1)
+    for _ in range(2000):
+        command = task.tick(world.odometry(), camera.observe(world), None)
+        world.step(command.linear, command.angular)
+        if any(end.outcome == "truncated" for end in ends):
+            break
+    truncated = [end for end in ends if end.outcome == "truncated"]
+    assert truncated and truncated[0].steps == 4
+    assert approach.episodes == 1 and len(approach.observed) == 4
+    assert task.subtask is Subtask.APPROACH  # a fresh approach episode follows
+
+
+def test_ticks_echo_the_odometry_stamp() -> None:
+    task = BoxPushTask(Scripted(0), Scripted(0))
+    odom = Odometry(x=0.0, y=0.0, theta=0.0, linear=0.0, angular=0.0, stamp=1.5, tick=15)
+    command = task.tick(odom, None, None)
+    assert (command.tick, command.stamp) == (15, 1.5)
+    assert command.angular > 0.0 and math.isclose(command.linear, 0.0)  # searching: turning
+    with pytest.raises(ValueError, match="approach_max_steps"):
+        from controller.task import TaskConfig
+
+        TaskConfig(approach_max_steps=0)

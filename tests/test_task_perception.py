@@ -1,0 +1,128 @@
+"""Perception: Kalman filters of box and goal in the odometry frame, from camera blobs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.task.perception import Perception, PerceptionConfig
+from interfaces.messages import Blob, BlobList, Odometry
+from sim.sensors import Camera, CameraConfig
+from sim.world import ActuatorBias, Pose, WheelSlip, World, WorldConfig
+
+QUIET = WorldConfig(
+    actuator=ActuatorBias(1.0, 1.0, 1.0, 1.0, 0.0), slip=WheelSlip(0.0, 0.0, 0.0), floor_patches=()
+)
+
+
+def odom_at(x: float, y: float, theta: float, stamp: float) -> Odometry:
+    return Odometry(x=x, y=y, theta=theta, linear=0.0, angular=0.0, stamp=stamp)
+
+
+def test_estimates_converge_to_the_true_positions_when_seen() -> None:
+    world = World(QUIET, seed=0)
+    # robot behind-left of the box, looking between box and goal: both in view
+    world.reset(robot=Pose(1.0, 2.6, -0.3), box=Pose(2.0, 2.0, 0.0))
+    camera = Camera(CameraConfig(miss_prob=0.0), seed=1)
+    perception = Perception()
+    assert perception.box is None and not perception.located()
+    for _ in range(30):
+        perception.update(world.odometry(), camera.observe(world))
+        world.step(0.0, 0.0)
+    box, goal = perception.box, perception.goal
+    assert box is not None and goal is not None
+    assert math.hypot(box.x - 2.0, box.y - 2.0) < 0.12
+    assert math.hypot(goal.x - 4.0, goal.y - 2.0) < 0.12
+    assert perception.located()
+    assert box.sigma < 0.1 and goal.sigma < 0.1
+
+
+def test_uncertainty_grows_while_out_of_view_and_turning() -> None:
+    perception = Perception()
+    perception.seed("box", 2.0, 0.0, 0.05, stamp=0.0)
+    perception.seed("goal", 4.0, 0.0, 0.05, stamp=0.0)
+    start = perception.box
+    assert start is not None
+    theta = 0.0
+    for tick in range(1, 60):  # turn in place, seeing nothing
+        theta += 0.1
+        perception.update(odom_at(0.0, 0.0, theta, 0.1 * tick), BlobList(blobs=[], stamp=0.0))
+    box, goal = perception.box, perception.goal
+    assert box is not None and goal is not None
+    assert box.sigma > 2.0 * start.sigma
+    assert goal.sigma > box.sigma  # twice as far: the heading drift displaces it more
+    assert (box.x, box.y) == pytest.approx((2.0, 0.0))  # a static model: the mean stays
+
+
+def test_box_estimate_is_pushed_ahead_by_a_robot_driving_into_it() -> None:
+    perception = Perception()
+    perception.seed("box", 0.5, 0.0, 0.05, stamp=0.0)
+    perception.seed("goal", 3.0, 0.0, 0.05, stamp=0.0)
+    for tick in range(1, 4):
+        perception.update(odom_at(0.1 * tick, 0.0, 0.0, 0.1 * tick))
+    box = perception.box
+    assert box is not None
+    minimum = perception.config.robot_radius + 0.5 * perception.config.box_side
+    assert box.x == pytest.approx(0.3 + minimum)
+
+
+def test_blob_measurement_geometry() -> None:
+    perception = Perception()
+    odom = odom_at(1.0, 1.0, math.pi / 2, 0.0)
+    goal = Blob(colour="goal", bearing=0.0, size=0.2, range=2.0)
+    measured = perception.measurement(odom, goal)
+    assert measured is not None
+    z, r = measured
+    assert z == pytest.approx([1.0, 3.0])
+    # along the view (y) the range noise dominates, across it (x) the bearing noise
+    assert r[1, 1] > r[0, 0] > 0.0
+
+
+def test_cut_off_blob_counts_only_once_the_object_is_known() -> None:
+    perception = Perception()
+    odom = odom_at(0.0, 0.0, 0.0, 0.0)
+    edge = 0.5 * perception.config.fov
+    clipped = Blob(colour="goal", bearing=edge - 0.05, size=0.1, range=9.0)
+    assert perception.measurement(odom, clipped) is None
+    perception.seed("goal", 2.0, 0.3, 0.05, stamp=0.0)
+    measured = perception.measurement(odom, clipped)
+    assert measured is not None
+    z, _ = measured
+    assert math.hypot(*z) == pytest.approx(math.hypot(2.0, 0.3))  # range from the estimate
+
+
+def test_task_state_comes_from_the_estimates() -> None:
+    perception = Perception()
+    with pytest.raises(ValueError, match="both box and goal"):
+        perception.task_frame()
+    perception.seed("box", 2.0, 2.0, 0.05, stamp=0.0)
+    perception.seed("goal", 2.0, 4.0, 0.05, stamp=0.0)  # goal "up": the task frame turns
+    odom = odom_at(2.0, 1.5, math.pi / 2, 0.0)  # below the box, facing up (the goal)
+    assert perception.task_pose(odom) == pytest.approx((-0.5, 0.0, 0.0))
+    assert perception.discretiser.parts(perception.state(odom)) == (0, 6, 0)
+
+
+def test_gross_outliers_restart_the_filter_only_when_repeated() -> None:
+    perception = Perception(PerceptionConfig(restart_after=3))
+    perception.seed("goal", 2.0, 0.0, 0.02, stamp=0.0)
+    far = BlobList(blobs=[Blob(colour="goal", bearing=0.0, size=0.2, range=3.5)], stamp=0.0)
+    odom = odom_at(0.0, 0.0, 0.0, 0.0)
+    for expected_x in (2.0, 2.0):
+        perception.update(odom, far)
+        goal = perception.goal
+        assert goal is not None and goal.x == pytest.approx(expected_x)
+    perception.update(odom, far)
+    goal = perception.goal
+    assert goal is not None and goal.x == pytest.approx(3.5)
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="bearing_sigma"):
+        PerceptionConfig(bearing_sigma=0.0)
+    with pytest.raises(ValueError, match="edge_margin"):
+        PerceptionConfig(edge_margin=1.0)
+    with pytest.raises(ValueError, match="colour"):
+        Perception().seed("wall", 0.0, 0.0, 0.1, 0.0)  # type: ignore[arg-type]
+    assert np.isfinite(PerceptionConfig().gate)
