@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 import threading
 import time
 import uuid
@@ -98,7 +99,7 @@ class WireTap:
 
 
 @contextmanager
-def emulated_bus(transport: str) -> Iterator[tuple[CanBusConfig, WireTap, OdrivePair]]:
+def emulated_bus(transport: str) -> Iterator[tuple[CanBusConfig, WireTap]]:
     """A bus for the driver plus, on the far side, the ODrive emulator and a wire tap."""
     tap = WireTap(0)
     stop = threading.Event()
@@ -123,20 +124,21 @@ def emulated_bus(transport: str) -> Iterator[tuple[CanBusConfig, WireTap, Odrive
     thread = threading.Thread(target=serve, daemon=True)
     thread.start()
     try:
-        yield config, tap, odrive
+        yield config, tap
     finally:
         stop.set()
         thread.join(timeout=5)
         far.shutdown()
 
 
-def can_latency(transport: str, samples: int, port: int) -> dict[str, dict[str, float]]:
+def can_latency(transport: str, samples: int) -> dict[str, dict[str, float]]:
     """cmd_vel publish -> frame on the wire through the driver node, and the driver alone."""
     results: dict[str, dict[str, float]] = {}
+    port = _free_port()
     # Two speeds, a pause longer than the control period between commands: the ramp towards
     # one is complete before the next command, so the first change after a publish is its.
     speeds = (0.100, 0.110)
-    with emulated_bus(transport) as (bus_config, tap, _odrive):
+    with emulated_bus(transport) as (bus_config, tap):
         config = CanBaseConfig(bus=bus_config)
         keys = Keys("bench")
         stop = threading.Event()
@@ -174,7 +176,7 @@ def can_latency(transport: str, samples: int, port: int) -> dict[str, dict[str, 
                 stop.set()
                 node.join(timeout=10)
                 publisher.undeclare()
-    with emulated_bus(transport) as (bus_config, tap, _odrive):
+    with emulated_bus(transport) as (bus_config, tap):
         config = CanBaseConfig(bus=bus_config)
         bus = config.bus.open()
         try:
@@ -205,8 +207,15 @@ def _publish_until(publisher: zenoh.Publisher, tap: WireTap, speed: float) -> bo
     return seen
 
 
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
 def _settle(base: CanBase, seconds: float) -> None:
-    """Run the base's receive and periodic step for ``seconds`` (50 Hz, as its node would)."""
+    """Run the base's receive and periodic step for ``seconds``, as its node would."""
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         base.receive(0.005, time.monotonic)
@@ -327,12 +336,11 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--samples", type=int, default=300, help="commands per CAN transport")
     parser.add_argument("--sonar-seconds", type=float, default=5.0)
     parser.add_argument("--frames", type=int, default=500)
-    parser.add_argument("--port", type=int, default=7460, help="loopback port for Zenoh")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     results: dict[str, object] = {
-        "can_virtual": can_latency("virtual", args.samples, args.port),
-        "can_slcan_pty": can_latency("slcan", args.samples, args.port + 1),
+        "can_virtual": can_latency("virtual", args.samples),
+        "can_slcan_pty": can_latency("slcan", args.samples),
         "sonar": sonar_rate_and_age(args.sonar_seconds),
         "camera": camera_time(args.frames, args.out),
     }

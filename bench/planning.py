@@ -88,7 +88,7 @@ def measure(n: int, shape: str, rounds: int, episode_steps: int, seed: int) -> d
         start = time.perf_counter()
         plan = planner.plan(model, goals)
         warm.append(time.perf_counter() - start)
-        graph = planner.graph.reversed_matrix()
+        graph = planner.graph.compact_matrix()
         start = time.perf_counter()
         dijkstra(graph, directed=True, indices=goals, min_only=True, return_predecessors=True)
         bare.append(time.perf_counter() - start)

@@ -9,9 +9,9 @@ the true pose, so it overlays ``world/truth`` until odometry drifts; ``task/`` a
 ``learning/plan`` in the task frame of SPEC eq. 6, box at the origin, goal on +x):
 
 - every tick, buffered and sent as columns: the odometry pose as the transform of
-  ``world/odometry``, ``world/sonar`` and ``world/camera``, whose own geometry is in the robot
-  frame (a static marker and ``/heading``; the rays that saw something; the static
-  ``world/camera/fov`` wedge and ``world/camera/blobs``);
+  ``world/odometry`` (a static marker and ``/heading``), whose frame ``world/sonar`` (the rays
+  that saw something), ``world/camera/fov`` (a static wedge) and ``world/camera/blobs`` are in,
+  so their own geometry is in the robot frame;
 - every ``estimate_period`` of simulated time and at every learning step:
   ``world/estimate/box`` and ``world/estimate/goal`` with ``.../ellipse`` (the ``n_sigma``
   uncertainty ellipses of the Kalman filters);
@@ -19,7 +19,8 @@ the true pose, so it overlays ``world/truth`` until odometry drifts; ``task/`` a
   ``/heading``), ``task/cell`` (the current cell highlighted), ``task/state``,
   ``world/estimate/task_frame``, ``learning/q`` and ``learning/vssp`` (one series per action),
   ``learning/plan`` (the stochastic shortest path through the cells) with
-  ``learning/plan/value`` (its Vssp) and ``learning/plan/cost``;
+  ``learning/plan/value`` (its Vssp) and ``learning/plan/cost``, ``learning/episode_steps``
+  (approach and turn steps so far in this task episode);
 - at episode ends: ``learning/steps/<subtask>``, ``learning/episodes`` (text),
   ``learning/graph/<subtask>`` (the learned transition graph) and
   ``learning/q_table/<subtask>``;
@@ -48,8 +49,12 @@ from interfaces.recording import Recording, Stamp, planar, yaw_quaternions
 ACTION_NAMES = [primitive.name.lower() for primitive in Primitive]
 """Series names of the per-action plots, in action-id order."""
 
+LEARNED = (Subtask.APPROACH, Subtask.TURN)
+"""The learned sub-tasks, in the order of the ``learning/episode_steps`` series."""
+
 ODOMETRY_COLOUR = (40, 110, 230)
-ESTIMATE_COLOURS = {"box": (230, 120, 20), "goal": (40, 180, 60)}
+OBJECT_COLOURS = {"box": (230, 120, 20), "goal": (40, 180, 60)}
+"""Colours of the box and the goal: their estimates and the camera blobs of each."""
 ELLIPSE_ALPHA = 70
 SONAR_COLOUR = (200, 60, 200)
 CAMERA_COLOUR = (230, 200, 40)
@@ -63,7 +68,12 @@ LINE = 0.01
 TIME_TOLERANCE = 1e-6
 """Seconds of float error tolerated when comparing simulated times (stamps are tick * dt)."""
 
+ROBOT_FRAME = "tf#/world/odometry"
+"""The frame rerun derives from the ``world/odometry`` entity (its transform is the odometry
+pose); the sonar and camera entities are placed in it with ``CoordinateFrame``."""
+
 UP = np.array([0.0, 0.0, 1.0], dtype=np.float32)
+"""+z: highlights are lifted a little above the outlines they cover."""
 
 ARC_POINTS = 7
 """Points per arc of a cell outline (every 5 degrees of a 30-degree sector)."""
@@ -138,6 +148,7 @@ class ControllerRecorder:
         self._task = channel(self._render_task)
         self._frame = channel(self._render_frame)
         self._values = channel(self._render_values)
+        self._progress = channel(self._render_progress)
         self._plans = channel(self._render_plans)
         if recording.enabled:
             self._log_static(recording.sdk)
@@ -168,13 +179,19 @@ class ControllerRecorder:
         """The current sub-task; logged when it changes."""
         if subtask != self._subtask and self._rec.enabled:
             self._subtask = subtask
-            self._rec.log("task/subtask", at, self._rec.sdk.TextLog(f"sub-task: {subtask}"))
+            text = f"sub-task: {subtask}"
+            self._rec.log("task/subtask", at, lambda: [self._rec.sdk.TextLog(text)])
 
     def transition(
         self, at: Stamp, subtask: str, s: int, a: int, r: float, s_next: int, terminated: bool
     ) -> None:
         """One learning step as the learner saw it (states in the sub-task's own numbering)."""
         self._transitions.append(at, (subtask, s, a, r, s_next, terminated))
+
+    def episode_steps(self, at: Stamp, approach: int, turn: int) -> None:
+        """Learning steps of approach and turn so far in the current task episode: on the
+        ``episode`` timeline the last value of each episode is its total."""
+        self._progress.append(at, (approach, turn))
 
     def task_state(self, at: Stamp, state: int, pose: tuple[float, float, float]) -> None:
         """The full discrete state (0..431) and the robot's task-frame pose (m, m, rad)."""
@@ -202,19 +219,15 @@ class ControllerRecorder:
         self, at: Stamp, subtask: str, steps: int, ticks: int, outcome: str, *, learned: bool
     ) -> None:
         """A sub-task episode ended after ``steps`` learning steps (``ticks`` control
-        periods); ``learned`` sub-tasks get a point on ``learning/steps/<subtask>``. Sends
-        everything buffered, so a viewer is up to date at every episode end."""
+        periods); ``learned`` sub-tasks get a point on ``learning/steps/<subtask>``. Has
+        everything buffered sent, so a viewer is up to date at every episode end."""
         if not self._rec.enabled:
             return
         rr = self._rec.sdk
         if learned:
-            self._rec.log(f"learning/steps/{subtask}", at, rr.Scalars(float(steps)))
-        self._rec.log(
-            "learning/episodes",
-            at,
-            rr.TextLog(f"episode {at.episode}: {subtask} {outcome} after {steps} steps, "
-                       f"{ticks} ticks"),
-        )
+            self._rec.log(f"learning/steps/{subtask}", at, lambda: [rr.Scalars(float(steps))])
+        text = f"episode {at.episode}: {subtask} {outcome} after {steps} steps, {ticks} ticks"
+        self._rec.log("learning/episodes", at, lambda: [rr.TextLog(text)])
         self._rec.flush()
 
     def model(
@@ -226,25 +239,28 @@ class ControllerRecorder:
         q_table: npt.ArrayLike,
     ) -> None:
         """The learned transition graph (edges ``state -> next_state``, full state ids, any
-        action) and the sub-task's Q table (states x actions). Bulk data: episode ends only."""
+        action) and the sub-task's Q table (states x actions). Bulk data: episode ends only;
+        copied here, drawn on the sender thread."""
         if not self._rec.enabled:
             return
+        edges = np.stack([np.asarray(state), np.asarray(next_state)], axis=1)
+        table = np.array(q_table, dtype=np.float32)
+        self._rec.log(f"learning/graph/{subtask}", at, lambda: self._graph(edges))
+        self._rec.log(f"learning/q_table/{subtask}", at, lambda: [
+            self._rec.sdk.Tensor(table, dim_names=("state", "action"))])
+
+    def _graph(self, edges: np.ndarray) -> list[Any]:
+        """GraphNodes at the states' task-frame points and the distinct directed edges."""
         rr = self._rec.sdk
-        pairs = np.unique(np.stack([np.asarray(state), np.asarray(next_state)], axis=1), axis=0)
+        pairs = np.unique(edges, axis=0)
         pairs = pairs[pairs[:, 0] != pairs[:, 1]]
         nodes = np.unique(pairs)
-        positions = self._positions[nodes]
-        self._rec.log(
-            f"learning/graph/{subtask}",
-            at,
-            # The graph view draws +y downwards: mirror y so it matches the task view.
-            rr.GraphNodes([str(n) for n in nodes], positions=positions * (1.0, -1.0)),
+        # The graph view draws +y downwards: mirror y so it matches the task view.
+        positions = self._positions[nodes] * (1.0, -1.0)
+        return [
+            rr.GraphNodes([str(n) for n in nodes], positions=positions),
             rr.GraphEdges([(str(a), str(b)) for a, b in pairs], graph_type="directed"),
-        )
-        table = np.asarray(q_table, dtype=np.float32)
-        self._rec.log(
-            f"learning/q_table/{subtask}", at, rr.Tensor(table, dim_names=("state", "action"))
-        )
+        ]
 
     # -- rendering -----------------------------------------------------------------------------
 
@@ -261,9 +277,11 @@ class ControllerRecorder:
                        [0, reach * math.sin(half), -reach * math.sin(half), 0], 0.01)
         static("world/camera/fov", rr.LineStrips3D([wedge], radii=LINE, colors=CAMERA_COLOUR))
         static("world/camera/blobs", rr.Points3D.from_fields(radii=0.05))
+        for path in ("world/sonar", "world/camera/fov", "world/camera/blobs"):
+            static(path, rr.CoordinateFrame(ROBOT_FRAME))
         static("world/estimate/task_frame", rr.Arrows3D.from_fields(
             radii=LINE, colors=[(230, 40, 40), (40, 180, 60)], labels=["task x (to goal)", "y"]))
-        for name, colour in ESTIMATE_COLOURS.items():
+        for name, colour in OBJECT_COLOURS.items():
             static(f"world/estimate/{name}",
                    rr.Points3D.from_fields(radii=0.03, colors=colour, labels=f"{name} estimate"))
             static(f"world/estimate/{name}/ellipse", rr.Ellipsoids3D.from_fields(
@@ -273,7 +291,7 @@ class ControllerRecorder:
             vectors=axes, colors=[(230, 40, 40), (40, 180, 60)], labels=["x: to goal", "y"]))
         half = self._box_side / 2
         static("task/box", rr.Boxes3D(half_sizes=[(half, half, half)], centers=[(0, 0, half)],
-                                      colors=ESTIMATE_COLOURS["box"]))
+                                      colors=OBJECT_COLOURS["box"]))
         static("task/cells", rr.LineStrips3D(
             list(self._outlines), radii=0.004, colors=CELL_COLOUR,
             labels=[f"cell {c}" for c in range(len(self._outlines))], show_labels=False))
@@ -286,19 +304,19 @@ class ControllerRecorder:
         static("learning/plan", rr.LineStrips3D.from_fields(radii=0.01, colors=PLAN_COLOUR))
         for path in ("learning/q", "learning/vssp"):
             static(path, rr.SeriesLines(names=ACTION_NAMES))
+        static("learning/episode_steps", rr.SeriesLines(names=[str(s) for s in LEARNED]))
 
     def _render_ticks(
         self, rows: list[tuple[Odometry, SonarScan | None, BlobList | None]]
     ) -> list[tuple[str, Any]]:
         rr = self._rec.sdk
         x, y, theta = np.asarray([(o.x, o.y, o.theta) for o, _, _ in rows], dtype=np.float64).T
-        # The robot-mounted entities carry the odometry pose as their transform, so their own
-        # geometry (marker, rays, view wedge, blobs) is in the robot frame: static or small.
+        # The odometry pose is the transform of world/odometry, whose frame the robot-mounted
+        # entities are in: their own geometry (rays, view wedge, blobs) is static or small.
         pose = rr.Transform3D.columns(translation=planar(x, y), quaternion=yaw_quaternions(theta))
         return [
             ("world/odometry", pose),
-            ("world/sonar", [*pose, *self._sonar_columns(rr, [scan for _, scan, _ in rows])]),
-            ("world/camera", pose),
+            ("world/sonar", self._sonar_columns(rr, [scan for _, scan, _ in rows])),
             ("world/camera/blobs", self._blob_columns(rr, [blobs for _, _, blobs in rows])),
         ]
 
@@ -324,7 +342,7 @@ class ControllerRecorder:
         bearing = np.asarray([b.bearing for b in blobs], dtype=np.float64)
         rng = np.asarray([b.range for b in blobs], dtype=np.float64)
         points = planar(rng * np.cos(bearing), rng * np.sin(bearing), 0.05)
-        colours = np.asarray([ESTIMATE_COLOURS.get(b.colour, CAMERA_COLOUR) for b in blobs],
+        colours = np.asarray([OBJECT_COLOURS.get(b.colour, CAMERA_COLOUR) for b in blobs],
                              dtype=np.uint8).reshape(-1, 3)
         counts = [0 if frame is None else len(frame.blobs) for frame in frames]
         return rr.Points3D.columns(positions=points, colors=colours).partition(counts)
@@ -398,6 +416,12 @@ class ControllerRecorder:
         vectors = np.stack([x_axis, y_axis], axis=1).reshape(-1, 3)
         columns = rr.Arrows3D.columns(origins=origins, vectors=vectors)
         return [("world/estimate/task_frame", columns.partition([2] * len(rows)))]
+
+    def _render_progress(self, rows: list[tuple[int, int]]) -> list[tuple[str, Any]]:
+        rr = self._rec.sdk
+        counts = np.asarray(rows, dtype=np.float64)
+        columns = rr.Scalars.columns(scalars=counts.ravel()).partition([2] * len(rows))
+        return [("learning/episode_steps", columns)]
 
     def _render_values(self, rows: list[tuple[float, ...]]) -> list[tuple[str, Any]]:
         rr = self._rec.sdk
@@ -498,6 +522,8 @@ class TaskRecording:
         self.step = 0
         self._events: list[tuple[int, Transition | EpisodeEnd]] = []
         self._estimated_at = -math.inf
+        self._episode = task.episode
+        self._episode_steps = dict.fromkeys(LEARNED, 0)
 
     def on_step(self, transition: Transition) -> None:
         """Queue a finished learning step (recorded at the next :meth:`tick`)."""
@@ -517,7 +543,7 @@ class TaskRecording:
             return
         task = self.task
         at = Stamp(odom.stamp, self.step, task.episode)
-        recorder.subtask(at, str(task.subtask))
+        recorder.subtask(at, task.subtask)  # a StrEnum: compared and shown as its name
         recorder.tick(at, odom, sonar, blobs)
         events, self._events = self._events, []
         if events or odom.stamp - self._estimated_at >= self.estimate_period - TIME_TOLERANCE:
@@ -534,6 +560,10 @@ class TaskRecording:
         """The transition, the state it led to, Q and Vssp there and the plan from there."""
         recorder, task = self.recorder, self.task
         recorder.transition(at, str(t.subtask), t.s, t.a, t.r, t.s_next, t.terminated)
+        if task.episode != self._episode:
+            self._episode, self._episode_steps = task.episode, dict.fromkeys(LEARNED, 0)
+        self._episode_steps[t.subtask] += 1
+        recorder.episode_steps(at, *self._episode_steps.values())
         perception = task.perception
         if task.state >= 0 and perception.box is not None and perception.goal is not None:
             recorder.task_state(at, task.state, perception.task_pose(odom))

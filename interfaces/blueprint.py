@@ -46,7 +46,11 @@ def default_blueprint() -> rrb.Blueprint:
         eye_controls=_top_down(0.0, 0.0, 5.0),
     )
     graph = rrb.GraphView(name="Learned transitions", origin="learning/graph")
-    steps = rrb.TimeSeriesView(name="Steps per episode", origin="learning/steps")
+    steps = rrb.TimeSeriesView(
+        name="Steps per episode",
+        origin="/",
+        contents=["+ learning/steps/**", "+ learning/episode_steps"],
+    )
     values = rrb.TimeSeriesView(
         name="Q and Vssp of the current state",
         origin="/",

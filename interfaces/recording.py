@@ -164,6 +164,7 @@ class Recording:
         self._wake = threading.Event()
         self._closing = False
         self._channels: list[Channel] = []
+        self._singles: list[tuple[str, Stamp, Callable[[], Sequence[Any]]]] = []
         self._flush_rows = flush_rows
         self._flush_seconds = flush_seconds
         self._pending = 0
@@ -190,10 +191,17 @@ class Recording:
         if self.enabled:
             self.stream.log(path, *archetypes, static=True)
 
-    def log(self, path: str, stamp: Stamp, *archetypes: Any) -> None:
-        """Log one row now, at ``stamp`` (for rare, bulky rows such as a Q table)."""
+    def log(self, path: str, stamp: Stamp, build: Callable[[], Sequence[Any]]) -> None:
+        """Log one row at ``stamp``: the archetypes ``build`` returns, built and sent on the
+        sender thread (for rare or bulky rows, e.g. a Q table; ``build`` must only read data
+        nobody changes afterwards: pass copies)."""
         if not self.enabled:
             return
+        with self._lock:
+            self._singles.append((path, stamp, build))
+        self._wake.set()
+
+    def _log_now(self, path: str, stamp: Stamp, archetypes: Sequence[Any]) -> None:
         # rerun's time is per thread: set all three so none is left from an earlier row
         self.stream.reset_time()
         self.stream.set_time(SIM_TIME, duration=nanoseconds(np.array([stamp.sim_time]))[0])
@@ -229,9 +237,12 @@ class Recording:
         with self._sending:
             with self._lock:
                 batches = [(channel, *channel.take()) for channel in self._channels]
+                singles, self._singles = self._singles, []
                 self._pending = 0
             for channel, stamps, rows in batches:
                 channel.send(self.stream, self.sdk, stamps, rows)
+            for path, stamp, build in singles:
+                self._log_now(path, stamp, build())
 
     def _send_loop(self) -> None:
         while not self._closing:

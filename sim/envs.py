@@ -37,7 +37,7 @@ from controller.task import (
     SonarGuard,
     TaskFrame,
 )
-from interfaces.messages import SonarGeometry
+from interfaces.messages import SonarScan
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import SCENARIOS, Pose, World, WorldConfig
 
@@ -78,38 +78,21 @@ class TaskSimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 raise ValueError(f"TaskSimConfig.{name} must be >= 1")
 
 
-def guarded_sonars(geometry: SonarGeometry, guard: GuardConfig) -> SonarGeometry:
-    """The sonars of ``geometry`` inside the guard's cones (ahead and behind): all it reads.
-
-    Scanning only these keeps the in-process loop fast (a ray cast per beam ray is the
-    costliest part of a tick); the guard gives the same answer.
-    """
-    angles = [
-        a
-        for a in geometry.angles
-        if min(
-            abs(math.remainder(a, 2.0 * math.pi)), abs(math.remainder(a + math.pi, 2.0 * math.pi))
-        )
-        <= guard.half_angle
-    ]
-    return msgspec.structs.replace(geometry, angles=angles)
-
-
 class TaskSim:
-    """World, camera, guarded sonars, perception and primitive executor, stepped in-process."""
+    """World, camera, the guard's sonars, perception and primitive executor, in-process."""
 
     def __init__(self, config: TaskSimConfig | None = None) -> None:
         self.config = cfg = config or TaskSimConfig()
         self.discretiser = Discretiser(cfg.discretiser)
         self.perception = Perception(cfg.perception, self.discretiser)
-        self.sonar_geometry = guarded_sonars(default_sonar_geometry(), cfg.guard)
-        self.executor = PrimitiveExecutor(
-            cfg.primitives, guard=SonarGuard(self.sonar_geometry, cfg.guard)
-        )
+        self.sonar_geometry = default_sonar_geometry()
+        self.guard = SonarGuard(self.sonar_geometry, cfg.guard)
+        self.executor = PrimitiveExecutor(cfg.primitives, guard=self.guard)
         self.search_rule = SearchRule(self.executor, cfg.search)
         self.world = World(cfg.world, seed=0)
         self.camera = Camera(cfg.camera, seed=0)
-        self.sonar = SonarRing(self.sonar_geometry, config=cfg.sonar, seed=0)
+        self._cones: dict[bool, tuple[list[int], SonarRing]] = {}
+        self._seed_sonars(0)
         self.ticks = 0
         """Control ticks stepped since the last :meth:`place`."""
 
@@ -118,10 +101,34 @@ class TaskSim:
         seeds = np.random.SeedSequence(seed).generate_state(3)
         self.world.reset(robot=robot, box=box, goal=goal, seed=int(seeds[0]))
         self.camera = Camera(self.config.camera, seed=int(seeds[1]))
-        self.sonar = SonarRing(self.sonar_geometry, config=self.config.sonar, seed=int(seeds[2]))
+        self._seed_sonars(int(seeds[2]))
         self.perception.reset()
         self.executor.stop()
         self.ticks = 0
+
+    def _seed_sonars(self, seed: int) -> None:
+        """One sonar ring per guard cone (ahead, behind), each only the sonars the guard reads
+        in that direction: a ray cast per beam ray is the costliest part of a tick."""
+        seeds = np.random.SeedSequence(seed).generate_state(2)
+        for forward, child in zip((True, False), seeds, strict=True):
+            indices = self.guard.ahead if forward else self.guard.behind
+            angles = [self.sonar_geometry.angles[i] for i in indices]
+            geometry = msgspec.structs.replace(self.sonar_geometry, angles=angles)
+            self._cones[forward] = (
+                indices,
+                SonarRing(geometry, config=self.config.sonar, seed=int(child)),
+            )
+
+    def _guard_scan(self) -> SonarScan:
+        """A full-ring scan in which only the cone of the running drive was read (the other
+        sonars marked invalid): what the guard needs, at a fraction of the ray casts."""
+        indices, ring = self._cones[self.executor.primitive is Primitive.FORWARD]
+        part = ring.scan(self.world)
+        n = len(self.sonar_geometry.angles)
+        ranges, valid = [part.max_range] * n, [False] * n
+        for index, reading, ok in zip(indices, part.ranges, part.valid, strict=True):
+            ranges[index], valid[index] = reading, ok
+        return msgspec.structs.replace(part, ranges=ranges, ages=[0.0] * n, valid=valid)
 
     def _tick(self, linear: float, angular: float) -> None:
         self.world.step(linear, angular)
@@ -147,7 +154,7 @@ class TaskSim:
         while True:
             odom = self.world.odometry()
             self.perception.update(odom, self.camera.observe(self.world))
-            sonar = self.sonar.scan(self.world) if executor.needs_sonar else None
+            sonar = self._guard_scan() if executor.needs_sonar else None
             command = executor.update(odom, sonar)
             if executor.done:
                 return not executor.timed_out

@@ -88,16 +88,9 @@ class SimRecorder:
         if not self._recording.enabled:
             return
         rr = self._recording.sdk
-        self._recording.log(
-            "world/truth/goal",
-            Stamp(t),
-            rr.LineStrips3D(
-                [circle(goal[0], goal[1], self._config.goal_radius)],
-                radii=LINE,
-                colors=[GOAL_COLOUR],
-                labels=["goal"],
-            ),
-        )
+        outline = circle(goal[0], goal[1], self._config.goal_radius)
+        self._recording.log("world/truth/goal", Stamp(t), lambda: [rr.LineStrips3D(
+            [outline], radii=LINE, colors=[GOAL_COLOUR], labels=["goal"])])
 
     def on_episode(self, start: EpisodeStart) -> None:
         """A new episode (the world was just reset): its goal is logged with the next tick."""

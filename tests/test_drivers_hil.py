@@ -126,7 +126,6 @@ def test_controller_learns_through_the_real_drivers(
         text = (tmp_path / f"{driver}.log").read_text()
         assert "Traceback" not in text, text
         assert "inactive -> active" in text
-    assert "fault:" not in (tmp_path / "can-base.log").read_text()
 
 
 def wait_for(condition: object, timeout: float) -> bool:

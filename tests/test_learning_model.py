@@ -103,3 +103,24 @@ def test_bad_sizes_are_refused() -> None:
         TransitionModel(3_000_000_000, 4)
     with pytest.raises(ValueError, match="next_state"):
         TransitionModel.from_counts(3, 2, [0], [0], [3], [1])
+
+
+@settings(max_examples=60, deadline=None)
+@given(transitions, transitions, st.lists(st.integers(0, 5), min_size=1, unique=True))
+def test_queries_read_keys_not_yet_merged(first: list, later: list, states: list) -> None:
+    """rows(states) and best_actions see new keys before a merge exactly as after it."""
+    model = observed(first)
+    model.rows()  # merge what is there
+    for s, a, s2, r, done in later:
+        model.observe(s, a, s2, r, done)
+    chosen = np.array(sorted(states))
+    before = model.rows(chosen)
+    pairs = [(s, s2) for s in chosen.tolist() for s2 in range(6)]
+    best_before = model.best_actions([p[0] for p in pairs], [p[1] for p in pairs])
+    everything = model.rows()  # forces the merge
+    mine = np.isin(everything.state, chosen)
+    for column, merged in zip(before, everything, strict=True):
+        np.testing.assert_array_equal(column, merged[mine])
+    best_after = model.best_actions([p[0] for p in pairs], [p[1] for p in pairs])
+    for x, y in zip(best_before, best_after, strict=True):
+        np.testing.assert_array_equal(x, y)

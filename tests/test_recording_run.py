@@ -92,7 +92,7 @@ def test_goal_logged_per_scene(run: Run) -> None:
 
 @pytest.mark.parametrize(
     "entity",
-    ["/world/odometry", "/world/sonar", "/world/camera", "/world/camera/blobs"],
+    ["/world/odometry", "/world/sonar", "/world/camera/blobs"],
 )
 def test_controller_world_every_tick_on_all_timelines(run: Run, entity: str) -> None:
     info = run.contents[entity]
@@ -116,7 +116,8 @@ def test_estimates_sampled_and_at_every_step(run: Run, entity: str) -> None:
 @pytest.mark.parametrize(
     "entity",
     ["/learning/transition", "/learning/plan", "/learning/plan/value", "/learning/plan/cost",
-     "/learning/q", "/learning/vssp", "/task/state", "/task/cell", "/task/robot",
+     "/learning/q", "/learning/vssp", "/learning/episode_steps", "/task/state", "/task/cell",
+     "/task/robot",
      "/world/estimate/task_frame"],
 )
 def test_every_learning_step_recorded(run: Run, entity: str) -> None:

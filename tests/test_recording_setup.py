@@ -90,7 +90,7 @@ def test_file_sink_writes_rows_on_every_timeline(tmp_path: Path) -> None:
     with init(APP_ID, rid, "file", out_dir=tmp_path) as rec:
         assert rec.enabled and rec.recording_id == rid
         scalars(rec, "plots/x", [1.0, 2.0, 3.0])
-        rec.log("plots/event", Stamp(0.3, 3, 1), rr.TextLog("hello"))
+        rec.log("plots/event", Stamp(0.3, 3, 1), lambda: [rr.TextLog("hello")])
         rec.static("walls", rr.LineStrips3D([[(0, 0, 0), (1, 0, 0)]]))
     path = tmp_path / "recording.rrd"
     verify(path)

@@ -21,7 +21,12 @@ import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 
-from controller.learning.model import FloatArray, IntArray, TransitionModel
+from controller.learning.model import (
+    FloatArray,
+    IntArray,
+    TransitionModel,
+    concatenated_ranges,
+)
 
 
 def edge_costs(
@@ -53,29 +58,40 @@ def edge_costs(
 
 
 class CostGraph:
-    """Eq. 1 costs of a model's edges as a reversed CSR matrix, synced incrementally."""
+    """Eq. 1 costs of a model's edges as a reversed CSR matrix, synced incrementally.
+
+    Each row (a target state ``s'``) keeps spare slots after its edges: a spare slot is a
+    self-loop of infinite cost, which Dijkstra never takes. New edges fill spare slots in
+    place; only a row that runs out makes the layout be rebuilt (O(m), with 25% room to grow),
+    so a replan after an episode costs work proportional to what the episode changed.
+    """
+
+    SLACK = 0.25
+    """Spare slots per row at a rebuild, as a fraction of its edges (plus one)."""
 
     def __init__(self, n_states: int, n_actions: int, *, omega: float,
                  action_costs: npt.ArrayLike) -> None:
+        if n_states >= 2**31 // 2:
+            raise ValueError(f"n_states={n_states} is too large for int32 CSR indices")
         self.n_states = n_states
         self.omega = float(omega)
         self.action_costs = np.asarray(action_costs, dtype=np.float64)
         self._synced_visits: IntArray = np.zeros(n_states * n_actions, dtype=np.int64)
-        self._keys: IntArray = np.zeros(0, dtype=np.int64)  # s' * S + s, sorted
-        self._costs: FloatArray = np.zeros(0, dtype=np.float64)
+        self._indptr = np.zeros(n_states + 1, dtype=np.int32)
+        self._used = np.zeros(n_states, dtype=np.int32)  # edges in each row; the rest spare
         self._columns = np.zeros(0, dtype=np.int32)
-        self._indptr: IntArray = np.zeros(n_states + 1, dtype=np.int64)
+        self._costs: FloatArray = np.zeros(0, dtype=np.float64)
 
     @property
     def n_edges(self) -> int:
         """Number of edges (distinct ordered pairs ``s != s'`` seen)."""
-        return self._keys.size
+        return int(self._used.sum())
 
     @property
     def nbytes(self) -> int:
-        """Bytes held by the graph's arrays."""
-        return sum(x.nbytes for x in (self._synced_visits, self._keys, self._costs,
-                                      self._columns, self._indptr))
+        """Bytes held by the graph's arrays (spare slots included)."""
+        return sum(x.nbytes for x in (self._synced_visits, self._indptr, self._used,
+                                      self._columns, self._costs))
 
     def sync(self, model: TransitionModel) -> IntArray:
         """Bring the costs up to date with ``model``; returns the states whose counts changed.
@@ -90,27 +106,74 @@ class CostGraph:
         states = np.unique(changed // model.n_actions)
         source, target, cost = edge_costs(model, states, omega=self.omega,
                                           action_costs=self.action_costs)
-        keys = target * self.n_states + source
-        where = np.searchsorted(self._keys, keys)
-        known = where < self._keys.size
-        known[known] = self._keys[where[known]] == keys[known]
+        where = self._find(target, source)
+        known = where >= 0
         self._costs[where[known]] = cost[known]
         if not known.all():
-            self._insert(keys[~known], cost[~known])
+            self._insert(target[~known], source[~known], cost[~known])
         return states
 
-    def _insert(self, keys: IntArray, costs: FloatArray) -> None:
-        order = np.argsort(keys)
-        keys, costs = keys[order], costs[order]
-        where = np.searchsorted(self._keys, keys)
-        self._keys = np.insert(self._keys, where, keys)
-        self._costs = np.insert(self._costs, where, costs)
-        self._columns = np.insert(self._columns, where, (keys % self.n_states).astype(np.int32))
-        per_row = np.bincount(keys // self.n_states, minlength=self.n_states)
-        self._indptr[1:] += np.cumsum(per_row)
+    def _find(self, rows: IntArray, columns: IntArray) -> IntArray:
+        """Slot of each edge ``[row, column]``, or -1: a scan of the queried rows' edges."""
+        lengths = self._used[rows].astype(np.int64)
+        slots = concatenated_ranges(self._indptr[rows].astype(np.int64), lengths)
+        query = np.repeat(np.arange(rows.size), lengths)
+        match = self._columns[slots] == columns[query]
+        where = np.full(rows.size, -1, dtype=np.int64)
+        where[query[match]] = slots[match]
+        return where
+
+    def _insert(self, rows: IntArray, columns: IntArray, costs: FloatArray) -> None:
+        """Add new edges into spare slots, or rebuild the layout if a row is full."""
+        order = np.argsort(rows, kind="stable")
+        rows, columns, costs = rows[order], columns[order], costs[order]
+        first = np.r_[True, rows[1:] != rows[:-1]]
+        rank = np.arange(rows.size) - np.maximum.accumulate(np.where(first, np.arange(rows.size),
+                                                                     0))
+        slots = self._indptr[rows].astype(np.int64) + self._used[rows] + rank
+        if np.any(slots >= self._indptr[rows + 1]):
+            self._rebuild(np.bincount(rows, minlength=self.n_states))
+            slots = self._indptr[rows].astype(np.int64) + self._used[rows] + rank
+        self._columns[slots] = columns
+        self._costs[slots] = costs
+        self._used += np.bincount(rows, minlength=self.n_states).astype(np.int32)
+        # Keep each row sorted by column: Dijkstra's tie-breaking then depends only on the
+        # edges, so an incremental graph and a cold build (e.g. after loading) plan alike.
+        touched = rows[first]
+        lengths = self._used[touched].astype(np.int64)
+        slots = concatenated_ranges(self._indptr[touched].astype(np.int64), lengths)
+        order = np.lexsort((self._columns[slots], np.repeat(touched, lengths)))
+        self._columns[slots] = self._columns[slots[order]]
+        self._costs[slots] = self._costs[slots[order]]
+
+    def _rebuild(self, extra: IntArray) -> None:
+        """Lay the rows out again with room for ``extra`` more edges each, plus slack."""
+        need = self._used.astype(np.int64) + extra
+        capacity = need + (need * self.SLACK).astype(np.int64) + 1
+        indptr = np.zeros(self.n_states + 1, dtype=np.int64)
+        np.cumsum(capacity, out=indptr[1:])
+        if indptr[-1] >= 2**31:
+            raise ValueError("graph too large for int32 CSR indices")
+        columns = np.repeat(np.arange(self.n_states, dtype=np.int32), capacity)  # spare: self
+        costs = np.full(int(indptr[-1]), np.inf)
+        used = self._used.astype(np.int64)
+        old = concatenated_ranges(self._indptr[:-1].astype(np.int64), used)
+        new = concatenated_ranges(indptr[:-1], used)
+        columns[new] = self._columns[old]
+        costs[new] = self._costs[old]
+        self._indptr, self._columns, self._costs = indptr.astype(np.int32), columns, costs
 
     def reversed_matrix(self) -> sp.csr_array:
-        """The graph with edges reversed (``[s', s] = cost*(s, s')``), sharing this object's
-        arrays: read it before the next :meth:`sync`."""
+        """The graph with edges reversed (``[s', s] = cost*(s, s')``) and its spare slots,
+        sharing this object's arrays: read it before the next :meth:`sync`."""
         return sp.csr_array((self._costs, self._columns, self._indptr),
+                            shape=(self.n_states, self.n_states))
+
+    def compact_matrix(self) -> sp.csr_array:
+        """The same edges without spare slots (a copy): the graph as Dijkstra alone sees it."""
+        used = self._used.astype(np.int64)
+        slots = concatenated_ranges(self._indptr[:-1].astype(np.int64), used)
+        indptr = np.zeros(self.n_states + 1, dtype=np.int32)
+        np.cumsum(used, out=indptr[1:])
+        return sp.csr_array((self._costs[slots], self._columns[slots], indptr),
                             shape=(self.n_states, self.n_states))

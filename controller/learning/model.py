@@ -7,10 +7,14 @@ distinct transitions seen (plus a dense ``N(s, a)`` table the size of Q), never 
 states x states, so the same code serves 432 states and 1,000,000.
 
 Storage: one sorted ``int64`` array of keys ``(s * S + s') * A + a`` with parallel arrays of
-counts, reward sums and termination counts, plus a small dict of keys first seen since the
-last merge. The key order groups rows by state, then next state, then action, so every query
-the planners make (all transitions of a state, all actions joining a pair of states) is a
-contiguous slice found by binary search, and merging new keys is one vectorised insert.
+counts, reward sums and termination counts, plus a dict of the keys first seen since the last
+merge (a two-level log-structured layout). The key order groups rows by state, then next
+state, then action, so every query the planners make (all transitions of a state, all actions
+joining a pair of states) is a contiguous slice found by binary search. Merging is one
+vectorised O(m) insert, done once O(m) new keys are waiting (amortised O(1) per key); the
+planner's queries (:meth:`TransitionModel.rows` of some states,
+:meth:`TransitionModel.best_actions`) read the waiting keys too, so a replan never pays a merge.
+The other queries merge first.
 """
 
 from __future__ import annotations
@@ -25,6 +29,24 @@ FloatArray = npt.NDArray[np.float64]
 
 _KEY_LIMIT = 2**62
 """Largest ``S * S * A`` the int64 keys can hold (with room for the ``+ A`` of range ends)."""
+
+
+def concatenated_ranges(starts: IntArray, lengths: IntArray) -> IntArray:
+    """``starts[0] .. starts[0]+lengths[0]-1, starts[1] ..`` as one array, vectorised."""
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    # A running index plus, for each range, the offset from its place in the output.
+    return np.arange(total, dtype=np.int64) + np.repeat(starts - np.cumsum(lengths) + lengths,
+                                                        lengths)
+
+
+MERGE_MIN = 4096
+"""New keys held in the dict before they are merged into the sorted arrays (at least)..."""
+MERGE_FRACTION = 16
+"""...or 1/16 of the merged keys: merging costs O(m), so it happens every O(m) new keys."""
+PENDING_BYTES = 200
+"""Approximate bytes of one not-yet-merged key (dict entry, list of 3 numbers)."""
 
 
 class Transitions(NamedTuple):
@@ -78,6 +100,7 @@ class TransitionModel:
         self._rewards: FloatArray = np.zeros(0, dtype=np.float64)
         self._terminals: IntArray = np.zeros(0, dtype=np.int64)
         self._pending: dict[int, list[float]] = {}  # key -> [count, reward sum, terminations]
+        self._pending_by_state: dict[int, list[int]] = {}  # state -> its keys in _pending
         self._reverse: tuple[IntArray, IntArray] | None = None
         self._outcomes: dict[int, Outcomes] = {}
 
@@ -102,6 +125,7 @@ class TransitionModel:
             self._terminals[i] += terminated
         else:
             self._pending[key] = [1, reward, int(terminated)]
+            self._pending_by_state.setdefault(s, []).append(key)
 
     def _merge(self) -> None:
         """Fold the keys first seen since the last merge into the sorted arrays."""
@@ -115,7 +139,12 @@ class TransitionModel:
         self._rewards = np.insert(self._rewards, where, stats[:, 1])
         self._terminals = np.insert(self._terminals, where, stats[:, 2].astype(np.int64))
         self._pending.clear()
+        self._pending_by_state.clear()
         self._reverse = None
+
+    def _merge_if_due(self) -> None:
+        if len(self._pending) > max(MERGE_MIN, self._keys.size // MERGE_FRACTION):
+            self._merge()
 
     # ----------------------------------------------------------------------------- queries
 
@@ -134,13 +163,14 @@ class TransitionModel:
     @property
     def nbytes(self) -> int:
         """Bytes held by the model's arrays (the pending dict is bounded by one merge)."""
-        return sum(x.nbytes for x in (self._visits, self._keys, self._counts, self._rewards,
-                                      self._terminals))
+        arrays = (self._visits, self._keys, self._counts, self._rewards, self._terminals)
+        return sum(x.nbytes for x in arrays) + PENDING_BYTES * len(self._pending)
 
     def count(self, s: int, a: int, s_next: int) -> int:
         """``N(s, a, s')``."""
-        self._merge()
         key = (s * self.n_states + s_next) * self.n_actions + a
+        if key in self._pending:
+            return int(self._pending[key][0])
         i = int(np.searchsorted(self._keys, key))
         return int(self._counts[i]) if i < self._keys.size and self._keys[i] == key else 0
 
@@ -176,35 +206,51 @@ class TransitionModel:
         self._outcomes[pair] = outcome
         return outcome
 
-    def row_indices(self, states: npt.ArrayLike) -> IntArray:
-        """Indices (into the merged arrays) of every row whose state is in ``states``.
-
-        ``states`` must be sorted and unique; the result is in key order.
-        """
-        self._merge()
-        states = np.asarray(states, dtype=np.int64)
+    def _row_indices(self, states: IntArray) -> IntArray:
+        """Indices into the merged arrays of the rows of ``states`` (sorted, unique)."""
         span = self.n_states * self.n_actions
         lo = np.searchsorted(self._keys, states * span)
         hi = np.searchsorted(self._keys, (states + 1) * span)
-        lengths = hi - lo
-        total = int(lengths.sum())
-        if total == 0:
-            return np.zeros(0, dtype=np.int64)
-        # Concatenated ranges lo[i] .. hi[i]: a running index plus a per-range offset.
-        offsets = np.repeat(lo - np.cumsum(lengths) + lengths, lengths)
-        return np.arange(total, dtype=np.int64) + offsets
+        return concatenated_ranges(lo, hi - lo)
 
     def rows(self, states: npt.ArrayLike | None = None) -> Transitions:
-        """The rows of ``states`` (sorted, unique), or of every state when None."""
-        self._merge()
-        index = np.arange(self._keys.size) if states is None else self.row_indices(states)
-        return self._decode(index)
+        """The rows of ``states`` (sorted, unique), or of every state when None, in key order.
 
-    def _decode(self, index: IntArray) -> Transitions:
-        pair, action = np.divmod(self._keys[index], self.n_actions)
+        Reads the not-yet-merged keys of those states instead of merging them all.
+        """
+        if states is None:
+            self._merge()
+            return self._rows(self._keys, self._counts, self._rewards, self._terminals)
+        self._merge_if_due()
+        states = np.asarray(states, dtype=np.int64)
+        index = self._row_indices(states)
+        keys, counts = self._keys[index], self._counts[index]
+        rewards, terminals = self._rewards[index], self._terminals[index]
+        waiting = self._pending_keys(states)
+        if waiting:
+            stats = np.array([self._pending[k] for k in waiting], dtype=np.float64)
+            keys = np.r_[keys, np.array(waiting, dtype=np.int64)]
+            order = np.argsort(keys, kind="stable")
+            keys = keys[order]
+            counts = np.r_[counts, stats[:, 0].astype(np.int64)][order]
+            rewards = np.r_[rewards, stats[:, 1]][order]
+            terminals = np.r_[terminals, stats[:, 2].astype(np.int64)][order]
+        return self._rows(keys, counts, rewards, terminals)
+
+    def _pending_keys(self, states: IntArray) -> list[int]:
+        """The not-yet-merged keys of ``states``."""
+        if not self._pending_by_state:
+            return []
+        waiting = np.fromiter(self._pending_by_state, dtype=np.int64,
+                              count=len(self._pending_by_state))
+        hit = waiting[np.isin(waiting, states)]
+        return [key for s in hit.tolist() for key in self._pending_by_state[s]]
+
+    def _rows(self, keys: IntArray, counts: IntArray, rewards: FloatArray,
+              terminals: IntArray) -> Transitions:
+        pair, action = np.divmod(keys, self.n_actions)
         state, next_state = np.divmod(pair, self.n_states)
-        return Transitions(state, next_state, action, self._counts[index],
-                           self._rewards[index], self._terminals[index])
+        return Transitions(state, next_state, action, counts, rewards, terminals)
 
     def best_actions(
         self, states: npt.ArrayLike, next_states: npt.ArrayLike
@@ -212,18 +258,17 @@ class TransitionModel:
         """For each pair ``(s, s')``: ``argmax_a P(s'|s, a)`` (ties: lowest action) and its P.
 
         Pairs never seen give action -1 and probability 0. This is the per-hop rule of eq. 3.
+        Reads the not-yet-merged keys instead of merging them.
         """
-        self._merge()
+        self._merge_if_due()
         states = np.asarray(states, dtype=np.int64)
         next_states = np.asarray(next_states, dtype=np.int64)
         best_action = np.full(states.size, -1, dtype=np.int64)
         best_p = np.zeros(states.size, dtype=np.float64)
-        size = self._keys.size
-        if size == 0:
-            return best_action, best_p
         first = (states * self.n_states + next_states) * self.n_actions
+        size = self._keys.size
         start = np.searchsorted(self._keys, first)
-        for k in range(self.n_actions):  # a pair has at most n_actions rows, in action order
+        for k in range(self.n_actions if size else 0):  # a pair's rows come in action order
             row = start + k
             valid = row < size
             row = np.where(valid, row, 0)
@@ -235,7 +280,23 @@ class TransitionModel:
             better = p > best_p
             best_action[better] = action[better]
             best_p[better] = p[better]
+        if self._pending_by_state:
+            waiting = np.fromiter(self._pending_by_state, dtype=np.int64,
+                                  count=len(self._pending_by_state))
+            for i in np.flatnonzero(np.isin(states, waiting)).tolist():
+                self._best_pending(i, int(first[i]), int(states[i]), best_action, best_p)
         return best_action, best_p
+
+    def _best_pending(self, i: int, first: int, s: int, best_action: IntArray,
+                      best_p: FloatArray) -> None:
+        """Let the not-yet-merged rows of query ``i`` compete (ties: lowest action)."""
+        for a in range(self.n_actions):
+            stats = self._pending.get(first + a)
+            if stats is None:
+                continue
+            p = stats[0] / self._visits[s * self.n_actions + a]
+            if p > best_p[i] or (p == best_p[i] and a < best_action[i]):
+                best_action[i], best_p[i] = a, p
 
     def predecessors(self, s_next: int) -> tuple[IntArray, IntArray]:
         """States and actions seen to lead to ``s_next`` (for backward sweeps)."""
@@ -246,8 +307,8 @@ class TransitionModel:
             self._reverse = (order, next_of_row[order])
         order, sorted_next = self._reverse
         lo, hi = np.searchsorted(sorted_next, [s_next, s_next + 1])
-        rows = self._decode(order[lo:hi])
-        return rows.state, rows.action
+        pair = self._keys[order[lo:hi]] // self.n_actions
+        return pair // self.n_states, self._keys[order[lo:hi]] % self.n_actions
 
     # ----------------------------------------------------------------------------- state
 

@@ -5,8 +5,8 @@ are learned. A learning step is one motion primitive run to completion: when it 
 is read from the perception's estimates, the sub-task's reward and termination come from the
 discretiser, the agent observes the transition and picks the next primitive. Sub-task
 episodes end on termination or the step limit; a failed ``turn`` (the robot left region "A")
-or ``push`` (the box was lost) goes back to ``approach``. The whole task is done when the
-estimated box is in the estimated goal.
+goes back to ``approach``, a failed ``push`` (the box was lost) to ``search``. The whole task
+is done when the estimated box is in the estimated goal.
 
 The same object runs in-process (``sspql inprocess``) and inside the Zenoh controller node:
 it only sees odometry, camera blobs and sonar, and only answers velocity commands.
@@ -244,8 +244,9 @@ class BoxPushTask:
             self._end_episode("goal", learn=False)
             self._enter(Subtask.DONE)
         elif self.push.outcome is PushOutcome.FAILED:
+            # The box has moved and the goal was out of sight: localise both again.
             self._end_episode("failed", learn=False)
-            self._enter(Subtask.APPROACH)
+            self._enter(Subtask.SEARCH)
         return command
 
     # -- bookkeeping --------------------------------------------------------------------------

@@ -162,8 +162,7 @@ class ObjectFilter:
         in a row: then the filter restarts there (the object really moved)."""
         self._predict()
         if self.initialised:
-            innovation = z - self.kf.x
-            if float(innovation @ np.linalg.solve(self.kf.P + r, innovation)) <= gate:
+            if _mahalanobis2(z - self.kf.x, self.kf.P + r) <= gate:
                 self.kf.update(z, R=r)
                 self.seen, self._outliers = stamp, 0
                 return
@@ -182,6 +181,16 @@ class ObjectFilter:
         self._predict()
         x, y = self.position
         return Estimate(x, y, self.kf.P.copy(), self.seen)
+
+
+def _mahalanobis2(d: np.ndarray, s: np.ndarray) -> float:
+    """``d^T S^-1 d`` for a 2-vector and a symmetric 2x2 covariance, in closed form."""
+    (a, b), (_, c) = s
+    det = a * c - b * b
+    if det <= 0.0:
+        return math.inf
+    dx, dy = float(d[0]), float(d[1])
+    return (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
 
 
 class Perception:

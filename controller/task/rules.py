@@ -97,7 +97,7 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Yaw rate per radian of heading error (1/s)."""
     max_angular: float = 0.8
     """Yaw-rate limit (rad/s)."""
-    goal_tolerance: float = 0.2
+    goal_tolerance: float = 0.15
     """Estimated box-to-goal distance (m) that counts as the box in the goal."""
     lost_distance: float = 0.8
     """Robot-to-box distance (m) beyond which the push has lost the box."""

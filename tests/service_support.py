@@ -1,0 +1,84 @@
+"""Helpers of the service tests: a test-side Zenoh probe and node command lines."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import zenoh
+
+from interfaces.codec import MessageError, decode
+from interfaces.keys import Keys
+from interfaces.messages import Message
+from interfaces.session import ZenohConfig, open_session
+
+M = TypeVar("M", bound=Message)
+
+KEYS = Keys("sim")
+
+
+class Probe:
+    """The test's own Zenoh peer: records what the nodes publish and publishes test input.
+
+    Use in a ``with`` block; :meth:`wait` blocks on a condition variable until a predicate
+    over the recorded samples holds or the deadline passes (never a bare sleep).
+    """
+
+    def __init__(self, endpoints: list[str]) -> None:
+        self.session = open_session(ZenohConfig(connect=endpoints))
+        self._samples: dict[str, list[Any]] = {}
+        self._changed = threading.Condition()
+
+    def __enter__(self) -> Probe:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.session.close()
+
+    def watch(self, key: str, kind: type[M]) -> list[M]:
+        """Record every valid ``kind`` on ``key``; returns the live list (read it in
+        :meth:`wait` predicates or through :meth:`snapshot`)."""
+        samples: list[M] = []
+        self._samples[key] = samples
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                message = decode(sample.payload.to_bytes(), kind)
+            except MessageError:
+                return
+            with self._changed:
+                samples.append(message)
+                self._changed.notify_all()
+
+        self.session.declare_subscriber(key, on_sample)
+        return samples
+
+    def wait(self, predicate: Callable[[], bool], timeout: float, what: str) -> None:
+        """Block until ``predicate()`` holds; AssertionError naming ``what`` after ``timeout``."""
+        deadline = time.monotonic() + timeout
+        with self._changed:
+            while not predicate():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    recent = {key: samples[-3:] for key, samples in self._samples.items()}
+                    raise AssertionError(
+                        f"timed out after {timeout} s waiting for {what}; last seen: {recent}"
+                    )
+                self._changed.wait(min(remaining, 0.1))
+
+    def snapshot(self, key: str) -> list[Any]:
+        """A copy of what was recorded on ``key`` so far."""
+        with self._changed:
+            return list(self._samples[key])
+
+    def put(self, key: str, payload: bytes) -> None:
+        """Publish raw bytes on ``key`` (garbage included)."""
+        self.session.put(key, payload)
+
+
+def node_args(node: str, endpoint: str, *extra: str) -> list[str]:
+    """Command line of ``sspql <node>`` on ``endpoint`` (the base listens, others connect)."""
+    side = "--listen" if node == "sim-base" else "--connect"
+    return [node, side, endpoint, "--log-level", "INFO", *extra]

@@ -1,0 +1,196 @@
+"""Keys, Zenoh set-up, the base's deadman and the node plumbing, in one process."""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import signal
+import time
+from collections.abc import Iterator
+
+import msgspec
+import pytest
+
+from controller.node import ControllerNodeConfig
+from interfaces.codec import encode
+from interfaces.keys import Keys
+from interfaces.messages import (
+    CmdVel,
+    EpisodeRequest,
+    EpisodeStart,
+    EStop,
+    Odometry,
+    SonarGeometry,
+)
+from interfaces.node import DropLog, Freshness, Node, Presence, Received, Request, Shutdown
+from interfaces.safety import Applied, Deadman
+from interfaces.session import ZenohConfig, is_loopback, loopback, open_session, zenoh_config
+from sim.base_node import SimBaseConfig
+
+
+def test_keys_are_versioned_robot_scoped_and_refuse_bad_names() -> None:
+    keys = Keys("r2")
+    assert keys.cmd_vel == "sspql/@v1/r2/base/cmd_vel"
+    assert keys.sonar_geometry == "sspql/@v1/r2/sonar/geometry"
+    assert keys.alive("sim-base") == "sspql/@v1/r2/alive/sim-base"
+    assert keys.node_of(keys.alive("sim-base")) == "sim-base"
+    assert keys.fault("can-base") == "sspql/@v1/r2/fault/can-base"
+    for bad in ("", "a/b", "*", "**", "$x", "-a", "a b", "@v2"):
+        with pytest.raises(ValueError, match="robot name"):
+            Keys(bad)
+    with pytest.raises(ValueError, match="not a liveliness key"):
+        keys.node_of("sspql/@v1/other/alive/x")
+
+
+def test_zenoh_config_is_loopback_only_unless_allowed() -> None:
+    conf = zenoh_config(ZenohConfig(listen=[loopback(7447)]))
+    assert msgspec.json.decode(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert msgspec.json.decode(conf.get_json("scouting/multicast/enabled")) is False
+    assert msgspec.json.decode(conf.get_json("scouting/gossip/enabled")) is False
+    assert is_loopback("tcp/[::1]:7447") and is_loopback("tcp/localhost:1")
+    with pytest.raises(ValueError, match="not on loopback"):
+        zenoh_config(ZenohConfig(connect=["tcp/192.168.1.5:7447"]))
+    zenoh_config(ZenohConfig(connect=["tcp/192.168.1.5:7447"], allow_remote=True))
+    with pytest.raises(ValueError, match="host:port"):
+        zenoh_config(ZenohConfig(listen=["tcp/127.0.0.1"]))
+    with pytest.raises(ValueError, match="does not exist"):
+        zenoh_config(ZenohConfig(config_file="/nonexistent/zenoh.json5"))
+
+
+def test_node_configs_refuse_bad_values_by_name() -> None:
+    with pytest.raises(ValueError, match="unknown scenario 'z'"):
+        SimBaseConfig(scenarios=("a", "z"))
+    with pytest.raises(ValueError, match="stale_s"):
+        ControllerNodeConfig(stale_s=0.0)
+    with pytest.raises(ValueError, match="lockstep needs a simulator"):
+        ControllerNodeConfig(sim=False)
+    with pytest.raises(msgspec.ValidationError, match="unknown field `bogus`"):
+        msgspec.json.decode(b'{"bogus": 1}', type=SimBaseConfig)
+
+
+def test_deadman_clamps_times_out_and_obeys_estop_and_shutdown() -> None:
+    deadman = Deadman(0.5, max_linear=0.3, max_angular=1.0)
+    assert deadman.apply(0.0).halted == "no command yet"
+    deadman.accept(CmdVel(linear=2.0, angular=-5.0), now=10.0)
+    applied = deadman.apply(10.2)
+    assert (applied.linear, applied.angular, applied.halted) == (0.3, -1.0, "")
+    assert deadman.apply(10.6).halted.endswith("(deadman)")
+    assert deadman.apply(10.6).linear == 0.0
+    deadman.accept(CmdVel(linear=0.1, angular=0.0), now=11.0)
+    deadman.estop(EStop(engaged=True, reason="test"))
+    assert deadman.apply(11.1) == Applied(0.0, 0.0, "e-stop: test")
+    deadman.estop(EStop(engaged=False))
+    assert deadman.apply(11.1).linear == 0.1
+    deadman.shutdown()
+    assert deadman.apply(11.1).halted == "shutdown"
+    with pytest.raises(ValueError, match="timeout_s"):
+        Deadman(math.nan, 1.0, 1.0)
+
+
+def test_freshness_reports_never_seen_and_old_keys() -> None:
+    fresh = Freshness({"odom": 0.5, "sonar": 0.5})
+    assert fresh.stale(0.0) == ["odom", "sonar"]
+    fresh.seen("odom", 1.0)
+    fresh.seen("other", 1.0)  # not watched: ignored
+    assert fresh.stale(1.2) == ["sonar"]
+    fresh.seen("sonar", 1.2)
+    assert fresh.stale(1.4) == []
+    assert fresh.stale(1.6) == ["odom"]
+    with pytest.raises(ValueError, match="'odom'"):
+        Freshness({"odom": 0.0})
+
+
+def test_drop_log_counts_every_drop_but_logs_at_most_once_per_interval(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    drops = DropLog(logging.getLogger("test.drops"), interval_s=60.0)
+    with caplog.at_level(logging.WARNING, logger="test.drops"):
+        for _ in range(100):
+            drops.record("k/a", "bad")
+        drops.record("k/b", "worse")
+    assert drops.snapshot() == {"k/a": 100, "k/b": 1}
+    assert drops.total == 101
+    assert [r.getMessage().split(" on ")[1].split(" ")[0] for r in caplog.records] == [
+        "k/a",
+        "k/b",
+    ]
+
+
+def test_shutdown_signal_handler_only_sets_the_flag() -> None:
+    shutdown = Shutdown()
+    with shutdown.handling_signals():
+        os.kill(os.getpid(), signal.SIGTERM)
+        # the handler runs between bytecodes of this thread: wait for the flag, bounded
+        assert shutdown.event.wait(5.0)
+    assert shutdown.signal == signal.SIGTERM
+
+
+@pytest.fixture
+def two_nodes(loopback_port: int) -> Iterator[tuple[Node, Node]]:
+    """A listening node "alpha" and a connected node "beta", both closed at the end."""
+    keys = Keys("t")
+    endpoint = loopback(loopback_port)
+    with (
+        open_session(ZenohConfig(listen=[endpoint])) as sa,
+        open_session(ZenohConfig(connect=[endpoint])) as sb,
+    ):
+        alpha, beta = Node(sa, keys, "alpha"), Node(sb, keys, "beta")
+        try:
+            yield alpha, beta
+        finally:
+            alpha.close()
+            beta.close()
+
+
+def _events(node: Node, count: int, timeout: float = 5.0) -> list[object]:
+    """The next ``count`` events of ``node`` (AssertionError if they do not come in time)."""
+    events: list[object] = []
+    deadline = time.monotonic() + timeout
+    while len(events) < count and time.monotonic() < deadline:
+        event = node.next_event(0.1)
+        if event is not None:
+            events.append(event)
+    assert len(events) == count, f"got {events}"
+    return events
+
+
+def test_node_drops_and_counts_malformed_samples_and_delivers_valid_ones(
+    two_nodes: tuple[Node, Node],
+) -> None:
+    alpha, beta = two_nodes
+    keys = alpha.keys
+    alpha.subscribe(keys.cmd_vel, CmdVel)
+    alpha.watch_liveliness()
+    assert _events(alpha, 1) == [Presence("beta", True)]
+    odom = Odometry(x=0.0, y=0.0, theta=0.0, linear=0.0, angular=0.0, stamp=0.0)
+    nan = msgspec.msgpack.encode({"type": "CmdVel", "linear": math.nan, "angular": 0.0})
+    for payload in (b"\x00garbage", encode(odom), nan, b"\x93" * 100_000):
+        beta.session.put(keys.cmd_vel, payload)
+    beta.publish(keys.cmd_vel, CmdVel(linear=0.2, angular=0.0, tick=7))
+    (event,) = _events(alpha, 1)
+    assert event == Received(keys.cmd_vel, CmdVel(linear=0.2, angular=0.0, tick=7))
+    assert alpha.drops.snapshot() == {keys.cmd_vel: 4}
+    assert alpha.next_event(0.2) is None  # nothing else: the four were dropped, not delayed
+
+
+def test_node_queries_are_validated_and_answered_through_the_loop(
+    two_nodes: tuple[Node, Node],
+) -> None:
+    alpha, beta = two_nodes
+    keys = alpha.keys
+    geometry = SonarGeometry(angles=[0.0, 1.0], beam_width=0.2, min_range=0.1, max_range=5.0)
+    alpha.serve(keys.sim_reset, EpisodeRequest)
+    alpha.serve_constant(keys.sonar_geometry, geometry)
+    beta.session.get(keys.sim_reset, payload=b"junk", timeout=2.0)  # refused, counted
+    beta.ask(keys.sim_reset, EpisodeRequest(episode=3, reason="start"), EpisodeStart, 2.0)
+    beta.ask(keys.sonar_geometry, EpisodeRequest(episode=0, reason=""), SonarGeometry, 2.0)
+    (request,) = _events(alpha, 1)
+    assert isinstance(request, Request) and request.message.episode == 3
+    request.reply(EpisodeStart(episode=3, scenario="a", tick=9, previous_box_in_goal=False))
+    replies = _events(beta, 2)
+    assert {type(e.message) for e in replies if isinstance(e, Received)} == {
+        EpisodeStart,
+        SonarGeometry,
+    }
+    assert alpha.drops.snapshot() == {keys.sim_reset: 1}

@@ -1,0 +1,50 @@
+"""End to end: ``sspql sim`` runs controller and base as processes, learns, and is
+deterministic in lockstep for a seed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+from conftest import ProcessGroup
+
+pytestmark = pytest.mark.slow
+
+EPISODES = 3
+TICKS = 700
+"""Short episodes (70 s of simulated time each) keep the test to seconds."""
+
+
+def test_sim_learns_and_two_runs_with_one_seed_agree(
+    processes: ProcessGroup, tmp_path: Path
+) -> None:
+    runs = [tmp_path / "first", tmp_path / "second"]
+    launched = [
+        processes.start(
+            "sim",
+            *("--episodes", str(EPISODES), "--seed", "7", "--out", str(out)),
+            *("--max-episode-ticks", str(TICKS), "--timeout", "90", "--rerun", "off"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        for out in runs  # both at once: lockstep does not care how fast the machine is
+    ]
+    outputs = [child.communicate(timeout=100) for child in launched]
+    for child, (stdout, stderr) in zip(launched, outputs, strict=True):
+        assert child.returncode == 0, stderr.decode()
+        assert b"box in goal in" in stdout
+    first, second = (json.loads((out / "summary.json").read_text()) for out in runs)
+
+    assert set(first["steps"]) == {"search", "approach", "turn", "push"}
+    assert all(len(steps) == EPISODES for steps in first["steps"].values())
+    assert first["wall_s"] > 0 and first["ticks_per_s"] > 0
+    assert first["interrupted"] == []
+    assert all(ticks <= TICKS for ticks in first["ticks"])
+    # it learned: every episode took learning steps of approach (the robot starts outside "A")
+    assert all(steps > 0 for steps in first["steps"]["approach"])
+    assert sum(first["dropped"]["controller"].values()) == 0
+
+    for key in ("steps", "ticks", "outcomes", "success", "scenarios"):
+        assert first[key] == second[key], key
