@@ -10,8 +10,10 @@ which is what random tie-breaking does on average) is scored:
   their own seeded generator (never the agent's), against ``--optimal`` if given.
 
 Measured per run: episodes and environment steps until the greedy score first reaches 95% of
-optimal (:func:`bench.ground_truth.target_score`), the final score, steps per episode, and the
-learner's own compute per step (wall time of training minus the env's ``step``/``reset``).
+optimal (:func:`bench.ground_truth.target_score`), and from when it stays there to the end of
+the run (a noisy learner may touch the target once by luck), the final score, steps per
+episode, and the learner's own compute per step (wall time of training minus the env's
+``step``/``reset``).
 Summaries give the mean and a 95% Student-t interval over seeds. Results: ``DIR/<env>.json``
 and ``DIR/<env>.png``; ``--report`` then rewrites ``bench/REPORT.md`` from every result in DIR
 (see :mod:`bench.report`).
@@ -149,7 +151,7 @@ def run_one(setting: Setting, learner: str, params: dict[str, Any], seed: int,
         scores.append(score(agent))
         progress.update(chunk, f"{learner} seed {seed} score {scores[-1]:.3g}")
     optimum = optimal_score(mdp) if mdp is not None else setting.optimal
-    reached = _first_reach(scores, optimum)
+    reached, held = _first_reach(scores, optimum), _holds_from(scores, optimum)
     return {
         "seed": seed,
         "eval_episodes": eval_episodes,
@@ -159,6 +161,8 @@ def run_one(setting: Setting, learner: str, params: dict[str, Any], seed: int,
         "episode_returns": episode_returns,
         "episodes_to_target": None if reached is None else eval_episodes[reached],
         "steps_to_target": None if reached is None else eval_steps[reached],
+        "episodes_to_hold": None if held is None else eval_episodes[held],
+        "steps_to_hold": None if held is None else eval_steps[held],
         "final_score": scores[-1],
         "agent_us_per_step": 1e6 * (train_seconds - env.seconds) / max(agent.steps, 1),
         "env_us_per_step": 1e6 * env.seconds / max(agent.steps, 1),
@@ -172,6 +176,16 @@ def _first_reach(scores: list[float], optimum: float | None) -> int | None:
     return next((i for i, value in enumerate(scores) if value >= target - 1e-12), None)
 
 
+def _holds_from(scores: list[float], optimum: float | None) -> int | None:
+    """The first evaluation from which every later one is at or above the target."""
+    if optimum is None:
+        return None
+    target = target_score(optimum)
+    below = [i for i, value in enumerate(scores) if value < target - 1e-12]
+    start = below[-1] + 1 if below else 0
+    return start if start < len(scores) else None
+
+
 def summarise(runs: list[dict[str, Any]], episodes: int) -> dict[str, Any]:
     """Mean and 95% interval over seeds of each metric (not-reached runs counted apart)."""
     def stat(values: list[float]) -> dict[str, float | None]:
@@ -182,11 +196,15 @@ def summarise(runs: list[dict[str, Any]], episodes: int) -> dict[str, Any]:
         return {"mean": mean[0], "low": low[0], "high": high[0]}
 
     reached = [r for r in runs if r["episodes_to_target"] is not None]
+    held = [r for r in runs if r["episodes_to_hold"] is not None]
     return {
         "reached": len(reached),
+        "held": len(held),
         "runs": len(runs),
         "episodes_to_target": stat([r["episodes_to_target"] for r in reached]),
         "steps_to_target": stat([r["steps_to_target"] for r in reached]),
+        "episodes_to_hold": stat([r["episodes_to_hold"] for r in held]),
+        "steps_to_hold": stat([r["steps_to_hold"] for r in held]),
         "final_score": stat([r["final_score"] for r in runs]),
         "total_steps": stat([float(sum(r["episode_steps"])) for r in runs]),
         "agent_us_per_step": stat([r["agent_us_per_step"] for r in runs]),
@@ -309,6 +327,7 @@ def summary_lines(result: dict[str, Any]) -> list[str]:
         lines.append(
             f"  {name:22s} reached {s['reached']}/{s['runs']}"
             f"  episodes {_fmt(s['episodes_to_target'])}  steps {_fmt(s['steps_to_target'])}"
+            f"  held {s['held']}/{s['runs']} from {_fmt(s['episodes_to_hold'])} episodes"
             f"  final {_fmt(s['final_score'])}  {_fmt(s['agent_us_per_step'])} us/step")
     return lines
 
@@ -341,6 +360,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--param", action="append", default=[],
                         help="learner parameter: key=value (all learners having it) or "
                              "learner:key=value; repeatable")
+    parser.add_argument("--tag", default="",
+                        help="suffix of the result files, to keep variants of one env apart")
     parser.add_argument("--out", type=Path, default=Path("runs/bench"))
     parser.add_argument("--report", action="store_true",
                         help="then rewrite bench/REPORT.md from every result in --out "
@@ -363,7 +384,8 @@ def main(argv: list[str]) -> int:
                           args.eval_every or max(1, args.episodes // 100), args.rollouts,
                           args.optimal)
         result = compare(setting, agents, params)
-        name = slug(args.env, env_kwargs)
+        name = slug(args.env, env_kwargs) + (f"_{args.tag}" if args.tag else "")
+        result["tag"] = args.tag
         (args.out / f"{name}.json").write_text(json.dumps(result) + "\n")
         plot(result, args.out / f"{name}.png")
         print("\n".join(summary_lines(result)))

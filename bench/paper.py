@@ -66,16 +66,18 @@ class LearningRun:
     """Learner parameters that differ from :func:`controller.task.task_params`."""
 
 
-def run_learning(run: LearningRun) -> tuple[LearningRun, list[int]]:
-    """Steps per episode of ``run`` (a fresh agent; env resets seeded by the run's seed)."""
+def run_learning(run: LearningRun) -> tuple[LearningRun, list[int], float]:
+    """Steps per episode of ``run`` (a fresh agent; env resets seeded by the run's seed) and
+    the CPU seconds they took (env and learner)."""
     overrides = dict(run.overrides)
     if run.task == "turn":
         agent = make_turn_agent(run.learner, seed=run.seed, **overrides)
     else:
         agent = make_approach_agent(run.learner, seed=run.seed, **overrides)
     env = make_env(run.task)
+    start = time.process_time()
     try:
-        return run, train(agent, env, run.episodes, seed=run.seed)
+        return run, train(agent, env, run.episodes, seed=run.seed), time.process_time() - start
     finally:
         env.close()
 
@@ -200,8 +202,10 @@ def bench(
     results: dict[str, Any] = {
         task: {learner: [[] for _ in range(seeds)] for learner in LEARNERS} for task in tasks
     }
-    for run, steps in learned:
+    cpu: dict[str, float] = {}
+    for run, steps, seconds in learned:
         results[run.task][run.learner][run.seed] = steps
+        cpu[run.task] = cpu.get(run.task, 0.0) + seconds
     learning_time = time.perf_counter() - started
 
     chunks = 8
@@ -226,6 +230,9 @@ def bench(
     for task in tasks:
         entry = results[task]
         entry["ratio"] = total_ratio(entry["sspql"], entry["qlearning"])
+        entry["steps_per_cpu_second"] = (
+            float(np.sum(entry["sspql"]) + np.sum(entry["qlearning"])) / cpu[task]
+        )
         for learner in LEARNERS:
             mean, low, high = interval(entry[learner])
             entry[f"{learner}_mean"], entry[f"{learner}_ci95"] = mean, [low, high]
@@ -263,7 +270,7 @@ def ablation(seeds: int, episodes: int, *, workers: int = 2) -> dict[str, Any]:
     done = parallel(run_learning, jobs, workers, bar)
     bar.close()
     totals: dict[tuple[str, tuple[tuple[str, Any], ...]], list[int]] = {}
-    for run, steps in done:
+    for run, steps, _ in done:
         totals.setdefault((run.task, run.overrides if run.learner == "sspql" else ()), []).append(
             int(sum(steps))
         )

@@ -145,12 +145,19 @@ def _size(path: Path) -> int:
 
 @dataclass
 class Result:
-    """Medians over the rounds, the slowdown, the file size, and every round."""
+    """Medians and bests over the rounds, the slowdowns, the file size, and every round.
+
+    The best of several runs is the usual estimate of what a machine does undisturbed (other
+    load only ever slows a run down); the median shows what it did here.
+    """
 
     mode: str
     off_ticks_per_s: float
     on_ticks_per_s: float
     slowdown: float
+    best_off_ticks_per_s: float
+    best_on_ticks_per_s: float
+    best_slowdown: float
     rrd_bytes_per_1000_ticks: float
     rounds: list[Round]
 
@@ -164,10 +171,12 @@ def measure(out: Path, *, mode: str, rounds: int, episodes: int, episode_ticks: 
         for sink in ("off", "file"):
             done.append(run_round(out / f"{sink}{index}", sink, episodes=episodes,
                                   episode_ticks=episode_ticks, seed=seed))
-    off = statistics.median(r.ticks_per_s for r in done if r.sink == "off")
-    on = statistics.median(r.ticks_per_s for r in done if r.sink == "file")
+    off = [r.ticks_per_s for r in done if r.sink == "off"]
+    on = [r.ticks_per_s for r in done if r.sink == "file"]
+    median_off, median_on = statistics.median(off), statistics.median(on)
     size = statistics.median(r.rrd_bytes * 1000 / r.ticks for r in done if r.sink == "file")
-    return Result(mode, off, on, 1.0 - on / off, size, done)
+    return Result(mode, median_off, median_on, 1.0 - median_on / median_off, max(off), max(on),
+                  1.0 - max(on) / max(off), size, done)
 
 
 def main(argv: list[str]) -> int:
@@ -189,11 +198,13 @@ def main(argv: list[str]) -> int:
     (args.out / "recording.json").write_text(json.dumps(asdict(result), indent=2) + "\n")
     met = result.slowdown < TARGET_SLOWDOWN
     ticks = result.rounds[0].ticks
-    print(f"{args.mode}, {ticks} ticks per run, {args.rounds} runs each:")
-    print(f"  recording off: {result.off_ticks_per_s:,.0f} ticks/s")
-    print(f"  recording on:  {result.on_ticks_per_s:,.0f} ticks/s")
-    print(f"  slowdown: {100 * result.slowdown:.1f}% "
-          f"(target < {100 * TARGET_SLOWDOWN:.0f}%: {'met' if met else 'MISSED'})")
+    print(f"{args.mode}, {ticks} ticks per run, {args.rounds} runs each (median, best):")
+    print(f"  recording off: {result.off_ticks_per_s:,.0f}, "
+          f"{result.best_off_ticks_per_s:,.0f} ticks/s")
+    print(f"  recording on:  {result.on_ticks_per_s:,.0f}, "
+          f"{result.best_on_ticks_per_s:,.0f} ticks/s")
+    print(f"  slowdown: {100 * result.slowdown:.1f}%, {100 * result.best_slowdown:.1f}% "
+          f"(target < {100 * TARGET_SLOWDOWN:.0f}% on the median: {'met' if met else 'MISSED'})")
     print(f"  .rrd size: {result.rrd_bytes_per_1000_ticks / 1024:,.0f} KiB per 1000 ticks "
           f"({result.rounds[0].learning_steps} learning steps per run)")
     return 0 if met else 1

@@ -225,8 +225,8 @@ class Controller:
         self.latest: dict[str, Message] = {}
         self.present: set[str] = set()
         self.phase = "idle"
-        self.paused = False
-        self.reason = ""
+        self.paused, self.reason = True, "waiting for drivers and sensor data"
+        task.pause(self.reason)
         self.episode: _Episode | None = None
         self.next_episode = 0
         self.end_reason = "start"
@@ -304,8 +304,8 @@ class Controller:
             parts.append(f"driver {', '.join(missing)} not alive")
         stale = self.freshness.stale(now)
         if stale:
-            names = ", ".join(key.rsplit("/", 2)[-2] for key in stale)  # base, sonar
-            parts.append(f"no fresh {names} data for {self.config.stale_s:g} s")
+            names = ", ".join(key.removeprefix(f"{self.keys.root}/") for key in stale)
+            parts.append(f"no fresh {names} within {self.config.stale_s:g} s")
         return "; ".join(parts)
 
     # -- pause and resume --
@@ -321,7 +321,7 @@ class Controller:
         self._publish_state(None)
 
     def _resume(self) -> None:
-        self.node.log.info("resumed")
+        self.node.log.info("commanding (was: %s)", self.reason)
         self.paused, self.reason = False, ""
         self.task.resume()
         self._publish_state(None)

@@ -510,7 +510,7 @@ class TaskRecording:
     """
 
     def __init__(
-        self, recorder: ControllerRecorder, task: BoxPushTask, *, estimate_period: float = 0.3
+        self, recorder: ControllerRecorder, task: BoxPushTask, *, estimate_period: float = 0.5
     ) -> None:
         if not estimate_period >= 0.0:
             raise ValueError(f"estimate_period must be >= 0 s, got {estimate_period}")

@@ -241,6 +241,7 @@ class Recording:
                 self._pending = 0
             for channel, stamps, rows in batches:
                 channel.send(self.stream, self.sdk, stamps, rows)
+                time.sleep(0)  # hand the GIL to a waiting control loop between batches
             for path, stamp, build in singles:
                 self._log_now(path, stamp, build())
 

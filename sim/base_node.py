@@ -235,7 +235,7 @@ class SimBase:
         self._published_at = time.monotonic()  # the loop latency starts as the samples leave
         *first, (last_key, last) = self._samples
         for key, message in first:
-            self.node.publish(key, message, batched=True)
+            self.node.publish(key, message)
         self.node.publish(last_key, last)  # express: sends the batch with it
         self.resend_due = now + self.config.resend_s if self.lockstep else math.inf
 

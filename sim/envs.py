@@ -5,7 +5,8 @@
 controller's own :class:`~controller.task.PrimitiveExecutor` on the world's odometry, while the
 camera feeds the controller's :class:`~controller.task.Perception`; the observation is the
 state computed from the perception's estimates (never the simulator's truth), and reward and
-termination are the discretiser's (SPEC section 2). ``reset`` places the scene, then runs the
+termination are the discretiser's (SPEC section 2); the registrations truncate episodes after
+500 (approach) and 100 (turn) steps. ``reset`` places the scene, then runs the
 ``search`` rule (turn until box and goal are located) before the first observation; those
 ticks are not env steps. All randomness comes from ``reset(seed=...)``.
 
@@ -40,13 +41,6 @@ from controller.task import (
 from interfaces.messages import SonarScan
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import SCENARIOS, Pose, World, WorldConfig
-
-APPROACH_MAX_STEPS = 500
-"""Truncation of ``approach`` episodes (the registration's ``max_episode_steps``)."""
-
-TURN_MAX_STEPS = 100
-"""Truncation of ``turn`` episodes."""
-
 
 class TaskSimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Everything the in-process task loop is made of, and the reset jitter (SI units)."""
@@ -140,7 +134,8 @@ class TaskSim:
         for _ in range(self.config.max_search_ticks):
             odom = self.world.odometry()
             self.perception.update(odom, self.camera.observe(self.world))
-            command = self.search_rule.update(odom, self.perception)
+            sonar = self._guard_scan() if self.executor.needs_sonar else None
+            command = self.search_rule.update(odom, self.perception, sonar)
             if self.search_rule.done:
                 return True
             self._tick(command.linear, command.angular)

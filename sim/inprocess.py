@@ -1,8 +1,8 @@
 """``sspql inprocess``: the whole box-pushing task in one process, no Zenoh.
 
 The simulated world and its sensors feed the controller's :class:`~controller.task.BoxPushTask`
-tick by tick (search, approach, turn, push) until the box is truly in the goal, then the scene
-is reset to a scenario and the next episode starts; the learners carry over between episodes.
+tick by tick (search, approach, turn, push) until the box is in the goal, then the scene is
+reset to a scenario and the next episode starts; the learners carry over between episodes.
 Prints steps per episode per sub-task (learning steps for approach and turn, control ticks for
 the rule-based search and push) and, with ``--out DIR``, writes ``DIR/inprocess.json``.
 """
@@ -44,7 +44,10 @@ class EpisodeReport:
     episode: int
     scenario: str
     success: bool
+    """The box is truly in the goal."""
     ticks: int
+    ended: str = ""
+    """"in goal", "task done" (the estimates said so, the truth did not) or "tick limit"."""
     approach_steps: list[int] = field(default_factory=list)
     """Learning steps of each approach episode (a failed turn or push starts another)."""
     turn_steps: list[int] = field(default_factory=list)
@@ -82,8 +85,9 @@ def run(
     config: TaskSimConfig | None = None,
     progress: bool = True,
 ) -> list[EpisodeReport]:
-    """Run ``episodes`` whole-task episodes; an episode ends when the box is in the goal (truth)
-    or after ``max_ticks`` control ticks (then ``success`` is False)."""
+    """Run ``episodes`` whole-task episodes. An episode ends when the box is in the goal (the
+    truth: ``success``), when the task believes it is (its estimates may be wrong) or after
+    ``max_ticks`` control ticks."""
     cfg = config or TaskSimConfig()
     seeds = np.random.SeedSequence(seed).generate_state(4)
     rng = np.random.default_rng(seeds[0])
@@ -93,7 +97,6 @@ def run(
     perception = Perception(cfg.perception)
     executor = PrimitiveExecutor(cfg.primitives, guard=SonarGuard(sonar.geometry, cfg.guard))
     reports: list[EpisodeReport] = []
-    current: list[EpisodeReport] = []
     task = BoxPushTask(
         make_approach_agent(learner, seed=seed, discretiser=perception.discretiser),
         make_turn_agent(learner, seed=seed + 1),
@@ -101,7 +104,7 @@ def run(
         perception=perception,
         executor=executor,
         search=SearchRule(executor, cfg.search),
-        on_episode=lambda end: current[-1].record(end),
+        on_episode=lambda end: reports[-1].record(end),  # a reset reports to the last one
     )
     bar = ProgressBar(episodes, "episodes") if progress else None
     names = scenarios(scenario)
@@ -112,20 +115,19 @@ def run(
         box = jittered(start.box, rng, cfg.jitter_position, cfg.jitter_heading)
         world.reset(robot=robot, box=box, goal=start.goal)
         task.reset()
-        current.append(EpisodeReport(episode, name, success=False, ticks=0))
-        for tick in range(1, max_ticks + 1):
+        reports.append(EpisodeReport(episode, name, success=False, ticks=0))
+        while world.tick < max_ticks:
             odom = world.odometry()
             scan = sonar.scan(world) if executor.needs_sonar else None
             command = task.tick(odom, camera.observe(world), scan)
             world.step(command.linear, command.angular)
-            if world.box_in_goal():
-                current[-1].success, current[-1].ticks = True, tick
+            if world.box_in_goal() or task.done:
                 break
-        else:
-            current[-1].ticks = max_ticks
-        reports.append(current[-1])
+        report = reports[-1]
+        report.success, report.ticks = world.box_in_goal(), world.tick
+        report.ended = "in goal" if report.success else "task done" if task.done else "tick limit"
         if bar is not None:
-            bar.update(label=f"episode {episode}: {'in goal' if current[-1].success else 'limit'}")
+            bar.update(label=f"episode {episode}: {report.ended}")
     if bar is not None:
         bar.close()
     return reports
@@ -134,11 +136,12 @@ def run(
 def table(reports: list[EpisodeReport]) -> str:
     """Steps per episode per sub-task, one line per episode."""
     lines = [
-        "episode scenario success  ticks  search(ticks)  approach(steps)  turn(steps)  push(ticks)"
+        "episode scenario ended       ticks  search(ticks)  approach(steps)  turn(steps)"
+        "  push(ticks)"
     ]
     for r in reports:
         lines.append(
-            f"{r.episode:7d} {r.scenario:>8} {str(r.success):>7} {r.ticks:6d} {r.search_ticks:14d} "
+            f"{r.episode:7d} {r.scenario:>8} {r.ended:<10} {r.ticks:6d} {r.search_ticks:14d} "
             f"{sum(r.approach_steps):16d} {sum(r.turn_steps):12d} {r.push_ticks:12d}"
         )
     return "\n".join(lines)

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -31,7 +32,7 @@ class ProcessGroup:
         self.children: list[subprocess.Popen[bytes]] = []
 
     def start(
-        self, *args: str, env: dict[str, str] | None = None, **kwargs: object
+        self, *args: str, env: dict[str, str] | None = None, **kwargs: Any
     ) -> subprocess.Popen[bytes]:
         """Start ``sspql <args>`` in its own process group (so a kill reaches grandchildren)."""
         child_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
@@ -40,7 +41,7 @@ class ProcessGroup:
             cwd=ROOT,
             env=child_env,
             start_new_session=True,
-            **kwargs,  # type: ignore[arg-type]
+            **kwargs,
         )
         self.children.append(child)
         return child

@@ -106,10 +106,10 @@ def test_controller_world_every_tick_on_all_timelines(run: Run, entity: str) -> 
      "/world/estimate/goal/ellipse"],
 )
 def test_estimates_sampled_and_at_every_step(run: Run, entity: str) -> None:
-    """Every 0.3 s of simulated time (3 ticks) and at each learning step."""
+    """Every 0.5 s of simulated time (5 ticks) and at each learning step."""
     info = run.contents[entity]
     ticks = TASK_EPISODES * TICKS_PER_EPISODE
-    assert ticks // 3 <= info.rows <= ticks // 3 + len(run.steps) + TASK_EPISODES
+    assert ticks // 5 <= info.rows <= ticks // 5 + len(run.steps) + TASK_EPISODES
     assert info.timelines == ALL_TIMELINES
 
 

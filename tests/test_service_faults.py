@@ -65,6 +65,7 @@ def test_base_killed_mid_episode_pauses_the_controller_until_a_new_base_comes(
         commands = probe.watch(KEYS.cmd_vel, CmdVel)
         status = probe.watch(KEYS.status("controller"), NodeStatus)
         probe.wait(lambda: any(s.step > 3 for s in states), START_S, "learning steps")
+        running = probe.snapshot(KEYS.controller_state)[-1]
         _kill(base)
         probe.wait(lambda: states[-1].paused, 5.0, "the controller to pause")
         paused = probe.snapshot(KEYS.controller_state)[-1]
@@ -80,7 +81,7 @@ def test_base_killed_mid_episode_pauses_the_controller_until_a_new_base_comes(
 
         processes.start(*node_args("sim-base", base_ep))
         probe.wait(
-            lambda: not states[-1].paused and states[-1].episode > paused.episode,
+            lambda: not states[-1].paused and states[-1].episode > running.episode,
             START_S,
             "the controller to resume with a new episode",
         )
@@ -88,7 +89,7 @@ def test_base_killed_mid_episode_pauses_the_controller_until_a_new_base_comes(
         probe.wait(lambda: len(commands) > resumed_at + 20, 10.0, "commands to the new base")
     assert all(c.linear == 0.0 and c.angular == 0.0 for c in while_paused), while_paused
     interrupted = msgspec.json.decode(records.read_bytes().split(b"\n")[0], type=EpisodeRecord)
-    assert (interrupted.episode, interrupted.outcome) == (paused.episode, "interrupted")
+    assert (interrupted.episode, interrupted.outcome) == (running.episode, "interrupted")
 
 
 def test_controller_killed_stops_the_base_within_its_deadman_time(

@@ -4,7 +4,9 @@ deterministic in lockstep for a seed."""
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -48,3 +50,26 @@ def test_sim_learns_and_two_runs_with_one_seed_agree(
 
     for key in ("steps", "ticks", "outcomes", "success", "scenarios"):
         assert first[key] == second[key], key
+
+
+def test_sim_stops_both_nodes_cleanly_on_sigint(processes: ProcessGroup, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    launcher = processes.start(
+        "sim",
+        *("--episodes", "100", "--max-episode-ticks", "300", "--out", str(out)),
+        *("--rerun", "off"),
+        stderr=subprocess.PIPE,
+    )
+    records = out / "episodes.jsonl"
+    deadline = time.monotonic() + 60.0
+    while not (records.exists() and records.read_bytes().count(b"\n") >= 1):
+        assert launcher.poll() is None, launcher.communicate()[1].decode()
+        assert time.monotonic() < deadline, "no episode finished in time"
+        time.sleep(0.1)  # polling a file: there is nothing to wait on
+    launcher.send_signal(signal.SIGINT)
+    _, stderr = launcher.communicate(timeout=20)
+    assert launcher.returncode == 130, stderr.decode()
+    # both nodes exited through their own shutdown path (motors zeroed, session closed):
+    # only that path writes the result file
+    for node in ("controller", "sim-base"):
+        assert (out / f"{node}.result.json").exists(), node

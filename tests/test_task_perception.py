@@ -108,14 +108,23 @@ def test_gross_outliers_restart_the_filter_only_when_repeated() -> None:
     perception = Perception(PerceptionConfig(restart_after=3))
     perception.seed("goal", 2.0, 0.0, 0.02, stamp=0.0)
     far = BlobList(blobs=[Blob(colour="goal", bearing=0.0, size=0.2, range=3.5)], stamp=0.0)
-    odom = odom_at(0.0, 0.0, 0.0, 0.0)
-    for expected_x in (2.0, 2.0):
-        perception.update(odom, far)
+    for index, expected_x in enumerate((2.0, 2.0, 3.5)):
+        perception.update(odom_at(0.0, 0.0, 0.0, 0.2 * (index + 1)), far)
         goal = perception.goal
-        assert goal is not None and goal.x == pytest.approx(expected_x)
-    perception.update(odom, far)
-    goal = perception.goal
-    assert goal is not None and goal.x == pytest.approx(3.5)
+        assert goal is not None and goal.x == pytest.approx(expected_x, abs=1e-6)
+
+
+def test_frames_closer_than_the_fuse_interval_are_not_fused_twice() -> None:
+    perception = Perception(PerceptionConfig(fuse_interval=0.15))
+    seen = BlobList(blobs=[Blob(colour="goal", bearing=0.0, size=0.2, range=2.0)], stamp=0.0)
+    perception.update(odom_at(0.0, 0.0, 0.0, 0.0), seen)
+    first = perception.goal
+    perception.update(odom_at(0.0, 0.0, 0.0, 0.1), seen)
+    second = perception.goal
+    perception.update(odom_at(0.0, 0.0, 0.0, 0.2), seen)
+    third = perception.goal
+    assert first is not None and second is not None and third is not None
+    assert second.sigma >= first.sigma > third.sigma
 
 
 def test_config_validation() -> None:

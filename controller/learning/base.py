@@ -75,7 +75,7 @@ class Agent:
         if not isinstance(self.config, self.config_type):
             raise TypeError(f"{self.name} needs a {self.config_type.__name__}, "
                             f"got {type(self.config).__name__}")
-        self.q: FloatArray = np.zeros((n_states, n_actions))
+        self.q: FloatArray = np.zeros((self.n_states, self.n_actions))
         """Action values Q(s, a)."""
         self.episodes = 0
         """Episodes ended so far (calls of :meth:`end_episode`)."""

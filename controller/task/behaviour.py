@@ -166,7 +166,7 @@ class BoxPushTask:
         self.perception.update(odom, blobs)
         self._ticks += 1
         if self.subtask is Subtask.SEARCH:
-            command = self.search.update(odom, self.perception)
+            command = self.search.update(odom, self.perception, sonar)
             if not self.search.done:
                 return command
             self._end_episode("goal", learn=False)

@@ -71,6 +71,10 @@ class PerceptionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Robot-to-box-centre distance (m) under which the robot may be pushing the box."""
     located_sigma: float = 0.2
     """Largest standard deviation (m) along any axis for an object to count as located."""
+    fuse_interval: float = 0.15
+    """Least time (s) between two fused measurements of one object. Frames of a 10 Hz camera
+    from nearly the same viewpoint share their errors (the box's unknown turn, the image
+    edge); fusing every one would make the filter overconfident, and cost time."""
     gate: float = 25.0
     """Squared Mahalanobis distance beyond which a measurement is an outlier."""
     restart_after: int = 3
@@ -121,6 +125,9 @@ class ObjectFilter:
         self.kf.H = np.eye(2)
         self.initialised = False
         self.seen = 0.0
+        """Time (s) of the last measurement accepted."""
+        self.fused = -math.inf
+        """Time (s) of the last measurement offered (accepted or not)."""
         self._pending = 0.0
         self._outliers = 0
 
@@ -160,6 +167,7 @@ class ObjectFilter:
         """Fuse a point measurement ``z`` with covariance ``r``. A measurement beyond ``gate``
         (squared Mahalanobis distance) is dropped, unless it is the ``restart_after``-th such
         in a row: then the filter restarts there (the object really moved)."""
+        self.fused = stamp
         self._predict()
         if self.initialised:
             if _mahalanobis2(z - self.kf.x, self.kf.P + r) <= gate:
@@ -212,14 +220,17 @@ class Perception:
 
     def update(self, odom: Odometry, blobs: BlobList | None = None) -> None:
         """Grow the uncertainty by the motion since the last call, then fuse ``blobs`` (seen
-        from the pose in ``odom``)."""
+        from the pose in ``odom``), at most one per object every ``fuse_interval``."""
         self._predict(odom)
         cfg = self.config
         for blob in blobs.blobs if blobs is not None else ():
+            target = self._filters[blob.colour]
+            if target.initialised and odom.stamp - target.fused < cfg.fuse_interval:
+                continue
             measured = self.measurement(odom, blob)
             if measured is not None:
                 z, r = measured
-                self._filters[blob.colour].correct(z, r, odom.stamp, cfg.gate, cfg.restart_after)
+                target.correct(z, r, odom.stamp, cfg.gate, cfg.restart_after)
 
     def _predict(self, odom: Odometry) -> None:
         """Process noise for the odometry motion (and time) since the previous update."""
@@ -260,9 +271,10 @@ class Perception:
         angle = odom.theta + bearing
         c, s = math.cos(angle), math.sin(angle)
         z = np.array([odom.x + rng * c, odom.y + rng * s])
-        jacobian = np.array([[c, -rng * s], [s, rng * c]])
-        covariance = np.diag([sigma_r * sigma_r, sigma_b * sigma_b])
-        return z, jacobian @ covariance @ jacobian.T
+        # J diag(sigma_r^2, sigma_b^2) J^T with J = [[c, -rng s], [s, rng c]], in closed form
+        vr, vt = sigma_r * sigma_r, (rng * sigma_b) ** 2
+        xy = (vr - vt) * c * s
+        return z, np.array([[vr * c * c + vt * s * s, xy], [xy, vr * s * s + vt * c * c]])
 
     def _polar(self, odom: Odometry, blob: Blob) -> tuple[float, float, float, float] | None:
         """Range (m), bearing (rad) and their standard deviations (m, rad) of a blob.

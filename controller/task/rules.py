@@ -16,7 +16,7 @@ import msgspec
 from controller.task.frame import wrap_angle
 from controller.task.perception import Perception
 from controller.task.primitives import Primitive, PrimitiveExecutor
-from interfaces.messages import CmdVel, Odometry
+from interfaces.messages import CmdVel, Odometry, SonarScan
 
 
 def _clamp(value: float, limit: float) -> float:
@@ -58,13 +58,17 @@ class SearchRule:
         self._turned = 0.0
         self._last_theta = None
 
-    def update(self, odom: Odometry, perception: Perception) -> CmdVel:
-        """The command for this tick; zero (and ``done``) once the perception has located both."""
+    def update(
+        self, odom: Odometry, perception: Perception, sonar: SonarScan | None = None
+    ) -> CmdVel:
+        """The command for this tick; zero (and ``done``) once the perception has located both.
+
+        ``sonar`` feeds the executor's guard while the robot moves between turns."""
         if perception.located():
             self.done = True
             return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
         if not self.executor.done:
-            return self.executor.update(odom)
+            return self.executor.update(odom, sonar)
         if self._last_theta is not None:
             self._turned += abs(wrap_angle(odom.theta - self._last_theta))
         self._last_theta = odom.theta
@@ -72,7 +76,7 @@ class SearchRule:
             self._turned = 0.0
             self._last_theta = None
             self.executor.start(Primitive.FORWARD, odom)
-            return self.executor.update(odom)
+            return self.executor.update(odom, sonar)
         return CmdVel(linear=0.0, angular=self.config.turn_rate, tick=odom.tick, stamp=odom.stamp)
 
 

@@ -1,0 +1,101 @@
+"""The Gymnasium envs of the learned sub-tasks, registered on ``import sim``."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import sim  # noqa: F401 - registers the envs
+from controller.task import Discretiser
+
+ENVS = [
+    ("sspql/BoxPushApproach-v0", {"initial_config": "a"}),
+    ("sspql/BoxPushApproach-v0", {"initial_config": "b"}),
+    ("sspql/BoxPushTurn-v0", {}),
+]
+
+
+@pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
+def test_env_checker_passes(env_id: str, kwargs: dict[str, str]) -> None:
+    env = gym.make(env_id, **kwargs)
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+    finally:
+        env.close()
+
+
+def rollout(env: gym.Env, seed: int, actions: list[int]) -> list[tuple[int, float, bool, int]]:
+    observation, info = env.reset(seed=seed)
+    trace = [(int(observation), 0.0, False, info["ticks"])]
+    for action in actions:
+        observation, reward, terminated, truncated, info = env.step(action)
+        trace.append((int(observation), float(reward), bool(terminated), info["ticks"]))
+        if terminated or truncated:
+            break
+    return trace
+
+
+@pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
+def test_same_seed_same_episode(env_id: str, kwargs: dict[str, str]) -> None:
+    actions = [int(a) for a in np.random.default_rng(7).integers(0, 4, 25)]
+    first, second = gym.make(env_id, **kwargs), gym.make(env_id, **kwargs)
+    try:
+        assert rollout(first, 3, actions) == rollout(second, 3, actions)
+        assert rollout(first, 3, actions) != rollout(first, 4, actions)
+    finally:
+        first.close()
+        second.close()
+
+
+def test_approach_spaces_reward_and_termination() -> None:
+    env = gym.make("sspql/BoxPushApproach-v0", initial_config="b")
+    disc = Discretiser()
+    try:
+        assert env.observation_space == gym.spaces.Discrete(432)
+        assert env.action_space == gym.spaces.Discrete(4)
+        assert env.spec is not None and env.spec.max_episode_steps == 500
+        observation, info = env.reset(seed=0)
+        assert not disc.in_region_a(int(observation))
+        assert info["state"] == observation  # the observation is the perceived state
+        rng = np.random.default_rng(0)
+        for _ in range(60):
+            observation, reward, terminated, truncated, info = env.step(int(rng.integers(4)))
+            assert (reward, terminated) == tuple(disc.approach_outcome(int(observation)))
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+
+
+def test_turn_starts_in_region_a_and_ends_on_success_or_leaving() -> None:
+    env = gym.make("sspql/BoxPushTurn-v0")
+    disc = Discretiser()
+    try:
+        assert env.observation_space == gym.spaces.Discrete(24)
+        for seed in range(5):
+            observation, info = env.reset(seed=seed)
+            assert disc.in_region_a(info["state"])
+            assert observation == disc.turn_index(info["state"])
+            assert observation not in disc.turn_goal_states()
+            for _ in range(30):
+                observation, reward, terminated, _, info = env.step(2)  # keep turning left
+                assert (reward, terminated) == tuple(disc.turn_outcome(info["state"]))
+                if terminated:
+                    break
+            assert terminated  # turning in place reaches heading sector 0 or leaves "A"
+    finally:
+        env.close()
+
+
+def test_bad_arguments_are_refused() -> None:
+    with pytest.raises(ValueError, match="initial_config"):
+        gym.make("sspql/BoxPushApproach-v0", initial_config="c")
+    env = gym.make("sspql/BoxPushApproach-v0")
+    try:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="action"):
+            env.unwrapped.step(4)
+    finally:
+        env.close()

@@ -1,0 +1,71 @@
+"""The learner benchmarks end to end at a tiny size: compare, planning, report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from bench import compare, planning
+from bench.ground_truth import optimal_score, policy_score, tabular_mdp, target_score
+from bench.report import write_report
+from controller.learning import make_agent
+
+
+def test_ground_truth_matches_the_published_optima() -> None:
+    expected = {"FrozenLake-v1": 0.7442, "FrozenLake8x8-v1": 0.9132, "Taxi-v4": 7.93}
+    for env_id, optimum in expected.items():
+        mdp = tabular_mdp(gym.make(env_id))
+        assert mdp is not None and optimal_score(mdp) == pytest.approx(optimum, abs=1e-4)
+    cliff = tabular_mdp(gym.make("CliffWalking-v1"), horizon=100)
+    assert cliff is not None and optimal_score(cliff) == pytest.approx(-13.0)
+    with pytest.raises(ValueError, match="no time limit"):
+        tabular_mdp(gym.make("CliffWalking-v1"))
+    assert target_score(10.0) == pytest.approx(9.5) and target_score(-13.0) == pytest.approx(
+        -13.65)
+
+
+def test_greedy_distribution_scores_ties_as_a_mixture() -> None:
+    mdp = tabular_mdp(gym.make("FrozenLake-v1"))
+    assert mdp is not None
+    agent = make_agent("qlearning", 16, 4)  # all ties: the uniform random policy
+    uniform = np.full((16, 4), 0.25)
+    np.testing.assert_array_equal(compare.greedy_distribution(agent), uniform)
+    assert policy_score(mdp, uniform) == pytest.approx(0.0139, abs=1e-4)
+
+
+def test_compare_planning_and_report(tmp_path: Path) -> None:
+    assert compare.main(["--env", "FrozenLake-v1", "--agents", "qlearning,sspql",
+                         "--seeds", "2", "--episodes", "6", "--eval-every", "3",
+                         "--param", "gamma=0.99", "--param", "sspql:kappa=1.0",
+                         "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "FrozenLake-v1.json").read_text())
+    assert result["optimal"] == pytest.approx(0.7442, abs=1e-4)
+    run = result["learners"]["sspql"]["runs"][0]
+    assert run["eval_episodes"] == [0, 3, 6] and len(run["episode_steps"]) == 6
+    assert result["learners"]["sspql"]["params"] == {"gamma": 0.99, "kappa": 1.0}
+    assert (tmp_path / "FrozenLake-v1.png").stat().st_size > 0
+    assert planning.main(["--sizes", "100,400", "--rounds", "1", "--episode", "50",
+                          "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "planning.json").read_text())["results"]
+    assert {(r["shape"], r["states"]) for r in rows} == {
+        (shape, n) for shape in planning.SHAPES for n in (100, 400)}
+    report = write_report(tmp_path, tmp_path / "out" / "REPORT.md")
+    text = report.read_text()
+    assert "## FrozenLake-v1" in text and "## Planning at scale" in text
+    assert (tmp_path / "out" / "report" / "planning.png").exists()
+
+
+@pytest.mark.parametrize(("argv", "match"), [
+    (["--env", "FrozenLake-v1", "--agents", "sarsa"], "unknown learner 'sarsa'"),
+    (["--env", "FrozenLake-v1", "--param", "bogus=1"], "no chosen learner has parameter"),
+    (["--env", "FrozenLake-v1", "--agents", "qlearning", "--param", "gamma=7"], "gamma"),
+])
+def test_compare_refuses_bad_arguments(argv: list[str], match: str, tmp_path: Path,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        compare.main([*argv, "--out", str(tmp_path)])
+    assert match in capsys.readouterr().err
