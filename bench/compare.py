@@ -305,6 +305,10 @@ def plot(result: dict[str, Any], path: Path) -> None:
             axis.axhline(result["optimal"], color="black", linestyle="--", label="optimal")
             axis.axhline(result["target"], color="gray", linestyle=":", label="95% of optimal")
         axis.set_ylabel("greedy score (expected return)")
+    if result["optimal"] is not None:  # the first panel zooms on the last 20 gaps to target
+        gap = result["optimal"] - result["target"]
+        axes[0].set_ylim(result["optimal"] - 20 * gap, result["optimal"] + 2 * gap)
+        axes[0].set_title("near the optimum (zoomed)", fontsize=9)
     axes[0].set_xlabel("episodes")
     axes[1].set_xlabel("environment steps")
     axes[1].set_xscale("symlog", linthresh=100)

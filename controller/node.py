@@ -542,7 +542,9 @@ def parse_args(argv: list[str]) -> tuple[ControllerNodeConfig, ZenohConfig, argp
     """The controller's config, Zenoh config and the remaining options from the command line."""
     parser = argparse.ArgumentParser(prog="sspql controller", description=__doc__.split("\n")[0])
     parser.add_argument("--robot", default="sim", help="robot name in the key expressions")
-    parser.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    parser.add_argument(
+        "--mode", choices=["lockstep", "realtime"], help="default: lockstep, realtime with --no-sim"
+    )
     parser.add_argument("--no-sim", action="store_true", help="no simulator (a real robot)")
     parser.add_argument(
         "--drivers", default="sim-base", help="comma-separated driver nodes that must be alive"
@@ -561,7 +563,7 @@ def parse_args(argv: list[str]) -> tuple[ControllerNodeConfig, ZenohConfig, argp
     try:
         config = ControllerNodeConfig(
             robot=args.robot,
-            mode=args.mode,
+            mode=args.mode or ("realtime" if args.no_sim else "lockstep"),
             sim=not args.no_sim,
             drivers=tuple(name for name in args.drivers.split(",") if name),
             learner=args.learner,

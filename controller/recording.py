@@ -324,16 +324,18 @@ class ControllerRecorder:
         """Rays (robot frame) from the centre through each transducer to its echo; invalid
         readings and those that saw nothing (``max_range``) are left out."""
         n = self._sonar_angles.size
-        ranges = np.full((len(scans), n), np.inf)
-        valid = np.zeros((len(scans), n), dtype=bool)
-        for i, scan in enumerate(scans):
-            if scan is not None:
-                ranges[i], valid[i] = scan.ranges, scan.valid
-                ranges[i, ranges[i] >= scan.max_range] = np.inf
-        seen = valid & np.isfinite(ranges)
+        scanned = [scan for scan in scans if scan is not None]
+        seen = np.zeros((len(scans), n), dtype=bool)
+        reach = np.zeros((len(scans), n))
+        if scanned:
+            rows = np.asarray([scan is not None for scan in scans])
+            ranges = np.asarray([scan.ranges for scan in scanned], dtype=np.float64)
+            limits = np.asarray([scan.max_range for scan in scanned])[:, None]
+            valid = np.asarray([scan.valid for scan in scanned], dtype=bool)
+            seen[rows] = valid & (ranges < limits)
+            reach[rows] = self._mount + ranges
         angles = np.broadcast_to(self._sonar_angles, seen.shape)[seen]
-        reach = self._mount + ranges[seen]
-        vectors = planar(reach * np.cos(angles), reach * np.sin(angles))
+        vectors = planar(reach[seen] * np.cos(angles), reach[seen] * np.sin(angles))
         return rr.Arrows3D.columns(vectors=vectors).partition(seen.sum(axis=1))
 
     def _blob_columns(self, rr: Any, frames: list[BlobList | None]) -> Any:

@@ -391,18 +391,12 @@ class Node:
             return None
 
     # -- outputs --
-    def publish(self, key: str, message: Message, *, batched: bool = False) -> None:
-        """Publish ``message`` on ``key``: at once (Zenoh "express") unless ``batched``.
-
-        A batched sample costs the caller less and waits in Zenoh's batch until the next
-        express sample (or Zenoh's own flush) sends everything queued, in order: publish a
-        group of samples batched and the last one express to send them in one write.
-        Decided per key when the key is first published.
-        """
+    def publish(self, key: str, message: Message) -> None:
+        """Publish ``message`` on ``key``, sent at once (Zenoh "express": no batching delay;
+        samples on different keys may still arrive in any order)."""
         publisher = self._publishers.get(key)
         if publisher is None:
-            publisher = self.session.declare_publisher(key, express=not batched)
-            self._publishers[key] = publisher
+            publisher = self._publishers[key] = self.session.declare_publisher(key, express=True)
         publisher.put(encode(message))
 
     def report(self, describe: Callable[[], str], now: float, *, force: bool = False) -> None:

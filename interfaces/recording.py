@@ -64,6 +64,11 @@ CONNECT_TIMEOUT_S = 0.5
 CLOSE_TIMEOUT_S = 5.0
 """Longest wait for buffered data to reach its sink when a recording closes."""
 
+SWITCH_INTERVAL_S = 0.0005
+"""GIL switch interval (s) while a sender thread runs. With Python's default (5 ms) a
+rendering sender makes the control loop, and the Zenoh threads handing it samples, wait up to
+5 ms per hand-over: measured, lockstep ran ~17% slower while recording, ~3% with 0.5 ms."""
+
 
 class Stamp(NamedTuple):
     """When a row happened: simulated time (s) and, where the process knows them (the
@@ -116,12 +121,11 @@ class Channel:
         """Render ``rows`` and send them with their time columns."""
         if not rows:
             return
-        times = np.fromiter((s.sim_time for s in stamps), dtype=np.float64, count=len(stamps))
-        indexes = [rr.TimeColumn(SIM_TIME, duration=nanoseconds(times))]
+        table = np.array(stamps, dtype=np.float64)  # (rows, 3); a missing counter is nan
+        indexes = [rr.TimeColumn(SIM_TIME, duration=nanoseconds(table[:, 0]))]
         if self._counters:
-            for name, field in ((STEP, 1), (EPISODE, 2)):
-                values = np.fromiter((s[field] for s in stamps), dtype=np.int64, count=len(stamps))
-                indexes.append(rr.TimeColumn(name, sequence=values))
+            indexes.append(rr.TimeColumn(STEP, sequence=table[:, 1].astype(np.int64)))
+            indexes.append(rr.TimeColumn(EPISODE, sequence=table[:, 2].astype(np.int64)))
         for path, columns in self._render(rows):
             stream.send_columns(path, indexes=indexes, columns=columns)
 
@@ -170,7 +174,9 @@ class Recording:
         self._pending = 0
         self._first_pending = 0.0
         self._sender: threading.Thread | None = None
+        self._switch_interval = sys.getswitchinterval()
         if self.enabled:
+            sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
             self._sender = threading.Thread(target=self._send_loop, name="rerun-send", daemon=True)
             self._sender.start()
 
@@ -271,6 +277,7 @@ class Recording:
             log.warning("Rerun: not all data reached %s: %s", self.target, error)
         self.stream.disconnect()
         self.enabled = False
+        sys.setswitchinterval(self._switch_interval)
 
     def __enter__(self) -> Recording:
         return self
@@ -391,6 +398,9 @@ def init(
     directory = Path(out_dir) if out_dir is not None else None
     try:
         sdk = _import_rerun()
+        # rerun imports pyarrow.compute on its first tensor (0.1-0.3 s): at start-up, not
+        # in the middle of a run
+        importlib.import_module("pyarrow.compute")
     except ImportError as error:
         return _disabled(f"the rerun SDK cannot be imported ({error})")
     stream = sdk.RecordingStream(app_id, recording_id=recording_id)

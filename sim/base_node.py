@@ -2,8 +2,8 @@
 
 It provides the base, sonar and camera interfaces from :class:`~sim.world.World`,
 :class:`~sim.sensors.SonarRing` and :class:`~sim.sensors.Camera`: each tick it publishes
-sonar, blobs, the ground truth and odometry (odometry last: it completes the tick) and the
-simulated clock, and it takes ``cmd_vel``. Two time modes:
+sonar, blobs, the ground truth and odometry, all stamped with the tick (they may arrive in
+any order), and the simulated clock, and it takes ``cmd_vel``. Two time modes:
 
 - **lockstep**: the world steps tick ``k`` only when the ``cmd_vel`` stamped ``k`` arrives,
   so a run is a function of its seed, as fast as both processes allow. While it waits, the
@@ -143,8 +143,8 @@ class SimBase:
         self.lockstep = config.mode == "lockstep"
         self.world = World(config.world)
         self.geometry = default_sonar_geometry()
-        self.sonar = SonarRing(self.geometry, config=config.sonar)
-        self.camera = Camera(config.camera)
+        self.sonar: SonarRing  # both made per episode, seeded from it
+        self.camera: Camera
         self.deadman = Deadman(
             config.deadman_s, config.max_linear, config.max_angular, logger=node.log
         )
@@ -180,7 +180,6 @@ class SimBase:
         )
         self.camera = Camera(self.config.camera, seed=episode_seed(seed, episode, 2))
         self.episode = episode
-        self.episodes_started += 1
         self.node.log.info("episode %d: scenario %r at tick %d", episode, name, self.tick)
         start = EpisodeStart(
             episode=episode,
@@ -195,7 +194,7 @@ class SimBase:
 
     # -- one tick --
     def sense(self, now: float) -> None:
-        """Read every sensor of the current tick and publish it (odometry last)."""
+        """Read every sensor of the current tick and publish it."""
         stamp = {"tick": self.tick, "stamp": self.time}
         sonar = msgspec.structs.replace(self.sonar.scan(self.world), **stamp)
         blobs = msgspec.structs.replace(self.camera.observe(self.world), **stamp)
@@ -233,10 +232,8 @@ class SimBase:
 
     def _publish(self, now: float) -> None:
         self._published_at = time.monotonic()  # the loop latency starts as the samples leave
-        *first, (last_key, last) = self._samples
-        for key, message in first:
+        for key, message in self._samples:
             self.node.publish(key, message)
-        self.node.publish(last_key, last)  # express: sends the batch with it
         self.resend_due = now + self.config.resend_s if self.lockstep else math.inf
 
     def resend(self, now: float) -> None:
@@ -258,6 +255,7 @@ class SimBase:
         if isinstance(event, Request) and isinstance(event.message, EpisodeRequest):
             self.tick += 1  # the new episode's first tick: no old command can match it
             event.reply(self.start_episode(event.message.episode))
+            self.episodes_started += 1
             self.sense(now)
         elif isinstance(event, Received) and isinstance(event.message, CmdVel):
             self.command(event.message, now)

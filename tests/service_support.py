@@ -74,8 +74,9 @@ class Probe:
             return list(self._samples[key])
 
     def put(self, key: str, payload: bytes) -> None:
-        """Publish raw bytes on ``key`` (garbage included)."""
-        self.session.put(key, payload)
+        """Publish raw bytes on ``key`` (garbage included); blocks rather than drop a sample
+        when Zenoh's queue is full (a burst of large payloads)."""
+        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 def node_args(node: str, endpoint: str, *extra: str) -> list[str]:

@@ -103,6 +103,13 @@ def test_file_sink_writes_rows_on_every_timeline(tmp_path: Path) -> None:
     assert timeline_values(path, "/plots/event", "sim_time")[0].microseconds == 300_000
 
 
+def test_sender_thread_shortens_the_gil_switch_interval_while_recording(tmp_path: Path) -> None:
+    before = sys.getswitchinterval()
+    with init(APP_ID, new_recording_id(), "file", out_dir=tmp_path):
+        assert sys.getswitchinterval() == min(before, recording.SWITCH_INTERVAL_S)
+    assert sys.getswitchinterval() == before
+
+
 def test_channel_needs_counters_it_declared(tmp_path: Path) -> None:
     with init(APP_ID, new_recording_id(), "file", out_dir=tmp_path) as rec:
         channel = rec.channel(lambda rows: [], counters=True)

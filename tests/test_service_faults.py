@@ -21,6 +21,7 @@ from conftest import ProcessGroup, free_port
 from service_support import KEYS, Probe, node_args
 
 from controller.node import EpisodeRecord
+from interfaces.codec import encode
 from interfaces.keys import Keys
 from interfaces.messages import (
     BlobList,
@@ -92,7 +93,7 @@ def test_base_killed_mid_episode_pauses_the_controller_until_a_new_base_comes(
     assert (interrupted.episode, interrupted.outcome) == (running.episode, "interrupted")
 
 
-def test_controller_killed_stops_the_base_within_its_deadman_time(
+def test_base_stops_on_estop_and_within_its_deadman_time_when_the_controller_dies(
     processes: ProcessGroup,
 ) -> None:
     base_ep = loopback(free_port())
@@ -102,13 +103,24 @@ def test_controller_killed_stops_the_base_within_its_deadman_time(
     with Probe([base_ep]) as probe:
         odometry = probe.watch(KEYS.odom, Odometry)
         probe.wait(lambda: any(o.angular != 0.0 for o in odometry), START_S, "the base to move")
+
+        def moving_since(index: int) -> bool:
+            return any(o.linear != 0.0 or o.angular != 0.0 for o in odometry[index:])
+
+        def stopped_since(index: int) -> bool:
+            return any(o.linear == o.angular == 0.0 for o in odometry[index:])
+
+        probe.put(KEYS.estop, encode(EStop(engaged=True, reason="test")))
+        probe.wait(lambda: stopped_since(len(odometry) - 1), 2.0, "the e-stop to halt the base")
+        held = len(probe.snapshot(KEYS.odom))
+        probe.wait(lambda: len(odometry) > held + 5, 5.0, "odometry while e-stopped")
+        assert not moving_since(held)  # the controller still commands: the e-stop wins
+        probe.put(KEYS.estop, encode(EStop(engaged=False)))
+        probe.wait(lambda: moving_since(held), 5.0, "the base to move after the release")
+
         killed_at = _kill(controller)
         seen = len(probe.snapshot(KEYS.odom))
-        probe.wait(
-            lambda: any(o.linear == o.angular == 0.0 for o in odometry[seen:]),
-            5.0,
-            "the base to stop",
-        )
+        probe.wait(lambda: stopped_since(seen), 5.0, "the base to stop")
         stopped_after = time.monotonic() - killed_at
         stopped = len(probe.snapshot(KEYS.odom))
         probe.wait(lambda: len(odometry) > stopped + 5, 5.0, "more odometry")

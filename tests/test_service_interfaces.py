@@ -187,6 +187,9 @@ def test_node_queries_are_validated_and_answered_through_the_loop(
     beta.ask(keys.sonar_geometry, EpisodeRequest(episode=0, reason=""), SonarGeometry, 2.0)
     (request,) = _events(alpha, 1)
     assert isinstance(request, Request) and request.message.episode == 3
+    deadline = time.monotonic() + 5.0  # the junk query may come after the valid one
+    while not alpha.drops.total and time.monotonic() < deadline:
+        assert alpha.next_event(0.05) is None
     request.reply(EpisodeStart(episode=3, scenario="a", tick=9, previous_box_in_goal=False))
     replies = _events(beta, 2)
     assert {type(e.message) for e in replies if isinstance(e, Received)} == {

@@ -4,6 +4,10 @@ A primitive is one learning step: forward 0.3 m, backward 0.2 m, turn +30 deg, t
 The executor drives it with proportional control under speed limits (holding the start heading
 while driving straight) until the odometry says the target is reached, and gives up when the
 robot makes no odometry progress for a while (blocked by a wall or the box) or runs out of time.
+
+Wheel odometry can keep counting while the wheels slip against an obstacle (the simulated base
+does), so drives are also guarded by the sonars in the direction of travel
+(:class:`SonarGuard`): something closer than ``stop_range`` ends the drive as timed out.
 """
 
 from __future__ import annotations
@@ -192,13 +196,7 @@ class PrimitiveExecutor:
         """The command for this tick (zero once ``done``); ``sonar`` feeds the guard."""
         if self.done or self.primitive is None:
             return self._command(0.0, 0.0, odom)
-        forward = self.primitive is Primitive.FORWARD
-        if (
-            sonar is not None
-            and self.needs_sonar
-            and self.guard is not None
-            and self.guard.blocked(sonar, forward=forward)
-        ):
+        if sonar is not None and self._guard_stops(sonar):
             self.stop()
             return self._command(0.0, 0.0, odom)
         cfg = self.config
@@ -219,6 +217,12 @@ class PrimitiveExecutor:
             return self._command(linear, angular, odom)
         angular = _drive(error, cfg.angular_gain, cfg.min_angular, cfg.max_angular)
         return self._command(0.0, angular, odom)
+
+    def _guard_stops(self, sonar: SonarScan) -> bool:
+        """Whether the guard sees an obstacle in the direction of the running drive."""
+        if self.guard is None or self.primitive is None or not self.primitive.is_translation:
+            return False
+        return self.guard.blocked(sonar, forward=self.primitive is Primitive.FORWARD)
 
     def _blocked(self, progress: float, now: float) -> bool:
         """Whether the timeout passed or the progress towards the target stalled."""
