@@ -46,12 +46,13 @@ LEARNERS = ("sspql", "qlearning")
 
 ABLATION: dict[str, Sequence[Any]] = {
     "omega": (0.0, 0.4, 1.0, 2.0),
-    "kappa": (0.0, 0.5, 1.0, 2.0),
+    "kappa": (0.0, 0.25, 0.5, 1.0, 2.0),
     "w_ssp": (0.5, 1.5, 5.0),
     "replan": ("episode", 25, 10, 1),
 }
 """Values tried per SSPQL parameter by ``--ablation``, the others held at
-:data:`controller.task.SSPQL_PARAMS` (replanning every 10 steps; the paper's w_ssp)."""
+:data:`controller.task.SSPQL_PARAMS` (kappa 0.25, replanning every 10 steps, the paper's
+w_ssp)."""
 
 
 @dataclass(frozen=True)
@@ -362,8 +363,11 @@ def main(argv: list[str]) -> int:
         action="store_true",
         help="also vary omega, kappa, w_ssp and replan (writes ablation.json)",
     )
+    parser.add_argument(
+        "--ablation-seeds", type=int, default=6, help="seeds per ablation variant and config"
+    )
     args = parser.parse_args(argv)
-    for name in ("seeds", "episodes", "workers", "samples", "optimal_episodes"):
+    for name in ("seeds", "episodes", "workers", "samples", "optimal_episodes", "ablation_seeds"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
@@ -378,7 +382,7 @@ def main(argv: list[str]) -> int:
     plot(results, args.out / "paper.png")
     print(summary(results))
     if args.ablation:
-        table = ablation(max(2, args.seeds // 2), args.episodes, workers=args.workers)
+        table = ablation(args.ablation_seeds, args.episodes, workers=args.workers)
         (args.out / "ablation.json").write_text(json.dumps(table, indent=1))
         for row in table["sspql"]:
             print(

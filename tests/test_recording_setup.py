@@ -110,6 +110,27 @@ def test_sender_thread_shortens_the_gil_switch_interval_while_recording(tmp_path
     assert sys.getswitchinterval() == before
 
 
+def test_a_failing_recorder_stops_recording_not_control(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    def broken(rows: list[object]) -> list[tuple[str, object]]:
+        raise RuntimeError("a bug in a render function")
+
+    with caplog.at_level(logging.ERROR, logger="interfaces.recording"), init(
+        APP_ID, new_recording_id(), "file", out_dir=tmp_path
+    ) as rec:
+        channel = rec.channel(broken)
+        channel.append(Stamp(0.0, 0, 0), 1.0)
+        rec.flush()
+        deadline = time.monotonic() + 10.0
+        while rec.enabled and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not rec.enabled
+        channel.append(Stamp(0.1, 1, 0), 2.0)  # a no-op now, not an error
+    assert "recording stops here, control goes on" in caplog.text
+    verify(tmp_path / "recording.rrd")  # closed properly all the same
+
+
 def test_channel_needs_counters_it_declared(tmp_path: Path) -> None:
     with init(APP_ID, new_recording_id(), "file", out_dir=tmp_path) as rec:
         channel = rec.channel(lambda rows: [], counters=True)

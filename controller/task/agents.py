@@ -12,12 +12,14 @@ from controller.task.primitives import Primitive
 PAPER_PARAMS: dict[str, Any] = {"gamma": 0.8, "alpha": 0.8, "epsilon": 0.1}
 """The paper's Q-function parameters (Sec. IV-D), for every learner."""
 
-SSPQL_PARAMS: dict[str, Any] = {"w_ssp": 1.5, "kappa": 1.0, "omega": 1.0, "replan": 10}
-"""SSPQL's own parameters for this task: the paper's ``w_ssp``; ``kappa`` and ``omega`` as the
-learner's defaults; replanning every 10 steps rather than only at an episode's end. On this
-task a plan's first hop can keep failing for a whole episode (a forward drive stopped by a
-wall leaves the robot in its state, the stale plan keeps choosing it until the step limit);
-``sspql bench paper --ablation`` measures the difference."""
+SSPQL_PARAMS: dict[str, Any] = {"w_ssp": 1.5, "kappa": 0.25, "omega": 1.0, "replan": 10}
+"""SSPQL's own parameters for this task, chosen with ``sspql bench paper --ablation``: the
+paper's ``w_ssp``; ``omega`` as the learner's default. ``kappa`` 0.25 rather than 1: the
+bonus of eq. 5 still fades with visits, but slowly enough that the planned path keeps
+steering while the noisy model is still thin. Replanning every 10 steps rather than only at
+an episode's end: here a plan's first hop can keep failing for a whole episode (a forward
+drive stopped by a wall leaves the robot in its state; a stale plan keeps choosing it until
+the step limit)."""
 
 
 def task_params(learner: str, **overrides: Any) -> dict[str, Any]:

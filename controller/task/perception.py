@@ -7,8 +7,11 @@ go stale: odometry drifts as the robot drives and, above all, turns (a heading e
 pushed while the robot is next to it. So the uncertainty of an object out of the camera's narrow
 view grows with the robot's motion (and slowly with time). A camera blob (bearing, range) is
 turned into a point with the robot's odometry pose, its covariance propagated through that
-polar-to-Cartesian map (the linearised measurement), and fused by the standard KF update. A
-measurement far outside the estimate's uncertainty (the box was moved) re-initialises the filter.
+polar-to-Cartesian map (the linearised measurement), and fused by the standard KF update.
+A blob cut off by the image edge keeps only what is still true of it (its inner edge; a box
+filling the view is within a known range), a robot driving into the box pushes the estimate
+ahead of it, and repeated measurements far outside the estimate's uncertainty (the box was
+moved) restart the filter.
 
 The learner's state is computed from these estimates, never from a simulator's truth.
 """
@@ -39,6 +42,8 @@ class PerceptionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     range_sigma_per_metre: float = 0.06
     """...growing by this much (m) per metre of range (range comes from apparent size)."""
     box_side: float = 0.3
+    """Edge (m) of the square box, whose range is computed here from the blob's apparent
+    width: that width lies between the side (seen face-on) and the diagonal (corner-on)."""
     goal_marker_width: float = 0.4
     """Diameter (m) of the goal's marker cylinder."""
     robot_radius: float = 0.18
@@ -48,13 +53,11 @@ class PerceptionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     contact_memory: float = 0.5
     """...as long as the box was seen within this many seconds (a box not seen where the
     estimate says is probably not there)."""
-    """Edge (m) of the square box, whose range is computed here from the blob's apparent
-    width: that width lies between the side (seen face-on) and the diagonal (corner-on)."""
     fov: float = math.radians(60.0)
     """The camera's horizontal field of view (rad)."""
     edge_margin: float = math.radians(4.0)
-    """Blobs reaching within this (rad) of the image edge are cut off: their size, hence
-    range, is wrong, so they count for their bearing only (see :meth:`Perception.measurement`)."""
+    """Blobs reaching within this (rad) of the image edge are cut off: their size (hence
+    range) and centre are wrong, only the inner edge is true (see ``Perception._polar``)."""
     clipped_range_sigma: float = 1.0
     """Range standard deviation (m) of a cut-off blob: large enough to carry no range."""
     drift_rate: float = 1e-5
