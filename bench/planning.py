@@ -11,8 +11,10 @@ The planner (:class:`controller.learning.SSPPlanner`, eq. 1 omega 1, 10 goal sta
 cold, then ``--rounds`` times after an "episode" of ``--episode`` observed transitions (90% on
 known transitions, 10% new ones), which is what SSPQL's replan at an episode end costs. Beside
 it: ``scipy.sparse.csgraph.dijkstra`` alone on the planner's own graph, with the same arguments
-(goal set as sources, ``min_only``, predecessors). Medians are reported, plus the memory of the
-model and graph against the states x states a dense model would need.
+(goal set as sources, ``min_only``, predecessors), measured right after each replan. The
+ratio is of the fastest of the rounds of each (the least disturbed by other work on a shared
+machine); medians are kept beside. Memory: the model's and the graph's arrays, against the
+states x states a dense model would need.
 """
 
 from __future__ import annotations
@@ -100,9 +102,12 @@ def measure(n: int, shape: str, rounds: int, episode_steps: int, seed: int) -> d
         "edges": planner.graph.n_edges,
         "reachable": reachable,
         "cold_s": cold,
-        "replan_s": statistics.median(warm),
-        "dijkstra_s": statistics.median(bare),
-        "ratio": statistics.median(warm) / statistics.median(bare),
+        "replan_s": min(warm),
+        "dijkstra_s": min(bare),
+        "ratio": min(warm) / min(bare),
+        "replan_median_s": statistics.median(warm),
+        "dijkstra_median_s": statistics.median(bare),
+        "ratio_median": statistics.median(warm) / statistics.median(bare),
         "model_bytes": model.nbytes,
         "graph_bytes": planner.graph.nbytes,
         "bytes_per_transition": (model.nbytes + planner.graph.nbytes) / model.n_transitions,
@@ -145,7 +150,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--sizes", default="1000,10000,100000,1000000",
                         help="comma-separated numbers of states")
     parser.add_argument("--shapes", default=",".join(SHAPES))
-    parser.add_argument("--rounds", type=int, default=5, help="replans measured per size")
+    parser.add_argument("--rounds", type=int, default=9, help="replans measured per size")
     parser.add_argument("--episode", type=int, default=1000,
                         help="observations between two replans")
     parser.add_argument("--seed", type=int, default=0)
@@ -169,7 +174,8 @@ def main(argv: list[str]) -> int:
     for r in results:
         print(f"{r['shape']:6s} {r['states']:>8d} states {r['transitions']:>9d} transitions: "
               f"replan {1e3 * r['replan_s']:8.2f} ms, bare dijkstra {1e3 * r['dijkstra_s']:8.2f}"
-              f" ms, ratio {r['ratio']:.2f}, cold {1e3 * r['cold_s']:8.1f} ms, "
+              f" ms, ratio {r['ratio']:.2f} (medians {r['ratio_median']:.2f}), "
+              f"cold {1e3 * r['cold_s']:8.1f} ms, "
               f"{r['bytes_per_transition']:.0f} B/transition")
     print(f"wrote {args.out / 'planning.json'} and planning.png")
     return 0

@@ -1,18 +1,19 @@
 """``bench/REPORT.md`` from benchmark results: tables, plots, and what they say.
 
 Reads every ``sspql bench compare`` result (``DIR/*.json`` with a ``learners`` key) and
-``DIR/planning.json`` from ``sspql bench planning``, copies their plots next to the report
-(``bench/report/``), and writes the Markdown. Every sentence about the results is computed from
-the numbers, so a rerun with other settings rewrites them consistently. Invoked by
-``sspql bench compare --report --out DIR``.
+``DIR/planning.json`` from ``sspql bench planning``, draws their plots again next to the report
+(``bench/report/``, with the benchmarks' own plot functions), and writes the Markdown. Every
+sentence about the results is computed from the numbers, so a rerun with other settings
+rewrites them consistently. Invoked by ``sspql bench compare --report --out DIR``.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 from typing import Any
+
+from bench import compare, planning
 
 BENCH = Path(__file__).resolve().parent
 REPORT = BENCH / "REPORT.md"
@@ -37,26 +38,20 @@ def write_report(results_dir: Path, out: Path = REPORT) -> Path:
         if "learners" in data:
             comparisons.append((path, data))
     planning_path = results_dir / "planning.json"
-    planning = json.loads(planning_path.read_text())["results"] if planning_path.exists() else []
+    scale = json.loads(planning_path.read_text())["results"] if planning_path.exists() else []
     assets = out.parent / "report"
     assets.mkdir(parents=True, exist_ok=True)
-    for path, _ in comparisons:
-        _copy(path.with_suffix(".png"), assets)
-    if planning:
-        _copy(results_dir / "planning.png", assets)
     lines = _header(comparisons)
     for path, data in comparisons:
-        lines += _comparison(data, f"report/{path.with_suffix('.png').name}")
-    if planning:
-        lines += _planning(planning)
-    lines += _choosing(comparisons, planning)
+        image = path.with_suffix(".png").name
+        compare.plot(data, assets / image)
+        lines += _comparison(data, f"report/{image}")
+    if scale:
+        planning.plot(scale, assets / "planning.png")
+        lines += _planning(scale)
+    lines += _choosing(comparisons, scale)
     out.write_text("\n".join(lines).rstrip() + "\n")
     return out
-
-
-def _copy(path: Path, assets: Path) -> None:
-    if path.exists():
-        shutil.copy2(path, assets / path.name)
 
 
 def _header(comparisons: list[tuple[Path, dict[str, Any]]]) -> list[str]:
@@ -185,23 +180,25 @@ def _planning(results: list[dict[str, Any]]) -> list[str]:
         "## Planning at scale",
         "",
         "`sspql bench planning`: SSPQL's planner (`SSPPlanner`, omega 1, 10 goal states) on "
-        "learned models with 4 actions and 1-3 successors per pair; *replan* is the median "
-        "time of a replan after an episode of new observations (what SSPQL pays at an episode "
-        "end), *Dijkstra* the median of `scipy.sparse.csgraph.dijkstra` alone on the same "
-        "graph with the same arguments; *cold* plans a model the planner has never seen. "
+        "learned models with 4 actions and 1-3 successors per pair (`random`: successors "
+        "uniform over all states; `grid`: a torus where actions mostly reach a neighbour). "
+        "*Replan* is a replan after an episode of 1000 new observations (what SSPQL pays at "
+        "an episode end), *Dijkstra* `scipy.sparse.csgraph.dijkstra` alone on the same graph "
+        "with the same arguments; both the fastest of the rounds (the ratio of medians "
+        "beside it: the machine is shared). *Cold* plans a model the planner has never seen. "
         "Memory is the model's and the graph's arrays; a dense model would need "
         "states x states.",
         "",
-        "| model | states | transitions | replan (ms) | Dijkstra (ms) | ratio | cold (ms) | "
-        "bytes / transition | dense states^2 x 8 B |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| model | states | transitions | replan (ms) | Dijkstra (ms) | ratio | ratio of "
+        "medians | cold (ms) | bytes / transition | dense states^2 x 8 B |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in results:
         lines.append(
             f"| {r['shape']} | {r['states']:,} | {r['transitions']:,} | "
             f"{1e3 * r['replan_s']:.2f} | {1e3 * r['dijkstra_s']:.2f} | {r['ratio']:.2f} | "
-            f"{1e3 * r['cold_s']:.1f} | {r['bytes_per_transition']:.0f} | "
-            f"{_bytes(r['dense_bytes'])} |")
+            f"{r['ratio_median']:.2f} | {1e3 * r['cold_s']:.1f} | "
+            f"{r['bytes_per_transition']:.0f} | {_bytes(r['dense_bytes'])} |")
     lines += ["", "![planning](report/planning.png)", ""]
     at = [r for r in results if r["states"] == 100_000]
     for r in at:

@@ -10,8 +10,14 @@ and its :class:`~interfaces.messages.ControllerState`.
 - **realtime**: every odometry sample is a tick, with the latest sonar and any new blobs.
 
 Safety: the controller pauses (zero velocity, no learning) while odometry or sonar is older
-than ``stale_s`` or a configured driver's liveliness token is absent, and resumes when both
-are back. The episode running at that moment is recorded as interrupted, not as a result.
+than ``stale_s``, a configured driver's liveliness token is absent or that driver reports an
+active :class:`~interfaces.messages.Fault`, and resumes when all is well again (a fault is
+over when its driver clears it or its process is gone). The episode running at that moment is
+recorded as interrupted, not as a result.
+
+Learning is in memory, or durable with a state directory (``state``): both learners are
+restored before the node reports ready, every transition is journaled before the next action,
+and the episode numbering goes on from the last run (:mod:`controller.learners`).
 
 Episodes against a simulator (``sim``): the controller asks the simulator's ``sim/reset``
 queryable to start each episode; an episode ends when the truth says the box is in the goal
@@ -25,20 +31,44 @@ from __future__ import annotations
 import argparse
 import functools
 import math
+import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import msgspec
 
-from controller.learning import make_agent
+from controller.durable import AgentSpec, JournalError, StateError
+from controller.learners import (
+    LEARNED_SUBTASKS,
+    LearnedSubtask,
+    LearnerConfig,
+    StateConfig,
+    TaskLearners,
+    agent_spec,
+    open_learners,
+)
 from controller.recording import task_recording
-from controller.task import BoxPushTask, Discretiser, EpisodeEnd, Subtask, TaskConfig, Transition
-from controller.task.discretiser import N_TURN_STATES
-from controller.task.primitives import Primitive
+from controller.task import (
+    BoxPushTask,
+    Discretiser,
+    DiscretiserConfig,
+    EpisodeEnd,
+    Perception,
+    PerceptionConfig,
+    PrimitiveConfig,
+    PrimitiveExecutor,
+    PushConfig,
+    PushRule,
+    SearchConfig,
+    SearchRule,
+    Subtask,
+    TaskConfig,
+    Transition,
+)
 from interfaces.keys import Keys
 from interfaces.messages import (
     BlobList,
@@ -46,6 +76,7 @@ from interfaces.messages import (
     ControllerState,
     EpisodeRequest,
     EpisodeStart,
+    Fault,
     Message,
     Odometry,
     SimTruth,
@@ -63,9 +94,11 @@ from interfaces.node import (
     open_node,
     write_result,
 )
+from interfaces.notify import Notifier, reporting
 from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.recording import from_arguments as open_recording
 from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
+from interfaces.setup import NodeSetup
 
 POLL_S = 0.05
 """Longest wait for an event, so staleness, stop requests and watchdog kicks are never late."""
@@ -83,9 +116,12 @@ CHECK_PERIOD_S = 0.02
 class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The controller node. Times in seconds.
 
-    ``episodes``: stop after this many finished (not interrupted) episodes; 0 runs until
-    stopped. ``max_episode_ticks``: end an episode after this many control ticks (0: never).
-    ``drivers``: the nodes whose liveliness tokens must be present to command.
+    ``episodes``: stop after this many finished (not interrupted) episodes of this run; 0
+    runs until stopped. ``max_episode_ticks``: end an episode after this many control ticks
+    (0: never). ``drivers``: the nodes whose liveliness tokens must be present (and whose
+    faults pause it) to command. ``approach`` / ``turn``: the learners of the two learned
+    sub-tasks; ``state``: where they are kept (None: in memory). The rest configures the
+    task's parts (step limits, states, perception, primitives, the search and push rules).
     """
 
     robot: str = "sim"
@@ -93,21 +129,27 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
     mode: Literal["lockstep", "realtime"] = "lockstep"
     sim: bool = True
     drivers: tuple[str, ...] = ("sim-base",)
-    learner: str = "sspql"
-    seed: int = 0
     episodes: int = 0
     max_episode_ticks: int = 0
     stale_s: float = 0.5
     reset_timeout_s: float = 1.0
     episodes_file: str = ""
+    approach: LearnerConfig = LearnerConfig(seed=0)
+    turn: LearnerConfig = LearnerConfig(seed=1)
+    state: StateConfig | None = None
     task: TaskConfig = TaskConfig()
+    discretiser: DiscretiserConfig = DiscretiserConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+    primitives: PrimitiveConfig = PrimitiveConfig()
+    search: SearchConfig = SearchConfig()
+    push: PushConfig = PushConfig()
 
     def __post_init__(self) -> None:
         for name in ("stale_s", "reset_timeout_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ControllerNodeConfig.{name} must be > 0 s, got {value}")
-        for name in ("episodes", "max_episode_ticks", "seed"):
+        for name in ("episodes", "max_episode_ticks"):
             if getattr(self, name) < 0:
                 raise ValueError(f"ControllerNodeConfig.{name} must be >= 0")
         if self.mode == "lockstep" and not self.sim:
@@ -152,25 +194,26 @@ class ControllerResult(msgspec.Struct):
     tick_compute_s: list[float]
 
 
-def make_task(config: ControllerNodeConfig) -> BoxPushTask:
-    """The task with a fresh ``config.learner`` for approach (432 states) and turn (24)."""
-    discretiser = Discretiser()
-    n_actions = len(Primitive)
-    approach = make_agent(
-        config.learner,
-        discretiser.n_states,
-        n_actions,
-        seed=config.seed,
-        goal_states=discretiser.approach_goal_states(),
+def agent_specs(config: ControllerNodeConfig) -> dict[LearnedSubtask, AgentSpec]:
+    """The learner of each learned sub-task, over the states of ``config.discretiser``."""
+    return {
+        subtask: agent_spec(subtask, getattr(config, subtask), config.discretiser)
+        for subtask in LEARNED_SUBTASKS
+    }
+
+
+def make_task(config: ControllerNodeConfig, learners: TaskLearners) -> BoxPushTask:
+    """The task of ``config`` learning with ``learners``."""
+    executor = PrimitiveExecutor(config.primitives)
+    return BoxPushTask(
+        learners.approach,
+        learners.turn,
+        config=config.task,
+        perception=Perception(config.perception, Discretiser(config.discretiser)),
+        executor=executor,
+        search=SearchRule(executor, config.search),
+        push=PushRule(config.push),
     )
-    turn = make_agent(
-        config.learner,
-        N_TURN_STATES,
-        n_actions,
-        seed=config.seed + 1,
-        goal_states=Discretiser.turn_goal_states(),
-    )
-    return BoxPushTask(approach, turn, config=config.task)
 
 
 class _Episode:
@@ -207,12 +250,14 @@ class Controller:
         config: ControllerNodeConfig,
         node: Node,
         task: BoxPushTask,
+        learners: TaskLearners,
         observer: TaskObserver | None = None,
     ) -> None:
         self.config = config
         self.node = node
         self.keys = node.keys
         self.task = task
+        self.learners = learners
         self.observer = observer
         self.lockstep = config.mode == "lockstep"
         task.on_step = self._on_step
@@ -224,11 +269,13 @@ class Controller:
             self.required.append(self.keys.sim_truth)
         self.latest: dict[str, Message] = {}
         self.present: set[str] = set()
+        self.faults: dict[str, str] = {}
+        """Active faults of the configured drivers: driver name -> its message."""
         self.phase = "idle"
         self.paused, self.reason = True, "waiting for drivers and sensor data"
         task.pause(self.reason)
         self.episode: _Episode | None = None
-        self.next_episode = 0
+        self.next_episode = learners.next_episode
         self.end_reason = "start"
         self.reset_due = math.inf
         self.records: list[EpisodeRecord] = []
@@ -250,6 +297,7 @@ class Controller:
                 self.present.add(event.node)
             else:
                 self.present.discard(event.node)
+                self.faults.pop(event.node, None)  # its successor reports its own faults
             self.node.log.info("node %s %s", event.node, "up" if event.alive else "lost")
             self.check(now, force=True)
             return
@@ -257,6 +305,9 @@ class Controller:
         message = event.message
         if isinstance(message, EpisodeStart):
             self._started(message, now)
+            return
+        if isinstance(message, Fault):
+            self._fault(message, now)
             return
         self.freshness.seen(event.key, now)
         self.latest[event.key] = message
@@ -297,11 +348,27 @@ class Controller:
         if self.phase == "idle" or (self.phase == "starting" and now >= self.reset_due):
             self._start_next(now)
 
+    def _fault(self, fault: Fault, now: float) -> None:
+        """A driver's fault report: an active fault of a configured driver pauses, its
+        clearing lifts that pause (faults of nodes this controller does not wait for are
+        logged only)."""
+        if fault.source not in self.config.drivers:
+            self.node.log.info("fault of %s (not a driver of this controller): %s",
+                               fault.source, fault.message)
+            return
+        if fault.active:
+            self.node.log.warning("fault of %s: %s", fault.source, fault.message)
+            self.faults[fault.source] = fault.message
+        elif self.faults.pop(fault.source, None) is not None:
+            self.node.log.info("fault of %s cleared: %s", fault.source, fault.message)
+        self.check(now, force=True)
+
     def _pause_reason(self, now: float) -> str:
         parts = []
         missing = [name for name in self.config.drivers if name not in self.present]
         if missing:
             parts.append(f"driver {', '.join(missing)} not alive")
+        parts += [f"fault of {name}: {text}" for name, text in sorted(self.faults.items())]
         stale = self.freshness.stale(now)
         if stale:
             names = ", ".join(key.removeprefix(f"{self.keys.root}/") for key in stale)
@@ -350,6 +417,7 @@ class Controller:
         self.node.log.info("episode %d started (scenario %r)", number, scenario)
         self.episode = _Episode(number, scenario, now)
         self.next_episode = number + 1
+        self.learners.episode_started(number)
         self.answered_tick = first_tick - 1
         self.last_command = None
         self.phase = "running"
@@ -494,29 +562,39 @@ def run_controller(
     zenoh: ZenohConfig,
     *,
     hooks: NodeHooks | None = None,
+    status: Callable[[str], None] | None = None,
     observer: Callable[[BoxPushTask], TaskObserver] | None = None,
     stop: threading.Event | None = None,
 ) -> ControllerResult:
     """Run the controller until its episodes are done, SIGINT/SIGTERM, or ``stop``.
 
-    ``observer`` builds a recorder for the task (called once the task exists).
+    The learners are restored first (``config.state``), so ``hooks.ready`` means "restored,
+    declared and listening"; ``status`` gets the node's state line (about once a second);
+    ``observer`` builds a recorder for the task (called once the task exists). On the way out
+    the motors are stopped, the session closed, then the durable learners snapshotted.
     """
     hooks = hooks or NodeHooks()
     keys = Keys(config.robot)
-    task = make_task(config)
     started = time.monotonic()
-    with open_node(zenoh, keys, config.name, stop=stop) as node:
-        controller = Controller(config, node, task, observer(task) if observer else None)
+    with (
+        open_learners(agent_specs(config), config.state) as learners,
+        open_node(zenoh, keys, config.name, stop=stop) as node,
+    ):
+        node.log.info("%s", learners.describe())
+        task = make_task(config, learners)
+        controller = Controller(config, node, task, learners, observer(task) if observer else None)
         for key, kind in (
             (keys.odom, Odometry),
             (keys.sonar_ranges, SonarScan),
             (keys.camera_blobs, BlobList),
+            (keys.faults, Fault),
         ):
             node.subscribe(key, kind)
         if config.sim:
             node.subscribe(keys.sim_truth, SimTruth)
         node.watch_liveliness()
         hooks.notify_ready()
+        describe = reporting(lambda: controller.state, status)
         try:
             while not node.stopping and controller.phase != "finished":
                 hooks.kick()
@@ -525,7 +603,7 @@ def run_controller(
                 if event is not None:
                     controller.handle(event, now)
                 controller.check(now)
-                node.report(lambda: controller.state, now)
+                node.report(describe, now)
         finally:
             controller.shutdown()
             node.report(lambda: "stopped", time.monotonic(), force=True)
@@ -538,53 +616,105 @@ def run_controller(
         )
 
 
-def parse_args(argv: list[str]) -> tuple[ControllerNodeConfig, ZenohConfig, argparse.Namespace]:
-    """The controller's config, Zenoh config and the remaining options from the command line."""
-    parser = argparse.ArgumentParser(prog="sspql controller", description=__doc__.split("\n")[0])
-    parser.add_argument("--robot", default="sim", help="robot name in the key expressions")
+ControllerSetup = NodeSetup[ControllerNodeConfig]
+"""What a controller process runs with (config, Zenoh session, log level)."""
+
+
+def parse_args(
+    argv: Sequence[str],
+    base: ControllerSetup | None = None,
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+) -> tuple[ControllerSetup, argparse.Namespace]:
+    """The controller's setup from the command line: each option given replaces its value in
+    ``base`` (a deployment file's, or the defaults); also the other options (recording,
+    result). ``parents`` add options handled by the caller (``--config``)."""
+    parser = argparse.ArgumentParser(
+        prog="sspql controller", description=__doc__.split("\n")[0], parents=list(parents)
+    )
+    parser.add_argument("--robot", help="robot name in the key expressions (default: sim)")
     parser.add_argument(
         "--mode", choices=["lockstep", "realtime"], help="default: lockstep, realtime with --no-sim"
     )
     parser.add_argument("--no-sim", action="store_true", help="no simulator (a real robot)")
     parser.add_argument(
-        "--drivers", default="sim-base", help="comma-separated driver nodes that must be alive"
+        "--drivers", help="comma-separated driver nodes that must be alive (default: sim-base)"
     )
-    parser.add_argument("--learner", default="sspql")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--episodes", type=int, default=0, help="0: run until stopped")
-    parser.add_argument("--max-episode-ticks", type=int, default=0, help="0: no limit")
-    parser.add_argument("--stale", type=float, default=0.5, help="seconds before data is stale")
-    parser.add_argument("--episodes-file", default="", help="append episode records (JSON lines)")
+    parser.add_argument("--learner", help="learner of both sub-tasks (default: sspql)")
+    parser.add_argument("--seed", type=int, help="seed of approach's learner, turn's is +1 (0)")
+    parser.add_argument("--episodes", type=int, help="episodes to run (default 0: until stopped)")
+    parser.add_argument("--max-episode-ticks", type=int, help="default 0: no limit")
+    parser.add_argument("--stale", type=float, help="seconds before data is stale (0.5)")
+    parser.add_argument("--episodes-file", help="append episode records (JSON lines)")
+    parser.add_argument("--state-dir", help="keep the learned state here (default: in memory)")
     add_zenoh_arguments(parser)
-    parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
     add_recording_arguments(parser)
     parser.add_argument("--result", default="", help="write the run's result (JSON) here")
     args = parser.parse_args(argv)
+    config = base.config if base else ControllerNodeConfig()
     try:
-        config = ControllerNodeConfig(
-            robot=args.robot,
-            mode=args.mode or ("realtime" if args.no_sim else "lockstep"),
-            sim=not args.no_sim,
-            drivers=tuple(name for name in args.drivers.split(",") if name),
-            learner=args.learner,
-            seed=args.seed,
-            episodes=args.episodes,
-            max_episode_ticks=args.max_episode_ticks,
-            stale_s=args.stale,
-            episodes_file=args.episodes_file,
-        )
-    except ValueError as error:
+        config = msgspec.structs.replace(config, **_overrides(config, args))
+    except (ValueError, TypeError) as error:
         parser.error(str(error))
-    return config, zenoh_from_args(args, listens=False), args
+    zenoh = zenoh_from_args(args, listens=False, base=base.zenoh if base else None)
+    level = args.log_level or (base.log_level if base else "INFO")
+    return ControllerSetup(config, zenoh, level), args
 
 
-def main(argv: list[str]) -> int:
-    """``sspql controller [options]``."""
-    config, zenoh, args = parse_args(argv)
-    configure_logging(args.log_level)
-    with open_recording(args) as recording:
+def _overrides(config: ControllerNodeConfig, args: argparse.Namespace) -> dict[str, Any]:
+    """The fields of ``config`` that the options given change."""
+    given = {
+        "robot": args.robot,
+        "episodes": args.episodes,
+        "max_episode_ticks": args.max_episode_ticks,
+        "stale_s": args.stale,
+        "episodes_file": args.episodes_file,
+    }
+    changes: dict[str, Any] = {name: value for name, value in given.items() if value is not None}
+    if args.no_sim:
+        changes |= {"sim": False, "mode": args.mode or "realtime"}
+    elif args.mode is not None:
+        changes["mode"] = args.mode
+    if args.drivers is not None:
+        changes["drivers"] = tuple(name for name in args.drivers.split(",") if name)
+    for offset, subtask in enumerate(LEARNED_SUBTASKS):
+        learner: LearnerConfig = getattr(config, subtask)
+        if args.learner is not None and args.learner != learner.name:
+            learner = LearnerConfig(args.learner, learner.seed)  # its own default parameters
+        if args.seed is not None:
+            learner = msgspec.structs.replace(learner, seed=args.seed + offset)
+        changes[subtask] = learner
+    if args.state_dir is not None:
+        state = config.state or StateConfig()
+        changes["state"] = msgspec.structs.replace(state, dir=args.state_dir)
+    return changes
+
+
+def main(
+    argv: Sequence[str],
+    base: ControllerSetup | None = None,
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+) -> int:
+    """``sspql controller [options]``: run the node under systemd's notify protocol when
+    systemd started it (READY once restored and listening, WATCHDOG from the loop, STATUS
+    with its state line, STOPPING on the way out)."""
+    setup, args = parse_args(argv, base, parents=parents)
+    configure_logging(setup.log_level)
+    notifier = Notifier.from_environment()
+    hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
+    with notifier, open_recording(args) as recording:
         observer = functools.partial(task_recording, recording) if recording.enabled else None
-        result = run_controller(config, zenoh, observer=observer)
+        try:
+            result = run_controller(
+                setup.config, setup.zenoh, hooks=hooks, status=notifier.status, observer=observer
+            )
+        except (StateError, JournalError) as error:  # the learned state cannot be used
+            print(f"sspql controller: {error}", file=sys.stderr)
+            return 1
+        finally:
+            notifier.stopping()
     if args.result:
         write_result(args.result, result)
     return 0

@@ -40,6 +40,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from controller.durable import DurableLearner
 from controller.task.behaviour import BoxPushTask, EpisodeEnd, Subtask, Transition
 from controller.task.discretiser import N_HEADINGS, N_SECTORS, REGION_A_SECTORS, Discretiser
 from controller.task.primitives import Primitive
@@ -570,7 +571,7 @@ class TaskRecording:
         if task.state >= 0 and perception.box is not None and perception.goal is not None:
             recorder.task_state(at, task.state, perception.task_pose(odom))
             recorder.task_frame(at, perception.box.point, perception.goal.point)
-        agent = task.agents[t.subtask]
+        agent = self._learner(t.subtask)
         plan = getattr(agent, "plan", None)
         vssp = [0.0] * len(ACTION_NAMES)
         if plan is not None:
@@ -584,7 +585,7 @@ class TaskRecording:
     def _record_episode(self, at: Stamp, end: EpisodeEnd) -> None:
         """Steps of a sub-task episode; for a learned one also its model and Q table."""
         recorder = self.recorder
-        agent = self.task.agents.get(end.subtask)
+        agent = self._learner(end.subtask)
         recorder.episode_end(at, str(end.subtask), end.steps, end.ticks, end.outcome,
                              learned=agent is not None)
         model, q = getattr(agent, "model", None), getattr(agent, "q", None)
@@ -592,6 +593,12 @@ class TaskRecording:
             rows = model.rows()
             recorder.model(at, str(end.subtask), self._full(end.subtask, rows.state),
                            self._full(end.subtask, rows.next_state), q)
+
+    def _learner(self, subtask: Subtask) -> object | None:
+        """The learning agent of ``subtask`` (inside its durable journal when it has one),
+        whose Q, plan and model are recorded; None for the rule sub-tasks."""
+        agent = self.task.agents.get(subtask)
+        return agent.agent if isinstance(agent, DurableLearner) else agent
 
     def _full(self, subtask: Subtask, local: Any) -> Any:
         """Full state ids (0..431) of the sub-task's own state ids (an int or an array)."""

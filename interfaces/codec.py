@@ -7,7 +7,11 @@ with its key and then drops: such a sample is never acted on.
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TypeVar
 
 import msgspec
@@ -53,9 +57,14 @@ def decode(payload: bytes | bytearray | memoryview, kind: type[M]) -> M:
 
 
 def _check(message: Message) -> None:
-    """Refuse non-finite numbers, over-long lists and inconsistent sonar arrays."""
-    for field in message.__struct_fields__:
-        _check_value(f"{type(message).__name__}.{field}", getattr(message, field))
+    """Refuse non-finite numbers, over-long lists and inconsistent sonar arrays.
+
+    A valid message passes :func:`_plausible` (a few sums in C, microseconds for a sonar
+    scan); only one failing it is walked value by value by :func:`_refuse`, which names the
+    bad value or finds there is none.
+    """
+    if not _plausible(message):
+        _refuse(type(message).__name__, message)
     if isinstance(message, SonarScan) and not (
         len(message.ranges) == len(message.ages) == len(message.valid)
     ):
@@ -64,14 +73,96 @@ def _check(message: Message) -> None:
         raise MessageError("SonarGeometry max_range must exceed min_range")
 
 
-def _check_value(path: str, value: object) -> None:
+@dataclass(frozen=True, slots=True)
+class _Layout:
+    """The fields of one message type that can hold a number, by how they are checked.
+
+    ``numbers`` gets the values of the float, int and bool fields as a tuple;
+    ``number_lists`` names lists of those, ``message_lists`` lists of messages, ``messages``
+    nested messages. Text, literal and map fields hold no float by their type (and
+    :func:`_refuse` still looks at them).
+    """
+
+    numbers: Callable[[Message], tuple[float, ...]]
+    number_lists: tuple[str, ...]
+    message_lists: tuple[str, ...]
+    messages: tuple[str, ...]
+
+
+_NUMBER = (msgspec.inspect.FloatType, msgspec.inspect.IntType, msgspec.inspect.BoolType)
+
+
+@functools.cache
+def _layout(kind: type[Message]) -> _Layout:
+    """The :class:`_Layout` of ``kind``, read once from its declared field types."""
+    numbers: list[str] = []
+    lists: dict[bool, list[str]] = {False: [], True: []}  # by "holds messages"
+    messages: list[str] = []
+    for field in msgspec.inspect.type_info(kind).fields:  # type: ignore[attr-defined]
+        declared = field.type
+        if isinstance(declared, _NUMBER):
+            numbers.append(field.name)
+        elif isinstance(declared, msgspec.inspect.StructType):
+            messages.append(field.name)
+        elif isinstance(declared, msgspec.inspect.ListType):
+            lists[isinstance(declared.item_type, msgspec.inspect.StructType)].append(field.name)
+    return _Layout(
+        numbers=_tuple_getter(numbers),
+        number_lists=tuple(lists[False]),
+        message_lists=tuple(lists[True]),
+        messages=tuple(messages),
+    )
+
+
+def _tuple_getter(names: list[str]) -> Callable[[Message], tuple[float, ...]]:
+    """A C-level getter of ``names`` that always returns a tuple (``attrgetter`` of a single
+    name returns the bare value)."""
+    if len(names) > 1:
+        return operator.attrgetter(*names)
+    if names:
+        single = operator.attrgetter(names[0])
+        return lambda message: (single(message),)
+    return lambda _message: ()
+
+
+def _plausible(message: object) -> bool:
+    """True if ``message`` is a message with no non-finite number and no list longer than
+    :data:`MAX_LIST_LEN`, at any depth.
+
+    A sum is NaN or infinite if any of its terms is, so one ``sum`` checks all the number
+    fields and one each list of numbers. False is not yet a verdict: a sum can overflow with
+    every term finite (two 1e308), and a message built in Python (to be encoded) is not
+    type-checked, so a field may hold what its type does not say: :func:`_refuse` decides.
+    """
+    if not isinstance(message, Message):
+        return False
+    layout = _layout(type(message))
+    try:
+        if not math.isfinite(sum(layout.numbers(message), 0.0)):
+            return False
+        for name in layout.number_lists:
+            items = getattr(message, name)
+            if len(items) > MAX_LIST_LEN or not math.isfinite(sum(items, 0.0)):
+                return False
+    except (TypeError, OverflowError):  # not numbers after all, or an int beyond float range
+        return False
+    for name in layout.message_lists:
+        items = getattr(message, name)
+        if len(items) > MAX_LIST_LEN or not all(map(_plausible, items)):
+            return False
+    return all(_plausible(getattr(message, name)) for name in layout.messages)
+
+
+def _refuse(path: str, value: object) -> None:
+    """Raise :class:`MessageError` naming the first non-finite float or over-long list in
+    ``value`` (found at ``path``); return if there is none."""
     if isinstance(value, float) and not math.isfinite(value):
         raise MessageError(f"{path} is not finite ({value})")
     if isinstance(value, list):
         if len(value) > MAX_LIST_LEN:
             raise MessageError(f"{path} has {len(value)} items, more than {MAX_LIST_LEN}")
         for index, item in enumerate(value):
-            _check_value(f"{path}[{index}]", item)
+            _refuse(f"{path}[{index}]", item)
     if isinstance(value, Message):
         for field in value.__struct_fields__:
-            _check_value(f"{path}.{field}", getattr(value, field))
+            _refuse(f"{path}.{field}", getattr(value, field))

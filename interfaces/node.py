@@ -1,7 +1,8 @@
 """The plumbing every node shares: validated inputs through one inbox, staleness, shutdown.
 
 Zenoh runs subscriber and queryable callbacks on its own threads, so a callback here only
-appends the raw sample to a bounded :class:`queue.Queue` and returns: it never blocks,
+appends the raw sample to a bounded inbox (a :class:`queue.SimpleQueue`, whose hand-over to
+a waiting loop costs about half that of a :class:`queue.Queue`) and returns: it never blocks,
 decodes or acts. The node's loop (the main thread) takes events out with
 :meth:`Node.next_event`, which validates each payload through :func:`interfaces.codec.decode`.
 A sample that fails is dropped, counted per key and logged (rate-limited) with its key; the
@@ -22,7 +23,7 @@ import queue
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -39,7 +40,8 @@ from interfaces.session import ZenohConfig, open_session
 M = TypeVar("M", bound=Message)
 
 INBOX_SIZE = 4096
-"""Samples buffered between Zenoh's threads and the loop; past it samples are dropped."""
+"""Samples buffered between Zenoh's threads and the loop; past it samples are dropped (the
+bound is checked before each put, so concurrent callbacks may overshoot it by one each)."""
 
 LOG_INTERVAL_S = 5.0
 """At most one log line per key per this many seconds about dropped samples."""
@@ -256,10 +258,11 @@ class Node:
         self.shutdown = shutdown if shutdown is not None else Shutdown()
         self.log = logging.getLogger(f"sspql.{name}")
         self.drops = DropLog(self.log)
-        self._inbox: queue.Queue[tuple[int, str, object]] = queue.Queue(maxsize=inbox_size)
+        self._inbox: queue.SimpleQueue[tuple[int, str, object]] = queue.SimpleQueue()
+        self._inbox_size = inbox_size
         self._kinds: dict[str, type[Message]] = {}
         self._declared: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = []
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}  # by (key, express)
         self._status_due = 0.0
         self._token = session.liveliness().declare_token(keys.alive(name))
 
@@ -324,12 +327,12 @@ class Node:
 
     def _push(self, kind: int, key: str, item: object) -> None:
         """Zenoh-thread side: enqueue without blocking; count the sample if the inbox is full."""
-        try:
+        if self._inbox.qsize() < self._inbox_size:
             self._inbox.put_nowait((kind, key, item))
-        except queue.Full:
-            self.drops.record(key, OVERFLOW)
-            if isinstance(item, zenoh.Query):
-                item.drop()
+            return
+        self.drops.record(key, OVERFLOW)
+        if isinstance(item, zenoh.Query):
+            item.drop()
 
     def next_event(self, timeout: float) -> Event | None:
         """The next valid event, or None when ``timeout`` (s) passes without one."""
@@ -394,9 +397,21 @@ class Node:
     def publish(self, key: str, message: Message) -> None:
         """Publish ``message`` on ``key``, sent at once (Zenoh "express": no batching delay;
         samples on different keys may still arrive in any order)."""
-        publisher = self._publishers.get(key)
+        self._put(key, message, express=True)
+
+    def publish_together(self, samples: Sequence[tuple[str, Message]]) -> None:
+        """Publish each ``(key, message)`` of ``samples`` (e.g. one tick's sensor readings) in
+        one Zenoh batch: all but the last are queued without waking Zenoh's sender, and the
+        last, express, sends the batch. Cheaper than a :meth:`publish` each and as prompt."""
+        last = len(samples) - 1
+        for index, (key, message) in enumerate(samples):
+            self._put(key, message, express=index == last)
+
+    def _put(self, key: str, message: Message, *, express: bool) -> None:
+        publisher = self._publishers.get((key, express))
         if publisher is None:
-            publisher = self._publishers[key] = self.session.declare_publisher(key, express=True)
+            publisher = self.session.declare_publisher(key, express=express)
+            self._publishers[key, express] = publisher
         publisher.put(encode(message))
 
     def report(self, describe: Callable[[], str], now: float, *, force: bool = False) -> None:

@@ -65,6 +65,7 @@ class Notifier:
         watchdog."""
         self._clock = clock
         self._last_kick: float | None = None
+        self._last_status: str | None = None
 
     @classmethod
     def from_environment(cls, environ: Mapping[str, str] | None = None) -> Notifier:
@@ -96,8 +97,10 @@ class Notifier:
         self._last_kick = self._clock()
 
     def status(self, text: str) -> None:
-        """A one-line human status shown by ``systemctl status``."""
-        self._send(None, text)
+        """A one-line human status shown by ``systemctl status``; a text equal to the last
+        one sent is not sent again (nodes call this with their state line every second)."""
+        if text != self._last_status:
+            self._send(None, text)
 
     def kick(self) -> None:
         """Call once per control-loop iteration: sends ``WATCHDOG=1`` when half the watchdog
@@ -137,9 +140,28 @@ class Notifier:
             self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
         try:
             self._socket.sendto("\n".join(lines).encode(), self._address)
+            if status is not None:
+                self._last_status = status
         except OSError as error:
             # A lost notification must not crash the node; a silent watchdog restarts it.
             log.warning("sd_notify %r failed: %s", lines, error)
+
+
+def reporting(
+    describe: Callable[[], str], status: Callable[[str], None] | None
+) -> Callable[[], str]:
+    """``describe`` (a node's state line for its NodeStatus) that also hands each line it
+    makes to ``status`` (e.g. :meth:`Notifier.status`), so ``systemctl status`` says what the
+    node says on Zenoh."""
+    if status is None:
+        return describe
+
+    def described() -> str:
+        line = describe()
+        status(line)
+        return line
+
+    return described
 
 
 def _socket_address(path: str) -> str | bytes:

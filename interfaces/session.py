@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Literal
 
@@ -120,16 +121,39 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def zenoh_from_args(args: argparse.Namespace, *, listens: bool) -> ZenohConfig:
-    """The :class:`ZenohConfig` of parsed :func:`add_zenoh_arguments` options. Without
-    endpoints, a node that ``listens`` (a driver) listens on, and any other connects to,
-    127.0.0.1:7447."""
-    listen, connect = list(args.listen), list(args.connect)
-    if not listen and not connect:
-        (listen if listens else connect).append(loopback(DEFAULT_PORT))
-    return ZenohConfig(
+def zenoh_from_args(
+    args: argparse.Namespace, *, listens: bool, base: ZenohConfig | None = None
+) -> ZenohConfig:
+    """The :class:`ZenohConfig` of parsed :func:`add_zenoh_arguments` options over ``base``
+    (e.g. the node's session in a deployment file).
+
+    Endpoints given on the command line replace both of ``base``'s lists (``--listen`` alone
+    leaves no ``connect``); ``--zenoh-config`` and ``--low-latency`` apply when given. Without
+    endpoints ``base``'s are kept; with no ``base`` either, a node that ``listens`` (a base)
+    listens on, and any other connects to, 127.0.0.1:7447.
+    """
+    listen, connect = list(args.listen or []), list(args.connect or [])
+    if base is None:
+        if not listen and not connect:
+            (listen if listens else connect).append(loopback(DEFAULT_PORT))
+        base = ZenohConfig()
+    elif not listen and not connect:
+        listen, connect = list(base.listen), list(base.connect)
+    return msgspec.structs.replace(
+        base,
         listen=listen,
         connect=connect,
-        config_file=args.zenoh_config,
-        low_latency=args.low_latency,
+        config_file=args.zenoh_config or base.config_file,
+        low_latency=args.low_latency or base.low_latency,
     )
+
+
+def session_for(
+    sessions: Mapping[str, ZenohConfig], files: Mapping[str, str], node: str
+) -> ZenohConfig:
+    """The session of ``node`` in a deployment: its own entry of ``sessions``, else the
+    ``default`` one, else loopback defaults; with its entry of ``files`` (its credentials
+    under an ACL) as the Zenoh file instead of the session's ``config_file``."""
+    session = sessions.get(node) or sessions.get("default") or ZenohConfig()
+    file = files.get(node)
+    return session if file is None else msgspec.structs.replace(session, config_file=file)

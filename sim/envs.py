@@ -42,6 +42,7 @@ from interfaces.messages import SonarScan
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import SCENARIOS, Pose, World, WorldConfig
 
+
 class TaskSimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Everything the in-process task loop is made of, and the reset jitter (SI units)."""
 

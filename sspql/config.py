@@ -28,28 +28,27 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Literal, Union
+from typing import Literal
 
 import msgspec
 
 from controller.durable import AgentSpec
-from controller.learning import learner_config
+from controller.learners import LearnedSubtask, LearnerConfig, StateConfig, agent_spec
 from controller.node import ControllerNodeConfig
 from controller.task.behaviour import TaskConfig
-from controller.task.discretiser import N_TURN_STATES, Discretiser, DiscretiserConfig
+from controller.task.discretiser import DiscretiserConfig
 from controller.task.perception import PerceptionConfig
-from controller.task.primitives import GuardConfig, Primitive, PrimitiveConfig
+from controller.task.primitives import GuardConfig, PrimitiveConfig
 from controller.task.rules import PushConfig, SearchConfig
 from drivers.camera import CameraDriverConfig
 from drivers.can_base import CanBaseConfig
 from drivers.runner import resolve_path
 from drivers.sonar import SonarDriverConfig
 from interfaces.keys import check_name
-from interfaces.session import ZenohConfig, is_loopback
+from interfaces.session import ZenohConfig, is_loopback, session_for
 from sim.base_node import SimBaseConfig
 from sspql.explain import explain
 
@@ -60,59 +59,21 @@ class ConfigError(ValueError):
     """A deployment file that must not be started; the text names the file and key path."""
 
 
-class StateConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Where the learned state lives (one sub-directory per learned sub-task) and how often
-    it is snapshotted (every ``snapshot_every`` episodes; the ``keep_snapshots`` newest kept)."""
-
-    dir: str = "/var/lib/sspql"
-    snapshot_every: int = 10
-    keep_snapshots: int = 2
-
-    def __post_init__(self) -> None:
-        if not self.dir:
-            raise ValueError("StateConfig.dir must not be empty")
-        if self.snapshot_every < 1:
-            raise ValueError(f"StateConfig.snapshot_every must be >= 1, got {self.snapshot_every}")
-        if self.keep_snapshots < 2:
-            raise ValueError(
-                f"StateConfig.keep_snapshots must be >= 2 (a previous snapshot to fall back "
-                f"on), got {self.keep_snapshots}"
-            )
-
-
 class LoggingConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Log level of every node (logs go to stderr: journald under systemd)."""
 
     level: LogLevel = "INFO"
 
 
-LearnerParam = Union[bool, int, float, str, list[int]]  # noqa: UP007 - msgspec needs a union
-
-
-class LearnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """One learner: its registry name in :func:`controller.learning.make_agent`, its seed and
-    its keyword parameters (``alpha``, ``gamma``, ``epsilon``, ``w_ssp``, ...), validated by
-    the learner registry when the file is read."""
-
-    name: str = "sspql"
-    seed: int = 0
-    params: dict[str, LearnerParam] = {}
-
-    def __post_init__(self) -> None:
-        if self.seed < 0:
-            raise ValueError(f"LearnerConfig.seed must be >= 0, got {self.seed}")
-        learner_config(self.name, **self.params)  # ValueError naming a bad name or parameter
+_NODE = ControllerNodeConfig()
+"""The controller node's defaults, so this file's defaults can never drift from them."""
 
 
 class LearningConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The learners of the two learned sub-tasks."""
 
-    approach: LearnerConfig = LearnerConfig(seed=0)
-    turn: LearnerConfig = LearnerConfig(seed=1)
-
-
-_NODE = ControllerNodeConfig()
-"""The controller node's defaults, so this file's defaults can never drift from them."""
+    approach: LearnerConfig = _NODE.approach
+    turn: LearnerConfig = _NODE.turn
 
 
 class ControllerSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -127,12 +88,12 @@ class ControllerSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     reset_timeout_s: float = _NODE.reset_timeout_s
     episodes_file: str = _NODE.episodes_file
     task: TaskConfig = _NODE.task
-    discretiser: DiscretiserConfig = DiscretiserConfig()
-    perception: PerceptionConfig = PerceptionConfig()
-    primitives: PrimitiveConfig = PrimitiveConfig()
+    discretiser: DiscretiserConfig = _NODE.discretiser
+    perception: PerceptionConfig = _NODE.perception
+    primitives: PrimitiveConfig = _NODE.primitives
     guard: GuardConfig = GuardConfig()
-    search: SearchConfig = SearchConfig()
-    push: PushConfig = PushConfig()
+    search: SearchConfig = _NODE.search
+    push: PushConfig = _NODE.push
     learning: LearningConfig = LearningConfig()
 
     def __post_init__(self) -> None:
@@ -213,33 +174,28 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 yield node
 
     def controller_node(self) -> ControllerNodeConfig:
-        """The controller node's configuration (validated by it)."""
+        """The controller node's configuration (validated by it): the ``controller`` table,
+        the learners, the state directory, and what the rest of the deployment implies."""
         c = self.controller
         return ControllerNodeConfig(
             robot=self.robot, name=c.name,
             mode=self.sim.mode if self.sim is not None else "realtime",
             sim=self.sim is not None, drivers=tuple(self.driver_nodes()),
-            learner=c.learning.approach.name, seed=c.learning.approach.seed,
             episodes=c.episodes, max_episode_ticks=c.max_episode_ticks, stale_s=c.stale_s,
-            reset_timeout_s=c.reset_timeout_s, episodes_file=c.episodes_file, task=c.task,
+            reset_timeout_s=c.reset_timeout_s, episodes_file=c.episodes_file,
+            approach=c.learning.approach, turn=c.learning.turn, state=self.state, task=c.task,
+            discretiser=c.discretiser, perception=c.perception, primitives=c.primitives,
+            search=c.search, push=c.push,
         )
 
-    def agent_spec(self, subtask: Literal["approach", "turn"]) -> AgentSpec:
+    def agent_spec(self, subtask: LearnedSubtask) -> AgentSpec:
         """The durable learner of ``subtask``: its learner, the task's states and goals."""
         learner: LearnerConfig = getattr(self.controller.learning, subtask)
-        discretiser = Discretiser(self.controller.discretiser)
-        if subtask == "approach":
-            n_states, goals = discretiser.n_states, discretiser.approach_goal_states()
-        else:
-            n_states, goals = N_TURN_STATES, Discretiser.turn_goal_states()
-        return AgentSpec(learner.name, n_states, len(Primitive), seed=learner.seed,
-                         goal_states=goals, params=dict(learner.params))
+        return agent_spec(subtask, learner, self.controller.discretiser)
 
     def zenoh_for(self, node: str) -> ZenohConfig:
         """The Zenoh session of ``node``: its own entry or ``default``, with its file."""
-        session = self.zenoh.get(node) or self.zenoh.get("default") or ZenohConfig()
-        file = self.zenoh_files.get(node)
-        return session if file is None else msgspec.structs.replace(session, config_file=file)
+        return session_for(self.zenoh, self.zenoh_files, node)
 
     def sim_base(self) -> SimBaseConfig:
         """The simulated base's configuration with the deployment's robot name."""
@@ -324,7 +280,7 @@ def _resolve_paths(deployment: Deployment, base: Path) -> Deployment:
     """Make the file's relative paths relative to ``base`` (the file's directory)."""
 
     def resolve(value: str) -> str:
-        return resolve_path(os.path.expandvars(value), base)
+        return resolve_path(value, base)
 
     zenoh = {
         node: msgspec.structs.replace(session, config_file=resolve(session.config_file))

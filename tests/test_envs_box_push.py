@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -18,7 +20,7 @@ ENVS = [
 
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
-def test_env_checker_passes(env_id: str, kwargs: dict[str, str]) -> None:
+def test_env_checker_passes(env_id: str, kwargs: dict[str, Any]) -> None:
     env = gym.make(env_id, **kwargs)
     try:
         check_env(env.unwrapped, skip_render_check=True)
@@ -38,7 +40,7 @@ def rollout(env: gym.Env, seed: int, actions: list[int]) -> list[tuple[int, floa
 
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS)
-def test_same_seed_same_episode(env_id: str, kwargs: dict[str, str]) -> None:
+def test_same_seed_same_episode(env_id: str, kwargs: dict[str, Any]) -> None:
     actions = [int(a) for a in np.random.default_rng(7).integers(0, 4, 25)]
     first, second = gym.make(env_id, **kwargs), gym.make(env_id, **kwargs)
     try:

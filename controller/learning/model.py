@@ -101,6 +101,7 @@ class TransitionModel:
         self._terminals: IntArray = np.zeros(0, dtype=np.int64)
         self._pending: dict[int, list[float]] = {}  # key -> [count, reward sum, terminations]
         self._pending_by_state: dict[int, list[int]] = {}  # state -> its keys in _pending
+        self._has_pending = np.zeros(n_states, dtype=bool)  # the keys of _pending_by_state
         self._reverse: tuple[IntArray, IntArray] | None = None
         self._outcomes: dict[int, Outcomes] = {}
 
@@ -126,6 +127,7 @@ class TransitionModel:
         else:
             self._pending[key] = [1, reward, int(terminated)]
             self._pending_by_state.setdefault(s, []).append(key)
+            self._has_pending[s] = True
 
     def _merge(self) -> None:
         """Fold the keys first seen since the last merge into the sorted arrays."""
@@ -140,6 +142,7 @@ class TransitionModel:
         self._terminals = np.insert(self._terminals, where, stats[:, 2].astype(np.int64))
         self._pending.clear()
         self._pending_by_state.clear()
+        self._has_pending[:] = False
         self._reverse = None
 
     def _merge_if_due(self) -> None:
@@ -163,7 +166,8 @@ class TransitionModel:
     @property
     def nbytes(self) -> int:
         """Bytes held by the model's arrays (the pending dict is bounded by one merge)."""
-        arrays = (self._visits, self._keys, self._counts, self._rewards, self._terminals)
+        arrays = (self._visits, self._has_pending, self._keys, self._counts, self._rewards,
+                  self._terminals)
         return sum(x.nbytes for x in arrays) + PENDING_BYTES * len(self._pending)
 
     def count(self, s: int, a: int, s_next: int) -> int:
@@ -241,9 +245,7 @@ class TransitionModel:
         """The not-yet-merged keys of ``states``."""
         if not self._pending_by_state:
             return []
-        waiting = np.fromiter(self._pending_by_state, dtype=np.int64,
-                              count=len(self._pending_by_state))
-        hit = waiting[np.isin(waiting, states)]
+        hit = states[self._has_pending[states]]
         return [key for s in hit.tolist() for key in self._pending_by_state[s]]
 
     def _rows(self, keys: IntArray, counts: IntArray, rewards: FloatArray,
@@ -281,9 +283,7 @@ class TransitionModel:
             best_action[better] = action[better]
             best_p[better] = p[better]
         if self._pending_by_state:
-            waiting = np.fromiter(self._pending_by_state, dtype=np.int64,
-                                  count=len(self._pending_by_state))
-            for i in np.flatnonzero(np.isin(states, waiting)).tolist():
+            for i in np.flatnonzero(self._has_pending[states]).tolist():
                 self._best_pending(i, int(first[i]), int(states[i]), best_action, best_p)
         return best_action, best_p
 

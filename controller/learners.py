@@ -1,0 +1,168 @@
+"""The task's two learners (``approach``, ``turn``): how they are configured, built and kept.
+
+:func:`open_learners` gives the controller node both learners for one run:
+
+- in memory (no :class:`StateConfig`): fresh learners, gone when the process ends;
+- durable (a :class:`StateConfig`): one :class:`~controller.durable.DurableLearner` per
+  sub-task in ``<state.dir>/<subtask>``, restored (snapshot + journal replay) on open and
+  snapshotted on a clean close, plus the whole-task episode counter in
+  ``<state.dir>/controller.json``, so a restarted controller numbers its episodes on from
+  where it stopped instead of from 0.
+
+The counter only labels episodes (their scenarios and noise seeds in the simulator); what was
+learned lives in the journals. It is written atomically when an episode begins, so a crashed
+episode's number is not used again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Union
+
+import msgspec
+
+from controller.durable import AgentSpec, DurableLearner, StateError
+from controller.learning import learner_config
+from controller.learning.state import write_atomic
+from controller.task.behaviour import Agent
+from controller.task.discretiser import N_TURN_STATES, Discretiser, DiscretiserConfig
+from controller.task.primitives import Primitive
+
+LearnedSubtask = Literal["approach", "turn"]
+
+LEARNED_SUBTASKS: tuple[LearnedSubtask, ...] = ("approach", "turn")
+"""The learned sub-tasks, each with its own learner (and directory when durable)."""
+
+COUNTER_NAME = "controller.json"
+"""The episode counter's file name inside the state directory."""
+
+LearnerParam = Union[bool, int, float, str, list[int]]  # noqa: UP007 - msgspec needs a union
+
+
+class LearnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One learner: its registry name in :func:`controller.learning.make_agent`, its seed and
+    its keyword parameters (``alpha``, ``gamma``, ``epsilon``, ``w_ssp``, ...), validated by
+    the learner registry when the config is made."""
+
+    name: str = "sspql"
+    seed: int = 0
+    params: dict[str, LearnerParam] = {}
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"LearnerConfig.seed must be >= 0, got {self.seed}")
+        learner_config(self.name, **self.params)  # ValueError naming a bad name or parameter
+
+
+class StateConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Where the learned state lives (one sub-directory per learned sub-task) and how often
+    it is snapshotted (every ``snapshot_every`` sub-task episodes; the ``keep_snapshots``
+    newest kept)."""
+
+    dir: str = "/var/lib/sspql"
+    snapshot_every: int = 10
+    keep_snapshots: int = 2
+
+    def __post_init__(self) -> None:
+        if not self.dir:
+            raise ValueError("StateConfig.dir must not be empty")
+        if self.snapshot_every < 1:
+            raise ValueError(f"StateConfig.snapshot_every must be >= 1, got {self.snapshot_every}")
+        if self.keep_snapshots < 2:
+            raise ValueError(
+                f"StateConfig.keep_snapshots must be >= 2 (a previous snapshot to fall back "
+                f"on), got {self.keep_snapshots}"
+            )
+
+
+def agent_spec(
+    subtask: LearnedSubtask, learner: LearnerConfig, discretiser: DiscretiserConfig
+) -> AgentSpec:
+    """The learner of ``subtask``: ``learner`` over the sub-task's states and goals (approach:
+    every state of the discretiser, goals region "A"; turn: the 24 states of "A", goals facing
+    the goal)."""
+    if subtask == "approach":
+        states = Discretiser(discretiser)
+        n_states, goals = states.n_states, states.approach_goal_states()
+    elif subtask == "turn":
+        n_states, goals = N_TURN_STATES, Discretiser.turn_goal_states()
+    else:
+        raise ValueError(f"subtask must be one of {LEARNED_SUBTASKS}, got {subtask!r}")
+    return AgentSpec(learner.name, n_states, len(Primitive), seed=learner.seed,
+                     goal_states=goals, params=dict(learner.params))
+
+
+@dataclass(slots=True)
+class TaskLearners:
+    """The two learners of one controller run and the number of the next task episode."""
+
+    approach: Agent
+    turn: Agent
+    next_episode: int
+    counter: Path | None
+    """Where :meth:`episode_started` keeps ``next_episode`` (None: in memory only)."""
+
+    def episode_started(self, number: int) -> None:
+        """Task episode ``number`` began: the next one is ``number + 1`` (kept durably, so a
+        restart after a crash mid-episode does not reuse the number)."""
+        self.next_episode = number + 1
+        if self.counter is not None:
+            write_atomic(self.counter, json.dumps({"next_episode": self.next_episode}).encode())
+
+    def describe(self) -> str:
+        """One line about where learning stands (for the log and the service status)."""
+        if self.counter is None:
+            return "learning in memory"
+        parts = []
+        for name, learner in (("approach", self.approach), ("turn", self.turn)):
+            assert isinstance(learner, DurableLearner)
+            progress = learner.progress
+            parts.append(f"{name} {progress.steps} steps / {progress.episodes} episodes")
+        return (f"state {self.counter.parent}: {', '.join(parts)}; next task episode "
+                f"{self.next_episode}")
+
+
+@contextlib.contextmanager
+def open_learners(
+    specs: Mapping[LearnedSubtask, AgentSpec], state: StateConfig | None
+) -> Iterator[TaskLearners]:
+    """Both learners for a run, in memory or restored from ``state.dir``.
+
+    Leaving the block normally snapshots each durable learner (a faster next start); leaving
+    on an error only closes them (every recorded transition is already durable). Raises
+    :class:`~controller.durable.StateError` when a directory holds another learner's
+    experience or the episode counter is damaged.
+    """
+    if state is None:
+        yield TaskLearners(specs["approach"].build(), specs["turn"].build(), 0, None)
+        return
+    directory = Path(state.dir)
+    with contextlib.ExitStack() as stack:
+        durable = {
+            subtask: stack.enter_context(
+                DurableLearner(directory / subtask, specs[subtask],
+                               snapshot_every=state.snapshot_every,
+                               keep_snapshots=state.keep_snapshots)
+            )
+            for subtask in LEARNED_SUBTASKS
+        }
+        counter = directory / COUNTER_NAME
+        yield TaskLearners(durable["approach"], durable["turn"], _read_counter(counter), counter)
+
+
+def _read_counter(path: Path) -> int:
+    """The next task episode kept in ``path`` (0 when there is none yet)."""
+    if not path.exists():
+        return 0
+    try:
+        value = json.loads(path.read_text())["next_episode"]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise StateError(f"{path}: not an episode counter ({error}); delete it to number "
+                         "episodes from 0 again") from None
+    if not isinstance(value, int) or value < 0:
+        raise StateError(f"{path}: next_episode must be an integer >= 0, got {value!r}")
+    return value
