@@ -28,7 +28,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import gymnasium as gym
 import msgspec
@@ -36,7 +36,7 @@ import numpy as np
 import numpy.typing as npt
 
 from bench.ground_truth import TabularMDP, optimal_score, policy_score, tabular_mdp, target_score
-from bench.paper import interval
+from bench.stats import interval
 from controller.learning import LEARNERS, Agent, learner_config, make_agent, train
 from sim.progress import ProgressBar
 
@@ -98,7 +98,8 @@ class Scorer:
                 values = agent.policy_values(int(observation))
                 best = np.flatnonzero(values == values.max())
                 observation, reward, terminated, truncated, _ = self.env.step(
-                    int(best[self.rng.integers(best.size)]))
+                    int(best[self.rng.integers(best.size)])
+                )
                 total += float(reward)
                 if terminated or truncated or step + 1 == self.max_steps:
                     break
@@ -126,16 +127,22 @@ def make_env(setting: Setting) -> gym.Env[Any, Any]:
     return gym.make(setting.env_id, **setting.env_kwargs)
 
 
-def run_one(setting: Setting, learner: str, params: dict[str, Any], seed: int,
-            progress: ProgressBar) -> dict[str, Any]:
+def run_one(
+    setting: Setting, learner: str, params: dict[str, Any], seed: int, progress: ProgressBar
+) -> dict[str, Any]:
     """Train one agent with periodic greedy evaluation; the per-run record of the JSON."""
     env = TimedEnv(make_env(setting))
     eval_env = make_env(setting)
     mdp = tabular_mdp(eval_env, setting.max_steps) if hasattr(eval_env.unwrapped, "P") else None
-    score = Scorer(mdp, eval_env, setting.rollouts, setting.max_steps,
-                   np.random.default_rng(np.random.SeedSequence([seed, 7])))
-    agent = make_agent(learner, int(env.observation_space.n),  # type: ignore[attr-defined]
-                       int(env.action_space.n), seed=seed, **params)  # type: ignore[attr-defined]
+    score = Scorer(
+        mdp,
+        eval_env,
+        setting.rollouts,
+        setting.max_steps,
+        np.random.default_rng(np.random.SeedSequence([seed, 7])),
+    )
+    agent = make_agent(learner, _size(env.observation_space), _size(env.action_space),
+                       seed=seed, **params)
     episode_steps: list[int] = []
     episode_returns: list[float] = []
     eval_episodes, eval_steps, scores = [0], [0], [score(agent)]
@@ -143,8 +150,13 @@ def run_one(setting: Setting, learner: str, params: dict[str, Any], seed: int,
     while agent.episodes < setting.episodes:
         chunk = min(setting.eval_every, setting.episodes - agent.episodes)
         start = time.perf_counter()
-        episode_steps += train(agent, env, chunk, max_steps=setting.max_steps,
-                               on_episode=lambda _i, _n, ret: episode_returns.append(ret))
+        episode_steps += train(
+            agent,
+            env,
+            chunk,
+            max_steps=setting.max_steps,
+            on_episode=lambda _i, _n, ret: episode_returns.append(ret),
+        )
         train_seconds += time.perf_counter() - start
         eval_episodes.append(agent.episodes)
         eval_steps.append(agent.steps)
@@ -169,6 +181,12 @@ def run_one(setting: Setting, learner: str, params: dict[str, Any], seed: int,
     }
 
 
+def _size(space: gym.Space[Any]) -> int:
+    if not isinstance(space, gym.spaces.Discrete):
+        raise ValueError(f"the learners need Discrete spaces, got {space}")
+    return int(space.n)
+
+
 def _first_reach(scores: list[float], optimum: float | None) -> int | None:
     if optimum is None:
         return None
@@ -188,12 +206,12 @@ def _holds_from(scores: list[float], optimum: float | None) -> int | None:
 
 def summarise(runs: list[dict[str, Any]], episodes: int) -> dict[str, Any]:
     """Mean and 95% interval over seeds of each metric (not-reached runs counted apart)."""
+
     def stat(values: list[float]) -> dict[str, float | None]:
         if not values:
             return {"mean": None, "low": None, "high": None}
-        # interval() is annotated for step counts but takes any numbers.
-        mean, low, high = interval(cast(list[list[int]], [[v] for v in values]))
-        return {"mean": mean[0], "low": low[0], "high": high[0]}
+        mean, low, high = interval(values)
+        return {"mean": float(mean), "low": float(low), "high": float(high)}
 
     reached = [r for r in runs if r["episodes_to_target"] is not None]
     held = [r for r in runs if r["episodes_to_hold"] is not None]
@@ -224,8 +242,11 @@ def learner_params(agents: list[str], assignments: list[str]) -> dict[str, dict[
             value = json.loads(value_text)
         except json.JSONDecodeError:
             value = value_text
-        names = [learner] if learner else [
-            n for n in agents if key in LEARNERS[n].config_type.__struct_fields__]
+        names = (
+            [learner]
+            if learner
+            else [n for n in agents if key in LEARNERS[n].config_type.__struct_fields__]
+        )
         if not names or (learner and learner not in params):
             raise ValueError(f"--param {assignment!r}: no chosen learner has parameter {key!r}")
         for name in names:
@@ -235,8 +256,9 @@ def learner_params(agents: list[str], assignments: list[str]) -> dict[str, dict[
     return params
 
 
-def compare(setting: Setting, agents: list[str],
-            params: dict[str, dict[str, Any]]) -> dict[str, Any]:
+def compare(
+    setting: Setting, agents: list[str], params: dict[str, dict[str, Any]]
+) -> dict[str, Any]:
     """Run every learner on every seed; the JSON document of the comparison."""
     probe = make_env(setting)
     for space in (probe.observation_space, probe.action_space):
@@ -244,15 +266,18 @@ def compare(setting: Setting, agents: list[str],
             raise ValueError(f"{setting.env_id} needs Discrete spaces, has {space}")
     mdp = tabular_mdp(probe, setting.max_steps) if hasattr(probe.unwrapped, "P") else None
     optimum = optimal_score(mdp) if mdp is not None else setting.optimal
-    progress = ProgressBar(len(agents) * setting.seeds * setting.episodes,
-                           f"{setting.env_id}")
+    progress = ProgressBar(len(agents) * setting.seeds * setting.episodes, f"{setting.env_id}")
     learners: dict[str, Any] = {}
     for name in agents:
-        runs = [run_one(setting, name, params[name], seed, progress)
-                for seed in range(setting.seeds)]
-        learners[name] = {"params": params[name],
-                          "config": msgspec.to_builtins(learner_config(name, **params[name])),
-                          "runs": runs, "summary": summarise(runs, setting.episodes)}
+        runs = [
+            run_one(setting, name, params[name], seed, progress) for seed in range(setting.seeds)
+        ]
+        learners[name] = {
+            "params": params[name],
+            "config": msgspec.to_builtins(learner_config(name, **params[name])),
+            "runs": runs,
+            "summary": summarise(runs, setting.episodes),
+        }
     progress.close()
     return {
         "env": setting.env_id,
@@ -262,8 +287,10 @@ def compare(setting: Setting, agents: list[str],
         "max_steps": setting.max_steps,
         "horizon": mdp.horizon if mdp is not None else setting.max_steps,
         "eval_every": setting.eval_every,
-        "ground_truth": "exact DP on env.unwrapped.P" if mdp is not None else (
-            "given (--optimal)" if setting.optimal is not None else None),
+        "rollouts": None if mdp is not None else setting.rollouts,
+        "ground_truth": "exact DP on env.unwrapped.P"
+        if mdp is not None
+        else ("given (--optimal)" if setting.optimal is not None else None),
         "optimal": optimum,
         "target": None if optimum is None else target_score(optimum),
         "learners": learners,
@@ -287,19 +314,19 @@ def plot(result: dict[str, Any], path: Path) -> None:
     for name, entry in result["learners"].items():
         runs = entry["runs"]
         episodes = runs[0]["eval_episodes"]
-        mean, low, high = (np.array(x) for x in interval([r["scores"] for r in runs]))
+        mean, low, high = interval([r["scores"] for r in runs])
         (line,) = axes[0].plot(episodes, mean, label=name)
-        axes[0].fill_between(episodes, low, high, color=line.get_color(), alpha=0.2)
+        axes[0].fill_between(episodes, low, high, color=line.get_color(), alpha=0.12)
         steps = np.mean([r["eval_steps"] for r in runs], axis=0)
         axes[1].plot(steps, mean, color=line.get_color(), label=name)
         per_episode = [r["episode_steps"] for r in runs]
-        mean_steps, low_steps, high_steps = (np.array(x) for x in interval(per_episode))
+        mean_steps, low_steps, high_steps = interval(per_episode)
         window = max(1, len(mean_steps) // 50)
         smooth = np.convolve(mean_steps, np.ones(window) / window, mode="valid")
         x = np.arange(smooth.size) + window
         axes[2].plot(x, smooth, color=line.get_color(), label=name)
         if window == 1:
-            axes[2].fill_between(x, low_steps, high_steps, color=line.get_color(), alpha=0.2)
+            axes[2].fill_between(x, low_steps, high_steps, color=line.get_color(), alpha=0.12)
     for axis in axes[:2]:
         if result["optimal"] is not None:
             axis.axhline(result["optimal"], color="black", linestyle="--", label="optimal")
@@ -316,8 +343,10 @@ def plot(result: dict[str, Any], path: Path) -> None:
     axes[2].set_xlabel("episode")
     axes[2].set_ylabel("steps per episode (moving mean)")
     axes[0].legend(fontsize=8)
-    figure.suptitle(f"{result['env']} {result['env_kwargs'] or ''}: mean and 95% interval "
-                    f"over {len(result['seeds'])} seeds")
+    figure.suptitle(
+        f"{result['env']} {result['env_kwargs'] or ''}: mean and 95% interval "
+        f"over {len(result['seeds'])} seeds"
+    )
     figure.tight_layout()
     figure.savefig(path, dpi=90)
     plt.close(figure)
@@ -332,7 +361,8 @@ def summary_lines(result: dict[str, Any]) -> list[str]:
             f"  {name:22s} reached {s['reached']}/{s['runs']}"
             f"  episodes {_fmt(s['episodes_to_target'])}  steps {_fmt(s['steps_to_target'])}"
             f"  held {s['held']}/{s['runs']} from {_fmt(s['episodes_to_hold'])} episodes"
-            f"  final {_fmt(s['final_score'])}  {_fmt(s['agent_us_per_step'])} us/step")
+            f"  final {_fmt(s['final_score'])}  {_fmt(s['agent_us_per_step'])} us/step"
+        )
     return lines
 
 
@@ -345,31 +375,61 @@ def _fmt(stat: dict[str, float | None]) -> str:
 
 def main(argv: list[str]) -> int:
     """Command line: ``sspql bench compare --env ID --agents a,b --seeds N --out DIR``."""
-    parser = argparse.ArgumentParser(prog="sspql bench compare", description=__doc__.split(
-        "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="sspql bench compare",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--env", help="Gymnasium id (Discrete spaces), e.g. FrozenLake-v1")
     parser.add_argument("--env-kwargs", default="{}", help="JSON keyword arguments for make")
-    parser.add_argument("--agents", default=",".join(LEARNERS),
-                        help=f"comma-separated learners (default: all: {','.join(LEARNERS)})")
+    parser.add_argument(
+        "--agents",
+        default=",".join(LEARNERS),
+        help=f"comma-separated learners (default: all: {','.join(LEARNERS)})",
+    )
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=500)
-    parser.add_argument("--max-steps", type=int, default=None,
-                        help="cap on steps per episode (needed for envs without a limit)")
-    parser.add_argument("--eval-every", type=int, default=None,
-                        help="episodes between greedy evaluations (default: episodes / 100)")
-    parser.add_argument("--rollouts", type=int, default=20,
-                        help="greedy rollouts per evaluation for envs without env.P")
-    parser.add_argument("--optimal", type=float, default=None,
-                        help="optimal score for envs without env.P (enables the 95%% target)")
-    parser.add_argument("--param", action="append", default=[],
-                        help="learner parameter: key=value (all learners having it) or "
-                             "learner:key=value; repeatable")
-    parser.add_argument("--tag", default="",
-                        help="suffix of the result files, to keep variants of one env apart")
+    parser.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="cap on steps per episode (needed for envs without a limit)",
+    )
+    parser.add_argument(
+        "--eval-every",
+        type=int,
+        default=None,
+        help="episodes between greedy evaluations (default: episodes / 100)",
+    )
+    parser.add_argument(
+        "--rollouts",
+        type=int,
+        default=20,
+        help="greedy rollouts per evaluation for envs without env.P",
+    )
+    parser.add_argument(
+        "--optimal",
+        type=float,
+        default=None,
+        help="optimal score for envs without env.P (enables the 95%% target)",
+    )
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        help="learner parameter: key=value (all learners having it) or "
+        "learner:key=value; repeatable",
+    )
+    parser.add_argument(
+        "--tag", default="", help="suffix of the result files, to keep variants of one env apart"
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/bench"))
-    parser.add_argument("--report", action="store_true",
-                        help="then rewrite bench/REPORT.md from every result in --out "
-                             "(alone, without --env: only rewrite it)")
+    parser.add_argument(
+        "--report",
+        action="store_true",
+        help="then rewrite bench/REPORT.md from every result in --out "
+        "(alone, without --env: only rewrite it)",
+    )
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.env is not None:
@@ -384,9 +444,16 @@ def main(argv: list[str]) -> int:
                 raise ValueError("--seeds and --episodes must be >= 1")
         except (ValueError, json.JSONDecodeError) as error:
             parser.error(str(error))
-        setting = Setting(args.env, env_kwargs, args.episodes, args.seeds, args.max_steps,
-                          args.eval_every or max(1, args.episodes // 100), args.rollouts,
-                          args.optimal)
+        setting = Setting(
+            args.env,
+            env_kwargs,
+            args.episodes,
+            args.seeds,
+            args.max_steps,
+            args.eval_every or max(1, args.episodes // 100),
+            args.rollouts,
+            args.optimal,
+        )
         result = compare(setting, agents, params)
         name = slug(args.env, env_kwargs) + (f"_{args.tag}" if args.tag else "")
         result["tag"] = args.tag

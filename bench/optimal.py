@@ -7,8 +7,14 @@ estimates are seeded near the truth (a well-localised robot); each action is run
 sample and the next (perceived) state counted. Value iteration on the counted model maximises
 the expected discounted success (reward 1 at the sub-task's goal, ``gamma`` close to 1), i.e.
 the fewest expected steps to the goal; states or actions never sampled stay where they are.
-That policy is then run in the env like a learner (its mean steps is the "optimal" line of
-Figs. 9-11).
+The states are a coarse view of a continuous world through noisy perception, so a model
+sampled from well-localised placements misses how the perceived state really moves along an
+episode; the bench therefore refines it with the transitions of episodes run with the current
+policy (epsilon-greedy, so every action keeps being tried) and solves again. The final policy
+is run in the env like a learner: with the learners' epsilon (the "optimal" line of Figs.
+9-11: the best an epsilon-greedy learner could do) and without exploration. Being memoryless
+on aliased states, the greedy policy can loop (e.g. keep driving into a wall that its state
+does not show); exploration breaks such loops.
 """
 
 from __future__ import annotations
@@ -157,16 +163,31 @@ def value_iteration(
     return q.argmax(axis=1).astype(np.int64), q.max(axis=1)
 
 
-def run_policy(env: gym.Env, policy: npt.NDArray[np.int64], episodes: int, seed: int) -> list[int]:
-    """Steps per episode of a fixed policy in ``env`` (resets seeded ``seed``, ``seed + 1``...)."""
+def run_policy(
+    env: gym.Env,
+    policy: npt.NDArray[np.int64],
+    episodes: int,
+    seed: int,
+    *,
+    epsilon: float = 0.0,
+    counts: FloatArray | None = None,
+) -> list[int]:
+    """Steps per episode of ``policy`` in ``env``, epsilon-greedy with ``epsilon`` (resets
+    seeded ``seed``, ``seed + 1``...). With ``counts`` (``N[s, a, s']`` with a last failure
+    column) every transition seen is added to it: experience of the real perceived dynamics."""
+    rng = np.random.default_rng(seed)
+    failure = None if counts is None else counts.shape[2] - 1
     steps: list[int] = []
     for episode in range(episodes):
         s, _ = env.reset(seed=seed + episode)
         count, done = 0, False
         while not done:
-            s, _, terminated, truncated, _ = env.step(int(policy[s]))
-            count += 1
-            done = terminated or truncated
+            a = int(rng.integers(len(Primitive))) if rng.random() < epsilon else int(policy[s])
+            s_next, reward, terminated, truncated, _ = env.step(a)
+            if counts is not None and failure is not None:
+                failed = terminated and float(reward) <= 0.0
+                counts[s, a, failure if failed else int(s_next)] += 1.0
+            s, count, done = s_next, count + 1, terminated or truncated
         steps.append(count)
     return steps
 

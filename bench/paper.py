@@ -103,19 +103,25 @@ def run_model_chunk(chunk: ModelChunk) -> tuple[ModelChunk, np.ndarray]:
 
 @dataclass(frozen=True)
 class PolicyRun:
-    """A fixed policy run for some episodes on one sub-task."""
+    """A fixed policy run for some episodes on one sub-task (epsilon-greedy)."""
 
     task: str
     policy: tuple[int, ...]
     episodes: int
     seed: int
+    epsilon: float
 
 
-def run_fixed_policy(run: PolicyRun) -> tuple[PolicyRun, list[int]]:
-    """Steps per episode of the run's policy."""
+def run_fixed_policy(run: PolicyRun) -> tuple[PolicyRun, list[int], np.ndarray]:
+    """Steps per episode of the run's policy, and the transitions it saw (``N[s, a, s']``)."""
     env = make_env(run.task)
+    n = len(run.policy)
+    counts = np.zeros((n, 4, n + 1))
     try:
-        return run, run_policy(env, np.array(run.policy), run.episodes, run.seed)
+        steps = run_policy(
+            env, np.array(run.policy), run.episodes, run.seed, epsilon=run.epsilon, counts=counts
+        )
+        return run, steps, counts
     finally:
         env.close()
 
@@ -138,26 +144,74 @@ def parallel(
     return results
 
 
-def optimal_policies(
+def model_name(task: str) -> str:
+    """The sub-task whose model a bench task uses: both approach configurations share one."""
+    return "turn" if task == "turn" else "approach"
+
+
+def solve(counts: dict[str, np.ndarray]) -> dict[str, tuple[int, ...]]:
+    """The value-iteration policy of each sub-task's counted model."""
+    discretiser = Discretiser()
+    policies = {}
+    for name, n in counts.items():
+        reward, terminal = landing_outcomes(name, discretiser)
+        policy, _ = value_iteration(transition_probabilities(n), reward, terminal)
+        policies[name] = tuple(int(a) for a in policy)
+    return policies
+
+
+def sampled_counts(
     samples: int, seed: int, workers: int, bar: ProgressBar, chunks: int
 ) -> dict[str, np.ndarray]:
-    """The value-iteration policy of ``approach`` and of ``turn`` on sampled models."""
-    discretiser = Discretiser()
-    n = discretiser.n_states
+    """Counts of ``approach`` and ``turn`` from placements in every cell (:mod:`bench.optimal`)."""
+    n = Discretiser().n_states
     bounds = np.linspace(0, n, chunks + 1).astype(int)
     jobs = [
         ModelChunk("approach", samples, seed + index, int(start), int(stop))
         for index, (start, stop) in enumerate(zip(bounds[:-1], bounds[1:], strict=True))
     ]
     jobs.append(ModelChunk("turn", samples, seed + chunks, 0, n))
-    policies: dict[str, np.ndarray] = {}
     totals: dict[str, np.ndarray] = {}
     for chunk, counts in parallel(run_model_chunk, jobs, workers, bar):
         totals[chunk.task] = totals.get(chunk.task, 0) + counts
-    for task, counts in totals.items():
-        reward, terminal = landing_outcomes(task, discretiser)
-        policies[task], _ = value_iteration(transition_probabilities(counts), reward, terminal)
-    return policies
+    return totals
+
+
+def optimal(
+    tasks: list[str], samples: int, episodes: int, rounds: int, epsilon: float, workers: int
+) -> dict[str, dict[str, Any]]:
+    """Per task: the optimal policy's mean steps run epsilon-greedy ("optimal") and greedy.
+
+    The model sampled from placements is refined ``rounds`` times with the transitions of
+    ``episodes`` epsilon-greedy episodes per task of the current policy, then solved again.
+    """
+    chunks = 8
+    bar = ProgressBar(chunks + 1, "sampling the model for the optimal policy")
+    counts = sampled_counts(samples, seed=10_000, workers=workers, bar=bar, chunks=chunks)
+    bar.close()
+    policies = solve(counts)
+    bar = ProgressBar(rounds * len(tasks) + 2 * len(tasks), "optimal policy: refine and run")
+    for index in range(rounds):
+        jobs = [
+            PolicyRun(task, policies[model_name(task)], episodes, 30_000 + 1000 * index, epsilon)
+            for task in tasks
+        ]
+        for run, _, seen in parallel(run_fixed_policy, jobs, workers, bar):
+            counts[model_name(run.task)] += seen
+        policies = solve(counts)
+    jobs = [
+        PolicyRun(task, policies[model_name(task)], episodes, 20_000, e)
+        for task in tasks
+        for e in (epsilon, 0.0)
+    ]
+    results: dict[str, dict[str, Any]] = {task: {} for task in tasks}
+    for run, steps, _ in parallel(run_fixed_policy, jobs, workers, bar):
+        key = "optimal" if run.epsilon > 0.0 else "optimal_greedy"
+        results[run.task][key] = float(np.mean(steps))
+        results[run.task][f"{key}_steps"] = steps
+        results[run.task]["optimal_policy"] = list(run.policy)
+    bar.close()
+    return results
 
 
 def interval(runs: list[list[int]]) -> tuple[list[float], list[float], list[float]]:
@@ -185,6 +239,7 @@ def bench(
     workers: int = 2,
     samples: int = 16,
     optimal_episodes: int = 50,
+    refine_rounds: int = 3,
     tasks: Iterable[str] = TASKS,
 ) -> dict[str, Any]:
     """Run the comparison and the optimal policies; the results dictionary of ``results.json``."""
@@ -209,24 +264,10 @@ def bench(
         cpu[run.task] = cpu.get(run.task, 0.0) + seconds
     learning_time = time.perf_counter() - started
 
-    chunks = 8
-    bar = ProgressBar(chunks + 1, "sampling the model for the optimal policy")
-    policies = optimal_policies(samples, seed=10_000, workers=workers, bar=bar, chunks=chunks)
-    bar.close()
-    policy_runs = [
-        PolicyRun(
-            task,
-            tuple(int(a) for a in policies["turn" if task == "turn" else "approach"]),
-            optimal_episodes,
-            20_000,
-        )
-        for task in tasks
-    ]
-    bar = ProgressBar(len(policy_runs), "running the optimal policy")
-    for run, steps in parallel(run_fixed_policy, policy_runs, workers, bar):
-        results[run.task]["optimal"] = float(np.mean(steps))
-        results[run.task]["optimal_steps"] = steps
-    bar.close()
+    epsilon = float(task_params("sspql")["epsilon"])
+    best = optimal(tasks, samples, optimal_episodes, refine_rounds, epsilon, workers)
+    for task in tasks:
+        results[task].update(best[task])
 
     for task in tasks:
         entry = results[task]
@@ -244,6 +285,8 @@ def bench(
         "params": {learner: task_params(learner) for learner in LEARNERS},
         "model_samples_per_state_action": samples,
         "optimal_episodes": optimal_episodes,
+        "optimal_refine_rounds": refine_rounds,
+        "optimal_epsilon": epsilon,
         "learning_seconds": round(learning_time, 1),
         "total_seconds": round(time.perf_counter() - started, 1),
     }
@@ -314,7 +357,9 @@ def plot(results: dict[str, Any], path: Path) -> None:
             episodes = np.arange(1, len(mean) + 1)
             axis.plot(episodes, mean, color=colour, label=f"{learner} (mean)")
             axis.fill_between(episodes, low, high, color=colour, alpha=0.2)
-        axis.axhline(entry["optimal"], color="k", linestyle="--", label="optimal policy")
+        axis.axhline(
+            entry["optimal"], color="k", linestyle="--", label="optimal policy (epsilon-greedy)"
+        )
         axis.set_title(titles[task] + (f"\nSSPQL/Q total = {entry['ratio']:.2f}"))
         axis.set_ylim(bottom=0.0)
         axis.set_xlabel("episode")
@@ -337,7 +382,8 @@ def summary(results: dict[str, Any]) -> str:
         lines.append(
             f"{task}: total steps sspql {int(np.sum(entry['sspql']))}, qlearning "
             f"{int(np.sum(entry['qlearning']))}, ratio {entry['ratio']:.3f}; "
-            f"optimal policy {entry['optimal']:.1f} steps/episode"
+            f"optimal policy {entry['optimal']:.1f} steps/episode epsilon-greedy, "
+            f"{entry['optimal_greedy']:.1f} greedy"
         )
     return "\n".join(lines)
 

@@ -11,9 +11,10 @@ The planner (:class:`controller.learning.SSPPlanner`, eq. 1 omega 1, 10 goal sta
 cold, then ``--rounds`` times after an "episode" of ``--episode`` observed transitions (90% on
 known transitions, 10% new ones), which is what SSPQL's replan at an episode end costs. Beside
 it: ``scipy.sparse.csgraph.dijkstra`` alone on the planner's own graph, with the same arguments
-(goal set as sources, ``min_only``, predecessors), measured right after each replan. The
-ratio is of the fastest of the rounds of each (the least disturbed by other work on a shared
-machine); medians are kept beside. Memory: the model's and the graph's arrays, against the
+(goal set as sources, ``min_only``, predecessors), measured right after each replan. Times
+are medians over the rounds; the ratio is the median of the per-round ratios (each replan
+against the Dijkstra run just after it), which a shared machine's changing load disturbs
+least. Memory: the model's and the graph's arrays, against the
 states x states a dense model would need.
 """
 
@@ -102,12 +103,11 @@ def measure(n: int, shape: str, rounds: int, episode_steps: int, seed: int) -> d
         "edges": planner.graph.n_edges,
         "reachable": reachable,
         "cold_s": cold,
-        "replan_s": min(warm),
-        "dijkstra_s": min(bare),
-        "ratio": min(warm) / min(bare),
-        "replan_median_s": statistics.median(warm),
-        "dijkstra_median_s": statistics.median(bare),
-        "ratio_median": statistics.median(warm) / statistics.median(bare),
+        "replan_s": statistics.median(warm),
+        "dijkstra_s": statistics.median(bare),
+        "ratio": statistics.median(w / b for w, b in zip(warm, bare, strict=True)),
+        "replan_min_s": min(warm),
+        "dijkstra_min_s": min(bare),
         "model_bytes": model.nbytes,
         "graph_bytes": planner.graph.nbytes,
         "bytes_per_transition": (model.nbytes + planner.graph.nbytes) / model.n_transitions,
@@ -174,7 +174,7 @@ def main(argv: list[str]) -> int:
     for r in results:
         print(f"{r['shape']:6s} {r['states']:>8d} states {r['transitions']:>9d} transitions: "
               f"replan {1e3 * r['replan_s']:8.2f} ms, bare dijkstra {1e3 * r['dijkstra_s']:8.2f}"
-              f" ms, ratio {r['ratio']:.2f} (medians {r['ratio_median']:.2f}), "
+              f" ms, ratio {r['ratio']:.2f}, "
               f"cold {1e3 * r['cold_s']:8.1f} ms, "
               f"{r['bytes_per_transition']:.0f} B/transition")
     print(f"wrote {args.out / 'planning.json'} and planning.png")

@@ -23,10 +23,10 @@ LEARNER_NOTES = {
     "qlearning": "Watkins' Q-learning, epsilon-greedy (the paper's baseline)",
     "sspql": "the paper: Q + eq. 5 weight x eq. 3 Vssp from one Dijkstra SSP (eqs. 1-3)",
     "sspql_exact": "SSPQL whose bonus follows the exact SSP policy (value iteration on the "
-                   "learned model's proper part)",
+    "learned model's proper part)",
     "dyna_q": "Dyna-Q: 10 expected model updates of random tried pairs per step",
     "prioritized_sweeping": "prioritized sweeping: up to 10 full backups per step, largest "
-                            "Bellman error first",
+    "Bellman error first",
 }
 
 
@@ -55,8 +55,9 @@ def write_report(results_dir: Path, out: Path = REPORT) -> Path:
 
 
 def _header(comparisons: list[tuple[Path, dict[str, Any]]]) -> list[str]:
-    learners = sorted({name for _, d in comparisons for name in d["learners"]},
-                      key=list(LEARNER_NOTES).index)
+    learners = sorted(
+        {name for _, d in comparisons for name in d["learners"]}, key=list(LEARNER_NOTES).index
+    )
     lines = [
         "# Choosing a learner: benchmarks",
         "",
@@ -108,8 +109,11 @@ def _fmt(stat: dict[str, Any], digits: int = 3) -> str:
 def _comparison(data: dict[str, Any], image: str) -> list[str]:
     params = {name: entry["params"] for name, entry in data["learners"].items()}
     shared = _shared_params(params)
-    title = data["env"] + (f" {data['env_kwargs']}" if data["env_kwargs"] else "") + (
-        f" ({data['tag']})" if data.get("tag") else "")
+    title = (
+        data["env"]
+        + (f" {data['env_kwargs']}" if data["env_kwargs"] else "")
+        + (f" ({data['tag']})" if data.get("tag") else "")
+    )
     lines = [
         f"## {title}",
         "",
@@ -117,8 +121,16 @@ def _comparison(data: dict[str, Any], image: str) -> list[str]:
         + (f", at most {data['max_steps']} steps each" if data["max_steps"] else "")
         + f"; greedy policy scored every {data['eval_every']} episodes. Ground truth: "
         + f"{data['ground_truth'] or 'none'}"
-        + (f"; optimal score {data['optimal']:.4g}, target {data['target']:.4g}."
-           if data["optimal"] is not None else ".")
+        + (
+            f" (score: mean return of {data['rollouts']} greedy rollouts per evaluation)"
+            if data.get("rollouts")
+            else ""
+        )
+        + (
+            f"; optimal score {data['optimal']:.4g}, target {data['target']:.4g}."
+            if data["optimal"] is not None
+            else "."
+        )
         + (f" Parameters changed from the defaults: {shared}." if shared else ""),
         "",
         "| learner | reached | episodes to 95% | env steps to 95% | held | holds from "
@@ -132,7 +144,8 @@ def _comparison(data: dict[str, Any], image: str) -> list[str]:
             f"{_fmt(s['steps_to_target'])} | {s['held']}/{s['runs']} | "
             f"{_fmt(s['episodes_to_hold'])} | {_fmt(s['steps_to_hold'])} | "
             f"{_fmt(s['final_score'])} | {_fmt(s['total_steps'])} | "
-            f"{_fmt(s['agent_us_per_step'], 2)} |")
+            f"{_fmt(s['agent_us_per_step'], 2)} |"
+        )
     lines += ["", f"![{title}]({image})", ""]
     lines += _findings(data)
     return lines
@@ -150,28 +163,45 @@ def _findings(data: dict[str, Any]) -> list[str]:
     reached = {n: e["summary"] for n, e in entries.items() if e["summary"]["reached"]}
     if data["optimal"] is not None:
         if reached:
-            fastest = min(reached, key=lambda n: (-reached[n]["reached"],
-                                                  reached[n]["episodes_to_target"]["mean"]))
+            fastest = min(
+                reached,
+                key=lambda n: (-reached[n]["reached"], reached[n]["episodes_to_target"]["mean"]),
+            )
             s = reached[fastest]
-            lines.append(f"- Fastest to 95% of optimal: `{fastest}` ({s['reached']}/{s['runs']} "
-                         f"seeds, {s['episodes_to_target']['mean']:.4g} episodes, "
-                         f"{s['steps_to_target']['mean']:.4g} env steps on average).")
+            lines.append(
+                f"- Fastest to 95% of optimal: `{fastest}` ({s['reached']}/{s['runs']} "
+                f"seeds, {s['episodes_to_target']['mean']:.4g} episodes, "
+                f"{s['steps_to_target']['mean']:.4g} env steps on average)."
+            )
         missing = [n for n in entries if n not in reached]
         if missing:
-            lines.append("- Never reached it within the budget: "
-                         + ", ".join(f"`{n}`" for n in missing) + ".")
-    best_final = max(entries, key=lambda n: entries[n]["summary"]["final_score"]["mean"])
-    lines.append(f"- Best final greedy score: `{best_final}` "
-                 f"({entries[best_final]['summary']['final_score']['mean']:.4g}).")
+            lines.append(
+                "- Never reached it within the budget: "
+                + ", ".join(f"`{n}`" for n in missing)
+                + "."
+            )
+    final = {n: e["summary"]["final_score"]["mean"] for n, e in entries.items()}
+    top = max(final.values())
+    best = [n for n, value in final.items() if value >= top - 1e-9 * max(1.0, abs(top))]
+    lines.append(
+        f"- Best final greedy score ({top:.4g}): "
+        + ", ".join(f"`{n}`" for n in best)
+        + ("" if len(best) == 1 else " (tied)")
+        + "."
+    )
     if "sspql" in entries and "qlearning" in entries:
-        ratio = (entries["sspql"]["summary"]["total_steps"]["mean"]
-                 / entries["qlearning"]["summary"]["total_steps"]["mean"])
+        ratio = (
+            entries["sspql"]["summary"]["total_steps"]["mean"]
+            / entries["qlearning"]["summary"]["total_steps"]["mean"]
+        )
         lines.append(f"- SSPQL's total training steps are {ratio:.2f}x Q-learning's.")
     cost = {n: e["summary"]["agent_us_per_step"]["mean"] for n, e in entries.items()}
     cheapest = min(cost, key=lambda n: cost[n])
     dearest = max(cost, key=lambda n: cost[n])
-    lines.append(f"- Compute per step ranges from {cost[cheapest]:.3g} us (`{cheapest}`) to "
-                 f"{cost[dearest]:.3g} us (`{dearest}`).")
+    lines.append(
+        f"- Compute per step ranges from {cost[cheapest]:.3g} us (`{cheapest}`) to "
+        f"{cost[dearest]:.3g} us (`{dearest}`)."
+    )
     return [*lines, ""]
 
 
@@ -184,27 +214,31 @@ def _planning(results: list[dict[str, Any]]) -> list[str]:
         "uniform over all states; `grid`: a torus where actions mostly reach a neighbour). "
         "*Replan* is a replan after an episode of 1000 new observations (what SSPQL pays at "
         "an episode end), *Dijkstra* `scipy.sparse.csgraph.dijkstra` alone on the same graph "
-        "with the same arguments; both the fastest of the rounds (the ratio of medians "
-        "beside it: the machine is shared). *Cold* plans a model the planner has never seen. "
+        "with the same arguments, run right after it; medians of 9 rounds, and the ratio is the "
+        "median of the per-round ratios (robust to the shared machine's changing load). "
+        "*Cold* plans a model the planner has never seen. "
         "Memory is the model's and the graph's arrays; a dense model would need "
         "states x states.",
         "",
-        "| model | states | transitions | replan (ms) | Dijkstra (ms) | ratio | ratio of "
-        "medians | cold (ms) | bytes / transition | dense states^2 x 8 B |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| model | states | transitions | replan (ms) | Dijkstra (ms) | ratio | cold (ms) | "
+        "bytes / transition | dense states^2 x 8 B |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in results:
         lines.append(
             f"| {r['shape']} | {r['states']:,} | {r['transitions']:,} | "
             f"{1e3 * r['replan_s']:.2f} | {1e3 * r['dijkstra_s']:.2f} | {r['ratio']:.2f} | "
-            f"{r['ratio_median']:.2f} | {1e3 * r['cold_s']:.1f} | "
-            f"{r['bytes_per_transition']:.0f} | {_bytes(r['dense_bytes'])} |")
+            f"{1e3 * r['cold_s']:.1f} | "
+            f"{r['bytes_per_transition']:.0f} | {_bytes(r['dense_bytes'])} |"
+        )
     lines += ["", "![planning](report/planning.png)", ""]
     at = [r for r in results if r["states"] == 100_000]
     for r in at:
         verdict = "meets" if r["ratio"] <= 1.5 else "misses"
-        lines.append(f"- {r['shape']} model, 10^5 states: replan {r['ratio']:.2f}x bare "
-                     f"Dijkstra, which {verdict} the 1.5x target.")
+        lines.append(
+            f"- {r['shape']} model, 10^5 states: replan {r['ratio']:.2f}x bare "
+            f"Dijkstra, which {verdict} the 1.5x target."
+        )
     return [*lines, ""]
 
 
@@ -216,47 +250,122 @@ def _bytes(n: float) -> str:
     return f"{n:.0f} PB"
 
 
-def _choosing(comparisons: list[tuple[Path, dict[str, Any]]],
-              planning: list[dict[str, Any]]) -> list[str]:
-    """The cross-env summary: wins per learner and what they cost."""
+def _choosing(
+    comparisons: list[tuple[Path, dict[str, Any]]], scale: list[dict[str, Any]]
+) -> list[str]:
+    """The cross-env summary, every claim computed from the results."""
     if not comparisons:
         return []
+    lines = ["## What this means for choosing a learner", ""]
+    base = [d for _, d in comparisons if not d.get("tag")]
     wins: dict[str, list[str]] = {}
-    for _, data in comparisons:
-        if data["optimal"] is None:
-            continue
-        held = {n: e["summary"] for n, e in data["learners"].items()
-                if e["summary"]["held"] == e["summary"]["runs"]}
+    for data in base:
+        held = {
+            n: e["summary"]
+            for n, e in data["learners"].items()
+            if data["optimal"] is not None and e["summary"]["held"] == e["summary"]["runs"]
+        }
         if held:
             best = min(held, key=lambda n: held[n]["steps_to_hold"]["mean"])
-            wins.setdefault(best, []).append(data["env"] + (
-                f" ({data['tag']})" if data.get("tag") else ""))
-    lines = ["## What this means for choosing a learner", ""]
+            wins.setdefault(best, []).append(data["env"])
     for name, envs in sorted(wins.items()):
-        lines.append(f"- `{name}` held 95% of optimal on every seed from the fewest "
-                     f"environment steps on: {', '.join(envs)}.")
+        lines.append(
+            f"- `{name}` held 95% of optimal on every seed from the fewest "
+            f"environment steps on: {', '.join(envs)}."
+        )
+    lines += _pairwise(base, "sspql", "qlearning", "SSPQL against Q-learning")
+    lines += _pairwise(base, "sspql_exact", "sspql", "The exact SSP bonus against the paper's")
+    lines += _variants(comparisons)
     costs: dict[str, list[float]] = {}
-    for _, data in comparisons:
+    for data in base:
         for name, entry in data["learners"].items():
             costs.setdefault(name, []).append(entry["summary"]["agent_us_per_step"]["mean"])
-    lines.append("- Compute per step across envs (us, min-max): " + "; ".join(
-        f"`{n}` {min(c):.3g}-{max(c):.3g}" for n, c in costs.items()) + ".")
+    lines.append(
+        "- Compute per step across envs (us, min-max): "
+        + "; ".join(f"`{n}` {min(c):.3g}-{max(c):.3g}" for n, c in costs.items())
+        + "."
+    )
+    model_based = {"dyna_q", "prioritized_sweeping"}
+    if wins and set(wins) <= model_based:
+        lines.append(
+            "- Every env where some learner held the target on all seeds was won by a classic "
+            "model-based learner: where experience "
+            "is expensive (a robot), steps to a good policy are what counts and their "
+            "milliseconds per step are free, so they are the ones to try first; where steps "
+            "are cheap (a fast simulator), compute per step decides."
+        )
     lines += [
-        "- Where experience is expensive (a robot), environment steps to a good policy are "
-        "what counts, and milliseconds of compute per step are free: the model-based "
-        "learners are the ones to try first. Where steps are cheap (a fast simulator), "
-        "compute per step decides, and the model-free learner is hard to beat.",
-        "- SSPQL's bonus needs goals: with the default goal rule an env whose goal step pays "
-        "nothing positive (CliffWalking) gives SSPQL no goal, and it is exactly Q-learning; "
-        "`goal_rule=\"terminal\"` or the task's `goal_states` give it one.",
-        "- `sspql_exact` only directs where the learned model says the goal is certain "
-        "(every seen outcome keeps it reachable): in worlds where every route risks a dead "
-        "end (slippery FrozenLake's holes) it adds nothing and behaves as Q-learning once the "
-        "slips are seen.",
+        "- By construction: SSPQL's bonus needs goals. With the default goal rule an env "
+        "whose goal step pays nothing positive (CliffWalking) gives it no goal and SSPQL is "
+        'exactly Q-learning; `goal_rule="terminal"` or the task\'s `goal_states` give it '
+        "one. The bonus is part of the greedy policy (eq. 4) until `w` fades with visits "
+        "(`kappa`), so a bonus toward the most probable path rather than the best one "
+        "costs final score where the two differ (slippery worlds).",
+        "- By construction: `sspql_exact` only directs where the learned model says the "
+        "goal is certain (every seen outcome keeps it reachable). Where every route risks a "
+        "dead end (FrozenLake 4x4: no state reaches the goal with probability 1) it adds "
+        "nothing once the slips are seen; where safe routes exist it follows them.",
     ]
-    if planning:
-        largest = max(planning, key=lambda r: r["states"])
-        lines.append(f"- Planning scales: a replan of a {largest['states']:,}-state model "
-                     f"took {1e3 * largest['replan_s']:.0f} ms ({largest['shape']} model), "
-                     "with memory proportional to the transitions seen.")
+    if scale:
+        largest = max(scale, key=lambda r: r["states"])
+        lines.append(
+            f"- Planning scales: a replan of a {largest['states']:,}-state model "
+            f"took {1e3 * largest['replan_s']:.0f} ms ({largest['shape']} model), "
+            "with memory proportional to the transitions seen."
+        )
     return [*lines, ""]
+
+
+def _pairwise(results: list[dict[str, Any]], mine: str, other: str, title: str) -> list[str]:
+    """Per env: total training steps and final score of ``mine`` against ``other``."""
+    parts = []
+    for data in results:
+        entries = data["learners"]
+        if mine in entries and other in entries:
+            a, b = entries[mine]["summary"], entries[other]["summary"]
+            ratio = a["total_steps"]["mean"] / b["total_steps"]["mean"]
+            parts.append(
+                f"{data['env']} {ratio:.2f}x the steps, final score "
+                f"{a['final_score']['mean']:.3g} vs {b['final_score']['mean']:.3g}"
+            )
+    return [f"- {title}: " + "; ".join(parts) + "."] if parts else []
+
+
+def _variants(comparisons: list[tuple[Path, dict[str, Any]]]) -> list[str]:
+    """Tagged runs (parameter variants) against the untagged run of the same env."""
+    untagged = {
+        (d["env"], json.dumps(d["env_kwargs"])): d for _, d in comparisons if not d.get("tag")
+    }
+    lines = []
+    for _, data in comparisons:
+        reference = untagged.get((data["env"], json.dumps(data["env_kwargs"])))
+        if not data.get("tag") or reference is None:
+            continue
+        changed = ", ".join(
+            sorted(
+                {
+                    f"`{name}: {key}={json.dumps(value)}`"
+                    for name, entry in data["learners"].items()
+                    for key, value in entry["params"].items()
+                    if reference["learners"].get(name, {}).get("params", {}).get(key) != value
+                }
+            )
+        )
+        parts = []
+        for name, entry in data["learners"].items():
+            if (
+                name in reference["learners"]
+                and entry["params"] != reference["learners"][name]["params"]
+            ):
+                a, b = entry["summary"], reference["learners"][name]["summary"]
+                parts.append(
+                    f"`{name}` final score {a['final_score']['mean']:.3g} vs "
+                    f"{b['final_score']['mean']:.3g}, "
+                    f"{a['total_steps']['mean'] / b['total_steps']['mean']:.2f}x "
+                    "the steps"
+                )
+        if parts:
+            lines.append(
+                f"- {data['env']} with {changed} against the defaults: " + "; ".join(parts) + "."
+            )
+    return lines

@@ -28,10 +28,10 @@ import numpy as np
 from cv2.typing import MatLike
 
 from drivers.frames import FrameFileSource, FrameSource, Image, OpenCvSource
-from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, run_driver
+from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, serve
 from interfaces.keys import Keys
 from interfaces.messages import Blob, BlobColour, BlobList
-from interfaces.node import Event, Node, configure_logging
+from interfaces.node import Event, Node
 
 log = logging.getLogger(__name__)
 
@@ -337,6 +337,4 @@ def main(argv: list[str]) -> int:
     config: CameraDriverConfig = setup.section
     if not config.device.isdigit():
         config = msgspec.structs.replace(config, device=resolve_path(config.device, setup.base_dir))
-    configure_logging(setup.log_level)
-    run_driver(CameraDriver(config, Keys(setup.robot)), setup.zenoh, Keys(setup.robot), NAME)
-    return 0
+    return serve(lambda keys: CameraDriver(config, keys), setup, NAME)

@@ -52,10 +52,10 @@ from drivers.odrive import (
     MalformedFrame,
     UnknownFrame,
 )
-from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, run_driver
+from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, serve
 from interfaces.keys import Keys
 from interfaces.messages import CmdVel, EStop, Fault, Odometry
-from interfaces.node import DropLog, Event, Node, Received, configure_logging
+from interfaces.node import DropLog, Event, Node, Received
 from interfaces.safety import Deadman
 
 log = logging.getLogger(__name__)
@@ -647,6 +647,4 @@ def main(argv: list[str]) -> int:
             config, bus=msgspec.structs.replace(config.bus, channel=channel)
         )
     config = msgspec.structs.replace(config, dbc=resolve_path(config.dbc, setup.base_dir))
-    configure_logging(setup.log_level)
-    run_driver(CanBaseDriver(config, Keys(setup.robot)), setup.zenoh, Keys(setup.robot), NAME)
-    return 0
+    return serve(lambda keys: CanBaseDriver(config, keys), setup, NAME)

@@ -29,10 +29,10 @@ from typing import Any
 import msgspec
 
 from drivers.mavlink import mavutil
-from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, run_driver
+from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, serve
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, SonarGeometry, SonarScan
-from interfaces.node import DropLog, Event, Node, configure_logging
+from interfaces.node import DropLog, Event, Node
 
 log = logging.getLogger(__name__)
 
@@ -387,6 +387,4 @@ def main(argv: list[str]) -> int:
         parser.error(str(error))
     config: SonarDriverConfig = setup.section
     config = msgspec.structs.replace(config, port=resolve_path(config.port, setup.base_dir))
-    configure_logging(setup.log_level)
-    run_driver(SonarDriver(config, Keys(setup.robot)), setup.zenoh, Keys(setup.robot), NAME)
-    return 0
+    return serve(lambda keys: SonarDriver(config, keys), setup, NAME)

@@ -15,7 +15,7 @@ from interfaces.session import ZenohConfig
 C = TypeVar("C")
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)  # no slots: a slotted frozen generic cannot be built as NodeSetup[X]()
 class NodeSetup(Generic[C]):
     """A node's configuration (``config``), Zenoh session and log level (a logging name)."""
 

@@ -25,7 +25,8 @@ import argparse
 import math
 import threading
 import time
-from typing import Literal, Protocol
+from collections.abc import Callable, Sequence
+from typing import Any, Literal, Protocol
 
 import msgspec
 import numpy as np
@@ -54,10 +55,12 @@ from interfaces.node import (
     open_node,
     write_result,
 )
+from interfaces.notify import Notifier, reporting
 from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.recording import from_arguments as open_recording
 from interfaces.safety import Deadman
 from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
+from interfaces.setup import NodeSetup
 from sim.recording import SimRecorder
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import SCENARIOS, World, WorldConfig
@@ -291,10 +294,13 @@ def run_sim_base(
     zenoh: ZenohConfig,
     *,
     hooks: NodeHooks | None = None,
+    status: Callable[[str], None] | None = None,
     recorder: SimBaseRecorder | None = None,
     stop: threading.Event | None = None,
 ) -> SimBaseResult:
-    """Run the simulated base until SIGINT/SIGTERM or ``stop``; returns what it did."""
+    """Run the simulated base until SIGINT/SIGTERM or ``stop``; returns what it did.
+
+    ``status`` gets the node's state line (episode and tick, about once a second)."""
     hooks = hooks or NodeHooks()
     keys = Keys(config.robot)
     started = time.monotonic()
@@ -307,7 +313,7 @@ def run_sim_base(
         hooks.notify_ready()
         node.log.info("%s base %r up (%s)", config.mode, config.robot, zenoh_summary(zenoh))
         try:
-            _loop(base, node, hooks)
+            _loop(base, node, hooks, reporting(lambda: base.state, status))
         finally:
             base.halt(time.monotonic())
             node.report(lambda: "stopped", time.monotonic(), force=True)
@@ -320,7 +326,7 @@ def run_sim_base(
         )
 
 
-def _loop(base: SimBase, node: Node, hooks: NodeHooks) -> None:
+def _loop(base: SimBase, node: Node, hooks: NodeHooks, describe: Callable[[], str]) -> None:
     """The node's loop: events as they come; resends (lockstep) or the wall-clock tick."""
     dt = base.config.world.dt
     next_tick = time.monotonic()
@@ -339,7 +345,7 @@ def _loop(base: SimBase, node: Node, hooks: NodeHooks) -> None:
         elif now >= next_tick:
             base.step(now)
             next_tick = max(next_tick + dt, now)  # after a stall, restart the rhythm
-        node.report(lambda: base.state, now)
+        node.report(describe, now)
 
 
 def zenoh_summary(zenoh: ZenohConfig) -> str:
@@ -347,41 +353,74 @@ def zenoh_summary(zenoh: ZenohConfig) -> str:
     return f"listen {zenoh.listen or '-'}, connect {zenoh.connect or '-'}"
 
 
-def parse_args(argv: list[str]) -> tuple[SimBaseConfig, ZenohConfig, argparse.Namespace]:
-    """The base's config, Zenoh config and the remaining options from the command line."""
-    parser = argparse.ArgumentParser(prog="sspql sim-base", description=__doc__.split("\n")[0])
-    parser.add_argument("--robot", default="sim", help="robot name in the key expressions")
-    parser.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--scenarios", default="a,b", help="comma-separated scenario names, cycled per episode"
+SimBaseSetup = NodeSetup[SimBaseConfig]
+"""What a simulated base process runs with (config, Zenoh session, log level)."""
+
+
+def parse_args(
+    argv: Sequence[str],
+    base: SimBaseSetup | None = None,
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+) -> tuple[SimBaseSetup, argparse.Namespace]:
+    """The base's setup from the command line: each option given replaces its value in
+    ``base`` (a deployment file's, or the defaults); also the other options (recording,
+    result). ``parents`` add options handled by the caller (``--config``)."""
+    parser = argparse.ArgumentParser(
+        prog="sspql sim-base", description=__doc__.split("\n")[0], parents=list(parents)
     )
-    parser.add_argument("--deadman", type=float, default=0.5, help="seconds without cmd_vel")
+    parser.add_argument("--robot", help="robot name in the key expressions (default: sim)")
+    parser.add_argument("--mode", choices=["lockstep", "realtime"], help="default: lockstep")
+    parser.add_argument("--seed", type=int, help="default: 0")
+    parser.add_argument(
+        "--scenarios", help="comma-separated scenario names, cycled per episode (default: a,b)"
+    )
+    parser.add_argument("--deadman", type=float, help="seconds without cmd_vel (default: 0.5)")
     add_zenoh_arguments(parser)
-    parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
     add_recording_arguments(parser)
     parser.add_argument("--result", default="", help="write the run's result (JSON) here")
     args = parser.parse_args(argv)
+    config = base.config if base else SimBaseConfig()
+    given: dict[str, Any] = {
+        "robot": args.robot,
+        "mode": args.mode,
+        "seed": args.seed,
+        "deadman_s": args.deadman,
+        "scenarios": None if args.scenarios is None else tuple(
+            name for name in args.scenarios.split(",") if name
+        ),
+    }
     try:
-        config = SimBaseConfig(
-            robot=args.robot,
-            mode=args.mode,
-            seed=args.seed,
-            scenarios=tuple(name for name in args.scenarios.split(",") if name),
-            deadman_s=args.deadman,
+        config = msgspec.structs.replace(
+            config, **{name: value for name, value in given.items() if value is not None}
         )
     except ValueError as error:
         parser.error(str(error))
-    return config, zenoh_from_args(args, listens=True), args
+    zenoh = zenoh_from_args(args, listens=True, base=base.zenoh if base else None)
+    level = args.log_level or (base.log_level if base else "INFO")
+    return SimBaseSetup(config, zenoh, level), args
 
 
-def main(argv: list[str]) -> int:
-    """``sspql sim-base [options]``."""
-    config, zenoh, args = parse_args(argv)
-    configure_logging(args.log_level)
-    with open_recording(args) as recording:
-        recorder = SimRecorder(recording, config.world) if recording.enabled else None
-        result = run_sim_base(config, zenoh, recorder=recorder)
+def main(
+    argv: Sequence[str],
+    base: SimBaseSetup | None = None,
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+) -> int:
+    """``sspql sim-base [options]``, under systemd's notify protocol when systemd started it."""
+    setup, args = parse_args(argv, base, parents=parents)
+    configure_logging(setup.log_level)
+    notifier = Notifier.from_environment()
+    hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
+    with notifier, open_recording(args) as recording:
+        recorder = SimRecorder(recording, setup.config.world) if recording.enabled else None
+        try:
+            result = run_sim_base(
+                setup.config, setup.zenoh, hooks=hooks, status=notifier.status, recorder=recorder
+            )
+        finally:
+            notifier.stopping()
     if args.result:
         write_result(args.result, result)
     return 0

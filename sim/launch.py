@@ -10,6 +10,11 @@ velocity, then closes its session), then the base; a child that does not exit in
 killed. ``DIR/summary.json`` holds the steps per sub-task and episode, the wall time and the
 lockstep ticks per second; each child's log is ``DIR/<node>.log``.
 
+Learning is durable: the controller keeps its learners in ``--state-dir`` (default
+``DIR/state``, see ``sspql state show DIR/state``), so a run that is stopped or crashes, or a
+second run with the same ``--out``, goes on learning (and numbering episodes) where the last
+one stopped; ``sspql state reset DIR/state --yes`` starts afresh.
+
 Both nodes record to one Rerun recording (``--rerun``, default ``file``): the launcher hands
 them one recording id, each writes its part, and the parts are merged into
 ``DIR/recording.rrd`` once both have exited (:class:`interfaces.recording.RunRecording`).
@@ -55,9 +60,11 @@ PR_SET_PDEATHSIG = 1
 
 class SimRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One ``sspql sim`` run. ``max_episode_ticks`` bounds an episode (0: none); ``timeout_s``
-    the whole run (0: none); ``port`` 0 picks a free one."""
+    the whole run (0: none); ``port`` 0 picks a free one; ``state_dir`` '' learns in memory
+    (``sspql sim`` defaults it to ``out/state``)."""
 
     out: str
+    state_dir: str = ""
     episodes: int = 5
     seed: int = 0
     mode: Literal["lockstep", "realtime"] = "lockstep"
@@ -182,6 +189,7 @@ def node_args(
             str(config.max_episode_ticks),
             "--episodes-file",
             str(out / "episodes.jsonl"),
+            *(["--state-dir", config.state_dir] if config.state_dir else []),
             "--result",
             str(result_path(out, "controller")),
             *recording.arguments("controller"),
@@ -266,6 +274,7 @@ def summarise(
     return {
         "steps": steps,
         "steps_unit": {str(s): "learning steps" if s in LEARNED else "ticks" for s in SUBTASKS},
+        "episodes": [r.episode for r in finished],
         "ticks": [sum(r.ticks.values()) for r in finished],
         "outcomes": [r.outcome for r in finished],
         "success": [r.success for r in finished],
@@ -344,6 +353,7 @@ def run_sim(config: SimRunConfig, *, shutdown: Shutdown | None = None) -> dict[s
         read_result(result_path(out, "controller"), ControllerResult),
         read_result(result_path(out, "sim-base"), SimBaseResult),
     )
+    summary["state_dir"] = config.state_dir
     (out / "summary.json").write_text(json_text(summary))
     return summary
 
@@ -362,7 +372,7 @@ def format_summary(summary: dict[str, Any], out: Path) -> str:
     )
     rows = [header]
     for i, outcome in enumerate(summary["outcomes"]):
-        row = f"{i:>7}  {summary['scenarios'][i]:>8}  {outcome:>8}  "
+        row = f"{summary['episodes'][i]:>7}  {summary['scenarios'][i]:>8}  {outcome:>8}  "
         rows.append(row + "  ".join(f"{steps[name][i]:>8}" for name in names))
     successes = sum(summary["success"])
     rows += [
@@ -374,6 +384,9 @@ def format_summary(summary: dict[str, Any], out: Path) -> str:
         f"malformed samples dropped: {sum(sum(d.values()) for d in summary['dropped'].values())}"
         f"; written {out / 'summary.json'}",
     ]
+    if summary["state_dir"]:
+        rows.append(f"learned state in {summary['state_dir']} (sspql state show "
+                    f"{summary['state_dir']})")
     return "\n".join(rows)
 
 
@@ -387,6 +400,9 @@ def main(argv: list[str]) -> int:
     """``sspql sim --episodes E --seed S --out DIR``."""
     parser = argparse.ArgumentParser(prog="sspql sim", description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, help="output directory")
+    parser.add_argument(
+        "--state-dir", default="", help="the learned state, resumed if present (default: OUT/state)"
+    )
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
@@ -404,6 +420,7 @@ def main(argv: list[str]) -> int:
     try:
         config = SimRunConfig(
             out=args.out,
+            state_dir=args.state_dir or str(Path(args.out) / "state"),
             episodes=args.episodes,
             seed=args.seed,
             mode=args.mode,

@@ -10,8 +10,8 @@ from interfaces.commands import CommandTable, dispatch
 SUBCOMMANDS: CommandTable = {
     "inprocess": ("sim.inprocess:main", "run the whole task in one process (no Zenoh)"),
     "sim": ("sim.launch:main", "start controller and simulated base as processes, run episodes"),
-    "controller": ("controller.node:main", "the controller node (perception, task, learner)"),
-    "sim-base": ("sim.base_node:main", "the loopback simulated base node"),
+    "controller": ("sspql.nodes:controller_main", "the controller: perception, task, learners"),
+    "sim-base": ("sspql.nodes:sim_base_main", "the loopback simulated base node"),
     "driver": ("drivers.cli:main", "a hardware driver node: can-base, sonar, camera"),
     "emulator": ("sim.emulators.cli:main", "wire-level hardware emulators for HIL runs"),
     "bench": ("bench.cli:main", "benchmarks that reproduce the paper and measure the service"),

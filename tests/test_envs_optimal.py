@@ -52,3 +52,17 @@ def test_turn_model_sampling() -> None:
     turning = counts[:, 2:, 24].sum() / counts[:, 2:, :].sum()
     driving = counts[:, :2, 24].sum() / counts[:, :2, :].sum()
     assert turning < driving
+
+
+def test_policy_runs_count_the_transitions_they_see() -> None:
+    from bench.optimal import make_env, run_policy
+
+    env = make_env("turn")
+    counts = np.zeros((24, 4, 25))
+    try:
+        policy = np.full(24, 2, dtype=np.int64)  # always turn left
+        steps = run_policy(env, policy, 3, seed=0, epsilon=0.5, counts=counts)
+    finally:
+        env.close()
+    assert counts.sum() == sum(steps)
+    assert counts[:, 2].sum() > 0 and counts[:, [0, 1, 3]].sum() > 0  # epsilon explores

@@ -62,12 +62,13 @@ class CostGraph:
 
     Each row (a target state ``s'``) keeps spare slots after its edges: a spare slot is a
     self-loop of infinite cost, which Dijkstra never takes. New edges fill spare slots in
-    place; only a row that runs out makes the layout be rebuilt (O(m), with 25% room to grow),
+    place; only a row that runs out makes the layout be rebuilt (O(m), with 10% + 1 room),
     so a replan after an episode costs work proportional to what the episode changed.
     """
 
-    SLACK = 0.25
-    """Spare slots per row at a rebuild, as a fraction of its edges (plus one)."""
+    SLACK = 0.1
+    """Spare slots per row at a rebuild, as a fraction of its edges (plus one). Spare slots
+    cost Dijkstra a little (it scans them); 0.1 measured faster replans than 0.25."""
 
     def __init__(self, n_states: int, n_actions: int, *, omega: float,
                  action_costs: npt.ArrayLike) -> None:
@@ -114,14 +115,22 @@ class CostGraph:
         return states
 
     def _find(self, rows: IntArray, columns: IntArray) -> IntArray:
-        """Slot of each edge ``[row, column]``, or -1: a scan of the queried rows' edges."""
-        lengths = self._used[rows].astype(np.int64)
-        slots = concatenated_ranges(self._indptr[rows].astype(np.int64), lengths)
-        query = np.repeat(np.arange(rows.size), lengths)
-        match = self._columns[slots] == columns[query]
-        where = np.full(rows.size, -1, dtype=np.int64)
-        where[query[match]] = slots[match]
-        return where
+        """Slot of each edge ``[row, column]``, or -1: a binary search in each sorted row."""
+        start = self._indptr[rows].astype(np.int64)
+        end = start + self._used[rows]
+        lo, hi = start.copy(), end.copy()
+        last = max(self._columns.size - 1, 0)
+        while True:  # log2(largest row) rounds, each vectorised over all queries
+            active = lo < hi
+            if not active.any():
+                break
+            mid = (lo + hi) // 2
+            right = active & (self._columns[np.minimum(mid, last)] < columns)
+            lo = np.where(right, mid + 1, lo)
+            hi = np.where(active & ~right, mid, hi)
+        found = lo < end
+        found[found] = self._columns[lo[found]] == columns[found]
+        return np.where(found, lo, -1)
 
     def _insert(self, rows: IntArray, columns: IntArray, costs: FloatArray) -> None:
         """Add new edges into spare slots, or rebuild the layout if a row is full."""

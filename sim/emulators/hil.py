@@ -39,7 +39,7 @@ from drivers.sonar import SonarDriverConfig
 from interfaces.keys import Keys
 from interfaces.messages import EpisodeRequest, EpisodeStart, SimTruth
 from interfaces.node import Node, Request, configure_logging, open_node
-from interfaces.session import ZenohConfig
+from interfaces.session import ZenohConfig, zenoh_from_args
 from sim.base_node import episode_seed
 from sim.emulators.camera_source import CameraEmulator
 from sim.emulators.odrive import OdriveEmulatorConfig, OdrivePair
@@ -262,8 +262,7 @@ def main(argv: list[str]) -> int:
         hardware, zenoh, robot, level = load_hardware(args.config)
     except ValueError as error:
         parser.error(str(error))
-    if args.connect or args.listen:
-        zenoh = replace(zenoh, connect=args.connect or [], listen=args.listen or [])
+    zenoh = zenoh_from_args(args, listens=False, base=zenoh)
     configure_logging(args.log_level or level)
     scenarios = tuple(name for name in args.scenarios.split(",") if name)
     hil = HilWorld(hardware, scenarios=scenarios, seed=args.seed)
