@@ -5,20 +5,27 @@ Measured in one run, each between two processes on 127.0.0.1:
 - ``zenoh_rtt_us``: the raw round trip. This process publishes a payload as large as one
   tick's sensor samples on ``bench/ping``; an echo process (``python -m bench.latency echo``)
   answers from its Zenoh callback with a payload as large as a ``cmd_vel``. The time is from
-  ``put`` to the answer arriving in this process's inbox queue (the way every node receives).
+  ``put`` to the answer arriving in this process's main thread through the same kind of
+  inbox queue every node receives through. Half the rounds are timed before the control loop
+  and half after it, so a change in the machine's load during the run shows in both figures
+  (each half is reported too).
 - ``loop_latency_us``: the control loop. ``sspql sim-base`` and ``sspql controller`` run
-  lockstep episodes; the base times each tick from its samples leaving to the controller's
-  command arriving (perception, task and learner included).
+  lockstep episodes; the base times each tick from its first sample leaving (before it is
+  encoded) to the controller's command for that tick arriving and being decoded
+  (perception, task and learner included; ticks the base had to resend are left out).
 - ``ticks_per_s``: lockstep ticks per second of that run.
 - ``controller_compute_us``: the part of the loop spent in the controller, from a tick's
   last sample leaving its inbox to the command being sent (task, perception, learner).
 
-Target: loop p99 at most twice the raw round trip's p99. Written to ``DIR/latency.json``.
+The first :data:`WARMUP` round trips and ticks are not timed. The load average is recorded:
+the nodes share the machine, and the tails (p99) follow its load. Target: loop p99 at most
+twice the raw round trip's p99. Written to ``DIR/latency.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import queue
 import sys
 import time
@@ -46,7 +53,11 @@ from sim.launch import (
 PING = f"{Keys('bench').root}/ping"
 PONG = f"{Keys('bench').root}/pong"
 WARMUP = 200
-"""Round trips discarded before timing (routes, caches, first allocations)."""
+"""Round trips, and lockstep ticks, discarded before timing (routes, caches, first
+allocations, publisher declarations)."""
+
+TARGET_RATIO = 2.0
+"""The target: loop p99 at most this many times the raw round trip's p99."""
 
 
 def tick_payload_sizes() -> tuple[int, int]:
@@ -75,9 +86,9 @@ def echo(endpoint: str, reply_size: int, low_latency: bool) -> int:
 def zenoh_rtt(
     rounds: int, payload_size: int, reply_size: int, out: Path, *, low_latency: bool
 ) -> list[float]:
-    """Round-trip times (s) of ``rounds`` pings to an echo process."""
+    """Round-trip times (s) of ``rounds`` pings to an echo process (after :data:`WARMUP`)."""
     endpoint = loopback(free_port())
-    inbox: queue.Queue[object] = queue.Queue()
+    inbox: queue.SimpleQueue[object] = queue.SimpleQueue()  # as interfaces.node's inbox
     with open_session(ZenohConfig(listen=[endpoint], low_latency=low_latency)) as session:
         session.declare_subscriber(PONG, lambda sample: inbox.put_nowait(sample))
         publisher = session.declare_publisher(PING, express=True)
@@ -147,31 +158,45 @@ def run_latency(
     out: Path, *, rounds: int, ticks: int, seed: int, low_latency: bool = False
 ) -> dict[str, object]:
     """Measure both and write ``out/latency.json``; returns what it wrote."""
+    if ticks <= WARMUP or rounds < 2:
+        raise ValueError(f"need ticks > {WARMUP} and rounds >= 2, got {ticks} and {rounds}")
     out.mkdir(parents=True, exist_ok=True)
+    load_before = os.getloadavg()
     sent, answered = tick_payload_sizes()
-    rtt = zenoh_rtt(rounds, sent, answered, out, low_latency=low_latency)
+    rtt_before = zenoh_rtt(rounds // 2, sent, answered, out, low_latency=low_latency)
     base, controller = control_loop(ticks, seed, out, low_latency=low_latency)
+    rtt_after = zenoh_rtt(rounds - rounds // 2, sent, answered, out, low_latency=low_latency)
+    rtt = rtt_before + rtt_after
+    loop = base.loop_latency_s[WARMUP:]
     episode_wall = sum(record.wall_s for record in controller.episodes)
-    rtt_us, loop_us = percentiles_us(rtt), percentiles_us(base.loop_latency_s)
-    compute_us = percentiles_us(controller.tick_compute_s)
+    rtt_us, loop_us = percentiles_us(rtt), percentiles_us(loop)
+    compute_us = percentiles_us(controller.tick_compute_s[WARMUP:])
+    ratio = loop_us["p99"] / rtt_us["p99"]
     report: dict[str, object] = {
         "zenoh_rtt_us": rtt_us,
         "loop_latency_us": loop_us,
         "ticks_per_s": controller.ticks / episode_wall if episode_wall else 0.0,
-        "loop_p99_over_rtt_p99": loop_us["p99"] / rtt_us["p99"],
+        "loop_p99_over_rtt_p99": ratio,
+        "target_met": ratio <= TARGET_RATIO,
+        "zenoh_rtt_before_loop_us": percentiles_us(rtt_before),
+        "zenoh_rtt_after_loop_us": percentiles_us(rtt_after),
         "controller_compute_us": compute_us,
         "payload_bytes": {"base_to_controller": sent, "controller_to_base": answered},
         "low_latency_transport": low_latency,
         "rtt_rounds": len(rtt),
-        "loop_ticks": len(base.loop_latency_s),
+        "loop_ticks": len(loop),
+        "warmup_excluded": WARMUP,
+        "load_average_1_5_15_min": {"start": list(load_before), "end": list(os.getloadavg())},
+        "cpus": os.cpu_count(),
     }
     (out / "latency.json").write_text(json_text(report))
     print(
         f"raw Zenoh round trip p50 {rtt_us['p50']:.0f} us, p99 {rtt_us['p99']:.0f} us; "
         f"control loop p50 {loop_us['p50']:.0f} us, p99 {loop_us['p99']:.0f} us "
-        f"({report['loop_p99_over_rtt_p99']:.2f}x), of it in the controller p50 "
-        f"{compute_us['p50']:.0f} us, p99 {compute_us['p99']:.0f} us; "
-        f"{report['ticks_per_s']:.0f} lockstep ticks/s"
+        f"({ratio:.2f}x, target {TARGET_RATIO:g}x {'met' if ratio <= TARGET_RATIO else 'missed'}),"
+        f" of it in the controller p50 {compute_us['p50']:.0f} us, p99 "
+        f"{compute_us['p99']:.0f} us; {report['ticks_per_s']:.0f} lockstep ticks/s; "
+        f"load average {load_before[0]:.1f} on {os.cpu_count()} CPUs"
     )
     return report
 
@@ -182,7 +207,9 @@ def main(argv: list[str]) -> int:
         return echo(argv[1], int(argv[2]), argv[3] == "1")
     parser = argparse.ArgumentParser(prog="sspql bench latency", description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, help="output directory")
-    parser.add_argument("--rounds", type=int, default=5000, help="raw round trips timed")
+    parser.add_argument(
+        "--rounds", type=int, default=10000, help="raw round trips timed (half before the loop)"
+    )
     parser.add_argument("--ticks", type=int, default=10000, help="lockstep ticks timed")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--low-latency", action="store_true", help="Zenoh low-latency transport")

@@ -16,6 +16,7 @@ import math
 import msgspec
 import numpy as np
 
+from interfaces.camera_model import bearing_column, column_bearing, focal_length
 from sim.geometry import ray_to_room
 from sim.noise import NormalStream
 from sim.sensors import CameraConfig, ObjectView, camera_view
@@ -70,7 +71,7 @@ class FrameRenderer:
         self.camera = camera or CameraConfig()
         self.config = config or RenderConfig()
         # Focal length (px) that spans the field of view across the image width.
-        self.focal = 0.5 * self.config.width / math.tan(0.5 * self.camera.fov)
+        self.focal = focal_length(self.config.width, self.camera.fov)
         self._centre_column = 0.5 * self.config.width
         self._centre_row = 0.5 * self.config.height
         self._column_bearings = [self.bearing(c + 0.5) for c in range(self.config.width)]
@@ -78,11 +79,11 @@ class FrameRenderer:
 
     def column(self, bearing: float) -> float:
         """Image column (px, from the left edge) where a bearing (rad, left positive) falls."""
-        return self._centre_column - self.focal * math.tan(bearing)
+        return bearing_column(bearing, centre=self._centre_column, focal=self.focal)
 
     def bearing(self, column: float) -> float:
         """Bearing (rad, left positive) of an image column (px from the left edge)."""
-        return math.atan((self._centre_column - column) / self.focal)
+        return column_bearing(column, centre=self._centre_column, focal=self.focal)
 
     def _row(self, height: float, depth: float) -> float:
         """Image row (px, from the top) of a point ``height`` m above the floor ``depth`` m

@@ -15,6 +15,7 @@ from typing import Literal, NamedTuple
 
 import msgspec
 
+from interfaces.camera_model import ObjectShape, range_from_size
 from interfaces.messages import N_SONARS, Blob, BlobList, SonarGeometry, SonarScan
 from sim.geometry import ray_to_room, ray_to_square, square_angular_extent, wrap_angle
 from sim.noise import NormalStream
@@ -156,6 +157,10 @@ class CameraConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 ObjectKind = Literal["box", "goal"]
 
+MAX_SIZE = math.pi - 1e-4
+"""Widest apparent size (rad) a noisy blob reports: just under a half-turn, the widest any
+object looks from outside it (the domain of the range model)."""
+
 
 class ObjectView(NamedTuple):
     """An object's noise-free image in the camera: its right and left edge bearings (rad,
@@ -211,8 +216,10 @@ class Camera:
     A blob's bearing is that of the middle image column of the object's visible angular
     interval (a pinhole camera: the mean of the edges' tangents, as a blobfinder's centroid
     gives it) plus noise, its size the interval's width with noise, and its range is computed
-    back from that noisy size and the object's known width (so it is noisy, and biased when
-    the box is seen corner-on or cut by the image edge): the distance to the object's centre.
+    back from that noisy size and the object's known width and shape (so it is noisy, and
+    biased when the box is seen corner-on or cut by the image edge): the distance to the
+    object's centre, by :func:`interfaces.camera_model.range_from_size` as the camera driver
+    computes it.
     """
 
     def __init__(self, config: CameraConfig | None = None, *, seed: int | None = None) -> None:
@@ -229,25 +236,22 @@ class Camera:
                 continue
             centre = math.atan(0.5 * (math.tan(view.right) + math.tan(view.left)))
             bearing = centre + cfg.bearing_std * self._normal()
-            size = max((view.left - view.right) * (1.0 + cfg.size_std * self._normal()), 1e-4)
+            noisy = (view.left - view.right) * (1.0 + cfg.size_std * self._normal())
+            size = min(max(noisy, 1e-4), MAX_SIZE)
             blobs.append(
                 Blob(
                     colour=view.colour,
                     bearing=bearing,
                     size=size,
-                    range=range_from_size(view.colour, size, world.config),
+                    range=range_from_size(*object_shape(view.colour, world.config), size),
                 )
             )
         return BlobList(blobs=blobs, stamp=world.time, tick=world.tick)
 
 
-def range_from_size(colour: ObjectKind, size: float, config: WorldConfig) -> float:
-    """Distance (m) to the centre of an object of apparent width ``size`` (rad).
-
-    Box: a face of side ``box_side`` seen face-on, its centre half a side behind the face.
-    Goal marker: a cylinder of diameter ``goal_marker_width``.
-    """
+def object_shape(colour: ObjectKind, config: WorldConfig) -> tuple[ObjectShape, float]:
+    """The camera model's shape and width (m) of an object: the box a face of side
+    ``box_side`` (seen face-on), the goal marker a cylinder of diameter ``goal_marker_width``."""
     if colour == "box":
-        half = 0.5 * config.box_side
-        return half / math.tan(0.5 * size) + half
-    return 0.5 * config.goal_marker_width / math.sin(0.5 * size)
+        return "face", config.box_side
+    return "cylinder", config.goal_marker_width

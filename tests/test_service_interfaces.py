@@ -197,3 +197,28 @@ def test_node_queries_are_validated_and_answered_through_the_loop(
         SonarGeometry,
     }
     assert alpha.drops.snapshot() == {keys.sim_reset: 1}
+
+
+def test_publish_together_delivers_every_sample_and_a_full_inbox_counts_the_rest(
+    two_nodes: tuple[Node, Node],
+) -> None:
+    alpha, beta = two_nodes
+    keys = alpha.keys
+    for key in (keys.odom, keys.cmd_vel):
+        alpha.subscribe(key, Odometry if key == keys.odom else CmdVel)
+    odom = Odometry(x=1.0, y=0.0, theta=0.0, linear=0.0, angular=0.0, stamp=0.1, tick=1)
+    command = CmdVel(linear=0.1, angular=0.0, tick=1)
+    beta.publish_together([(keys.odom, odom), (keys.cmd_vel, command)])
+    events = _events(alpha, 2)
+    assert sorted(events, key=lambda e: e.key) == [  # type: ignore[attr-defined]
+        Received(keys.cmd_vel, command),
+        Received(keys.odom, odom),
+    ]
+    alpha._inbox_size = 2  # a loop that fell behind: the third sample on finds the inbox full
+    for tick in range(2, 7):
+        beta.publish(keys.cmd_vel, msgspec.structs.replace(command, tick=tick))
+    deadline = time.monotonic() + 5.0
+    while alpha.drops.total < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert alpha.drops.snapshot() == {keys.cmd_vel: 3}
+    assert [e.message.tick for e in _events(alpha, 2)] == [2, 3]  # type: ignore[attr-defined]
