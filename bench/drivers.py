@@ -31,6 +31,7 @@ import can
 import numpy as np
 import zenoh
 
+from bench.stats import summary
 from drivers.camera import BlobSegmenter, CameraPipeline
 from drivers.can_base import CanBase, CanBaseConfig, CanBaseDriver, CanBusConfig
 from drivers.frames import FrameFileSource, FrameFileWriter
@@ -51,17 +52,9 @@ PAUSE_S = 0.05
 """Between two commands: longer than the control period, shorter than the deadman."""
 
 
-def summary(samples: list[float]) -> dict[str, float]:
-    """p50, p90, p99, mean and max of ``samples`` (s), in milliseconds."""
-    values = np.array(samples) * 1e3
-    return {
-        "n": float(len(values)),
-        "p50_ms": float(np.percentile(values, 50)),
-        "p90_ms": float(np.percentile(values, 90)),
-        "p99_ms": float(np.percentile(values, 99)),
-        "mean_ms": float(values.mean()),
-        "max_ms": float(values.max()),
-    }
+def ms_summary(samples: list[float]) -> dict[str, float]:
+    """n, p50, p90, p99, mean and max of durations ``samples`` (s), in milliseconds."""
+    return summary(np.asarray(samples) * 1e3, unit="ms")
 
 
 # -- CAN -----------------------------------------------------------------------------------
@@ -171,7 +164,7 @@ def can_latency(transport: str, samples: int) -> dict[str, dict[str, float]]:
                     if delay is not None:
                         delays.append(delay)
                     time.sleep(PAUSE_S)
-                results["zenoh_to_wire"] = summary(delays)
+                results["zenoh_to_wire"] = ms_summary(delays)
             finally:
                 stop.set()
                 node.join(timeout=10)
@@ -191,7 +184,7 @@ def can_latency(transport: str, samples: int) -> dict[str, dict[str, float]]:
                 if delay is not None:
                     delays.append(delay)
                 _settle(base, PAUSE_S)
-            results["driver_to_wire"] = summary(delays)
+            results["driver_to_wire"] = ms_summary(delays)
         finally:
             bus.shutdown()
     return results
@@ -285,8 +278,8 @@ def sonar_rate_and_age(seconds: float) -> dict[str, float | dict[str, float]]:
         ring.close()
     return {
         "scan_rate_hz": scans / span if span > 0 else 0.0,
-        "cycle_to_scan": summary(ages),
-        "oldest_reading_age": summary(oldest),
+        "cycle_to_scan": ms_summary(ages),
+        "oldest_reading_age": ms_summary(oldest),
         "bad_data": float(reader.stats.bad_data + reader.stats.crc_errors),
     }
 
@@ -326,7 +319,7 @@ def camera_time(frames: int, out: Path) -> dict[str, dict[str, float]]:
     finally:
         pipeline.close()
         writer.close()
-    return {"segment_640x480": summary(times), "write_read_segment": summary(through)}
+    return {"segment_640x480": ms_summary(times), "write_read_segment": ms_summary(through)}
 
 
 def main(argv: list[str]) -> int:

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.stats import summary
 from controller.durable import AgentSpec, DurableLearner
 from controller.durable.journal import Journal
 from controller.task.discretiser import Discretiser
@@ -38,14 +39,6 @@ def _spec() -> AgentSpec:
     discretiser = Discretiser()
     return AgentSpec("sspql", discretiser.n_states, len(Primitive), seed=0,
                      goal_states=discretiser.region_a_states())
-
-
-def _percentiles(samples: list[float]) -> dict[str, float]:
-    """n, p50, p99, mean and max of ``samples`` (s), in microseconds."""
-    us = np.asarray(samples) * 1e6
-    return {"n": len(us), "p50_us": float(np.percentile(us, 50)),
-            "p99_us": float(np.percentile(us, 99)), "mean_us": float(us.mean()),
-            "max_us": float(us.max())}
 
 
 def _learn(learner: DurableLearner, steps: int, rng: np.random.Generator,
@@ -81,7 +74,7 @@ def per_transition(root: Path, steps: int) -> dict[str, dict[str, float]]:
             started = time.perf_counter()
             journal.append_step(k % 432, k % 4, 0.0, (k + 1) % 432, False, "{}")
             bare.append(time.perf_counter() - started)
-    return {name: _percentiles(samples)
+    return {name: summary(np.asarray(samples) * 1e6, (50, 99), unit="us")
             for name, samples in {**timings, "journal_append": bare}.items()}
 
 

@@ -5,18 +5,18 @@ HSV ranges (hue 0-179 as OpenCV has it; a range whose lower hue exceeds its uppe
 through red), keeps the largest connected region of each colour, and reports it the way the
 simulated camera does (``sim.sensors.Camera``): ``bearing`` the centre of the region's
 horizontal angular extent (rad, left positive), ``size`` that extent (rad), ``range`` (m)
-from the size and the object's known width: a face of ``width`` seen face-on for the box
-(centre half a width behind the face), a cylinder of diameter ``width`` for the marker.
-Angles come from the pinhole intrinsics in the configuration (``fx``, ``cx``; pixel centres
-at integer coordinates). Frames come from :mod:`drivers.frames`; :class:`CameraPipeline`
-joins source and segmenter and measures frame rate, drops and segmentation time, which the
-node reports in its status.
+from the size and the object's known width and shape: a face of ``width`` seen face-on for
+the box (centre half a width behind the face), a cylinder of diameter ``width`` for the
+marker. Angles and range come from the pinhole model the simulator shares
+(:mod:`interfaces.camera_model`) with the intrinsics in the configuration (``fx``, ``cx``;
+pixel centres at integer coordinates). Frames come from :mod:`drivers.frames`;
+:class:`CameraPipeline` joins source and segmenter and measures frame rate, drops and
+segmentation time, which the node reports in its status.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -29,6 +29,7 @@ from cv2.typing import MatLike
 
 from drivers.frames import FrameFileSource, FrameSource, Image, OpenCvSource
 from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, serve
+from interfaces.camera_model import ObjectShape, column_bearing, range_from_size
 from interfaces.keys import Keys
 from interfaces.messages import Blob, BlobColour, BlobList
 from interfaces.node import Event, Node
@@ -52,7 +53,7 @@ class Intrinsics(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     def bearing(self, u: float) -> float:
         """Bearing (rad, left positive) of image column ``u`` (px)."""
-        return math.atan2(self.cx - u, self.fx)
+        return column_bearing(u, centre=self.cx, focal=self.fx)
 
 
 class HsvRange(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -74,7 +75,7 @@ class ColourTarget(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     ranges: list[HsvRange]
     width: float
-    shape: Literal["face", "cylinder"]
+    shape: ObjectShape
 
     def __post_init__(self) -> None:
         if not self.ranges:
@@ -84,10 +85,7 @@ class ColourTarget(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     def range_from_size(self, size: float) -> float:
         """Distance (m) to the object's centre when it spans ``size`` rad."""
-        half = 0.5 * self.width
-        if self.shape == "face":
-            return half / math.tan(0.5 * size) + half
-        return half / math.sin(0.5 * size)
+        return range_from_size(self.shape, self.width, size)
 
 
 BOX_TARGET = ColourTarget(

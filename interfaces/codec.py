@@ -75,43 +75,53 @@ def _check(message: Message) -> None:
 
 @dataclass(frozen=True, slots=True)
 class _Layout:
-    """The fields of one message type that can hold a number, by how they are checked.
+    """The fields of one message type, grouped by how :func:`_plausible` checks them.
 
-    ``numbers`` gets the values of the float, int and bool fields as a tuple;
-    ``number_lists`` names lists of those, ``message_lists`` lists of messages, ``messages``
-    nested messages. Text, literal and map fields hold no float by their type (and
-    :func:`_refuse` still looks at them).
+    ``numbers`` gets the values of the float, int and bool fields as a tuple (summed);
+    ``number_lists`` names lists of numbers (summed), ``message_lists`` lists of messages and
+    ``messages`` nested messages (recursed into); ``others`` fields of any other type but text
+    (e.g. optional numbers, maps), checked value by value.
     """
 
     numbers: Callable[[Message], tuple[float, ...]]
     number_lists: tuple[str, ...]
     message_lists: tuple[str, ...]
     messages: tuple[str, ...]
+    others: tuple[str, ...]
 
 
 _NUMBER = (msgspec.inspect.FloatType, msgspec.inspect.IntType, msgspec.inspect.BoolType)
+_TEXT = (msgspec.inspect.StrType, msgspec.inspect.LiteralType)
 
 
 @functools.cache
 def _layout(kind: type[Message]) -> _Layout:
     """The :class:`_Layout` of ``kind``, read once from its declared field types."""
-    numbers: list[str] = []
-    lists: dict[bool, list[str]] = {False: [], True: []}  # by "holds messages"
-    messages: list[str] = []
+    groups: dict[str, list[str]] = {
+        group: [] for group in ("numbers", "number_lists", "message_lists", "messages", "others")
+    }
     for field in msgspec.inspect.type_info(kind).fields:  # type: ignore[attr-defined]
-        declared = field.type
-        if isinstance(declared, _NUMBER):
-            numbers.append(field.name)
-        elif isinstance(declared, msgspec.inspect.StructType):
-            messages.append(field.name)
-        elif isinstance(declared, msgspec.inspect.ListType):
-            lists[isinstance(declared.item_type, msgspec.inspect.StructType)].append(field.name)
+        group = _group(field.type)
+        if group:
+            groups[group].append(field.name)
     return _Layout(
-        numbers=_tuple_getter(numbers),
-        number_lists=tuple(lists[False]),
-        message_lists=tuple(lists[True]),
-        messages=tuple(messages),
+        numbers=_tuple_getter(groups.pop("numbers")),
+        **{group: tuple(names) for group, names in groups.items()},
     )
+
+
+def _group(declared: msgspec.inspect.Type) -> str:
+    """The :class:`_Layout` group of a field of type ``declared``; '' for text."""
+    if isinstance(declared, _NUMBER):
+        return "numbers"
+    if isinstance(declared, msgspec.inspect.StructType):
+        return "messages"
+    if isinstance(declared, msgspec.inspect.ListType):
+        if isinstance(declared.item_type, _NUMBER):
+            return "number_lists"
+        if isinstance(declared.item_type, msgspec.inspect.StructType):
+            return "message_lists"
+    return "" if isinstance(declared, _TEXT) else "others"
 
 
 def _tuple_getter(names: list[str]) -> Callable[[Message], tuple[float, ...]]:
@@ -125,8 +135,8 @@ def _tuple_getter(names: list[str]) -> Callable[[Message], tuple[float, ...]]:
     return lambda _message: ()
 
 
-def _plausible(message: object) -> bool:
-    """True if ``message`` is a message with no non-finite number and no list longer than
+def _plausible(message: Message) -> bool:
+    """True if ``message`` holds no non-finite number and no list longer than
     :data:`MAX_LIST_LEN`, at any depth.
 
     A sum is NaN or infinite if any of its terms is, so one ``sum`` checks all the number
@@ -134,8 +144,6 @@ def _plausible(message: object) -> bool:
     every term finite (two 1e308), and a message built in Python (to be encoded) is not
     type-checked, so a field may hold what its type does not say: :func:`_refuse` decides.
     """
-    if not isinstance(message, Message):
-        return False
     layout = _layout(type(message))
     try:
         if not math.isfinite(sum(layout.numbers(message), 0.0)):
@@ -148,9 +156,23 @@ def _plausible(message: object) -> bool:
         return False
     for name in layout.message_lists:
         items = getattr(message, name)
-        if len(items) > MAX_LIST_LEN or not all(map(_plausible, items)):
+        if len(items) > MAX_LIST_LEN or not all(map(_plausible_value, items)):
             return False
-    return all(_plausible(getattr(message, name)) for name in layout.messages)
+    return all(_plausible_value(getattr(message, name)) for name in layout.messages) and all(
+        _plausible_value(getattr(message, name)) for name in layout.others
+    )
+
+
+def _plausible_value(value: object) -> bool:
+    """:func:`_plausible` for a value of any type, one item at a time (what is neither a
+    number, a list nor a message holds no float to check)."""
+    if isinstance(value, Message):
+        return _plausible(value)
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, list):
+        return len(value) <= MAX_LIST_LEN and all(map(_plausible_value, value))
+    return True
 
 
 def _refuse(path: str, value: object) -> None:

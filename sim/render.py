@@ -1,7 +1,8 @@
 """Synthetic camera frames of the world, for the camera driver's emulator.
 
-A pinhole camera at the robot centre, ``camera_height`` above the floor, looking level along
-the robot's heading with the field of view of :class:`~sim.sensors.CameraConfig`. Walls and
+A pinhole camera (:mod:`interfaces.camera_model`, the model the camera driver segments with)
+at the robot centre, ``camera_height`` above the floor, looking level along the robot's
+heading with the field of view of :class:`~sim.sensors.CameraConfig`. Walls and
 floor are flat grey tones; the box and the goal marker are saturated colour rectangles whose
 columns come from :func:`sim.sensors.camera_view` (the same geometry, clipping and occlusion
 as :meth:`Camera.observe`, without its noise), so segmenting a frame recovers the blobs the

@@ -92,6 +92,21 @@ def test_a_float_where_the_type_says_int_is_still_checked_on_encode() -> None:
         encode(built)
 
 
+class _Future(Message, frozen=True):
+    """A message of field types no message has yet: they are checked all the same."""
+
+    maybe: float | None = None
+    grid: list[list[float]] = []
+
+
+def test_fields_of_other_types_are_checked_too() -> None:
+    assert decode(encode(_Future(maybe=1.0, grid=[[1.0], [2.0]])), _Future).grid == [[1.0], [2.0]]
+    with pytest.raises(MessageError, match=r"_Future\.maybe is not finite"):
+        decode(msgspec.msgpack.encode(_Future(maybe=math.nan)), _Future)
+    with pytest.raises(MessageError, match=r"_Future\.grid\[1\]\[0\] is not finite"):
+        decode(msgspec.msgpack.encode(_Future(grid=[[1.0], [math.inf]])), _Future)
+
+
 def test_long_lists_inconsistent_sonar_and_bad_geometry_are_refused() -> None:
     many = [2.5] * (MAX_LIST_LEN + 1)
     with pytest.raises(MessageError, match=rf"SonarScan\.ranges has {MAX_LIST_LEN + 1} items"):

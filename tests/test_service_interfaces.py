@@ -7,7 +7,7 @@ import math
 import os
 import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import msgspec
 import pytest
@@ -20,6 +20,7 @@ from interfaces.messages import (
     EpisodeRequest,
     EpisodeStart,
     EStop,
+    Message,
     Odometry,
     SonarGeometry,
 )
@@ -199,26 +200,56 @@ def test_node_queries_are_validated_and_answered_through_the_loop(
     assert alpha.drops.snapshot() == {keys.sim_reset: 1}
 
 
-def test_publish_together_delivers_every_sample_and_a_full_inbox_counts_the_rest(
+
+
+def _until_routed(node: Node, send: Callable[[], None], keys: set[str]) -> None:
+    """Send until ``node`` received a sample on each of ``keys`` (a fresh subscription is
+    routed after a moment; what is published before is lost), then drain its inbox."""
+    seen: set[str] = set()
+    deadline = time.monotonic() + 5.0
+    while seen != keys:
+        assert time.monotonic() < deadline, f"only {seen} routed"
+        send()
+        event = node.next_event(0.05)
+        while event is not None:
+            if isinstance(event, Received):
+                seen.add(event.key)
+            event = node.next_event(0.05)
+
+
+def test_publish_together_delivers_every_sample(two_nodes: tuple[Node, Node]) -> None:
+    alpha, beta = two_nodes
+    keys = alpha.keys
+    alpha.subscribe(keys.odom, Odometry)
+    alpha.subscribe(keys.cmd_vel, CmdVel)
+    odom = Odometry(x=1.0, y=0.0, theta=0.0, linear=0.0, angular=0.0, stamp=0.1, tick=1)
+    command = CmdVel(linear=0.1, angular=0.0, tick=1)
+    samples: list[tuple[str, Message]] = [(keys.odom, odom), (keys.cmd_vel, command)]
+    _until_routed(alpha, lambda: beta.publish_together(samples), {keys.odom, keys.cmd_vel})
+    beta.publish_together(samples)
+    received = _events(alpha, 2)
+    assert Received(keys.odom, odom) in received
+    assert Received(keys.cmd_vel, command) in received
+    assert alpha.next_event(0.2) is None
+
+
+def test_a_full_inbox_counts_what_it_drops_and_keeps_the_rest(
     two_nodes: tuple[Node, Node],
 ) -> None:
     alpha, beta = two_nodes
     keys = alpha.keys
-    for key in (keys.odom, keys.cmd_vel):
-        alpha.subscribe(key, Odometry if key == keys.odom else CmdVel)
-    odom = Odometry(x=1.0, y=0.0, theta=0.0, linear=0.0, angular=0.0, stamp=0.1, tick=1)
-    command = CmdVel(linear=0.1, angular=0.0, tick=1)
-    beta.publish_together([(keys.odom, odom), (keys.cmd_vel, command)])
-    events = _events(alpha, 2)
-    assert sorted(events, key=lambda e: e.key) == [  # type: ignore[attr-defined]
-        Received(keys.cmd_vel, command),
-        Received(keys.odom, odom),
-    ]
-    alpha._inbox_size = 2  # a loop that fell behind: the third sample on finds the inbox full
-    for tick in range(2, 7):
-        beta.publish(keys.cmd_vel, msgspec.structs.replace(command, tick=tick))
-    deadline = time.monotonic() + 5.0
-    while alpha.drops.total < 3 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert alpha.drops.snapshot() == {keys.cmd_vel: 3}
-    assert [e.message.tick for e in _events(alpha, 2)] == [2, 3]  # type: ignore[attr-defined]
+    slow = Node(alpha.session, keys, "slow", inbox_size=2)  # a loop that fell behind
+    try:
+        slow.subscribe(keys.cmd_vel, CmdVel)
+        stop = CmdVel(linear=0.0, angular=0.0)
+        _until_routed(slow, lambda: beta.publish(keys.cmd_vel, stop), {keys.cmd_vel})
+        for tick in range(1, 6):
+            beta.publish(keys.cmd_vel, msgspec.structs.replace(stop, tick=tick))
+        deadline = time.monotonic() + 5.0
+        while slow.drops.total < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert slow.drops.snapshot() == {keys.cmd_vel: 3}
+        kept = _events(slow, 2)
+        assert [e.message.tick for e in kept if isinstance(e, Received)] == [1, 2]
+    finally:
+        slow.close()

@@ -36,6 +36,7 @@ from drivers.can_base import CanBaseConfig
 from drivers.kinematics import DiffDrive
 from drivers.runner import driver_arguments, load_setup, resolve_path
 from drivers.sonar import SonarDriverConfig
+from interfaces.camera_model import field_of_view
 from interfaces.keys import Keys
 from interfaces.messages import EpisodeRequest, EpisodeStart, SimTruth
 from interfaces.node import Node, Request, configure_logging, open_node
@@ -93,9 +94,8 @@ class HilWorld:
         self.sonar = SonarRingPty(self.geometry, link=_link(hardware.sonar.port))
         self.sonar_model = SonarRing(self.geometry, seed=seed)
         intrinsics = hardware.camera.segmenter.intrinsics
-        fov = 2.0 * math.atan(0.5 * intrinsics.width / intrinsics.fx)
         renderer = FrameRenderer(
-            CameraConfig(fov=fov),
+            CameraConfig(fov=field_of_view(intrinsics.width, intrinsics.fx)),
             RenderConfig(width=intrinsics.width, height=intrinsics.height),
             seed=seed,
         )
