@@ -19,7 +19,9 @@ Measured in one run, each between two processes on 127.0.0.1:
 
 The first :data:`WARMUP` round trips and ticks are not timed. The load average is recorded:
 the nodes share the machine, and the tails (p99) follow its load. Target: loop p99 at most
-twice the raw round trip's p99. Written to ``DIR/latency.json``.
+twice the raw round trip's p99. ``target_met`` is judged against the p99 of each half of the
+round trips: true if the loop meets the target against both, false if against neither, null
+(inconclusive: the load changed during the run) otherwise. Written to ``DIR/latency.json``.
 """
 
 from __future__ import annotations
@@ -172,14 +174,16 @@ def run_latency(
     rtt_us, loop_us = percentiles_us(rtt), percentiles_us(loop)
     compute_us = percentiles_us(controller.tick_compute_s[WARMUP:])
     ratio = loop_us["p99"] / rtt_us["p99"]
+    before_us, after_us = percentiles_us(rtt_before), percentiles_us(rtt_after)
+    verdict = _verdict(loop_us["p99"], before_us["p99"], after_us["p99"])
     report: dict[str, object] = {
         "zenoh_rtt_us": rtt_us,
         "loop_latency_us": loop_us,
         "ticks_per_s": controller.ticks / episode_wall if episode_wall else 0.0,
         "loop_p99_over_rtt_p99": ratio,
-        "target_met": ratio <= TARGET_RATIO,
-        "zenoh_rtt_before_loop_us": percentiles_us(rtt_before),
-        "zenoh_rtt_after_loop_us": percentiles_us(rtt_after),
+        "target_met": verdict,
+        "zenoh_rtt_before_loop_us": before_us,
+        "zenoh_rtt_after_loop_us": after_us,
         "controller_compute_us": compute_us,
         "payload_bytes": {"base_to_controller": sent, "controller_to_base": answered},
         "low_latency_transport": low_latency,
@@ -193,12 +197,26 @@ def run_latency(
     print(
         f"raw Zenoh round trip p50 {rtt_us['p50']:.0f} us, p99 {rtt_us['p99']:.0f} us; "
         f"control loop p50 {loop_us['p50']:.0f} us, p99 {loop_us['p99']:.0f} us "
-        f"({ratio:.2f}x, target {TARGET_RATIO:g}x {'met' if ratio <= TARGET_RATIO else 'missed'}),"
+        f"({ratio:.2f}x: target {TARGET_RATIO:g}x {_VERDICT_TEXT[verdict]}),"
         f" of it in the controller p50 {compute_us['p50']:.0f} us, p99 "
         f"{compute_us['p99']:.0f} us; {report['ticks_per_s']:.0f} lockstep ticks/s; "
         f"load average {load_before[0]:.1f} on {os.cpu_count()} CPUs"
     )
     return report
+
+
+def _verdict(loop_p99: float, *rtt_p99: float) -> bool | None:
+    """Whether ``loop_p99`` meets the target against every reference in ``rtt_p99`` (True),
+    none of them (False), or only some (None)."""
+    met = {loop_p99 <= TARGET_RATIO * reference for reference in rtt_p99}
+    return met.pop() if len(met) == 1 else None
+
+
+_VERDICT_TEXT = {
+    True: "met",
+    False: "missed",
+    None: "inconclusive: met against one half of the round trips only (the load changed)",
+}
 
 
 def main(argv: list[str]) -> int:

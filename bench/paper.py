@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import multiprocessing
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -37,6 +36,7 @@ from bench.optimal import (
     transition_probabilities,
     value_iteration,
 )
+from bench.stats import interval
 from controller.learning import train
 from controller.task import Discretiser, make_approach_agent, make_turn_agent, task_params
 from sim.progress import ProgressBar
@@ -214,19 +214,6 @@ def optimal(
     return results
 
 
-def interval(runs: list[list[int]]) -> tuple[list[float], list[float], list[float]]:
-    """Per episode: mean and the 95% confidence interval (Student t) over the runs."""
-    from scipy import stats
-
-    data = np.array(runs, dtype=float)
-    mean = data.mean(axis=0)
-    n = data.shape[0]
-    if n < 2:
-        return mean.tolist(), mean.tolist(), mean.tolist()
-    half = stats.t.ppf(0.975, n - 1) * data.std(axis=0, ddof=1) / math.sqrt(n)
-    return mean.tolist(), (mean - half).tolist(), (mean + half).tolist()
-
-
 def total_ratio(sspql: list[list[int]], qlearning: list[list[int]]) -> float:
     """Total steps of SSPQL over total steps of Q-learning (all seeds and episodes)."""
     return float(np.sum(sspql)) / float(np.sum(qlearning))
@@ -277,7 +264,8 @@ def bench(
         )
         for learner in LEARNERS:
             mean, low, high = interval(entry[learner])
-            entry[f"{learner}_mean"], entry[f"{learner}_ci95"] = mean, [low, high]
+            entry[f"{learner}_mean"] = mean.tolist()
+            entry[f"{learner}_ci95"] = [low.tolist(), high.tolist()]
     results["ratio"] = {task: results[task]["ratio"] for task in tasks if task != "turn"}
     results["config"] = {
         "seeds": seeds,
