@@ -228,7 +228,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--rounds", type=int, default=10000, help="raw round trips timed (half before the loop)"
     )
-    parser.add_argument("--ticks", type=int, default=10000, help="lockstep ticks timed")
+    parser.add_argument(
+        "--ticks", type=int, default=10000, help=f"lockstep ticks run (the first {WARMUP} untimed)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--low-latency", action="store_true", help="Zenoh low-latency transport")
     args = parser.parse_args(argv)

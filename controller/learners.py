@@ -21,13 +21,14 @@ import json
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Union
+from typing import Any, Literal, Union
 
 import msgspec
 
 from controller.durable import AgentSpec, DurableLearner, StateError
 from controller.learning import learner_config
 from controller.learning.state import write_atomic
+from controller.task.agents import task_params
 from controller.task.behaviour import Agent
 from controller.task.discretiser import N_TURN_STATES, Discretiser, DiscretiserConfig
 from controller.task.primitives import Primitive
@@ -45,8 +46,9 @@ LearnerParam = Union[bool, int, float, str, list[int]]  # noqa: UP007 - msgspec 
 
 class LearnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One learner: its registry name in :func:`controller.learning.make_agent`, its seed and
-    its keyword parameters (``alpha``, ``gamma``, ``epsilon``, ``w_ssp``, ...), validated by
-    the learner registry when the config is made."""
+    the keyword parameters (``alpha``, ``gamma``, ``epsilon``, ``w_ssp``, ...) that override
+    the task's tuned ones (:func:`controller.task.task_params`, the same the paper bench
+    runs); the result is validated by the learner registry when the config is made."""
 
     name: str = "sspql"
     seed: int = 0
@@ -55,7 +57,11 @@ class LearnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def __post_init__(self) -> None:
         if self.seed < 0:
             raise ValueError(f"LearnerConfig.seed must be >= 0, got {self.seed}")
-        learner_config(self.name, **self.params)  # ValueError naming a bad name or parameter
+        learner_config(self.name, **self.effective_params())  # ValueError naming a bad input
+
+    def effective_params(self) -> dict[str, Any]:
+        """The parameters this learner runs with: the task's, then :attr:`params`."""
+        return task_params(self.name, **self.params)
 
 
 class StateConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -82,9 +88,9 @@ class StateConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 def agent_spec(
     subtask: LearnedSubtask, learner: LearnerConfig, discretiser: DiscretiserConfig
 ) -> AgentSpec:
-    """The learner of ``subtask``: ``learner`` over the sub-task's states and goals (approach:
-    every state of the discretiser, goals region "A"; turn: the 24 states of "A", goals facing
-    the goal)."""
+    """The learner of ``subtask``: ``learner`` (with the task's parameters under its own) over
+    the sub-task's states and goals (approach: every state of the discretiser, goals region
+    "A"; turn: the 24 states of "A", goals facing the goal)."""
     if subtask == "approach":
         states = Discretiser(discretiser)
         n_states, goals = states.n_states, states.approach_goal_states()
@@ -93,7 +99,7 @@ def agent_spec(
     else:
         raise ValueError(f"subtask must be one of {LEARNED_SUBTASKS}, got {subtask!r}")
     return AgentSpec(learner.name, n_states, len(Primitive), seed=learner.seed,
-                     goal_states=goals, params=dict(learner.params))
+                     goal_states=goals, params=learner.effective_params())
 
 
 @dataclass(slots=True)

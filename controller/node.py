@@ -15,6 +15,12 @@ active :class:`~interfaces.messages.Fault`, and resumes when all is well again (
 over when its driver clears it or its process is gone). The episode running at that moment is
 recorded as interrupted, not as a result.
 
+Drives stop early when the sonars see something too close in their direction
+(:class:`~controller.task.SonarGuard`, configured by ``guard``), over the sonar ring's geometry
+asked from its queryable (the simulated base or the sonar driver) once the session is open;
+when no answer comes within ``geometry_timeout_s`` the controller runs without the guard and
+logs a warning.
+
 Learning is in memory, or durable with a state directory (``state``): both learners are
 restored before the node reports ready, every transition is journaled before the next action,
 and the episode numbering goes on from the last run (:mod:`controller.learners`).
@@ -57,6 +63,7 @@ from controller.task import (
     Discretiser,
     DiscretiserConfig,
     EpisodeEnd,
+    GuardConfig,
     Perception,
     PerceptionConfig,
     PrimitiveConfig,
@@ -65,10 +72,12 @@ from controller.task import (
     PushRule,
     SearchConfig,
     SearchRule,
+    SonarGuard,
     Subtask,
     TaskConfig,
     Transition,
 )
+from interfaces.codec import MessageError, decode
 from interfaces.keys import Keys
 from interfaces.messages import (
     BlobList,
@@ -80,6 +89,7 @@ from interfaces.messages import (
     Message,
     Odometry,
     SimTruth,
+    SonarGeometry,
     SonarScan,
 )
 from interfaces.node import (
@@ -112,6 +122,9 @@ LEARNED = frozenset({Subtask.APPROACH, Subtask.TURN})
 CHECK_PERIOD_S = 0.02
 """How often staleness and liveliness are looked at (well under any staleness limit)."""
 
+GEOMETRY_RETRY_S = 0.1
+"""Pause between two asks for the sonar geometry while no queryable answers yet."""
+
 
 class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The controller node. Times in seconds.
@@ -120,8 +133,10 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
     runs until stopped. ``max_episode_ticks``: end an episode after this many control ticks
     (0: never). ``drivers``: the nodes whose liveliness tokens must be present (and whose
     faults pause it) to command. ``approach`` / ``turn``: the learners of the two learned
-    sub-tasks; ``state``: where they are kept (None: in memory). The rest configures the
-    task's parts (step limits, states, perception, primitives, the search and push rules).
+    sub-tasks; ``state``: where they are kept (None: in memory). ``geometry_timeout_s``: how
+    long to keep asking for the sonar geometry at start-up before running without the sonar
+    ``guard``. The rest configures the task's parts (step limits, states, perception,
+    primitives, the search and push rules).
     """
 
     robot: str = "sim"
@@ -133,6 +148,7 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
     max_episode_ticks: int = 0
     stale_s: float = 0.5
     reset_timeout_s: float = 1.0
+    geometry_timeout_s: float = 5.0
     episodes_file: str = ""
     approach: LearnerConfig = LearnerConfig(seed=0)
     turn: LearnerConfig = LearnerConfig(seed=1)
@@ -141,11 +157,12 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
     discretiser: DiscretiserConfig = DiscretiserConfig()
     perception: PerceptionConfig = PerceptionConfig()
     primitives: PrimitiveConfig = PrimitiveConfig()
+    guard: GuardConfig = GuardConfig()
     search: SearchConfig = SearchConfig()
     push: PushConfig = PushConfig()
 
     def __post_init__(self) -> None:
-        for name in ("stale_s", "reset_timeout_s"):
+        for name in ("stale_s", "reset_timeout_s", "geometry_timeout_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ControllerNodeConfig.{name} must be > 0 s, got {value}")
@@ -202,9 +219,13 @@ def agent_specs(config: ControllerNodeConfig) -> dict[LearnedSubtask, AgentSpec]
     }
 
 
-def make_task(config: ControllerNodeConfig, learners: TaskLearners) -> BoxPushTask:
-    """The task of ``config`` learning with ``learners``."""
-    executor = PrimitiveExecutor(config.primitives)
+def make_task(
+    config: ControllerNodeConfig, learners: TaskLearners, geometry: SonarGeometry | None
+) -> BoxPushTask:
+    """The task of ``config`` learning with ``learners``; its drives guarded by the sonars of
+    ``geometry`` (None: unguarded)."""
+    guard = SonarGuard(geometry, config.guard) if geometry is not None else None
+    executor = PrimitiveExecutor(config.primitives, guard=guard)
     return BoxPushTask(
         learners.approach,
         learners.turn,
@@ -557,6 +578,32 @@ def _zero(odom: Odometry) -> CmdVel:
     return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
 
 
+def fetch_sonar_geometry(node: Node, timeout_s: float) -> SonarGeometry | None:
+    """The sonar ring's geometry from its queryable, asked again every
+    :data:`GEOMETRY_RETRY_S` until a valid answer comes, ``timeout_s`` (s) pass or the node is
+    stopped (None then: a warning is logged)."""
+    deadline = time.monotonic() + timeout_s
+    key = node.keys.sonar_geometry
+    while not node.stopping:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            break
+        for reply in node.session.get(key, timeout=remaining):
+            if reply.ok is None:
+                continue
+            try:
+                geometry = decode(reply.ok.payload.to_bytes(), SonarGeometry)
+            except MessageError as error:
+                node.log.warning("bad sonar geometry on %s: %s", key, error)
+                continue
+            node.log.info("sonar guard over a ring of %d sonars", len(geometry.angles))
+            return geometry
+        node.shutdown.event.wait(min(GEOMETRY_RETRY_S, max(deadline - time.monotonic(), 0.0)))
+    node.log.warning("no sonar geometry on %s within %g s: drives run without the sonar guard",
+                     key, timeout_s)
+    return None
+
+
 def run_controller(
     config: ControllerNodeConfig,
     zenoh: ZenohConfig,
@@ -568,8 +615,9 @@ def run_controller(
 ) -> ControllerResult:
     """Run the controller until its episodes are done, SIGINT/SIGTERM, or ``stop``.
 
-    The learners are restored first (``config.state``), so ``hooks.ready`` means "restored,
-    declared and listening"; ``status`` gets the node's state line (about once a second);
+    The learners are restored (``config.state``) and the sonar geometry asked for
+    (:func:`fetch_sonar_geometry`) first, so ``hooks.ready`` means "restored, guarded, declared
+    and listening"; ``status`` gets the node's state line (about once a second);
     ``observer`` builds a recorder for the task (called once the task exists). On the way out
     the motors are stopped, the session closed, then the durable learners snapshotted.
     """
@@ -581,7 +629,8 @@ def run_controller(
         open_node(zenoh, keys, config.name, stop=stop) as node,
     ):
         node.log.info("%s", learners.describe())
-        task = make_task(config, learners)
+        geometry = fetch_sonar_geometry(node, config.geometry_timeout_s)
+        task = make_task(config, learners, geometry)
         controller = Controller(config, node, task, learners, observer(task) if observer else None)
         for key, kind in (
             (keys.odom, Odometry),

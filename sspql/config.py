@@ -86,12 +86,13 @@ class ControllerSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     max_episode_ticks: int = _NODE.max_episode_ticks
     stale_s: float = _NODE.stale_s
     reset_timeout_s: float = _NODE.reset_timeout_s
+    geometry_timeout_s: float = _NODE.geometry_timeout_s
     episodes_file: str = _NODE.episodes_file
     task: TaskConfig = _NODE.task
     discretiser: DiscretiserConfig = _NODE.discretiser
     perception: PerceptionConfig = _NODE.perception
     primitives: PrimitiveConfig = _NODE.primitives
-    guard: GuardConfig = GuardConfig()
+    guard: GuardConfig = _NODE.guard
     search: SearchConfig = _NODE.search
     push: PushConfig = _NODE.push
     learning: LearningConfig = LearningConfig()
@@ -182,10 +183,11 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             mode=self.sim.mode if self.sim is not None else "realtime",
             sim=self.sim is not None, drivers=tuple(self.driver_nodes()),
             episodes=c.episodes, max_episode_ticks=c.max_episode_ticks, stale_s=c.stale_s,
-            reset_timeout_s=c.reset_timeout_s, episodes_file=c.episodes_file,
+            reset_timeout_s=c.reset_timeout_s, geometry_timeout_s=c.geometry_timeout_s,
+            episodes_file=c.episodes_file,
             approach=c.learning.approach, turn=c.learning.turn, state=self.state, task=c.task,
             discretiser=c.discretiser, perception=c.perception, primitives=c.primitives,
-            search=c.search, push=c.push,
+            guard=c.guard, search=c.search, push=c.push,
         )
 
     def agent_spec(self, subtask: LearnedSubtask) -> AgentSpec:

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
+from controller.task import SSPQL_PARAMS, task_params
 from controller.task.discretiser import N_TURN_STATES, Discretiser
 from drivers.cli import DRIVERS
 from interfaces.session import ZenohConfig
@@ -178,11 +179,23 @@ def test_the_deployment_derives_each_nodes_configuration() -> None:
     assert approach.n_states == Discretiser().n_states and approach.n_actions == 4
     assert approach.goal_states == Discretiser().approach_goal_states()
     assert (turn.n_states, turn.seed) == (N_TURN_STATES, 1)
-    assert approach.params == {"alpha": 0.8, "gamma": 0.8, "epsilon": 0.1}
+    assert approach.params == task_params("sspql", alpha=0.8, gamma=0.8, epsilon=0.1)
+    assert approach.params["kappa"] == SSPQL_PARAMS["kappa"]  # the task's, not the bare default
     approach.build()  # the registry accepts it
     robot = load(ROOT / "config" / "robot.toml").controller_node()
     assert (robot.sim, robot.mode, robot.drivers) == (False, "realtime",
                                                       ("can-base", "sonar", "camera"))
+
+
+def test_the_file_overrides_single_learner_parameters_and_the_guard(tmp_path: Path) -> None:
+    path = tmp_path / "deploy.toml"
+    path.write_text(MINIMAL + "[controller.guard]\nstop_range = 0.3\n"
+                    "[controller.learning.approach]\nparams = { kappa = 1.0 }\n")
+    deployment = load(path)
+    node = deployment.controller_node()
+    assert node.guard.stop_range == 0.3
+    assert deployment.agent_spec("approach").params == task_params("sspql", kappa=1.0)
+    assert deployment.agent_spec("turn").params == task_params("sspql")
 
 
 def test_config_check_command_exit_codes(tmp_path: Path,

@@ -1,0 +1,72 @@
+"""The controller's sonar guard: the ring geometry asked from its queryable at start-up, the
+guard built from it (or no guard, with a warning, when nobody answers in time)."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from controller.learners import open_learners
+from controller.node import ControllerNodeConfig, agent_specs, fetch_sonar_geometry, make_task
+from controller.task import GuardConfig
+from interfaces.keys import Keys
+from interfaces.messages import SonarGeometry
+from interfaces.node import Node
+from interfaces.session import ZenohConfig, loopback, open_session
+
+GEOMETRY = SonarGeometry(angles=[0.0, 1.5, 3.14159], beam_width=0.2, min_range=0.1,
+                         max_range=5.0)
+
+
+@pytest.fixture
+def nodes(loopback_port: int) -> Iterator[tuple[Node, Node]]:
+    """A listening "sonar" node and a connected "controller" node, both closed at the end."""
+    keys = Keys("t")
+    endpoint = loopback(loopback_port)
+    with (
+        open_session(ZenohConfig(listen=[endpoint])) as served,
+        open_session(ZenohConfig(connect=[endpoint])) as asking,
+    ):
+        sonar, controller = Node(served, keys, "sonar"), Node(asking, keys, "controller")
+        try:
+            yield sonar, controller
+        finally:
+            sonar.close()
+            controller.close()
+
+
+def test_the_geometry_served_later_is_fetched_and_guards_the_drives(
+    nodes: tuple[Node, Node],
+) -> None:
+    sonar, controller = nodes
+    late = threading.Timer(0.3, sonar.serve_constant, (sonar.keys.sonar_geometry, GEOMETRY))
+    late.start()  # the base comes up after the controller: asked again until it answers
+    try:
+        geometry = fetch_sonar_geometry(controller, 10.0)
+    finally:
+        late.cancel()
+        late.join()
+    assert geometry == GEOMETRY
+    config = ControllerNodeConfig(guard=GuardConfig(stop_range=0.2))
+    with open_learners(agent_specs(config), None) as learners:
+        guard = make_task(config, learners, geometry).executor.guard
+    assert guard is not None and guard.config.stop_range == 0.2
+    assert (guard.ahead, guard.behind) == ([0], [2])
+
+
+def test_no_geometry_within_the_deadline_means_no_guard_and_a_warning(
+    nodes: tuple[Node, Node], caplog: pytest.LogCaptureFixture
+) -> None:
+    _, controller = nodes
+    started = time.monotonic()
+    with caplog.at_level(logging.WARNING):
+        assert fetch_sonar_geometry(controller, 0.3) is None
+    assert 0.3 <= time.monotonic() - started < 3.0
+    assert "without the sonar guard" in caplog.text
+    config = ControllerNodeConfig()
+    with open_learners(agent_specs(config), None) as learners:
+        assert make_task(config, learners, None).executor.guard is None
