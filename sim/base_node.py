@@ -41,7 +41,6 @@ from interfaces.messages import (
     Message,
     Odometry,
     SimClock,
-    SimTruth,
     SonarScan,
 )
 from interfaces.node import (
@@ -201,19 +200,7 @@ class SimBase:
         stamp = {"tick": self.tick, "stamp": self.time}
         sonar = msgspec.structs.replace(self.sonar.scan(self.world), **stamp)
         blobs = msgspec.structs.replace(self.camera.observe(self.world), **stamp)
-        robot, box = self.world.robot, self.world.box
-        truth = SimTruth(
-            episode=self.episode,
-            tick=self.tick,
-            box_in_goal=self.world.box_in_goal(),
-            robot_x=robot.x,
-            robot_y=robot.y,
-            robot_theta=robot.theta,
-            box_x=box.x,
-            box_y=box.y,
-            box_theta=box.theta,
-            stamp=self.time,
-        )
+        truth = msgspec.structs.replace(self.world.truth(self.episode, self.time), **stamp)
         self._samples = [
             (self.keys.sonar_ranges, sonar),
             (self.keys.camera_blobs, blobs),

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import msgspec
 
-from interfaces.messages import Odometry
+from interfaces.messages import Odometry, SimTruth
 from sim.geometry import Square, disc_square_contact, wrap_angle
 from sim.noise import NormalStream
 from sim.validation import check_positive, check_range
@@ -435,6 +435,22 @@ class World:
             angular=self._ow,
             stamp=self.time,
             tick=self._tick,
+        )
+
+    def truth(self, episode: int, stamp: float) -> SimTruth:
+        """The ground truth now, as the simulator publishes it (``stamp`` in the sender's clock)."""
+        self._require_reset()
+        return SimTruth(
+            episode=episode,
+            tick=self._tick,
+            box_in_goal=self.box_in_goal(),
+            robot_x=self._rx,
+            robot_y=self._ry,
+            robot_theta=self._rth,
+            box_x=self._bx,
+            box_y=self._by,
+            box_theta=self._bth,
+            stamp=stamp,
         )
 
     def _require_reset(self) -> None:

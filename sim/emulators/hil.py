@@ -163,19 +163,7 @@ class HilWorld:
         self.world.step(0.5 * (left + right) / dt, (right - left) / self.drive.config.track / dt)
         self.sonar.send_scan(self.sonar_model.scan(self.world), int(1e3 * (now - self._started)))
         self.camera.publish(self.world, now)
-        robot, box = self.world.robot, self.world.box
-        return SimTruth(
-            episode=self.episode,
-            tick=self.world.tick,
-            box_in_goal=self.world.box_in_goal(),
-            robot_x=robot.x,
-            robot_y=robot.y,
-            robot_theta=robot.theta,
-            box_x=box.x,
-            box_y=box.y,
-            box_theta=box.theta,
-            stamp=now,
-        )
+        return self.world.truth(self.episode, now)
 
     def close(self) -> None:
         """Remove the ptys, links and the frame file."""
