@@ -305,6 +305,7 @@ class Controller:
         self.last_command: CmdVel | None = None
         self.used_blobs: BlobList | None = None
         self.learning_steps = 0
+        self._published_state: tuple[object, ...] | None = None
         self.ticks = 0
         self._check_due = -math.inf
         self.compute = Timings()
@@ -374,8 +375,9 @@ class Controller:
         clearing lifts that pause (faults of nodes this controller does not wait for are
         logged only)."""
         if fault.source not in self.config.drivers:
-            self.node.log.info("fault of %s (not a driver of this controller): %s",
-                               fault.source, fault.message)
+            self.node.log.info(
+                "fault of %s (not a driver of this controller): %s", fault.source, fault.message
+            )
             return
         if fault.active:
             self.node.log.warning("fault of %s: %s", fault.source, fault.message)
@@ -529,16 +531,31 @@ class Controller:
         self.node.publish(self.keys.cmd_vel, CmdVel(linear=0.0, angular=0.0, tick=tick))
 
     def _publish_state(self, odom: Odometry | None) -> None:
+        """Publish the ControllerState when what it says changed (not every tick: the
+        sub-task, state and action change once per learning step)."""
         if odom is None:
             latest = self.latest.get(self.keys.odom)
             odom = latest if isinstance(latest, Odometry) else None
+        episode = self.episode.number if self.episode else self.next_episode
+        summary = (
+            str(self.task.subtask),
+            self.task.state,
+            self.task.action,
+            episode,
+            self.learning_steps,
+            self.paused,
+            self.reason,
+        )
+        if summary == self._published_state:
+            return
+        self._published_state = summary
         self.node.publish(
             self.keys.controller_state,
             ControllerState(
-                subtask=str(self.task.subtask),
+                subtask=summary[0],
                 state=self.task.state,
                 action=self.task.action,
-                episode=self.episode.number if self.episode else self.next_episode,
+                episode=episode,
                 step=self.learning_steps,
                 paused=self.paused,
                 reason=self.reason,
@@ -599,8 +616,9 @@ def fetch_sonar_geometry(node: Node, timeout_s: float) -> SonarGeometry | None:
             node.log.info("sonar guard over a ring of %d sonars", len(geometry.angles))
             return geometry
         node.shutdown.event.wait(min(GEOMETRY_RETRY_S, max(deadline - time.monotonic(), 0.0)))
-    node.log.warning("no sonar geometry on %s within %g s: drives run without the sonar guard",
-                     key, timeout_s)
+    node.log.warning(
+        "no sonar geometry on %s within %g s: drives run without the sonar guard", key, timeout_s
+    )
     return None
 
 

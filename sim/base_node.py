@@ -222,8 +222,7 @@ class SimBase:
 
     def _publish(self, now: float) -> None:
         self._published_at = time.monotonic()  # the loop latency starts as the samples leave
-        for key, message in self._samples:
-            self.node.publish(key, message)
+        self.node.publish_together(self._samples)
         self.resend_due = now + self.config.resend_s if self.lockstep else math.inf
 
     def resend(self, now: float) -> None:
@@ -374,9 +373,9 @@ def parse_args(
         "mode": args.mode,
         "seed": args.seed,
         "deadman_s": args.deadman,
-        "scenarios": None if args.scenarios is None else tuple(
-            name for name in args.scenarios.split(",") if name
-        ),
+        "scenarios": None
+        if args.scenarios is None
+        else tuple(name for name in args.scenarios.split(",") if name),
     }
     try:
         config = msgspec.structs.replace(
