@@ -97,7 +97,6 @@ def lockstep_run(
         blobs = msgspec.structs.replace(camera.observe(world), **stamp)
         sim.on_tick(world, scan, blobs)
         command = task.tick(odom, blobs, scan)
-        task.after_command()  # the node runs it right after publishing the command
         hooks.tick(odom, blobs, scan)
         world.step(command.linear, command.angular)
     rec.close()

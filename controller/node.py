@@ -501,10 +501,9 @@ class Controller:
         self.episode.ticks[subtask] += 1
         self.ticks += 1
         done = self.task.done
-        if not done:  # answer first: learning and the observer then overlap the base's step
+        if not done:  # answer first: the observer (recording) then overlaps the base's step
             self._command(msgspec.structs.replace(command, tick=odom.tick, stamp=odom.stamp))
             self.compute.add(time.monotonic() - now)
-            self.task.after_command()
         if self.observer is not None:
             self.observer.tick(odom, fresh_blobs, scan)
         if done:

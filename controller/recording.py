@@ -505,9 +505,8 @@ class TaskRecording:
     """Hooks a :class:`ControllerRecorder` to a :class:`BoxPushTask` and its agents.
 
     Pass :meth:`on_step` and :meth:`on_episode` as the task's callbacks (or call them from
-    yours) and call :meth:`tick` right after every ``task.tick`` and ``task.after_command``:
-    the callbacks fire inside those, before this tick's odometry is known here, so they only
-    queue their event
+    yours) and call :meth:`tick` right after every ``task.tick``: the callbacks fire inside
+    ``task.tick``, before this tick's odometry is known here, so they only queue their event
     and :meth:`tick` records it with the odometry and estimates the task just used. Learning
     steps are counted over the whole run (the ``step`` timeline); the ``episode`` timeline is
     the task's episode.

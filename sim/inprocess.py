@@ -121,7 +121,6 @@ def run(
             scan = sonar.scan(world) if executor.needs_sonar else None
             command = task.tick(odom, camera.observe(world), scan)
             world.step(command.linear, command.angular)
-            task.after_command()
             if world.box_in_goal() or task.done:
                 break
         report = reports[-1]

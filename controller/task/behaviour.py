@@ -8,13 +8,6 @@ episodes end on termination or the step limit; a failed ``turn`` (the robot left
 goes back to ``approach``, a failed ``push`` (the box was lost) to ``search``. The whole task
 is done when the estimated box is in the estimated goal.
 
-Learning work is kept off the command path: at the tick a primitive completes, :meth:`tick`
-answers zero velocity (the robot stops between primitives: the primitive has run to
-completion, then the state is observed) and defers the learning step (state, observe, replan,
-act, start the next primitive) to :meth:`after_command`, which every caller runs right after
-sending or applying that command. The next tick runs the new primitive. Callers do the same
-two calls in the same order, so a seeded run is the same whether in-process or over Zenoh.
-
 The same object runs in-process (``sspql inprocess``) and inside the Zenoh controller node:
 it only sees odometry, camera blobs and sonar, and only answers velocity commands.
 """
@@ -133,8 +126,6 @@ class BoxPushTask:
         """Learning steps of the current sub-task episode."""
         self._ticks = 0
         self._pending: tuple[int, int] | None = None
-        self._deferred: Odometry | None = None
-        """The odometry of the tick whose learning step :meth:`after_command` still owes."""
 
     @property
     def done(self) -> bool:
@@ -169,11 +160,7 @@ class BoxPushTask:
         self.paused, self.pause_reason = False, ""
 
     def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None) -> CmdVel:
-        """Fuse this tick's sensors and return the velocity command for it.
-
-        Send (or apply) the command, then call :meth:`after_command`: at a learning-step
-        boundary the command is zero velocity and the step itself runs there.
-        """
+        """Fuse this tick's sensors and return the velocity command for it."""
         if self.paused or self.subtask is Subtask.DONE:
             return _stop(odom)
         self.perception.update(odom, blobs)
@@ -188,36 +175,16 @@ class BoxPushTask:
             return self._push(odom)
         return self._learned(odom, sonar)
 
-    def after_command(self) -> None:
-        """Run the learning step the last :meth:`tick` deferred (nothing if it deferred none).
-
-        Call it right after sending the tick's command, so the learners' work (observe, the
-        SSPQL replan, act) overlaps the robot's next control period instead of delaying the
-        command. The step uses the odometry of that tick; its primitive runs from the next.
-        """
-        odom, self._deferred = self._deferred, None
-        if odom is not None:
-            self._learning_step(odom)
-
     # -- sub-tasks --------------------------------------------------------------------------
 
     def _learned(self, odom: Odometry, sonar: SonarScan | None) -> CmdVel:
-        """approach/turn: run the primitive; at its end stop and defer the learning step."""
+        """approach/turn: run the primitive; at its end record the step and choose the next."""
         if not self.executor.done:
             return self.executor.update(odom, sonar)
-        self._deferred = odom
-        return _stop(odom)
-
-    def _learning_step(self, odom: Odometry) -> None:
-        """Record the finished primitive (if any) and start the next one.
-
-        An episode may end at once and hand over; when the hand-over leaves the learned
-        sub-tasks (push), nothing is started and the next tick runs that sub-task.
-        """
-        for _ in range(len(Subtask)):
+        for _ in range(len(Subtask)):  # an episode may end at once and hand over
             subtask = self.subtask
             if subtask not in self.agents:
-                return
+                return self._push(odom) if subtask is Subtask.PUSH else _stop(odom)
             state = self.perception.state(odom)
             local = self._local(subtask, state)
             self.state = state
@@ -233,7 +200,8 @@ class BoxPushTask:
             self._pending = (local, action)
             self.action = action
             self.executor.start(action, odom)
-            return
+            return self.executor.update(odom, sonar)
+        return _stop(odom)
 
     def _finish_step(self, subtask: Subtask, local: int, state: int) -> bool:
         """Report the finished primitive; True when it ended the sub-task episode."""
@@ -296,7 +264,6 @@ class BoxPushTask:
         self.steps = 0
         self._ticks = 0
         self._pending = None
-        self._deferred = None
         self.action = -1
         self.executor.stop()
         if subtask is Subtask.SEARCH:
