@@ -17,6 +17,7 @@ paper bench and its optimal-policy model share.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from typing import Any
 
 import gymnasium as gym
@@ -184,7 +185,7 @@ def jittered(pose: Pose, rng: np.random.Generator, position: float, heading: flo
     return Pose(pose.x + position * dx, pose.y + position * dy, pose.theta + heading * dth)
 
 
-class _BoxPushEnv(gym.Env):  # Discrete spaces, plain int observations (as toy_text envs)
+class _BoxPushEnv(gym.Env, ABC):  # Discrete spaces, plain int observations (as toy_text envs)
     """What both sub-task envs share: the sim, the Discrete(4) actions and the step loop."""
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -229,15 +230,17 @@ class _BoxPushEnv(gym.Env):  # Discrete spaces, plain int observations (as toy_t
             "completed": completed,
         }
 
+    @abstractmethod
     def _place(self, seed: int) -> bool:
         """Set up one start scene from ``seed``; False when it is unusable (retry)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _local(self, state: int) -> int:
-        raise NotImplementedError
+        """The sub-task's observation of a full 432-state id."""
 
+    @abstractmethod
     def _outcome(self, state: int) -> tuple[float, bool]:
-        raise NotImplementedError
+        """Reward and termination of arriving in ``state``."""
 
 
 class BoxPushApproachEnv(_BoxPushEnv):

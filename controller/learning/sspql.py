@@ -11,6 +11,7 @@ epsilon-greedy for ``act`` and with epsilon 0 for ``greedy``: the bonus belongs 
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Iterable
 from typing import Protocol
 
@@ -79,7 +80,7 @@ class Planner(Protocol):
         ...
 
 
-class SSPAgent(ModelAgent):
+class SSPAgent(ModelAgent, ABC):
     """Q-learning with the eq. 4 bonus from some planner's plan (base of sspql, sspql_exact)."""
 
     config: SSPConfig
@@ -96,8 +97,9 @@ class SSPAgent(ModelAgent):
         """The plan of the last replan (paths, costs, Vssp)."""
         self._planner = self._make_planner()
 
+    @abstractmethod
     def _make_planner(self) -> Planner:
-        raise NotImplementedError
+        """The planner this learner's bonus comes from (faithful Dijkstra or exact SSP)."""
 
     def _mu(self) -> float:
         return self.config.mu
