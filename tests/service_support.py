@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 import zenoh
@@ -12,7 +13,8 @@ import zenoh
 from interfaces.codec import MessageError, decode
 from interfaces.keys import Keys
 from interfaces.messages import Message
-from interfaces.session import ZenohConfig, open_session
+from interfaces.node import Node
+from interfaces.session import ZenohConfig, loopback, open_session
 
 M = TypeVar("M", bound=Message)
 
@@ -83,3 +85,21 @@ def node_args(node: str, endpoint: str, *extra: str) -> list[str]:
     """Command line of ``sspql <node>`` on ``endpoint`` (the base listens, others connect)."""
     side = "--listen" if node == "sim-base" else "--connect"
     return [node, side, endpoint, "--log-level", "INFO", *extra]
+
+
+@contextmanager
+def node_pair(port: int, listener: str, connector: str) -> Iterator[tuple[Node, Node]]:
+    """Two nodes on 127.0.0.1:``port`` (robot "t"): ``listener`` listens, ``connector``
+    connects; both nodes and sessions are closed on exit, pass or fail."""
+    keys = Keys("t")
+    endpoint = loopback(port)
+    with (
+        open_session(ZenohConfig(listen=[endpoint])) as served,
+        open_session(ZenohConfig(connect=[endpoint])) as asking,
+    ):
+        first, second = Node(served, keys, listener), Node(asking, keys, connector)
+        try:
+            yield first, second
+        finally:
+            first.close()
+            second.close()

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from learning_examples import CHAIN_COSTS, chain_model
 
+from bench.compare import greedy_distribution
 from bench.ground_truth import optimal_score, policy_score, tabular_mdp
 from controller.learning import (
     Agent,
@@ -45,15 +46,6 @@ def test_model_based_learners_learn_the_corridor_in_a_few_episodes(name: str) ->
     assert [agent.greedy(s) for s in range(7)] == [1] * 7
 
 
-def greedy_policy(agent: Agent) -> np.ndarray:
-    """The greedy policy as a distribution: uniform over the tied best actions."""
-    policy = np.zeros((agent.n_states, agent.n_actions))
-    for s in range(agent.n_states):
-        values = agent.policy_values(s)
-        best = values == values.max()
-        policy[s, best] = 1.0 / best.sum()
-    return policy
-
 
 @pytest.mark.parametrize(("name", "episodes", "at_least"), [
     ("dyna_q", 200, 0.9), ("prioritized_sweeping", 150, 0.9)])
@@ -64,7 +56,7 @@ def test_frozen_lake_against_its_exact_optimum(name: str, episodes: int,
     assert mdp is not None and optimal_score(mdp) == pytest.approx(0.7442, abs=1e-4)
     agent = make_agent(name, 16, 4, seed=0, gamma=0.99)
     train(agent, env, episodes)
-    assert policy_score(mdp, greedy_policy(agent)) >= at_least * optimal_score(mdp)
+    assert policy_score(mdp, greedy_distribution(agent)) >= at_least * optimal_score(mdp)
 
 
 def test_no_frozen_lake_route_is_safe() -> None:

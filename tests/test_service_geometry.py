@@ -9,14 +9,13 @@ import time
 from collections.abc import Iterator
 
 import pytest
+from service_support import node_pair
 
 from controller.learners import open_learners
 from controller.node import ControllerNodeConfig, agent_specs, fetch_sonar_geometry, make_task
 from controller.task import GuardConfig
-from interfaces.keys import Keys
 from interfaces.messages import SonarGeometry
 from interfaces.node import Node
-from interfaces.session import ZenohConfig, loopback, open_session
 
 GEOMETRY = SonarGeometry(angles=[0.0, 1.5, 3.14159], beam_width=0.2, min_range=0.1,
                          max_range=5.0)
@@ -25,18 +24,8 @@ GEOMETRY = SonarGeometry(angles=[0.0, 1.5, 3.14159], beam_width=0.2, min_range=0
 @pytest.fixture
 def nodes(loopback_port: int) -> Iterator[tuple[Node, Node]]:
     """A listening "sonar" node and a connected "controller" node, both closed at the end."""
-    keys = Keys("t")
-    endpoint = loopback(loopback_port)
-    with (
-        open_session(ZenohConfig(listen=[endpoint])) as served,
-        open_session(ZenohConfig(connect=[endpoint])) as asking,
-    ):
-        sonar, controller = Node(served, keys, "sonar"), Node(asking, keys, "controller")
-        try:
-            yield sonar, controller
-        finally:
-            sonar.close()
-            controller.close()
+    with node_pair(loopback_port, "sonar", "controller") as pair:
+        yield pair
 
 
 def test_the_geometry_served_later_is_fetched_and_guards_the_drives(

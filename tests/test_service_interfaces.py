@@ -11,6 +11,7 @@ from collections.abc import Callable, Iterator
 
 import msgspec
 import pytest
+from service_support import node_pair
 
 from controller.node import ControllerNodeConfig
 from interfaces.codec import encode
@@ -26,7 +27,7 @@ from interfaces.messages import (
 )
 from interfaces.node import DropLog, Freshness, Node, Presence, Received, Request, Shutdown
 from interfaces.safety import Applied, Deadman
-from interfaces.session import ZenohConfig, is_loopback, loopback, open_session, zenoh_config
+from interfaces.session import ZenohConfig, is_loopback, loopback, zenoh_config
 from sim.base_node import SimBaseConfig
 
 
@@ -130,18 +131,8 @@ def test_shutdown_signal_handler_only_sets_the_flag() -> None:
 @pytest.fixture
 def two_nodes(loopback_port: int) -> Iterator[tuple[Node, Node]]:
     """A listening node "alpha" and a connected node "beta", both closed at the end."""
-    keys = Keys("t")
-    endpoint = loopback(loopback_port)
-    with (
-        open_session(ZenohConfig(listen=[endpoint])) as sa,
-        open_session(ZenohConfig(connect=[endpoint])) as sb,
-    ):
-        alpha, beta = Node(sa, keys, "alpha"), Node(sb, keys, "beta")
-        try:
-            yield alpha, beta
-        finally:
-            alpha.close()
-            beta.close()
+    with node_pair(loopback_port, "alpha", "beta") as pair:
+        yield pair
 
 
 def _events(node: Node, count: int, timeout: float = 5.0) -> list[object]:
