@@ -1,42 +1,48 @@
 """``sspql bench latency --out DIR``: Zenoh round trip and control-loop latency on loopback.
 
-Measured in one run, each between two processes on 127.0.0.1:
+Measured in one run, each between two processes on 127.0.0.1, in ``--blocks`` alternating
+blocks (round trips, then a control-loop run), so both figures see the same spells of machine
+load: on two shared cores the tails (p99) follow the load, and a ratio of p99s taken minutes
+apart says more about the machine than about the loop. The figures pool every block; each
+block's own figures and ratio are reported too.
 
 - ``zenoh_rtt_us``: the raw round trip. This process publishes a payload as large as one
   tick's sensor samples on ``bench/ping``; an echo process (``python -m bench.latency echo``)
   answers from its Zenoh callback with a payload as large as a ``cmd_vel``. The time is from
   ``put`` to the answer arriving in this process's main thread through the same kind of
-  inbox queue every node receives through. Half the rounds are timed before the control loop
-  and half after it, so a change in the machine's load during the run shows in both figures
-  (each half is reported too).
-- ``loop_latency_us``: the control loop. ``sspql sim-base`` and ``sspql controller`` run
-  lockstep episodes; the base times each tick from its first sample leaving (before it is
-  encoded) to the controller's command for that tick arriving and being decoded
-  (perception, task and learner included; ticks the base had to resend are left out).
-- ``ticks_per_s``: lockstep ticks per second of that run.
+  inbox every node receives through.
+- ``loop_latency_us``: the control loop. Fresh ``sspql sim-base`` and ``sspql controller``
+  processes run one lockstep episode per block; the base times each tick from its first
+  sample leaving (before it is encoded) to the controller's command for that tick arriving
+  and being decoded (perception, task and learner included; ticks the base had to resend are
+  left out).
+- ``ticks_per_s``: lockstep ticks per second of those runs.
 - ``controller_compute_us``: the part of the loop spent in the controller, from a tick's
   last sample leaving its inbox to the command being sent (task, perception, learner).
 
-The first :data:`WARMUP` round trips and ticks are not timed. The load average is recorded:
-the nodes share the machine, and the tails (p99) follow its load. Target: loop p99 at most
-twice the raw round trip's p99. ``target_met`` is judged against the p99 of each half of the
-round trips: true if the loop meets the target against both, false if against neither, null
-(inconclusive: the load changed during the run) otherwise. Written to ``DIR/latency.json``.
+The first :data:`WARMUP` round trips and ticks of each block are not timed. Target: loop p99
+at most twice the raw round trip's p99 (``target_met``, pooled). Written to
+``DIR/latency.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import queue
 import sys
 import time
 from pathlib import Path
 
+import msgspec
+import numpy as np
+
 from controller.node import ControllerResult
 from interfaces.codec import encode
 from interfaces.keys import Keys
 from interfaces.messages import BlobList, CmdVel, Odometry, SimTruth, SonarScan
+from interfaces.node import on_zenoh_thread
 from interfaces.recording import RunRecording
 from interfaces.session import ZenohConfig, loopback, open_session
 from sim.base_node import SimBaseResult
@@ -85,58 +91,72 @@ def echo(endpoint: str, reply_size: int, low_latency: bool) -> int:
     return 0
 
 
-def zenoh_rtt(
-    rounds: int, payload_size: int, reply_size: int, out: Path, *, low_latency: bool
-) -> list[float]:
-    """Round-trip times (s) of ``rounds`` pings to an echo process (after :data:`WARMUP`)."""
-    endpoint = loopback(free_port())
-    inbox: queue.SimpleQueue[object] = queue.SimpleQueue()  # as interfaces.node's inbox
-    with open_session(ZenohConfig(listen=[endpoint], low_latency=low_latency)) as session:
-        session.declare_subscriber(PONG, lambda sample: inbox.put_nowait(sample))
-        publisher = session.declare_publisher(PING, express=True)
-        child = Child(
-            "echo",
-            ["bench", "latency", "echo", endpoint, str(reply_size), str(int(low_latency))],
-            out / "echo.log",
-            stdin=True,
+class Echo:
+    """This process's end of the raw round trip: a session with a ``pong`` inbox and an echo
+    process answering ``ping`` from its Zenoh callback. Open for the whole bench (idle between
+    blocks), so every block times the same route."""
+
+    def __init__(self, payload_size: int, reply_size: int, out: Path, *, low_latency: bool):
+        self.payload = b"p" * payload_size
+        self.reply_size = reply_size
+        self.out = out
+        self.low_latency = low_latency
+
+    def __enter__(self) -> Echo:
+        endpoint = loopback(free_port())
+        self._stack = contextlib.ExitStack()
+        session = self._stack.enter_context(
+            open_session(ZenohConfig(listen=[endpoint], low_latency=self.low_latency))
         )
-        try:
-            payload = b"p" * payload_size
-            deadline = time.monotonic() + 30.0
-            while True:  # until the echo's route exists
-                publisher.put(payload)
-                try:
-                    inbox.get(timeout=0.1)
-                    break
-                except queue.Empty:
-                    if time.monotonic() > deadline or child.exited() is not None:
-                        raise RuntimeError(f"no echo:\n{child.tail()}") from None
-            times = []
-            for i in range(WARMUP + rounds):
-                start = time.perf_counter()
-                publisher.put(payload)
-                inbox.get(timeout=5.0)
-                if i >= WARMUP:
-                    times.append(time.perf_counter() - start)
-            return times
-        finally:
-            child.stop()
+        self.inbox: queue.SimpleQueue[object] = queue.SimpleQueue()  # as a node's inbox
+        session.declare_subscriber(PONG, on_zenoh_thread(self.inbox.put_nowait))
+        self.publisher = session.declare_publisher(PING, express=True)
+        args = ["bench", "latency", "echo", endpoint, str(self.reply_size)]
+        child = Child("echo", [*args, str(int(self.low_latency))], self.out / "echo.log",
+                      stdin=True)
+        self._stack.callback(child.stop)
+        deadline = time.monotonic() + 30.0
+        while True:  # until the echo's route exists
+            self.publisher.put(self.payload)
+            try:
+                self.inbox.get(timeout=0.1)
+                return self
+            except queue.Empty:
+                if time.monotonic() > deadline or child.exited() is not None:
+                    self._stack.close()
+                    raise RuntimeError(f"no echo:\n{child.tail()}") from None
+
+    def __exit__(self, *exc: object) -> None:
+        self._stack.close()
+
+    def round_trips(self, rounds: int) -> list[float]:
+        """Times (s) of ``rounds`` pings, after :data:`WARMUP` untimed ones."""
+        times = []
+        for i in range(WARMUP + rounds):
+            start = time.perf_counter()
+            self.publisher.put(self.payload)
+            self.inbox.get(timeout=5.0)
+            if i >= WARMUP:
+                times.append(time.perf_counter() - start)
+        return times
 
 
 def control_loop(
-    ticks: int, seed: int, out: Path, *, low_latency: bool
+    ticks: int, seed: int, scenario: str, out: Path, *, low_latency: bool
 ) -> tuple[SimBaseResult, ControllerResult]:
-    """Run lockstep episodes of ``ticks`` ticks in total between the two node processes."""
-    episode_ticks = 2000
+    """One lockstep episode of ``ticks`` ticks from ``scenario`` between two fresh node
+    processes (their logs and results in ``out``)."""
     config = SimRunConfig(
         out=str(out),
-        episodes=max(1, ticks // episode_ticks),
+        episodes=1,
         seed=seed,
-        max_episode_ticks=episode_ticks,
+        scenarios=scenario,
+        max_episode_ticks=ticks,
         rerun="off",
         low_latency=low_latency,
         log_level="WARNING",
     )
+    out.mkdir(parents=True, exist_ok=True)
     records = out / "episodes.jsonl"
     for stale in (records, result_path(out, "controller"), result_path(out, "sim-base")):
         stale.unlink(missing_ok=True)
@@ -156,40 +176,82 @@ def control_loop(
     return base, result
 
 
+class Block(msgspec.Struct):
+    """One block of the bench: round trips, then a control loop run right after them."""
+
+    zenoh_rtt_us: dict[str, float]
+    loop_latency_us: dict[str, float]
+    controller_compute_us: dict[str, float]
+    ticks_per_s: float
+    loop_p99_over_rtt_p99: float
+
+
 def run_latency(
-    out: Path, *, rounds: int, ticks: int, seed: int, low_latency: bool = False
+    out: Path, *, rounds: int, ticks: int, blocks: int, seed: int, low_latency: bool = False
 ) -> dict[str, object]:
-    """Measure both and write ``out/latency.json``; returns what it wrote."""
-    if ticks <= WARMUP or rounds < 2:
-        raise ValueError(f"need ticks > {WARMUP} and rounds >= 2, got {ticks} and {rounds}")
+    """Measure both in ``blocks`` alternating blocks and write ``out/latency.json``; returns
+    what it wrote. Each block times ``rounds // blocks`` round trips, then ``ticks // blocks``
+    lockstep ticks (seed ``seed + block``, scenarios a and b in turn), so both figures see the
+    same spells of machine load; the reported figures pool every block."""
+    if blocks < 1 or ticks // blocks <= WARMUP or rounds // blocks < 1:
+        raise ValueError(
+            f"need blocks >= 1, ticks per block > {WARMUP} and a round per block, got "
+            f"{blocks} blocks of {ticks // max(blocks, 1)} ticks and {rounds // max(blocks, 1)}"
+            " rounds"
+        )
     out.mkdir(parents=True, exist_ok=True)
     load_before = os.getloadavg()
     sent, answered = tick_payload_sizes()
-    rtt_before = zenoh_rtt(rounds // 2, sent, answered, out, low_latency=low_latency)
-    base, controller = control_loop(ticks, seed, out, low_latency=low_latency)
-    rtt_after = zenoh_rtt(rounds - rounds // 2, sent, answered, out, low_latency=low_latency)
-    rtt = rtt_before + rtt_after
-    loop = base.loop_latency_s[WARMUP:]
-    episode_wall = sum(record.wall_s for record in controller.episodes)
+    rtt: list[float] = []
+    loop: list[float] = []
+    compute: list[float] = []
+    done: list[Block] = []
+    ticks_run, loop_wall = 0, 0.0
+    with Echo(sent, answered, out, low_latency=low_latency) as echo:
+        for block in range(blocks):
+            block_rtt = echo.round_trips(rounds // blocks)
+            base, controller = control_loop(
+                ticks // blocks, seed + block, "ab"[block % 2], out / f"block-{block}",
+                low_latency=low_latency,
+            )
+            block_loop = base.loop_latency_s[WARMUP:]
+            block_compute = controller.tick_compute_s[WARMUP:]
+            wall = sum(record.wall_s for record in controller.episodes)
+            rtt_us, loop_us = percentiles_us(block_rtt), percentiles_us(block_loop)
+            done.append(Block(
+                zenoh_rtt_us=rtt_us,
+                loop_latency_us=loop_us,
+                controller_compute_us=percentiles_us(block_compute),
+                ticks_per_s=controller.ticks / wall if wall else 0.0,
+                loop_p99_over_rtt_p99=loop_us["p99"] / rtt_us["p99"],
+            ))
+            print(f"block {block + 1}/{blocks}: round trip p99 {rtt_us['p99']:.0f} us, loop "
+                  f"p99 {loop_us['p99']:.0f} us", file=sys.stderr, flush=True)
+            rtt += block_rtt
+            loop += block_loop
+            compute += block_compute
+            ticks_run += controller.ticks
+            loop_wall += wall
     rtt_us, loop_us = percentiles_us(rtt), percentiles_us(loop)
-    compute_us = percentiles_us(controller.tick_compute_s[WARMUP:])
+    compute_us = percentiles_us(compute)
     ratio = loop_us["p99"] / rtt_us["p99"]
-    before_us, after_us = percentiles_us(rtt_before), percentiles_us(rtt_after)
-    verdict = _verdict(loop_us["p99"], before_us["p99"], after_us["p99"])
+    block_ratios = [block.loop_p99_over_rtt_p99 for block in done]
     report: dict[str, object] = {
         "zenoh_rtt_us": rtt_us,
         "loop_latency_us": loop_us,
-        "ticks_per_s": controller.ticks / episode_wall if episode_wall else 0.0,
+        "ticks_per_s": ticks_run / loop_wall if loop_wall else 0.0,
         "loop_p99_over_rtt_p99": ratio,
-        "target_met": verdict,
-        "zenoh_rtt_before_loop_us": before_us,
-        "zenoh_rtt_after_loop_us": after_us,
+        "target_ratio": TARGET_RATIO,
+        "target_met": ratio <= TARGET_RATIO,
+        "blocks_meeting_target": sum(r <= TARGET_RATIO for r in block_ratios),
+        "block_ratio_median": float(np.median(block_ratios)),
         "controller_compute_us": compute_us,
+        "blocks": [msgspec.to_builtins(block) for block in done],
         "payload_bytes": {"base_to_controller": sent, "controller_to_base": answered},
         "low_latency_transport": low_latency,
         "rtt_rounds": len(rtt),
         "loop_ticks": len(loop),
-        "warmup_excluded": WARMUP,
+        "warmup_excluded_per_block": WARMUP,
         "load_average_1_5_15_min": {"start": list(load_before), "end": list(os.getloadavg())},
         "cpus": os.cpu_count(),
     }
@@ -197,26 +259,13 @@ def run_latency(
     print(
         f"raw Zenoh round trip p50 {rtt_us['p50']:.0f} us, p99 {rtt_us['p99']:.0f} us; "
         f"control loop p50 {loop_us['p50']:.0f} us, p99 {loop_us['p99']:.0f} us "
-        f"({ratio:.2f}x: target {TARGET_RATIO:g}x {_VERDICT_TEXT[verdict]}),"
-        f" of it in the controller p50 {compute_us['p50']:.0f} us, p99 "
-        f"{compute_us['p99']:.0f} us; {report['ticks_per_s']:.0f} lockstep ticks/s; "
-        f"load average {load_before[0]:.1f} on {os.cpu_count()} CPUs"
+        f"({ratio:.2f}x: target {TARGET_RATIO:g}x {'met' if ratio <= TARGET_RATIO else 'missed'}"
+        f"; {report['blocks_meeting_target']} of {blocks} blocks met it), of it in the "
+        f"controller p50 {compute_us['p50']:.0f} us, p99 {compute_us['p99']:.0f} us; "
+        f"{report['ticks_per_s']:.0f} lockstep ticks/s; load average {load_before[0]:.1f} on "
+        f"{os.cpu_count()} CPUs"
     )
     return report
-
-
-def _verdict(loop_p99: float, *rtt_p99: float) -> bool | None:
-    """Whether ``loop_p99`` meets the target against every reference in ``rtt_p99`` (True),
-    none of them (False), or only some (None)."""
-    met = {loop_p99 <= TARGET_RATIO * reference for reference in rtt_p99}
-    return met.pop() if len(met) == 1 else None
-
-
-_VERDICT_TEXT = {
-    True: "met",
-    False: "missed",
-    None: "inconclusive: met against one half of the round trips only (the load changed)",
-}
 
 
 def main(argv: list[str]) -> int:
@@ -226,10 +275,16 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="sspql bench latency", description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument(
-        "--rounds", type=int, default=10000, help="raw round trips timed (half before the loop)"
+        "--rounds", type=int, default=10000, help="raw round trips timed, over all blocks"
     )
     parser.add_argument(
-        "--ticks", type=int, default=10000, help=f"lockstep ticks run (the first {WARMUP} untimed)"
+        "--ticks",
+        type=int,
+        default=10000,
+        help=f"lockstep ticks run, over all blocks (the first {WARMUP} of each untimed)",
+    )
+    parser.add_argument(
+        "--blocks", type=int, default=5, help="alternating blocks of round trips and ticks"
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--low-latency", action="store_true", help="Zenoh low-latency transport")
@@ -238,6 +293,7 @@ def main(argv: list[str]) -> int:
         Path(args.out),
         rounds=args.rounds,
         ticks=args.ticks,
+        blocks=args.blocks,
         seed=args.seed,
         low_latency=args.low_latency,
     )

@@ -4,9 +4,10 @@ It subscribes to odometry, sonar and camera blobs (and, against a simulator, the
 runs :class:`~controller.task.BoxPushTask` once per odometry tick and publishes ``cmd_vel``
 and its :class:`~interfaces.messages.ControllerState`.
 
-- **lockstep**: a tick is computed when odometry, sonar, blobs (and truth) of the same tick
-  are in; a tick the base publishes again (it resends while waiting) gets the same answer
-  again, never a second task tick, so a run is a function of its seeds.
+- **lockstep**: a tick is computed when the simulator's :class:`~interfaces.messages.SimFrame`
+  of that tick arrives (its odometry, sonar, blobs and truth in one sample); a tick the base
+  publishes again (it resends while waiting) gets the same answer again, never a second task
+  tick, so a run is a function of its seeds.
 - **realtime**: every odometry sample is a tick, with the latest sonar and any new blobs.
 
 Safety: the controller pauses (zero velocity, no learning) while odometry or sonar is older
@@ -88,6 +89,7 @@ from interfaces.messages import (
     Fault,
     Message,
     Odometry,
+    SimFrame,
     SimTruth,
     SonarGeometry,
     SonarScan,
@@ -285,9 +287,8 @@ class Controller:
         task.on_episode = self._on_episode
         watched = {self.keys.odom: config.stale_s, self.keys.sonar_ranges: config.stale_s}
         self.freshness = Freshness(watched)
-        self.required = [self.keys.odom, self.keys.sonar_ranges, self.keys.camera_blobs]
-        if config.sim:
-            self.required.append(self.keys.sim_truth)
+        self.trigger = self.keys.sim_frame if self.lockstep else self.keys.odom
+        """The key whose samples start a tick."""
         self.latest: dict[str, Message] = {}
         self.present: set[str] = set()
         self.faults: dict[str, str] = {}
@@ -331,23 +332,25 @@ class Controller:
         if isinstance(message, Fault):
             self._fault(message, now)
             return
-        self.freshness.seen(event.key, now)
-        self.latest[event.key] = message
+        for key, sample in self._samples(event.key, message):
+            self.freshness.seen(key, now)
+            self.latest[key] = sample
         if self.paused:
             self.check(now, force=True)  # fresh data may lift the pause before this tick
         odom = self.latest.get(self.keys.odom)
-        if not isinstance(odom, Odometry):
-            return
-        if self._complete(odom.tick) if self.lockstep else event.key == self.keys.odom:
-            self._on_tick(odom, event.key, now)
+        if isinstance(odom, Odometry) and event.key == self.trigger:
+            self._on_tick(odom, now)
 
-    def _complete(self, tick: int) -> bool:
-        """Lockstep: every required sample of ``tick`` is in."""
-        for key in self.required:
-            message = self.latest.get(key)
-            if message is None or getattr(message, "tick", None) != tick:
-                return False
-        return True
+    def _samples(self, key: str, message: Message) -> tuple[tuple[str, Message], ...]:
+        """The sensor samples ``message`` on ``key`` holds, each with its interface's key."""
+        if not isinstance(message, SimFrame):
+            return ((key, message),)
+        return (
+            (self.keys.odom, message.odom),
+            (self.keys.sonar_ranges, message.sonar),
+            (self.keys.camera_blobs, message.blobs),
+            (self.keys.sim_truth, message.truth),
+        )
 
     def check(self, now: float, *, force: bool = False) -> None:
         """Pause or resume on staleness and liveliness; start or retry an episode.
@@ -469,9 +472,9 @@ class Controller:
         self.phase = "finished" if done else "idle"
 
     # -- ticks --
-    def _on_tick(self, odom: Odometry, trigger: str, now: float) -> None:
+    def _on_tick(self, odom: Odometry, now: float) -> None:
         if self.lockstep and odom.tick <= self.answered_tick:
-            repeated = odom.tick == self.answered_tick and trigger == self.keys.odom
+            repeated = odom.tick == self.answered_tick
             if repeated and self.last_command is not None:  # the base asks again: same answer
                 self.node.publish(self.keys.cmd_vel, self.last_command)
             return
@@ -595,6 +598,22 @@ def _zero(odom: Odometry) -> CmdVel:
     return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
 
 
+def sensor_subscriptions(
+    config: ControllerNodeConfig, keys: Keys
+) -> tuple[tuple[str, type[Message]], ...]:
+    """What the controller of ``config`` subscribes to for its sensors: in lockstep the
+    simulator's frames only, in real time each interface (and the truth against a simulator)."""
+    if config.mode == "lockstep":
+        return ((keys.sim_frame, SimFrame),)
+    truth = ((keys.sim_truth, SimTruth),) if config.sim else ()
+    return (
+        (keys.odom, Odometry),
+        (keys.sonar_ranges, SonarScan),
+        (keys.camera_blobs, BlobList),
+        *truth,
+    )
+
+
 def fetch_sonar_geometry(node: Node, timeout_s: float) -> SonarGeometry | None:
     """The sonar ring's geometry from its queryable, asked again every
     :data:`GEOMETRY_RETRY_S` until a valid answer comes, ``timeout_s`` (s) pass or the node is
@@ -650,15 +669,9 @@ def run_controller(
         geometry = fetch_sonar_geometry(node, config.geometry_timeout_s)
         task = make_task(config, learners, geometry)
         controller = Controller(config, node, task, learners, observer(task) if observer else None)
-        for key, kind in (
-            (keys.odom, Odometry),
-            (keys.sonar_ranges, SonarScan),
-            (keys.camera_blobs, BlobList),
-            (keys.faults, Fault),
-        ):
+        for key, kind in sensor_subscriptions(config, keys):
             node.subscribe(key, kind)
-        if config.sim:
-            node.subscribe(keys.sim_truth, SimTruth)
+        node.subscribe(keys.faults, Fault)
         node.watch_liveliness()
         hooks.notify_ready()
         describe = reporting(lambda: controller.state, status)

@@ -65,12 +65,20 @@ def _check(message: Message) -> None:
     """
     if not _plausible(message):
         _refuse(type(message).__name__, message)
+    _consistent(message)
+
+
+def _consistent(message: Message) -> None:
+    """Refuse inconsistent sonar arrays and geometry, in ``message`` or any message field of
+    it (e.g. the sonar scan of a :class:`~interfaces.messages.SimFrame`)."""
     if isinstance(message, SonarScan) and not (
         len(message.ranges) == len(message.ages) == len(message.valid)
     ):
         raise MessageError("SonarScan ranges, ages and valid differ in length")
     if isinstance(message, SonarGeometry) and message.max_range <= message.min_range:
         raise MessageError("SonarGeometry max_range must exceed min_range")
+    for name in _layout(type(message)).messages:
+        _consistent(getattr(message, name))
 
 
 @dataclass(frozen=True, slots=True)

@@ -99,6 +99,11 @@ class Keys:
         return f"{self.root}/sim/truth"
 
     @property
+    def sim_frame(self) -> str:
+        """:class:`~interfaces.messages.SimFrame` from a lockstep simulator, once per tick."""
+        return f"{self.root}/sim/frame"
+
+    @property
     def sim_reset(self) -> str:
         """Queryable of the simulator: an :class:`~interfaces.messages.EpisodeRequest` ends the
         current episode and starts the next; the reply is an

@@ -150,6 +150,23 @@ class SimTruth(Message, frozen=True):
     stamp: float
 
 
+class SimFrame(Message, frozen=True):
+    """Lockstep only: everything the simulated base senses at ``tick``, as one sample.
+
+    A lockstep controller answers a tick once all of its sensor samples are in; sent apart,
+    each would be one more hand-over from Zenoh's thread to the controller's loop on the
+    critical path of every tick (as simulators with a lockstep mode do, e.g. PX4's SITL with
+    one sensor message per step). Its parts are exactly the samples the base also publishes
+    on their own keys (odometry, sonar, blobs, truth).
+    """
+
+    tick: int
+    odom: Odometry
+    sonar: SonarScan
+    blobs: BlobList
+    truth: SimTruth
+
+
 class EpisodeRequest(Message, frozen=True):
     """Ask the simulator to end its current episode and start ``episode`` (a query payload).
 

@@ -6,9 +6,12 @@ sonar, blobs, the ground truth and odometry, all stamped with the tick (they may
 any order), and the simulated clock, and it takes ``cmd_vel``. Two time modes:
 
 - **lockstep**: the world steps tick ``k`` only when the ``cmd_vel`` stamped ``k`` arrives,
-  so a run is a function of its seed, as fast as both processes allow. While it waits, the
-  tick's samples are re-published every ``resend_s`` (a late controller, or a sample lost
-  before the route existed, is caught up this way). Time is frozen meanwhile: nothing moves.
+  so a run is a function of its seed, as fast as both processes allow. The tick's samples go
+  out first together as one :class:`~interfaces.messages.SimFrame`, what a lockstep
+  controller answers (one sample, one hand-over on the critical path), then on their own
+  keys. While it waits, the tick is re-published every ``resend_s`` (a late controller, or a
+  sample lost before the route existed, is caught up this way). Time is frozen meanwhile:
+  nothing moves.
 - **realtime**: the world steps every ``dt`` of wall time with the latest command.
 
 Safety holds in both (:class:`~interfaces.safety.Deadman`): speeds are clamped; no command
@@ -38,9 +41,9 @@ from interfaces.messages import (
     EpisodeRequest,
     EpisodeStart,
     EStop,
-    Message,
     Odometry,
     SimClock,
+    SimFrame,
     SonarScan,
 )
 from interfaces.node import (
@@ -154,7 +157,7 @@ class SimBase:
         self.episode = -1
         self.episodes_started = 0
         self.latencies = Timings()
-        self._samples: list[tuple[str, Message]] = []
+        self._frame: SimFrame
         self._published_at = 0.0
         self._resent = False
         self.resend_due = math.inf
@@ -201,12 +204,9 @@ class SimBase:
         sonar = msgspec.structs.replace(self.sonar.scan(self.world), **stamp)
         blobs = msgspec.structs.replace(self.camera.observe(self.world), **stamp)
         truth = msgspec.structs.replace(self.world.truth(self.episode, self.time), **stamp)
-        self._samples = [
-            (self.keys.sonar_ranges, sonar),
-            (self.keys.camera_blobs, blobs),
-            (self.keys.sim_truth, truth),
-            (self.keys.odom, self.odometry(now)),
-        ]
+        self._frame = SimFrame(
+            tick=self.tick, odom=self.odometry(now), sonar=sonar, blobs=blobs, truth=truth
+        )
         self._publish(now)
         self.node.publish(self.keys.sim_clock, SimClock(tick=self.tick, t=self.time))
         self._resent = False
@@ -221,13 +221,26 @@ class SimBase:
         return odom
 
     def _publish(self, now: float) -> None:
+        """In lockstep the tick's :class:`SimFrame` first (the controller waits for it), then
+        each sample on its own interface's key (for anyone else listening: a key nobody
+        subscribes to costs Zenoh next to nothing)."""
+        frame = self._frame
         self._published_at = time.monotonic()  # the loop latency starts as the samples leave
-        self.node.publish_together(self._samples)
+        if self.lockstep:
+            self.node.publish(self.keys.sim_frame, frame)
+        self.node.publish_together(
+            [
+                (self.keys.sonar_ranges, frame.sonar),
+                (self.keys.camera_blobs, frame.blobs),
+                (self.keys.sim_truth, frame.truth),
+                (self.keys.odom, frame.odom),
+            ]
+        )
         self.resend_due = now + self.config.resend_s if self.lockstep else math.inf
 
     def resend(self, now: float) -> None:
         """Lockstep: publish the current tick's samples again (odometry refreshed)."""
-        self._samples[-1] = (self.keys.odom, self.odometry(now))
+        self._frame = msgspec.structs.replace(self._frame, odom=self.odometry(now))
         self._publish(now)
         self._resent = True
 

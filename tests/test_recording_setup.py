@@ -229,10 +229,11 @@ def test_connect_streams_to_a_listening_server(loopback_port: int, tmp_path: Pat
 
 
 def _rows(path: Path, entity: str) -> int:
-    """Rows of ``entity`` in a file the server is still writing (0 while unreadable)."""
+    """Rows of ``entity`` in a file the server is still writing (0 while unreadable: rerun's
+    reader raises RuntimeError on a message cut off at the end of the file)."""
     try:
         info = summarise(path).get(entity)
-    except (OSError, ValueError):
+    except (OSError, ValueError, RuntimeError):
         return 0
     return info.rows if info else 0
 

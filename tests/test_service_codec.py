@@ -19,6 +19,7 @@ from interfaces.messages import (
     Message,
     NodeStatus,
     Odometry,
+    SimFrame,
     SimTruth,
     SonarGeometry,
     SonarScan,
@@ -33,17 +34,22 @@ BLOBS = BlobList(
     stamp=1.0,
     tick=3,
 )
+ODOM = Odometry(x=1.0, y=2.0, theta=0.5, linear=0.1, angular=0.0, stamp=0.4, tick=4)
+TRUTH = SimTruth(episode=1, tick=4, box_in_goal=False, robot_x=1.0, robot_y=1.0, robot_theta=0.0,
+                 box_x=2.0, box_y=2.0, box_theta=0.0, stamp=0.4)
+GEOMETRY = SonarGeometry(angles=[0.0, 0.5], beam_width=0.3, min_range=0.1, max_range=5.0)
+FRAME = SimFrame(tick=4, odom=ODOM, sonar=SONAR, blobs=BLOBS, truth=TRUTH)
 VALID: list[Message] = [
     SONAR,
     BLOBS,
     CmdVel(linear=0.1, angular=-0.2, tick=4, stamp=0.4),
-    Odometry(x=1.0, y=2.0, theta=0.5, linear=0.1, angular=0.0, stamp=0.4, tick=4),
-    SimTruth(episode=1, tick=4, box_in_goal=False, robot_x=1.0, robot_y=1.0, robot_theta=0.0,
-             box_x=2.0, box_y=2.0, box_theta=0.0, stamp=0.4),
+    ODOM,
+    TRUTH,
     ControllerState(subtask="approach", state=17, action=2, episode=1, step=9, paused=False,
                     reason="", stamp=0.4, tick=4),
     NodeStatus(node="sim-base", state="ok", dropped={"k": 2}, stamp=3.0),
-    SonarGeometry(angles=[0.0, 0.5], beam_width=0.3, min_range=0.1, max_range=5.0),
+    GEOMETRY,
+    FRAME,
 ]
 
 
@@ -70,8 +76,10 @@ NON_FINITE = [
         msgspec.structs.replace(BLOBS, blobs=[
             BLOBS.blobs[0], msgspec.structs.replace(BLOBS.blobs[1], bearing=math.nan)]),
         r"BlobList\.blobs\[1\]\.bearing", id="nested-message"),
-    pytest.param(msgspec.structs.replace(VALID[4], robot_x=math.inf), r"SimTruth\.robot_x",
+    pytest.param(msgspec.structs.replace(TRUTH, robot_x=math.inf), r"SimTruth\.robot_x",
                  id="truth"),
+    pytest.param(msgspec.structs.replace(FRAME, odom=msgspec.structs.replace(ODOM, x=math.nan)),
+                 r"SimFrame\.odom\.x is not finite", id="frame-part"),
 ]
 
 
@@ -117,7 +125,10 @@ def test_long_lists_inconsistent_sonar_and_bad_geometry_are_refused() -> None:
     with pytest.raises(MessageError, match="differ in length"):
         encode(msgspec.structs.replace(SONAR, valid=[True] * 15))
     with pytest.raises(MessageError, match="max_range must exceed"):
-        encode(msgspec.structs.replace(VALID[-1], max_range=0.1))
+        encode(msgspec.structs.replace(GEOMETRY, max_range=0.1))
+    torn = msgspec.structs.replace(FRAME, sonar=msgspec.structs.replace(SONAR, ages=[0.1] * 3))
+    with pytest.raises(MessageError, match="differ in length"):  # in a frame's scan too
+        decode(msgspec.msgpack.encode(torn), SimFrame)
 
 
 def test_wrong_types_and_garbage_are_refused() -> None:

@@ -119,13 +119,18 @@ class ObjectFilter:
 
     Process noise is accumulated per tick and applied as one predict step when the estimate
     is next corrected or read: the same result as a predict every tick, at a fraction of the
-    cost (the in-process loop runs this thousands of times per second).
+    cost (the in-process loop runs this thousands of times per second). With F = I that
+    step is ``P += Q`` (x stays), done here in closed form, to the bit what filterpy's
+    general ``predict`` computes; and filterpy's ``update`` inverts its 2x2 innovation
+    covariance in closed form (:func:`_inverse2`). Both run on the controller's tick, where
+    filterpy's general matrix code cost 20-60 us each.
     """
 
     def __init__(self) -> None:
         self.kf = KalmanFilter(dim_x=2, dim_z=2)
         self.kf.F = np.eye(2)
         self.kf.H = np.eye(2)
+        self.kf.inv = _inverse2
         self.initialised = False
         self.seen = 0.0
         """Time (s) of the last measurement accepted."""
@@ -160,8 +165,9 @@ class ObjectFilter:
             self._pending += variance
 
     def _predict(self) -> None:
+        """The pending predict step: ``P = F P F^T + Q`` with F = I, Q = pending * I."""
         if self._pending > 0.0:
-            self.kf.predict(Q=np.eye(2) * self._pending)
+            self.kf.P = self.kf.P + _IDENTITY2 * self._pending
             self._pending = 0.0
 
     def correct(
@@ -192,6 +198,18 @@ class ObjectFilter:
         self._predict()
         x, y = self.position
         return Estimate(x, y, self.kf.P.copy(), self.seen)
+
+
+_IDENTITY2 = np.eye(2)
+
+
+def _inverse2(m: np.ndarray) -> np.ndarray:
+    """The inverse of a 2x2 matrix in closed form (filterpy's ``KalmanFilter.inv``)."""
+    (a, b), (c, d) = m.tolist()
+    det = a * d - b * c
+    if det == 0.0:
+        raise np.linalg.LinAlgError("singular 2x2 matrix")
+    return np.array([[d / det, -b / det], [-c / det, a / det]])
 
 
 def _mahalanobis2(d: np.ndarray, s: np.ndarray) -> float:

@@ -1,0 +1,54 @@
+"""The lockstep base's frames: each tick goes out once as a ``SimFrame`` (what a lockstep
+controller answers) and on each interface's own key, the same samples in both."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from conftest import ProcessGroup, free_port
+from service_support import KEYS, Probe, node_args
+
+from interfaces.codec import encode
+from interfaces.messages import BlobList, CmdVel, Message, Odometry, SimFrame, SimTruth, SonarScan
+from interfaces.session import loopback
+
+START_S = 30.0
+"""Deadline for the base to start and be seen (imports take seconds on a loaded machine)."""
+
+INTERFACES: dict[str, tuple[str, type[Message]]] = {
+    "odom": (KEYS.odom, Odometry),
+    "sonar": (KEYS.sonar_ranges, SonarScan),
+    "blobs": (KEYS.camera_blobs, BlobList),
+    "truth": (KEYS.sim_truth, SimTruth),
+}
+"""The frame's parts: field name -> the key and type each is also published on."""
+
+
+def _of_tick(samples: list[Any], tick: int) -> list[Any]:
+    return [sample for sample in samples if sample.tick == tick]
+
+
+def test_lockstep_base_sends_a_tick_as_one_frame_and_on_each_interface(
+    processes: ProcessGroup,
+) -> None:
+    endpoint = loopback(free_port())
+    processes.start(*node_args("sim-base", endpoint))  # lockstep: one tick per command
+    with Probe([endpoint]) as probe:
+        probe.watch(KEYS.sim_frame, SimFrame)
+        for key, kind in INTERFACES.values():
+            probe.watch(key, kind)
+        keys = [KEYS.sim_frame, *(key for key, _ in INTERFACES.values())]
+        probe.wait(lambda: bool(probe.snapshot(KEYS.sim_frame)), START_S, "a (resent) frame")
+        answered = probe.snapshot(KEYS.sim_frame)[-1].tick
+        probe.put(KEYS.cmd_vel, encode(CmdVel(linear=0.2, angular=0.0, tick=answered)))
+        tick = answered + 1  # published after every subscription above was declared
+        probe.wait(
+            lambda: all(_of_tick(probe.snapshot(key), tick) for key in keys),
+            5.0,
+            "the next tick on the frame's key and on every interface's",
+        )
+        frame = _of_tick(probe.snapshot(KEYS.sim_frame), tick)[0]
+        for name, (key, _) in INTERFACES.items():
+            # the first of the tick on each key: one publication (resends refresh odometry)
+            assert getattr(frame, name) == _of_tick(probe.snapshot(key), tick)[0], name
+    assert frame.tick == tick
