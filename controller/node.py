@@ -19,8 +19,9 @@ recorded as interrupted, not as a result.
 Drives stop early when the sonars see something too close in their direction
 (:class:`~controller.task.SonarGuard`, configured by ``guard``), over the sonar ring's geometry
 asked from its queryable (the simulated base or the sonar driver) once the session is open;
-when no answer comes within ``geometry_timeout_s`` the controller runs without the guard and
-logs a warning.
+when no answer comes within ``geometry_timeout_s`` the controller starts without the guard,
+logs a warning and keeps asking every :data:`GEOMETRY_ASK_S`: a sonar driver that comes up
+late guards the drives from its first answer on.
 
 Learning is in memory, or durable with a state directory (``state``): both learners are
 restored before the node reports ready, every transition is journaled before the next action,
@@ -126,6 +127,9 @@ CHECK_PERIOD_S = 0.02
 
 GEOMETRY_RETRY_S = 0.1
 """Pause between two asks for the sonar geometry while no queryable answers yet."""
+
+GEOMETRY_ASK_S = 1.0
+"""Period of the asks for the sonar geometry after start-up, while drives are unguarded."""
 
 
 class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -309,6 +313,7 @@ class Controller:
         self._published_state: tuple[object, ...] | None = None
         self.ticks = 0
         self._check_due = -math.inf
+        self._geometry_due = -math.inf
         self.compute = Timings()
         self._episodes_file = Path(config.episodes_file) if config.episodes_file else None
 
@@ -331,6 +336,9 @@ class Controller:
             return
         if isinstance(message, Fault):
             self._fault(message, now)
+            return
+        if isinstance(message, SonarGeometry):
+            self._guard_with(message)
             return
         for key, sample in self._samples(event.key, message):
             self.freshness.seen(key, now)
@@ -360,6 +368,7 @@ class Controller:
         if not force and now < self._check_due:
             return
         self._check_due = now + CHECK_PERIOD_S
+        self._ask_geometry(now)
         reason = self._pause_reason(now)
         if reason and not self.paused:
             self._pause(reason, now)
@@ -372,6 +381,23 @@ class Controller:
             return
         if self.phase == "idle" or (self.phase == "starting" and now >= self.reset_due):
             self._start_next(now)
+
+    def _ask_geometry(self, now: float) -> None:
+        """While the drives are unguarded, ask for the sonar ring's geometry (its driver may
+        have come up after the controller) every :data:`GEOMETRY_ASK_S`."""
+        if self.task.executor.guard is not None or now < self._geometry_due:
+            return
+        self._geometry_due = now + GEOMETRY_ASK_S
+        self.node.ask(self.keys.sonar_geometry, None, SonarGeometry, GEOMETRY_ASK_S)
+
+    def _guard_with(self, geometry: SonarGeometry) -> None:
+        """Guard the drives with the sonars of ``geometry`` (the first answer only)."""
+        if self.task.executor.guard is None:
+            self.task.executor.guard = SonarGuard(geometry, self.config.guard)
+            self.node.log.info(
+                "sonar guard on, over a ring of %d sonars (its geometry came after start-up)",
+                len(geometry.angles),
+            )
 
     def _fault(self, fault: Fault, now: float) -> None:
         """A driver's fault report: an active fault of a configured driver pauses, its
@@ -636,7 +662,10 @@ def fetch_sonar_geometry(node: Node, timeout_s: float) -> SonarGeometry | None:
             return geometry
         node.shutdown.event.wait(min(GEOMETRY_RETRY_S, max(deadline - time.monotonic(), 0.0)))
     node.log.warning(
-        "no sonar geometry on %s within %g s: drives run without the sonar guard", key, timeout_s
+        "no sonar geometry on %s within %g s: drives run without the sonar guard until it "
+        "answers",
+        key,
+        timeout_s,
     )
     return None
 

@@ -322,15 +322,18 @@ class Node:
 
         self._declared.append(self.session.declare_queryable(key, answer))
 
-    def ask(self, key: str, message: Message, reply_kind: type[Message], timeout_s: float) -> None:
-        """Query ``key`` with ``message`` without waiting: each valid reply arrives later as a
-        :class:`Received` event on ``key``; an error reply is counted and logged as a drop.
-        Nothing arrives if no queryable answers within ``timeout_s``: the caller retries."""
+    def ask(
+        self, key: str, message: Message | None, reply_kind: type[Message], timeout_s: float
+    ) -> None:
+        """Query ``key`` with ``message`` (None: no payload) without waiting: each valid reply
+        arrives later as a :class:`Received` event on ``key``; an error reply is counted and
+        logged as a drop. Nothing arrives if no queryable answers within ``timeout_s``: the
+        caller retries."""
         self._expect(key, reply_kind)
         self.session.get(
             key,
             lambda reply: self._push(_REPLY, key, reply),
-            payload=encode(message),
+            payload=None if message is None else encode(message),
             timeout=timeout_s,
         )
 

@@ -1,5 +1,6 @@
 """The controller's sonar guard: the ring geometry asked from its queryable at start-up, the
-guard built from it (or no guard, with a warning, when nobody answers in time)."""
+guard built from it (or no guard, with a warning, when nobody answers in time, until a late
+answer turns it on)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,13 @@ import pytest
 from service_support import node_pair
 
 from controller.learners import open_learners
-from controller.node import ControllerNodeConfig, agent_specs, fetch_sonar_geometry, make_task
+from controller.node import (
+    Controller,
+    ControllerNodeConfig,
+    agent_specs,
+    fetch_sonar_geometry,
+    make_task,
+)
 from controller.task import GuardConfig
 from interfaces.messages import SonarGeometry
 from interfaces.node import Node
@@ -59,3 +66,27 @@ def test_no_geometry_within_the_deadline_means_no_guard_and_a_warning(
     config = ControllerNodeConfig()
     with open_learners(agent_specs(config), None) as learners:
         assert make_task(config, learners, None).executor.guard is None
+
+
+def test_a_geometry_that_comes_after_start_up_turns_the_guard_on(
+    nodes: tuple[Node, Node], caplog: pytest.LogCaptureFixture
+) -> None:
+    sonar, node = nodes
+    config = ControllerNodeConfig(guard=GuardConfig(stop_range=0.3))
+    with open_learners(agent_specs(config), None) as learners:
+        task = make_task(config, learners, None)  # started unguarded: nobody answered in time
+        controller = Controller(config, node, task, learners)
+        sonar.serve_constant(sonar.keys.sonar_geometry, GEOMETRY)  # the sonar driver, late
+        deadline = time.monotonic() + 10.0
+        with caplog.at_level(logging.INFO):
+            while task.executor.guard is None:
+                assert time.monotonic() < deadline, "the late geometry was never asked for"
+                now = time.monotonic()
+                controller.check(now)
+                event = node.next_event(0.05)
+                if event is not None:
+                    controller.handle(event, time.monotonic())
+        guard = task.executor.guard
+        assert guard.config.stop_range == 0.3
+        assert (guard.ahead, guard.behind) == ([0], [2])
+        assert "sonar guard on" in caplog.text
