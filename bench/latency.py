@@ -17,6 +17,11 @@ block's own figures and ratio are reported too.
   and being decoded (perception, task and learner included; ticks the base had to resend are
   left out).
 - ``ticks_per_s``: lockstep ticks per second of those runs.
+- ``plumbing_floor_us``: the same lockstep base answered by a stand-in controller
+  (``python -m bench.latency zero``) that sends zero velocity at once through the inbox,
+  codec and publisher every node uses: the loop's latency without perception, task or
+  learner, i.e. what the target leaves for the controller's work
+  (``floor_p99_over_rtt_p99``).
 - ``controller_compute_us``: the part of the loop spent in the controller, from a tick's
   last sample leaving its inbox to the command being sent (task, perception, learner).
 
@@ -41,8 +46,8 @@ import numpy as np
 from controller.node import ControllerResult
 from interfaces.codec import encode
 from interfaces.keys import Keys
-from interfaces.messages import BlobList, CmdVel, Odometry, SimTruth, SonarScan
-from interfaces.node import on_zenoh_thread
+from interfaces.messages import BlobList, CmdVel, Odometry, SimFrame, SimTruth, SonarScan
+from interfaces.node import Received, open_node
 from interfaces.recording import RunRecording
 from interfaces.session import ZenohConfig, loopback, open_session
 from sim.base_node import SimBaseResult
@@ -51,6 +56,7 @@ from sim.launch import (
     SimRunConfig,
     free_port,
     json_text,
+    node_args,
     percentiles_us,
     read_records,
     read_result,
@@ -109,7 +115,7 @@ class Echo:
             open_session(ZenohConfig(listen=[endpoint], low_latency=self.low_latency))
         )
         self.inbox: queue.SimpleQueue[object] = queue.SimpleQueue()  # as a node's inbox
-        session.declare_subscriber(PONG, on_zenoh_thread(self.inbox.put_nowait))
+        session.declare_subscriber(PONG, lambda sample: self.inbox.put_nowait(sample))
         self.publisher = session.declare_publisher(PING, express=True)
         args = ["bench", "latency", "echo", endpoint, str(self.reply_size)]
         child = Child("echo", [*args, str(int(self.low_latency))], self.out / "echo.log",
@@ -176,14 +182,70 @@ def control_loop(
     return base, result
 
 
+def answer_zero(endpoint: str, ticks: int, low_latency: bool) -> int:
+    """The stand-in controller of :func:`plumbing_floor`: a node that answers each lockstep
+    frame with zero velocity at once, through the inbox, codec and publisher every node uses;
+    exits once it answered ``ticks`` ticks."""
+    keys = Keys()
+    config = ZenohConfig(connect=[endpoint], low_latency=low_latency)
+    with open_node(config, keys, "controller") as node:
+        node.subscribe(keys.sim_frame, SimFrame)
+        answered: set[int] = set()
+        while not node.stopping and len(answered) < ticks:
+            event = node.next_event(0.05)
+            if isinstance(event, Received) and isinstance(event.message, SimFrame):
+                frame = event.message
+                command = CmdVel(0.0, 0.0, tick=frame.tick, stamp=frame.odom.stamp)
+                node.publish(keys.cmd_vel, command)
+                answered.add(frame.tick)
+    return 0
+
+
+def plumbing_floor(ticks: int, seed: int, out: Path, *, low_latency: bool) -> list[float]:
+    """Loop latencies (s) of ``ticks`` lockstep ticks of ``sspql sim-base`` answered by
+    :func:`answer_zero` instead of the controller: what the nodes' plumbing alone costs (the
+    hand-over to the loop, decoding, encoding), with no perception, task or learner."""
+    config = SimRunConfig(
+        out=str(out), seed=seed, rerun="off", low_latency=low_latency, log_level="WARNING"
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    result = result_path(out, "sim-base")
+    result.unlink(missing_ok=True)
+    endpoint = loopback(free_port())
+    base_args = node_args(config, endpoint, out, RunRecording("off", out))["sim-base"]
+    base = Child("sim-base", base_args, out / "sim-base.log")
+    try:
+        zero_args = ["bench", "latency", "zero", endpoint, str(ticks), str(int(low_latency))]
+        answering = Child("zero", zero_args, out / "zero.log")
+        try:
+            deadline = time.monotonic() + 600.0
+            while answering.exited() is None:
+                if time.monotonic() > deadline or base.exited() is not None:
+                    raise RuntimeError(f"plumbing floor run failed:\n{base.tail()}")
+                time.sleep(0.1)
+            if answering.exited() != 0:
+                raise RuntimeError(f"the zero answerer failed:\n{answering.tail()}")
+        finally:
+            answering.stop()
+    finally:
+        base.stop()
+    measured = read_result(result, SimBaseResult)
+    if measured is None:
+        raise RuntimeError(f"the base wrote no result:\n{base.tail()}")
+    return measured.loop_latency_s[WARMUP:]
+
+
 class Block(msgspec.Struct):
-    """One block of the bench: round trips, then a control loop run right after them."""
+    """One block of the bench: round trips, then a control loop run, then the plumbing floor,
+    right after one another."""
 
     zenoh_rtt_us: dict[str, float]
     loop_latency_us: dict[str, float]
+    plumbing_floor_us: dict[str, float]
     controller_compute_us: dict[str, float]
     ticks_per_s: float
     loop_p99_over_rtt_p99: float
+    floor_p99_over_rtt_p99: float
 
 
 def run_latency(
@@ -204,6 +266,7 @@ def run_latency(
     sent, answered = tick_payload_sizes()
     rtt: list[float] = []
     loop: list[float] = []
+    floor: list[float] = []
     compute: list[float] = []
     done: list[Block] = []
     ticks_run, loop_wall = 0, 0.0
@@ -214,26 +277,35 @@ def run_latency(
                 ticks // blocks, seed + block, "ab"[block % 2], out / f"block-{block}",
                 low_latency=low_latency,
             )
+            block_floor = plumbing_floor(
+                ticks // blocks, seed + block, out / f"block-{block}" / "floor",
+                low_latency=low_latency,
+            )
             block_loop = base.loop_latency_s[WARMUP:]
             block_compute = controller.tick_compute_s[WARMUP:]
             wall = sum(record.wall_s for record in controller.episodes)
             rtt_us, loop_us = percentiles_us(block_rtt), percentiles_us(block_loop)
+            floor_us = percentiles_us(block_floor)
             done.append(Block(
                 zenoh_rtt_us=rtt_us,
                 loop_latency_us=loop_us,
+                plumbing_floor_us=floor_us,
                 controller_compute_us=percentiles_us(block_compute),
                 ticks_per_s=controller.ticks / wall if wall else 0.0,
                 loop_p99_over_rtt_p99=loop_us["p99"] / rtt_us["p99"],
+                floor_p99_over_rtt_p99=floor_us["p99"] / rtt_us["p99"],
             ))
             print(f"block {block + 1}/{blocks}: round trip p99 {rtt_us['p99']:.0f} us, loop "
-                  f"p99 {loop_us['p99']:.0f} us", file=sys.stderr, flush=True)
+                  f"p99 {loop_us['p99']:.0f} us, plumbing floor p99 {floor_us['p99']:.0f} us",
+                  file=sys.stderr, flush=True)
             rtt += block_rtt
             loop += block_loop
+            floor += block_floor
             compute += block_compute
             ticks_run += controller.ticks
             loop_wall += wall
     rtt_us, loop_us = percentiles_us(rtt), percentiles_us(loop)
-    compute_us = percentiles_us(compute)
+    floor_us, compute_us = percentiles_us(floor), percentiles_us(compute)
     ratio = loop_us["p99"] / rtt_us["p99"]
     block_ratios = [block.loop_p99_over_rtt_p99 for block in done]
     report: dict[str, object] = {
@@ -245,6 +317,8 @@ def run_latency(
         "target_met": ratio <= TARGET_RATIO,
         "blocks_meeting_target": sum(r <= TARGET_RATIO for r in block_ratios),
         "block_ratio_median": float(np.median(block_ratios)),
+        "plumbing_floor_us": floor_us,
+        "floor_p99_over_rtt_p99": floor_us["p99"] / rtt_us["p99"],
         "controller_compute_us": compute_us,
         "blocks": [msgspec.to_builtins(block) for block in done],
         "payload_bytes": {"base_to_controller": sent, "controller_to_base": answered},
@@ -262,6 +336,8 @@ def run_latency(
         f"({ratio:.2f}x: target {TARGET_RATIO:g}x {'met' if ratio <= TARGET_RATIO else 'missed'}"
         f"; {report['blocks_meeting_target']} of {blocks} blocks met it), of it in the "
         f"controller p50 {compute_us['p50']:.0f} us, p99 {compute_us['p99']:.0f} us; "
+        f"plumbing floor (zero answered at once) p50 {floor_us['p50']:.0f} us, p99 "
+        f"{floor_us['p99']:.0f} us ({floor_us['p99'] / rtt_us['p99']:.2f}x); "
         f"{report['ticks_per_s']:.0f} lockstep ticks/s; load average {load_before[0]:.1f} on "
         f"{os.cpu_count()} CPUs"
     )
@@ -272,6 +348,8 @@ def main(argv: list[str]) -> int:
     """``sspql bench latency --out DIR [--rounds N] [--ticks N]``."""
     if argv[:1] == ["echo"]:
         return echo(argv[1], int(argv[2]), argv[3] == "1")
+    if argv[:1] == ["zero"]:
+        return answer_zero(argv[1], int(argv[2]), argv[3] == "1")
     parser = argparse.ArgumentParser(prog="sspql bench latency", description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument(

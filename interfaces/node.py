@@ -3,14 +3,15 @@
 Zenoh runs subscriber and queryable callbacks on its own threads, so a callback here only
 appends the raw sample to a bounded inbox (a :class:`queue.SimpleQueue`, whose hand-over to
 a waiting loop costs about half that of a :class:`queue.Queue`) and returns: it never blocks,
-decodes or acts. Being that short, a sample's runs on the thread that received it
-(:func:`on_zenoh_thread`) rather than on one more Python thread per subscriber, zenoh-python's
-default: one thread hand-over fewer between a sample arriving and the loop holding it. The
-node's loop (the main thread) takes events out with :meth:`Node.next_event`, which validates
-each payload through :func:`interfaces.codec.decode`. A sample that fails is dropped, counted
-per key and logged (rate-limited) with its key; the loop never sees it. Every node holds a
-liveliness token ``alive/<name>`` while it runs and publishes a
-:class:`~interfaces.messages.NodeStatus` (with its drop counts) once a second.
+decodes or acts. (zenoh-python hands each item from the thread that received it to a Python
+thread of the callback's own; calling ours on the receiving thread instead,
+``Callback(..., indirect=False)``, took a tenth off the loop's p99, but replies to queries
+went missing with it in a test, so the default stays.) The node's loop (the main thread) takes
+events out with :meth:`Node.next_event`, which validates each payload through
+:func:`interfaces.codec.decode`. A sample that fails is dropped, counted per key and logged
+(rate-limited) with its key; the loop never sees it. Every node holds a liveliness token
+``alive/<name>`` while it runs and publishes a :class:`~interfaces.messages.NodeStatus` (with
+its drop counts) once a second.
 
 SIGINT and SIGTERM only set a flag (:class:`Shutdown`) that the loop polls, so a signal is
 handled between two loop iterations, where the node can still stop its motors and close its
@@ -21,7 +22,6 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import functools
 import logging
 import queue
 import signal
@@ -240,23 +240,6 @@ class NodeHooks:
 
 _SAMPLE, _QUERY, _PRESENCE, _REPLY = range(4)
 
-T = TypeVar("T")
-
-
-def on_zenoh_thread(callback: Callable[[T], object]) -> zenoh.handlers.Callback[T]:
-    """``callback`` as a Zenoh handler run on the thread that received the item.
-
-    Only for callbacks that return at once (e.g. a put into a queue): while one runs, that
-    Zenoh thread receives nothing else. Measured on loopback with the lockstep nodes, it cut
-    the control loop's p99 by about a tenth against zenoh-python's default (a Python thread
-    per handler that the receiving thread hands each item to). Used for samples only: with
-    it, replies to a ``get`` were sometimes lost (zenoh-python 1.10, two queries in flight),
-    so queries, replies and liveliness (all rare) keep the default.
-    """
-    return zenoh.handlers.Callback(callback, indirect=False)
-
-
-
 class Node:
     """One node's Zenoh endpoint: typed subscriptions, queryables and liveliness into one inbox.
 
@@ -297,9 +280,7 @@ class Node:
         """Deliver samples on ``key`` that validate as ``kind`` as :class:`Received` events."""
         self._expect(key, kind)
         self._declared.append(
-            self.session.declare_subscriber(
-                key, on_zenoh_thread(functools.partial(self._push, _SAMPLE, key))
-            )
+            self.session.declare_subscriber(key, lambda sample: self._push(_SAMPLE, key, sample))
         )
 
     def serve(self, key: str, kind: type[Message]) -> None:

@@ -1,0 +1,34 @@
+"""``sspql bench latency`` end to end on a few ticks: the file the issue asks for, with the
+round trip, the loop and the plumbing floor measured in the same run (the figures themselves
+are the benchmark's business, not a test's)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from bench.latency import WARMUP, run_latency
+
+pytestmark = pytest.mark.slow
+
+
+def test_latency_bench_writes_each_figure_of_every_block(tmp_path: Path) -> None:
+    report = run_latency(tmp_path, rounds=100, ticks=2 * (WARMUP + 100), blocks=2, seed=3)
+    written = json.loads((tmp_path / "latency.json").read_text())
+    assert written == json.loads(json.dumps(report))
+    for figure in ("zenoh_rtt_us", "loop_latency_us", "plumbing_floor_us"):
+        assert 0 < written[figure]["p50"] <= written[figure]["p99"], figure
+    assert written["ticks_per_s"] > 0
+    assert written["rtt_rounds"] == 100
+    assert written["loop_ticks"] >= 2 * 90  # ticks resent while a route formed are left out
+    assert len(written["blocks"]) == 2
+    ratio = written["loop_latency_us"]["p99"] / written["zenoh_rtt_us"]["p99"]
+    assert written["loop_p99_over_rtt_p99"] == pytest.approx(ratio)
+    assert written["target_met"] == (ratio <= 2.0)
+
+
+def test_latency_bench_refuses_blocks_too_short_to_time() -> None:
+    with pytest.raises(ValueError, match="ticks per block"):
+        run_latency(Path("unused"), rounds=100, ticks=WARMUP, blocks=1, seed=0)
