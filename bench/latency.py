@@ -1,10 +1,10 @@
 """``sspql bench latency --out DIR``: Zenoh round trip and control-loop latency on loopback.
 
 Measured in one run, each between two processes on 127.0.0.1, in ``--blocks`` alternating
-blocks (round trips, then a control-loop run), so both figures see the same spells of machine
-load: on two shared cores the tails (p99) follow the load, and a ratio of p99s taken minutes
-apart says more about the machine than about the loop. The figures pool every block; each
-block's own figures and ratio are reported too.
+blocks (round trips, a control-loop run, a plumbing-floor run), so the figures see the same
+spells of machine load: on two shared cores the tails (p99) follow the load, and a ratio of
+p99s taken minutes apart says more about the machine than about the loop. The figures pool
+every block; each block's own figures and ratios are reported too.
 
 - ``zenoh_rtt_us``: the raw round trip. This process publishes a payload as large as one
   tick's sensor samples on ``bench/ping``; an echo process (``python -m bench.latency echo``)
@@ -109,8 +109,16 @@ class Echo:
         self.low_latency = low_latency
 
     def __enter__(self) -> Echo:
-        endpoint = loopback(free_port())
         self._stack = contextlib.ExitStack()
+        try:
+            self._open()
+        except BaseException:
+            self._stack.close()  # the echo process stopped, the session closed
+            raise
+        return self
+
+    def _open(self) -> None:
+        endpoint = loopback(free_port())
         session = self._stack.enter_context(
             open_session(ZenohConfig(listen=[endpoint], low_latency=self.low_latency))
         )
@@ -126,10 +134,9 @@ class Echo:
             self.publisher.put(self.payload)
             try:
                 self.inbox.get(timeout=0.1)
-                return self
+                return
             except queue.Empty:
                 if time.monotonic() > deadline or child.exited() is not None:
-                    self._stack.close()
                     raise RuntimeError(f"no echo:\n{child.tail()}") from None
 
     def __exit__(self, *exc: object) -> None:
