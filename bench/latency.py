@@ -70,20 +70,38 @@ WARMUP = 200
 """Round trips, and lockstep ticks, discarded before timing (routes, caches, first
 allocations, publisher declarations)."""
 
+RUN_TIMEOUT_S = 600.0
+"""Longest a block's control-loop or floor run may take."""
+
 TARGET_RATIO = 2.0
 """The target: loop p99 at most this many times the raw round trip's p99."""
 
 
 def tick_payload_sizes() -> tuple[int, int]:
-    """Bytes one lockstep tick sends each way: the base's samples, the controller's command."""
-    sonar = SonarScan(ranges=[2.5] * 16, ages=[0.0] * 16, valid=[True] * 16, max_range=5.0,
-                      stamp=1.0, tick=1)
-    blobs = BlobList(blobs=[], stamp=1.0, tick=1)
-    truth = SimTruth(episode=0, tick=1, box_in_goal=False, robot_x=1.0, robot_y=1.0,
-                     robot_theta=0.1, box_x=2.0, box_y=2.0, box_theta=0.0, stamp=1.0)
-    odom = Odometry(x=1.0, y=1.0, theta=0.1, linear=0.1, angular=0.1, stamp=1.0, tick=1)
+    """Bytes one lockstep tick sends each way: the base's frame, the controller's command."""
+    frame = SimFrame(
+        tick=1,
+        odom=Odometry(x=1.0, y=1.0, theta=0.1, linear=0.1, angular=0.1, stamp=1.0, tick=1),
+        sonar=SonarScan(ranges=[2.5] * 16, ages=[0.0] * 16, valid=[True] * 16, max_range=5.0,
+                        stamp=1.0, tick=1),
+        blobs=BlobList(blobs=[], stamp=1.0, tick=1),
+        truth=SimTruth(episode=0, tick=1, box_in_goal=False, robot_x=1.0, robot_y=1.0,
+                       robot_theta=0.1, box_x=2.0, box_y=2.0, box_theta=0.0, stamp=1.0),
+    )
     command = CmdVel(linear=0.1, angular=0.1, tick=1, stamp=1.0)
-    return sum(len(encode(m)) for m in (sonar, blobs, truth, odom)), len(encode(command))
+    return len(encode(frame)), len(encode(command))
+
+
+def wait_for_exit(child: Child, beside: Child, what: str) -> None:
+    """Wait (up to :data:`RUN_TIMEOUT_S`) for ``child`` to exit 0 while ``beside``, the node
+    it runs against, stays up; RuntimeError naming ``what`` otherwise."""
+    deadline = time.monotonic() + RUN_TIMEOUT_S
+    while child.exited() is None:
+        if time.monotonic() > deadline or beside.exited() is not None:
+            raise RuntimeError(f"{what} failed:\n{child.tail()}\n{beside.tail()}")
+        time.sleep(0.1)  # polling a child process: nothing to block on
+    if child.exited() != 0:
+        raise RuntimeError(f"{what} failed:\n{child.tail()}")
 
 
 def echo(endpoint: str, reply_size: int, low_latency: bool) -> int:
@@ -174,14 +192,7 @@ def control_loop(
     for stale in (records, result_path(out, "controller"), result_path(out, "sim-base")):
         stale.unlink(missing_ok=True)
     with running(config, out, RunRecording("off", out)) as children:
-        controller = children["controller"]
-        deadline = time.monotonic() + 600.0
-        while controller.exited() is None:
-            if time.monotonic() > deadline or children["sim-base"].exited() is not None:
-                raise RuntimeError(f"control loop run failed:\n{controller.tail()}")
-            time.sleep(0.1)
-        if controller.exited() != 0:
-            raise RuntimeError(f"controller failed:\n{controller.tail()}")
+        wait_for_exit(children["controller"], children["sim-base"], "the control loop run")
     base = read_result(result_path(out, "sim-base"), SimBaseResult)
     result = read_result(result_path(out, "controller"), ControllerResult)
     if base is None or result is None or not read_records(records):
@@ -225,13 +236,7 @@ def plumbing_floor(ticks: int, seed: int, out: Path, *, low_latency: bool) -> li
         zero_args = ["bench", "latency", "zero", endpoint, str(ticks), str(int(low_latency))]
         answering = Child("zero", zero_args, out / "zero.log")
         try:
-            deadline = time.monotonic() + 600.0
-            while answering.exited() is None:
-                if time.monotonic() > deadline or base.exited() is not None:
-                    raise RuntimeError(f"plumbing floor run failed:\n{base.tail()}")
-                time.sleep(0.1)
-            if answering.exited() != 0:
-                raise RuntimeError(f"the zero answerer failed:\n{answering.tail()}")
+            wait_for_exit(answering, base, "the plumbing floor run")
         finally:
             answering.stop()
     finally:
