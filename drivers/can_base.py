@@ -57,6 +57,7 @@ from interfaces.keys import Keys
 from interfaces.messages import CmdVel, EStop, Fault, Odometry
 from interfaces.node import DropLog, Event, Node, Received
 from interfaces.safety import Deadman
+from interfaces.validation import check_fields_positive
 
 log = logging.getLogger(__name__)
 
@@ -95,10 +96,7 @@ class LimitsConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     max_motor_velocity: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in self.__struct_fields__:
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"LimitsConfig.{name} must be positive, got {value}")
+        check_fields_positive(self)
 
 
 class SafetyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -111,10 +109,7 @@ class SafetyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     recovery_interval: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in self.__struct_fields__:
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"SafetyConfig.{name} must be positive, got {value}")
+        check_fields_positive(self)
 
 
 class CanBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -1,4 +1,5 @@
-"""Range checks for the simulator's config structs, with errors naming the bad field.
+"""Range checks for config structs (controller, drivers, simulator, learners), with errors
+naming the bad field.
 
 Called from ``__post_init__``, so they guard both direct construction (``ValueError``) and
 decoding from TOML/JSON (msgspec re-raises them as ``ValidationError`` with the field path).
@@ -7,6 +8,8 @@ decoding from TOML/JSON (msgspec re-raises them as ``ValidationError`` with the 
 from __future__ import annotations
 
 import math
+
+import msgspec
 
 
 def check_range(
@@ -32,4 +35,13 @@ def check_range(
 
 def check_positive(name: str, value: float) -> None:
     """Raise ``ValueError`` unless ``value`` is finite and > 0."""
-    check_range(name, value, 0.0, low_open=True)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if value <= 0:
+        raise ValueError(f"{name} must be positive, got {value!r}")
+
+
+def check_fields_positive(struct: msgspec.Struct) -> None:
+    """:func:`check_positive` on every field of ``struct``, each named ``Type.field``."""
+    for name in struct.__struct_fields__:
+        check_positive(f"{type(struct).__name__}.{name}", getattr(struct, name))

@@ -18,10 +18,10 @@ import msgspec
 import numpy as np
 
 from interfaces.camera_model import bearing_column, column_bearing, focal_length
+from interfaces.validation import check_positive, check_range
 from sim.geometry import ray_to_room
 from sim.noise import NormalStream
 from sim.sensors import CameraConfig, ObjectView, camera_view
-from sim.validation import check_positive, check_range
 from sim.world import World
 
 BGR = tuple[int, int, int]

@@ -17,9 +17,9 @@ import msgspec
 
 from interfaces.camera_model import ObjectShape, range_from_size
 from interfaces.messages import N_SONARS, Blob, BlobList, SonarGeometry, SonarScan
+from interfaces.validation import check_positive, check_range
 from sim.geometry import ray_to_room, ray_to_square, square_angular_extent, wrap_angle
 from sim.noise import NormalStream
-from sim.validation import check_positive, check_range
 from sim.world import World, WorldConfig
 
 

@@ -3,6 +3,7 @@ file, the key path and what was expected."""
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -10,8 +11,9 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
-from controller.task import SSPQL_PARAMS, task_params
+from controller.task import SSPQL_PARAMS, GuardConfig, PerceptionConfig, task_params
 from controller.task.discretiser import N_TURN_STATES, Discretiser
+from drivers.can_base import LimitsConfig
 from drivers.cli import DRIVERS
 from interfaces.session import ZenohConfig
 from sspql.config import DRIVER_NODES, ConfigError, check, load, main
@@ -213,3 +215,19 @@ def test_config_check_command_exit_codes(tmp_path: Path,
         capture_output=True, text=True, timeout=60, cwd=ROOT,
     )
     assert result.returncode == 1 and "snapshot_every must be >= 1" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [(0.0, "must be positive, got 0.0"), (-2.0, "must be positive, got -2.0"),
+     (math.inf, "must be finite, got inf"), (math.nan, "must be finite, got nan")],
+)
+def test_configs_whose_fields_must_all_be_positive_name_the_field(
+    value: float, message: str
+) -> None:
+    """One check (``interfaces.validation.check_fields_positive``) serves the controller's
+    and the drivers' configs whose fields must all be positive."""
+    for make, field in ((GuardConfig, "stop_range"), (PerceptionConfig, "gate"),
+                        (LimitsConfig, "max_angular")):
+        with pytest.raises(ValueError, match=rf"{make.__name__}\.{field} {message}"):
+            make(**{field: value})

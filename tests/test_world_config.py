@@ -114,3 +114,4 @@ def test_default_sonar_geometry_is_the_ring_of_16() -> None:
     assert geometry.angles[4] == pytest.approx(math.pi / 2)
     assert (geometry.min_range, geometry.max_range) == (0.1, 5.0)
     assert math.degrees(geometry.beam_width) == pytest.approx(15.0)
+

@@ -26,11 +26,11 @@ from controller.learning.checks import (
     Reward,
     check_count,
     check_index,
-    check_range,
     check_reward,
 )
 from controller.learning.model import FloatArray
 from controller.learning.state import AgentState, encode_state, write_atomic
+from interfaces.validation import check_range
 
 
 class QLearningConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -16,15 +16,6 @@ Flag = bool | np.bool_
 """A Python or NumPy bool."""
 
 
-def check_range(name: str, value: float, low: float, high: float, *,
-                low_open: bool = False) -> None:
-    """ValueError naming ``name`` unless ``low <= value <= high`` (``low < value`` if open)."""
-    if not (math.isfinite(value) and (value > low if low_open else value >= low)
-            and value <= high):
-        bracket = "(" if low_open else "["
-        raise ValueError(f"{name} must be in {bracket}{low}, {high}], got {value}")
-
-
 def check_index(name: str, value: object, size: int) -> int:
     """``value`` as an int in ``[0, size)``, or a TypeError/ValueError naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):

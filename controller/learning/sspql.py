@@ -19,12 +19,12 @@ import numpy as np
 import numpy.typing as npt
 
 from controller.learning.base import QLearningConfig
-from controller.learning.checks import check_range
 from controller.learning.goals import GoalRule, GoalSet
 from controller.learning.model import FloatArray, TransitionModel
 from controller.learning.modelbased import ModelAgent
 from controller.learning.planner import Plan, SSPPlanner
 from controller.learning.state import AgentState
+from interfaces.validation import check_range
 
 
 class SSPConfig(QLearningConfig, frozen=True, kw_only=True, forbid_unknown_fields=True):

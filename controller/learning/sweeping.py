@@ -18,9 +18,9 @@ from collections.abc import Iterable
 import numpy as np
 
 from controller.learning.base import QLearningConfig
-from controller.learning.checks import check_range
 from controller.learning.modelbased import ModelAgent
 from controller.learning.state import AgentState
+from interfaces.validation import check_range
 
 
 class PrioritizedSweepingConfig(QLearningConfig, frozen=True, kw_only=True,

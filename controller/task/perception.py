@@ -28,6 +28,7 @@ from filterpy.kalman import KalmanFilter
 from controller.task.discretiser import Discretiser
 from controller.task.frame import TaskFrame, wrap_angle
 from interfaces.messages import Blob, BlobList, Odometry
+from interfaces.validation import check_fields_positive
 
 Colour = Literal["box", "goal"]
 
@@ -84,10 +85,7 @@ class PerceptionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Consecutive outliers after which the filter restarts at the latest (the box moved)."""
 
     def __post_init__(self) -> None:
-        for name in self.__struct_fields__:
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"PerceptionConfig.{name} must be finite and > 0, got {value}")
+        check_fields_positive(self)
         if self.edge_margin >= 0.5 * self.fov:
             raise ValueError("PerceptionConfig.edge_margin must be less than half the fov")
 

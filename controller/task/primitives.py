@@ -19,6 +19,7 @@ import msgspec
 
 from controller.task.frame import wrap_angle
 from interfaces.messages import CmdVel, Odometry, SonarGeometry, SonarScan
+from interfaces.validation import check_fields_positive
 
 
 class Primitive(IntEnum):
@@ -69,10 +70,7 @@ class PrimitiveConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Seconds after which a primitive gives up whatever happens."""
 
     def __post_init__(self) -> None:
-        for name in self.__struct_fields__:
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"PrimitiveConfig.{name} must be finite and > 0, got {value}")
+        check_fields_positive(self)
         if self.min_linear > self.max_linear or self.min_angular > self.max_angular:
             raise ValueError("PrimitiveConfig min speeds must not exceed the max speeds")
 
@@ -95,10 +93,7 @@ class GuardConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Half-width (rad) of the cone, ahead for forward drives and behind for backward ones."""
 
     def __post_init__(self) -> None:
-        for name in self.__struct_fields__:
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"GuardConfig.{name} must be finite and > 0, got {value}")
+        check_fields_positive(self)
 
 
 class SonarGuard:

@@ -17,17 +17,11 @@ from controller.task.frame import wrap_angle
 from controller.task.perception import Perception
 from controller.task.primitives import Primitive, PrimitiveExecutor
 from interfaces.messages import CmdVel, Odometry, SonarScan
+from interfaces.validation import check_fields_positive
 
 
 def _clamp(value: float, limit: float) -> float:
     return max(-limit, min(limit, value))
-
-
-def _check_positive(owner: str, struct: msgspec.Struct) -> None:
-    for name in struct.__struct_fields__:
-        value = getattr(struct, name)
-        if not (math.isfinite(value) and value > 0.0):
-            raise ValueError(f"{owner}.{name} must be finite and > 0, got {value}")
 
 
 class SearchConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -39,7 +33,7 @@ class SearchConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Turned angle (rad) after which the robot moves before turning again."""
 
     def __post_init__(self) -> None:
-        _check_positive("SearchConfig", self)
+        check_fields_positive(self)
 
 
 class SearchRule:
@@ -111,7 +105,7 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Seconds after which an unfinished push fails."""
 
     def __post_init__(self) -> None:
-        _check_positive("PushConfig", self)
+        check_fields_positive(self)
 
 
 class PushRule:
