@@ -32,6 +32,7 @@ from interfaces.messages import (
     Message,
     NodeStatus,
     Odometry,
+    SimFrame,
     SimTruth,
     SonarScan,
 )
@@ -131,6 +132,16 @@ def test_base_stops_on_estop_and_within_its_deadman_time_when_the_controller_die
 
 def _examples(stamp: float) -> dict[type[Message], Message]:
     """A valid message of each subscribed type, to corrupt."""
+    parts = _parts(stamp)
+    return {
+        **parts,
+        SimFrame: SimFrame(tick=0, odom=parts[Odometry], sonar=parts[SonarScan],
+                           blobs=parts[BlobList], truth=parts[SimTruth]),
+    }
+
+
+def _parts(stamp: float) -> dict[type[Message], Message]:
+    """A valid message of each subscribed type but the lockstep frame."""
     return {
         CmdVel: CmdVel(linear=0.3, angular=0.5, tick=1, stamp=stamp),
         EStop: EStop(engaged=False),
@@ -164,19 +175,30 @@ def _garbage(example: Message, rng: np.random.Generator) -> list[bytes]:
     bad += [raw(msgspec.structs.replace(example, **{f: v})) for f in floats
             for v in (math.nan, math.inf)]
     bad += [raw(msgspec.structs.replace(example, **{f: [0.0] * 1000})) for f in lists]
+    for name in fields:  # a non-finite number inside a nested message (a frame's parts)
+        part = getattr(example, name)
+        inner = [f for f in getattr(part, "__struct_fields__", ())
+                 if isinstance(getattr(part, f), float)]
+        if isinstance(part, Message) and inner:
+            broken = msgspec.structs.replace(part, **{inner[0]: math.nan})
+            bad.append(raw(msgspec.structs.replace(example, **{name: broken})))
     return bad
 
 
 def test_garbage_on_every_subscribed_key_is_counted_and_never_acted_on(
     processes: ProcessGroup,
 ) -> None:
-    base_ep, ctl_ep = loopback(free_port()), loopback(free_port())
+    base_ep, ctl_ep, lock_ep = (loopback(free_port()) for _ in range(3))
     realtime = ("--mode", "realtime")
     base = processes.start(*node_args("sim-base", base_ep, *realtime))
-    # a controller of another robot: it sees only the garbage, never this base
-    other = Keys("other")
+    # controllers of other robots: they see only the garbage, never this base; the lockstep
+    # one takes the simulator's frames, the real-time one each interface
+    other, lockstep = Keys("other"), Keys("other-lockstep")
     controller = processes.start(
         *node_args("controller", base_ep, "--robot", other.robot, "--listen", ctl_ep, *realtime)
+    )
+    lockstep_controller = processes.start(
+        *node_args("controller", base_ep, "--robot", lockstep.robot, "--listen", lock_ep)
     )
     rng = np.random.default_rng(3)
     examples = _examples(stamp=1.0)
@@ -187,13 +209,17 @@ def test_garbage_on_every_subscribed_key_is_counted_and_never_acted_on(
         other.sonar_ranges: examples[SonarScan],
         other.camera_blobs: examples[BlobList],
         other.sim_truth: examples[SimTruth],
+        lockstep.sim_frame: examples[SimFrame],
     }
-    with Probe([base_ep, ctl_ep]) as probe:
+    with Probe([base_ep, ctl_ep, lock_ep]) as probe:
         odometry = probe.watch(KEYS.odom, Odometry)
         commands = probe.watch(other.cmd_vel, CmdVel)
+        lockstep_commands = probe.watch(lockstep.cmd_vel, CmdVel)
         base_status = probe.watch(KEYS.status("sim-base"), NodeStatus)
         ctl_status = probe.watch(other.status("controller"), NodeStatus)
-        probe.wait(lambda: bool(odometry) and bool(ctl_status), START_S, "both nodes up")
+        lock_status = probe.watch(lockstep.status("controller"), NodeStatus)
+        probe.wait(lambda: bool(odometry) and bool(ctl_status) and bool(lock_status), START_S,
+                   "every node up")
         sent: dict[str, int] = {}
         for key, example in targets.items():
             for payload in _garbage(example, rng):
@@ -207,13 +233,16 @@ def test_garbage_on_every_subscribed_key_is_counted_and_never_acted_on(
             return bool(status) and all(status[-1].dropped.get(k, 0) >= sent[k] for k in keys)
 
         base_keys = [KEYS.cmd_vel, KEYS.estop, KEYS.sim_reset]
-        ctl_keys = [k for k in targets if k.startswith(other.root)]
+        ctl_keys = [k for k in targets if k.startswith(f"{other.root}/")]
         probe.wait(lambda: counted(base_status, base_keys), 10.0, "the base's drop counts")
         probe.wait(lambda: counted(ctl_status, ctl_keys), 10.0, "the controller's drop counts")
+        probe.wait(lambda: counted(lock_status, [lockstep.sim_frame]), 10.0,
+                   "the lockstep controller's drop counts")
         seen = len(probe.snapshot(KEYS.odom))
         probe.wait(lambda: len(odometry) > seen + 3, 5.0, "the base to keep ticking")
     assert base.poll() is None and controller.poll() is None
+    assert lockstep_controller.poll() is None
     start = odometry[0]
     assert all((o.x, o.y, o.theta, o.linear, o.angular) == (start.x, start.y, start.theta, 0.0, 0.0)
                for o in odometry)
-    assert all(c.linear == c.angular == 0.0 for c in commands)
+    assert all(c.linear == c.angular == 0.0 for c in commands + lockstep_commands)
