@@ -1,0 +1,84 @@
+"""PushRule: push along the box-goal line, then back away and look before calling it done."""
+
+from __future__ import annotations
+
+import pytest
+
+from controller.task.perception import Perception
+from controller.task.rules import PushConfig, PushOutcome, PushRule
+from interfaces.messages import CmdVel, Odometry
+
+CONFIG = PushConfig()
+
+
+def odom_at(x: float, stamp: float) -> Odometry:
+    """The robot on the x axis facing +x (towards box and goal)."""
+    return Odometry(x=x, y=0.0, theta=0.0, linear=0.0, angular=0.0, stamp=stamp)
+
+
+def scene(goal_x: float) -> Perception:
+    """Box estimated at (1, 0) and goal at (goal_x, 0), both last seen at t = 0."""
+    perception = Perception()
+    perception.seed("box", 1.0, 0.0, 0.02, 0.0)
+    perception.seed("goal", goal_x, 0.0, 0.02, 0.0)
+    return perception
+
+
+def start_check(perception: Perception) -> tuple[PushRule, CmdVel]:
+    """A push whose estimates already put the box in the goal: its first command."""
+    push = PushRule(CONFIG)
+    return push, push.update(odom_at(0.6, 1.0), perception)
+
+
+def test_a_push_short_of_the_goal_drives_into_the_box() -> None:
+    push = PushRule(CONFIG)
+    command = push.update(odom_at(0.6, 1.0), scene(goal_x=2.0))
+    assert push.outcome is PushOutcome.RUNNING
+    assert command.linear > 0.0
+
+
+def test_reaching_the_estimated_goal_backs_away_instead_of_declaring_success() -> None:
+    push, command = start_check(scene(goal_x=1.1))
+    assert push.outcome is PushOutcome.RUNNING
+    assert command.linear == pytest.approx(-CONFIG.speed)
+    assert command.angular == 0.0
+
+
+@pytest.mark.parametrize(
+    ("seen_at", "outcome", "reason"),
+    [
+        (1.2, PushOutcome.SUCCESS, "box in goal (goal seen again)"),
+        (1.5, PushOutcome.FAILED, "box 0.50 m from the goal seen again"),
+    ],
+)
+def test_the_goal_seen_again_decides(seen_at: float, outcome: PushOutcome, reason: str) -> None:
+    perception = scene(goal_x=1.1)
+    push, _ = start_check(perception)
+    perception.seed("goal", seen_at, 0.0, 0.02, 1.05)  # a sighting while backing away
+    command = push.update(odom_at(0.58, 1.1), perception)
+    assert (push.outcome, push.reason) == (outcome, reason)
+    assert (command.linear, command.angular) == (0.0, 0.0)
+
+
+def test_the_push_fails_when_the_goal_stays_hidden_after_backing_away() -> None:
+    perception = scene(goal_x=1.1)
+    push, _ = start_check(perception)
+    x, stamp = 0.6, 1.0
+    while push.outcome is PushOutcome.RUNNING:
+        x, stamp = x - 0.015, stamp + 0.1  # backing away at the commanded speed
+        command = push.update(odom_at(x, stamp), perception)
+        assert stamp < 6.0, "the check never ended"
+    assert push.outcome is PushOutcome.FAILED
+    assert push.reason == "goal still hidden behind the box"
+    assert 0.6 - x == pytest.approx(CONFIG.check_distance, abs=0.02)
+    assert (command.linear, command.angular) == (0.0, 0.0)
+
+
+def test_reset_forgets_a_check_in_progress() -> None:
+    perception = scene(goal_x=1.1)
+    push, _ = start_check(perception)
+    push.reset()
+    perception.seed("goal", 2.0, 0.0, 0.02, 2.0)  # the goal now far beyond the box
+    command = push.update(odom_at(0.6, 3.0), perception)
+    assert push.outcome is PushOutcome.RUNNING
+    assert command.linear > 0.0  # pushing again, not backing away
