@@ -1,16 +1,22 @@
 """``sspql bench latency --out DIR``: Zenoh round trip and control-loop latency on loopback.
 
 Measured in one run, each between two processes on 127.0.0.1, in ``--blocks`` alternating
-blocks (round trips, a control-loop run, a plumbing-floor run), so the figures see the same
-spells of machine load: on two shared cores the tails (p99) follow the load, and a ratio of
-p99s taken minutes apart says more about the machine than about the loop. The figures pool
-every block; each block's own figures and ratios are reported too.
+blocks (raw and relayed round trips, a control-loop run, a plumbing-floor run), so the figures
+see the same spells of machine load: on two shared cores the tails (p99) follow the load, and
+a ratio of p99s taken minutes apart says more about the machine than about the loop. The
+figures pool every block; each block's own figures and ratios are reported too.
 
 - ``zenoh_rtt_us``: the raw round trip. This process publishes a payload as large as one
   tick's sensor samples on ``bench/ping``; an echo process (``python -m bench.latency echo``)
   answers from its Zenoh callback with a payload as large as a ``cmd_vel``. The time is from
   ``put`` to the answer arriving in this process's main thread through the same kind of
   inbox every node receives through.
+- ``codec_relay_us``: what the codec adds to the round trip: the same round trip, but this
+  process encodes a real :class:`~interfaces.messages.SimFrame` and a relay process
+  (``python -m bench.latency relay``) takes it from a Zenoh channel in its main thread (one
+  hand-over, as the echo's callback), decodes and validates it with the codec, and answers an
+  encoded ``CmdVel``, which this process takes from its inbox and decodes: the raw round trip
+  plus the codec both ways, no node, base or controller logic.
 - ``loop_latency_us``: the control loop. Fresh ``sspql sim-base`` and ``sspql controller``
   processes run one lockstep episode per block; the base times each tick from its first
   sample leaving (before it is encoded) to the controller's command for that tick arriving
@@ -42,9 +48,10 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
+import zenoh
 
 from controller.node import ControllerResult
-from interfaces.codec import encode
+from interfaces.codec import decode, encode
 from interfaces.keys import Keys
 from interfaces.messages import BlobList, CmdVel, Odometry, SimFrame, SimTruth, SonarScan
 from interfaces.node import Received, open_node
@@ -66,6 +73,9 @@ from sim.launch import (
 
 PING = f"{Keys('bench').root}/ping"
 PONG = f"{Keys('bench').root}/pong"
+RELAY_PING = f"{Keys('bench').root}/relay/frame"
+RELAY_PONG = f"{Keys('bench').root}/relay/cmd"
+CHANNEL_SIZE = 16
 WARMUP = 200
 """Round trips, and lockstep ticks, discarded before timing (routes, caches, first
 allocations, publisher declarations)."""
@@ -77,9 +87,9 @@ TARGET_RATIO = 2.0
 """The target: loop p99 at most this many times the raw round trip's p99."""
 
 
-def tick_payload_sizes() -> tuple[int, int]:
-    """Bytes one lockstep tick sends each way: the base's frame, the controller's command."""
-    frame = SimFrame(
+def sample_frame() -> SimFrame:
+    """A lockstep frame as the base sends it (16 sonar ranges, no blobs)."""
+    return SimFrame(
         tick=1,
         odom=Odometry(x=1.0, y=1.0, theta=0.1, linear=0.1, angular=0.1, stamp=1.0, tick=1),
         sonar=SonarScan(ranges=[2.5] * 16, ages=[0.0] * 16, valid=[True] * 16, max_range=5.0,
@@ -88,8 +98,12 @@ def tick_payload_sizes() -> tuple[int, int]:
         truth=SimTruth(episode=0, tick=1, box_in_goal=False, robot_x=1.0, robot_y=1.0,
                        robot_theta=0.1, box_x=2.0, box_y=2.0, box_theta=0.0, stamp=1.0),
     )
+
+
+def tick_payload_sizes() -> tuple[int, int]:
+    """Bytes one lockstep tick sends each way: the base's frame, the controller's command."""
     command = CmdVel(linear=0.1, angular=0.1, tick=1, stamp=1.0)
-    return len(encode(frame)), len(encode(command))
+    return len(encode(sample_frame())), len(encode(command))
 
 
 def wait_for_exit(child: Child, beside: Child, what: str) -> None:
@@ -115,10 +129,24 @@ def echo(endpoint: str, reply_size: int, low_latency: bool) -> int:
     return 0
 
 
+def relay(endpoint: str, low_latency: bool) -> int:
+    """The relay process: each frame from a channel, decoded, answered with its command, all
+    in the main thread; runs until SIGTERM (no handler: the default ends it at once)."""
+    with open_session(ZenohConfig(connect=[endpoint], low_latency=low_latency)) as session:
+        publisher = session.declare_publisher(RELAY_PONG, express=True)
+        frames = session.declare_subscriber(RELAY_PING, zenoh.handlers.FifoChannel(CHANNEL_SIZE))
+        print("ready", flush=True)
+        for sample in frames.handler:
+            frame = decode(sample.payload.to_bytes(), SimFrame)
+            publisher.put(encode(CmdVel(0.0, 0.0, tick=frame.tick, stamp=frame.odom.stamp)))
+    return 0
+
+
 class Echo:
-    """This process's end of the raw round trip: a session with a ``pong`` inbox and an echo
-    process answering ``ping`` from its Zenoh callback. Open for the whole bench (idle between
-    blocks), so every block times the same route."""
+    """This process's end of the round trips: a session with an inbox for each, an echo
+    process answering ``ping`` from its Zenoh callback and a relay process answering frames
+    (:func:`relay`). Open for the whole bench (idle between blocks), so every block times the
+    same routes."""
 
     def __init__(self, payload_size: int, reply_size: int, out: Path, *, low_latency: bool):
         self.payload = b"p" * payload_size
@@ -140,22 +168,46 @@ class Echo:
         session = self._stack.enter_context(
             open_session(ZenohConfig(listen=[endpoint], low_latency=self.low_latency))
         )
-        self.inbox: queue.SimpleQueue[object] = queue.SimpleQueue()  # as a node's inbox
-        session.declare_subscriber(PONG, lambda sample: self.inbox.put_nowait(sample))
-        self.publisher = session.declare_publisher(PING, express=True)
-        args = ["bench", "latency", "echo", endpoint, str(self.reply_size)]
-        child = Child("echo", [*args, str(int(self.low_latency))], self.out / "echo.log",
-                      stdin=True)
-        self._stack.callback(child.stop)
+        self.inbox, self.publisher = self._route(session, PING, PONG)
+        self.relay_inbox, self.relay_publisher = self._route(session, RELAY_PING, RELAY_PONG)
+        flag = str(int(self.low_latency))
+        echo = Child("echo", ["bench", "latency", "echo", endpoint, str(self.reply_size), flag],
+                     self.out / "echo.log", stdin=True)
+        self._stack.callback(echo.stop)
+        relay = Child("relay", ["bench", "latency", "relay", endpoint, flag],
+                      self.out / "relay.log")
+        self._stack.callback(relay.stop)
+        self._await(echo, self.publisher, self.payload, self.inbox)
+        self._await(relay, self.relay_publisher, encode(sample_frame()), self.relay_inbox)
+
+    @staticmethod
+    def _route(
+        session: zenoh.Session, out_key: str, back_key: str
+    ) -> tuple[queue.SimpleQueue[zenoh.Sample], zenoh.Publisher]:
+        """An inbox of what comes back on ``back_key`` (as a node's) and a publisher on
+        ``out_key``."""
+        inbox: queue.SimpleQueue[zenoh.Sample] = queue.SimpleQueue()
+        session.declare_subscriber(back_key, lambda sample: inbox.put_nowait(sample))
+        return inbox, session.declare_publisher(out_key, express=True)
+
+    @staticmethod
+    def _await(
+        child: Child, publisher: zenoh.Publisher, payload: bytes,
+        inbox: queue.SimpleQueue[zenoh.Sample],
+    ) -> None:
+        """Send ``payload`` until ``child`` answers (its route exists); RuntimeError if it
+        does not within 30 s or exits."""
         deadline = time.monotonic() + 30.0
-        while True:  # until the echo's route exists
-            self.publisher.put(self.payload)
+        while True:
+            publisher.put(payload)
             try:
-                self.inbox.get(timeout=0.1)
-                return
+                inbox.get(timeout=0.1)
+                break
             except queue.Empty:
                 if time.monotonic() > deadline or child.exited() is not None:
-                    raise RuntimeError(f"no echo:\n{child.tail()}") from None
+                    raise RuntimeError(f"no {child.name}:\n{child.tail()}") from None
+        while not inbox.empty():  # answers to pings sent before the route settled
+            inbox.get_nowait()
 
     def __exit__(self, *exc: object) -> None:
         self._stack.close()
@@ -167,6 +219,20 @@ class Echo:
             start = time.perf_counter()
             self.publisher.put(self.payload)
             self.inbox.get(timeout=5.0)
+            if i >= WARMUP:
+                times.append(time.perf_counter() - start)
+        return times
+
+    def relay_round_trips(self, rounds: int) -> list[float]:
+        """Times (s) of ``rounds`` frames through the relay process (see ``codec_relay_us``),
+        after :data:`WARMUP` untimed ones."""
+        frame, times = sample_frame(), []
+        for i in range(WARMUP + rounds):
+            tick = frame.tick + 1 + i  # an answer to a route-finding frame has an older tick
+            start = time.perf_counter()
+            self.relay_publisher.put(encode(msgspec.structs.replace(frame, tick=tick)))
+            while decode(self.relay_inbox.get(timeout=5.0).payload.to_bytes(), CmdVel).tick < tick:
+                pass
             if i >= WARMUP:
                 times.append(time.perf_counter() - start)
         return times
@@ -248,16 +314,18 @@ def plumbing_floor(ticks: int, seed: int, out: Path, *, low_latency: bool) -> li
 
 
 class Block(msgspec.Struct):
-    """One block of the bench: round trips, then a control loop run, then the plumbing floor,
-    right after one another."""
+    """One block of the bench: round trips (raw, then through the relay), then a control loop
+    run, then the plumbing floor, right after one another."""
 
     zenoh_rtt_us: dict[str, float]
+    codec_relay_us: dict[str, float]
     loop_latency_us: dict[str, float]
     plumbing_floor_us: dict[str, float]
     controller_compute_us: dict[str, float]
     ticks_per_s: float
     loop_p99_over_rtt_p99: float
     floor_p99_over_rtt_p99: float
+    relay_p99_over_rtt_p99: float
 
 
 def run_latency(
@@ -277,6 +345,7 @@ def run_latency(
     load_before = os.getloadavg()
     sent, answered = tick_payload_sizes()
     rtt: list[float] = []
+    relayed: list[float] = []
     loop: list[float] = []
     floor: list[float] = []
     compute: list[float] = []
@@ -285,6 +354,7 @@ def run_latency(
     with Echo(sent, answered, out, low_latency=low_latency) as echo:
         for block in range(blocks):
             block_rtt = echo.round_trips(rounds // blocks)
+            block_relayed = echo.relay_round_trips(rounds // blocks)
             base, controller = control_loop(
                 ticks // blocks, seed + block, "ab"[block % 2], out / f"block-{block}",
                 low_latency=low_latency,
@@ -297,20 +367,23 @@ def run_latency(
             block_compute = controller.tick_compute_s[WARMUP:]
             wall = sum(record.wall_s for record in controller.episodes)
             rtt_us, loop_us = percentiles_us(block_rtt), percentiles_us(block_loop)
-            floor_us = percentiles_us(block_floor)
+            floor_us, relay_us = percentiles_us(block_floor), percentiles_us(block_relayed)
             done.append(Block(
                 zenoh_rtt_us=rtt_us,
+                codec_relay_us=relay_us,
                 loop_latency_us=loop_us,
                 plumbing_floor_us=floor_us,
                 controller_compute_us=percentiles_us(block_compute),
                 ticks_per_s=controller.ticks / wall if wall else 0.0,
                 loop_p99_over_rtt_p99=loop_us["p99"] / rtt_us["p99"],
                 floor_p99_over_rtt_p99=floor_us["p99"] / rtt_us["p99"],
+                relay_p99_over_rtt_p99=relay_us["p99"] / rtt_us["p99"],
             ))
             print(f"block {block + 1}/{blocks}: round trip p99 {rtt_us['p99']:.0f} us, loop "
                   f"p99 {loop_us['p99']:.0f} us, plumbing floor p99 {floor_us['p99']:.0f} us",
                   file=sys.stderr, flush=True)
             rtt += block_rtt
+            relayed += block_relayed
             loop += block_loop
             floor += block_floor
             compute += block_compute
@@ -318,6 +391,7 @@ def run_latency(
             loop_wall += wall
     rtt_us, loop_us = percentiles_us(rtt), percentiles_us(loop)
     floor_us, compute_us = percentiles_us(floor), percentiles_us(compute)
+    relay_us = percentiles_us(relayed)
     ratio = loop_us["p99"] / rtt_us["p99"]
     block_ratios = [block.loop_p99_over_rtt_p99 for block in done]
     report: dict[str, object] = {
@@ -329,6 +403,8 @@ def run_latency(
         "target_met": ratio <= TARGET_RATIO,
         "blocks_meeting_target": sum(r <= TARGET_RATIO for r in block_ratios),
         "block_ratio_median": float(np.median(block_ratios)),
+        "codec_relay_us": relay_us,
+        "relay_p99_over_rtt_p99": relay_us["p99"] / rtt_us["p99"],
         "plumbing_floor_us": floor_us,
         "floor_p99_over_rtt_p99": floor_us["p99"] / rtt_us["p99"],
         "controller_compute_us": compute_us,
@@ -348,8 +424,10 @@ def run_latency(
         f"({ratio:.2f}x: target {TARGET_RATIO:g}x {'met' if ratio <= TARGET_RATIO else 'missed'}"
         f"; {report['blocks_meeting_target']} of {blocks} blocks met it), of it in the "
         f"controller p50 {compute_us['p50']:.0f} us, p99 {compute_us['p99']:.0f} us; "
-        f"plumbing floor (zero answered at once) p50 {floor_us['p50']:.0f} us, p99 "
-        f"{floor_us['p99']:.0f} us ({floor_us['p99'] / rtt_us['p99']:.2f}x); "
+        f"codec relay p50 {relay_us['p50']:.0f} us, p99 {relay_us['p99']:.0f} us "
+        f"({relay_us['p99'] / rtt_us['p99']:.2f}x); plumbing floor (zero answered at once) "
+        f"p50 {floor_us['p50']:.0f} us, p99 {floor_us['p99']:.0f} us "
+        f"({floor_us['p99'] / rtt_us['p99']:.2f}x); "
         f"{report['ticks_per_s']:.0f} lockstep ticks/s; load average {load_before[0]:.1f} on "
         f"{os.cpu_count()} CPUs"
     )
@@ -360,6 +438,8 @@ def main(argv: list[str]) -> int:
     """``sspql bench latency --out DIR [--rounds N] [--ticks N]``."""
     if argv[:1] == ["echo"]:
         return echo(argv[1], int(argv[2]), argv[3] == "1")
+    if argv[:1] == ["relay"]:
+        return relay(argv[1], argv[2] == "1")
     if argv[:1] == ["zero"]:
         return answer_zero(argv[1], int(argv[2]), argv[3] == "1")
     parser = argparse.ArgumentParser(prog="sspql bench latency", description=__doc__.split("\n")[0])

@@ -1,6 +1,6 @@
 """``sspql bench latency`` end to end on a few ticks: the file the issue asks for, with the
-round trip, the loop and the plumbing floor measured in the same run (the figures themselves
-are the benchmark's business, not a test's)."""
+round trip, the codec relay, the loop and the plumbing floor measured in the same run (the
+figures themselves are the benchmark's business, not a test's)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ def test_latency_bench_writes_each_figure_of_every_block(tmp_path: Path) -> None
     report = run_latency(tmp_path, rounds=100, ticks=2 * (WARMUP + 100), blocks=2, seed=3)
     written = json.loads((tmp_path / "latency.json").read_text())
     assert written == json.loads(json.dumps(report))
-    for figure in ("zenoh_rtt_us", "loop_latency_us", "plumbing_floor_us"):
+    for figure in ("zenoh_rtt_us", "codec_relay_us", "loop_latency_us", "plumbing_floor_us"):
         assert 0 < written[figure]["p50"] <= written[figure]["p99"], figure
     assert written["ticks_per_s"] > 0
     assert written["rtt_rounds"] == 100
@@ -27,6 +27,8 @@ def test_latency_bench_writes_each_figure_of_every_block(tmp_path: Path) -> None
     ratio = written["loop_latency_us"]["p99"] / written["zenoh_rtt_us"]["p99"]
     assert written["loop_p99_over_rtt_p99"] == pytest.approx(ratio)
     assert written["target_met"] == (ratio <= 2.0)
+    relay_ratio = written["codec_relay_us"]["p99"] / written["zenoh_rtt_us"]["p99"]
+    assert written["relay_p99_over_rtt_p99"] == pytest.approx(relay_ratio)
 
 
 def test_latency_bench_refuses_blocks_too_short_to_time() -> None:
