@@ -660,7 +660,7 @@ def fetch_sonar_geometry(node: Node, timeout_s: float) -> SonarGeometry | None:
                 continue
             node.log.info("sonar guard over a ring of %d sonars", len(geometry.angles))
             return geometry
-        node.shutdown.event.wait(min(GEOMETRY_RETRY_S, max(deadline - time.monotonic(), 0.0)))
+        node.shutdown.wait(min(GEOMETRY_RETRY_S, max(deadline - time.monotonic(), 0.0)))
     node.log.warning(
         "no sonar geometry on %s within %g s: drives run without the sonar guard until it "
         "answers",

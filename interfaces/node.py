@@ -15,7 +15,11 @@ its drop counts) once a second.
 
 SIGINT and SIGTERM only set a flag (:class:`Shutdown`) that the loop polls, so a signal is
 handled between two loop iterations, where the node can still stop its motors and close its
-session: the handler itself never touches a lock the loop may hold.
+session: the handler itself never touches a lock the loop may hold. It also puts a wake-up
+item in the inbox. That is not only for promptness: CPython 3.11's ``SimpleQueue.get`` with a
+timeout, interrupted by a signal whose handler runs past the timeout's deadline, then waits
+with no timeout at all, until an item comes (a node whose inputs had stopped hung on SIGTERM
+until killed, about once in a hundred stops); with an item in the queue it returns at once.
 """
 
 from __future__ import annotations
@@ -183,18 +187,37 @@ class Timings:
 class Shutdown:
     """Set by SIGINT/SIGTERM (while installed) or by :meth:`request`; the loop polls it.
 
-    The handler only sets a :class:`threading.Event` the loop never waits on, so it cannot
-    deadlock against the interrupted main thread.
+    The handler sets a :class:`threading.Event` the main thread never waits on (it waits with
+    :meth:`wait`), so it cannot deadlock against the interrupted main thread, and calls each
+    waker (see :meth:`on_request`).
     """
 
     def __init__(self, event: threading.Event | None = None) -> None:
         self.event = event if event is not None else threading.Event()
         self.signal: int | None = None
+        self._wakers: list[Callable[[], None]] = []
+        self._wake: queue.SimpleQueue[None] = queue.SimpleQueue()
+        self.on_request(lambda: self._wake.put_nowait(None))
+
+    def on_request(self, wake: Callable[[], None]) -> None:
+        """Call ``wake`` on every request; it runs in a signal handler, so it must not take a
+        lock (``SimpleQueue.put_nowait`` is made for it)."""
+        self._wakers.append(wake)
 
     def request(self, signum: int | None = None) -> None:
         """Ask the loop to stop (``signum`` records which signal did it, if any)."""
         self.signal = signum
         self.event.set()
+        for wake in self._wakers:
+            wake()
+
+    def wait(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` (s) or until a stop is requested; True if one was. For the
+        main thread (a stop set on :attr:`event` by another thread is seen at the timeout)."""
+        if not self.requested:
+            with contextlib.suppress(queue.Empty):
+                self._wake.get(timeout=timeout)
+        return self.requested
 
     @property
     def requested(self) -> bool:
@@ -238,7 +261,7 @@ class NodeHooks:
             self.watchdog()
 
 
-_SAMPLE, _QUERY, _PRESENCE, _REPLY = range(4)
+_SAMPLE, _QUERY, _PRESENCE, _REPLY, _WAKE = range(5)
 
 class Node:
     """One node's Zenoh endpoint: typed subscriptions, queryables and liveliness into one inbox.
@@ -268,6 +291,7 @@ class Node:
         self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}  # by (key, express)
         self._status_due = 0.0
         self._token = session.liveliness().declare_token(keys.alive(name))
+        self.shutdown.on_request(lambda: self._inbox.put_nowait((_WAKE, "", None)))
 
     # -- inputs --
     def _expect(self, key: str, kind: type[Message]) -> None:
@@ -341,7 +365,8 @@ class Node:
             item.drop()
 
     def next_event(self, timeout: float) -> Event | None:
-        """The next valid event, or None when ``timeout`` (s) passes without one."""
+        """The next valid event, or None when ``timeout`` (s) passes without one or a stop is
+        requested."""
         deadline = time.monotonic() + timeout
         while True:
             remaining = deadline - time.monotonic()
@@ -351,6 +376,8 @@ class Node:
                 else:
                     kind, key, item = self._inbox.get_nowait()
             except queue.Empty:
+                return None
+            if kind == _WAKE:
                 return None
             event = self._validate(kind, key, item)
             if event is not None:

@@ -6,6 +6,7 @@ import logging
 import math
 import os
 import signal
+import threading
 import time
 from collections.abc import Callable, Iterator
 
@@ -128,6 +129,19 @@ def test_shutdown_signal_handler_only_sets_the_flag() -> None:
     assert shutdown.signal == signal.SIGTERM
 
 
+def test_shutdown_wait_returns_once_a_stop_is_requested() -> None:
+    shutdown = Shutdown()
+    timer = threading.Timer(0.1, shutdown.request)
+    timer.start()
+    started = time.monotonic()
+    try:
+        assert shutdown.wait(20.0)
+    finally:
+        timer.join()
+    assert time.monotonic() - started < 10.0
+    assert shutdown.wait(20.0)  # already requested: at once
+
+
 @pytest.fixture
 def two_nodes(loopback_port: int) -> Iterator[tuple[Node, Node]]:
     """A listening node "alpha" and a connected node "beta", both closed at the end."""
@@ -244,3 +258,19 @@ def test_a_full_inbox_counts_what_it_drops_and_keeps_the_rest(
         assert [e.message.tick for e in kept if isinstance(e, Received)] == [1, 2]
     finally:
         slow.close()
+
+
+def test_a_signal_wakes_a_node_waiting_for_events_at_once(two_nodes: tuple[Node, Node]) -> None:
+    # A stop must not wait for the loop's poll timeout, and must never depend on one: an
+    # interrupted SimpleQueue.get can lose its timeout (see interfaces.node).
+    alpha, _ = two_nodes
+    with alpha.shutdown.handling_signals():
+        timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM))
+        timer.start()
+        started = time.monotonic()
+        try:
+            assert alpha.next_event(20.0) is None
+        finally:
+            timer.join()
+        assert time.monotonic() - started < 10.0
+    assert alpha.stopping and alpha.shutdown.signal == signal.SIGTERM
