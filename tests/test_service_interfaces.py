@@ -274,3 +274,46 @@ def test_a_signal_wakes_a_node_waiting_for_events_at_once(two_nodes: tuple[Node,
             timer.join()
         assert time.monotonic() - started < 10.0
     assert alpha.stopping and alpha.shutdown.signal == signal.SIGTERM
+
+
+def test_a_signal_landing_in_a_short_wait_never_leaves_it_waiting(
+    two_nodes: tuple[Node, Node],
+) -> None:
+    # The CPython 3.11 trap behind the wake-up item: SIGTERM lands while the loop waits for
+    # a millisecond, the handler runs past that deadline, and SimpleQueue.get then waits with
+    # no timeout until an item comes. Signals here come every 3 ms for a second; a stuck wait
+    # would be freed only by the watchdog's item after 2 s.
+    alpha, _ = two_nodes
+    done, freed = threading.Event(), threading.Event()
+
+    def signals() -> None:
+        while not done.wait(0.003):
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    def watchdog() -> None:
+        if not done.wait(2.0):
+            freed.set()
+            alpha._inbox.put_nowait((-1, "", None))  # an item of no kind: next_event fails
+
+    threads = [threading.Thread(target=signals), threading.Thread(target=watchdog)]
+    longest, calls = 0.0, 0
+    with alpha.shutdown.handling_signals():
+        for thread in threads:
+            thread.start()
+        try:
+            until = time.monotonic() + 1.0
+            while time.monotonic() < until:
+                started = time.monotonic()
+                try:
+                    alpha.next_event(0.001)
+                except AssertionError:
+                    if freed.is_set():
+                        pytest.fail("a wait a signal interrupted stayed stuck until freed")
+                    raise
+                longest, calls = max(longest, time.monotonic() - started), calls + 1
+        finally:
+            done.set()
+            for thread in threads:
+                thread.join()
+    assert calls > 50
+    assert longest < 0.5
