@@ -239,7 +239,7 @@ def make_task(
         perception=Perception(config.perception, Discretiser(config.discretiser)),
         executor=executor,
         search=SearchRule(executor, config.search),
-        push=PushRule(config.push),
+        push=PushRule(executor, config.push),
     )
 
 

@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
+from controller.task.frame import wrap_angle
 from controller.task.perception import Perception
+from controller.task.primitives import PrimitiveExecutor, SonarGuard
 from controller.task.rules import PushConfig, PushOutcome, PushRule
-from interfaces.messages import CmdVel, Odometry
+from interfaces.messages import CmdVel, Odometry, SonarScan
+from sim.sensors import SonarRing
 
 CONFIG = PushConfig()
+RING = SonarRing().geometry
 
 
 def odom_at(x: float, stamp: float) -> Odometry:
@@ -24,14 +30,23 @@ def scene(goal_x: float) -> Perception:
     return perception
 
 
-def start_check(perception: Perception) -> tuple[PushRule, CmdVel]:
+def start_check(
+    perception: Perception, executor: PrimitiveExecutor | None = None
+) -> tuple[PushRule, CmdVel]:
     """A push whose estimates already put the box in the goal: its first command."""
-    push = PushRule(CONFIG)
+    push = PushRule(executor or PrimitiveExecutor(), CONFIG)
     return push, push.update(odom_at(0.6, 1.0), perception)
 
 
+def scan(behind: float) -> SonarScan:
+    """Every sonar reads 3 m but those looking backwards, which read ``behind`` (m)."""
+    ranges = [behind if abs(abs(wrap_angle(a)) - math.pi) < 0.4 else 3.0 for a in RING.angles]
+    n = len(ranges)
+    return SonarScan(ranges=ranges, ages=[0.0] * n, valid=[True] * n, max_range=5.0, stamp=1.0)
+
+
 def test_a_push_short_of_the_goal_drives_into_the_box() -> None:
-    push = PushRule(CONFIG)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
     command = push.update(odom_at(0.6, 1.0), scene(goal_x=2.0))
     assert push.outcome is PushOutcome.RUNNING
     assert command.linear > 0.0
@@ -40,8 +55,8 @@ def test_a_push_short_of_the_goal_drives_into_the_box() -> None:
 def test_reaching_the_estimated_goal_backs_away_instead_of_declaring_success() -> None:
     push, command = start_check(scene(goal_x=1.1))
     assert push.outcome is PushOutcome.RUNNING
-    assert command.linear == pytest.approx(-CONFIG.speed)
-    assert command.angular == 0.0
+    assert command.linear < 0.0
+    assert command.angular == pytest.approx(0.0)
 
 
 @pytest.mark.parametrize(
@@ -69,9 +84,31 @@ def test_the_push_fails_when_the_goal_stays_hidden_after_backing_away() -> None:
         command = push.update(odom_at(x, stamp), perception)
         assert stamp < 6.0, "the check never ended"
     assert push.outcome is PushOutcome.FAILED
-    assert push.reason == "goal still hidden behind the box"
-    assert 0.6 - x == pytest.approx(CONFIG.check_distance, abs=0.02)
+    assert push.reason == "goal still hidden (backed away)"
+    assert 0.6 - x == pytest.approx(CONFIG.check_distance, abs=0.03)
     assert (command.linear, command.angular) == (0.0, 0.0)
+
+
+def test_the_sonar_guard_stops_the_check_when_something_is_behind() -> None:
+    executor = PrimitiveExecutor(guard=SonarGuard(RING))
+    perception = scene(goal_x=1.1)
+    push, _ = start_check(perception, executor)
+    clear = push.update(odom_at(0.59, 1.1), perception, scan(behind=3.0))
+    assert push.outcome is PushOutcome.RUNNING and clear.linear < 0.0
+    command = push.update(odom_at(0.58, 1.2), perception, scan(behind=0.05))
+    assert (push.outcome, push.reason) == (PushOutcome.FAILED, "goal still hidden (stopped short)")
+    assert (command.linear, command.angular) == (0.0, 0.0)
+    assert executor.done
+
+
+def test_a_push_ending_during_its_check_stops_the_backward_drive() -> None:
+    executor = PrimitiveExecutor()
+    perception = scene(goal_x=1.1)
+    push, _ = start_check(perception, executor)
+    assert not executor.done
+    push.update(odom_at(0.6, 1.0 + CONFIG.time_limit), perception)  # the push's time is up
+    assert (push.outcome, push.reason) == (PushOutcome.FAILED, "time limit")
+    assert executor.done  # the search that follows does not inherit the drive
 
 
 def test_reset_forgets_a_check_in_progress() -> None:

@@ -110,7 +110,7 @@ class BoxPushTask:
         self.discretiser: Discretiser = self.perception.discretiser
         self.executor = executor or PrimitiveExecutor()
         self.search = search or SearchRule(self.executor)
-        self.push = push or PushRule()
+        self.push = push or PushRule(self.executor)
         self.agents = {Subtask.APPROACH: approach_agent, Subtask.TURN: turn_agent}
         self.on_step = on_step
         self.on_episode = on_episode
@@ -172,7 +172,7 @@ class BoxPushTask:
             self._end_episode("goal", learn=False)
             self._enter(Subtask.APPROACH)
         if self.subtask is Subtask.PUSH:
-            return self._push(odom)
+            return self._push(odom, sonar)
         return self._learned(odom, sonar)
 
     # -- sub-tasks --------------------------------------------------------------------------
@@ -184,7 +184,7 @@ class BoxPushTask:
         for _ in range(len(Subtask)):  # an episode may end at once and hand over
             subtask = self.subtask
             if subtask not in self.agents:
-                return self._push(odom) if subtask is Subtask.PUSH else _stop(odom)
+                return self._push(odom, sonar) if subtask is Subtask.PUSH else _stop(odom)
             state = self.perception.state(odom)
             local = self._local(subtask, state)
             self.state = state
@@ -238,8 +238,8 @@ class BoxPushTask:
             in_a = self.discretiser.in_region_a(state)
             self._enter(Subtask.TURN if in_a else Subtask.APPROACH)
 
-    def _push(self, odom: Odometry) -> CmdVel:
-        command = self.push.update(odom, self.perception)
+    def _push(self, odom: Odometry, sonar: SonarScan | None) -> CmdVel:
+        command = self.push.update(odom, self.perception, sonar)
         if self.push.outcome is PushOutcome.SUCCESS:
             self._end_episode("goal", learn=False)
             self._enter(Subtask.DONE)

@@ -8,9 +8,10 @@ checks before it calls the push a success. While pushing, the box hides the goal
 goal's estimate is only as good as the odometry since it was last seen, and pushing drifts
 the odometry most (wheel slip): in the simulator (8 seeds x 12 whole-task episodes) 39 of
 the 65 pushes that believed the box in the goal had left it truly 0.2-0.6 m short or aside.
-The check backs straight away from the box until the camera sees the goal again: the box
-counts as in the goal only if that fresh sighting says so; otherwise the push fails and the
-task searches and approaches again.
+The check backs straight away from the box (a backward drive of the task's executor, so the
+sonar guard watches behind) until the camera sees the goal again: the box counts as in the goal
+only if that fresh sighting says so; otherwise the push fails and the task searches and
+approaches again.
 """
 
 from __future__ import annotations
@@ -107,12 +108,12 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     goal, since the estimate of a hidden goal drifts)."""
     check_distance: float = 0.6
     """Farthest the check backs away (m) to see the goal past the box; the push fails if the
-    goal is still hidden then (the search looks for it)."""
+    goal is still hidden then, or the drive stopped short (the search looks for it)."""
     check_tolerance: float = 0.25
     """Box-to-goal distance (m), with the goal freshly seen, that counts as the box in the
     goal: a little inside the goal area's radius (0.3 m in the simulator), for the error of
-    the fresh estimate (in the simulator 0.3 called 8 of 96 whole-task episodes done with the
-    box truly outside, 0.25 two)."""
+    the fresh estimate (in the simulator, 8 of 96 whole-task episodes ended believing the box
+    in the goal when it was not with 0.3, 2 to 4 with 0.25)."""
     lost_distance: float = 0.8
     """Robot-to-box distance (m) beyond which the push has lost the box."""
     lost_angle: float = math.radians(70.0)
@@ -125,10 +126,13 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 class PushRule:
-    """Drive the box into the goal along the box-goal line; ``outcome`` says how it went."""
+    """Drive the box into the goal along the box-goal line; ``outcome`` says how it went.
 
-    def __init__(self, config: PushConfig | None = None) -> None:
+    ``executor`` (the task's) backs away for the check."""
+
+    def __init__(self, executor: PrimitiveExecutor, config: PushConfig | None = None) -> None:
         self.config = config or PushConfig()
+        self.executor = executor
         self.outcome = PushOutcome.RUNNING
         self.reason = ""
         """Why the push ended (for logs and the controller's state)."""
@@ -145,10 +149,15 @@ class PushRule:
 
     def _end(self, outcome: PushOutcome, reason: str, odom: Odometry) -> CmdVel:
         self.outcome, self.reason = outcome, reason
+        if self._check_from is not None:
+            self.executor.stop()  # the check's drive, if it still runs
         return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
 
-    def update(self, odom: Odometry, perception: Perception) -> CmdVel:
-        """The command for this tick; zero once ``outcome`` is no longer RUNNING."""
+    def update(
+        self, odom: Odometry, perception: Perception, sonar: SonarScan | None = None
+    ) -> CmdVel:
+        """The command for this tick; zero once ``outcome`` is no longer RUNNING. ``sonar``
+        feeds the guard of the check's drive."""
         cfg = self.config
         if self._t0 is None:
             self._t0 = odom.stamp
@@ -163,8 +172,9 @@ class PushRule:
             math.hypot(goal.x - box.x, goal.y - box.y) <= cfg.goal_tolerance
         ):
             self._check_from = odom
+            self.executor.start(Primitive.BACKWARD, odom, target=-cfg.check_distance)
         if self._check_from is not None:
-            return self._check(odom, box, goal)
+            return self._check(odom, box, goal, sonar)
         to_box = math.atan2(box.y - odom.y, box.x - odom.x)
         box_to_goal = math.atan2(goal.y - box.y, goal.x - box.x)
         if math.hypot(box.x - odom.x, box.y - odom.y) > cfg.lost_distance:
@@ -179,7 +189,9 @@ class PushRule:
         linear = cfg.speed * max(0.0, math.cos(error))
         return CmdVel(linear=linear, angular=angular, tick=odom.tick, stamp=odom.stamp)
 
-    def _check(self, odom: Odometry, box: Estimate, goal: Estimate) -> CmdVel:
+    def _check(
+        self, odom: Odometry, box: Estimate, goal: Estimate, sonar: SonarScan | None
+    ) -> CmdVel:
         """Back straight away from the box until the goal is seen again, then decide."""
         cfg, start = self.config, self._check_from
         assert start is not None
@@ -190,6 +202,8 @@ class PushRule:
             return self._end(
                 PushOutcome.FAILED, f"box {distance:.2f} m from the goal seen again", odom
             )
-        if math.hypot(odom.x - start.x, odom.y - start.y) >= cfg.check_distance:
-            return self._end(PushOutcome.FAILED, "goal still hidden behind the box", odom)
-        return CmdVel(linear=-cfg.speed, angular=0.0, tick=odom.tick, stamp=odom.stamp)
+        command = self.executor.update(odom, sonar)
+        if self.executor.done:
+            stopped = "stopped short" if self.executor.timed_out else "backed away"
+            return self._end(PushOutcome.FAILED, f"goal still hidden ({stopped})", odom)
+        return command
