@@ -44,6 +44,7 @@ import os
 import queue
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import msgspec
@@ -214,28 +215,36 @@ class Echo:
 
     def round_trips(self, rounds: int) -> list[float]:
         """Times (s) of ``rounds`` pings, after :data:`WARMUP` untimed ones."""
-        times = []
-        for i in range(WARMUP + rounds):
-            start = time.perf_counter()
+
+        def ping(_round: int) -> None:
             self.publisher.put(self.payload)
             self.inbox.get(timeout=5.0)
-            if i >= WARMUP:
-                times.append(time.perf_counter() - start)
-        return times
+
+        return _timed(rounds, ping)
 
     def relay_round_trips(self, rounds: int) -> list[float]:
         """Times (s) of ``rounds`` frames through the relay process (see ``codec_relay_us``),
         after :data:`WARMUP` untimed ones."""
-        frame, times = sample_frame(), []
-        for i in range(WARMUP + rounds):
-            tick = frame.tick + 1 + i  # an answer to a route-finding frame has an older tick
-            start = time.perf_counter()
+        frame = sample_frame()
+
+        def relayed(round_: int) -> None:
+            tick = frame.tick + 1 + round_  # an answer to a route-finding frame is older
             self.relay_publisher.put(encode(msgspec.structs.replace(frame, tick=tick)))
             while decode(self.relay_inbox.get(timeout=5.0).payload.to_bytes(), CmdVel).tick < tick:
                 pass
-            if i >= WARMUP:
-                times.append(time.perf_counter() - start)
-        return times
+
+        return _timed(rounds, relayed)
+
+
+def _timed(rounds: int, round_trip: Callable[[int], None]) -> list[float]:
+    """Times (s) of ``round_trip(i)`` for the ``rounds`` rounds after :data:`WARMUP` untimed."""
+    times = []
+    for i in range(WARMUP + rounds):
+        start = time.perf_counter()
+        round_trip(i)
+        if i >= WARMUP:
+            times.append(time.perf_counter() - start)
+    return times
 
 
 def control_loop(

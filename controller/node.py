@@ -79,7 +79,6 @@ from controller.task import (
     TaskConfig,
     Transition,
 )
-from interfaces.codec import MessageError, decode
 from interfaces.keys import Keys
 from interfaces.messages import (
     BlobList,
@@ -112,6 +111,7 @@ from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.recording import from_arguments as open_recording
 from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
 from interfaces.setup import NodeSetup
+from interfaces.validation import check_positive
 
 POLL_S = 0.05
 """Longest wait for an event, so staleness, stop requests and watchdog kicks are never late."""
@@ -169,9 +169,7 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
 
     def __post_init__(self) -> None:
         for name in ("stale_s", "reset_timeout_s", "geometry_timeout_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"ControllerNodeConfig.{name} must be > 0 s, got {value}")
+            check_positive(f"ControllerNodeConfig.{name}", getattr(self, name))
         for name in ("episodes", "max_episode_ticks"):
             if getattr(self, name) < 0:
                 raise ValueError(f"ControllerNodeConfig.{name} must be >= 0")
@@ -643,24 +641,20 @@ def sensor_subscriptions(
 def fetch_sonar_geometry(node: Node, timeout_s: float) -> SonarGeometry | None:
     """The sonar ring's geometry from its queryable, asked again every
     :data:`GEOMETRY_RETRY_S` until a valid answer comes, ``timeout_s`` (s) pass or the node is
-    stopped (None then: a warning is logged)."""
+    stopped (None then: a warning is logged). For start-up, before the node subscribes to
+    anything: its inbox holds only the replies (validated there, a bad one counted and logged
+    as a drop) and the wake-up of a stop."""
     deadline = time.monotonic() + timeout_s
     key = node.keys.sonar_geometry
-    while not node.stopping:
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            break
-        for reply in node.session.get(key, timeout=remaining):
-            if reply.ok is None:
-                continue
-            try:
-                geometry = decode(reply.ok.payload.to_bytes(), SonarGeometry)
-            except MessageError as error:
-                node.log.warning("bad sonar geometry on %s: %s", key, error)
-                continue
-            node.log.info("sonar guard over a ring of %d sonars", len(geometry.angles))
-            return geometry
-        node.shutdown.wait(min(GEOMETRY_RETRY_S, max(deadline - time.monotonic(), 0.0)))
+    ask_due = -math.inf
+    while not node.stopping and (now := time.monotonic()) < deadline:
+        if now >= ask_due:
+            node.ask(key, None, SonarGeometry, deadline - now)
+            ask_due = now + GEOMETRY_RETRY_S
+        event = node.next_event(min(ask_due, deadline) - now)
+        if isinstance(event, Received) and isinstance(event.message, SonarGeometry):
+            node.log.info("sonar guard over a ring of %d sonars", len(event.message.angles))
+            return event.message
     node.log.warning(
         "no sonar geometry on %s within %g s: drives run without the sonar guard until it "
         "answers",

@@ -187,17 +187,15 @@ class Timings:
 class Shutdown:
     """Set by SIGINT/SIGTERM (while installed) or by :meth:`request`; the loop polls it.
 
-    The handler sets a :class:`threading.Event` the main thread never waits on (it waits with
-    :meth:`wait`), so it cannot deadlock against the interrupted main thread, and calls each
-    waker (see :meth:`on_request`).
+    The handler sets a :class:`threading.Event` the main thread never waits on (it waits in
+    :meth:`Node.next_event`), so it cannot deadlock against the interrupted main thread, and
+    calls each waker (see :meth:`on_request`).
     """
 
     def __init__(self, event: threading.Event | None = None) -> None:
         self.event = event if event is not None else threading.Event()
         self.signal: int | None = None
         self._wakers: list[Callable[[], None]] = []
-        self._wake: queue.SimpleQueue[None] = queue.SimpleQueue()
-        self.on_request(lambda: self._wake.put_nowait(None))
 
     def on_request(self, wake: Callable[[], None]) -> None:
         """Call ``wake`` on every request; it runs in a signal handler, so it must not take a
@@ -210,14 +208,6 @@ class Shutdown:
         self.event.set()
         for wake in self._wakers:
             wake()
-
-    def wait(self, timeout: float) -> bool:
-        """Wait up to ``timeout`` (s) or until a stop is requested; True if one was. For the
-        main thread (a stop set on :attr:`event` by another thread is seen at the timeout)."""
-        if not self.requested:
-            with contextlib.suppress(queue.Empty):
-                self._wake.get(timeout=timeout)
-        return self.requested
 
     @property
     def requested(self) -> bool:
@@ -262,6 +252,7 @@ class NodeHooks:
 
 
 _SAMPLE, _QUERY, _PRESENCE, _REPLY, _WAKE = range(5)
+
 
 class Node:
     """One node's Zenoh endpoint: typed subscriptions, queryables and liveliness into one inbox.

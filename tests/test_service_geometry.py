@@ -90,3 +90,18 @@ def test_a_geometry_that_comes_after_start_up_turns_the_guard_on(
         assert guard.config.stop_range == 0.3
         assert (guard.ahead, guard.behind) == ([0], [2])
         assert "sonar guard on" in caplog.text
+
+
+def test_a_stop_request_ends_the_geometry_fetch_at_once(nodes: tuple[Node, Node]) -> None:
+    _, controller = nodes  # nobody serves the geometry: only the stop can end the wait early
+    timer = threading.Timer(0.1, controller.shutdown.request)
+    timer.start()
+    started = time.monotonic()
+    try:
+        assert fetch_sonar_geometry(controller, 20.0) is None
+    finally:
+        timer.join()
+    assert time.monotonic() - started < 10.0
+    started = time.monotonic()
+    assert fetch_sonar_geometry(controller, 20.0) is None  # already stopped: at once
+    assert time.monotonic() - started < 1.0

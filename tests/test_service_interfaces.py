@@ -129,19 +129,6 @@ def test_shutdown_signal_handler_only_sets_the_flag() -> None:
     assert shutdown.signal == signal.SIGTERM
 
 
-def test_shutdown_wait_returns_once_a_stop_is_requested() -> None:
-    shutdown = Shutdown()
-    timer = threading.Timer(0.1, shutdown.request)
-    timer.start()
-    started = time.monotonic()
-    try:
-        assert shutdown.wait(20.0)
-    finally:
-        timer.join()
-    assert time.monotonic() - started < 10.0
-    assert shutdown.wait(20.0)  # already requested: at once
-
-
 @pytest.fixture
 def two_nodes(loopback_port: int) -> Iterator[tuple[Node, Node]]:
     """A listening node "alpha" and a connected node "beta", both closed at the end."""

@@ -137,20 +137,21 @@ class PushRule:
         self.reason = ""
         """Why the push ended (for logs and the controller's state)."""
         self._t0: float | None = None
-        self._check_from: Odometry | None = None
-        """Where and when the check began (None: pushing)."""
+        self._checking_since: float | None = None
+        """When the check's backward drive began (s; None: not checking)."""
 
     def reset(self) -> None:
         """Begin a new push."""
         self.outcome = PushOutcome.RUNNING
         self.reason = ""
         self._t0 = None
-        self._check_from = None
+        self._checking_since = None
 
     def _end(self, outcome: PushOutcome, reason: str, odom: Odometry) -> CmdVel:
         self.outcome, self.reason = outcome, reason
-        if self._check_from is not None:
+        if self._checking_since is not None:
             self.executor.stop()  # the check's drive, if it still runs
+            self._checking_since = None
         return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
 
     def update(
@@ -168,13 +169,13 @@ class PushRule:
             return self._end(PushOutcome.FAILED, "box or goal unknown", odom)
         if odom.stamp - self._t0 >= cfg.time_limit:
             return self._end(PushOutcome.FAILED, "time limit", odom)
-        if self._check_from is None and (
+        if self._checking_since is None and (
             math.hypot(goal.x - box.x, goal.y - box.y) <= cfg.goal_tolerance
         ):
-            self._check_from = odom
+            self._checking_since = odom.stamp
             self.executor.start(Primitive.BACKWARD, odom, target=-cfg.check_distance)
-        if self._check_from is not None:
-            return self._check(odom, box, goal, sonar)
+        if self._checking_since is not None:
+            return self._check(self._checking_since, odom, box, goal, sonar)
         to_box = math.atan2(box.y - odom.y, box.x - odom.x)
         box_to_goal = math.atan2(goal.y - box.y, goal.x - box.x)
         if math.hypot(box.x - odom.x, box.y - odom.y) > cfg.lost_distance:
@@ -190,14 +191,12 @@ class PushRule:
         return CmdVel(linear=linear, angular=angular, tick=odom.tick, stamp=odom.stamp)
 
     def _check(
-        self, odom: Odometry, box: Estimate, goal: Estimate, sonar: SonarScan | None
+        self, since: float, odom: Odometry, box: Estimate, goal: Estimate, sonar: SonarScan | None
     ) -> CmdVel:
         """Back straight away from the box until the goal is seen again, then decide."""
-        cfg, start = self.config, self._check_from
-        assert start is not None
-        if goal.stamp > start.stamp:  # corrected by a sighting since the check began
+        if goal.stamp > since:  # corrected by a sighting since the check began
             distance = math.hypot(goal.x - box.x, goal.y - box.y)
-            if distance <= cfg.check_tolerance:
+            if distance <= self.config.check_tolerance:
                 return self._end(PushOutcome.SUCCESS, "box in goal (goal seen again)", odom)
             return self._end(
                 PushOutcome.FAILED, f"box {distance:.2f} m from the goal seen again", odom
