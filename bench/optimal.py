@@ -19,9 +19,11 @@ does not show); exploration breaks such loops.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -29,7 +31,8 @@ import numpy.typing as npt
 
 from controller.task import N_TURN_STATES, Discretiser, Primitive, TaskFrame
 from controller.task.discretiser import N_HEADINGS, N_SECTORS, REGION_A_SECTORS, SECTOR_WIDTH
-from sim.envs import TaskSim
+from sim.envs import TaskSim, TaskSimConfig
+from sim.scene import SceneConfig, scene
 from sim.world import SCENARIOS, Pose
 
 FloatArray = npt.NDArray[np.float64]
@@ -81,12 +84,19 @@ def sample_pose(
     return None
 
 
-def sample_counts(task: str, samples: int, seed: int, states: range | None = None) -> FloatArray:
+def sample_counts(
+    task: str,
+    samples: int,
+    seed: int,
+    states: range | None = None,
+    config: TaskSimConfig | None = None,
+) -> FloatArray:
     """Transition counts ``N[s, a, s']`` of sub-task ``task`` ("approach" or "turn") from
     ``samples`` placements per state and action (only the full state ids in ``states`` if
-    given). The last next-state column counts failures (``turn`` leaving region "A")."""
+    given) in the task of ``config``. The last next-state column counts failures (``turn``
+    leaving region "A")."""
     turn = task == "turn"
-    sim = TaskSim()
+    sim = TaskSim(config)
     disc = sim.discretiser
     n = N_TURN_STATES if turn else disc.n_states
     counts = np.zeros((n, len(Primitive), n + 1))
@@ -102,7 +112,8 @@ def sample_counts(task: str, samples: int, seed: int, states: range | None = Non
                     pose = sample_pose(sim, frame, cell, heading, rng)
                     if pose is None:
                         break
-                    sim.place(pose, scenario.box, scenario.goal, int(rng.integers(2**63)))
+                    placed = scene(SceneConfig(scenarios=("a",)), int(rng.integers(2**63)), 0)
+                    sim.place(dataclasses.replace(placed, robot=pose, box=scenario.box))
                     sim.perceive_truth(rng, PERCEPTION_SIGMA)
                     start = sim.state()
                     sim.run(action)
@@ -163,6 +174,22 @@ def value_iteration(
     return q.argmax(axis=1).astype(np.int64), q.max(axis=1)
 
 
+class Outcomes(gym.Wrapper[Any, Any, Any, Any]):
+    """Keeps each finished episode's success, as the box-push envs report it (``success`` in
+    the info of an episode's last step): a sub-task learned is one that ends at its goal, not
+    one that ends fast (a failed ``turn`` is a short episode)."""
+
+    def __init__(self, env: gym.Env[Any, Any]) -> None:
+        super().__init__(env)
+        self.successes: list[bool] = []
+
+    def step(self, action: Any) -> Any:
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        if terminated or truncated:
+            self.successes.append(bool(info.get("success", False)))
+        return observation, reward, terminated, truncated, info
+
+
 def run_policy(
     env: gym.Env,
     policy: npt.NDArray[np.int64],
@@ -183,19 +210,20 @@ def run_policy(
         count, done = 0, False
         while not done:
             a = int(rng.integers(len(Primitive))) if rng.random() < epsilon else int(policy[s])
-            s_next, reward, terminated, truncated, _ = env.step(a)
+            s_next, reward, terminated, truncated, info = env.step(a)
             if counts is not None and failure is not None:
-                failed = terminated and float(reward) <= 0.0
+                failed = terminated and not info.get("success", False)
                 counts[s, a, failure if failed else int(s_next)] += 1.0
             s, count, done = s_next, count + 1, terminated or truncated
         steps.append(count)
     return steps
 
 
-def make_env(task: str) -> gym.Env:
-    """The registered env of ``task`` ("approach_a", "approach_b" or "turn")."""
+def make_env(task: str, config: TaskSimConfig | None = None) -> Outcomes:
+    """The registered env of ``task`` ("approach_a", "approach_b" or "turn") on the task of
+    ``config``, keeping its episodes' successes (:class:`Outcomes`)."""
     if task == "turn":
-        return gym.make("sspql/BoxPushTurn-v0")
+        return Outcomes(gym.make("sspql/BoxPushTurn-v0", config=config))
     if task not in ("approach_a", "approach_b"):
         raise ValueError(f"task must be approach_a, approach_b or turn, got {task!r}")
-    return gym.make("sspql/BoxPushApproach-v0", initial_config=task[-1])
+    return Outcomes(gym.make("sspql/BoxPushApproach-v0", initial_config=task[-1], config=config))

@@ -22,7 +22,7 @@ import json
 import multiprocessing
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,9 +36,11 @@ from bench.optimal import (
     transition_probabilities,
     value_iteration,
 )
-from bench.stats import interval
+from bench.stats import interval, rate_interval
 from controller.learning import train
-from controller.task import Discretiser, make_approach_agent, make_turn_agent, task_params
+from controller.task import Discretiser, make_approach_agent, make_turn_agent, presets, task_params
+from controller.task.presets import without
+from sim.envs import TaskSimConfig
 from sim.progress import ProgressBar
 
 TASKS = ("approach_a", "approach_b", "turn")
@@ -65,20 +67,38 @@ class LearningRun:
     episodes: int
     overrides: tuple[tuple[str, Any], ...] = field(default=())
     """Learner parameters that differ from :func:`controller.task.task_params`."""
+    undone: tuple[str, ...] = ()
+    """Changes of the robot's task undone (:mod:`controller.task.presets`)."""
 
 
-def run_learning(run: LearningRun) -> tuple[LearningRun, list[int], float]:
-    """Steps per episode of ``run`` (a fresh agent; env resets seeded by the run's seed) and
-    the CPU seconds they took (env and learner)."""
+@dataclass(frozen=True)
+class Learned:
+    """What a :class:`LearningRun` gave: steps and success per episode, CPU seconds."""
+
+    run: LearningRun
+    steps: list[int]
+    success: list[bool]
+    cpu_s: float
+
+
+def sim_config(undone: tuple[str, ...]) -> TaskSimConfig:
+    """The simulator's task with ``undone`` changes of the robot's task undone."""
+    return without(TaskSimConfig(), undone)
+
+
+def run_learning(run: LearningRun) -> Learned:
+    """Steps and success per episode of ``run`` (a fresh agent; env resets seeded by the run's
+    seed) and the CPU seconds they took (env and learner)."""
     overrides = dict(run.overrides)
     if run.task == "turn":
         agent = make_turn_agent(run.learner, seed=run.seed, **overrides)
     else:
         agent = make_approach_agent(run.learner, seed=run.seed, **overrides)
-    env = make_env(run.task)
+    env = make_env(run.task, sim_config(run.undone))
     start = time.process_time()
     try:
-        return run, train(agent, env, run.episodes, seed=run.seed), time.process_time() - start
+        steps = train(agent, env, run.episodes, seed=run.seed)
+        return Learned(run, steps, list(env.successes), time.process_time() - start)
     finally:
         env.close()
 
@@ -93,11 +113,13 @@ class ModelChunk:
     seed: int
     start: int
     stop: int
+    undone: tuple[str, ...] = ()
 
 
 def run_model_chunk(chunk: ModelChunk) -> tuple[ModelChunk, np.ndarray]:
     """Counts ``N[s, a, s']`` sampled for the chunk's states."""
-    counts = sample_counts(chunk.task, chunk.samples, chunk.seed, range(chunk.start, chunk.stop))
+    states = range(chunk.start, chunk.stop)
+    counts = sample_counts(chunk.task, chunk.samples, chunk.seed, states, sim_config(chunk.undone))
     return chunk, counts
 
 
@@ -110,18 +132,20 @@ class PolicyRun:
     episodes: int
     seed: int
     epsilon: float
+    undone: tuple[str, ...] = ()
 
 
-def run_fixed_policy(run: PolicyRun) -> tuple[PolicyRun, list[int], np.ndarray]:
-    """Steps per episode of the run's policy, and the transitions it saw (``N[s, a, s']``)."""
-    env = make_env(run.task)
+def run_fixed_policy(run: PolicyRun) -> tuple[PolicyRun, list[int], list[bool], np.ndarray]:
+    """Steps and success per episode of the run's policy, and the transitions it saw
+    (``N[s, a, s']``)."""
+    env = make_env(run.task, sim_config(run.undone))
     n = len(run.policy)
     counts = np.zeros((n, 4, n + 1))
     try:
         steps = run_policy(
             env, np.array(run.policy), run.episodes, run.seed, epsilon=run.epsilon, counts=counts
         )
-        return run, steps, counts
+        return run, steps, list(env.successes), counts
     finally:
         env.close()
 
@@ -150,7 +174,9 @@ def model_name(task: str) -> str:
 
 
 def solve(counts: dict[str, np.ndarray]) -> dict[str, tuple[int, ...]]:
-    """The value-iteration policy of each sub-task's counted model."""
+    """The value-iteration policy of each sub-task's counted model: the most likely success
+    in the fewest steps (the task's own rewards' shaping and penalties serve learning; the
+    goal they serve is this one)."""
     discretiser = Discretiser()
     policies = {}
     for name, n in counts.items():
@@ -161,16 +187,21 @@ def solve(counts: dict[str, np.ndarray]) -> dict[str, tuple[int, ...]]:
 
 
 def sampled_counts(
-    samples: int, seed: int, workers: int, bar: ProgressBar, chunks: int
+    samples: int,
+    seed: int,
+    workers: int,
+    bar: ProgressBar,
+    chunks: int,
+    undone: tuple[str, ...] = (),
 ) -> dict[str, np.ndarray]:
     """Counts of ``approach`` and ``turn`` from placements in every cell (:mod:`bench.optimal`)."""
     n = Discretiser().n_states
     bounds = np.linspace(0, n, chunks + 1).astype(int)
     jobs = [
-        ModelChunk("approach", samples, seed + index, int(start), int(stop))
+        ModelChunk("approach", samples, seed + index, int(start), int(stop), undone)
         for index, (start, stop) in enumerate(zip(bounds[:-1], bounds[1:], strict=True))
     ]
-    jobs.append(ModelChunk("turn", samples, seed + chunks, 0, n))
+    jobs.append(ModelChunk("turn", samples, seed + chunks, 0, n, undone))
     totals: dict[str, np.ndarray] = {}
     for chunk, counts in parallel(run_model_chunk, jobs, workers, bar):
         totals[chunk.task] = totals.get(chunk.task, 0) + counts
@@ -178,37 +209,47 @@ def sampled_counts(
 
 
 def optimal(
-    tasks: list[str], samples: int, episodes: int, rounds: int, epsilon: float, workers: int
+    tasks: list[str],
+    samples: int,
+    episodes: int,
+    rounds: int,
+    epsilon: float,
+    workers: int,
+    undone: tuple[str, ...] = (),
 ) -> dict[str, dict[str, Any]]:
-    """Per task: the optimal policy's mean steps run epsilon-greedy ("optimal") and greedy.
+    """Per task: the optimal policy's mean steps and success rate run epsilon-greedy
+    ("optimal", "optimal_success") and greedy ("optimal_greedy", ...).
 
     The model sampled from placements is refined ``rounds`` times with the transitions of
     ``episodes`` epsilon-greedy episodes per task of the current policy, then solved again.
     """
     chunks = 8
     bar = ProgressBar(chunks + 1, "sampling the model for the optimal policy")
-    counts = sampled_counts(samples, seed=10_000, workers=workers, bar=bar, chunks=chunks)
+    counts = sampled_counts(samples, 10_000, workers, bar, chunks, undone)
     bar.close()
     policies = solve(counts)
     bar = ProgressBar(rounds * len(tasks) + 2 * len(tasks), "optimal policy: refine and run")
     for index in range(rounds):
         jobs = [
-            PolicyRun(task, policies[model_name(task)], episodes, 30_000 + 1000 * index, epsilon)
+            PolicyRun(
+                task, policies[model_name(task)], episodes, 30_000 + 1000 * index, epsilon, undone
+            )
             for task in tasks
         ]
-        for run, _, seen in parallel(run_fixed_policy, jobs, workers, bar):
+        for run, _, _, seen in parallel(run_fixed_policy, jobs, workers, bar):
             counts[model_name(run.task)] += seen
         policies = solve(counts)
     jobs = [
-        PolicyRun(task, policies[model_name(task)], episodes, 20_000, e)
+        PolicyRun(task, policies[model_name(task)], episodes, 20_000, e, undone)
         for task in tasks
         for e in (epsilon, 0.0)
     ]
     results: dict[str, dict[str, Any]] = {task: {} for task in tasks}
-    for run, steps, _ in parallel(run_fixed_policy, jobs, workers, bar):
+    for run, steps, success, _ in parallel(run_fixed_policy, jobs, workers, bar):
         key = "optimal" if run.epsilon > 0.0 else "optimal_greedy"
         results[run.task][key] = float(np.mean(steps))
         results[run.task][f"{key}_steps"] = steps
+        results[run.task][f"{key}_success"] = float(np.mean(success))
         results[run.task]["optimal_policy"] = list(run.policy)
     bar.close()
     return results
@@ -217,6 +258,35 @@ def optimal(
 def total_ratio(sspql: list[list[int]], qlearning: list[list[int]]) -> float:
     """Total steps of SSPQL over total steps of Q-learning (all seeds and episodes)."""
     return float(np.sum(sspql)) / float(np.sum(qlearning))
+
+
+WINDOW = 10
+"""Episodes per window of the windowed figures (1-10, 11-20, 21-30 of the paper's 30)."""
+
+
+def windows(
+    steps: list[list[int]], success: list[list[bool]], optimal_steps: float
+) -> list[dict[str, Any]]:
+    """Per window of :data:`WINDOW` episodes: the success rate and the mean steps as a
+    multiple of the optimal policy's, each with its 95% interval over seeds."""
+    rows = []
+    episodes = len(steps[0]) if steps else 0
+    for first in range(0, episodes, WINDOW):
+        last = min(first + WINDOW, episodes)
+        rates = [float(np.mean(seed[first:last])) for seed in success]
+        ratios = [float(np.mean(seed[first:last])) / optimal_steps for seed in steps]
+        rate, rate_low, rate_high = rate_interval(rates)
+        ratio, ratio_low, ratio_high = interval(ratios)
+        rows.append(
+            {
+                "episodes": [first + 1, last],
+                "success": rate,
+                "success_ci95": [rate_low, rate_high],
+                "steps_over_optimal": float(ratio),
+                "steps_over_optimal_ci95": [float(ratio_low), float(ratio_high)],
+            }
+        )
+    return rows
 
 
 def bench(
@@ -228,46 +298,62 @@ def bench(
     optimal_episodes: int = 50,
     refine_rounds: int = 3,
     tasks: Iterable[str] = TASKS,
+    task: str = "robot",
 ) -> dict[str, Any]:
-    """Run the comparison and the optimal policies; the results dictionary of ``results.json``."""
+    """Run the comparison and the optimal policies on the named task configuration ("robot"
+    or "paper"); the results dictionary of ``results.json``."""
     tasks = list(tasks)
+    undone = presets.undone(task)
     started = time.perf_counter()
     runs = [
-        LearningRun(task, learner, seed, episodes)
-        for task in tasks
+        LearningRun(name, learner, seed, episodes, undone=undone)
+        for name in tasks
         for learner in LEARNERS
         for seed in range(seeds)
     ]
     runs.sort(key=lambda run: (run.task == "turn", run.learner != "qlearning"))  # long first
     bar = ProgressBar(len(runs), "learning")
-    learned = parallel(run_learning, runs, workers, bar)
+    learned: list[Learned] = parallel(run_learning, runs, workers, bar)
     bar.close()
     results: dict[str, Any] = {
-        task: {learner: [[] for _ in range(seeds)] for learner in LEARNERS} for task in tasks
+        name: {learner: [[] for _ in range(seeds)] for learner in LEARNERS} for name in tasks
     }
+    for name in tasks:
+        results[name]["success"] = {learner: [[] for _ in range(seeds)] for learner in LEARNERS}
     cpu: dict[str, float] = {}
-    for run, steps, seconds in learned:
-        results[run.task][run.learner][run.seed] = steps
-        cpu[run.task] = cpu.get(run.task, 0.0) + seconds
+    for done in learned:
+        run = done.run
+        results[run.task][run.learner][run.seed] = done.steps
+        results[run.task]["success"][run.learner][run.seed] = done.success
+        cpu[run.task] = cpu.get(run.task, 0.0) + done.cpu_s
     learning_time = time.perf_counter() - started
 
     epsilon = float(task_params("sspql")["epsilon"])
-    best = optimal(tasks, samples, optimal_episodes, refine_rounds, epsilon, workers)
-    for task in tasks:
-        results[task].update(best[task])
+    best = optimal(tasks, samples, optimal_episodes, refine_rounds, epsilon, workers, undone)
+    for name in tasks:
+        results[name].update(best[name])
 
-    for task in tasks:
-        entry = results[task]
+    for name in tasks:
+        entry = results[name]
         entry["ratio"] = total_ratio(entry["sspql"], entry["qlearning"])
         entry["steps_per_cpu_second"] = (
-            float(np.sum(entry["sspql"]) + np.sum(entry["qlearning"])) / cpu[task]
+            float(np.sum(entry["sspql"]) + np.sum(entry["qlearning"])) / cpu[name]
         )
+        entry["windows"] = {}
         for learner in LEARNERS:
             mean, low, high = interval(entry[learner])
             entry[f"{learner}_mean"] = mean.tolist()
             entry[f"{learner}_ci95"] = [low.tolist(), high.tolist()]
-    results["ratio"] = {task: results[task]["ratio"] for task in tasks if task != "turn"}
+            rate, rate_low, rate_high = rate_interval(entry["success"][learner])
+            entry[f"{learner}_success_mean"] = rate.tolist()
+            entry[f"{learner}_success_ci95"] = [rate_low.tolist(), rate_high.tolist()]
+            entry["windows"][learner] = windows(
+                entry[learner], entry["success"][learner], entry["optimal"]
+            )
+    results["ratio"] = {name: results[name]["ratio"] for name in tasks if name != "turn"}
     results["config"] = {
+        "task": task,
+        "undone": list(undone),
         "seeds": seeds,
         "episodes": episodes,
         "params": {learner: task_params(learner) for learner in LEARNERS},
@@ -299,13 +385,13 @@ def ablation(seeds: int, episodes: int, *, workers: int = 2) -> dict[str, Any]:
         for seed in range(seeds)
     ]
     bar = ProgressBar(len(jobs), "ablation")
-    done = parallel(run_learning, jobs, workers, bar)
+    done: list[Learned] = parallel(run_learning, jobs, workers, bar)
     bar.close()
     totals: dict[tuple[str, tuple[tuple[str, Any], ...]], list[int]] = {}
-    for run, steps, _ in done:
-        totals.setdefault((run.task, run.overrides if run.learner == "sspql" else ()), []).append(
-            int(sum(steps))
-        )
+    for learned in done:
+        run = learned.run
+        key = (run.task, run.overrides if run.learner == "sspql" else ())
+        totals.setdefault(key, []).append(int(sum(learned.steps)))
     q = {task: float(np.mean(totals[(task, ())])) for task in approaches}
     table = []
     for name, value in variants:
@@ -323,12 +409,153 @@ def ablation(seeds: int, episodes: int, *, workers: int = 2) -> dict[str, Any]:
     }
 
 
+@dataclass(frozen=True)
+class WholeTaskRun:
+    """Whole-task episodes (``sspql inprocess``) of one learner and seed."""
+
+    learner: str
+    seed: int
+    episodes: int
+    max_ticks: int
+    undone: tuple[str, ...] = ()
+
+
+def run_whole_task(run: WholeTaskRun) -> tuple[WholeTaskRun, list[dict[str, Any]]]:
+    """The episode reports of ``run``, as ``inprocess.json`` holds them."""
+    from sim.inprocess import run as run_episodes
+
+    reports = run_episodes(
+        run.episodes,
+        run.seed,
+        learner=run.learner,
+        undone=run.undone,
+        max_ticks=run.max_ticks,
+        progress=False,
+    )
+    return run, [asdict(report) for report in reports]
+
+
+ROLLING = 5
+"""Episodes in the rolling window of "episodes to 80% success"."""
+
+
+def episodes_to_rate(success: list[bool], rate: float = 0.8, window: int = ROLLING) -> int | None:
+    """The episode (1-based) at which the rolling success over ``window`` episodes first
+    reaches ``rate``; None if it never does."""
+    for last in range(window, len(success) + 1):
+        if np.mean(success[last - window : last]) >= rate:
+            return last
+    return None
+
+
+def whole_task(
+    seeds: int, episodes: int, *, workers: int, max_ticks: int, undone: tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """Whole-task learning curves of SSPQL and Q-learning: success per episode over seeds,
+    and per seed the episodes until the rolling success reaches 80%."""
+    jobs = [
+        WholeTaskRun(learner, seed, episodes, max_ticks, undone)
+        for learner in LEARNERS
+        for seed in range(seeds)
+    ]
+    bar = ProgressBar(len(jobs), "whole task")
+    done = parallel(run_whole_task, jobs, workers, bar)
+    bar.close()
+    result: dict[str, Any] = {"seeds": seeds, "episodes": episodes, "max_ticks": max_ticks}
+    for learner in LEARNERS:
+        runs = sorted((r for r in done if r[0].learner == learner), key=lambda r: r[0].seed)
+        success = [[e["success"] for e in reports] for _, reports in runs]
+        rate, low, high = rate_interval(success)
+        reached = [episodes_to_rate(seed) for seed in success]
+        hit = [e for e in reached if e is not None]
+        mean, hit_low, hit_high = interval(hit) if hit else (np.nan, np.nan, np.nan)
+        result[learner] = {
+            "success": success,
+            "success_mean": rate.tolist(),
+            "success_ci95": [low.tolist(), high.tolist()],
+            "episodes": [reports for _, reports in runs],
+            "episodes_to_80": reached,
+            "episodes_to_80_mean": float(mean),
+            "episodes_to_80_ci95": [float(hit_low), float(hit_high)],
+            "reached_80": len(hit),
+        }
+    return result
+
+
+def task_ablation(
+    seeds: int, episodes: int, *, workers: int, task_seeds: int, task_episodes: int,
+    max_ticks: int,
+) -> dict[str, Any]:
+    """Each change of the robot's task undone alone, and all of them (the paper's task): the
+    learned sub-tasks' late success and steps, and the whole task's success with SSPQL."""
+    variants = {"robot": (), "paper": presets.undone("paper")}
+    variants.update({f"without {name}": (name,) for name in presets.CHANGES})
+    jobs = [
+        LearningRun(name, learner, seed, episodes, undone=undone)
+        for undone in variants.values()
+        for name in TASKS
+        for learner in LEARNERS
+        for seed in range(seeds)
+    ]
+    bar = ProgressBar(len(jobs), "task ablation: sub-tasks")
+    learned: list[Learned] = parallel(run_learning, jobs, workers, bar)
+    bar.close()
+    task_jobs = [
+        WholeTaskRun("sspql", seed, task_episodes, max_ticks, undone)
+        for undone in variants.values()
+        for seed in range(task_seeds)
+    ]
+    bar = ProgressBar(len(task_jobs), "task ablation: whole task")
+    whole = parallel(run_whole_task, task_jobs, workers, bar)
+    bar.close()
+    late = slice(-WINDOW, None)
+    rows = []
+    for variant, undone in variants.items():
+        row: dict[str, Any] = {"variant": variant, "undone": list(undone)}
+        for name in TASKS:
+            for learner in LEARNERS:
+                mine = [d for d in learned if d.run.undone == undone and d.run.task == name
+                        and d.run.learner == learner]
+                row[f"{name}_{learner}_late_steps"] = float(
+                    np.mean([np.mean(d.steps[late]) for d in mine])
+                )
+                row[f"{name}_{learner}_late_success"] = float(
+                    np.mean([np.mean(d.success[late]) for d in mine])
+                )
+        reports = [e for run, episodes_ in whole if run.undone == undone for e in episodes_]
+        row["whole_task_success"] = float(np.mean([e["success"] for e in reports]))
+        row["whole_task_tick_limit"] = sum(e["ended"] == "tick limit" for e in reports)
+        row["whole_task_episodes"] = len(reports)
+        rows.append(row)
+    return {"seeds": seeds, "episodes": episodes, "task_seeds": task_seeds,
+            "task_episodes": task_episodes, "variants": rows}
+
+
+STYLES = {
+    "sspql": {"color": "tab:red", "linestyle": "-", "marker": "o", "label": "SSPQL"},
+    "qlearning": {"color": "tab:blue", "linestyle": "--", "marker": "s", "label": "Q-learning"},
+}
+"""Line styles of the learners: colour, dash and marker differ, so overlapping lines (and
+their prints in grey) are still told apart."""
+
+
+def _curve(axis: Any, mean: Any, low: Any, high: Any, learner: str) -> None:
+    """One learner's mean per episode with its 95% band, episodes numbered from 1."""
+    style = STYLES[learner]
+    episodes = np.arange(1, len(mean) + 1)
+    axis.plot(episodes, mean, markersize=3.5, linewidth=1.4, **style)
+    axis.fill_between(episodes, low, high, color=style["color"], alpha=0.15, linewidth=0)
+
+
 def plot(results: dict[str, Any], path: Path) -> None:
-    """Figs. 9-11 side by side: mean and 95% interval per learner, the optimal policy's line."""
+    """Figs. 9-11 side by side, steps (top) and success (bottom) per episode: mean and 95%
+    interval per learner and the optimal policy's line; the whole task's success curve in a
+    last row when it was run. Legends sit below the panels, off the data."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     titles = {
         "approach_a": "approach, configuration a (Fig. 9)",
@@ -336,53 +563,105 @@ def plot(results: dict[str, Any], path: Path) -> None:
         "turn": "turn (Fig. 11)",
     }
     tasks = [task for task in TASKS if task in results]
-    figure, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 4.2), squeeze=False)
-    for axis, task in zip(axes[0], tasks, strict=True):
+    whole = results.get("whole_task")
+    rows = 3 if whole else 2
+    figure, axes = plt.subplots(
+        rows, len(tasks), figsize=(5.2 * len(tasks), 3.6 * rows + 0.8), squeeze=False
+    )
+    for column, task in enumerate(tasks):
         entry = results[task]
-        for learner, colour in (("sspql", "tab:red"), ("qlearning", "tab:blue")):
-            mean = np.array(entry[f"{learner}_mean"])
-            low, high = (np.array(v) for v in entry[f"{learner}_ci95"])
-            episodes = np.arange(1, len(mean) + 1)
-            axis.plot(episodes, mean, color=colour, label=f"{learner} (mean)")
-            axis.fill_between(episodes, low, high, color=colour, alpha=0.2)
-        axis.axhline(
-            entry["optimal"], color="k", linestyle="--", label="optimal policy (epsilon-greedy)"
+        steps_axis, success_axis = axes[0][column], axes[1][column]
+        for learner in LEARNERS:
+            low, high = entry[f"{learner}_ci95"]
+            _curve(steps_axis, entry[f"{learner}_mean"], low, high, learner)
+            low, high = entry[f"{learner}_success_ci95"]
+            _curve(success_axis, entry[f"{learner}_success_mean"], low, high, learner)
+        steps_axis.axhline(entry["optimal"], color="k", linestyle=":", label="optimal policy")
+        success_axis.axhline(
+            entry["optimal_success"], color="k", linestyle=":", label="optimal policy"
         )
-        axis.set_title(titles[task] + (f"\nSSPQL/Q total = {entry['ratio']:.2f}"))
-        axis.set_ylim(bottom=0.0)
-        axis.set_xlabel("episode")
-        axis.set_ylabel("steps per episode")
-        axis.legend()
+        steps_axis.set_title(f"{titles[task]}\nSSPQL/Q total steps = {entry['ratio']:.2f}")
+        steps_axis.set_ylabel("steps per episode")
+        success_axis.set_ylabel("success rate")
+        success_axis.set_ylim(-0.02, 1.02)
+        steps_axis.set_ylim(bottom=0.0)
+    if whole:
+        for column in range(1, len(tasks)):
+            axes[2][column].set_visible(False)
+        axis = axes[2][0]
+        for learner in LEARNERS:
+            low, high = whole[learner]["success_ci95"]
+            _curve(axis, whole[learner]["success_mean"], low, high, learner)
+        axis.set_title(f"whole task: box truly in the goal ({whole['seeds']} seeds)")
+        axis.set_ylabel("success rate")
+        axis.set_ylim(-0.02, 1.02)
+    for axis in figure.axes:
+        if axis.get_visible():
+            axis.set_xlabel("episode")
+            axis.xaxis.set_major_locator(MaxNLocator(integer=True))
+            axis.grid(alpha=0.3)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    figure.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False)
     seeds = results["config"]["seeds"]
-    figure.suptitle(f"Steps per episode, mean and 95% interval over {seeds} seeds")
-    figure.tight_layout()
+    task = results["config"].get("task", "robot")
+    figure.suptitle(f"{task}'s task: mean and 95% interval over {seeds} seeds")
+    figure.tight_layout(rect=(0.0, 0.05, 1.0, 1.0))
     figure.savefig(path, dpi=110)
     plt.close(figure)
 
 
 def summary(results: dict[str, Any]) -> str:
-    """The lines printed at the end: ratios and optimal steps per sub-task."""
+    """The lines printed at the end: per sub-task the late window's success and steps against
+    the optimal policy's, and the SSPQL/Q ratio; the whole task's figures when run."""
     lines = []
     for task in TASKS:
         if task not in results:
             continue
         entry = results[task]
         lines.append(
-            f"{task}: total steps sspql {int(np.sum(entry['sspql']))}, qlearning "
-            f"{int(np.sum(entry['qlearning']))}, ratio {entry['ratio']:.3f}; "
-            f"optimal policy {entry['optimal']:.1f} steps/episode epsilon-greedy, "
-            f"{entry['optimal_greedy']:.1f} greedy"
+            f"{task}: SSPQL/Q total steps {entry['ratio']:.3f}; optimal policy "
+            f"{entry['optimal']:.1f} steps, success {entry['optimal_success']:.2f} "
+            f"(greedy {entry['optimal_greedy']:.1f}, {entry['optimal_greedy_success']:.2f})"
         )
+        for learner in LEARNERS:
+            last = entry["windows"][learner][-1]
+            first, final = last["episodes"]
+            low, high = last["success_ci95"]
+            ratio_low, ratio_high = last["steps_over_optimal_ci95"]
+            lines.append(
+                f"  {learner:>9} episodes {first}-{final}: success {last['success']:.2f} "
+                f"[{low:.2f}, {high:.2f}], steps {last['steps_over_optimal']:.2f}x optimal "
+                f"[{ratio_low:.2f}, {ratio_high:.2f}]"
+            )
+    whole = results.get("whole_task")
+    if whole:
+        for learner in LEARNERS:
+            entry = whole[learner]
+            rates = np.array(entry["success"], dtype=float)
+            lines.append(
+                f"whole task {learner:>9}: box in goal {rates.mean():.2f} of episodes "
+                f"(second half {rates[:, rates.shape[1] // 2 :].mean():.2f}); rolling 80% "
+                f"reached by {entry['reached_80']}/{whole['seeds']} seeds, at episode "
+                f"{entry['episodes_to_80_mean']:.1f} {_bracket(entry['episodes_to_80_ci95'])}"
+            )
     return "\n".join(lines)
 
 
+def _bracket(pair: list[float]) -> str:
+    return f"[{pair[0]:.1f}, {pair[1]:.1f}]"
+
+
 def main(argv: list[str]) -> int:
-    """``sspql bench paper [--seeds N] [--episodes E] [--out DIR] [--ablation]``."""
+    """``sspql bench paper [--seeds N] [--episodes E] [--out DIR] [--task robot|paper]
+    [--whole-task] [--ablation]``."""
     parser = argparse.ArgumentParser(prog="sspql bench paper", description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=20, help="seeds per learner and sub-task")
     parser.add_argument("--episodes", type=int, default=30, help="episodes per seed")
     parser.add_argument("--out", type=Path, default=Path("runs/paper"), help="output directory")
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
+    parser.add_argument(
+        "--task", default="robot", choices=presets.TASKS, help="the robot's task or the paper's"
+    )
     parser.add_argument(
         "--samples",
         type=int,
@@ -393,15 +672,30 @@ def main(argv: list[str]) -> int:
         "--optimal-episodes", type=int, default=50, help="episodes the optimal policy is run for"
     )
     parser.add_argument(
+        "--whole-task",
+        action="store_true",
+        help="also run whole-task episodes (sspql inprocess) per learner and seed",
+    )
+    parser.add_argument("--task-seeds", type=int, default=16, help="seeds of --whole-task")
+    parser.add_argument("--task-episodes", type=int, default=12, help="episodes of --whole-task")
+    parser.add_argument(
+        "--max-ticks", type=int, default=30_000, help="control ticks per whole-task episode"
+    )
+    parser.add_argument(
         "--ablation",
         action="store_true",
-        help="also vary omega, kappa, w_ssp and replan (writes ablation.json)",
+        help="also undo each change of the robot's task (task_ablation.json) and vary omega, "
+        "kappa, w_ssp and replan (ablation.json)",
     )
     parser.add_argument(
         "--ablation-seeds", type=int, default=6, help="seeds per ablation variant and config"
     )
+    parser.add_argument(
+        "--ablation-task-seeds", type=int, default=4, help="whole-task seeds per task variant"
+    )
     args = parser.parse_args(argv)
-    for name in ("seeds", "episodes", "workers", "samples", "optimal_episodes", "ablation_seeds"):
+    for name in ("seeds", "episodes", "workers", "samples", "optimal_episodes", "ablation_seeds",
+                 "task_seeds", "task_episodes", "max_ticks", "ablation_task_seeds"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
@@ -411,11 +705,30 @@ def main(argv: list[str]) -> int:
         workers=args.workers,
         samples=args.samples,
         optimal_episodes=args.optimal_episodes,
+        task=args.task,
     )
+    if args.whole_task:
+        results["whole_task"] = whole_task(
+            args.task_seeds,
+            args.task_episodes,
+            workers=args.workers,
+            max_ticks=args.max_ticks,
+            undone=presets.undone(args.task),
+        )
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     plot(results, args.out / "paper.png")
     print(summary(results))
     if args.ablation:
+        changes = task_ablation(
+            args.ablation_seeds,
+            args.episodes,
+            workers=args.workers,
+            task_seeds=args.ablation_task_seeds,
+            task_episodes=args.task_episodes,
+            max_ticks=args.max_ticks,
+        )
+        (args.out / "task_ablation.json").write_text(json.dumps(changes, indent=1))
+        print(ablation_table(changes))
         table = ablation(args.ablation_seeds, args.episodes, workers=args.workers)
         (args.out / "ablation.json").write_text(json.dumps(table, indent=1))
         for row in table["sspql"]:
@@ -425,3 +738,21 @@ def main(argv: list[str]) -> int:
             )
     print(f"wrote {args.out / 'results.json'} and {args.out / 'paper.png'}")
     return 0
+
+
+def ablation_table(changes: dict[str, Any]) -> str:
+    """The task ablation as a table: late success and steps per variant, whole-task success."""
+    lines = [
+        "variant                 turn success (S/Q)  approach a steps (S/Q)  approach b steps "
+        "(S/Q)  whole task in goal"
+    ]
+    for row in changes["variants"]:
+        turn = f"{row['turn_sspql_late_success']:.2f} / {row['turn_qlearning_late_success']:.2f}"
+        a = (f"{row['approach_a_sspql_late_steps']:.1f} / "
+             f"{row['approach_a_qlearning_late_steps']:.1f}")
+        b = (f"{row['approach_b_sspql_late_steps']:.1f} / "
+             f"{row['approach_b_qlearning_late_steps']:.1f}")
+        whole = (f"{row['whole_task_success']:.2f} ({row['whole_task_tick_limit']} of "
+                 f"{row['whole_task_episodes']} at the tick limit)")
+        lines.append(f"{row['variant']:<24}{turn:>19}  {a:>22}  {b:>22}  {whole}")
+    return "\n".join(lines)

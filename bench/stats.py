@@ -1,5 +1,5 @@
-"""Statistics shared by the benchmarks: means with 95% Student-t intervals over seeds, and
-percentile summaries of timings.
+"""Statistics shared by the benchmarks: means with 95% Student-t intervals over seeds, rates
+with 95% Wilson intervals, and percentile summaries of timings.
 
 Every benchmark summarises with these, so one figure means the same in every report. They are
 units-agnostic: values come out in the unit they went in (scale durations first).
@@ -29,6 +29,26 @@ def interval(runs: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         return mean, mean.copy(), mean.copy()
     half = stats.t.ppf(0.975, n - 1) * data.std(axis=0, ddof=1) / math.sqrt(n)
     return mean, mean - half, mean + half
+
+
+def rate_interval(runs: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Mean and 95% Wilson score interval over the first axis of rates in [0, 1] (one row
+    per seed: successes as booleans, or each seed's rate over a window).
+
+    The Wilson interval stays inside [0, 1] and keeps a width at 0% and 100% with few seeds,
+    where a Student-t interval collapses or spills out of the range. Each seed counts once
+    (a seed's episodes are not independent of each other), so it is conservative for rates
+    pooled over a window.
+    """
+    data = np.asarray(runs, dtype=np.float64)
+    if data.size and (data.min() < 0.0 or data.max() > 1.0):
+        raise ValueError("rates must lie in [0, 1]")
+    n = data.shape[0]
+    mean = data.mean(axis=0)
+    z = stats.norm.ppf(0.975)
+    centre = (mean + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(mean * (1 - mean) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return mean, np.clip(centre - half, 0.0, 1.0), np.clip(centre + half, 0.0, 1.0)
 
 
 PERCENTS = (50.0, 90.0, 99.0)

@@ -32,7 +32,6 @@ from collections.abc import Callable, Sequence
 from typing import Any, Literal, Protocol
 
 import msgspec
-import numpy as np
 
 from interfaces.keys import Keys
 from interfaces.messages import (
@@ -64,8 +63,9 @@ from interfaces.safety import Deadman
 from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
 from interfaces.setup import NodeSetup
 from sim.recording import SimRecorder
+from sim.scene import SceneConfig, scene
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
-from sim.world import SCENARIOS, World, WorldConfig
+from sim.world import World, WorldConfig
 
 POLL_S = 0.05
 """Longest wait for an event, so stop requests and watchdog kicks are never late."""
@@ -74,7 +74,7 @@ POLL_S = 0.05
 class SimBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The simulated base node. Times in seconds, speeds in m/s and rad/s.
 
-    ``scenarios``: episode ``n`` starts from ``SCENARIOS[scenarios[n % len(scenarios)]]``.
+    ``scene``: where each episode starts (:mod:`sim.scene`, shared with every runner).
     ``resend_s``: lockstep only, how often a tick's samples are re-published while waiting.
     """
 
@@ -82,7 +82,7 @@ class SimBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     name: str = "sim-base"
     mode: Literal["lockstep", "realtime"] = "lockstep"
     seed: int = 0
-    scenarios: tuple[str, ...] = ("a", "b")
+    scene: SceneConfig = SceneConfig()
     deadman_s: float = 0.5
     resend_s: float = 0.1
     max_linear: float = 0.5
@@ -92,14 +92,6 @@ class SimBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     camera: CameraConfig = CameraConfig()
 
     def __post_init__(self) -> None:
-        if not self.scenarios:
-            raise ValueError("SimBaseConfig.scenarios must name at least one scenario")
-        for name in self.scenarios:
-            if name not in SCENARIOS:
-                raise ValueError(
-                    f"SimBaseConfig.scenarios: unknown scenario {name!r} (known: "
-                    f"{', '.join(sorted(SCENARIOS))})"
-                )
         if not (math.isfinite(self.resend_s) and self.resend_s > 0):
             raise ValueError(f"SimBaseConfig.resend_s must be > 0, got {self.resend_s}")
         if self.seed < 0:
@@ -124,13 +116,6 @@ class SimBaseResult(msgspec.Struct):
     wall_s: float
     dropped: dict[str, int]
     loop_latency_s: list[float]
-
-
-def episode_seed(seed: int, episode: int, stream: int) -> int:
-    """A seed for ``stream`` (0 world, 1 sonar, 2 camera) of ``episode``, independent of the
-    episodes before it."""
-    state = np.random.SeedSequence([seed, episode, stream]).generate_state(1)
-    return int(state[0])
 
 
 class SimBase:
@@ -169,24 +154,16 @@ class SimBase:
         return self.tick * self.config.world.dt
 
     def start_episode(self, episode: int) -> EpisodeStart:
-        """Reset world and sensors to the scenario of ``episode``, seeded from it."""
+        """Reset world and sensors to the scene of ``episode`` (:func:`sim.scene.scene`)."""
         previous = self.world.box_in_goal() if self.episode >= 0 else False
-        name = self.config.scenarios[episode % len(self.config.scenarios)]
-        scenario = SCENARIOS[name]
-        seed = self.config.seed
-        self.world.reset(
-            robot=scenario.robot,
-            box=scenario.box,
-            goal=scenario.goal,
-            seed=episode_seed(seed, episode, 0),
-        )
-        self.sonar = SonarRing(
-            self.geometry, config=self.config.sonar, seed=episode_seed(seed, episode, 1)
-        )
-        self.camera = Camera(self.config.camera, seed=episode_seed(seed, episode, 2))
+        start = scene(self.config.scene, self.config.seed, episode)
+        name = start.scenario
+        self.world.reset(robot=start.robot, box=start.box, goal=start.goal, seed=start.world_seed)
+        self.sonar = SonarRing(self.geometry, config=self.config.sonar, seed=start.sonar_seed)
+        self.camera = Camera(self.config.camera, seed=start.camera_seed)
         self.episode = episode
         self.node.log.info("episode %d: scenario %r at tick %d", episode, name, self.tick)
-        start = EpisodeStart(
+        started = EpisodeStart(
             episode=episode,
             scenario=name,
             tick=self.tick,
@@ -194,8 +171,8 @@ class SimBase:
             stamp=self.time,
         )
         if self.recorder is not None:
-            self.recorder.on_episode(start)
-        return start
+            self.recorder.on_episode(started)
+        return started
 
     # -- one tick --
     def sense(self, now: float) -> None:
@@ -386,14 +363,15 @@ def parse_args(
         "mode": args.mode,
         "seed": args.seed,
         "deadman_s": args.deadman,
-        "scenarios": None
-        if args.scenarios is None
-        else tuple(name for name in args.scenarios.split(",") if name),
     }
     try:
         config = msgspec.structs.replace(
             config, **{name: value for name, value in given.items() if value is not None}
         )
+        if args.scenarios is not None:
+            names = tuple(name for name in args.scenarios.split(",") if name)
+            scene_config = msgspec.structs.replace(config.scene, scenarios=names)
+            config = msgspec.structs.replace(config, scene=scene_config)
     except ValueError as error:
         parser.error(str(error))
     zenoh = zenoh_from_args(args, listens=True, base=base.zenoh if base else None)

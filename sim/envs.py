@@ -16,6 +16,7 @@ paper bench and its optimal-policy model share.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from abc import ABC, abstractmethod
 from typing import Any
@@ -39,7 +40,8 @@ from controller.task import (
     SonarGuard,
     TaskFrame,
 )
-from interfaces.messages import SonarScan
+from interfaces.messages import Odometry, SonarScan
+from sim.scene import Scene, SceneConfig, scene
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import SCENARIOS, Pose, World, WorldConfig
 
@@ -55,20 +57,15 @@ class TaskSimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     primitives: PrimitiveConfig = PrimitiveConfig()
     guard: GuardConfig = GuardConfig()
     search: SearchConfig = SearchConfig()
-    jitter_position: float = 0.05
-    """Standard deviation (m) of the robot's and box's start position around the scenario."""
-    jitter_heading: float = math.radians(5.0)
-    """Standard deviation (rad) of the robot's and box's start heading."""
+    scene: SceneConfig = SceneConfig()
+    """Scenarios and start-pose jitter of whole-task episodes (:mod:`sim.scene`); the
+    approach envs start from their one configuration with the same jitter."""
     max_search_ticks: int = 600
     """A search that has not located box and goal after this many ticks is retried."""
     max_placements: int = 20
     """Placements tried by a reset before it gives up (each a fresh jittered scene)."""
 
     def __post_init__(self) -> None:
-        for name in ("jitter_position", "jitter_heading"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"TaskSimConfig.{name} must be finite and >= 0, got {value}")
         for name in ("max_search_ticks", "max_placements"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TaskSimConfig.{name} must be >= 1")
@@ -92,12 +89,11 @@ class TaskSim:
         self.ticks = 0
         """Control ticks stepped since the last :meth:`place`."""
 
-    def place(self, robot: Pose, box: Pose, goal: tuple[float, float], seed: int) -> None:
-        """Reset the world to this scene with fresh noise from ``seed``; forget the objects."""
-        seeds = np.random.SeedSequence(seed).generate_state(3)
-        self.world.reset(robot=robot, box=box, goal=goal, seed=int(seeds[0]))
-        self.camera = Camera(self.config.camera, seed=int(seeds[1]))
-        self._seed_sonars(int(seeds[2]))
+    def place(self, start: Scene) -> None:
+        """Reset the world and the sensors' noise to ``start``; forget the objects."""
+        self.world.reset(robot=start.robot, box=start.box, goal=start.goal, seed=start.world_seed)
+        self.camera = Camera(self.config.camera, seed=start.camera_seed)
+        self._seed_sonars(start.sonar_seed)
         self.perception.reset()
         self.executor.stop()
         self.ticks = 0
@@ -126,17 +122,25 @@ class TaskSim:
             ranges[index], valid[index] = reading, ok
         return msgspec.structs.replace(part, ranges=ranges, ages=[0.0] * n, valid=valid)
 
+    def _sense(self) -> tuple[Odometry, SonarScan | None]:
+        """This tick's camera frame fused, the guard's sonars read if a drive runs: the
+        odometry to act on (the perception's, see :meth:`Perception.update`) and the scan."""
+        sonar = self._guard_scan() if self.executor.needs_sonar else None
+        odom = self.perception.update(
+            self.world.odometry(), self.camera.observe(self.world), sonar, self.sonar_geometry
+        )
+        return odom, sonar
+
     def _tick(self, linear: float, angular: float) -> None:
         self.world.step(linear, angular)
         self.ticks += 1
 
-    def search(self) -> bool:
-        """Run the search rule until box and goal are located; False if it ran out of ticks."""
-        self.search_rule.reset()
+    def search(self, return_to: float | None = None) -> bool:
+        """Run the search rule until box and goal are located (and the robot faces the
+        odometry heading ``return_to`` again, if given); False if it ran out of ticks."""
+        self.search_rule.reset(return_to)
         for _ in range(self.config.max_search_ticks):
-            odom = self.world.odometry()
-            self.perception.update(odom, self.camera.observe(self.world))
-            sonar = self._guard_scan() if self.executor.needs_sonar else None
+            odom, sonar = self._sense()
             command = self.search_rule.update(odom, self.perception, sonar)
             if self.search_rule.done:
                 return True
@@ -149,9 +153,7 @@ class TaskSim:
         executor = self.executor
         executor.start(primitive, self.world.odometry(), target=target)
         while True:
-            odom = self.world.odometry()
-            self.perception.update(odom, self.camera.observe(self.world))
-            sonar = self._guard_scan() if executor.needs_sonar else None
+            odom, sonar = self._sense()
             command = executor.update(odom, sonar)
             if executor.done:
                 return not executor.timed_out
@@ -159,7 +161,7 @@ class TaskSim:
 
     def state(self) -> int:
         """The robot's state (0..431) from the perception's estimates."""
-        return self.perception.state(self.world.odometry())
+        return self.perception.state(self.perception.odometry.corrected(self.world.odometry()))
 
     def true_state(self) -> int:
         """The state the simulator's truth would give (for diagnostics, never for learning)."""
@@ -177,12 +179,6 @@ class TaskSim:
         gx, gy = np.array(world.goal) + rng.normal(0.0, sigma, 2)
         self.perception.seed("box", float(bx), float(by), sigma, stamp)
         self.perception.seed("goal", float(gx), float(gy), sigma, stamp)
-
-
-def jittered(pose: Pose, rng: np.random.Generator, position: float, heading: float) -> Pose:
-    """``pose`` moved by Gaussian noise of std ``position`` (m) and ``heading`` (rad)."""
-    dx, dy, dth = rng.normal(0.0, 1.0, 3)
-    return Pose(pose.x + position * dx, pose.y + position * dy, pose.theta + heading * dth)
 
 
 class _BoxPushEnv(gym.Env, ABC):  # Discrete spaces, plain int observations (as toy_text envs)
@@ -213,22 +209,32 @@ class _BoxPushEnv(gym.Env, ABC):  # Discrete spaces, plain int observations (as 
     def step(self, action: int) -> tuple[int, float, bool, bool, dict[str, Any]]:
         if not self.action_space.contains(action):
             raise ValueError(f"action must be an int in 0..3, got {action!r}")
+        previous = self._full_state
         completed = self.sim.run(int(action))
+        self._between_steps()
         observation = self._observe()
-        reward, terminated = self._outcome(self._full_state)
-        return observation, reward, terminated, False, self._info(completed)
+        reward, terminated = self._outcome(previous, self._full_state)
+        info = self._info(completed)
+        info["success"] = terminated and self.discretiser.in_region_a(self._full_state)
+        return observation, reward, terminated, False, info
 
     def _observe(self) -> int:
         self._full_state = self.sim.state()
         return self._local(self._full_state)
 
     def _info(self, completed: bool) -> dict[str, Any]:
+        """What a step did: full and true state ids, ticks so far, whether the primitive ran
+        to its end; ``step`` adds ``success``: the step ended the sub-task at its goal (both
+        sub-tasks end well only in region "A"; ``turn`` fails by leaving it)."""
         return {
             "state": self._full_state,
             "true_state": self.sim.true_state(),
             "ticks": self.sim.ticks,
             "completed": completed,
         }
+
+    def _between_steps(self) -> None:
+        """What the task does between two learning steps (nothing, unless a sub-task says)."""
 
     @abstractmethod
     def _place(self, seed: int) -> bool:
@@ -239,8 +245,8 @@ class _BoxPushEnv(gym.Env, ABC):  # Discrete spaces, plain int observations (as 
         """The sub-task's observation of a full 432-state id."""
 
     @abstractmethod
-    def _outcome(self, state: int) -> tuple[float, bool]:
-        """Reward and termination of arriving in ``state``."""
+    def _outcome(self, previous: int, state: int) -> tuple[float, bool]:
+        """Reward and termination of a step from ``previous`` to ``state`` (full ids)."""
 
 
 class BoxPushApproachEnv(_BoxPushEnv):
@@ -256,21 +262,25 @@ class BoxPushApproachEnv(_BoxPushEnv):
                 f"initial_config must be one of {sorted(SCENARIOS)}, got {initial_config!r}"
             )
         super().__init__(config)
-        self.scenario = SCENARIOS[initial_config]
+        self.scene = msgspec.structs.replace(self.sim.config.scene, scenarios=(initial_config,))
         self.observation_space = gym.spaces.Discrete(self.discretiser.n_states)
 
     def _place(self, seed: int) -> bool:
-        cfg, rng = self.sim.config, np.random.default_rng(seed)
-        robot = jittered(self.scenario.robot, rng, cfg.jitter_position, cfg.jitter_heading)
-        box = jittered(self.scenario.box, rng, cfg.jitter_position, cfg.jitter_heading)
-        self.sim.place(robot, box, self.scenario.goal, seed)
+        self.sim.place(scene(self.scene, seed, 0))
         return self.sim.search() and not self.discretiser.in_region_a(self.sim.state())
+
+    def _between_steps(self) -> None:
+        """Search again when an estimate went stale, as the whole task's approach does
+        (``search.relocalise``, :meth:`controller.task.BoxPushTask`)."""
+        search = self.sim.config.search
+        if search.relocalise and self.sim.perception.uncertain(search.relocalise_sigma):
+            self.sim.search(return_to=self.sim.world.odometry().theta)
 
     def _local(self, state: int) -> int:
         return state
 
-    def _outcome(self, state: int) -> tuple[float, bool]:
-        return self.discretiser.approach_outcome(state)
+    def _outcome(self, previous: int, state: int) -> tuple[float, bool]:
+        return self.discretiser.approach_outcome(state, previous)
 
 
 class BoxPushTurnEnv(_BoxPushEnv):
@@ -278,7 +288,8 @@ class BoxPushTurnEnv(_BoxPushEnv):
 
     ``reset`` puts the robot at a random pose inside "A" (true geometry) with box and goal
     already located, then turns it to a random task-frame heading. Reward 1 with heading
-    sector 0 in "A" (terminated); leaving "A" terminates with reward 0 (the observation is then
+    sector 0 in "A" (terminated); leaving "A" terminates with the discretiser's
+    ``turn_failure_reward`` (-1; the paper's task: 0) (the observation is then
     the "A" cell on the same side, see :meth:`Discretiser.turn_index`).
     """
 
@@ -291,16 +302,15 @@ class BoxPushTurnEnv(_BoxPushEnv):
 
     def _place(self, seed: int) -> bool:
         sim, rng = self.sim, np.random.default_rng(seed)
-        scenario = SCENARIOS["a"]
-        box = jittered(scenario.box, rng, sim.config.jitter_position, sim.config.jitter_heading)
-        frame = TaskFrame.from_points((box.x, box.y), scenario.goal)
+        start = scene(msgspec.structs.replace(sim.config.scene, scenarios=("a",)), seed, 0)
+        box = start.box
+        frame = TaskFrame.from_points((box.x, box.y), start.goal)
         clearance = sim.config.world.robot_radius + sim.config.world.box_side / math.sqrt(2.0)
         outer = self.discretiser.config.ring_bounds[0]
         distance = rng.uniform(clearance + 0.02, outer - 0.05)
         bearing = math.radians(rng.uniform(155.0, 205.0))
         x, y = frame.inverse_point(distance * math.cos(bearing), distance * math.sin(bearing))
-        robot = Pose(x, y, rng.uniform(-math.pi, math.pi))
-        sim.place(robot, box, scenario.goal, seed)
+        sim.place(dataclasses.replace(start, robot=Pose(x, y, rng.uniform(-math.pi, math.pi))))
         # From inside "A" the box hides the goal marker, so the search rule cannot work here:
         # start as ``approach`` ends, with both objects located (estimates seeded near the
         # truth with the uncertainty a search leaves).
@@ -317,5 +327,5 @@ class BoxPushTurnEnv(_BoxPushEnv):
     def _local(self, state: int) -> int:
         return self.discretiser.turn_index(state)
 
-    def _outcome(self, state: int) -> tuple[float, bool]:
+    def _outcome(self, previous: int, state: int) -> tuple[float, bool]:
         return self.discretiser.turn_outcome(state)

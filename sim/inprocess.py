@@ -12,29 +12,30 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+import msgspec
 
-from controller.task import (
-    BoxPushTask,
-    EpisodeEnd,
-    Perception,
-    PrimitiveExecutor,
-    SearchRule,
-    SonarGuard,
-    Subtask,
-    TaskConfig,
-    make_approach_agent,
-    make_turn_agent,
-)
-from sim.envs import TaskSimConfig, jittered
+from controller.learners import LearnerConfig, open_learners
+from controller.node import ControllerNodeConfig, agent_specs, make_task
+from controller.task import EpisodeEnd, PushRule, Subtask
+from controller.task import presets
+from controller.task.presets import TASKS, without
+from sim.envs import TaskSimConfig
 from sim.progress import ProgressBar
-from sim.sensors import Camera, SonarRing
-from sim.world import SCENARIOS, World
+from sim.scene import scene
+from sim.sensors import Camera, SonarRing, default_sonar_geometry
+from sim.world import World
+
+OUTCOMES = {
+    "in goal": "the box is truly in the goal",
+    "believed in goal": "the task believed the box in the goal and stopped; the truth says not",
+    "tick limit": "the episode ran out of control ticks",
+}
+"""How a whole-task episode ends (the same words as ``sspql sim``'s summary)."""
 
 
 @dataclass
@@ -47,15 +48,19 @@ class EpisodeReport:
     """The box is truly in the goal."""
     ticks: int
     ended: str = ""
-    """"in goal", "task done" (the estimates said so, the truth did not) or "tick limit"."""
+    """One of :data:`OUTCOMES`."""
     approach_steps: list[int] = field(default_factory=list)
     """Learning steps of each approach episode (a failed turn or push starts another)."""
     turn_steps: list[int] = field(default_factory=list)
     search_ticks: int = 0
     push_ticks: int = 0
+    pushes: list[str] = field(default_factory=list)
+    """How each push ended: why it stopped driving, then its verdict."""
+    box_to_wall: float = 0.0
+    """Least distance (m) from the box's centre to a wall at the end."""
 
-    def record(self, end: EpisodeEnd) -> None:
-        """Add one finished sub-task episode."""
+    def record(self, end: EpisodeEnd, push: PushRule) -> None:
+        """Add one finished sub-task episode (``push``: the task's push rule, for its reason)."""
         if end.subtask is Subtask.APPROACH:
             self.approach_steps.append(end.steps)
         elif end.subtask is Subtask.TURN:
@@ -64,15 +69,18 @@ class EpisodeReport:
             self.search_ticks += end.ticks
         elif end.subtask is Subtask.PUSH:
             self.push_ticks += end.ticks
+            stopped = f"{push.stopped}: " if push.stopped else ""
+            self.pushes.append(f"{stopped}{push.reason or end.outcome}")
 
 
-def scenarios(choice: str) -> Iterator[str]:
-    """The scenario names episode after episode: one of them, or "a" and "b" alternating."""
-    while True:
-        if choice == "alternate":
-            yield from ("a", "b")
-        else:
-            yield choice
+def task_setup(learner: str, seed: int, undone: tuple[str, ...] = ()) -> ControllerNodeConfig:
+    """The controller configuration ``sspql sim`` runs with these options: ``learner`` for
+    both sub-tasks (seeds ``seed`` and ``seed + 1``) on the robot's task with the ``undone``
+    changes undone (:mod:`controller.task.presets`)."""
+    config = without(ControllerNodeConfig(), undone)
+    return msgspec.structs.replace(
+        config, approach=LearnerConfig(learner, seed), turn=LearnerConfig(learner, seed + 1)
+    )
 
 
 def run(
@@ -80,69 +88,70 @@ def run(
     seed: int,
     *,
     learner: str = "sspql",
-    scenario: str = "alternate",
+    undone: tuple[str, ...] = (),
+    scenarios: tuple[str, ...] = ("a", "b"),
     max_ticks: int = 30_000,
     config: TaskSimConfig | None = None,
     progress: bool = True,
+    on_report: Callable[[EpisodeReport], None] | None = None,
 ) -> list[EpisodeReport]:
-    """Run ``episodes`` whole-task episodes. An episode ends when the box is in the goal (the
-    truth: ``success``), when the task believes it is (its estimates may be wrong) or after
-    ``max_ticks`` control ticks."""
-    cfg = config or TaskSimConfig()
-    seeds = np.random.SeedSequence(seed).generate_state(4)
-    rng = np.random.default_rng(seeds[0])
-    world = World(cfg.world, seed=int(seeds[1]))
-    camera = Camera(cfg.camera, seed=int(seeds[2]))
-    sonar = SonarRing(config=cfg.sonar, seed=int(seeds[3]))
-    perception = Perception(cfg.perception)
-    executor = PrimitiveExecutor(cfg.primitives, guard=SonarGuard(sonar.geometry, cfg.guard))
+    """Run ``episodes`` whole-task episodes, each in the scene :func:`sim.scene.scene` gives
+    episode ``n`` of ``seed`` (as the simulated base does). An episode ends when the box is in
+    the goal (the truth: ``success``), when the task believes it is (its estimates may be
+    wrong) or after ``max_ticks`` control ticks. ``on_report`` gets each finished episode."""
+    sim = config or TaskSimConfig()
+    scene_config = msgspec.structs.replace(sim.scene, scenarios=scenarios)
+    setup = task_setup(learner, seed, undone)
+    world = World(sim.world)
+    geometry = default_sonar_geometry()
     reports: list[EpisodeReport] = []
-    task = BoxPushTask(
-        make_approach_agent(learner, seed=seed, discretiser=perception.discretiser),
-        make_turn_agent(learner, seed=seed + 1),
-        config=TaskConfig(),
-        perception=perception,
-        executor=executor,
-        search=SearchRule(executor, cfg.search),
-        on_episode=lambda end: reports[-1].record(end),  # a reset reports to the last one
-    )
     bar = ProgressBar(episodes, "episodes") if progress else None
-    names = scenarios(scenario)
-    for episode in range(episodes):
-        name = next(names)
-        start = SCENARIOS[name]
-        robot = jittered(start.robot, rng, cfg.jitter_position, cfg.jitter_heading)
-        box = jittered(start.box, rng, cfg.jitter_position, cfg.jitter_heading)
-        world.reset(robot=robot, box=box, goal=start.goal)
-        task.reset()
-        reports.append(EpisodeReport(episode, name, success=False, ticks=0))
-        while world.tick < max_ticks:
-            odom = world.odometry()
-            scan = sonar.scan(world) if executor.needs_sonar else None
-            command = task.tick(odom, camera.observe(world), scan)
-            world.step(command.linear, command.angular)
-            if world.box_in_goal() or task.done:
-                break
-        report = reports[-1]
-        report.success, report.ticks = world.box_in_goal(), world.tick
-        report.ended = "in goal" if report.success else "task done" if task.done else "tick limit"
-        if bar is not None:
-            bar.update(label=f"episode {episode}: {report.ended}")
+    with open_learners(agent_specs(setup), None) as learners:
+        behaviour = make_task(setup, learners, geometry)
+        behaviour.on_episode = lambda end: reports[-1].record(end, behaviour.push)
+        for episode in range(episodes):
+            start = scene(scene_config, seed, episode)
+            world.reset(robot=start.robot, box=start.box, goal=start.goal, seed=start.world_seed)
+            camera = Camera(sim.camera, seed=start.camera_seed)
+            sonar = SonarRing(geometry, config=sim.sonar, seed=start.sonar_seed)
+            behaviour.reset()
+            report = EpisodeReport(episode, start.scenario, success=False, ticks=0)
+            reports.append(report)
+            while world.tick < max_ticks and not world.box_in_goal():
+                scan = sonar.scan(world) if behaviour.needs_sonar else None
+                command = behaviour.tick(world.odometry(), camera.observe(world), scan)
+                if behaviour.done:
+                    break
+                world.step(command.linear, command.angular)
+            _finish(report, world, believed=behaviour.done)
+            if on_report is not None:
+                on_report(report)
+            if bar is not None:
+                bar.update(label=f"episode {episode}: {report.ended}")
     if bar is not None:
         bar.close()
     return reports
 
 
+def _finish(report: EpisodeReport, world: World, *, believed: bool) -> None:
+    """Fill in how the episode ended from the world's truth."""
+    report.success, report.ticks = world.box_in_goal(), world.tick
+    report.ended = "in goal" if report.success else "believed in goal" if believed else "tick limit"
+    box, cfg = world.box, world.config
+    report.box_to_wall = min(box.x, box.y, cfg.room_width - box.x, cfg.room_height - box.y)
+
+
 def table(reports: list[EpisodeReport]) -> str:
     """Steps per episode per sub-task, one line per episode."""
     lines = [
-        "episode scenario ended       ticks  search(ticks)  approach(steps)  turn(steps)"
-        "  push(ticks)"
+        "episode scenario ended             ticks  search(ticks)  approach(steps)  turn(steps)"
+        "  push(ticks)  pushes"
     ]
     for r in reports:
         lines.append(
-            f"{r.episode:7d} {r.scenario:>8} {r.ended:<10} {r.ticks:6d} {r.search_ticks:14d} "
-            f"{sum(r.approach_steps):16d} {sum(r.turn_steps):12d} {r.push_ticks:12d}"
+            f"{r.episode:7d} {r.scenario:>8} {r.ended:<16} {r.ticks:6d} {r.search_ticks:14d} "
+            f"{sum(r.approach_steps):16d} {sum(r.turn_steps):12d} {r.push_ticks:12d}  "
+            f"{len(r.pushes):6d}"
         )
     return "\n".join(lines)
 
@@ -154,8 +163,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the world and the learners")
     parser.add_argument("--learner", default="sspql", help="learner name (sspql, qlearning)")
     parser.add_argument(
-        "--scenario", default="alternate", choices=["a", "b", "alternate"], help="start scenario"
+        "--task", default="robot", choices=TASKS, help="the robot's task or the paper's"
     )
+    parser.add_argument("--scenarios", default="a,b", help="scenarios cycled per episode")
     parser.add_argument(
         "--max-ticks", type=int, default=30_000, help="control ticks before an episode gives up"
     )
@@ -163,12 +173,15 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.max_ticks < 1:
         parser.error("--episodes and --max-ticks must be >= 1")
+    if args.seed < 0:
+        parser.error("--seed must be >= 0")
     try:
         reports = run(
             args.episodes,
             args.seed,
             learner=args.learner,
-            scenario=args.scenario,
+            undone=presets.undone(args.task),
+            scenarios=tuple(name for name in args.scenarios.split(",") if name),
             max_ticks=args.max_ticks,
         )
     except ValueError as error:
@@ -180,6 +193,7 @@ def main(argv: list[str]) -> int:
         data: dict[str, Any] = {
             "seed": args.seed,
             "learner": args.learner,
+            "task": args.task,
             "episodes": [asdict(r) for r in reports],
         }
         (args.out / "inprocess.json").write_text(json.dumps(data, indent=1))

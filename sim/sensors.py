@@ -14,6 +14,7 @@ import math
 from typing import Literal, NamedTuple
 
 import msgspec
+import numpy as np
 
 from interfaces.camera_model import ObjectShape, range_from_size
 from interfaces.messages import N_SONARS, Blob, BlobList, SonarGeometry, SonarScan
@@ -75,6 +76,10 @@ class SonarRing:
     Each sonar casts ``rays_per_beam`` rays across its beam and reports the nearest echo plus
     noise, clamped to [min_range, max_range]; nothing within range reads ``max_range``. A
     dropout reports ``max_range`` with ``valid`` False. Every reading is fresh (age 0).
+
+    A scan's noise is drawn from ``(seed, world tick)`` alone (a counter-based generator), not
+    from a stream: a runner that scans only on the ticks it needs (``sspql inprocess``) reads
+    exactly what one scanning every tick (the simulated base) reads on those ticks.
     """
 
     def __init__(
@@ -87,7 +92,8 @@ class SonarRing:
         self.geometry = geometry or default_sonar_geometry()
         _check_sonar_geometry(self.geometry)
         self.config = config or SonarConfig()
-        self._normal = NormalStream(seed)
+        entropy = np.random.SeedSequence(seed).generate_state(2, np.uint64)
+        self._key = [int(k) for k in entropy]
         n = self.config.rays_per_beam
         width = self.geometry.beam_width
         offsets = [0.0] if n == 1 else [width * (i / (n - 1) - 0.5) for i in range(n)]
@@ -100,10 +106,13 @@ class SonarRing:
         robot = world.robot
         box = world.box_square
         width, height = world.config.room_width, world.config.room_height
-        dropouts = self._normal.rng.random(len(geometry.angles)).tolist()
+        rng = np.random.Generator(np.random.Philox(key=self._key, counter=[0, world.tick, 0, 0]))
+        n = len(geometry.angles)
+        dropouts = rng.random(n).tolist()
+        noise = rng.standard_normal(n).tolist()
         ranges: list[float] = []
         valid: list[bool] = []
-        for mount, dropout in zip(geometry.angles, dropouts, strict=True):
+        for mount, dropout, normal in zip(geometry.angles, dropouts, noise, strict=True):
             axis = robot.theta + mount
             ax, ay = math.cos(axis), math.sin(axis)
             ox, oy = robot.x + cfg.mount_radius * ax, robot.y + cfg.mount_radius * ay
@@ -119,7 +128,7 @@ class SonarRing:
             if echo > geometry.max_range:
                 reading = geometry.max_range
             else:
-                noisy = echo + (cfg.range_std + cfg.range_std_rel * echo) * self._normal()
+                noisy = echo + (cfg.range_std + cfg.range_std_rel * echo) * normal
                 reading = min(max(noisy, geometry.min_range), geometry.max_range)
             ranges.append(reading)
             valid.append(True)

@@ -21,6 +21,7 @@ from interfaces.messages import CmdVel
 from sim.emulators.hil import HardwareConfig, HilWorld
 from sim.emulators.odrive import AXIS_ERROR_INVALID_STATE, OdriveAxis, OdrivePair
 from sim.emulators.slcan import SlcanPty
+from sim.scene import SceneConfig
 
 CODEC = CanSimpleCodec()
 
@@ -138,7 +139,7 @@ def hardware(tmp_path: Path) -> HardwareConfig:
 
 def test_hil_world_moves_by_the_wheels_and_feeds_every_driver(tmp_path: Path) -> None:
     config = hardware(tmp_path)
-    world = HilWorld(config, scenarios=("b",), seed=4)
+    world = HilWorld(config, scene=SceneConfig(scenarios=("b",)), seed=4)
     bus = base = None
     sonar = SonarRingReader(config.sonar)
     frames = FrameFileSource(config.camera.device)

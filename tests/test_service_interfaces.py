@@ -30,6 +30,7 @@ from interfaces.node import DropLog, Freshness, Node, Presence, Received, Reques
 from interfaces.safety import Applied, Deadman
 from interfaces.session import ZenohConfig, is_loopback, loopback, zenoh_config
 from sim.base_node import SimBaseConfig
+from sim.scene import SceneConfig
 
 
 def test_keys_are_versioned_robot_scoped_and_refuse_bad_names() -> None:
@@ -63,7 +64,7 @@ def test_zenoh_config_is_loopback_only_unless_allowed() -> None:
 
 def test_node_configs_refuse_bad_values_by_name() -> None:
     with pytest.raises(ValueError, match="unknown scenario 'z'"):
-        SimBaseConfig(scenarios=("a", "z"))
+        SimBaseConfig(scene=SceneConfig(scenarios=("a", "z")))
     with pytest.raises(ValueError, match="stale_s"):
         ControllerNodeConfig(stale_s=0.0)
     with pytest.raises(ValueError, match="lockstep needs a simulator"):

@@ -125,7 +125,23 @@ class BoxPushTask:
         self.steps = 0
         """Learning steps of the current sub-task episode."""
         self._ticks = 0
-        self._pending: tuple[int, int] | None = None
+        self._relocalising = False
+        """Whether approach is searching between two steps (its estimates went stale)."""
+        self._pending: tuple[int, int, int] | None = None
+        """The running step: its local state, action and full state id."""
+
+    @property
+    def needs_sonar(self) -> bool:
+        """Whether :meth:`tick` uses a sonar scan this tick: a guarded drive, or a push while
+        the perception checks the odometry against the sonars (a runner that scans only on
+        demand asks this before each tick)."""
+        if self.executor.needs_sonar:
+            return True
+        return (
+            self.subtask is Subtask.PUSH
+            and self.perception.config.stall_aware
+            and self.executor.guard is not None
+        )
 
     @property
     def done(self) -> bool:
@@ -163,7 +179,8 @@ class BoxPushTask:
         """Fuse this tick's sensors and return the velocity command for it."""
         if self.paused or self.subtask is Subtask.DONE:
             return _stop(odom)
-        self.perception.update(odom, blobs)
+        guard = self.executor.guard
+        odom = self.perception.update(odom, blobs, sonar, guard.geometry if guard else None)
         self._ticks += 1
         if self.subtask is Subtask.SEARCH:
             command = self.search.update(odom, self.perception, sonar)
@@ -178,9 +195,15 @@ class BoxPushTask:
     # -- sub-tasks --------------------------------------------------------------------------
 
     def _learned(self, odom: Odometry, sonar: SonarScan | None) -> CmdVel:
-        """approach/turn: run the primitive; at its end record the step and choose the next."""
+        """approach/turn: run the primitive; at its end record the step and choose the next
+        (after a search, when approach's estimates have gone stale: ``search.relocalise``)."""
         if not self.executor.done:
             return self.executor.update(odom, sonar)
+        if self._relocalising:
+            command = self.search.update(odom, self.perception, sonar)
+            if not self.search.done:
+                return command
+            self._relocalising = False
         for _ in range(len(Subtask)):  # an episode may end at once and hand over
             subtask = self.subtask
             if subtask not in self.agents:
@@ -192,12 +215,16 @@ class BoxPushTask:
                 if self._finish_step(subtask, local, state):
                     continue
             else:
-                reward, terminated = self._outcome(subtask, state)
+                _, terminated = self._outcome(subtask, state, None)
                 if terminated:  # already there at the start: an episode of no steps
-                    self._hand_over(subtask, state, _ending(reward), learn=False)
+                    self._hand_over(subtask, state, self._ending(subtask, state), learn=False)
                     continue
+            if self._stale(subtask):
+                self._relocalising = True
+                self.search.reset(return_to=odom.theta)
+                return self.search.update(odom, self.perception, sonar)
             action = int(self.agents[subtask].act(local))
-            self._pending = (local, action)
+            self._pending = (local, action, state)
             self.action = action
             self.executor.start(action, odom)
             return self.executor.update(odom, sonar)
@@ -206,16 +233,16 @@ class BoxPushTask:
     def _finish_step(self, subtask: Subtask, local: int, state: int) -> bool:
         """Report the finished primitive; True when it ended the sub-task episode."""
         assert self._pending is not None
-        s, a = self._pending
+        s, a, previous = self._pending
         self._pending = None
         self.action = -1
-        reward, terminated = self._outcome(subtask, state)
+        reward, terminated = self._outcome(subtask, state, previous)
         self.agents[subtask].observe(s, a, reward, local, terminated)
         self.steps += 1
         if self.on_step is not None:
             self.on_step(Transition(subtask, s, a, reward, local, terminated))
         if terminated:
-            self._hand_over(subtask, state, _ending(reward), learn=True)
+            self._hand_over(subtask, state, self._ending(subtask, state), learn=True)
             return True
         limit = (
             self.config.approach_max_steps
@@ -251,10 +278,27 @@ class BoxPushTask:
 
     # -- bookkeeping --------------------------------------------------------------------------
 
-    def _outcome(self, subtask: Subtask, state: int) -> tuple[float, bool]:
+    def _outcome(self, subtask: Subtask, state: int, previous: int | None) -> tuple[float, bool]:
+        """Reward and termination of landing in ``state`` (from ``previous``, full ids)."""
         if subtask is Subtask.APPROACH:
-            return self.discretiser.approach_outcome(state)
+            return self.discretiser.approach_outcome(state, previous)
         return self.discretiser.turn_outcome(state)
+
+    def _stale(self, subtask: Subtask) -> bool:
+        """Whether approach should search again before its next step (``search.relocalise``)."""
+        search = self.search.config
+        return (
+            subtask is Subtask.APPROACH
+            and search.relocalise
+            and self.perception.uncertain(search.relocalise_sigma)
+        )
+
+    def _ending(self, subtask: Subtask, state: int) -> str:
+        """The outcome of a learned sub-task that terminated in ``state``: approach ends only
+        in "A" (the goal); turn in "A" facing the goal, or failed by leaving "A"."""
+        if subtask is Subtask.APPROACH or self.discretiser.in_region_a(state):
+            return "goal"
+        return "failed"
 
     def _local(self, subtask: Subtask, state: int) -> int:
         return state if subtask is Subtask.APPROACH else self.discretiser.turn_index(state)
@@ -264,6 +308,7 @@ class BoxPushTask:
         self.steps = 0
         self._ticks = 0
         self._pending = None
+        self._relocalising = False
         self.action = -1
         self.executor.stop()
         if subtask is Subtask.SEARCH:
@@ -279,11 +324,6 @@ class BoxPushTask:
             self.on_episode(
                 EpisodeEnd(self.subtask, self.steps, self._ticks, outcome, self.episode)
             )
-
-
-def _ending(reward: float) -> str:
-    """The outcome of a terminated learned sub-task: reward 1 is the goal, 0 a failure."""
-    return "goal" if reward > 0.0 else "failed"
 
 
 def _stop(odom: Odometry) -> CmdVel:

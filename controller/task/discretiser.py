@@ -40,14 +40,46 @@ GOAL_HEADING = 0
 
 
 class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Ring bounds (m from the box centre); ring i is [bound[i-1], bound[i]), the last is open.
+    """Ring bounds (m from the box centre) and the learned sub-tasks' rewards.
 
-    The defaults give ring 0: [0, 0.65), ring 1: [0.65, 1.2), ring 2: [1.2, inf).
+    Ring i is [bound[i-1], bound[i]), the last is open. The defaults are the robot's task (see
+    ``controller/task/README.md`` for each difference from the paper's, its reason and its
+    measured effect; :data:`controller.task.presets.PAPER` restores the paper's task).
     """
 
-    ring_bounds: tuple[float, ...] = (0.65, 1.2)
+    ring_bounds: tuple[float, ...] = (0.8, 1.4)
+    """Ring 0: [0, 0.8), ring 1: [0.8, 1.4), ring 2: [1.4, inf). Region "A" (ring 0) is then
+    0.47 m deep in front of the box's back face (the robot's centre stays 0.33 m from the
+    box's), more than one forward step (0.3 m): with the paper-like (0.65, 1.2) it was 0.32 m,
+    so any forward step away from the box left "A"."""
+    turn_failure_reward: float = -1.0
+    """Reward of the ``turn`` step that leaves region "A" (the paper: 0, like any step, so a
+    learner starting from Q = 0 learns nothing from leaving)."""
+    approach_shaping: float = 0.1
+    """Weight of the potential-based shaping of ``approach`` (Ng, Harada and Russell 1999):
+    each step also pays ``approach_shaping * (shaping_gamma * phi(s') - phi(s))`` with
+    ``phi(s) = -(ring + bearing sectors to "A")``: a gradient over the whole approach that
+    leaves the optimal policy unchanged (phi is 0 in "A"). 0: the paper's reward alone (1 on
+    entering "A", 0 otherwise), whose values 18 steps out are 0.8^18 = 0.02 with gamma 0.8."""
+    shaping_gamma: float = 0.8
+    """The discount of the shaping term: the learners' gamma (the paper's 0.8), for which the
+    shaping leaves the optimal policy exactly unchanged."""
 
     def __post_init__(self) -> None:
+        if not math.isfinite(self.turn_failure_reward) or self.turn_failure_reward > 0.0:
+            raise ValueError(
+                f"DiscretiserConfig.turn_failure_reward must be finite and <= 0, got "
+                f"{self.turn_failure_reward}"
+            )
+        if not (math.isfinite(self.approach_shaping) and self.approach_shaping >= 0.0):
+            raise ValueError(
+                f"DiscretiserConfig.approach_shaping must be finite and >= 0, got "
+                f"{self.approach_shaping}"
+            )
+        if not 0.0 < self.shaping_gamma <= 1.0:
+            raise ValueError(
+                f"DiscretiserConfig.shaping_gamma must be in (0, 1], got {self.shaping_gamma}"
+            )
         bounds = self.ring_bounds
         if not bounds:
             raise ValueError("DiscretiserConfig.ring_bounds needs at least one bound")
@@ -171,15 +203,33 @@ class Discretiser:
         offset, heading = divmod(int(index), N_HEADINGS)
         return self.compose(0, REGION_A_SECTORS[0] + offset, heading)
 
-    def approach_outcome(self, state: int) -> Outcome:
-        """``approach``: reward 1 and the end when the robot's cell is region "A"."""
+    def cells_to_region_a(self, state: int) -> int:
+        """How many cells the robot's cell is from region "A": its ring plus the bearing
+        sectors to the nearer "A" sector (0 in "A", at most ``n_rings - 1 + 5``)."""
+        ring, sector, _ = self.parts(state)
+        around = min(
+            min(abs(sector - a), N_SECTORS - abs(sector - a)) for a in REGION_A_SECTORS
+        )
+        return ring + around
+
+    def approach_outcome(self, state: int, previous: int | None = None) -> Outcome:
+        """``approach``: reward 1 and the end when the robot's cell is region "A", plus the
+        shaping term of the step from ``previous`` (see ``approach_shaping``; none without
+        ``previous``)."""
         reached = self.in_region_a(state)
-        return Outcome(1.0 if reached else 0.0, reached)
+        reward = 1.0 if reached else 0.0
+        weight = self.config.approach_shaping
+        if previous is not None and weight > 0.0:
+            gamma = self.config.shaping_gamma
+            potential, before = -self.cells_to_region_a(state), -self.cells_to_region_a(previous)
+            reward += weight * (gamma * potential - before)
+        return Outcome(reward, reached)
 
     def turn_outcome(self, state: int) -> Outcome:
-        """``turn``: reward 1 in "A" facing the goal; leaving "A" ends it with reward 0."""
+        """``turn``: reward 1 in "A" facing the goal; leaving "A" ends it with
+        ``turn_failure_reward``."""
         if not self.in_region_a(state):
-            return Outcome(0.0, True)
+            return Outcome(self.config.turn_failure_reward, True)
         aligned = self.parts(state).heading == GOAL_HEADING
         return Outcome(1.0 if aligned else 0.0, aligned)
 

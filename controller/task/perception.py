@@ -27,8 +27,9 @@ from filterpy.kalman import KalmanFilter
 
 from controller.task.discretiser import Discretiser
 from controller.task.frame import TaskFrame, wrap_angle
-from interfaces.messages import Blob, BlobList, Odometry
-from interfaces.validation import check_fields_positive
+from controller.task.odometry import StallConfig, TrustedOdometry
+from interfaces.messages import Blob, BlobList, Odometry, SonarGeometry, SonarScan
+from interfaces.validation import check_positive
 
 Colour = Literal["box", "goal"]
 
@@ -83,9 +84,17 @@ class PerceptionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Squared Mahalanobis distance beyond which a measurement is an outlier."""
     restart_after: int = 3
     """Consecutive outliers after which the filter restarts at the latest (the box moved)."""
+    stall_aware: bool = True
+    """Take back odometry motion that the sonars contradict (:mod:`controller.task.odometry`):
+    a robot pinned against a wall keeps its estimates where they were. The paper's task has
+    no such check (False)."""
+    stall: StallConfig = StallConfig()
 
     def __post_init__(self) -> None:
-        check_fields_positive(self)
+        for name in self.__struct_fields__:
+            value = getattr(self, name)
+            if isinstance(value, float | int) and not isinstance(value, bool):
+                check_positive(f"PerceptionConfig.{name}", value)
         if self.edge_margin >= 0.5 * self.fov:
             raise ValueError("PerceptionConfig.edge_margin must be less than half the fov")
 
@@ -230,16 +239,37 @@ class Perception:
         self.discretiser = discretiser or Discretiser()
         self._filters: dict[str, ObjectFilter] = {}
         self._last: Odometry | None = None
+        self.odometry = TrustedOdometry(self.config.stall)
+        """The stall check of the odometry (used when ``stall_aware``)."""
         self.reset()
 
     def reset(self) -> None:
         """Forget both objects (a new scene)."""
         self._filters = {"box": ObjectFilter(), "goal": ObjectFilter()}
         self._last = None
+        self.odometry.reset()
 
-    def update(self, odom: Odometry, blobs: BlobList | None = None) -> None:
+    @property
+    def stalled(self) -> bool:
+        """Whether the sonars say the robot is stalled while its odometry moves."""
+        return self.odometry.stalled
+
+    def update(
+        self,
+        odom: Odometry,
+        blobs: BlobList | None = None,
+        sonar: SonarScan | None = None,
+        geometry: SonarGeometry | None = None,
+    ) -> Odometry:
         """Grow the uncertainty by the motion since the last call, then fuse ``blobs`` (seen
-        from the pose in ``odom``), at most one per object every ``fuse_interval``."""
+        from the pose in ``odom``), at most one per object every ``fuse_interval``.
+
+        Returns the odometry to act on: ``odom`` itself, or (``stall_aware``) with the motion
+        the sonars contradict taken back (``sonar`` read by a ring of ``geometry``). The
+        estimates live in that corrected frame, so every later use of this tick's pose (the
+        task state, the primitives, the push) must take the returned one."""
+        if self.config.stall_aware:
+            odom = self.odometry.update(odom, sonar, geometry)
         self._predict(odom)
         cfg = self.config
         for blob in blobs.blobs if blobs is not None else ():
@@ -250,6 +280,7 @@ class Perception:
             if measured is not None:
                 z, r = measured
                 target.correct(z, r, odom.stamp, cfg.gate, cfg.restart_after)
+        return odom
 
     def _predict(self, odom: Odometry) -> None:
         """Process noise for the odometry motion (and time) since the previous update."""
@@ -359,9 +390,12 @@ class Perception:
 
     def located(self) -> bool:
         """Both objects seen and each known to within ``located_sigma``."""
-        limit = self.config.located_sigma
+        return not self.uncertain(self.config.located_sigma)
+
+    def uncertain(self, sigma: float) -> bool:
+        """Whether an object is unseen or known less well than ``sigma`` (m) along any axis."""
         box, goal = self.box, self.goal
-        return box is not None and goal is not None and box.sigma < limit and goal.sigma < limit
+        return box is None or goal is None or max(box.sigma, goal.sigma) > sigma
 
     def task_frame(self) -> TaskFrame:
         """The task frame (eq. 6) of the current estimates; ValueError if one is unseen."""

@@ -102,6 +102,8 @@ class SonarGuard:
 
     def __init__(self, geometry: SonarGeometry, config: GuardConfig | None = None) -> None:
         self.config = config or GuardConfig()
+        self.geometry = geometry
+        """The ring the guard reads (the stall check of the odometry reads it too)."""
         half = self.config.half_angle
         self.ahead = [i for i, a in enumerate(geometry.angles) if abs(wrap_angle(a)) <= half]
         self.behind = [

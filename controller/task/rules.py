@@ -25,7 +25,7 @@ from controller.task.frame import wrap_angle
 from controller.task.perception import Estimate, Perception
 from controller.task.primitives import Primitive, PrimitiveExecutor
 from interfaces.messages import CmdVel, Odometry, SonarScan
-from interfaces.validation import check_fields_positive
+from interfaces.validation import check_fields_positive, check_positive
 
 
 def _clamp(value: float, limit: float) -> float:
@@ -39,13 +39,26 @@ class SearchConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Yaw rate (rad/s) of the search turn; slow enough for the camera to catch blobs."""
     revolution: float = 2.0 * math.pi
     """Turned angle (rad) after which the robot moves before turning again."""
+    relocalise: bool = True
+    """Search again during ``approach`` whenever an estimate has grown less certain than
+    ``relocalise_sigma`` (m), before the next primitive is chosen. Box and goal drift out of
+    the camera's narrow view as the robot drives around the box, and every turn makes the
+    remembered ones staler: without it (the paper's task) the estimated state matched the
+    true one at 20% of approach steps in the simulator, and learning had mostly noise to
+    learn from."""
+    relocalise_sigma: float = 0.4
 
     def __post_init__(self) -> None:
-        check_fields_positive(self)
+        for name in ("turn_rate", "revolution", "relocalise_sigma"):
+            check_positive(f"SearchConfig.{name}", getattr(self, name))
 
 
 class SearchRule:
-    """Turn in place until box and goal are located (``done``)."""
+    """Turn in place until box and goal are located (``done``).
+
+    Started with a heading to return to (:meth:`reset`), it turns back to that heading once
+    both are located: a look around that leaves the robot facing as before (approach's
+    relocalising, whose learner chose that heading)."""
 
     def __init__(self, executor: PrimitiveExecutor, config: SearchConfig | None = None) -> None:
         self.config = config or SearchConfig()
@@ -53,22 +66,26 @@ class SearchRule:
         self.done = False
         self._turned = 0.0
         self._last_theta: float | None = None
+        self._return_to: float | None = None
+        self._returning = False
 
-    def reset(self) -> None:
-        """Start searching afresh."""
+    def reset(self, return_to: float | None = None) -> None:
+        """Start searching afresh; ``return_to``: the odometry heading (rad) to face again
+        once done (None: stay facing where the search ended)."""
         self.done = False
         self._turned = 0.0
         self._last_theta = None
+        self._return_to = return_to
+        self._returning = False
 
     def update(
         self, odom: Odometry, perception: Perception, sonar: SonarScan | None = None
     ) -> CmdVel:
-        """The command for this tick; zero (and ``done``) once the perception has located both.
-
-        ``sonar`` feeds the executor's guard while the robot moves between turns."""
-        if perception.located():
-            self.done = True
-            return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
+        """The command for this tick; zero (and ``done``) once the perception has located both
+        (and the robot has turned back, if asked to). ``sonar`` feeds the executor's guard
+        while the robot moves between turns."""
+        if self._returning or perception.located():
+            return self._finish(odom, sonar)
         if not self.executor.done:
             return self.executor.update(odom, sonar)
         if self._last_theta is not None:
@@ -81,6 +98,18 @@ class SearchRule:
             return self.executor.update(odom, sonar)
         return CmdVel(linear=0.0, angular=self.config.turn_rate, tick=odom.tick, stamp=odom.stamp)
 
+    def _finish(self, odom: Odometry, sonar: SonarScan | None) -> CmdVel:
+        """Located: turn back to the heading asked for, then done."""
+        if self._return_to is not None and not self._returning:
+            self._returning = True
+            self.executor.start(
+                Primitive.TURN_LEFT, odom, target=wrap_angle(self._return_to - odom.theta)
+            )
+        if self._returning and not self.executor.done:
+            return self.executor.update(odom, sonar)
+        self.done = True
+        return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
+
 
 class PushOutcome(Enum):
     """Where a push stands."""
@@ -91,7 +120,12 @@ class PushOutcome(Enum):
 
 
 class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Speeds, gains and end conditions of ``push`` (SI units)."""
+    """Speeds, gains and end conditions of ``push`` (SI units).
+
+    The switches (``stop_on_*``, ``limit_to_expected``, ``require_fresh_goal``) are the
+    robot's push checks; all off is the paper's push (:data:`controller.task.presets.PAPER`),
+    which stops only at the estimated goal, on losing the box or after ``time_limit``.
+    """
 
     speed: float = 0.15
     """Forward speed (m/s) while pushing."""
@@ -119,10 +153,31 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     lost_angle: float = math.radians(70.0)
     """Bearing (rad) of the box off the robot's heading beyond which the push has lost it."""
     time_limit: float = 60.0
-    """Seconds after which an unfinished push fails."""
+    """Seconds after which an unfinished push fails, checking or not."""
+    stop_on_overshoot: bool = True
+    """Stop and check when the estimated box-goal distance has grown by ``overshoot_margin``
+    from the least it was during the push: the box is passing the goal (pushed on, it ends
+    against the far wall, where no push can bring it back)."""
+    overshoot_margin: float = 0.08
+    stop_on_stall: bool = True
+    """Stop and check when the perception says the robot is stalled (odometry moving, the
+    sonars not: the box is against a wall or caught)."""
+    limit_to_expected: bool = True
+    """Stop and check after ``expected_time_factor`` times the time the push should take
+    (robot-to-goal distance at its start over ``speed``) plus ``expected_time_slack``."""
+    expected_time_factor: float = 2.0
+    expected_time_slack: float = 4.0
+    require_fresh_goal: bool = True
+    """Push only towards a goal estimate no less certain than ``fresh_goal_sigma`` (m):
+    pushing hides the goal, so the push steers by the estimate it starts with. A staler goal
+    fails the push at once (the task searches, approaches and turns again)."""
+    fresh_goal_sigma: float = 0.15
 
     def __post_init__(self) -> None:
-        check_fields_positive(self)
+        for name in self.__struct_fields__:
+            value = getattr(self, name)
+            if not isinstance(value, bool):
+                check_positive(f"PushConfig.{name}", value)
 
 
 class PushRule:
@@ -136,7 +191,11 @@ class PushRule:
         self.outcome = PushOutcome.RUNNING
         self.reason = ""
         """Why the push ended (for logs and the controller's state)."""
+        self.stopped = ""
+        """Why the push stopped driving and checked ("" while driving or never checked)."""
         self._t0: float | None = None
+        self._deadline = math.inf
+        self._closest = math.inf
         self._checking_since: float | None = None
         """When the check's backward drive began (s; None: not checking)."""
 
@@ -144,7 +203,10 @@ class PushRule:
         """Begin a new push."""
         self.outcome = PushOutcome.RUNNING
         self.reason = ""
+        self.stopped = ""
         self._t0 = None
+        self._deadline = math.inf
+        self._closest = math.inf
         self._checking_since = None
 
     def _end(self, outcome: PushOutcome, reason: str, odom: Odometry) -> CmdVel:
@@ -154,28 +216,59 @@ class PushRule:
             self._checking_since = None
         return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
 
+    def _begin(self, odom: Odometry, box: Estimate, goal: Estimate) -> str:
+        """Start the push's clocks; the reason it must not start ("" if it may)."""
+        cfg = self.config
+        self._t0 = odom.stamp
+        if cfg.limit_to_expected:
+            expected = math.hypot(goal.x - odom.x, goal.y - odom.y) / cfg.speed
+            self._deadline = (
+                odom.stamp + cfg.expected_time_factor * expected + cfg.expected_time_slack
+            )
+        if cfg.require_fresh_goal and goal.sigma > cfg.fresh_goal_sigma:
+            return f"goal estimate too stale to push ({goal.sigma:.2f} m)"
+        return ""
+
+    def _stop_reason(self, odom: Odometry, perception: Perception, distance: float) -> str:
+        """Why the drive should stop and check now ("" to drive on)."""
+        cfg = self.config
+        if distance <= cfg.goal_tolerance:
+            return "at the estimated goal"
+        if cfg.stop_on_overshoot and distance > self._closest + cfg.overshoot_margin:
+            return "overshoot"
+        if cfg.stop_on_stall and perception.stalled:
+            return "stalled"
+        if odom.stamp >= self._deadline:
+            return "longer than expected"
+        return ""
+
     def update(
         self, odom: Odometry, perception: Perception, sonar: SonarScan | None = None
     ) -> CmdVel:
         """The command for this tick; zero once ``outcome`` is no longer RUNNING. ``sonar``
         feeds the guard of the check's drive."""
         cfg = self.config
-        if self._t0 is None:
-            self._t0 = odom.stamp
         box, goal = perception.box, perception.goal
         if self.outcome is not PushOutcome.RUNNING:
             return self._end(self.outcome, self.reason, odom)
         if box is None or goal is None:
             return self._end(PushOutcome.FAILED, "box or goal unknown", odom)
-        if odom.stamp - self._t0 >= cfg.time_limit:
+        if self._t0 is None:
+            refused = self._begin(odom, box, goal)
+            if refused:
+                return self._end(PushOutcome.FAILED, refused, odom)
+        elif odom.stamp - self._t0 >= cfg.time_limit:
             return self._end(PushOutcome.FAILED, "time limit", odom)
-        if self._checking_since is None and (
-            math.hypot(goal.x - box.x, goal.y - box.y) <= cfg.goal_tolerance
-        ):
-            self._checking_since = odom.stamp
-            self.executor.start(Primitive.BACKWARD, odom, target=-cfg.check_distance)
         if self._checking_since is not None:
             return self._check(self._checking_since, odom, box, goal, sonar)
+        distance = math.hypot(goal.x - box.x, goal.y - box.y)
+        stop = self._stop_reason(odom, perception, distance)
+        self._closest = min(self._closest, distance)
+        if stop:
+            self.stopped = stop
+            self._checking_since = odom.stamp
+            self.executor.start(Primitive.BACKWARD, odom, target=-cfg.check_distance)
+            return self._check(odom.stamp, odom, box, goal, sonar)
         to_box = math.atan2(box.y - odom.y, box.x - odom.x)
         box_to_goal = math.atan2(goal.y - box.y, goal.x - box.x)
         if math.hypot(box.x - odom.x, box.y - odom.y) > cfg.lost_distance:

@@ -41,14 +41,14 @@ from interfaces.keys import Keys
 from interfaces.messages import EpisodeRequest, EpisodeStart, SimTruth
 from interfaces.node import Node, Request, configure_logging, open_node
 from interfaces.session import ZenohConfig, zenoh_from_args
-from sim.base_node import episode_seed
 from sim.emulators.camera_source import CameraEmulator
 from sim.emulators.odrive import OdriveEmulatorConfig, OdrivePair
 from sim.emulators.slcan import SlcanPty
 from sim.emulators.sonar_ring import SonarRingPty
 from sim.render import FrameRenderer, RenderConfig
+from sim.scene import SceneConfig, scene
 from sim.sensors import CameraConfig, SonarRing
-from sim.world import SCENARIOS, World, WorldConfig
+from sim.world import World, WorldConfig
 
 log = logging.getLogger(__name__)
 
@@ -74,15 +74,12 @@ class HilWorld:
         hardware: HardwareConfig,
         *,
         world: WorldConfig | None = None,
-        scenarios: tuple[str, ...] = ("a", "b"),
+        scene: SceneConfig | None = None,
         seed: int = 0,
         odrive: OdriveEmulatorConfig | None = None,
     ) -> None:
-        for name in scenarios:
-            if name not in SCENARIOS:
-                raise ValueError(f"unknown scenario {name!r} (known: {', '.join(SCENARIOS)})")
         self.hardware = hardware
-        self.scenarios = scenarios
+        self.scene = scene or SceneConfig()
         self.seed = seed
         self.world = World(world)
         self.drive = DiffDrive(hardware.can_base.kinematics)
@@ -122,15 +119,10 @@ class HilWorld:
         """Put robot and box where scenario ``episode`` starts them (the motors keep turning
         from where they are, as a robot carried back to its start would)."""
         previous = self.world.box_in_goal() if self.episode >= 0 else False
-        name = self.scenarios[episode % len(self.scenarios)]
-        scenario = SCENARIOS[name]
-        self.world.reset(
-            robot=scenario.robot,
-            box=scenario.box,
-            goal=scenario.goal,
-            seed=episode_seed(self.seed, episode, 0),
-        )
-        self.sonar_model = SonarRing(self.geometry, seed=episode_seed(self.seed, episode, 1))
+        start = scene(self.scene, self.seed, episode)
+        name = start.scenario
+        self.world.reset(robot=start.robot, box=start.box, goal=start.goal, seed=start.world_seed)
+        self.sonar_model = SonarRing(self.geometry, seed=start.sonar_seed)
         self.episode = episode
         log.info("episode %d: scenario %r", episode, name)
         return EpisodeStart(
@@ -252,8 +244,12 @@ def main(argv: list[str]) -> int:
         parser.error(str(error))
     zenoh = zenoh_from_args(args, listens=False, base=zenoh)
     configure_logging(args.log_level or level)
-    scenarios = tuple(name for name in args.scenarios.split(",") if name)
-    hil = HilWorld(hardware, scenarios=scenarios, seed=args.seed)
+    try:
+        names = tuple(name for name in args.scenarios.split(",") if name)
+        scene_config = SceneConfig(scenarios=names)
+    except ValueError as error:
+        parser.error(str(error))
+    hil = HilWorld(hardware, scene=scene_config, seed=args.seed)
     try:
         ports = hil.ports()
         print(json.dumps(ports), flush=True)

@@ -1,0 +1,71 @@
+"""The paper's task and the robot's: every change the robot's task makes, by name.
+
+The robot's task is the default of every config struct. Each entry of :data:`CHANGES` is one
+change from the paper's task (SPEC section 2), given as the config values that undo it; the
+paper's task is all of them undone (``"paper"``). ``controller/task/README.md`` gives each
+change's reason and its effect measured by ``sspql bench paper --ablation``. The learning
+algorithms are the same in both: only the task around them differs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any, TypeVar
+
+import msgspec
+
+CHANGES: dict[str, dict[str, dict[str, Any]]] = {
+    "rings": {"discretiser": {"ring_bounds": (0.65, 1.2)}},
+    "turn_penalty": {"discretiser": {"turn_failure_reward": 0.0}},
+    "shaping": {"discretiser": {"approach_shaping": 0.0}},
+    "push_checks": {
+        "push": {"stop_on_overshoot": False, "stop_on_stall": False, "limit_to_expected": False}
+    },
+    "fresh_goal": {"push": {"require_fresh_goal": False}},
+    "stall_odometry": {"perception": {"stall_aware": False}},
+    "relocalise": {"search": {"relocalise": False}},
+}
+"""Per change of the robot's task: section -> field -> the paper's value.
+
+- ``rings``: ring 0 of 0.8 m (not 0.65), so one forward step need not leave region "A";
+- ``turn_penalty``: leaving "A" during ``turn`` pays -1 (not 0);
+- ``shaping``: potential-based shaping of ``approach`` (a gradient over its distance);
+- ``push_checks``: the push stops and checks on overshoot, stall and overtime;
+- ``fresh_goal``: the push starts only towards a goal estimate that is still certain;
+- ``stall_odometry``: odometry that the sonars contradict is taken back;
+- ``relocalise``: approach searches again when its estimates have gone stale.
+"""
+
+TASKS = ("robot", "paper")
+"""The named task configurations: the robot's (every change) and the paper's (none)."""
+
+C = TypeVar("C", bound=msgspec.Struct)
+
+
+def undone(task: str) -> tuple[str, ...]:
+    """The changes a named task configuration undoes: none for "robot", all for "paper"."""
+    if task == "robot":
+        return ()
+    if task == "paper":
+        return tuple(CHANGES)
+    raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
+
+
+def without(config: C, changes: Iterable[str]) -> C:
+    """``config`` (any struct with task sections as fields, e.g. the controller's or the
+    simulator's) with ``changes`` undone; sections it lacks are skipped."""
+    for name in changes:
+        if name not in CHANGES:
+            raise ValueError(f"unknown task change {name!r} (known: {', '.join(CHANGES)})")
+        for section, values in CHANGES[name].items():
+            part = getattr(config, section, None)
+            if part is not None:
+                config = msgspec.structs.replace(
+                    config, **{section: msgspec.structs.replace(part, **values)}
+                )
+    return config
+
+
+def task_config(config: C, task: str) -> C:
+    """``config`` as the named task configuration ("robot" or "paper") has it."""
+    return without(config, undone(task))
