@@ -78,6 +78,7 @@ from controller.task import (
     Subtask,
     TaskConfig,
     Transition,
+    presets,
 )
 from interfaces.keys import Keys
 from interfaces.messages import (
@@ -743,6 +744,11 @@ def parse_args(
     parser.add_argument(
         "--drivers", help="comma-separated driver nodes that must be alive (default: sim-base)"
     )
+    parser.add_argument(
+        "--task",
+        choices=presets.TASKS,
+        help="the robot's task (the default) or the paper's (controller/task/presets.py)",
+    )
     parser.add_argument("--learner", help="learner of both sub-tasks (default: sspql)")
     parser.add_argument("--seed", type=int, help="seed of approach's learner, turn's is +1 (0)")
     parser.add_argument("--episodes", type=int, help="episodes to run (default 0: until stopped)")
@@ -757,6 +763,8 @@ def parse_args(
     args = parser.parse_args(argv)
     config = base.config if base else ControllerNodeConfig()
     try:
+        if args.task is not None:
+            config = presets.task_config(config, args.task)
         config = msgspec.structs.replace(config, **_overrides(config, args))
     except (ValueError, TypeError) as error:
         parser.error(str(error))

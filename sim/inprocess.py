@@ -21,8 +21,7 @@ import msgspec
 
 from controller.learners import LearnerConfig, open_learners
 from controller.node import ControllerNodeConfig, agent_specs, make_task
-from controller.task import EpisodeEnd, PushRule, Subtask
-from controller.task import presets
+from controller.task import EpisodeEnd, PushRule, Subtask, presets
 from controller.task.presets import TASKS, without
 from sim.envs import TaskSimConfig
 from sim.progress import ProgressBar

@@ -40,6 +40,7 @@ import msgspec
 import numpy as np
 
 from controller.node import LEARNED, SUBTASKS, ControllerResult, EpisodeRecord
+from controller.task import presets
 from interfaces.node import Shutdown
 from interfaces.recording import RunRecording, parse_sink
 from interfaces.recording import add_arguments as add_recording_arguments
@@ -69,6 +70,8 @@ class SimRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     seed: int = 0
     mode: Literal["lockstep", "realtime"] = "lockstep"
     learner: str = "sspql"
+    task: str = "robot"
+    """The task configuration (``controller.task.presets``): the robot's or the paper's."""
     scenarios: str = "a,b"
     max_episode_ticks: int = 15000
     timeout_s: float = 0.0
@@ -82,6 +85,7 @@ class SimRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     def __post_init__(self) -> None:
         parse_sink(self.rerun)  # ValueError naming a bad sink
+        presets.undone(self.task)  # ValueError naming a bad task
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if self.max_episode_ticks < 0 or self.timeout_s < 0 or self.seed < 0:
@@ -183,6 +187,8 @@ def node_args(
             endpoint,
             "--learner",
             config.learner,
+            "--task",
+            config.task,
             "--episodes",
             str(config.episodes),
             "--max-episode-ticks",
@@ -407,6 +413,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
     parser.add_argument("--learner", default="sspql")
+    parser.add_argument(
+        "--task", default="robot", choices=presets.TASKS, help="the robot's task or the paper's"
+    )
     parser.add_argument("--scenarios", default="a,b", help="scenarios cycled per episode")
     parser.add_argument(
         "--max-episode-ticks", type=int, default=15000, help="end an episode after N ticks"
@@ -425,6 +434,7 @@ def main(argv: list[str]) -> int:
             seed=args.seed,
             mode=args.mode,
             learner=args.learner,
+            task=args.task,
             scenarios=args.scenarios,
             max_episode_ticks=args.max_episode_ticks,
             timeout_s=args.timeout,

@@ -55,7 +55,7 @@ def episode_seed(seed: int, episode: int, stream: str) -> int:
 
 def jittered(pose: Pose, rng: np.random.Generator, position: float, heading: float) -> Pose:
     """``pose`` moved by Gaussian noise of std ``position`` (m) and ``heading`` (rad)."""
-    dx, dy, dth = rng.normal(0.0, 1.0, 3)
+    dx, dy, dth = rng.normal(0.0, 1.0, 3).tolist()
     return Pose(pose.x + position * dx, pose.y + position * dy, pose.theta + heading * dth)
 
 

@@ -23,10 +23,10 @@ def test_default_sizes(disc: Discretiser) -> None:
 
 def test_ring_boundaries(disc: Discretiser) -> None:
     assert disc.ring(0.0) == 0
-    assert disc.ring(0.65 - EPS) == 0
-    assert disc.ring(0.65) == 1
-    assert disc.ring(1.2 - EPS) == 1
-    assert disc.ring(1.2) == 2
+    assert disc.ring(0.8 - EPS) == 0
+    assert disc.ring(0.8) == 1
+    assert disc.ring(1.4 - EPS) == 1
+    assert disc.ring(1.4) == 2
     assert disc.ring(100.0) == 2
 
 
@@ -92,11 +92,33 @@ def test_approach_outcome(disc: Discretiser) -> None:
     assert set(disc.approach_goal_states()) == set(disc.region_a_states())
 
 
+def test_cells_to_region_a_count_rings_and_sectors_around_the_box(disc: Discretiser) -> None:
+    assert disc.cells_to_region_a(disc.compose(0, 5, 3)) == 0
+    assert disc.cells_to_region_a(disc.compose(0, 0, 3)) == 5  # in front of the box
+    assert disc.cells_to_region_a(disc.compose(2, 11, 0)) == 2 + 5
+    assert disc.cells_to_region_a(disc.compose(1, 7, 0)) == 1 + 1
+
+
+def test_approach_shaping_rewards_progress_and_keeps_the_goal_best(disc: Discretiser) -> None:
+    weight, gamma = disc.config.approach_shaping, disc.config.shaping_gamma
+    far, nearer = disc.compose(2, 1, 0), disc.compose(1, 2, 0)  # 6 cells out, then 4
+    reward, terminated = disc.approach_outcome(nearer, far)
+    assert not terminated and reward == pytest.approx(weight * (gamma * -4 + 6))
+    back, _ = disc.approach_outcome(far, nearer)
+    assert back < 0.0 < reward  # moving away costs, moving closer pays
+    entering, done = disc.approach_outcome(disc.compose(0, 6, 0), disc.compose(1, 6, 0))
+    assert done and entering == pytest.approx(1.0 + weight * 1)
+    paper = Discretiser(DiscretiserConfig(approach_shaping=0.0))
+    assert paper.approach_outcome(nearer, far) == (0.0, False)
+
+
 def test_turn_outcome(disc: Discretiser) -> None:
     assert disc.turn_outcome(disc.compose(0, 5, 0)) == (1.0, True)
     assert disc.turn_outcome(disc.compose(0, 6, 3)) == (0.0, False)
-    assert disc.turn_outcome(disc.compose(0, 7, 0)) == (0.0, True)  # left A: failure
+    assert disc.turn_outcome(disc.compose(0, 7, 0)) == (-1.0, True)  # left A: failure
     assert Discretiser.turn_goal_states() == [0, 12]
+    paper = Discretiser(DiscretiserConfig(turn_failure_reward=0.0))
+    assert paper.turn_outcome(disc.compose(0, 7, 0)) == (0.0, True)
 
 
 def test_bad_input_is_refused(disc: Discretiser) -> None:
@@ -115,6 +137,10 @@ def test_config_validation_and_custom_rings() -> None:
         DiscretiserConfig(ring_bounds=(1.0, 0.5))
     with pytest.raises(ValueError, match="> 0"):
         DiscretiserConfig(ring_bounds=(-1.0,))
+    with pytest.raises(ValueError, match="turn_failure_reward"):
+        DiscretiserConfig(turn_failure_reward=1.0)
+    with pytest.raises(ValueError, match="approach_shaping"):
+        DiscretiserConfig(approach_shaping=math.inf)
     with pytest.raises(msgspec.ValidationError, match="increase strictly"):
         msgspec.json.decode(b'{"ring_bounds": [2.0, 1.0]}', type=DiscretiserConfig)
     custom = Discretiser(DiscretiserConfig(ring_bounds=(0.5, 1.0, 2.0)))

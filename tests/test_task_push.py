@@ -119,3 +119,71 @@ def test_reset_forgets_a_check_in_progress() -> None:
     command = push.update(odom_at(0.6, 3.0), perception)
     assert push.outcome is PushOutcome.RUNNING
     assert command.linear > 0.0  # pushing again, not backing away
+
+
+def drive(push: PushRule, perception: Perception, xs: list[float], t0: float = 1.0) -> None:
+    """Push ticks 0.1 s apart with the robot at each x, the box estimate kept 0.4 m ahead."""
+    for i, x in enumerate(xs):
+        stamp = t0 + 0.1 * i
+        perception.seed("box", x + 0.4, 0.0, 0.02, stamp)
+        push.update(odom_at(x, stamp), perception)
+        if push.stopped:
+            return
+
+
+def test_a_box_passing_the_goal_stops_the_push_and_checks() -> None:
+    perception = scene(goal_x=1.5)
+    perception.seed("goal", 1.5, 0.2, 0.02, 0.0)  # the box passes 0.2 m beside the goal
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    drive(push, perception, [0.6 + 0.02 * i for i in range(40)])
+    assert push.stopped == "overshoot" and push.outcome is PushOutcome.RUNNING
+    assert push.executor.primitive is not None and not push.executor.done  # backing away
+
+
+def test_growth_far_from_the_goal_is_noise_not_overshoot() -> None:
+    perception = scene(goal_x=3.0)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    push.update(odom_at(0.6, 1.0), perception)
+    perception.seed("box", 0.8, 0.0, 0.02, 1.1)  # the box estimate jumps back 0.2 m
+    command = push.update(odom_at(0.6, 1.1), perception)
+    assert push.stopped == "" and command.linear > 0.0
+
+
+def test_the_paper_push_drives_past_the_goal() -> None:
+    paper = PushConfig(stop_on_overshoot=False, stop_on_stall=False, limit_to_expected=False,
+                       require_fresh_goal=False, goal_tolerance=0.01)
+    push = PushRule(PrimitiveExecutor(), paper)
+    perception = scene(goal_x=1.5)
+    perception.seed("goal", 1.5, 0.2, 0.02, 0.0)
+    drive(push, perception, [0.6 + 0.02 * i for i in range(40)])
+    assert push.stopped == "" and push.outcome is PushOutcome.RUNNING
+
+
+def test_a_push_that_takes_longer_than_expected_checks() -> None:
+    perception = scene(goal_x=2.0)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    push.update(odom_at(0.6, 1.0), perception)
+    expected = (2.0 - 0.6) / CONFIG.speed
+    limit = CONFIG.expected_time_factor * expected + CONFIG.expected_time_slack
+    push.update(odom_at(0.6, 1.0 + limit - 0.1), perception)
+    assert push.stopped == ""
+    push.update(odom_at(0.6, 1.0 + limit), perception)
+    assert push.stopped == "longer than expected"
+
+
+def test_a_stalled_robot_stops_pushing_and_checks() -> None:
+    perception = scene(goal_x=2.0)
+    perception.odometry.stalled = True  # as the sonars would say (tests/test_task_odometry.py)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    command = push.update(odom_at(0.6, 1.0), perception)
+    assert push.stopped == "stalled" and command.linear <= 0.0
+
+
+def test_no_push_towards_a_stale_goal() -> None:
+    perception = Perception()
+    perception.seed("box", 1.0, 0.0, 0.02, 0.0)
+    perception.seed("goal", 2.0, 0.0, 0.5, 0.0)  # known to 0.5 m only
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    command = push.update(odom_at(0.6, 1.0), perception)
+    assert push.outcome is PushOutcome.FAILED and push.reason.startswith("estimates too stale")
+    assert (command.linear, command.angular) == (0.0, 0.0)

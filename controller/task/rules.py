@@ -25,7 +25,7 @@ from controller.task.frame import wrap_angle
 from controller.task.perception import Estimate, Perception
 from controller.task.primitives import Primitive, PrimitiveExecutor
 from interfaces.messages import CmdVel, Odometry, SonarScan
-from interfaces.validation import check_fields_positive, check_positive
+from interfaces.validation import check_positive
 
 
 def _clamp(value: float, limit: float) -> float:
@@ -156,9 +156,11 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Seconds after which an unfinished push fails, checking or not."""
     stop_on_overshoot: bool = True
     """Stop and check when the estimated box-goal distance has grown by ``overshoot_margin``
-    from the least it was during the push: the box is passing the goal (pushed on, it ends
-    against the far wall, where no push can bring it back)."""
+    from the least it was during the push, once that least was within ``overshoot_range``:
+    the box is passing the goal (pushed on, it ends against the far wall, where no push can
+    bring it back). Farther out, such growth is the noise of the pushed box's estimate."""
     overshoot_margin: float = 0.08
+    overshoot_range: float = 0.6
     stop_on_stall: bool = True
     """Stop and check when the perception says the robot is stalled (odometry moving, the
     sonars not: the box is against a wall or caught)."""
@@ -168,10 +170,10 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     expected_time_factor: float = 2.0
     expected_time_slack: float = 4.0
     require_fresh_goal: bool = True
-    """Push only towards a goal estimate no less certain than ``fresh_goal_sigma`` (m):
-    pushing hides the goal, so the push steers by the estimate it starts with. A staler goal
-    fails the push at once (the task searches, approaches and turns again)."""
-    fresh_goal_sigma: float = 0.15
+    """Push only when both estimates are as certain as a search leaves them (the
+    perception's ``located``): pushing hides the goal, so the push steers by the estimate it
+    starts with. A staler one fails the push at once (the task searches, which sights both
+    again, then approaches and turns)."""
 
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:
@@ -216,7 +218,7 @@ class PushRule:
             self._checking_since = None
         return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
 
-    def _begin(self, odom: Odometry, box: Estimate, goal: Estimate) -> str:
+    def _begin(self, odom: Odometry, perception: Perception, goal: Estimate) -> str:
         """Start the push's clocks; the reason it must not start ("" if it may)."""
         cfg = self.config
         self._t0 = odom.stamp
@@ -225,8 +227,8 @@ class PushRule:
             self._deadline = (
                 odom.stamp + cfg.expected_time_factor * expected + cfg.expected_time_slack
             )
-        if cfg.require_fresh_goal and goal.sigma > cfg.fresh_goal_sigma:
-            return f"goal estimate too stale to push ({goal.sigma:.2f} m)"
+        if cfg.require_fresh_goal and not perception.located():
+            return f"estimates too stale to push (goal known to {goal.sigma:.2f} m)"
         return ""
 
     def _stop_reason(self, odom: Odometry, perception: Perception, distance: float) -> str:
@@ -234,7 +236,11 @@ class PushRule:
         cfg = self.config
         if distance <= cfg.goal_tolerance:
             return "at the estimated goal"
-        if cfg.stop_on_overshoot and distance > self._closest + cfg.overshoot_margin:
+        if (
+            cfg.stop_on_overshoot
+            and self._closest <= cfg.overshoot_range
+            and distance > self._closest + cfg.overshoot_margin
+        ):
             return "overshoot"
         if cfg.stop_on_stall and perception.stalled:
             return "stalled"
@@ -254,7 +260,7 @@ class PushRule:
         if box is None or goal is None:
             return self._end(PushOutcome.FAILED, "box or goal unknown", odom)
         if self._t0 is None:
-            refused = self._begin(odom, box, goal)
+            refused = self._begin(odom, perception, goal)
             if refused:
                 return self._end(PushOutcome.FAILED, refused, odom)
         elif odom.stamp - self._t0 >= cfg.time_limit:
