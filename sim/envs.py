@@ -328,4 +328,4 @@ class BoxPushTurnEnv(_BoxPushEnv):
         return self.discretiser.turn_index(state)
 
     def _outcome(self, previous: int, state: int) -> tuple[float, bool]:
-        return self.discretiser.turn_outcome(state)
+        return self.discretiser.turn_outcome(state, previous)

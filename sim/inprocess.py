@@ -113,7 +113,6 @@ def run(
             world.reset(robot=start.robot, box=start.box, goal=start.goal, seed=start.world_seed)
             camera = Camera(sim.camera, seed=start.camera_seed)
             sonar = SonarRing(geometry, config=sim.sonar, seed=start.sonar_seed)
-            behaviour.reset()
             report = EpisodeReport(episode, start.scenario, success=False, ticks=0)
             reports.append(report)
             while world.tick < max_ticks and not world.box_in_goal():
@@ -122,7 +121,9 @@ def run(
                 if behaviour.done:
                     break
                 world.step(command.linear, command.angular)
-            _finish(report, world, believed=behaviour.done)
+            believed = behaviour.done
+            behaviour.reset()  # as the controller ends an episode: a running sub-task is cut
+            _finish(report, world, believed=believed)
             if on_report is not None:
                 on_report(report)
             if bar is not None:

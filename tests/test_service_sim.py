@@ -73,3 +73,28 @@ def test_sim_stops_both_nodes_cleanly_on_sigint(processes: ProcessGroup, tmp_pat
     # only that path writes the result file
     for node in ("controller", "sim-base"):
         assert (out / f"{node}.result.json").exists(), node
+
+
+def test_a_service_run_replays_in_one_process(processes: ProcessGroup, tmp_path: Path) -> None:
+    """``sspql sim`` and ``sspql inprocess`` with one seed and tick limit give the same
+    episodes (one scene, sensors read on the same ticks with the same noise)."""
+    from sim.inprocess import run
+
+    episodes, ticks, seed = 2, 1500, 3
+    child = processes.start(
+        "sim",
+        *("--episodes", str(episodes), "--seed", str(seed), "--out", str(tmp_path)),
+        *("--max-episode-ticks", str(ticks), "--timeout", "120", "--rerun", "off"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    _, stderr = child.communicate(timeout=130)
+    assert child.returncode == 0, stderr.decode()
+    service = json.loads((tmp_path / "summary.json").read_text())
+    replay = run(episodes, seed, max_ticks=ticks, progress=False)
+    assert service["success"] == [r.success for r in replay]
+    assert service["ticks"] == [r.ticks for r in replay]
+    assert service["steps"]["approach"] == [sum(r.approach_steps) for r in replay]
+    assert service["steps"]["turn"] == [sum(r.turn_steps) for r in replay]
+    assert service["steps"]["search"] == [r.search_ticks for r in replay]
+    assert service["steps"]["approach"][0] > 0  # the episodes did something to compare

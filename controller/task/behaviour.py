@@ -179,6 +179,8 @@ class BoxPushTask:
         """Fuse this tick's sensors and return the velocity command for it."""
         if self.paused or self.subtask is Subtask.DONE:
             return _stop(odom)
+        if not self.needs_sonar:  # read only when needed, as a runner scanning on demand does
+            sonar = None
         guard = self.executor.guard
         odom = self.perception.update(odom, blobs, sonar, guard.geometry if guard else None)
         self._ticks += 1
@@ -282,7 +284,7 @@ class BoxPushTask:
         """Reward and termination of landing in ``state`` (from ``previous``, full ids)."""
         if subtask is Subtask.APPROACH:
             return self.discretiser.approach_outcome(state, previous)
-        return self.discretiser.turn_outcome(state)
+        return self.discretiser.turn_outcome(state, previous)
 
     def _stale(self, subtask: Subtask) -> bool:
         """Whether approach should search again before its next step (``search.relocalise``)."""

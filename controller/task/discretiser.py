@@ -61,9 +61,14 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     ``phi(s) = -(ring + bearing sectors to "A")``: a gradient over the whole approach that
     leaves the optimal policy unchanged (phi is 0 in "A"). 0: the paper's reward alone (1 on
     entering "A", 0 otherwise), whose values 18 steps out are 0.8^18 = 0.02 with gamma 0.8."""
-    shaping_gamma: float = 0.8
-    """The discount of the shaping term: the learners' gamma (the paper's 0.8), for which the
-    shaping leaves the optimal policy exactly unchanged."""
+    turn_shaping: float = 0.1
+    """Weight of the same shaping of ``turn`` with ``phi(s) = -(heading sectors to facing the
+    goal)`` (0 once the step ends the sub-task): which way to turn shows after one try of
+    each, where the paper's reward shows it only once the goal's value has spread back. 0:
+    the paper's reward."""
+    shaping_gamma: float = 1.0
+    """The discount of the shaping terms: the learners' gamma (the paper's 0.8), for which
+    the shaping leaves the optimal policy exactly unchanged."""
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.turn_failure_reward) or self.turn_failure_reward > 0.0:
@@ -71,11 +76,10 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
                 f"DiscretiserConfig.turn_failure_reward must be finite and <= 0, got "
                 f"{self.turn_failure_reward}"
             )
-        if not (math.isfinite(self.approach_shaping) and self.approach_shaping >= 0.0):
-            raise ValueError(
-                f"DiscretiserConfig.approach_shaping must be finite and >= 0, got "
-                f"{self.approach_shaping}"
-            )
+        for name in ("approach_shaping", "turn_shaping"):
+            weight = getattr(self, name)
+            if not (math.isfinite(weight) and weight >= 0.0):
+                raise ValueError(f"DiscretiserConfig.{name} must be finite and >= 0, got {weight}")
         if not 0.0 < self.shaping_gamma <= 1.0:
             raise ValueError(
                 f"DiscretiserConfig.shaping_gamma must be in (0, 1], got {self.shaping_gamma}"
@@ -218,20 +222,35 @@ class Discretiser:
         ``previous``)."""
         reached = self.in_region_a(state)
         reward = 1.0 if reached else 0.0
-        weight = self.config.approach_shaping
-        if previous is not None and weight > 0.0:
-            gamma = self.config.shaping_gamma
-            potential, before = -self.cells_to_region_a(state), -self.cells_to_region_a(previous)
-            reward += weight * (gamma * potential - before)
+        if previous is not None:
+            reward += self._shaping(
+                self.config.approach_shaping,
+                -self.cells_to_region_a(previous),
+                0.0 if reached else -self.cells_to_region_a(state),
+            )
         return Outcome(reward, reached)
 
-    def turn_outcome(self, state: int) -> Outcome:
+    def headings_to_goal(self, state: int) -> int:
+        """How many heading sectors the robot's heading is from facing the goal (0 to 6)."""
+        offset = (self.parts(state).heading - GOAL_HEADING) % N_HEADINGS
+        return min(offset, N_HEADINGS - offset)
+
+    def turn_outcome(self, state: int, previous: int | None = None) -> Outcome:
         """``turn``: reward 1 in "A" facing the goal; leaving "A" ends it with
-        ``turn_failure_reward``."""
-        if not self.in_region_a(state):
-            return Outcome(self.config.turn_failure_reward, True)
-        aligned = self.parts(state).heading == GOAL_HEADING
-        return Outcome(1.0 if aligned else 0.0, aligned)
+        ``turn_failure_reward``; plus the shaping term of the step from ``previous``."""
+        inside = self.in_region_a(state)
+        aligned = inside and self.parts(state).heading == GOAL_HEADING
+        reward = 1.0 if aligned else 0.0 if inside else self.config.turn_failure_reward
+        if previous is not None:
+            after = -self.headings_to_goal(state) if inside and not aligned else 0.0
+            reward += self._shaping(
+                self.config.turn_shaping, -self.headings_to_goal(previous), after
+            )
+        return Outcome(reward, aligned or not inside)
+
+    def _shaping(self, weight: float, before: float, after: float) -> float:
+        """The potential-based shaping term ``weight * (gamma * phi(s') - phi(s))``."""
+        return weight * (self.config.shaping_gamma * after - before) if weight > 0.0 else 0.0
 
     def approach_goal_states(self) -> list[int]:
         """The goal states of ``approach`` (for SSPQL's planner): all of region "A"."""
