@@ -193,15 +193,21 @@ def sampled_counts(
     bar: ProgressBar,
     chunks: int,
     undone: tuple[str, ...] = (),
+    models: Iterable[str] = ("approach", "turn"),
 ) -> dict[str, np.ndarray]:
-    """Counts of ``approach`` and ``turn`` from placements in every cell (:mod:`bench.optimal`)."""
+    """Counts of the sub-tasks' ``models`` ("approach", "turn") from placements in every cell
+    (:mod:`bench.optimal`)."""
     n = Discretiser().n_states
     bounds = np.linspace(0, n, chunks + 1).astype(int)
-    jobs = [
-        ModelChunk("approach", samples, seed + index, int(start), int(stop), undone)
-        for index, (start, stop) in enumerate(zip(bounds[:-1], bounds[1:], strict=True))
-    ]
-    jobs.append(ModelChunk("turn", samples, seed + chunks, 0, n, undone))
+    models = set(models)
+    jobs = []
+    if "approach" in models:
+        jobs += [
+            ModelChunk("approach", samples, seed + index, int(start), int(stop), undone)
+            for index, (start, stop) in enumerate(zip(bounds[:-1], bounds[1:], strict=True))
+        ]
+    if "turn" in models:
+        jobs.append(ModelChunk("turn", samples, seed + chunks, 0, n, undone))
     totals: dict[str, np.ndarray] = {}
     for chunk, counts in parallel(run_model_chunk, jobs, workers, bar):
         totals[chunk.task] = totals.get(chunk.task, 0) + counts
@@ -224,8 +230,10 @@ def optimal(
     ``episodes`` epsilon-greedy episodes per task of the current policy, then solved again.
     """
     chunks = 8
-    bar = ProgressBar(chunks + 1, "sampling the model for the optimal policy")
-    counts = sampled_counts(samples, 10_000, workers, bar, chunks, undone)
+    models = {model_name(task) for task in tasks}
+    jobs = chunks * ("approach" in models) + ("turn" in models)
+    bar = ProgressBar(jobs, "sampling the model for the optimal policy")
+    counts = sampled_counts(samples, 10_000, workers, bar, chunks, undone, models)
     bar.close()
     policies = solve(counts)
     bar = ProgressBar(rounds * len(tasks) + 2 * len(tasks), "optimal policy: refine and run")

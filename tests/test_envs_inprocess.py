@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.inprocess import main, run
+from sim.inprocess import OUTCOMES, main, run
 
 
 def test_reports_each_episode() -> None:
@@ -17,7 +17,7 @@ def test_reports_each_episode() -> None:
     for report in reports:
         assert 0 < report.ticks <= 1500
         assert report.search_ticks > 0  # every episode starts by locating box and goal
-        assert report.ended in ("in goal", "task done", "tick limit")
+        assert report.ended in OUTCOMES
         assert report.success == (report.ended == "in goal")
 
 
@@ -37,3 +37,11 @@ def test_main_prints_a_table_and_writes_json(
 def test_bad_arguments_exit_with_usage() -> None:
     with pytest.raises(SystemExit):
         main(["--episodes", "0"])
+
+
+def test_the_paper_task_is_selectable(tmp_path: Path) -> None:
+    argv = ["--episodes", "1", "--seed", "2", "--max-ticks", "300", "--task", "paper"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    assert json.loads((tmp_path / "inprocess.json").read_text())["task"] == "paper"
+    with pytest.raises(SystemExit):
+        main(["--task", "bogus"])

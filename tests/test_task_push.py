@@ -182,8 +182,8 @@ def test_a_stalled_robot_stops_pushing_and_checks() -> None:
 def test_no_push_towards_a_stale_goal() -> None:
     perception = Perception()
     perception.seed("box", 1.0, 0.0, 0.02, 0.0)
-    perception.seed("goal", 2.0, 0.0, 0.5, 0.0)  # known to 0.5 m only
+    perception.seed("goal", 2.0, 0.0, 0.8, 0.0)  # known to 0.8 m only
     push = PushRule(PrimitiveExecutor(), CONFIG)
     command = push.update(odom_at(0.6, 1.0), perception)
-    assert push.outcome is PushOutcome.FAILED and push.reason.startswith("estimates too stale")
+    assert push.outcome is PushOutcome.FAILED and push.reason.startswith("goal estimate too stale")
     assert (command.linear, command.angular) == (0.0, 0.0)

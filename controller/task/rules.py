@@ -170,10 +170,13 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     expected_time_factor: float = 2.0
     expected_time_slack: float = 4.0
     require_fresh_goal: bool = True
-    """Push only when both estimates are as certain as a search leaves them (the
-    perception's ``located``): pushing hides the goal, so the push steers by the estimate it
-    starts with. A staler one fails the push at once (the task searches, which sights both
-    again, then approaches and turns)."""
+    """Push only towards a goal estimate known to ``fresh_goal_sigma`` (m): pushing hides the
+    goal, so the push steers by the estimate it starts with (0.6 m off at 2 m is a push 17
+    degrees astray). A staler one fails the push at once (the task searches, which sights
+    both again, then approaches and turns). Not tighter: the turn before a push, in place
+    behind the box that hides the goal, leaves the goal known to 0.2-0.6 m, and with the
+    search's own 0.2 m the task went round search-approach-turn up to 17 times per episode."""
+    fresh_goal_sigma: float = 0.6
 
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:
@@ -227,8 +230,8 @@ class PushRule:
             self._deadline = (
                 odom.stamp + cfg.expected_time_factor * expected + cfg.expected_time_slack
             )
-        if cfg.require_fresh_goal and not perception.located():
-            return f"estimates too stale to push (goal known to {goal.sigma:.2f} m)"
+        if cfg.require_fresh_goal and goal.sigma > cfg.fresh_goal_sigma:
+            return f"goal estimate too stale to push (known to {goal.sigma:.2f} m)"
         return ""
 
     def _stop_reason(self, odom: Odometry, perception: Perception, distance: float) -> str:
