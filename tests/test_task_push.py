@@ -62,7 +62,7 @@ def test_reaching_the_estimated_goal_backs_away_instead_of_declaring_success() -
 @pytest.mark.parametrize(
     ("seen_at", "outcome", "reason"),
     [
-        (1.2, PushOutcome.SUCCESS, "box in goal (goal seen again)"),
+        (1.12, PushOutcome.SUCCESS, "box in goal (goal seen again)"),
         (1.5, PushOutcome.FAILED, "box 0.50 m from the goal seen again"),
     ],
 )

@@ -137,17 +137,18 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Yaw rate per radian of heading error (1/s)."""
     max_angular: float = 0.8
     """Yaw-rate limit (rad/s)."""
-    goal_tolerance: float = 0.15
+    goal_tolerance: float = 0.1
     """Estimated box-to-goal distance (m) at which the push stops and checks (well inside the
     goal, since the estimate of a hidden goal drifts)."""
     check_distance: float = 0.6
     """Farthest the check backs away (m) to see the goal past the box; the push fails if the
     goal is still hidden then, or the drive stopped short (the search looks for it)."""
-    check_tolerance: float = 0.25
+    check_tolerance: float = 0.15
     """Box-to-goal distance (m), with the goal freshly seen, that counts as the box in the
-    goal: a little inside the goal area's radius (0.3 m in the simulator), for the error of
-    the fresh estimate (in the simulator, 8 of 96 whole-task episodes ended believing the box
-    in the goal when it was not with 0.3, 2 to 4 with 0.25)."""
+    goal: half the goal area's radius (0.3 m in the simulator), for the error of the fresh
+    estimate. A box found farther out is pushed again. (In the simulator, 8 of 96 whole-task
+    episodes ended believing the box in the goal when it was not with 0.3; with the push
+    checks, which stop more pushes near the goal's edge, 4 of 32 with 0.25.)"""
     lost_distance: float = 0.8
     """Robot-to-box distance (m) beyond which the push has lost the box."""
     lost_angle: float = math.radians(70.0)
