@@ -113,7 +113,7 @@ class SafetyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 class CanBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Everything the CAN base driver needs; ``dbc`` empty means the repository's DBC.
+    """Everything the CAN base driver needs; ``dbc`` empty means the DBC shipped in this package.
 
     ``bus_reset_s``: bus errors with no frame received for this long reopen the bus.
     """

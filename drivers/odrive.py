@@ -1,8 +1,10 @@
 """ODrive "CAN Simple" (firmware 0.5.x) frames, encoded and decoded through the project's DBC.
 
 An 11-bit arbitration id is ``node_id << 5 | cmd_id``; payloads are little-endian. The layout
-of every message lives in ``config/odrive-cansimple.dbc`` (frame ids for node 0) and is applied
-with cantools, so this module holds no byte offsets of its own. Used by the base driver and by
+of every message lives in ``odrive-cansimple.dbc`` beside this module (frame ids for node 0,
+shipped inside the package and found through :mod:`importlib.resources`, so an installed
+driver never looks into a source tree) and is applied with cantools, so this module holds no
+byte offsets of its own. Used by the base driver and by
 the ODrive emulator alike.
 """
 
@@ -10,6 +12,8 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from importlib.resources import files
+from importlib.resources.abc import Traversable
 from pathlib import Path
 
 import can
@@ -17,8 +21,8 @@ import cantools
 from cantools.database.can import Database
 from cantools.database.can import Message as DbcMessage
 
-DEFAULT_DBC = Path(__file__).resolve().parent.parent / "config" / "odrive-cansimple.dbc"
-"""The DBC shipped in the repository's ``config/``."""
+DEFAULT_DBC: Traversable = files(__package__ or "drivers") / "odrive-cansimple.dbc"
+"""The DBC shipped in this package (a deployment's ``dbc`` key replaces it)."""
 
 CMD_BITS = 5
 MAX_NODE_ID = (1 << (11 - CMD_BITS)) - 1  # 63
@@ -103,17 +107,27 @@ class Frame:
 class CanSimpleCodec:
     """Encodes commands to ``can.Message`` and decodes frames using the DBC's layout."""
 
-    def __init__(self, dbc: str | Path = DEFAULT_DBC) -> None:
-        database = cantools.database.load_file(str(dbc))
+    def __init__(self, dbc: str | Path | Traversable = DEFAULT_DBC) -> None:
+        """Load ``dbc`` (a file, or a resource of an installed package); ValueError naming it
+        when it cannot be read, is not a DBC, or lacks one of the messages used here."""
+        source = Path(dbc) if isinstance(dbc, str) else dbc
+        try:
+            database = cantools.database.load_string(source.read_text(), database_format="dbc")
+        except OSError as error:
+            raise ValueError(f"{dbc}: cannot read: {error.strerror}") from None
+        except UnicodeDecodeError:
+            raise ValueError(f"{dbc}: not a DBC file: not text") from None
+        except cantools.database.UnsupportedDatabaseFormatError as error:
+            raise ValueError(f"{dbc}: not a DBC file: {str(error).splitlines()[0]}") from None
         if not isinstance(database, Database):
-            raise TypeError(f"{dbc} is not a CAN database")
+            raise ValueError(f"{dbc}: not a CAN database")
         self._messages: dict[Cmd, DbcMessage] = {}
         for cmd in Cmd:
             try:
                 self._messages[cmd] = database.get_message_by_frame_id(int(cmd))
             except KeyError:
                 raise ValueError(
-                    f"{dbc} has no message with frame id {cmd:#05x} ({cmd.name})"
+                    f"{dbc}: no message with frame id {cmd:#05x} ({cmd.name})"
                 ) from None
 
     def encode(self, node_id: int, cmd: Cmd, **signals: float) -> can.Message:
