@@ -20,6 +20,7 @@ import logging
 import time
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import cv2
@@ -28,7 +29,14 @@ import numpy as np
 from cv2.typing import MatLike
 
 from drivers.frames import FrameFileSource, FrameSource, Image, OpenCvSource
-from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, serve
+from drivers.runner import (
+    Device,
+    apply_overrides,
+    driver_arguments,
+    load_setup,
+    resolve_path,
+    serve,
+)
 from interfaces.camera_model import ObjectShape, column_bearing, range_from_size
 from interfaces.keys import Keys
 from interfaces.messages import Blob, BlobColour, BlobList
@@ -216,6 +224,21 @@ class CameraDriverConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True
         if not self.fps > 0:
             raise ValueError(f"CameraDriverConfig.fps must be positive, got {self.fps}")
 
+    def hardware(self) -> Device:
+        """What frames come from: a V4L2 device (an index ``N`` is ``/dev/videoN``) or
+        video file, or the frame file."""
+        if self.source == "file":
+            return Device(f"camera frame file {self.device}", self.device)
+        path = f"/dev/video{self.device}" if self.device.isdigit() else self.device
+        return Device(f"camera {self.device}", path)
+
+    def resolved(self, base: Path) -> CameraDriverConfig:
+        """This config with a ``device`` path relative to ``base``, the deployment file's
+        folder (an index stays an index)."""
+        if self.device.isdigit():
+            return self
+        return msgspec.structs.replace(self, device=resolve_path(self.device, base))
+
     def open_source(self) -> FrameSource:
         """The configured frame source."""
         if self.source == "file":
@@ -332,7 +355,6 @@ def main(argv: list[str]) -> int:
         setup = apply_overrides(load_setup(args.config, "camera", CameraDriverConfig, NAME), args)
     except ValueError as error:
         parser.error(str(error))
-    config: CameraDriverConfig = setup.section
-    if not config.device.isdigit():
-        config = msgspec.structs.replace(config, device=resolve_path(config.device, setup.base_dir))
+    section: CameraDriverConfig = setup.section
+    config = section.resolved(setup.base_dir)
     return serve(lambda keys: CameraDriver(config, keys), setup, NAME)

@@ -35,10 +35,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import can
 import msgspec
+from can.interfaces import VALID_INTERFACES
 
 from drivers.kinematics import DiffDrive, DiffDriveConfig, OdometryIntegrator
 from drivers.odrive import (
@@ -52,12 +54,19 @@ from drivers.odrive import (
     MalformedFrame,
     UnknownFrame,
 )
-from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, serve
+from drivers.runner import (
+    Device,
+    apply_overrides,
+    driver_arguments,
+    load_setup,
+    resolve_path,
+    serve,
+)
 from interfaces.keys import Keys
 from interfaces.messages import CmdVel, EStop, Fault, Odometry
 from interfaces.node import DropLog, Event, Node, Received
 from interfaces.safety import Deadman
-from interfaces.validation import check_fields_positive
+from interfaces.validation import check_fields_positive, check_range
 
 log = logging.getLogger(__name__)
 
@@ -66,14 +75,33 @@ BusOption = str | int | float | bool
 _BUS_ERRORS = (can.CanError, ValueError, LookupError, OSError)
 """What python-can buses raise on a failing adapter or a garbled line: counted, never fatal."""
 
+SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
+"""python-can interfaces whose channel is a serial device path."""
+
+MAX_BITRATE = 1_000_000
+"""Classic CAN's highest bit rate (bit/s)."""
+
 
 class CanBusConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """python-can bus parameters; ``options`` are passed to ``can.Bus`` as keyword arguments."""
+    """python-can bus parameters; ``options`` are passed to ``can.Bus`` as keyword arguments.
+
+    ``interface``: one of python-can's (``can.interfaces.VALID_INTERFACES``); ``bitrate`` in
+    bit/s, 0 (like an empty ``interface`` or ``channel``) leaves it to python-can's
+    configuration.
+    """
 
     interface: str = "socketcan"
     channel: str = "can0"
     bitrate: int = 500_000
     options: dict[str, BusOption] = {}
+
+    def __post_init__(self) -> None:
+        if self.interface and self.interface not in VALID_INTERFACES:
+            raise ValueError(
+                f"CanBusConfig.interface {self.interface!r} is not a python-can interface "
+                f"(expected one of: {', '.join(sorted(VALID_INTERFACES))})"
+            )
+        check_range("CanBusConfig.bitrate", self.bitrate, 0, MAX_BITRATE)
 
     def open(self) -> can.BusABC:
         """Open the bus through python-can (its config files fill what is left empty here)."""
@@ -138,6 +166,26 @@ class CanBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("CanBaseConfig.left_node and right_node must differ")
         if not (self.control_rate > 0 and self.odometry_rate > 0):
             raise ValueError("CanBaseConfig rates must be positive")
+
+    def hardware(self) -> Device | None:
+        """The local device the bus opens, if it has one: a SocketCAN network interface or a
+        serial adapter's tty (None for virtual, network and vendor-library buses)."""
+        interface, channel = self.bus.interface, self.bus.channel
+        if not channel:
+            return None
+        if interface == "socketcan":
+            return Device(f"CAN interface {channel}", f"/sys/class/net/{channel}")
+        if interface in SERIAL_INTERFACES:
+            return Device(f"CAN adapter ({interface}) {channel}", channel)
+        return None
+
+    def resolved(self, base: Path) -> CanBaseConfig:
+        """This config with its paths (a serial adapter's channel, the DBC) relative to
+        ``base``, the deployment file's folder (see :func:`~drivers.runner.resolve_path`)."""
+        bus = self.bus
+        if bus.interface in SERIAL_INTERFACES:  # the channel is a device path
+            bus = msgspec.structs.replace(bus, channel=resolve_path(bus.channel, base))
+        return msgspec.structs.replace(self, bus=bus, dbc=resolve_path(self.dbc, base))
 
 
 @dataclass
@@ -484,9 +532,6 @@ def _step_towards(current: float, target: float, max_step: float) -> float:
     return current + max(-max_step, min(max_step, target - current))
 
 
-SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
-"""python-can interfaces whose channel is a serial device path."""
-
 NAME = "can-base"
 """Node name: liveliness token ``alive/can-base``, fault key ``fault/can-base``."""
 
@@ -635,11 +680,6 @@ def main(argv: list[str]) -> int:
         setup = apply_overrides(load_setup(args.config, "can_base", CanBaseConfig, NAME), args)
     except ValueError as error:
         parser.error(str(error))
-    config: CanBaseConfig = setup.section
-    if config.bus.interface in SERIAL_INTERFACES:  # the channel is a device path
-        channel = resolve_path(config.bus.channel, setup.base_dir)
-        config = msgspec.structs.replace(
-            config, bus=msgspec.structs.replace(config.bus, channel=channel)
-        )
-    config = msgspec.structs.replace(config, dbc=resolve_path(config.dbc, setup.base_dir))
+    section: CanBaseConfig = setup.section
+    config = section.resolved(setup.base_dir)
     return serve(lambda keys: CanBaseDriver(config, keys), setup, NAME)

@@ -178,6 +178,20 @@ def load_setup(path: Path | None, section: str, kind: type[S], node: str) -> Dri
     return DriverSetup(robot, zenoh, config, level, path.parent)
 
 
+@dataclass(frozen=True, slots=True)
+class Device:
+    """A device a driver opens: what it is (for messages, e.g. ``"CAN interface can0"``) and
+    the path that exists while it is plugged in (a device node, a udev link, a network
+    interface's ``/sys`` entry)."""
+
+    what: str
+    path: str
+
+    def present(self) -> bool:
+        """True if the path exists now (a link must lead somewhere)."""
+        return os.path.exists(self.path)
+
+
 def resolve_path(value: str, base: Path) -> str:
     """A path of a config file with ``$VAR`` / ``${VAR}`` expanded (e.g. systemd's
     ``${CREDENTIALS_DIRECTORY}``), then made relative to the file's directory ``base`` if it

@@ -24,15 +24,24 @@ import select
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import msgspec
 
 from drivers.mavlink import mavutil
-from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, serve
+from drivers.runner import (
+    Device,
+    apply_overrides,
+    driver_arguments,
+    load_setup,
+    resolve_path,
+    serve,
+)
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, SonarGeometry, SonarScan
 from interfaces.node import DropLog, Event, Node
+from interfaces.validation import check_positive
 
 log = logging.getLogger(__name__)
 
@@ -69,14 +78,22 @@ class SonarDriverConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
         if not 0 <= self.min_range < self.max_range:
             raise ValueError("SonarDriverConfig needs 0 <= min_range < max_range")
         for name in (
+            "baud",
             "stale_after",
             "max_scan_interval",
             "reconnect_initial",
             "reconnect_max",
             "reopen_after_silence",
         ):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"SonarDriverConfig.{name} must be positive")
+            check_positive(f"SonarDriverConfig.{name}", getattr(self, name))
+
+    def hardware(self) -> Device:
+        """The serial port the ring is on."""
+        return Device(f"sonar serial port {self.port}", self.port)
+
+    def resolved(self, base: Path) -> SonarDriverConfig:
+        """This config with ``port`` relative to ``base``, the deployment file's folder."""
+        return msgspec.structs.replace(self, port=resolve_path(self.port, base))
 
     def geometry(self) -> SonarGeometry:
         """The ring as the :class:`SonarGeometry` message (radians)."""
@@ -385,6 +402,6 @@ def main(argv: list[str]) -> int:
         setup = apply_overrides(load_setup(args.config, "sonar", SonarDriverConfig, NAME), args)
     except ValueError as error:
         parser.error(str(error))
-    config: SonarDriverConfig = setup.section
-    config = msgspec.structs.replace(config, port=resolve_path(config.port, setup.base_dir))
+    section: SonarDriverConfig = setup.section
+    config = section.resolved(setup.base_dir)
     return serve(lambda keys: SonarDriver(config, keys), setup, NAME)

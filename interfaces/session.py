@@ -54,6 +54,8 @@ def endpoint_host(endpoint: str) -> str:
     host, sep, port = address.rpartition(":")
     if not sep or not host or not port.isdigit():
         raise ValueError(f"Zenoh endpoint {endpoint!r} has no host:port")
+    if not 0 < int(port) < 65536:
+        raise ValueError(f"Zenoh endpoint {endpoint!r}: port {port} is outside 1..65535")
     return host.strip("[]")
 
 

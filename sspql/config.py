@@ -20,8 +20,10 @@ expanded (e.g. systemd's ``${CREDENTIALS_DIRECTORY}``).
 
 ``sspql config check FILE`` validates a file without starting anything: it decodes it (which
 also validates the learners' parameters through :func:`controller.learning.learner_config`)
-and checks that the files it names exist and that each Zenoh file is a valid Zenoh
-configuration. Exit code 0 when valid, 1 with one precise message when not.
+and checks what the deployment needs (:mod:`sspql.preflight`): every Zenoh file exists and is
+a valid Zenoh configuration whose credentials are not the shipped examples and whose TLS
+files parse, and the DBC loads. ``--devices`` also reports each configured device that is
+absent (on the robot). Exit code 0 when valid, 1 with one precise message per problem.
 """
 
 from __future__ import annotations
@@ -45,11 +47,12 @@ from controller.task.primitives import GuardConfig, PrimitiveConfig
 from controller.task.rules import PushConfig, SearchConfig
 from drivers.camera import CameraDriverConfig
 from drivers.can_base import CanBaseConfig
-from drivers.runner import resolve_path
+from drivers.runner import Device, resolve_path
 from drivers.sonar import SonarDriverConfig
 from interfaces.keys import check_name
 from interfaces.session import ZenohConfig, is_loopback, session_for
 from sim.base_node import SimBaseConfig
+from sspql import preflight
 from sspql.explain import explain
 
 LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
@@ -292,10 +295,10 @@ def _resolve_paths(deployment: Deployment, base: Path) -> Deployment:
     state = msgspec.structs.replace(deployment.state, dir=resolve(deployment.state.dir))
     controller = msgspec.structs.replace(
         deployment.controller, episodes_file=resolve(deployment.controller.episodes_file))
-    drivers = deployment.drivers
-    if drivers.can_base is not None and drivers.can_base.dbc:
-        can_base = msgspec.structs.replace(drivers.can_base, dbc=resolve(drivers.can_base.dbc))
-        drivers = msgspec.structs.replace(drivers, can_base=can_base)
+    drivers = msgspec.structs.replace(deployment.drivers, **{
+        section: config.resolved(base) for section in DRIVER_NODES
+        if (config := getattr(deployment.drivers, section)) is not None
+    })
     return msgspec.structs.replace(deployment, zenoh=zenoh, zenoh_files=files, state=state,
                                    controller=controller, drivers=drivers)
 
@@ -304,28 +307,36 @@ def _resolve_paths(deployment: Deployment, base: Path) -> Deployment:
 
 
 def check(path: Path | str) -> Deployment:
-    """Everything ``sspql config check`` verifies, short of starting a node."""
+    """Everything ``sspql config check`` verifies, short of starting a node (and of looking
+    for the :func:`devices`)."""
     deployment = load(path)
     for node in deployment.nodes():
         file = deployment.zenoh_for(node).config_file
         if file:
-            _check_zenoh_file(path, node, Path(file))
-    if deployment.drivers.can_base is not None and deployment.drivers.can_base.dbc:
-        dbc = Path(deployment.drivers.can_base.dbc)
-        if not dbc.is_file():
-            raise ConfigError(f"{path}: drivers.can_base.dbc: no such file {dbc}")
+            try:
+                preflight.check_zenoh_file(Path(file))
+            except ValueError as error:
+                raise ConfigError(f"{path}: Zenoh file of node {node}: {error}") from None
+    if deployment.drivers.can_base is not None:
+        try:
+            preflight.check_dbc(deployment.drivers.can_base.dbc)
+        except ValueError as error:
+            raise ConfigError(f"{path}: drivers.can_base.dbc: {error}") from None
     return deployment
 
 
-def _check_zenoh_file(path: Path | str, node: str, file: Path) -> None:
-    import zenoh
-
-    if not file.is_file():
-        raise ConfigError(f"{path}: Zenoh file of node {node}: no such file {file}")
-    try:
-        zenoh.Config.from_file(str(file))
-    except Exception as error:  # zenoh raises its own ZError for any bad key or value
-        raise ConfigError(f"{path}: Zenoh file {file} of node {node}: {error}") from None
+def devices(deployment: Deployment) -> list[tuple[str, Device]]:
+    """The devices the deployment's drivers open, each with its key path in the file (a CAN
+    bus with no local device, e.g. ``virtual``, has none)."""
+    drivers = deployment.drivers
+    found: list[tuple[str, Device | None]] = []
+    if drivers.can_base is not None:
+        found.append(("drivers.can_base.bus", drivers.can_base.hardware()))
+    if drivers.sonar is not None:
+        found.append(("drivers.sonar.port", drivers.sonar.hardware()))
+    if drivers.camera is not None:
+        found.append(("drivers.camera.device", drivers.camera.hardware()))
+    return [(key, device) for key, device in found if device is not None]
 
 
 def summary(deployment: Deployment) -> str:
@@ -335,11 +346,14 @@ def summary(deployment: Deployment) -> str:
 
 
 def main(argv: list[str]) -> int:
-    """``sspql config check FILE...``: exit 0 if every file is valid, else 1."""
+    """``sspql config check [--devices] FILE...``: exit 0 if every file is valid (and, with
+    ``--devices``, every configured device present), else 1."""
     parser = argparse.ArgumentParser(prog="sspql config", description="check deployment files")
     commands = parser.add_subparsers(dest="command", required=True)
     checker = commands.add_parser("check", help="validate without starting anything")
     checker.add_argument("files", nargs="+", type=Path, metavar="FILE")
+    checker.add_argument("--devices", action="store_true",
+                         help="also report each configured device that is absent (on the robot)")
     args = parser.parse_args(argv)
     status = 0
     for file in args.files:
@@ -348,6 +362,15 @@ def main(argv: list[str]) -> int:
         except ConfigError as error:
             print(error, file=sys.stderr)
             status = 1
-        else:
-            print(f"{file}: OK ({summary(deployment)})")
+            continue
+        configured = devices(deployment) if args.devices else []
+        missing = preflight.absent(configured)
+        for line in missing:
+            print(f"{file}: {line}", file=sys.stderr)
+        if missing:
+            status = 1
+            continue
+        present = ", ".join(device.what for _, device in configured)
+        print(f"{file}: OK ({summary(deployment)}"
+              f"{f'; devices present: {present}' if present else ''})")
     return status

@@ -3,18 +3,25 @@ file, the key path and what was expected."""
 
 from __future__ import annotations
 
+import json
 import math
+import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import msgspec
 import pytest
 from conftest import ROOT
 
 from controller.task import SSPQL_PARAMS, GuardConfig, PerceptionConfig, task_params
 from controller.task.discretiser import N_TURN_STATES, Discretiser
-from drivers.can_base import LimitsConfig
+from drivers.can_base import CanBaseConfig, LimitsConfig
 from drivers.cli import DRIVERS
+from drivers.odrive import DEFAULT_DBC
+from drivers.runner import load_setup
+from drivers.sonar import SonarDriverConfig
 from interfaces.session import ZenohConfig
 from sspql.config import DRIVER_NODES, ConfigError, check, load, main
 
@@ -231,3 +238,135 @@ def test_configs_whose_fields_must_all_be_positive_name_the_field(
                         (LimitsConfig, "max_angular")):
         with pytest.raises(ValueError, match=rf"{make.__name__}\.{field} {message}"):
             make(**{field: value})
+
+
+# -- what a deployment needs besides a valid file (sspql.preflight) ------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "expected", "driver"),
+    [
+        (HARDWARE + "[drivers.can_base.bus]\nbitrate = -5\n",
+         "drivers.can_base.bus: CanBusConfig.bitrate must be in [0, 1000000], got -5",
+         ("can_base", CanBaseConfig)),
+        (HARDWARE + "[drivers.can_base.bus]\ninterface = 'nosuchbus'\n",
+         "drivers.can_base.bus: CanBusConfig.interface 'nosuchbus' is not a python-can "
+         "interface (expected one of: canalystii, ", ("can_base", CanBaseConfig)),
+        (HARDWARE + "[drivers.sonar]\nbaud = 0\n",
+         "drivers.sonar: SonarDriverConfig.baud must be positive, got 0",
+         ("sonar", SonarDriverConfig)),
+        (HARDWARE.replace("127.0.0.1:7447\"]\n[zenoh.default]", "127.0.0.1:99999\"]\n"
+                          "[zenoh.default]"),
+         "zenoh.controller: Zenoh endpoint 'tcp/127.0.0.1:99999': port 99999 is outside "
+         "1..65535", None),
+    ],
+    ids=["bitrate", "interface", "baud", "port"],
+)
+def test_values_the_drivers_would_choke_on_are_refused_at_load(
+    tmp_path: Path, text: str, expected: str, driver: tuple[str, type[msgspec.Struct]] | None
+) -> None:
+    message = _refused(tmp_path, text)
+    assert expected in message and "\n" not in message
+    if driver is not None:  # the driver's own loader refuses it too, before opening anything
+        section, kind = driver
+        with pytest.raises(ValueError, match=re.escape(expected.split(": ", 1)[1])):
+            load_setup(tmp_path / "deploy.toml", section, kind, "driver")
+
+
+def test_a_dbc_that_is_missing_or_not_a_dbc_is_refused(tmp_path: Path) -> None:
+    assert "drivers.can_base.dbc: " in _refused(tmp_path, HARDWARE.replace(
+        "[drivers.can_base]", "[drivers.can_base]\ndbc = 'absent.dbc'"))
+    _write(tmp_path, "this is not a DBC\n", "odrive.dbc")
+    message = _refused(tmp_path, HARDWARE.replace("[drivers.can_base]",
+                                                  "[drivers.can_base]\ndbc = 'odrive.dbc'"))
+    assert f"drivers.can_base.dbc: {tmp_path / 'odrive.dbc'}: not a DBC file" in message
+    shutil.copy(DEFAULT_DBC, tmp_path / "odrive.dbc")  # a copy of the shipped one is fine
+    assert check(tmp_path / "deploy.toml").drivers.can_base is not None
+
+
+def _node_credentials(tmp_path: Path, password: str, dictionary: str = "") -> str:
+    """A deployment whose controller authenticates with ``password`` (and optionally names
+    a ``dictionary_file``, as a router's file does)."""
+    usrpwd = {"user": "controller", "password": password}
+    if dictionary:
+        usrpwd["dictionary_file"] = dictionary
+    _write(tmp_path, json.dumps({"transport": {"auth": {"usrpwd": usrpwd}}}), "controller.json5")
+    return MINIMAL + "[zenoh_files]\ncontroller = 'controller.json5'\n"
+
+
+def test_example_credentials_are_refused_wherever_access_control_is_on(tmp_path: Path) -> None:
+    shipped = tmp_path / "acl.json5"
+    shutil.copy(ROOT / "config" / "zenoh" / "acl" / "controller.json5", shipped)
+    message = _refused(tmp_path, MINIMAL + f"[zenoh_files]\ncontroller = '{shipped}'\n")
+    assert ("Zenoh file of node controller: " in message
+            and "the password of user 'controller' is the shipped example "
+                "'CHANGE-ME-controller': set a real one" in message)
+    check(_write(tmp_path, _node_credentials(tmp_path, "a-real-secret")))
+    credentials = tmp_path / "credentials.txt"
+    text = _node_credentials(tmp_path, "a-real-secret", str(credentials))
+    assert f"credentials file {credentials}: No such file or directory" in _refused(
+        tmp_path, text)
+    shutil.copy(ROOT / "config" / "zenoh" / "credentials.example.txt", credentials)
+    assert (f"{credentials}:1: the password of user 'controller' is the shipped example"
+            in _refused(tmp_path, text))
+    credentials.write_text("controller:s3cret\nbase\n")
+    assert f"{credentials}:2: not a user:password line" in _refused(tmp_path, text)
+    credentials.write_text("controller:s3cret\n\nbase:an0ther\n")
+    check(tmp_path / "deploy.toml")
+
+
+def _openssl(*args: str) -> None:
+    subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=60)  # noqa: S603 S607
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
+def test_tls_files_must_exist_parse_and_match(tmp_path: Path) -> None:
+    for name in ("ca", "other"):
+        _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
+                 "-nodes", "-keyout", str(tmp_path / f"{name}.key"), "-out",
+                 str(tmp_path / f"{name}.pem"), "-days", "1", "-subj", f"/CN={name}")
+
+    def tls(ca: str, certificate: str, key: str) -> str:
+        files = {"root_ca_certificate": str(tmp_path / ca),
+                 "connect_certificate": str(tmp_path / certificate),
+                 "connect_private_key": str(tmp_path / key)}
+        _write(tmp_path, json.dumps({"transport": {"link": {"tls": files}}}), "tls.json5")
+        return MINIMAL + "[zenoh_files]\ncontroller = 'tls.json5'\n"
+
+    check(_write(tmp_path, tls("ca.pem", "other.pem", "other.key")))
+    assert (f"transport.link.tls.root_ca_certificate: no such file {tmp_path / 'absent.pem'}"
+            in _refused(tmp_path, tls("absent.pem", "other.pem", "other.key")))
+    (tmp_path / "garbage.pem").write_text("-----BEGIN CERTIFICATE-----\nnot base64\n")
+    assert (f"transport.link.tls.root_ca_certificate {tmp_path / 'garbage.pem'}: not PEM"
+            in _refused(tmp_path, tls("garbage.pem", "other.pem", "other.key")))
+    message = _refused(tmp_path, tls("ca.pem", "other.pem", "ca.key"))
+    assert (f"transport.link.tls.connect_certificate {tmp_path / 'other.pem'} with "
+            f"connect_private_key {tmp_path / 'ca.key'}: not PEM, or the certificate and key "
+            "do not match" in message and "\n" not in message)
+
+
+def test_devices_reports_each_absent_device_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _write(tmp_path, HARDWARE.replace("[drivers.can_base]", "[drivers.sonar]\n"
+                  "port = 'sonar.tty'\n[drivers.camera]\nsource = 'file'\n"
+                  "device = 'camera.frame'\n[drivers.can_base]\n"
+                  "bus = { interface = 'socketcan', channel = 'lo' }"))
+    (tmp_path / "sonar.tty").symlink_to(tmp_path / "pts-gone")  # a stale udev-style link
+    assert main(["check", str(path)]) == 0  # without --devices nothing is looked for
+    capsys.readouterr()
+    assert main(["check", "--devices", str(path)]) == 1
+    sonar, camera = capsys.readouterr().err.splitlines()  # the CAN interface (here the
+    # loopback interface's /sys entry) is present
+    assert sonar.startswith(f"{path}: drivers.sonar.port: sonar serial port {tmp_path}/")
+    assert sonar.endswith(" is absent") or sonar.endswith(" is a link to nothing)")
+    assert camera == (f"{path}: drivers.camera.device: camera frame file "
+                      f"{tmp_path / 'camera.frame'} is absent")
+    (tmp_path / "pts-gone").touch()
+    (tmp_path / "camera.frame").touch()
+    assert main(["check", "--devices", str(path)]) == 0
+    assert "devices present: CAN interface lo, sonar serial port" in capsys.readouterr().out
+    path.write_text(path.read_text().replace("'lo'", "'can9'"))
+    assert main(["check", "--devices", str(path)]) == 1
+    assert capsys.readouterr().err == (f"{path}: drivers.can_base.bus: CAN interface can9 is "
+                                       "absent (no /sys/class/net/can9)\n")
