@@ -1,5 +1,6 @@
-# `make demo` and `make test` each create .venv when it is missing.
-PYTHON ?= python3.11
+# `make demo` and `make test` each create .venv when it is missing, with the first Python >= 3.11
+# found (systemd/find-python.sh; `make PYTHON=/path/to/python3.X` picks one).
+PYTHON ?=
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
@@ -7,7 +8,7 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test lint clean
 
 $(STAMP): pyproject.toml
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	test -x $(BIN)/python || { python=$$($(SHELL) systemd/find-python.sh $(PYTHON)) && $$python -m venv $(VENV); }
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)

@@ -1,4 +1,5 @@
-"""The systemd units (verified by systemd-analyze where it exists) and the install script."""
+"""The systemd units (verified by systemd-analyze where it exists); the install script is in
+test_deploy_install.py."""
 
 from __future__ import annotations
 
@@ -94,28 +95,3 @@ def test_units_start_registered_subcommands_with_the_installed_config() -> None:
     assert target == ["sspql-controller.service",
                       *(f"sspql-driver@{name}.service" for name in DRIVERS)]
 
-
-def test_install_script_dry_run_prints_every_step_and_changes_nothing(tmp_path: Path) -> None:
-    prefix, etc, units = tmp_path / "opt", tmp_path / "etc", tmp_path / "units"
-    result = subprocess.run(  # noqa: S603
-        ["bash", str(SYSTEMD / "install.sh"), "--dry-run", "--prefix", str(prefix),  # noqa: S607
-         "--config-dir", str(etc), "--unit-dir", str(units)],
-        capture_output=True, text=True, timeout=60, check=True,
-    )
-    out = result.stdout
-    for expected in (
-        f"-m venv {prefix}/venv",
-        f"{prefix}/venv/bin/python -m pip install --quiet {ROOT}",
-        f"{etc}/robot.toml",
-        f"-m 0600 {ROOT}/config/zenoh/credentials.example.txt {etc}/zenoh/credentials.txt",
-        f"{units}/sspql-controller.service",
-        f"{units}/sspql-driver@.service",
-        f"{units}/sspql-driver@sonar.service.d/devices.conf",
-        "systemctl daemon-reload",
-        f"{prefix}/venv/bin/sspql config check {etc}/robot.toml",
-    ):
-        assert expected in out, expected
-    assert not any(path.exists() for path in (prefix, etc, units))
-    bad = subprocess.run(["bash", str(SYSTEMD / "install.sh"), "--bogus"],  # noqa: S603 S607
-                         capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "unknown option --bogus" in bad.stderr
