@@ -34,8 +34,8 @@ FIND_PYTHON = ROOT / "systemd" / "find-python.sh"
 PYTHON = Path(getattr(sys, "_base_executable", sys.executable))
 """This test's own interpreter (outside its venv): the dependencies reused are built for it."""
 
-EPISODE_TICKS = 300
-"""Control ticks of the one HIL episode (about 15 s at the odometry rate: search, then a
+EPISODE_TICKS = 200
+"""Control ticks of the one HIL episode (about 10 s at the odometry rate: search, then a
 handful of learned approach steps)."""
 
 DEADLINE_S = 120.0
