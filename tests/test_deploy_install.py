@@ -281,6 +281,8 @@ def test_the_robot_runs_what_the_installer_installs(tmp_path: Path) -> None:
                  env=env, cwd=work)
     module, dbc = where.stdout.split()
     assert module.startswith(f"{venv}/lib/") and dbc.startswith(f"{venv}/lib/"), where.stdout
+    site = Path(module).parent.parent
+    assert not [file for file in _data_files(source) if not (site / file).is_file()]
 
     # the hardware-in-the-loop chain, from the installed tree
     state, devices = root / "var" / "lib" / "sspql", tmp_path / "devices"
@@ -329,6 +331,16 @@ def test_the_robot_runs_what_the_installer_installs(tmp_path: Path) -> None:
     assert purged.returncode == 0, purged.stderr
     assert not state.exists() and not (etc / "robot.toml").exists()
     assert (etc / "hil.toml").exists()  # not the installer's: never touched
+
+
+def _data_files(source: Path) -> list[Path]:
+    """Every file of the packages that is not Python or documentation (Markdown, the
+    report's figures): what a node may read at run time, so the wheel must hold it."""
+    packages = ("interfaces", "controller", "drivers", "sim", "bench", "sspql")
+    return [path.relative_to(source) for package in packages
+            for path in (source / package).rglob("*")
+            if path.is_file() and "__pycache__" not in path.parts
+            and path.suffix not in (".py", ".md", ".png")]
 
 
 def _tree_of(folder: Path, root: Path) -> list[str]:
