@@ -4,10 +4,12 @@ is the real run's list of commands), the robot running from what it installed, u
 The end-to-end test installs with ``install.sh --root`` into a temporary tree: the wheel is
 built from a copy of the checkout and installed into a fresh venv outside the repository,
 the configuration and units are laid out as on the robot, and the hardware-in-the-loop
-chain (emulators, the three real drivers, the controller learning an episode) runs from that
-tree, in a working directory outside the repository. Only the dependencies are reused from
-this test's environment (a ``.pth`` to links to them, without this project's editable
-install), so that pip installs the project alone, offline, in seconds.
+chain (emulators, the three real drivers, the controller learning its first steps of an
+episode, kept in its state directory) runs from that tree, in a working directory outside
+the repository, as the units start it (``--config`` only) and stop it (SIGTERM). Only the
+dependencies are reused from this test's environment (a ``.pth`` to links to them, without
+this project's editable install), so that pip installs the project alone, offline, in
+seconds.
 """
 
 from __future__ import annotations
@@ -21,22 +23,21 @@ import stat
 import subprocess
 import sys
 import sysconfig
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
 import pytest
 from conftest import ROOT, free_port
+from test_drivers_hil import LEARNING_STEPS, Watch, wait_for
+
+from interfaces.keys import Keys
+from interfaces.session import ZenohConfig, loopback, open_session
 
 INSTALL = ROOT / "systemd" / "install.sh"
 FIND_PYTHON = ROOT / "systemd" / "find-python.sh"
 PYTHON = Path(getattr(sys, "_base_executable", sys.executable))
 """This test's own interpreter (outside its venv): the dependencies reused are built for it."""
-
-EPISODE_TICKS = 200
-"""Control ticks of the one HIL episode (about 10 s at the odometry rate: search, then a
-handful of learned approach steps)."""
 
 DEADLINE_S = 120.0
 
@@ -224,17 +225,21 @@ def _installed(sspql: Path, cwd: Path, env: dict[str, str]) -> Iterator[Installe
         nodes.stop_all()
 
 
-def _hil_deployment(template: Path, target: Path, devices: Path, state: Path) -> Path:
+def _hil_deployment(template: Path, target: Path, devices: Path, state: Path,
+                    observer: str) -> Path:
     """config/hil.toml as an operator would put it beside the installed robot.toml: devices
-    in ``devices``, the learned state where the robot keeps it, Zenoh on free ports, one
-    episode of :data:`EPISODE_TICKS`."""
-    hub = f"tcp/127.0.0.1:{free_port()}"
+    in ``devices``, the learned state where the robot keeps it, the controller listening on a
+    free port, every node also connecting to the test's ``observer``. The heartbeat watchdog
+    gets 2 s instead of 0.35: on a test machine starved of CPU a late heartbeat would latch
+    the base until an operator's e-stop release (tests/test_drivers_can.py tests the
+    watchdog; this test is about what the installer installs)."""
+    hub = loopback(free_port())
     changes = {
         'dir = "../runs/hil/state"': f'dir = "{state}"',
         "../runs/hil/": f"{devices}/",
-        '"tcp/127.0.0.1:7448"': f'"{hub}"',
-        '[controller]\nname = "controller"\n': '[controller]\nname = "controller"\nepisodes = 1\n'
-        f'max_episode_ticks = {EPISODE_TICKS}\nepisodes_file = "{devices}/episodes.jsonl"\n',
+        'listen = ["tcp/127.0.0.1:7448"]': f'listen = ["{hub}"]\nconnect = ["{observer}"]',
+        'connect = ["tcp/127.0.0.1:7448"]': f'connect = ["{hub}", "{observer}"]',
+        "heartbeat_timeout = 0.35 ": "heartbeat_timeout = 2.0 ",
     }
     text = template.read_text()
     for old, new in changes.items():
@@ -242,15 +247,6 @@ def _hil_deployment(template: Path, target: Path, devices: Path, state: Path) ->
         text = text.replace(old, new)
     target.write_text(text)
     return target
-
-
-def _wait_for(condition: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.1)
-    return True
 
 
 @pytest.mark.slow
@@ -287,32 +283,33 @@ def test_the_robot_runs_what_the_installer_installs(tmp_path: Path) -> None:
     # the hardware-in-the-loop chain, from the installed tree
     state, devices = root / "var" / "lib" / "sspql", tmp_path / "devices"
     devices.mkdir()
+    observer = loopback(free_port())
     config = str(_hil_deployment(source / "config" / "hil.toml", etc / "hil.toml", devices,
-                                 state))
-    with _installed(venv / "bin" / "sspql", work, env) as nodes:
+                                 state, observer))
+    watch, keys = Watch(), Keys("hil")
+    with open_session(ZenohConfig(listen=[observer])) as session, \
+            _installed(venv / "bin" / "sspql", work, env) as nodes:
+        subscribers = [session.declare_subscriber(keys.sim_truth, watch.on_truth),
+                       session.declare_subscriber(keys.controller_state, watch.on_state)]
         nodes.start("hil-world", "emulator", "hil-world", "--config", config, "--ports-file",
                     str(devices / "ports.json"))
-        assert _wait_for((devices / "ports.json").exists, 30.0), nodes.tails()
+        assert wait_for((devices / "ports.json").exists, 30.0), nodes.tails()
+        for node in ("can-base", "sonar", "camera", "controller"):
+            command = ("driver", node) if node != "controller" else ("controller",)
+            nodes.start(node, *command, "--config", config)
+        learned = wait_for(lambda: watch.moved() > 0.1 and watch.steps() >= LEARNING_STEPS,
+                           DEADLINE_S)
+        assert learned, f"moved {watch.moved():.2f} m, {watch.steps()} steps\n{nodes.tails()}"
+        for node in ("controller", "can-base", "sonar", "camera"):  # as systemd stops them
+            assert nodes.stop(node) == 0, nodes.tails()
+            assert "Traceback" not in nodes.log(node), nodes.log(node)
         for driver in ("can-base", "sonar", "camera"):
-            nodes.start(driver, "driver", driver, "--config", config)
-        controller = nodes.start("controller", "controller", "--config", config)
-        try:
-            status = controller.wait(timeout=DEADLINE_S)
-        except subprocess.TimeoutExpired:
-            status = None
-        assert status == 0, nodes.tails()
-        for driver in ("can-base", "sonar", "camera"):
-            assert nodes.stop(driver) == 0, nodes.tails()
-            text = nodes.log(driver)
-            assert "inactive -> active" in text and "Traceback" not in text, text
-        assert "Traceback" not in nodes.log("controller") + nodes.log("hil-world")
-    episode = (devices / "episodes.jsonl").read_text()
-    assert '"outcome":"limit"' in episode, episode
-    learned = re.search(r'"approach":(\d+)', episode)
-    assert learned is not None and int(learned.group(1)) >= 1, episode
+            assert "inactive -> active" in nodes.log(driver)
+        for subscriber in subscribers:
+            subscriber.undeclare()
     shown = _run(venv / "bin" / "sspql", "state", "show", state, env=env, cwd=work)
     rows = re.search(r"approach: learner 'sspql'.*\n  journal: (\d+) rows", shown.stdout)
-    assert rows is not None and int(rows.group(1)) >= int(learned.group(1)), shown.stdout
+    assert rows is not None and int(rows.group(1)) >= LEARNING_STEPS, shown.stdout
 
     # uninstalling removes what was installed, keeps edited files and the learned state
     with (etc / "robot.toml").open("a") as edited:
