@@ -4,8 +4,7 @@ An 11-bit arbitration id is ``node_id << 5 | cmd_id``; payloads are little-endia
 of every message lives in ``odrive-cansimple.dbc`` beside this module (frame ids for node 0,
 shipped inside the package and found through :mod:`importlib.resources`, so an installed
 driver never looks into a source tree) and is applied with cantools, so this module holds no
-byte offsets of its own. Used by the base driver and by
-the ODrive emulator alike.
+byte offsets of its own. Used by the base driver and by the ODrive emulator alike.
 """
 
 from __future__ import annotations
@@ -21,7 +20,7 @@ import cantools
 from cantools.database.can import Database
 from cantools.database.can import Message as DbcMessage
 
-DEFAULT_DBC: Traversable = files(__package__ or "drivers") / "odrive-cansimple.dbc"
+DEFAULT_DBC: Traversable = files("drivers") / "odrive-cansimple.dbc"
 """The DBC shipped in this package (a deployment's ``dbc`` key replaces it)."""
 
 CMD_BITS = 5
