@@ -25,7 +25,7 @@ from typing import Any, Literal, Union
 
 import msgspec
 
-from controller.durable import AgentSpec, DurableLearner, StateError
+from controller.durable import AgentSpec, DirectoryLock, DurableLearner, StateError
 from controller.learning import learner_config
 from controller.learning.state import write_atomic
 from controller.task.agents import task_params
@@ -138,16 +138,19 @@ def open_learners(
 ) -> Iterator[TaskLearners]:
     """Both learners for a run, in memory or restored from ``state.dir``.
 
-    Leaving the block normally snapshots each durable learner (a faster next start); leaving
-    on an error only closes them (every recorded transition is already durable). Raises
-    :class:`~controller.durable.StateError` when a directory holds another learner's
-    experience or the episode counter is damaged.
+    The state directory's writer lock is held for the whole block (and each learner's in its
+    own directory). Leaving the block normally snapshots each durable learner (a faster next
+    start); leaving on an error only closes them (every recorded transition is already
+    durable). Raises :class:`~controller.durable.StateError` when a directory holds another
+    learner's experience or the episode counter is damaged, and its
+    :class:`~controller.durable.StateLocked` when another process writes there.
     """
     if state is None:
         yield TaskLearners(specs["approach"].build(), specs["turn"].build(), 0, None)
         return
     directory = Path(state.dir)
     with contextlib.ExitStack() as stack:
+        stack.enter_context(DirectoryLock(directory))  # one writer: StateLocked names the holder
         durable = {
             subtask: stack.enter_context(
                 DurableLearner(directory / subtask, specs[subtask],

@@ -39,6 +39,7 @@ from typing import IO, Any, Literal, TypeVar
 import msgspec
 import numpy as np
 
+from controller.durable import DirectoryLock, StateError
 from controller.node import LEARNED, SUBTASKS, ControllerResult, EpisodeRecord
 from interfaces.node import Shutdown
 from interfaces.recording import RunRecording, parse_sink
@@ -110,18 +111,29 @@ class Child:
     """One node process, logging to ``log_path``; stopped by SIGTERM, killed if it lingers.
 
     With ``stdin`` the child gets a pipe that :meth:`stop` closes first (a polite stop for
-    helpers that wait on their standard input)."""
+    helpers that wait on their standard input). With ``lock`` the child is handed that
+    writer lock (the launcher's), so it writes under it instead of contending for it."""
 
-    def __init__(self, name: str, args: list[str], log_path: Path, *, stdin: bool = False) -> None:
+    def __init__(
+        self,
+        name: str,
+        args: list[str],
+        log_path: Path,
+        *,
+        stdin: bool = False,
+        lock: DirectoryLock | None = None,
+    ) -> None:
         self.name = name
         self.log_path = log_path
         self._log: IO[bytes] = log_path.open("wb")
+        handed, fds = lock.inherit_env() if lock is not None else ({}, ())
         self.process = subprocess.Popen(  # noqa: S603 - our own entry point
             [sys.executable, "-m", "sspql.cli", *args],
             stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
             stdout=self._log,
             stderr=subprocess.STDOUT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **handed},
+            pass_fds=fds,
             start_new_session=True,
             preexec_fn=_die_with_parent if sys.platform == "linux" else None,  # noqa: PLW1509
         )
@@ -200,14 +212,16 @@ def node_args(
 
 @contextlib.contextmanager
 def running(
-    config: SimRunConfig, out: Path, recording: RunRecording
+    config: SimRunConfig, out: Path, recording: RunRecording, lock: DirectoryLock | None = None
 ) -> Iterator[dict[str, Child]]:
-    """Start base then controller; on leaving, stop the controller first, then the base."""
+    """Start base then controller (handed the state directory's ``lock``); on leaving, stop
+    the controller first, then the base."""
     endpoint = loopback(config.port or free_port())
     children: dict[str, Child] = {}
     try:
         for name, args in node_args(config, endpoint, out, recording).items():
-            children[name] = Child(name, args, out / f"{name}.log")
+            children[name] = Child(name, args, out / f"{name}.log",
+                                   lock=lock if name == "controller" else None)
         yield children
     finally:
         for name in ("controller", "sim-base"):
@@ -309,7 +323,21 @@ def read_result(path: Path, kind: type[R]) -> R | None:
 def run_sim(config: SimRunConfig, *, shutdown: Shutdown | None = None) -> dict[str, Any]:
     """Run the two nodes until the controller has its episodes; returns the summary, also
     written to ``out/summary.json``. Raises :class:`RunFailed` on a child failure or timeout,
-    and KeyboardInterrupt when stopped by a signal (the children are stopped in any case)."""
+    KeyboardInterrupt when stopped by a signal (the children are stopped in any case), and
+    :class:`~controller.durable.StateLocked` at once, before anything is touched, when another
+    process writes to the state directory (the launcher holds its lock for the whole run and
+    hands it to the controller)."""
+    lock = DirectoryLock(config.state_dir) if config.state_dir else None
+    try:
+        return _run_locked(config, shutdown, lock)
+    finally:
+        if lock is not None:
+            lock.close()
+
+
+def _run_locked(
+    config: SimRunConfig, shutdown: Shutdown | None, lock: DirectoryLock | None
+) -> dict[str, Any]:
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     records_path = out / "episodes.jsonl"
@@ -324,7 +352,7 @@ def run_sim(config: SimRunConfig, *, shutdown: Shutdown | None = None) -> dict[s
     with (
         contextlib.ExitStack() as finishing,
         shutdown.handling_signals(),
-        running(config, out, recording) as children,
+        running(config, out, recording, lock) as children,
     ):
         finishing.callback(recording.finish)  # once both nodes have exited, even on failure
         try:
@@ -438,7 +466,7 @@ def main(argv: list[str]) -> int:
         parser.error(str(error))
     try:
         summary = run_sim(config)
-    except RunFailed as error:
+    except (RunFailed, StateError) as error:
         print(f"sspql sim: {error}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

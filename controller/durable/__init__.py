@@ -1,7 +1,11 @@
 """Durable learning: every transition journaled before the next action, atomic snapshots,
-and a restore that resumes exactly where the learner stopped (see :mod:`.store`)."""
+a restore that resumes exactly where the learner stopped (see :mod:`.store`), one writer per
+directory (:mod:`.lock`) and a way back from a damaged journal (:mod:`.repair`)."""
 
+from controller.durable.errors import StateLocked
 from controller.durable.journal import JournalError
+from controller.durable.lock import DirectoryLock
+from controller.durable.repair import Repair
 from controller.durable.store import (
     AgentSpec,
     DurableLearner,
@@ -14,11 +18,14 @@ from controller.durable.store import (
 
 __all__ = [
     "AgentSpec",
+    "DirectoryLock",
     "DurableLearner",
     "JournalError",
     "Progress",
+    "Repair",
     "RestoreReport",
     "StateError",
+    "StateLocked",
     "learner_dirs",
     "open_read_only",
 ]

@@ -3,8 +3,18 @@
 SQLite in WAL mode with ``synchronous=FULL`` fsyncs the write-ahead log on every commit, so
 when :meth:`Journal.append_step` returns, the row survives a kill or a power cut. Each row
 carries a sequence number (1, 2, 3, ... without gaps; the primary key, so a row can never be
-written twice) and the learner's RNG state *after* the row was applied: a learner restored
-from a snapshot and this journal draws the same random numbers as one that never stopped.
+written twice), the learner's RNG state *after* the row was applied (a learner restored from a
+snapshot and this journal draws the same random numbers as one that never stopped) and a
+CRC-32 of all its fields (:func:`checksum`), so bytes damaged on the disk are caught when the
+row is read, not learned from. :meth:`Journal.check` checks a whole journal (SQLite's own
+``quick_check``, every row's checksum, the numbering); a damaged one is rebuilt from the rows
+that still verify by :mod:`controller.durable.repair`, and the numbers it lost are kept in the
+``lost`` metadata (:attr:`Journal.lost`), so the numbering stays exact.
+
+Read-only opening (:class:`Journal` with ``read_only``) never creates a file: a journal without
+a ``-wal`` is opened ``immutable`` (nothing is pending), one with ``-wal`` and ``-shm`` through
+SQLite's read-only mode (the controller may be writing), and one whose ``-shm`` is missing is
+copied to a temporary directory first.
 
 The journal keeps the whole history (a robot makes a few transitions per second, so a year
 is a few hundred MB at most): if every snapshot is lost the learner is rebuilt from row 1.
@@ -15,14 +25,27 @@ while the controller runs.
 from __future__ import annotations
 
 import enum
+import json
+import shutil
 import sqlite3
+import tempfile
 import time
-from collections.abc import Iterator
+import zlib
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-SCHEMA_VERSION = 1
-"""Bumped when the table layout changes; an older or newer journal is refused, not misread."""
+SCHEMA_VERSION = 2
+"""Bumped when the table layout changes; a newer journal is refused, not misread. Version 1
+(rows without a checksum) is upgraded in place when a writer opens it."""
+
+COLUMNS = ("seq", "kind", "state", "action", "reward", "next_state", "terminated", "rng",
+           "wall_time", "crc")
+"""The journal table's columns in order (``crc`` is :func:`checksum` of the others)."""
+
+RawRow = tuple[int, int, int | None, int | None, float | None, int | None, int | None, str,
+               float, int | None]
+"""One journal row as stored: the values of :data:`COLUMNS`."""
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -35,13 +58,34 @@ CREATE TABLE IF NOT EXISTS journal (
     next_state INTEGER,
     terminated INTEGER,
     rng TEXT NOT NULL,
-    wall_time REAL NOT NULL
+    wall_time REAL NOT NULL,
+    crc INTEGER
 );
 """
+
+_SELECT = f"SELECT {', '.join(COLUMNS)} FROM journal"
+_INSERT = f"INSERT INTO journal ({', '.join(COLUMNS)}) VALUES ({', '.join('?' * len(COLUMNS))})"
+
+
+def checksum(*values: object) -> int:
+    """CRC-32 of a row's fields (all of :data:`COLUMNS` but ``crc``, in order), over a text
+    form that survives SQLite's storage (REAL columns come back as the same double)."""
+    text = "|".join("~" if v is None else repr(float(v)) if isinstance(v, float) else str(v)
+                    for v in values)
+    return zlib.crc32(text.encode())
+
+
+def verifies(row: RawRow) -> bool:
+    """True if a stored row's checksum matches its fields."""
+    return row[-1] == checksum(*row[:-1])
 
 
 class JournalError(RuntimeError):
     """The journal cannot be opened or written; the controller must stop, not act on."""
+
+
+class SchemaError(JournalError):
+    """A journal of another schema version: not damage, so never repaired, only refused."""
 
 
 class Kind(enum.IntEnum):
@@ -74,26 +118,45 @@ class Journal:
         """Open (creating unless ``read_only``) the journal at ``path``."""
         self.path = Path(path)
         self.read_only = read_only
+        self._copy: tempfile.TemporaryDirectory[str] | None = None
         if read_only and not self.path.exists():
             raise JournalError(f"{self.path}: no journal here")
         try:
             self._db = (
-                sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True,
-                                isolation_level=None, check_same_thread=False)
+                self._connect_read_only()
                 if read_only
                 else sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             )
-        except sqlite3.DatabaseError as error:
+        except (sqlite3.DatabaseError, OSError) as error:
+            self._drop_copy()
             raise JournalError(f"{self.path}: {error}") from error
         try:
             self.last_seq: int = self._prepare()
-            """Sequence number of the newest row (0 when empty)."""
+            """Sequence number of the newest row or lost number (0 when empty)."""
         except BaseException:
-            self._db.close()
+            self.close()
             raise
 
+    def _connect_read_only(self) -> sqlite3.Connection:
+        """A read-only connection that creates no file next to the journal (see the module
+        docstring for the three cases)."""
+        wal, shm = (self.path.with_name(self.path.name + suffix) for suffix in ("-wal", "-shm"))
+        path, query = self.path.resolve(), "immutable=1"
+        if wal.exists() and wal.stat().st_size > 0:
+            if shm.exists():
+                query = "mode=ro"
+            else:
+                self._copy = tempfile.TemporaryDirectory(prefix="sspql-journal-")
+                path = Path(self._copy.name) / self.path.name
+                shutil.copyfile(self.path, path)
+                shutil.copyfile(wal, path.with_name(path.name + "-wal"))
+                query = "mode=ro"
+        return sqlite3.connect(f"{path.as_uri()}?{query}", uri=True, isolation_level=None,
+                               check_same_thread=False)
+
     def _prepare(self) -> int:
-        """Set WAL and full sync, create the tables, check the schema; the newest seq."""
+        """Set WAL and full sync, create the tables, check (or upgrade) the schema; the newest
+        seq."""
         try:
             if not self.read_only:
                 mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
@@ -103,15 +166,41 @@ class Journal:
                 self._db.executescript(_SCHEMA)
                 if self.meta("schema") is None:
                     self.set_meta("schema", str(SCHEMA_VERSION))
+                elif self.meta("schema") == "1":
+                    self._upgrade_from_1()
             schema = self.meta("schema")
+            if schema == "1":
+                raise SchemaError(f"{self.path}: journal schema 1 (rows without checksums): "
+                                   "start the controller on it once to upgrade it")
             if schema != str(SCHEMA_VERSION):
-                raise JournalError(
+                raise SchemaError(
                     f"{self.path}: journal schema {schema}, this program reads {SCHEMA_VERSION}"
                 )
+            self.lost: list[tuple[int, int]] = [
+                (int(a), int(b)) for a, b in json.loads(self.meta("lost") or "[]")
+            ]
+            """Inclusive ranges of sequence numbers whose rows were lost to damage (each one
+            counted in a repair's warning); no other number is missing."""
             row = self._db.execute("SELECT COALESCE(MAX(seq), 0) FROM journal").fetchone()
-        except sqlite3.DatabaseError as error:
+        except (sqlite3.DatabaseError, ValueError, TypeError) as error:
             raise JournalError(f"{self.path}: {error}") from error
-        return int(row[0])
+        return max([int(row[0]), *(b for _, b in self.lost)])
+
+    def _upgrade_from_1(self) -> None:
+        """Schema 1 had no checksums: add the column and sum the rows as they stand, in one
+        transaction."""
+        self._db.create_function("row_checksum", len(COLUMNS) - 1, checksum, deterministic=True)
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            if "crc" not in {r[1] for r in self._db.execute("PRAGMA table_info(journal)")}:
+                self._db.execute("ALTER TABLE journal ADD COLUMN crc INTEGER")
+            self._db.execute(f"UPDATE journal SET crc = row_checksum({', '.join(COLUMNS[:-1])})")
+            self._db.execute("UPDATE meta SET value = ? WHERE key = 'schema'",
+                             (str(SCHEMA_VERSION),))
+            self._db.execute("COMMIT")
+        except BaseException:
+            self._db.execute("ROLLBACK")
+            raise
 
     def meta(self, key: str) -> str | None:
         """A metadata value (e.g. the learner spec), None when unset."""
@@ -145,17 +234,47 @@ class Journal:
         return self._append(Kind.EPISODE_END, None, None, None, None, None, rng)
 
     def records(self, after: int = 0) -> Iterator[Record]:
-        """Rows with ``seq > after`` in order."""
-        cursor = self._db.execute(
-            "SELECT seq, kind, state, action, reward, next_state, terminated, rng, wall_time "
-            "FROM journal WHERE seq > ? ORDER BY seq",
-            (after,),
-        )
-        for seq, kind, state, action, reward, next_state, terminated, rng, wall in cursor:
-            yield Record(
-                seq, Kind(kind), state, action, reward, next_state,
-                None if terminated is None else bool(terminated), rng, wall,
-            )
+        """Rows with ``seq > after`` in order; :class:`JournalError` at a row that fails its
+        checksum or cannot be read (run :meth:`check` first to know beforehand)."""
+        try:
+            for row in self.rows(after):
+                if not verifies(row):
+                    raise JournalError(f"{self.path}: row {row[0]} fails its checksum")
+                seq, kind, state, action, reward, next_state, terminated, rng, wall, _ = row
+                yield Record(
+                    seq, Kind(kind), state, action, reward, next_state,
+                    None if terminated is None else bool(terminated), rng, wall,
+                )
+        except (sqlite3.DatabaseError, ValueError) as error:
+            raise JournalError(f"{self.path}: {error}") from error
+
+    def rows(self, after: int = 0) -> Iterator[RawRow]:
+        """Stored rows with ``seq > after`` in order, unchecked (sqlite3.DatabaseError where
+        the file is damaged)."""
+        yield from self._db.execute(f"{_SELECT} WHERE seq > ? ORDER BY seq", (after,))
+
+    def check(self) -> str | None:
+        """What is wrong with this journal, or None when it is whole: SQLite's
+        ``quick_check``, every row's checksum, and the numbering (rows plus :attr:`lost`
+        cover ``1..last_seq`` exactly)."""
+        try:
+            problems = [r[0] for r in self._db.execute("PRAGMA quick_check(3)")]
+            if problems != ["ok"]:
+                return f"SQLite integrity check: {'; '.join(problems)}"
+            lost = sorted(self.lost)
+            expected, bad = 1, 0
+            for row in self.rows():
+                while lost and lost[0][0] == expected:
+                    expected = lost.pop(0)[1] + 1
+                if row[0] != expected:
+                    return f"rows {expected}..{row[0] - 1} are missing"
+                bad += not verifies(row)
+                expected += 1
+        except sqlite3.DatabaseError as error:
+            return f"unreadable: {error}"
+        if bad:
+            return f"{bad} row{'s' * (bad != 1)} fail{'s' * (bad == 1)} their checksum"
+        return None
 
     def counts(self, after: int = 0) -> tuple[int, int]:
         """(steps, episode ends) among the rows with ``seq > after``."""
@@ -166,9 +285,38 @@ class Journal:
         ).fetchone()
         return int(row[0]), int(row[1])
 
+    def insert_rows(self, rows: Iterable[RawRow]) -> int:
+        """Copy stored rows in (a repair), keeping their numbers and checksums; a number
+        already present is skipped. One transaction; returns how many were added."""
+        if self.read_only:
+            raise JournalError(f"{self.path}: opened read-only")
+        try:
+            before = self._db.total_changes
+            self._db.execute("BEGIN IMMEDIATE")
+            self._db.executemany(_INSERT.replace("INSERT", "INSERT OR IGNORE"), rows)
+            self._db.execute("COMMIT")
+            added = self._db.total_changes - before
+            row = self._db.execute("SELECT COALESCE(MAX(seq), 0) FROM journal").fetchone()
+        except sqlite3.DatabaseError as error:
+            raise JournalError(f"{self.path}: write failed: {error}") from error
+        self.last_seq = max(self.last_seq, int(row[0]))
+        return added
+
+    def set_lost(self, lost: list[tuple[int, int]]) -> None:
+        """Record the ranges of numbers lost to damage (see :attr:`lost`)."""
+        self.set_meta("lost", json.dumps(lost))
+        self.lost = list(lost)
+        self.last_seq = max([self.last_seq, *(b for _, b in lost)])
+
     def close(self) -> None:
         """Close the database (every row already written is durable)."""
         self._db.close()
+        self._drop_copy()
+
+    def _drop_copy(self) -> None:
+        if self._copy is not None:
+            self._copy.cleanup()
+            self._copy = None
 
     def __enter__(self) -> Journal:
         return self
@@ -188,12 +336,9 @@ class Journal:
     ) -> Record:
         record = Record(self.last_seq + 1, kind, state, action, reward, next_state,
                         terminated, rng, time.time())
-        self._write(
-            "INSERT INTO journal (seq, kind, state, action, reward, next_state, terminated, "
-            "rng, wall_time) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (record.seq, int(kind), state, action, reward, next_state,
-             None if terminated is None else int(terminated), rng, record.wall_time),
-        )
+        values = (record.seq, int(kind), state, action, reward, next_state,
+                  None if terminated is None else int(terminated), rng, record.wall_time)
+        self._write(_INSERT, (*values, checksum(*values)))
         self.last_seq = record.seq
         return record
 

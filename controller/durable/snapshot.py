@@ -38,6 +38,11 @@ _NAME = re.compile(r"snapshot-(\d{12})\.snap")
 log = logging.getLogger(__name__)
 
 
+def is_snapshot_name(name: str) -> bool:
+    """True for a snapshot file's name (``snapshot-<12-digit seq>.snap``)."""
+    return _NAME.fullmatch(name) is not None
+
+
 class SnapshotError(ValueError):
     """A snapshot file that is not a complete, intact snapshot; the text says why."""
 
@@ -100,7 +105,7 @@ class SnapshotStore:
         """Snapshot files, newest (highest sequence number) first."""
         if not self.directory.is_dir():
             return []
-        found = [p for p in self.directory.iterdir() if _NAME.fullmatch(p.name)]
+        found = [p for p in self.directory.iterdir() if is_snapshot_name(p.name)]
         return sorted(found, key=lambda p: p.name, reverse=True)
 
     def write(self, seq: int, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> Path:

@@ -32,11 +32,19 @@ commits before the next ``act``, no such transition is ever lost. A primitive in
 a crash has no outcome and is not a transition; after the restart the learner draws its
 next action from the RNG state of the last row, as if the interrupted choice never happened.
 
+One writer per directory: a DurableLearner holds the directory's writer lock
+(:mod:`controller.durable.lock`) from open to close, and a second one is refused at once with
+a :class:`StateLocked` naming the holder. Opening checks the newest snapshot and the journal
+(:mod:`controller.durable.repair`): a damaged journal is set aside, rebuilt from the rows that
+still verify, and the restore goes on from the last good snapshot with a warning saying how
+many rows were lost (:attr:`RestoreReport.repair`).
+
 Not thread-safe: one thread (the controller loop) calls a learner.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -48,18 +56,21 @@ from typing import Any
 import msgspec
 import numpy as np
 
+from controller.durable.errors import StateError
 from controller.durable.journal import Journal, Kind, Record
-from controller.durable.snapshot import SnapshotStore
+from controller.durable.lock import DirectoryLock
+from controller.durable.repair import (
+    JOURNAL_NAME,
+    Repair,
+    diagnose,
+    finish_interrupted,
+    rebuilt_copy,
+    repair,
+)
+from controller.durable.snapshot import Snapshot, SnapshotStore, is_snapshot_name
 from controller.learning import Agent, agent_from_state, decode_state, encode_state, make_agent
 
-JOURNAL_NAME = "journal.sqlite"
-"""The journal's file name inside a learner directory."""
-
 log = logging.getLogger(__name__)
-
-
-class StateError(RuntimeError):
-    """A learner directory that cannot be restored as asked; the text says what to do."""
 
 
 class AgentSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -105,6 +116,8 @@ class RestoreReport:
     snapshot_seq: int
     replayed: int
     seconds: float
+    repair: Repair | None = None
+    """The damaged journal this restore came back from (None: the journal was whole)."""
 
 
 @dataclass(slots=True)
@@ -140,8 +153,10 @@ def set_rng_state(agent: Agent, state: str) -> None:
 
 
 def is_learner_dir(directory: Path) -> bool:
-    """True if ``directory`` holds a learner journal."""
-    return (directory / JOURNAL_NAME).is_file()
+    """True if ``directory`` holds a learner journal or snapshot."""
+    if (directory / JOURNAL_NAME).is_file():
+        return True
+    return directory.is_dir() and any(is_snapshot_name(p.name) for p in directory.iterdir())
 
 
 def learner_dirs(state_dir: Path) -> Iterator[Path]:
@@ -159,10 +174,10 @@ def stored_spec(journal: Journal) -> AgentSpec | None:
     return None if text is None else msgspec.json.decode(text, type=AgentSpec)
 
 
-def restore(journal: Journal, snapshots: SnapshotStore, spec: AgentSpec) -> Restored:
-    """Rebuild the learner of ``spec`` after the newest row of ``journal``."""
+def restore(journal: Journal, snapshot: Snapshot | None, spec: AgentSpec) -> Restored:
+    """Rebuild the learner of ``spec`` after the newest row of ``journal``, starting from
+    ``snapshot`` (the newest intact one) when there is one."""
     started = time.perf_counter()
-    snapshot = snapshots.load_latest()
     if snapshot is not None and snapshot.seq > journal.last_seq:
         raise StateError(
             f"{snapshot.path} covers row {snapshot.seq} but {journal.path} ends at row "
@@ -213,13 +228,29 @@ def _last_step(journal: Journal) -> Record | None:
     return newest if newest is not None and newest.kind is Kind.STEP else None
 
 
+def _restore_read_only(journal: Journal, snapshot: Snapshot | None, directory: Path) -> Restored:
+    spec = stored_spec(journal)
+    if spec is None:
+        raise StateError(f"{directory}: the journal names no learner spec")
+    return restore(journal, snapshot, spec)
+
+
 def open_read_only(directory: Path) -> Restored:
-    """Restore a learner directory without writing to it (for ``sspql state show|export``)."""
-    with Journal(directory / JOURNAL_NAME, read_only=True) as journal:
-        spec = stored_spec(journal)
-        if spec is None:
-            raise StateError(f"{directory}: the journal names no learner spec")
-        return restore(journal, SnapshotStore(directory), spec)
+    """Restore a learner directory without writing to it or creating any file in it (for
+    ``sspql state show|export``). A damaged journal is rebuilt in a temporary directory, so
+    the result is what the controller would restore; ``report.repair`` says what it cost."""
+    snapshot = SnapshotStore(directory).load_latest()
+    seq = snapshot.seq if snapshot is not None else 0
+    problem = diagnose(directory / JOURNAL_NAME, seq)
+    if problem is None:
+        with Journal(directory / JOURNAL_NAME, read_only=True) as journal:
+            return _restore_read_only(journal, snapshot, directory)
+    spec = None if snapshot is None else msgspec.json.encode(snapshot.meta.get("spec")).decode()
+    with (rebuilt_copy(directory, seq, spec, problem) as (copy, repaired),
+          Journal(copy, read_only=True) as journal):
+        restored = _restore_read_only(journal, snapshot, directory)
+    restored.report = dataclasses.replace(restored.report, repair=repaired)
+    return restored
 
 
 class DurableLearner:
@@ -242,11 +273,14 @@ class DurableLearner:
         if snapshot_every < 1:
             raise ValueError(f"snapshot_every must be >= 1, got {snapshot_every}")
         self.directory = Path(directory)
-        self.directory.mkdir(parents=True, exist_ok=True)
         self.snapshot_every = snapshot_every
         self._snapshots = SnapshotStore(self.directory, keep=keep_snapshots)
-        self._snapshots.remove_temporaries()
-        self._journal = Journal(self.directory / JOURNAL_NAME)
+        self._lock = DirectoryLock(self.directory)  # creates the directory; StateLocked if held
+        try:
+            self._journal, snapshot, repaired = self._open_checked(spec)
+        except BaseException:
+            self._lock.close()
+            raise
         try:
             stored = stored_spec(self._journal)
             if stored is None:
@@ -257,13 +291,13 @@ class DurableLearner:
                     f"configuration asks for {spec}: point state_dir elsewhere or run "
                     f"`sspql state reset {self.directory}`"
                 )
-            restored = restore(self._journal, self._snapshots, spec)
+            restored = restore(self._journal, snapshot, spec)
         except BaseException:
-            self._journal.close()
+            self.close()
             raise
         self.spec = spec
         self.agent = restored.agent
-        self.report = restored.report
+        self.report = dataclasses.replace(restored.report, repair=repaired)
         """How this learner was restored (snapshot, rows replayed, seconds)."""
         self._rng = restored.rng
         p = restored.progress
@@ -274,6 +308,20 @@ class DurableLearner:
             log.info("%s: restored from %s + %d journal rows in %.3f s (%d steps, %d episodes)",
                      self.directory, restored.report.snapshot or "no snapshot",
                      restored.report.replayed, restored.report.seconds, p.steps, p.episodes)
+
+    def _open_checked(self, spec: AgentSpec) -> tuple[Journal, Snapshot | None, Repair | None]:
+        """The journal (repaired first if damaged, with a warning), the newest intact
+        snapshot, and the repair if there was one."""
+        self._snapshots.remove_temporaries()
+        finish_interrupted(self.directory)
+        snapshot = self._snapshots.load_latest()
+        seq = snapshot.seq if snapshot is not None else 0
+        problem = diagnose(self.directory / JOURNAL_NAME, seq)
+        repaired = None
+        if problem is not None:
+            repaired = repair(self.directory, seq, msgspec.json.encode(spec).decode(), problem)
+            log.warning("%s: %s; learning goes on", self.directory, repaired.describe())
+        return Journal(self.directory / JOURNAL_NAME), snapshot, repaired
 
     @property
     def progress(self) -> Progress:
@@ -336,8 +384,11 @@ class DurableLearner:
         return path
 
     def close(self) -> None:
-        """Close the journal (every recorded row is already durable)."""
-        self._journal.close()
+        """Close the journal (every recorded row is already durable) and release the lock."""
+        try:
+            self._journal.close()
+        finally:
+            self._lock.close()
 
     def __enter__(self) -> DurableLearner:
         return self

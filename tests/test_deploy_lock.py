@@ -1,0 +1,122 @@
+"""One writer per state directory (issue 13): a second controller, ``sspql sim`` or learner on
+the same directory is refused at once in one line naming the holder; a holder killed with
+SIGKILL leaves no stale lock; ``sspql sim`` hands its lock to its controller, so a second
+launcher touches nothing of the first run."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from conftest import ProcessGroup
+from deploy_kill_child import SPEC
+
+from controller.durable import DirectoryLock, DurableLearner, StateLocked
+from controller.durable.lock import LOCK_NAME, holder
+
+DEADLINE_S = 60.0
+
+
+def _wait_for_holder(directory: Path, child: subprocess.Popen[bytes]) -> dict[str, object]:
+    """The identity in ``directory``'s lock file once ``child`` wrote it (deadline-bound)."""
+    path = directory / LOCK_NAME
+    deadline = time.monotonic() + DEADLINE_S
+    while True:
+        assert child.poll() is None, f"holder exited with {child.returncode}"
+        try:
+            identity: dict[str, object] = json.loads(path.read_text())
+            if identity.get("pid") == child.pid:
+                return identity
+        except (OSError, ValueError):
+            pass
+        assert time.monotonic() < deadline, "the holder never took the lock"
+        time.sleep(0.05)  # polling a file the holder writes: there is nothing to wait on
+
+
+def _refused(processes: ProcessGroup, *args: str) -> str:
+    """Run ``sspql <args>``, which must fail at once; its stderr."""
+    child = processes.start(*args, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _, stderr = child.communicate(timeout=DEADLINE_S)
+    assert child.returncode == 1, stderr.decode()
+    return stderr.decode()
+
+
+def test_a_second_writer_in_one_process_is_refused_naming_the_first(tmp_path: Path) -> None:
+    with DurableLearner(tmp_path / "approach", SPEC):
+        with pytest.raises(StateLocked, match=rf"in use by pid {os.getpid()} \(") as refused:
+            DurableLearner(tmp_path / "approach", SPEC)
+        assert "\n" not in str(refused.value)
+    with DurableLearner(tmp_path / "approach", SPEC) as learner:  # released on close
+        assert learner.progress.seq == 0
+    assert "pid" in holder(tmp_path / "approach" / LOCK_NAME)
+    assert holder(tmp_path / "nowhere" / LOCK_NAME) == "an unknown process"
+    assert not (tmp_path / "nowhere").exists()
+
+
+def test_a_second_controller_is_refused_and_a_killed_holder_leaves_no_lock(
+    processes: ProcessGroup, tmp_path: Path
+) -> None:
+    state = tmp_path / "state"
+    # The first controller restores its learners and then waits for a base that never comes.
+    first = processes.start("controller", "--state-dir", str(state), "--drivers", "",
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    identity = _wait_for_holder(state, first)
+    assert str(identity["command"]).startswith("sspql controller --state-dir")
+
+    stderr = _refused(processes, "controller", "--state-dir", str(state))
+    assert stderr.count("\n") == 1 and "Traceback" not in stderr
+    assert stderr.startswith(f"sspql controller: {state} is in use by pid {first.pid} "
+                             f"(sspql controller --state-dir")
+    assert f"since {identity['since']}" in stderr
+    # the learner directories are locked by the first too
+    with pytest.raises(StateLocked, match=f"pid {first.pid}"):
+        DurableLearner(state / "approach", SPEC)
+
+    first.send_signal(signal.SIGKILL)
+    first.wait(timeout=10)
+    with DirectoryLock(state) as lock:  # the kernel released it: no stale lock
+        assert json.loads(lock.path.read_text())["pid"] == os.getpid()
+
+
+@pytest.mark.slow
+def test_sim_refuses_a_second_run_on_its_state_without_touching_the_first(
+    processes: ProcessGroup, tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    first = processes.start(
+        "sim", *("--episodes", "100", "--max-episode-ticks", "300", "--out", str(out)),
+        *("--rerun", "off"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )
+    records = out / "episodes.jsonl"
+    deadline = time.monotonic() + DEADLINE_S
+    while not (records.exists() and records.read_bytes().count(b"\n") >= 1):
+        assert first.poll() is None, first.communicate()[1].decode()
+        assert time.monotonic() < deadline, "no episode finished in time"
+        time.sleep(0.1)  # polling a file: there is nothing to wait on
+    before = records.read_bytes()
+    logs = {name: (out / name).stat().st_size for name in ("controller.log", "sim-base.log")}
+
+    stderr = _refused(processes, "sim", "--out", str(out), "--episodes", "1", "--rerun", "off")
+    assert stderr.count("\n") == 1
+    assert stderr.startswith(f"sspql sim: {out / 'state'} is in use by pid {first.pid} (sspql sim")
+    stderr = _refused(processes, "controller", "--state-dir", str(out / "state"))
+    assert f"in use by pid {first.pid} (sspql sim" in stderr
+
+    # The first run went on, under the lock it handed its controller; nothing was truncated.
+    assert first.poll() is None
+    assert records.read_bytes().startswith(before)
+    assert all((out / name).stat().st_size >= size for name, size in logs.items())
+    deadline = time.monotonic() + DEADLINE_S
+    while records.read_bytes().count(b"\n") <= before.count(b"\n"):
+        assert first.poll() is None, first.communicate()[1].decode()
+        assert time.monotonic() < deadline, "the first run stopped learning"
+        time.sleep(0.1)
+    first.send_signal(signal.SIGINT)
+    _, stderr_bytes = first.communicate(timeout=30)
+    assert b"stopped; both nodes shut down" in stderr_bytes, stderr_bytes.decode()
+    assert b"Traceback" not in (out / "controller.log").read_bytes()
