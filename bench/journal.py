@@ -35,15 +35,17 @@ from controller.task.primitives import Primitive
 EPISODE_STEPS = 50
 
 
-def _spec() -> AgentSpec:
+def task_spec() -> AgentSpec:
+    """The task's approach learner (SSPQL over every discretiser state, goals region A)."""
     discretiser = Discretiser()
     return AgentSpec("sspql", discretiser.n_states, len(Primitive), seed=0,
                      goal_states=discretiser.region_a_states())
 
 
-def _learn(learner: DurableLearner, steps: int, rng: np.random.Generator,
-           timings: dict[str, list[float]] | None = None) -> None:
-    """``steps`` synthetic transitions, timing record_step and end_episode if asked."""
+def learn_synthetic(learner: DurableLearner, steps: int, rng: np.random.Generator,
+                    timings: dict[str, list[float]] | None = None) -> None:
+    """``steps`` synthetic transitions (uniform next states; an episode ends in a goal state
+    or after :data:`EPISODE_STEPS`), timing record_step and end_episode if asked."""
     goals = set(learner.spec.goal_states or ())
     s, in_episode = int(rng.integers(learner.spec.n_states)), 0
     for _ in range(steps):
@@ -66,8 +68,8 @@ def _learn(learner: DurableLearner, steps: int, rng: np.random.Generator,
 def per_transition(root: Path, steps: int) -> dict[str, dict[str, float]]:
     """Latency of record_step, end_episode and a bare journal append."""
     timings: dict[str, list[float]] = {"record_step": [], "end_episode": []}
-    with DurableLearner(root / "cost", _spec(), snapshot_every=10**9) as learner:
-        _learn(learner, steps, np.random.default_rng(1), timings)
+    with DurableLearner(root / "cost", task_spec(), snapshot_every=10**9) as learner:
+        learn_synthetic(learner, steps, np.random.default_rng(1), timings)
     bare: list[float] = []
     with Journal(root / "bare.sqlite") as journal:
         for k in range(steps):
@@ -85,18 +87,18 @@ def restart(root: Path, replay_steps: list[int], repeats: int) -> list[dict[str,
     for steps in replay_steps:
         directory = root / f"restart-{steps}"
         rng = np.random.default_rng(2)
-        learner = DurableLearner(directory, _spec(), snapshot_every=10**9)
+        learner = DurableLearner(directory, task_spec(), snapshot_every=10**9)
         try:
-            _learn(learner, 2000, rng)  # some experience in the snapshot
+            learn_synthetic(learner, 2000, rng)  # some experience in the snapshot
             learner.snapshot()
-            _learn(learner, steps, rng)
+            learn_synthetic(learner, steps, rng)
             target = learner.progress.seq
         finally:
             learner.close()  # as a kill would: no snapshot of the last ``steps``
         seconds, replayed = [], 0
         for _ in range(repeats):
             started = time.perf_counter()
-            resumed = DurableLearner(directory, _spec())
+            resumed = DurableLearner(directory, task_spec())
             seconds.append(time.perf_counter() - started)
             replayed = resumed.report.replayed
             assert resumed.progress.seq == target

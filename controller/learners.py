@@ -160,11 +160,12 @@ def open_learners(
             for subtask in LEARNED_SUBTASKS
         }
         counter = directory / COUNTER_NAME
-        yield TaskLearners(durable["approach"], durable["turn"], _read_counter(counter), counter)
+        yield TaskLearners(durable["approach"], durable["turn"], read_counter(counter), counter)
 
 
-def _read_counter(path: Path) -> int:
-    """The next task episode kept in ``path`` (0 when there is none yet)."""
+def read_counter(path: Path) -> int:
+    """The next task episode kept in ``path`` (0 when there is none yet); StateError when
+    the file is damaged."""
     if not path.exists():
         return 0
     try:

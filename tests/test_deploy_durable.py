@@ -14,6 +14,7 @@ from deploy_kill_child import SPEC, Durable, MemoryLearner, learn
 from controller.durable import AgentSpec, DurableLearner, StateError, open_read_only
 from controller.durable.cli import main as state_main
 from controller.durable.journal import Journal, JournalError, Kind
+from controller.durable.lock import LOCK_NAME
 from controller.durable.snapshot import SnapshotError, SnapshotStore, decode, encode
 from controller.durable.store import JOURNAL_NAME
 
@@ -169,16 +170,24 @@ def test_an_open_episode_is_reported_with_its_last_step(tmp_path: Path) -> None:
     assert progress.last_step is not None and progress.last_step.next_state == 2
 
 
-def test_another_learner_spec_or_a_truncated_journal_is_refused(tmp_path: Path) -> None:
+def test_another_learner_spec_is_refused_and_an_older_journal_is_set_aside(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     directory = tmp_path / "approach"
     _learn(directory, 60)
     other = AgentSpec("sspql", 5, 4, seed=12, goal_states=[4])
     with pytest.raises(StateError, match="holds the experience of learner"):
         DurableLearner(directory, other)
-    with sqlite3.connect(directory / JOURNAL_NAME) as db:
+    snapshot = SnapshotStore(directory).load_latest()
+    assert snapshot is not None
+    with sqlite3.connect(directory / JOURNAL_NAME) as db:  # an older copy put back
         db.execute("DELETE FROM journal WHERE seq > 3")
-    with pytest.raises(StateError, match="journal was truncated or replaced"):
-        DurableLearner(directory, SPEC)
+    with caplog.at_level(logging.WARNING), DurableLearner(directory, SPEC) as learner:
+        repair, progress = learner.report.repair, learner.progress
+    assert repair is not None and repair.set_aside is not None and repair.set_aside.exists()
+    assert f"ends at row 3, but a snapshot covers row {snapshot.seq}" in caplog.text
+    assert (progress.seq, progress.steps) == (snapshot.seq, 60)  # the snapshot holds it all
+    assert repair.lost == 0 and repair.end_unknown
 
 
 def test_a_temporary_file_left_by_a_kill_during_a_snapshot_is_removed(tmp_path: Path) -> None:
@@ -222,7 +231,7 @@ def test_state_show_export_and_reset(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert state_main(["reset", str(state_dir)]) == 1
     assert "pass --yes" in capsys.readouterr().err
     assert state_main(["reset", str(state_dir), "--yes"]) == 0
-    assert sorted(p.name for p in state_dir.rglob("*") if p.is_file()) == ["notes.txt"]
+    assert {p.name for p in state_dir.rglob("*") if p.is_file()} == {"notes.txt", LOCK_NAME}
     assert state_main(["show", str(state_dir)]) == 1
     assert "no learner journal" in capsys.readouterr().err
 

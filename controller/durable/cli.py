@@ -2,8 +2,12 @@
 
 ``DIR`` is the deployment's ``state.dir`` (one learner directory per learned sub-task) or one
 learner directory. ``show`` and ``export`` only read: they restore each learner in memory
-(snapshot + journal replay) and may run while the controller runs. ``reset`` deletes the
-journal and snapshots (only those files) and asks for ``--yes``; stop the controller first.
+(snapshot + journal replay), may run while the controller runs, work on a read-only copy and
+create no file in ``DIR`` (not even SQLite's ``-wal``/``-shm``). ``show`` reports each part:
+a missing sub-task, a damaged journal (and what a restore keeps), a damaged snapshot, the
+episode counter; it exits 1 when any part is missing or damaged. ``reset`` deletes the journal
+and snapshots (only those files) and asks for ``--yes``; it is refused while a controller
+holds the directory.
 
 ``export --out OUT`` writes, per learner, ``OUT/<name>.npz`` (the learner's own arrays: Q,
 goals, model keys and counts, plan; plus the greedy policy and the model decoded into
@@ -15,8 +19,10 @@ transitions with counts and probabilities, and the plan; infinite costs as null)
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -25,6 +31,7 @@ import msgspec
 import numpy as np
 
 from controller.durable.journal import JournalError
+from controller.durable.lock import DirectoryLock
 from controller.durable.snapshot import SnapshotError, SnapshotStore, decode
 from controller.durable.store import (
     JOURNAL_NAME,
@@ -33,27 +40,37 @@ from controller.durable.store import (
     learner_dirs,
     open_read_only,
 )
+from controller.learners import COUNTER_NAME, LEARNED_SUBTASKS, read_counter
 from controller.learning import Agent, TransitionModel
 
 
-def show(directory: Path) -> str:
-    """A report of one learner directory: spec, progress, snapshots, what was learned."""
-    restored = open_read_only(directory)
+def show(directory: Path) -> tuple[str, bool]:
+    """A report of one learner directory: spec, progress, the journal's and each snapshot's
+    health, what was learned; and whether every part is whole. Reads only: a damaged journal
+    is reported with what a restore keeps (rebuilt in a temporary directory)."""
+    snapshots = [_snapshot_line(path) for path in SnapshotStore(directory).paths()]
+    whole = all("DAMAGED" not in line for line in snapshots)
+    try:
+        restored = open_read_only(directory)
+    except (StateError, JournalError, ValueError) as error:
+        return "\n".join([f"{directory}: CANNOT BE RESTORED ({error})", *snapshots]), False
     spec, progress, report = restored.spec, restored.progress, restored.report
     agent = restored.agent
     lines = [
         f"{directory}: learner {spec.name!r}, {spec.n_states} states x {spec.n_actions} "
         f"actions, seed {spec.seed}",
-        f"  journal: {progress.seq} rows, {progress.steps} steps, {progress.episodes} episodes"
-        + (f", episode open ({progress.episode_steps} steps)" if progress.episode_steps else ""),
     ]
-    for path in SnapshotStore(directory).paths():
-        try:
-            meta, _ = decode(path.read_bytes())
-            status = f"row {meta['seq']}, {meta['episodes']} episodes"
-        except (SnapshotError, OSError) as error:
-            status = f"DAMAGED ({error})"
-        lines.append(f"  snapshot {path.name}: {status}")
+    if report.repair is not None:
+        whole = False
+        lines.append(f"  journal: DAMAGED: {report.repair.describe()}; the controller will set "
+                     "it aside and go on from there")
+    lost = sum(last - first + 1 for first, last in restored.lost)
+    lines.append(
+        f"  journal: {progress.seq} rows, {progress.steps} steps, {progress.episodes} episodes"
+        + (f", episode open ({progress.episode_steps} steps)" if progress.episode_steps else "")
+        + (f", {lost} rows lost to earlier damage" if lost else "")
+    )
+    lines += snapshots or ["  snapshots: none (a restore replays the whole journal)"]
     lines.append(
         f"  restored from {report.snapshot.name if report.snapshot else 'the journal alone'}"
         f" + {report.replayed} rows in {report.seconds * 1e3:.1f} ms"
@@ -64,7 +81,37 @@ def show(directory: Path) -> str:
     model = _model(agent)
     if model is not None:
         lines.append(f"  model: {model.n_transitions} distinct transitions")
-    return "\n".join(lines)
+    return "\n".join(lines), whole
+
+
+def _snapshot_line(path: Path) -> str:
+    try:
+        meta, _ = decode(path.read_bytes())
+        status = f"row {meta['seq']}, {meta['episodes']} episodes"
+    except (SnapshotError, OSError, KeyError) as error:
+        status = f"DAMAGED ({error}): a restore falls back to the one before"
+    return f"  snapshot {path.name}: {status}"
+
+
+def show_state(state_dir: Path, directories: list[Path]) -> tuple[str, bool]:
+    """:func:`show` of every learner directory, plus, for a deployment's state directory,
+    each learned sub-task whose directory is missing and the episode counter."""
+    parts = [show(directory) for directory in directories]
+    if state_dir not in directories:
+        present = {directory.name for directory in directories}
+        parts += [(f"{state_dir / name}: MISSING (no journal, no snapshot)", False)
+                  for name in LEARNED_SUBTASKS if name not in present]
+        parts.append(_counter_line(state_dir / COUNTER_NAME))
+    return "\n".join(text for text, _ in parts), all(ok for _, ok in parts)
+
+
+def _counter_line(path: Path) -> tuple[str, bool]:
+    if not path.exists():
+        return f"{path}: none yet (episodes are numbered from 0)", True
+    try:
+        return f"{path}: next task episode {read_counter(path)}", True
+    except StateError as error:
+        return f"{path}: DAMAGED ({error})", False
 
 
 def export(directory: Path, out: Path) -> tuple[Path, Path]:
@@ -110,12 +157,15 @@ def export(directory: Path, out: Path) -> tuple[Path, Path]:
 
 
 def reset(directory: Path) -> list[Path]:
-    """Delete the journal and snapshots of a learner directory; returns what was deleted."""
-    names = [JOURNAL_NAME, f"{JOURNAL_NAME}-wal", f"{JOURNAL_NAME}-shm"]
-    files = [directory / name for name in names if (directory / name).exists()]
-    files += SnapshotStore(directory).paths()
-    for path in files:
-        path.unlink()
+    """Delete the journal and snapshots of a learner directory (under its writer lock, so
+    never while a controller writes there; the lock file and any set-aside damaged journal
+    stay); returns what was deleted."""
+    with DirectoryLock(directory):
+        names = [JOURNAL_NAME, f"{JOURNAL_NAME}-wal", f"{JOURNAL_NAME}-shm"]
+        files = [directory / name for name in names if (directory / name).exists()]
+        files += SnapshotStore(directory).paths()
+        for path in files:
+            path.unlink()
     return files
 
 
@@ -130,8 +180,20 @@ def _progress(restored: Restored) -> dict[str, Any]:
             "open_episode_steps": p.episode_steps}
 
 
+def _print(text: str) -> int:
+    """Print ``text``; 0, or 141 (as a shell reports SIGPIPE) when the reader left early
+    (``sspql state show DIR | head -1``), without a traceback."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
+        return 141
+    return 0
+
+
 def main(argv: list[str]) -> int:
-    """``sspql state show|export|reset DIR``."""
+    """``sspql state show|export|reset DIR``; ``show`` exits 1 when a part is missing or
+    damaged (the report says which)."""
     parser = argparse.ArgumentParser(prog="sspql state", description=__doc__.split("\n")[0])
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("show", help="summarise the learned state").add_argument(
@@ -149,8 +211,10 @@ def main(argv: list[str]) -> int:
         return 1
     try:
         if args.command == "show":
-            print("\n".join(show(directory) for directory in directories))
-        elif args.command == "export":
+            text, whole = show_state(args.dir, directories)
+            code = _print(text)
+            return code or (0 if whole else 1)
+        if args.command == "export":
             for directory in directories:
                 for path in export(directory, args.out):
                     print(path)
@@ -160,9 +224,12 @@ def main(argv: list[str]) -> int:
                   file=sys.stderr)
             return 1
         else:
-            for directory in directories:
-                for path in reset(directory):
-                    print(f"deleted {path}")
+            with contextlib.ExitStack() as locks:
+                if args.dir not in directories:  # a state directory: its controller's lock
+                    locks.enter_context(DirectoryLock(args.dir))
+                for directory in directories:
+                    for path in reset(directory):
+                        print(f"deleted {path}")
     except (StateError, JournalError, ValueError) as error:
         print(f"sspql state {args.command}: {error}", file=sys.stderr)
         return 1

@@ -13,8 +13,9 @@ that still verify by :mod:`controller.durable.repair`, and the numbers it lost a
 
 Read-only opening (:class:`Journal` with ``read_only``) never creates a file: a journal without
 a ``-wal`` is opened ``immutable`` (nothing is pending), one with ``-wal`` and ``-shm`` through
-SQLite's read-only mode (the controller may be writing), and one whose ``-shm`` is missing is
-copied to a temporary directory first.
+SQLite's read-only mode with a read-only ``-shm`` (the controller may be writing; nothing is
+written, not even the shared-memory index), and one whose ``-shm`` is missing is copied to a
+temporary directory first.
 
 The journal keeps the whole history (a robot makes a few transitions per second, so a year
 is a few hundred MB at most): if every snapshot is lost the learner is rebuilt from row 1.
@@ -144,7 +145,7 @@ class Journal:
         path, query = self.path.resolve(), "immutable=1"
         if wal.exists() and wal.stat().st_size > 0:
             if shm.exists():
-                query = "mode=ro"
+                query = "mode=ro&readonly_shm=1"  # the -shm is read, never written
             else:
                 self._copy = tempfile.TemporaryDirectory(prefix="sspql-journal-")
                 path = Path(self._copy.name) / self.path.name
@@ -260,7 +261,8 @@ class Journal:
         try:
             problems = [r[0] for r in self._db.execute("PRAGMA quick_check(3)")]
             if problems != ["ok"]:
-                return f"SQLite integrity check: {'; '.join(problems)}"
+                text = "; ".join(" ".join(p.split()) for p in problems)
+                return f"SQLite integrity check: {text[:200]}"
             lost = sorted(self.lost)
             expected, bad = 1, 0
             for row in self.rows():
@@ -273,7 +275,7 @@ class Journal:
         except sqlite3.DatabaseError as error:
             return f"unreadable: {error}"
         if bad:
-            return f"{bad} row{'s' * (bad != 1)} fail{'s' * (bad == 1)} their checksum"
+            return "1 row fails its checksum" if bad == 1 else f"{bad} rows fail their checksum"
         return None
 
     def counts(self, after: int = 0) -> tuple[int, int]:

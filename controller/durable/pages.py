@@ -24,6 +24,7 @@ DEFAULT_PAGE_SIZE = 4096
 _MAGIC = b"SQLite format 3\x00"
 _WAL_MAGIC = (0x377F0682, 0x377F0683)
 _TABLE_LEAF = 0x0D
+_TABLE_INTERIOR = 0x05
 
 Cell = tuple[int, list[object]]
 """A table-leaf cell: its rowid and the record's values (None, int, float, str or bytes)."""
@@ -107,6 +108,55 @@ def _page_size(header: bytes) -> tuple[int, int]:
     return DEFAULT_PAGE_SIZE, DEFAULT_PAGE_SIZE
 
 
+def header_pages(path: Path) -> tuple[int, int] | None:
+    """(pages the file has, pages its header says it has) when the header is intact and
+    records its size, else None: a file with fewer pages than its header says was cut."""
+    try:
+        with path.open("rb") as file:
+            header = file.read(100)
+        size = path.stat().st_size
+    except OSError:
+        return None
+    if not header.startswith(_MAGIC) or len(header) < 100 or header[24:28] != header[92:96]:
+        return None  # the size field is only valid while the two change counters agree
+    page_size, _ = _page_size(header)
+    return -(-size // page_size), int.from_bytes(header[28:32], "big")
+
+
+def _dividers(page: bytes, *, first: bool) -> list[int]:
+    """The rowid keys of a table-interior page, in page order (empty if it is not one)."""
+    header = 100 if first else 0
+    if len(page) < header + 12 or page[header] != _TABLE_INTERIOR:
+        return []
+    count = int.from_bytes(page[header + 3 : header + 5], "big")
+    keys = []
+    for i in range(count):
+        pointer_at = header + 12 + 2 * i
+        try:
+            at = int.from_bytes(page[pointer_at : pointer_at + 2], "big")
+            keys.append(_varint(page, at + 4)[0])
+        except IndexError:
+            return []
+    return keys
+
+
+def highest_divider(path: Path) -> int:
+    """The largest rowid key on any intact-looking table-interior page of the file (keys
+    strictly increasing): a lower bound of the largest rowid the table held, readable when
+    the leaves at its end are gone (0 when there is none)."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return 0
+    page_size, _ = _page_size(data[:100])
+    best = 0
+    for start in range(0, len(data), page_size):
+        keys = _dividers(data[start : start + page_size], first=start == 0)
+        if keys and all(a < b for a, b in zip(keys, keys[1:], strict=False)) and keys[-1] < 1 << 48:
+            best = max(best, keys[-1])
+    return best
+
+
 def _wal_pages(path: Path, page_size: int) -> Iterator[tuple[int, bytes]]:
     """(page number, page) of the committed frames of a WAL file, newest first."""
     try:
@@ -129,17 +179,22 @@ def _wal_pages(path: Path, page_size: int) -> Iterator[tuple[int, bytes]]:
     yield from reversed(frames[:committed])
 
 
-def scan(path: Path) -> Iterator[Cell]:
+def scan(path: Path, *, wal_only: bool = False) -> Iterator[Cell]:
     """Every decodable table-leaf cell of the database at ``path`` and its ``-wal``: the
-    log's committed pages first (newest first, the most recent version of a page), then the
-    file's. The same row may come more than once (a page in both); callers deduplicate."""
+    log's committed pages first (newest first, the most recent version of a page; frame
+    checksums are not checked, so a damaged frame does not hide the frames after it), then
+    the file's unless ``wal_only``. The same row may come more than once (a page in both, or
+    in several frames); callers deduplicate."""
     try:
-        data = path.read_bytes()
+        with path.open("rb") as file:
+            data = file.read() if not wal_only else file.read(100)
     except OSError:
         data = b""
     page_size, usable = _page_size(data[:100])
     wal = path.with_name(path.name + "-wal")
     for number, page in _wal_pages(wal, page_size):
         yield from leaf_cells(page, first=number == 1, usable=usable)
+    if wal_only:
+        return
     for start in range(0, len(data), page_size):  # a truncated last page too
         yield from leaf_cells(data[start : start + page_size], first=start == 0, usable=usable)

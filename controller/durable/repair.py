@@ -22,7 +22,9 @@ before the damaged one is moved; :func:`finish_interrupted` completes or discard
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime
+import json
 import os
 import sqlite3
 import tempfile
@@ -31,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from controller.durable.journal import COLUMNS, Journal, JournalError, RawRow, SchemaError, verifies
-from controller.durable.pages import scan
+from controller.durable.pages import header_pages, highest_divider, scan
 
 JOURNAL_NAME = "journal.sqlite"
 """The journal's file name inside a learner directory."""
@@ -46,25 +48,30 @@ _SIDE_FILES = ("", "-wal", "-shm")
 class Repair:
     """What a damaged journal cost. ``lost`` are rows after the snapshot the restore starts
     from (learning lost: steps or episode ends); ``history`` rows up to it (kept in the
-    snapshot, gone from the journal); ``kept`` rows verified and kept."""
+    snapshot, gone from the journal); ``kept`` rows verified and kept; ``end_unknown``: the
+    journal's end is gone, so more rows than ``lost`` may have followed (a truncated, empty
+    or missing journal)."""
 
     reason: str
     kept: int
     lost: int
     history: int
     snapshot_seq: int
+    end_unknown: bool
     set_aside: Path | None
     """Where the damaged journal was moved (None: it was missing, or a read-only look)."""
 
     def describe(self) -> str:
         """One line for the log and ``sspql state show``."""
-        aside = f"; set aside as {self.set_aside.name}" if self.set_aside else ""
-        history = (f"; {self.history} older rows gone from the history (their learning is in "
-                   f"the snapshot)" if self.history else "")
-        return (f"damaged journal ({self.reason}){aside}: restoring snapshot row "
-                f"{self.snapshot_seq} + the rows after it that verify ({self.kept} kept in all); "
-                f"{self.lost} row{'s' * (self.lost != 1)} (steps or episode ends) after it lost"
-                f"{history}")
+        aside = f", set aside as {self.set_aside.name}" if self.set_aside else ""
+        start = (f"snapshot row {self.snapshot_seq}" if self.snapshot_seq
+                 else "the journal alone (no intact snapshot)")
+        more = ", perhaps more (the journal's end is gone)" if self.end_unknown else ""
+        history = (f"; {self.history} older rows gone from the history only (the snapshot "
+                   f"holds their learning)" if self.history else "")
+        return (f"damaged journal ({self.reason}){aside}; restored from {start} plus the rows "
+                f"after it that verify: {self.kept} rows kept, {self.lost} "
+                f"row{'s' * (self.lost != 1)} (steps or episode ends) lost{more}{history}")
 
 
 def diagnose(path: Path, snapshot_seq: int) -> str | None:
@@ -74,12 +81,20 @@ def diagnose(path: Path, snapshot_seq: int) -> str | None:
         return "missing" if snapshot_seq else None
     if path.stat().st_size == 0:
         return "empty file" if snapshot_seq else None
+    pages = header_pages(path)
+    if pages is not None and pages[0] < pages[1]:
+        return f"truncated: {pages[0]} of the {pages[1]} pages its header records"
+    # The log first: a controller writing meanwhile only adds rows SQLite then reads too.
+    logged = max((row[0] for row in _page_rows(path, wal_only=True)), default=0)
     try:
         with Journal(path, read_only=True) as journal:
             problem = journal.check()
             if problem is None and journal.last_seq < snapshot_seq:
                 problem = (f"ends at row {journal.last_seq}, but a snapshot covers row "
                            f"{snapshot_seq}")
+            if problem is None and logged > journal.last_seq:  # SQLite stops at a bad frame
+                problem = (f"damaged write-ahead log: it holds rows up to {logged}, SQLite "
+                           f"reads up to {journal.last_seq}")
             return problem
     except SchemaError:
         return None  # not damage: the writer upgrades or refuses it
@@ -87,15 +102,20 @@ def diagnose(path: Path, snapshot_seq: int) -> str | None:
         return str(error).removeprefix(f"{path}: ")
 
 
-def _meta(path: Path) -> tuple[dict[str, str], list[tuple[int, int]], int]:
-    """(metadata, lost ranges, newest number) of a damaged journal, as far as SQLite reads
-    them (empty when it cannot)."""
+def _meta(path: Path) -> tuple[str | None, list[tuple[int, int]], int | None]:
+    """(learner spec, lost ranges, newest number) of a damaged journal as far as SQLite reads
+    them; when it cannot, the spec from the pages, no ranges and None (the end unknown)."""
     try:
         with Journal(path, read_only=True) as journal:
-            meta = {key: value for key in ("spec",) if (value := journal.meta(key)) is not None}
-            return meta, list(journal.lost), journal.last_seq
+            return journal.meta("spec"), list(journal.lost), journal.last_seq
     except (JournalError, OSError):
-        return {}, [], 0
+        pass
+    for _, values in scan(path):  # a meta row: (key, value); the spec is written once
+        if len(values) == 2 and values[0] == "spec" and isinstance(values[1], str):
+            with contextlib.suppress(ValueError):
+                if isinstance(json.loads(values[1]), dict):
+                    return values[1], [], None
+    return None, [], None
 
 
 def _verified_rows(path: Path) -> Iterator[RawRow]:
@@ -105,12 +125,16 @@ def _verified_rows(path: Path) -> Iterator[RawRow]:
     with contextlib.suppress(JournalError, sqlite3.DatabaseError, OSError), \
             Journal(path, read_only=True) as journal:
         yield from (row for row in journal.rows() if verifies(row))
-    for rowid, values in scan(path):
-        if len(values) != len(COLUMNS) or values[0] is not None:
-            continue
-        row = _as_row(rowid, values)
-        if row is not None and verifies(row):
-            yield row
+    yield from _page_rows(path)
+
+
+def _page_rows(path: Path, *, wal_only: bool = False) -> Iterator[RawRow]:
+    """The journal rows that verify among the cells of :func:`~.pages.scan`."""
+    for rowid, values in scan(path, wal_only=wal_only):
+        if len(values) == len(COLUMNS) and values[0] is None:
+            row = _as_row(rowid, values)
+            if row is not None and verifies(row):
+                yield row
 
 
 def _as_row(rowid: int, values: list[object]) -> RawRow | None:
@@ -155,18 +179,24 @@ def rebuild(source: Path, target: Path, snapshot_seq: int, spec: str | None,
     """Write a new journal at ``target`` from every row of ``source`` that verifies, its
     metadata (the learner spec: ``source``'s if readable, else ``spec``) and its lost
     numbers. ``set_aside`` of the result is None (see :func:`repair`)."""
-    meta, old_lost, old_top = _meta(source) if source.exists() else ({}, [], 0)
+    stored_spec, old_lost, old_top = _meta(source) if source.exists() else (None, [], None)
     with Journal(target) as journal:
-        spec_text = meta.get("spec", spec)
+        spec_text = stored_spec or spec
         if spec_text is not None:
             journal.set_meta("spec", spec_text)
         kept = journal.insert_rows(_verified_rows(source)) if source.exists() else 0
-        lost = _gaps(journal, max(journal.last_seq, snapshot_seq, old_top))
+        if old_top is None:  # the end is gone: the b-tree's keys still bound it from below
+            divider = highest_divider(source) if source.exists() else 0
+            top = max(journal.last_seq, snapshot_seq, divider + 1 if divider else 0)
+        else:
+            top = max(journal.last_seq, snapshot_seq, old_top)
+        lost = _gaps(journal, top)
         journal.set_lost(lost)
     already = {n for first, last in old_lost for n in range(first, last + 1)}
     new = [(n, n) for first, last in lost for n in range(first, last + 1) if n not in already]
     return Repair(reason, kept, _count(new, above=snapshot_seq),
-                  _count(new, upto=snapshot_seq), snapshot_seq, None)
+                  _count(new, upto=snapshot_seq), snapshot_seq,
+                  old_top is None or old_top < snapshot_seq, None)
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -217,7 +247,7 @@ def repair(directory: Path, snapshot_seq: int, spec: str, reason: str) -> Repair
                 side.rename(aside.with_name(aside.name + suffix))
     pending.rename(journal)
     _fsync_dir(directory)
-    return Repair(result.reason, result.kept, result.lost, result.history, snapshot_seq, aside)
+    return dataclasses.replace(result, set_aside=aside)
 
 
 @contextlib.contextmanager

@@ -130,6 +130,8 @@ class Restored:
     report: RestoreReport
     rng: str
     """The RNG state (JSON) after the newest row: what a snapshot at ``progress.seq`` holds."""
+    lost: list[tuple[int, int]] = dataclasses.field(default_factory=list)
+    """Ranges of journal numbers lost to damage (:attr:`Journal.lost`)."""
 
 
 def encode_agent(agent: Agent) -> np.ndarray:
@@ -171,7 +173,13 @@ def learner_dirs(state_dir: Path) -> Iterator[Path]:
 def stored_spec(journal: Journal) -> AgentSpec | None:
     """The learner spec a journal was written with (None for a new journal)."""
     text = journal.meta("spec")
-    return None if text is None else msgspec.json.decode(text, type=AgentSpec)
+    if text is None:
+        return None
+    try:
+        return msgspec.json.decode(text, type=AgentSpec)
+    except msgspec.DecodeError as error:
+        raise StateError(f"{journal.path}: the stored learner spec is unreadable "
+                         f"({error})") from None
 
 
 def restore(journal: Journal, snapshot: Snapshot | None, spec: AgentSpec) -> Restored:
@@ -218,7 +226,7 @@ def restore(journal: Journal, snapshot: Snapshot | None, spec: AgentSpec) -> Res
     progress = Progress(journal.last_seq, steps, episodes, episode_steps, last_step)
     report = RestoreReport(snapshot.path if snapshot else None, seq0, replayed,
                            time.perf_counter() - started)
-    return Restored(spec, agent, progress, report, rng)
+    return Restored(spec, agent, progress, report, rng, list(journal.lost))
 
 
 def _last_step(journal: Journal) -> Record | None:
