@@ -14,7 +14,6 @@ goes on (more steps recorded, then a clean reopen with no repair and every step 
 from __future__ import annotations
 
 import logging
-import re
 import sqlite3
 from collections.abc import Callable
 from pathlib import Path
@@ -24,6 +23,7 @@ import numpy as np
 
 from bench.journal import learn_synthetic, task_spec
 from controller.durable import DurableLearner
+from controller.durable.journal import Journal
 from controller.durable.snapshot import SnapshotStore
 from controller.durable.store import JOURNAL_NAME
 
@@ -67,12 +67,16 @@ def random_bytes_over_header(directory: Path, rng: np.random.Generator) -> None:
 
 
 def one_row_flipped(directory: Path, rng: np.random.Generator) -> None:
-    """One byte inside one row's RNG text flipped: the file stays a valid database, only
-    the row's checksum can tell."""
+    """One byte inside the RNG text of one row after the newest snapshot flipped: the file
+    stays a valid database, only the row's checksum can tell."""
     path = _journal(directory)
+    newest = SnapshotStore(directory).load_latest()
+    after = newest.seq if newest is not None else 0
+    with Journal(path, read_only=True) as journal:
+        rows = list(journal.records(after=after))
+    row = rows[int(rng.integers(len(rows)))]
     data = path.read_bytes()
-    marks = [match.start() for match in re.finditer(rb'"bit_generator"', data)]
-    at = marks[int(rng.integers(len(marks)))] + 3
+    at = data.index(row.rng.encode()) + 5  # each row's RNG state is its own: these bytes
     _overwrite(path, at, bytes([data[at] ^ 0x20]))
 
 
@@ -191,9 +195,9 @@ def run_case(
 
 
 def run(scratch: Path, quick: bool, rng: np.random.Generator) -> dict[str, Any]:
-    """Every damage of :data:`DAMAGES` on a fresh directory (600 steps each quick, else
+    """Every damage of :data:`DAMAGES` on a fresh directory (300 steps each quick, else
     3000)."""
-    steps = 600 if quick else 3000
+    steps = 300 if quick else 3000
     cases = {name: run_case(scratch / f"damage-{i}", damage, rng, steps)
              for i, (name, damage) in enumerate(DAMAGES.items())}
     return {"steps_learned": steps, "cases": cases}

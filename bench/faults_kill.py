@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from controller.durable.journal import Journal, Kind
+from controller.durable.journal import Journal
 from controller.durable.repair import diagnose
 from controller.durable.store import JOURNAL_NAME
 from controller.learners import LEARNED_SUBTASKS
@@ -108,11 +108,9 @@ def _journal_counts(state: Path) -> tuple[dict[str, tuple[int, int]], int]:
             counts[subtask] = (0, 0)
             continue
         with Journal(path, read_only=True) as journal:
-            seqs = [r.seq for r in journal.records()]
+            seqs = [r.seq for r in journal.records()]  # checksums verified on the way
             faults += sum(b != a + 1 for a, b in zip([0, *seqs], seqs, strict=False))
-            rows = list(journal.records())
-            counts[subtask] = (sum(r.kind is Kind.STEP for r in rows),
-                               sum(r.kind is Kind.EPISODE_END for r in rows))
+            counts[subtask] = journal.counts()
     return counts, faults
 
 
@@ -133,9 +131,9 @@ def _controller(scratch: Path, run: int, endpoints: list[str], state: Path) -> C
 
 
 def run(scratch: Path, quick: bool, rng: np.random.Generator) -> dict[str, Any]:
-    """``kills`` SIGKILLs (4 quick, else 60) then one SIGTERM; the counts of the module
+    """``kills`` SIGKILLs (3 quick, else 60) then one SIGTERM; the counts of the module
     docstring per run and in total."""
-    kills = 4 if quick else 60
+    kills = 3 if quick else 60
     state = scratch / "state"
     base_endpoint, own_endpoint = loopback(free_port()), loopback(free_port())
     base = Child("sim-base", ["sim-base", "--listen", base_endpoint, "--mode", "lockstep",

@@ -88,6 +88,23 @@ def test_a_row_damaged_on_disk_costs_that_row_alone(tmp_path: Path) -> None:
     assert original != data
 
 
+def test_an_old_row_damaged_on_disk_is_reported_by_state_show(tmp_path: Path) -> None:
+    """The controller checks the rows it replays (its start stays short however long the
+    history); ``state show`` checks every row and reports one before the snapshot as history
+    lost, which costs no learning."""
+    directory = tmp_path / "approach"
+    _learn_without_final_snapshot(directory, 200)
+    with Journal(directory / JOURNAL_NAME, read_only=True) as journal:
+        row = next(journal.records(after=10))
+    data = bytearray((directory / JOURNAL_NAME).read_bytes())
+    data[data.index(row.rng.encode()) + 5] ^= 0x01
+    (directory / JOURNAL_NAME).write_bytes(bytes(data))
+    shown = open_read_only(directory).report.repair
+    assert shown is not None and (shown.lost, shown.history) == (0, 1)
+    with DurableLearner(directory, SPEC) as learner:
+        assert learner.report.repair is None and learner.progress.steps == 200
+
+
 def test_a_schema_1_journal_is_upgraded_in_place(tmp_path: Path) -> None:
     directory = tmp_path / "approach"
     with DurableLearner(directory, SPEC, snapshot_every=10**6) as learner:
@@ -174,9 +191,13 @@ def test_state_show_creates_nothing_in_a_read_only_copy(
 
 def test_state_show_reports_a_missing_or_damaged_part(killed_state: Path) -> None:
     shutil.rmtree(killed_state / "turn")
+    with Journal(killed_state / "approach" / JOURNAL_NAME, read_only=True) as journal:
+        row = next(journal.records(after=journal.last_seq - 5))
     wal = killed_state / "approach" / f"{JOURNAL_NAME}-wal"  # where a killed writer's rows are
     data = bytearray(wal.read_bytes())
-    data[data.rindex(b'"bit_generator"') + 3] ^= 0x20  # one byte of one row
+    # One byte of that row's newest copy. (Not of the newest row: a newest frame damaged is
+    # a write torn by a power cut, which SQLite rightly drops, not acknowledged, not acted on.)
+    data[data.rindex(row.rng.encode()) + 5] ^= 0x01
     wal.write_bytes(bytes(data))
     newest = SnapshotStore(killed_state / "approach").paths()[0]
     newest.write_bytes(newest.read_bytes()[:50])

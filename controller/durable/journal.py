@@ -6,8 +6,9 @@ carries a sequence number (1, 2, 3, ... without gaps; the primary key, so a row 
 written twice), the learner's RNG state *after* the row was applied (a learner restored from a
 snapshot and this journal draws the same random numbers as one that never stopped) and a
 CRC-32 of all its fields (:func:`checksum`), so bytes damaged on the disk are caught when the
-row is read, not learned from. :meth:`Journal.check` checks a whole journal (SQLite's own
-``quick_check``, every row's checksum, the numbering); a damaged one is rebuilt from the rows
+row is read, not learned from. :meth:`Journal.check` checks a journal (SQLite's own
+``quick_check``, the numbering, the checksums of the rows a restore reads, or of all); a
+damaged one is rebuilt from the rows
 that still verify by :mod:`controller.durable.repair`, and the numbers it lost are kept in the
 ``lost`` metadata (:attr:`Journal.lost`), so the numbering stays exact.
 
@@ -254,24 +255,28 @@ class Journal:
         the file is damaged)."""
         yield from self._db.execute(f"{_SELECT} WHERE seq > ? ORDER BY seq", (after,))
 
-    def check(self) -> str | None:
+    def check(self, after: int = 0) -> str | None:
         """What is wrong with this journal, or None when it is whole: SQLite's
-        ``quick_check``, every row's checksum, and the numbering (rows plus :attr:`lost`
-        cover ``1..last_seq`` exactly)."""
+        ``quick_check`` (the file's structure), the numbering (rows plus :attr:`lost` cover
+        ``1..last_seq`` exactly) and the checksum of every row numbered above ``after`` (all
+        by default; a restore from a snapshot reads only the rows after it)."""
         try:
             problems = [r[0] for r in self._db.execute("PRAGMA quick_check(3)")]
             if problems != ["ok"]:
                 text = "; ".join(" ".join(p.split()) for p in problems)
                 return f"SQLite integrity check: {text[:200]}"
-            lost = sorted(self.lost)
-            expected, bad = 1, 0
-            for row in self.rows():
-                while lost and lost[0][0] == expected:
-                    expected = lost.pop(0)[1] + 1
-                if row[0] != expected:
-                    return f"rows {expected}..{row[0] - 1} are missing"
-                bad += not verifies(row)
-                expected += 1
+            count, low = self._db.execute(
+                "SELECT COUNT(*), COALESCE(MIN(seq), 1) FROM journal").fetchone()
+            in_lost = sum(
+                self._db.execute("SELECT COUNT(*) FROM journal WHERE seq BETWEEN ? AND ?",
+                                 (first, last)).fetchone()[0]
+                for first, last in self.lost
+            )
+            lost = sum(last - first + 1 for first, last in self.lost)
+            if in_lost or low < 1 or count + lost != self.last_seq:
+                return (f"{self.last_seq - lost - count + in_lost} of rows 1..{self.last_seq} "
+                        "are missing from the numbering")
+            bad = sum(not verifies(row) for row in self.rows(after))
         except sqlite3.DatabaseError as error:
             return f"unreadable: {error}"
         if bad:

@@ -74,9 +74,11 @@ class Repair:
                 f"row{'s' * (self.lost != 1)} (steps or episode ends) lost{more}{history}")
 
 
-def diagnose(path: Path, snapshot_seq: int) -> str | None:
+def diagnose(path: Path, snapshot_seq: int, *, every_row: bool = False) -> str | None:
     """What is wrong with the journal at ``path`` when the newest intact snapshot covers row
-    ``snapshot_seq`` (0: no snapshot), or None when it is whole or new. Reads only."""
+    ``snapshot_seq`` (0: no snapshot), or None when it is whole or new. Reads only. The
+    checksums checked are those of the rows after the snapshot (what a restore reads; the
+    file's structure is checked whole), or of ``every_row`` (``sspql state show``)."""
     if not path.exists():
         return "missing" if snapshot_seq else None
     if path.stat().st_size == 0:
@@ -88,7 +90,7 @@ def diagnose(path: Path, snapshot_seq: int) -> str | None:
     logged = max((row[0] for row in _page_rows(path, wal_only=True)), default=0)
     try:
         with Journal(path, read_only=True) as journal:
-            problem = journal.check()
+            problem = journal.check(after=0 if every_row else snapshot_seq)
             if problem is None and journal.last_seq < snapshot_seq:
                 problem = (f"ends at row {journal.last_seq}, but a snapshot covers row "
                            f"{snapshot_seq}")

@@ -245,11 +245,12 @@ def _restore_read_only(journal: Journal, snapshot: Snapshot | None, directory: P
 
 def open_read_only(directory: Path) -> Restored:
     """Restore a learner directory without writing to it or creating any file in it (for
-    ``sspql state show|export``). A damaged journal is rebuilt in a temporary directory, so
-    the result is what the controller would restore; ``report.repair`` says what it cost."""
+    ``sspql state show|export``). Every row's checksum is checked (the controller checks
+    those it replays); a damaged journal is rebuilt in a temporary directory, so the result is
+    what the controller would restore; ``report.repair`` says what it cost."""
     snapshot = SnapshotStore(directory).load_latest()
     seq = snapshot.seq if snapshot is not None else 0
-    problem = diagnose(directory / JOURNAL_NAME, seq)
+    problem = diagnose(directory / JOURNAL_NAME, seq, every_row=True)
     if problem is None:
         with Journal(directory / JOURNAL_NAME, read_only=True) as journal:
             return _restore_read_only(journal, snapshot, directory)
