@@ -23,6 +23,7 @@ from deploy_kill_child import SPEC, Durable, MemoryLearner, learn
 from bench.faults_damage import DAMAGES, run_case
 from controller.durable import DurableLearner, open_read_only
 from controller.durable.journal import Journal, JournalError
+from controller.durable.repair import REPAIR_NAME
 from controller.durable.snapshot import SnapshotStore
 from controller.durable.store import JOURNAL_NAME
 
@@ -123,6 +124,20 @@ def test_a_schema_1_journal_is_upgraded_in_place(tmp_path: Path) -> None:
     reference = MemoryLearner()
     learn(reference, 80)
     np.testing.assert_array_equal(open_read_only(directory).agent.q, reference.agent.q)
+
+
+def test_a_repair_cut_short_by_a_crash_is_finished_or_redone(tmp_path: Path) -> None:
+    directory = tmp_path / "approach"
+    _learn_without_final_snapshot(directory, 60)
+    journal, pending = directory / JOURNAL_NAME, directory / REPAIR_NAME
+    pending.write_bytes(b"half a new journal")  # cut short while the new one was written
+    with DurableLearner(directory, SPEC) as learner:  # the journal in place is the one
+        assert learner.report.repair is None and learner.progress.steps == 60
+    assert not pending.exists()
+    journal.rename(pending)  # cut short after the damaged one was moved: the new one is done
+    with DurableLearner(directory, SPEC) as learner:
+        assert learner.report.repair is None and learner.progress.steps == 60
+    assert not pending.exists() and journal.exists()
 
 
 # ------------------------------------------------------------------------ state show

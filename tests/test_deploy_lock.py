@@ -17,7 +17,11 @@ from conftest import ProcessGroup
 from deploy_kill_child import SPEC
 
 from controller.durable import DirectoryLock, DurableLearner, StateLocked
+from controller.durable.cli import main as state_main
 from controller.durable.lock import LOCK_NAME, holder
+from controller.durable.store import JOURNAL_NAME
+from interfaces.session import loopback
+from sim.launch import free_port
 
 DEADLINE_S = 60.0
 
@@ -63,12 +67,14 @@ def test_a_second_controller_is_refused_and_a_killed_holder_leaves_no_lock(
 ) -> None:
     state = tmp_path / "state"
     # The first controller restores its learners and then waits for a base that never comes.
+    nowhere = loopback(free_port())  # nothing listens there: it never talks to anyone
     first = processes.start("controller", "--state-dir", str(state), "--drivers", "",
+                            "--connect", nowhere,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     identity = _wait_for_holder(state, first)
     assert str(identity["command"]).startswith("sspql controller --state-dir")
 
-    stderr = _refused(processes, "controller", "--state-dir", str(state))
+    stderr = _refused(processes, "controller", "--state-dir", str(state), "--connect", nowhere)
     assert stderr.count("\n") == 1 and "Traceback" not in stderr
     assert stderr.startswith(f"sspql controller: {state} is in use by pid {first.pid} "
                              f"(sspql controller --state-dir")
@@ -104,7 +110,8 @@ def test_sim_refuses_a_second_run_on_its_state_without_touching_the_first(
     stderr = _refused(processes, "sim", "--out", str(out), "--episodes", "1", "--rerun", "off")
     assert stderr.count("\n") == 1
     assert stderr.startswith(f"sspql sim: {out / 'state'} is in use by pid {first.pid} (sspql sim")
-    stderr = _refused(processes, "controller", "--state-dir", str(out / "state"))
+    stderr = _refused(processes, "controller", "--state-dir", str(out / "state"),
+                      "--connect", loopback(free_port()))
     assert f"in use by pid {first.pid} (sspql sim" in stderr
 
     # The first run went on, under the lock it handed its controller; nothing was truncated.
@@ -120,3 +127,17 @@ def test_sim_refuses_a_second_run_on_its_state_without_touching_the_first(
     _, stderr_bytes = first.communicate(timeout=30)
     assert b"stopped; both nodes shut down" in stderr_bytes, stderr_bytes.decode()
     assert b"Traceback" not in (out / "controller.log").read_bytes()
+
+
+def test_state_reset_is_refused_while_a_writer_holds_the_directory(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    state = tmp_path / "state"
+    with DurableLearner(state / "approach", SPEC) as learner:
+        learner.record_step(0, 0, 0.0, 1, False)
+    with DirectoryLock(state):  # a controller running on it
+        assert state_main(["reset", str(state), "--yes"]) == 1
+    assert f"in use by pid {os.getpid()}" in capsys.readouterr().err
+    assert (state / "approach" / JOURNAL_NAME).exists()
+    assert state_main(["reset", str(state), "--yes"]) == 0
+    assert not (state / "approach" / JOURNAL_NAME).exists()
