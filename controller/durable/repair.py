@@ -83,9 +83,6 @@ def diagnose(path: Path, snapshot_seq: int, *, every_row: bool = False) -> str |
         return "missing" if snapshot_seq else None
     if path.stat().st_size == 0:
         return "empty file" if snapshot_seq else None
-    pages = header_pages(path)
-    if pages is not None and pages[0] < pages[1]:
-        return f"truncated: {pages[0]} of the {pages[1]} pages its header records"
     # The log first: a controller writing meanwhile only adds rows SQLite then reads too.
     logged = max((row[0] for row in _page_rows(path, wal_only=True)), default=0)
     try:
@@ -97,11 +94,16 @@ def diagnose(path: Path, snapshot_seq: int, *, every_row: bool = False) -> str |
             if problem is None and logged > journal.last_seq:  # SQLite stops at a bad frame
                 problem = (f"damaged write-ahead log: it holds rows up to {logged}, SQLite "
                            f"reads up to {journal.last_seq}")
-            return problem
     except SchemaError:
         return None  # not damage: the writer upgrades or refuses it
     except JournalError as error:
-        return str(error).removeprefix(f"{path}: ")
+        problem = str(error).removeprefix(f"{path}: ")
+    pages = header_pages(path)
+    if problem is not None and pages is not None and pages[0] < pages[1]:
+        # Named only once SQLite fails: a checkpoint cut short by a kill also leaves a file
+        # shorter than its header says, and SQLite then simply replays the log.
+        problem = f"truncated: {pages[0]} of the {pages[1]} pages its header records ({problem})"
+    return problem
 
 
 def _meta(path: Path) -> tuple[str | None, list[tuple[int, int]], int | None]:
