@@ -44,6 +44,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from interfaces.viewer import LOOPBACK, WebPorts, serve_web, supervise
+
 log = logging.getLogger(__name__)
 
 APP_ID = "sspql"
@@ -593,12 +595,13 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def viewer_command(files: Sequence[Path], *, web_port: int | None = None) -> list[str]:
+def viewer_command(files: Sequence[Path], *, web: WebPorts | None = None) -> list[str]:
     """The ``rerun`` command opening ``files``: natively, or as a web viewer on loopback."""
     tool = rerun_cli() or "rerun"
     command = [tool, *map(str, files)]
-    if web_port is not None:
-        command += ["--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web_port)]
+    if web is not None:
+        command += ["--serve-web", "--bind", LOOPBACK, "--web-viewer-port", str(web.web),
+                    "--port", str(web.grpc)]
     return command
 
 
@@ -611,10 +614,27 @@ def headless_help(files: Sequence[Path]) -> str:
         "  - copy it to a machine with a display and run: rerun " + " ".join(f.name for f in files)
         + "  (pip install 'rerun-sdk==0.41.*')\n"
         "  - or list what it holds: sspql view DIR --summary\n"
-        "  - or serve a web viewer from here: sspql view DIR --web 9090, then on your machine\n"
-        "    ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 THIS_HOST and open "
-        "http://127.0.0.1:9090"
+        "  - or serve a web viewer from here: sspql view DIR --web; it prints the link to open\n"
+        "    and the two ports to forward (ssh -L PORT:127.0.0.1:PORT ...) from your machine"
     )
+
+
+def web_help(ports: WebPorts) -> str:
+    """What ``sspql view --web`` prints once the viewer listens: the link that opens the
+    recording and how to reach it from another machine."""
+    return (
+        f"Rerun web viewer: open {ports.url}\n"
+        f"  from another machine: ssh -L {ports.web}:{LOOPBACK}:{ports.web} "
+        f"-L {ports.grpc}:{LOOPBACK}:{ports.grpc} THIS_HOST, then open the same link\n"
+        "  Ctrl-C stops the viewer"
+    )
+
+
+def _port(text: str) -> int:
+    """An argparse type: a TCP port, or 0 for a free one."""
+    if not text.isdigit() or int(text) > 65535:
+        raise argparse.ArgumentTypeError(f"not a port (0-65535): {text!r}")
+    return int(text)
 
 
 def view_main(argv: list[str]) -> int:
@@ -622,7 +642,8 @@ def view_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="sspql view", description=view_main.__doc__)
     parser.add_argument("path", help="a run's output directory or an .rrd file")
     parser.add_argument(
-        "--web", type=int, metavar="PORT", default=None, help="serve a web viewer on this port"
+        "--web", type=_port, nargs="?", const=0, metavar="PORT", default=None,
+        help="serve a web viewer on loopback, on PORT (default: a free one), and print its link",
     )
     parser.add_argument(
         "--summary", action="store_true", help="print the entities and timelines, open nothing"
@@ -640,15 +661,18 @@ def view_main(argv: list[str]) -> int:
                 kind = " + static" if info.static else ""
                 print(f"  {entity}: {info.rows} rows on {timelines}{kind}")
         return 0
-    if args.web is None and not has_display():
+    if args.web is not None:
+        return serve_web(lambda ports: viewer_command(files, web=ports), args.web,
+                         describe=web_help)
+    if not has_display():
         print(headless_help(files))
         return 0
-    return run_viewer(viewer_command(files, web_port=args.web))
+    return run_viewer(viewer_command(files))
 
 
 def run_viewer(command: list[str]) -> int:
-    """Run the viewer until it is closed; its exit code."""
-    return subprocess.call(command)
+    """Run the native viewer until it is closed or ``sspql view`` is stopped; its exit code."""
+    return supervise(command)
 
 
 # -- drawing helpers shared by the recorders -----------------------------------------------------
