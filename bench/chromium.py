@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import fcntl
 import json
 import os
 import select
@@ -74,9 +75,13 @@ class Chromium:
         commands_read, self._commands = os.pipe()
         self._replies, replies_write = os.pipe()
 
-        def plumb() -> None:  # in the child: the pipe ends on the descriptors Chromium reads
-            os.dup2(commands_read, COMMAND_FD)
-            os.dup2(replies_write, REPLY_FD)
+        def plumb() -> None:
+            """In the child: its pipe ends on descriptors 3 and 4, inheritable by Chromium
+            (moved out of the way first, so neither end overwrites the other)."""
+            commands = fcntl.fcntl(commands_read, fcntl.F_DUPFD_CLOEXEC, 10)
+            replies = fcntl.fcntl(replies_write, fcntl.F_DUPFD_CLOEXEC, 10)
+            os.dup2(commands, COMMAND_FD)
+            os.dup2(replies, REPLY_FD)
 
         self.process = subprocess.Popen(  # noqa: S603 - the system's chromium, our flags
             [executable, *FLAGS, f"--user-data-dir={self._profile}",
@@ -84,8 +89,8 @@ class Chromium:
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
-            pass_fds=(commands_read, replies_write),
-            preexec_fn=plumb,  # noqa: PLW1509 - no threads here yet
+            close_fds=False,  # our other descriptors are close-on-exec; 3 and 4 must stay
+            preexec_fn=plumb,  # noqa: PLW1509 - no threads here
             start_new_session=True,
         )
         os.close(commands_read)

@@ -19,13 +19,20 @@ the true pose, so it overlays ``world/truth`` until odometry drifts; ``task/`` a
   ``/heading``), ``task/cell`` (the current cell highlighted), ``task/state``,
   ``world/estimate/task_frame``, ``learning/q`` and ``learning/vssp`` (one series per action),
   ``learning/plan`` (the stochastic shortest path through the cells) with
-  ``learning/plan/value`` (its Vssp) and ``learning/plan/cost``, ``learning/episode_steps``
-  (approach and turn steps so far in this task episode);
+  ``learning/plan/value`` (its Vssp) and ``learning/plan/cost``, the same path on the learned
+  graph ``learning/graph/plan`` (its first node, the current state, in red),
+  ``learning/episode_steps`` (approach and turn steps so far in this task episode);
 - at episode ends: ``learning/steps/<subtask>``, ``learning/episodes`` (text),
   ``learning/graph/<subtask>`` (the learned transition graph) and
   ``learning/q_table/<subtask>``;
-- static: ``task/frame``, ``task/box``, ``task/cells`` (all 36), ``task/region_a``;
-  ``task/subtask`` whenever the sub-task changes.
+- static: ``task/frame``, ``task/box``, ``task/cells`` (all 36), ``task/region_a``,
+  ``learning/graph/axes`` (the column and row headings of the graph's layout) and the series
+  styles; ``task/subtask`` whenever the sub-task changes.
+
+The graph view lays nodes out in its own units, in which a node and its label are tens of
+units wide: the learned graph is drawn on :func:`graph_positions`' grid (a column per bearing
+sector, a row per ring, the state's heading as a position on a clock face in its cell), not at
+the states' task-frame points (metres, which would pile every node onto one spot).
 
 A plan is a fresh path of bounded length each step (never a growing one), and the graph and Q
 tables, which grow with what was learned, are logged only at episode ends.
@@ -88,6 +95,21 @@ DEFAULT_SONAR_ANGLES = tuple(2.0 * math.pi * i / N_SONARS for i in range(N_SONAR
 CAMERA_DRAW_RANGE = 4.0
 """How far (m) the camera's view wedge is drawn when the caller does not say."""
 
+GRAPH_CELL = (100.0, 110.0)
+"""Width and height (graph-view units) of one position cell in the learned graph's layout."""
+
+GRAPH_CLOCK = 34.0
+"""Radius (graph-view units) of the clock face on which a cell's states sit by heading."""
+
+GRAPH_NODE_RADIUS = 5.0
+"""Radius (graph-view units) of a learned state; the plan's are larger."""
+
+GRAPH_COLOURS = {"approach": (120, 120, 120), "turn": (230, 140, 30)}
+"""Colours of the learned states of each sub-task in the graph view."""
+
+STEPS_COLOURS = {"approach": (40, 110, 230), "turn": (230, 140, 30)}
+"""Colours of each sub-task's learning curve (``learning/steps/<subtask>``)."""
+
 HEADING_OFFSET = 0.06
 """A state is drawn this far (m) from its cell centre, towards its heading, so the states of
 one cell (and the path through them) stay apart."""
@@ -142,6 +164,7 @@ class ControllerRecorder:
         self._subtask = ""
         self._outlines = cell_outlines(self.discretiser)
         self._positions = state_positions(self.discretiser)
+        self._graph_positions = graph_positions(self.discretiser)
         channel = recording.channel
         self._ticks = channel(self._render_ticks)
         self._estimates = channel(self._render_estimates)
@@ -246,20 +269,22 @@ class ControllerRecorder:
             return
         edges = np.stack([np.asarray(state), np.asarray(next_state)], axis=1)
         table = np.array(q_table, dtype=np.float32)
-        self._rec.log(f"learning/graph/{subtask}", at, lambda: self._graph(edges))
+        self._rec.log(f"learning/graph/{subtask}", at, lambda: self._graph(subtask, edges))
         self._rec.log(f"learning/q_table/{subtask}", at, lambda: [
             self._rec.sdk.Tensor(table, dim_names=("state", "action"))])
 
-    def _graph(self, edges: np.ndarray) -> list[Any]:
-        """GraphNodes at the states' task-frame points and the distinct directed edges."""
+    def _graph(self, subtask: str, edges: np.ndarray) -> list[Any]:
+        """The learned states as GraphNodes on the layout grid (ids shown on hover, not as
+        labels, which would cover each other) and the distinct directed edges."""
         rr = self._rec.sdk
         pairs = np.unique(edges, axis=0)
         pairs = pairs[pairs[:, 0] != pairs[:, 1]]
         nodes = np.unique(pairs)
-        # The graph view draws +y downwards: mirror y so it matches the task view.
-        positions = self._positions[nodes] * (1.0, -1.0)
         return [
-            rr.GraphNodes([str(n) for n in nodes], positions=positions),
+            rr.GraphNodes([str(n) for n in nodes], positions=self._graph_positions[nodes],
+                          labels=[f"s={n}" for n in nodes], show_labels=False,
+                          radii=GRAPH_NODE_RADIUS,
+                          colors=GRAPH_COLOURS.get(subtask, CELL_COLOUR)),
             rr.GraphEdges([(str(a), str(b)) for a, b in pairs], graph_type="directed"),
         ]
 
@@ -306,6 +331,29 @@ class ControllerRecorder:
         for path in ("learning/q", "learning/vssp"):
             static(path, rr.SeriesLines(names=ACTION_NAMES))
         static("learning/episode_steps", rr.SeriesLines(names=[str(s) for s in LEARNED]))
+        for subtask in LEARNED:
+            name, colour = str(subtask), STEPS_COLOURS[str(subtask)]
+            static(f"learning/steps/{name}", rr.SeriesLines(names=name, colors=colour),
+                   rr.SeriesPoints(names=name, colors=colour, marker_sizes=3.0))
+        static("learning/graph/axes", self._graph_axes(rr))
+        static("learning/graph/plan", rr.GraphEdges.from_fields(graph_type="directed"))
+
+    def _graph_axes(self, rr: Any) -> Any:
+        """Headings of the graph layout's columns (bearing sectors, region A marked) and rows
+        (rings), as labelled nodes around the grid."""
+        width, height = GRAPH_CELL
+        bounds = [0.0, *self.discretiser.config.ring_bounds]
+        rings = [f"< {bounds[1]:g} m", *(f"{a:g}-{b:g} m" for a, b in zip(
+            bounds[1:], bounds[2:], strict=False)), f"> {bounds[-1]:g} m"]
+        step = 360 // N_SECTORS
+        columns = [f"{k * step}-{(k + 1) * step}°" + (" A" if k in REGION_A_SECTORS else "")
+                   for k in range(N_SECTORS)]
+        labels = ["bearing from the box:", *columns, *rings]
+        positions = [(-0.6 * width, -0.35 * height),
+                     *(((k + 0.5) * width, -0.35 * height) for k in range(N_SECTORS)),
+                     *((-0.6 * width, (r + 0.5) * height) for r in range(len(rings)))]
+        return rr.GraphNodes([f"axis {i}" for i in range(len(labels))], positions=positions,
+                             labels=labels, show_labels=True, colors=CELL_COLOUR)
 
     def _render_ticks(
         self, rows: list[tuple[Odometry, SonarScan | None, BlobList | None]]
@@ -452,7 +500,25 @@ class ControllerRecorder:
              rr.LineStrips3D.columns(strips=strips, labels=labels).partition(lengths)),
             ("learning/plan/value", rr.Scalars.columns(scalars=value)),
             ("learning/plan/cost", rr.Scalars.columns(scalars=cost)),
+            ("learning/graph/plan", self._plan_graph_columns(rr, [row[0] for row in rows])),
         ]
+
+    def _plan_graph_columns(self, rr: Any, paths: list[tuple[int, ...]]) -> list[Any]:
+        """Each plan as nodes (its start, the current state, in red) and edges on the
+        learned graph's layout."""
+        states = np.asarray([s for path in paths for s in path], dtype=np.int64)
+        offsets = np.cumsum([0, *map(len, paths)])[:-1]
+        first = np.zeros(len(states), dtype=bool)
+        first[[offset for offset, path in zip(offsets, paths, strict=True) if path]] = True
+        colours = np.where(first[:, None], HIGHLIGHT_COLOUR, PLAN_COLOUR).astype(np.uint8)
+        radii = np.where(first, 2.0 * GRAPH_NODE_RADIUS, 1.5 * GRAPH_NODE_RADIUS)
+        nodes = rr.GraphNodes.columns(
+            node_ids=[str(s) for s in states], positions=self._graph_positions[states],
+            labels=[f"s={s}" for s in states], colors=colours, radii=radii,
+        ).partition([len(path) for path in paths])
+        pairs = [(str(a), str(b)) for path in paths for a, b in zip(path, path[1:], strict=False)]
+        edges = rr.GraphEdges.columns(edges=pairs)  # directed: the static graph type
+        return [*nodes, *edges.partition([max(len(path) - 1, 0) for path in paths])]
 
 
 # -- geometry of the task view ---------------------------------------------------------------
@@ -494,6 +560,22 @@ def state_positions(discretiser: Discretiser) -> np.ndarray:
         positions[state] = (
             radius * np.cos(bearing) + HEADING_OFFSET * np.cos(facing),
             radius * np.sin(bearing) + HEADING_OFFSET * np.sin(facing),
+        )
+    return positions
+
+
+def graph_positions(discretiser: Discretiser) -> np.ndarray:
+    """(states, 2) places (graph-view units, +y down) of each full state id in the learned
+    graph's layout: column = bearing sector, row = ring (nearest the box on top), and within
+    the cell a point on a clock face at the state's heading (counter-clockwise from +x)."""
+    width, height = GRAPH_CELL
+    positions = np.empty((discretiser.n_states, 2))
+    for state in range(discretiser.n_states):
+        ring, sector, heading = discretiser.parts(state)
+        facing = heading * 2.0 * np.pi / N_HEADINGS
+        positions[state] = (
+            (sector + 0.5) * width + GRAPH_CLOCK * np.cos(facing),
+            (ring + 0.5) * height - GRAPH_CLOCK * np.sin(facing),
         )
     return positions
 

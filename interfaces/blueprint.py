@@ -1,4 +1,11 @@
-"""The default Rerun layout of a run: map, task view, learned model, plots and log.
+"""The default Rerun layout of a run: map, task view, learning curve, learned graph and plan.
+
+On top the map, the task frame (cells, state, the current plan) and the learning curve (steps
+of every sub-task episode over the whole run, whatever the playhead); below the learned
+transition graph with the current plan on it, the current state's values (tabs) and the
+log. Plots that are about the current state follow the playhead over a window of
+``RECENT_S`` seconds; legends sit in the corner their data leave free, or are replaced by the
+series' colours in the title. The side panels start collapsed so the views get the room.
 
 Rerun's 2D views draw +y downwards (image convention) and cannot be flipped, so the map and
 the task view are 3D views looked at from above with +z up: the data keep the project's
@@ -12,14 +19,26 @@ The entity tree it lays out (what the recorders in ``sim.recording`` and
 - ``task/...``: the task frame, the 36 cells and region "A", the current cell, the robot in
   the task frame, the sub-task and the discrete state.
 - ``learning/...``: transitions, Q and Vssp of the current state, the planned stochastic
-  shortest path, the learned transition graph, the Q tables, steps per episode.
+  shortest path, the learned transition graph (``learning/graph/<subtask>``, with the plan in
+  ``learning/graph/plan``; laid out by ``controller.recording.graph_positions``), the Q tables,
+  steps per episode.
 """
 
 from __future__ import annotations
 
 import rerun.blueprint as rrb
+from rerun.encodings import TimeRangeBoundary
 
-from interfaces.recording import SIM_TIME
+from interfaces.recording import EPISODE, SIM_TIME, STEP
+
+TIMELINES = (SIM_TIME, STEP, EPISODE)
+"""Every timeline a recording has."""
+
+RECENT_S = 120.0
+"""Simulated seconds before the playhead shown by the plots of the current state."""
+
+RECENT_STEPS = 100
+"""Learning steps before the playhead shown by those plots on the ``step`` timeline."""
 
 ROOM_CENTRE = (2.5, 2.0)
 """Centre (m) of the default 5 m x 4 m room: where the map's eye looks down at first."""
@@ -32,8 +51,36 @@ def _top_down(x: float, y: float, height: float) -> rrb.EyeControls3D:
     )
 
 
+def whole_run() -> list[rrb.VisibleTimeRange]:
+    """Every timeline's whole range: a plot of the whole run, not a window at the playhead."""
+    return [
+        rrb.VisibleTimeRange(timeline, start=TimeRangeBoundary.infinite(),
+                             end=TimeRangeBoundary.infinite())
+        for timeline in TIMELINES
+    ]
+
+
+def recent() -> list[rrb.VisibleTimeRange]:
+    """The last ``RECENT_S`` simulated seconds (or as many steps) up to the playhead."""
+    return [
+        rrb.VisibleTimeRange(SIM_TIME, start=TimeRangeBoundary.cursor_relative(seconds=-RECENT_S),
+                             end=TimeRangeBoundary.cursor_relative()),
+        rrb.VisibleTimeRange(STEP, start=TimeRangeBoundary.cursor_relative(seq=-RECENT_STEPS),
+                             end=TimeRangeBoundary.cursor_relative()),
+    ]
+
+
+def _current(name: str, contents: list[str]) -> rrb.TimeSeriesView:
+    """A plot of the current state's values over the recent window, legend at the left
+    (the newest data are at the right, at the playhead)."""
+    return rrb.TimeSeriesView(
+        name=name, origin="/", contents=contents, time_ranges=recent(),
+        plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.LeftTop),
+    )
+
+
 def default_blueprint() -> rrb.Blueprint:
-    """Map and log | task view and learned graph | steps, values and state plots."""
+    """Map, task view and learning curve | learned graph, current values and log."""
     world = rrb.Spatial3DView(
         name="Map (world frame)",
         origin="world",
@@ -42,32 +89,45 @@ def default_blueprint() -> rrb.Blueprint:
     task = rrb.Spatial3DView(
         name="Task frame: cells, state, plan",
         origin="/",
-        contents=["+ task/**", "+ learning/plan/**", "- task/state", "- task/subtask"],
+        contents=["+ task/**", "+ learning/plan", "- task/state", "- task/subtask"],
         eye_controls=_top_down(0.0, 0.0, 5.0),
     )
-    graph = rrb.GraphView(name="Learned transitions", origin="learning/graph")
-    steps = rrb.TimeSeriesView(
-        name="Steps per episode",
-        origin="/",
-        contents=["+ learning/steps/**", "+ learning/episode_steps"],
+    curve = rrb.TimeSeriesView(
+        name="Learning curve: steps per sub-task episode (approach blue, turn orange)",
+        origin="learning/steps",
+        time_ranges=whole_run(),
+        axis_x=rrb.TimeAxis(view_range=rrb.TimeRange(start=TimeRangeBoundary.infinite(),
+                                                     end=TimeRangeBoundary.infinite())),
+        plot_legend=rrb.PlotLegend(visible=False),
     )
-    values = rrb.TimeSeriesView(
-        name="Q and Vssp of the current state",
-        origin="/",
-        contents=["+ learning/q", "+ learning/vssp", "+ learning/plan/value"],
+    graph = rrb.GraphView(
+        name="Learned transitions (column: bearing, row: ring, clock: heading; plan in blue)",
+        origin="learning/graph",
+        # the nodes stay where the recorder put them: no force moves them
+        force_link=rrb.archetypes.ForceLink(enabled=False),
+        force_many_body=rrb.archetypes.ForceManyBody(enabled=False),
+        force_position=rrb.archetypes.ForcePosition(enabled=False),
+        force_collision_radius=rrb.archetypes.ForceCollisionRadius(enabled=False),
+        force_center=rrb.archetypes.ForceCenter(enabled=False),
     )
-    state = rrb.TimeSeriesView(name="Discrete state", origin="task/state")
+    values = rrb.Tabs(
+        _current("Q(s, a)", ["+ learning/q"]),
+        _current("Vssp(s, a) and the plan's value", ["+ learning/vssp", "+ learning/plan/value"]),
+        _current("Steps in this episode", ["+ learning/episode_steps"]),
+        _current("Discrete state", ["+ task/state"]),
+    )
     text = rrb.TextLogView(
         name="Log",
         origin="/",
         contents=["+ learning/transition", "+ learning/episodes", "+ task/subtask"],
     )
     return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(world, text, row_shares=[3, 1]),
-            rrb.Vertical(task, graph, row_shares=[3, 2]),
-            rrb.Vertical(steps, values, state),
-            column_shares=[3, 3, 2],
+        rrb.Vertical(
+            rrb.Horizontal(world, task, curve, column_shares=[1, 1, 1]),
+            rrb.Horizontal(graph, values, text, column_shares=[5, 3, 3]),
+            row_shares=[11, 9],
         ),
-        rrb.TimePanel(timeline=SIM_TIME),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline=SIM_TIME, state="collapsed"),
     )

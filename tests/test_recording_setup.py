@@ -29,8 +29,10 @@ from interfaces.recording import (
     summarise,
     timeline_values,
     view_main,
+    viewer_command,
     viewer_url,
 )
+from interfaces.viewer import WebPorts
 
 
 def verify(path: Path) -> None:
@@ -326,11 +328,25 @@ def test_view_with_display_opens_the_recording(
     monkeypatch.setattr(recording, "has_display", lambda: True)
     monkeypatch.setattr(recording, "run_viewer", lambda command: commands.append(command) or 0)
     assert view_main([str(run_dir)]) == 0
-    assert view_main([str(run_dir), "--web", "9090"]) == 0
-    native, web = commands
+    (native,) = commands
     assert native[1:] == [str(run_dir / "recording.rrd")]
+
+
+def test_web_viewer_command_serves_on_both_ports(run_dir: Path) -> None:
+    web = viewer_command([run_dir / "recording.rrd"], web=WebPorts(9090, 9877))
     assert web[1:3] == [str(run_dir / "recording.rrd"), "--serve-web"]
-    assert "127.0.0.1" in web and "9090" in web
+    assert web[web.index("--bind") + 1] == "127.0.0.1"
+    assert web[web.index("--web-viewer-port") + 1] == "9090"
+    assert web[web.index("--port") + 1] == "9877"
+
+
+@pytest.mark.parametrize("port", ["99999", "-1", "http"])
+def test_view_refuses_a_bad_web_port(run_dir: Path, port: str,
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        view_main([str(run_dir), "--web", port])
+    assert stop.value.code == 2
+    assert "not a port (0-65535)" in capsys.readouterr().err
 
 
 def test_view_opens_unmerged_parts_together(tmp_path: Path) -> None:
