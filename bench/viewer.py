@@ -3,9 +3,10 @@
 Starts ``sspql view RUN --web`` as a user would, opens the link it prints in headless
 Chromium (:mod:`bench.chromium`) and takes a screenshot every ``--interval`` seconds until
 the page settles (the viewer app has started and two screenshots in a row differ in less
-than ``SETTLED_FRACTION`` of their pixels: the recording has loaded) or ``--wait`` seconds pass. The last one is
-``DIR/viewer.png``. Then it stops the viewer with SIGTERM and checks that the viewer's ports
-are free again. Figures (load time, recording size, exit code) go to ``DIR/viewer.json``.
+than ``SETTLED_FRACTION`` of their pixels: the recording has loaded) or ``--wait`` seconds
+pass. The last one is ``DIR/viewer.png``. Then it stops the viewer with SIGTERM and checks
+that the viewer's ports are free again. Figures (load time, recording size, exit code) go
+to ``DIR/viewer.json``.
 
 Without ``--recording`` it first makes one: ``sspql sim --episodes 2 --seed 0 --out DIR/run
 --rerun file``. Skipped, with one line, where Chromium is not installed

@@ -20,19 +20,21 @@ the true pose, so it overlays ``world/truth`` until odometry drifts; ``task/`` a
   ``world/estimate/task_frame``, ``learning/q`` and ``learning/vssp`` (one series per action),
   ``learning/plan`` (the stochastic shortest path through the cells) with
   ``learning/plan/value`` (its Vssp) and ``learning/plan/cost``, the same path on the learned
-  graph ``learning/graph/plan`` (its first node, the current state, in red),
+  graph (``learning/graph/plan``: its first node, the current state, in red),
   ``learning/episode_steps`` (approach and turn steps so far in this task episode);
 - at episode ends: ``learning/steps/<subtask>``, ``learning/episodes`` (text),
   ``learning/graph/<subtask>`` (the learned transition graph) and
   ``learning/q_table/<subtask>``;
-- static: ``task/frame``, ``task/box``, ``task/cells`` (all 36), ``task/region_a``,
-  ``learning/graph/axes`` (the column and row headings of the graph's layout) and the series
-  styles; ``task/subtask`` whenever the sub-task changes.
+- static: ``task/frame``, ``task/box``, ``task/cells`` (all 36), ``task/region_a``, the
+  learned graph's grid and the series styles; ``task/subtask`` whenever the sub-task changes.
 
-The graph view lays nodes out in its own units, in which a node and its label are tens of
-units wide: the learned graph is drawn on :func:`graph_positions`' grid (a column per bearing
-sector, a row per ring, the state's heading as a position on a clock face in its cell), not at
-the states' task-frame points (metres, which would pile every node onto one spot).
+The learned graph is drawn in a 2D view on :func:`graph_positions`' grid (a column per
+bearing sector, a row per ring, each state at its heading on a clock face in its cell), with
+the cells as boxes and their headings as labels: in the task frame's metres the states of a
+cell lie centimetres apart and pile up into one spot, and a graph view draws every label
+(and a box per entity) over the nodes. Entities: ``learning/graph/<subtask>`` (the states)
+and ``.../edges`` (arrows), ``learning/graph/plan`` and ``.../path``, static
+``learning/graph/cells``, ``learning/graph/region_a`` and ``learning/graph/axes``.
 
 A plan is a fresh path of bounded length each step (never a growing one), and the graph and Q
 tables, which grow with what was learned, are logged only at episode ends.
@@ -95,17 +97,20 @@ DEFAULT_SONAR_ANGLES = tuple(2.0 * math.pi * i / N_SONARS for i in range(N_SONAR
 CAMERA_DRAW_RANGE = 4.0
 """How far (m) the camera's view wedge is drawn when the caller does not say."""
 
-GRAPH_CELL = (100.0, 110.0)
-"""Width and height (graph-view units) of one position cell in the learned graph's layout."""
+GRAPH_CELL = (100.0, 120.0)
+"""Width and height (units of the graph's 2D view, +y down) of a position cell in its grid."""
 
-GRAPH_CLOCK = 34.0
-"""Radius (graph-view units) of the clock face on which a cell's states sit by heading."""
+GRAPH_CLOCK = 36.0
+"""Radius of the clock face on which a cell's states sit by heading (same units)."""
 
-GRAPH_NODE_RADIUS = 5.0
-"""Radius (graph-view units) of a learned state; the plan's are larger."""
+GRAPH_NODE_RADIUS = 4.0
+"""Radius of a learned state (same units); the plan's are larger."""
 
-GRAPH_COLOURS = {"approach": (120, 120, 120), "turn": (230, 140, 30)}
-"""Colours of the learned states of each sub-task in the graph view."""
+GRAPH_COLOURS = {"approach": (90, 90, 90), "turn": (230, 140, 30)}
+"""Colours of the learned states and transitions of each sub-task."""
+
+GRAPH_EDGE_ALPHA = 150
+"""Opacity of the learned transitions' arrows, so crossing ones stay legible."""
 
 STEPS_COLOURS = {"approach": (40, 110, 230), "turn": (230, 140, 30)}
 """Colours of each sub-task's learning curve (``learning/steps/<subtask>``)."""
@@ -269,24 +274,30 @@ class ControllerRecorder:
             return
         edges = np.stack([np.asarray(state), np.asarray(next_state)], axis=1)
         table = np.array(q_table, dtype=np.float32)
-        self._rec.log(f"learning/graph/{subtask}", at, lambda: self._graph(subtask, edges))
+        path = f"learning/graph/{subtask}"
+        self._rec.log(path, at, lambda: self._graph_nodes(subtask, edges))
+        self._rec.log(f"{path}/edges", at, lambda: self._graph_arrows(subtask, edges))
         self._rec.log(f"learning/q_table/{subtask}", at, lambda: [
             self._rec.sdk.Tensor(table, dim_names=("state", "action"))])
 
-    def _graph(self, subtask: str, edges: np.ndarray) -> list[Any]:
-        """The learned states as GraphNodes on the layout grid (ids shown on hover, not as
-        labels, which would cover each other) and the distinct directed edges."""
-        rr = self._rec.sdk
-        pairs = np.unique(edges, axis=0)
-        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-        nodes = np.unique(pairs)
-        return [
-            rr.GraphNodes([str(n) for n in nodes], positions=self._graph_positions[nodes],
-                          labels=[f"s={n}" for n in nodes], show_labels=False,
-                          radii=GRAPH_NODE_RADIUS,
-                          colors=GRAPH_COLOURS.get(subtask, CELL_COLOUR)),
-            rr.GraphEdges([(str(a), str(b)) for a, b in pairs], graph_type="directed"),
-        ]
+    def _graph_nodes(self, subtask: str, edges: np.ndarray) -> list[Any]:
+        """The states of the learned transitions, on the layout grid."""
+        nodes = np.unique(distinct_moves(edges))
+        return [self._rec.sdk.Points2D(
+            self._graph_positions[nodes], radii=GRAPH_NODE_RADIUS,
+            colors=GRAPH_COLOURS.get(subtask, CELL_COLOUR), labels=[f"s={n}" for n in nodes],
+            show_labels=False, draw_order=3.0)]
+
+    def _graph_arrows(self, subtask: str, edges: np.ndarray) -> list[Any]:
+        """The distinct learned transitions as arrows from state to state, shortened at both
+        ends so the heads are not hidden under the nodes."""
+        pairs = distinct_moves(edges)
+        start, end = self._graph_positions[pairs[:, 0]], self._graph_positions[pairs[:, 1]]
+        along = end - start
+        gap = along / np.linalg.norm(along, axis=1, keepdims=True) * 1.5 * GRAPH_NODE_RADIUS
+        colour = (*GRAPH_COLOURS.get(subtask, CELL_COLOUR), GRAPH_EDGE_ALPHA)
+        return [self._rec.sdk.Arrows2D(origins=start + gap, vectors=along - 2 * gap, radii=0.8,
+                                       colors=colour, draw_order=2.0)]
 
     # -- rendering -----------------------------------------------------------------------------
 
@@ -335,25 +346,37 @@ class ControllerRecorder:
             name, colour = str(subtask), STEPS_COLOURS[str(subtask)]
             static(f"learning/steps/{name}", rr.SeriesLines(names=name, colors=colour),
                    rr.SeriesPoints(names=name, colors=colour, marker_sizes=3.0))
-        static("learning/graph/axes", self._graph_axes(rr))
-        static("learning/graph/plan", rr.GraphEdges.from_fields(graph_type="directed"))
+        self._log_graph_grid(rr)
 
-    def _graph_axes(self, rr: Any) -> Any:
-        """Headings of the graph layout's columns (bearing sectors, region A marked) and rows
-        (rings), as labelled nodes around the grid."""
+    def _log_graph_grid(self, rr: Any) -> None:
+        """The learned graph's grid: a box per position cell (region A's in green) and the
+        headings of its columns (bearing from the box) and rows (distance rings)."""
+        static = self._rec.static
         width, height = GRAPH_CELL
+        rings = self.discretiser.n_rings
+        corners = [(sector * width, ring * height) for ring in range(rings)
+                   for sector in range(N_SECTORS)]
+        static("learning/graph/cells", rr.Boxes2D(
+            mins=corners, sizes=[GRAPH_CELL] * len(corners), colors=CELL_COLOUR, radii=0.6,
+            draw_order=1.0))
+        static("learning/graph/region_a", rr.Boxes2D(
+            mins=[(sector * width, 0.0) for sector in REGION_A_SECTORS],
+            sizes=[GRAPH_CELL] * len(REGION_A_SECTORS), colors=REGION_A_COLOUR, radii=1.2,
+            draw_order=1.5))
         bounds = [0.0, *self.discretiser.config.ring_bounds]
-        rings = [f"< {bounds[1]:g} m", *(f"{a:g}-{b:g} m" for a, b in zip(
+        distances = [f"< {bounds[1]:g} m", *(f"{a:g}-{b:g} m" for a, b in zip(
             bounds[1:], bounds[2:], strict=False)), f"> {bounds[-1]:g} m"]
         step = 360 // N_SECTORS
-        columns = [f"{k * step}-{(k + 1) * step}°" + (" A" if k in REGION_A_SECTORS else "")
-                   for k in range(N_SECTORS)]
-        labels = ["bearing from the box:", *columns, *rings]
-        positions = [(-0.6 * width, -0.35 * height),
-                     *(((k + 0.5) * width, -0.35 * height) for k in range(N_SECTORS)),
-                     *((-0.6 * width, (r + 0.5) * height) for r in range(len(rings)))]
-        return rr.GraphNodes([f"axis {i}" for i in range(len(labels))], positions=positions,
-                             labels=labels, show_labels=True, colors=CELL_COLOUR)
+        bearings = [f"{k * step}-{(k + 1) * step}°" + (" A" if k in REGION_A_SECTORS else "")
+                    for k in range(N_SECTORS)]
+        positions = [*(((k + 0.5) * width, -0.25 * height) for k in range(N_SECTORS)),
+                     *((-0.45 * width, (r + 0.5) * height) for r in range(rings))]
+        static("learning/graph/axes", rr.Points2D(
+            positions, radii=0.5, colors=CELL_COLOUR, labels=[*bearings, *distances],
+            show_labels=True))
+        static("learning/graph/plan/path", rr.LineStrips2D.from_fields(
+            radii=2.0, colors=PLAN_COLOUR, draw_order=4.0))
+        static("learning/graph/plan", rr.Points2D.from_fields(draw_order=5.0, show_labels=False))
 
     def _render_ticks(
         self, rows: list[tuple[Odometry, SonarScan | None, BlobList | None]]
@@ -500,25 +523,29 @@ class ControllerRecorder:
              rr.LineStrips3D.columns(strips=strips, labels=labels).partition(lengths)),
             ("learning/plan/value", rr.Scalars.columns(scalars=value)),
             ("learning/plan/cost", rr.Scalars.columns(scalars=cost)),
-            ("learning/graph/plan", self._plan_graph_columns(rr, [row[0] for row in rows])),
+            *self._plan_graph_columns(rr, [row[0] for row in rows]),
         ]
 
-    def _plan_graph_columns(self, rr: Any, paths: list[tuple[int, ...]]) -> list[Any]:
-        """Each plan as nodes (its start, the current state, in red) and edges on the
-        learned graph's layout."""
+    def _plan_graph_columns(
+        self, rr: Any, paths: list[tuple[int, ...]]
+    ) -> list[tuple[str, Any]]:
+        """Each plan on the learned graph's grid: its states (the first, the current state,
+        larger and red) and the path through them."""
         states = np.asarray([s for path in paths for s in path], dtype=np.int64)
         offsets = np.cumsum([0, *map(len, paths)])[:-1]
         first = np.zeros(len(states), dtype=bool)
         first[[offset for offset, path in zip(offsets, paths, strict=True) if path]] = True
         colours = np.where(first[:, None], HIGHLIGHT_COLOUR, PLAN_COLOUR).astype(np.uint8)
-        radii = np.where(first, 2.0 * GRAPH_NODE_RADIUS, 1.5 * GRAPH_NODE_RADIUS)
-        nodes = rr.GraphNodes.columns(
-            node_ids=[str(s) for s in states], positions=self._graph_positions[states],
-            labels=[f"s={s}" for s in states], colors=colours, radii=radii,
-        ).partition([len(path) for path in paths])
-        pairs = [(str(a), str(b)) for path in paths for a, b in zip(path, path[1:], strict=False)]
-        edges = rr.GraphEdges.columns(edges=pairs)  # directed: the static graph type
-        return [*nodes, *edges.partition([max(len(path) - 1, 0) for path in paths])]
+        radii = np.where(first, 2.5 * GRAPH_NODE_RADIUS, 1.5 * GRAPH_NODE_RADIUS)
+        lengths = [len(path) for path in paths]
+        strips = [self._graph_positions[list(path)] for path in paths if path]
+        return [
+            ("learning/graph/plan", rr.Points2D.columns(
+                positions=self._graph_positions[states], colors=colours, radii=radii,
+                labels=[f"s={s}" for s in states]).partition(lengths)),
+            ("learning/graph/plan/path", rr.LineStrips2D.columns(strips=strips).partition(
+                [1 if path else 0 for path in paths])),
+        ]
 
 
 # -- geometry of the task view ---------------------------------------------------------------
@@ -564,10 +591,17 @@ def state_positions(discretiser: Discretiser) -> np.ndarray:
     return positions
 
 
+def distinct_moves(edges: np.ndarray) -> np.ndarray:
+    """The distinct ``(state, next_state)`` rows of ``edges`` that change the state."""
+    pairs = np.unique(edges, axis=0)
+    return pairs[pairs[:, 0] != pairs[:, 1]]
+
+
 def graph_positions(discretiser: Discretiser) -> np.ndarray:
-    """(states, 2) places (graph-view units, +y down) of each full state id in the learned
-    graph's layout: column = bearing sector, row = ring (nearest the box on top), and within
-    the cell a point on a clock face at the state's heading (counter-clockwise from +x)."""
+    """(states, 2) places (2D view units, +y down) of each full state id in the learned
+    graph's grid: column = bearing sector, row = ring (nearest the box on top), and within
+    the cell a point on a clock face at the state's heading (counter-clockwise from +x, which
+    points to the right)."""
     width, height = GRAPH_CELL
     positions = np.empty((discretiser.n_states, 2))
     for state in range(discretiser.n_states):

@@ -100,15 +100,10 @@ def default_blueprint() -> rrb.Blueprint:
                                                      end=TimeRangeBoundary.infinite())),
         plot_legend=rrb.PlotLegend(visible=False),
     )
-    graph = rrb.GraphView(
-        name="Learned transitions (column: bearing, row: ring, clock: heading; plan in blue)",
+    graph = rrb.Spatial2DView(
+        name="Learned transitions: column = bearing, row = distance, clock = heading "
+        "(approach grey, turn orange; plan blue from the current state, red)",
         origin="learning/graph",
-        # the nodes stay where the recorder put them: no force moves them
-        force_link=rrb.archetypes.ForceLink(enabled=False),
-        force_many_body=rrb.archetypes.ForceManyBody(enabled=False),
-        force_position=rrb.archetypes.ForcePosition(enabled=False),
-        force_collision_radius=rrb.archetypes.ForceCollisionRadius(enabled=False),
-        force_center=rrb.archetypes.ForceCenter(enabled=False),
     )
     values = rrb.Tabs(
         _current("Q(s, a)", ["+ learning/q"]),

@@ -148,6 +148,11 @@ def test_plan_and_steps_series_for_each_episode(run: Run) -> None:
     assert run.contents["/learning/graph/approach"].rows == sum(
         end.subtask == "approach" for end in learned
     )
+    assert run.contents["/learning/graph/approach/edges"].rows == run.contents[
+        "/learning/graph/approach"].rows
+    assert run.contents["/learning/graph/plan"].rows == run.contents["/learning/plan"].rows
+    for grid in ("cells", "region_a", "axes"):
+        assert run.contents[f"/learning/graph/{grid}"].static
     assert run.contents["/learning/q_table/approach"].rows >= 1
 
 

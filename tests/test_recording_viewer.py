@@ -241,6 +241,12 @@ def boundaries(view: Any) -> dict[str, tuple[str, str]]:
     return kinds
 
 
+def field(view: Any, archetype: str, name: str) -> list[Any]:
+    """One field of one of a view's property archetypes, as a list."""
+    values: list[Any] = getattr(view.properties[archetype], name).as_arrow_array().to_pylist()
+    return values
+
+
 def test_blueprint_shows_curve_graph_plan_and_values() -> None:
     blueprint = default_blueprint()
     shown = views(blueprint.root_container)
@@ -248,14 +254,14 @@ def test_blueprint_shows_curve_graph_plan_and_values() -> None:
     curve = by_origin["learning/steps"]
     assert isinstance(curve, rrb.TimeSeriesView)
     assert boundaries(curve) == {t: ("Infinite", "Infinite") for t in TIMELINES}  # whole run
-    assert curve.properties["PlotLegend"].visible.as_arrow_array().to_pylist() == [False]
-    graph = by_origin["learning/graph"]
-    assert isinstance(graph, rrb.GraphView)
-    for force in ("ForceLink", "ForceManyBody", "ForcePosition", "ForceCenter"):
-        assert graph.properties[force].enabled.as_arrow_array().to_pylist() == [False]
+    assert field(curve, "PlotLegend", "visible") == [False]
+    graph = by_origin["learning/graph"]  # the learned graph, its grid and the plan on it
+    assert isinstance(graph, rrb.Spatial2DView)
+    assert str(graph.contents) == "$origin/**"
     task = next(view for view in shown.values() if "plan" in str(view.name).lower()
                 and isinstance(view, rrb.Spatial3DView))
-    assert "+ learning/plan" in task.contents
+    contents: Any = task.contents
+    assert "+ learning/plan" in contents
     current = [view for view in shown.values() if "learning/q" in str(view.contents)
                or "learning/vssp" in str(view.contents)]
     assert len(current) == 2
