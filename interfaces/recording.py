@@ -34,6 +34,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import uuid
@@ -661,13 +662,23 @@ def view_main(argv: list[str]) -> int:
                 kind = " + static" if info.static else ""
                 print(f"  {entity}: {info.rows} rows on {timelines}{kind}")
         return 0
-    if args.web is not None:
-        return serve_web(lambda ports: viewer_command(files, web=ports), args.web,
-                         describe=web_help)
-    if not has_display():
+    if args.web is None and not has_display():
         print(headless_help(files))
         return 0
-    return run_viewer(viewer_command(files))
+    with tempfile.TemporaryDirectory(prefix="sspql-view-") as folder:
+        opened = [*files, layout_file(Path(folder))]
+        if args.web is not None:
+            return serve_web(lambda ports: viewer_command(opened, web=ports), args.web,
+                             describe=web_help)
+        return run_viewer(viewer_command(opened))
+
+
+def layout_file(folder: Path) -> Path:
+    """Today's default layout as a blueprint file in ``folder``, opened with the recording so
+    a recording made before a layout change is shown with the current one too."""
+    path = folder / "layout.rbl"
+    _default_blueprint().save(APP_ID, path)
+    return path
 
 
 def run_viewer(command: list[str]) -> int:

@@ -324,12 +324,19 @@ def test_view_without_display_says_how(
 def test_view_with_display_opens_the_recording(
     run_dir: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    commands: list[list[str]] = []
+    commands: list[tuple[list[str], bytes]] = []
+
+    def viewer(command: list[str]) -> int:
+        commands.append((command, Path(command[2]).read_bytes()[:4]))  # while it exists
+        return 0
+
     monkeypatch.setattr(recording, "has_display", lambda: True)
-    monkeypatch.setattr(recording, "run_viewer", lambda command: commands.append(command) or 0)
+    monkeypatch.setattr(recording, "run_viewer", viewer)
     assert view_main([str(run_dir)]) == 0
-    (native,) = commands
-    assert native[1:] == [str(run_dir / "recording.rrd")]
+    ((native, layout),) = commands
+    assert native[1] == str(run_dir / "recording.rrd")
+    assert native[2].endswith("layout.rbl") and layout == b"RRF2"  # today's layout, saved
+    assert not Path(native[2]).exists()  # and removed when the viewer closed
 
 
 def test_web_viewer_command_serves_on_both_ports(run_dir: Path) -> None:
