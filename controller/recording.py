@@ -97,10 +97,10 @@ DEFAULT_SONAR_ANGLES = tuple(2.0 * math.pi * i / N_SONARS for i in range(N_SONAR
 CAMERA_DRAW_RANGE = 4.0
 """How far (m) the camera's view wedge is drawn when the caller does not say."""
 
-GRAPH_CELL = (100.0, 120.0)
+GRAPH_CELL = (100.0, 150.0)
 """Width and height (units of the graph's 2D view, +y down) of a position cell in its grid."""
 
-GRAPH_CLOCK = 36.0
+GRAPH_CLOCK = 42.0
 """Radius of the clock face on which a cell's states sit by heading (same units)."""
 
 GRAPH_NODE_RADIUS = 4.0
@@ -369,8 +369,8 @@ class ControllerRecorder:
         step = 360 // N_SECTORS
         bearings = [f"{k * step}-{(k + 1) * step}°" + (" A" if k in REGION_A_SECTORS else "")
                     for k in range(N_SECTORS)]
-        positions = [*(((k + 0.5) * width, -0.25 * height) for k in range(N_SECTORS)),
-                     *((-0.45 * width, (r + 0.5) * height) for r in range(rings))]
+        positions = [*(((k + 0.5) * width, -0.15 * height) for k in range(N_SECTORS)),
+                     *((-0.5 * width, (r + 0.5) * height) for r in range(rings))]
         static("learning/graph/axes", rr.Points2D(
             positions, radii=0.5, colors=CELL_COLOUR, labels=[*bearings, *distances],
             show_labels=True))

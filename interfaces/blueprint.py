@@ -101,15 +101,15 @@ def default_blueprint() -> rrb.Blueprint:
         plot_legend=rrb.PlotLegend(visible=False),
     )
     graph = rrb.Spatial2DView(
-        name="Learned transitions: column = bearing, row = distance, clock = heading "
-        "(approach grey, turn orange; plan blue from the current state, red)",
+        name="Learned transitions (column: bearing, row: distance, clock: heading; "
+        "approach grey, turn orange; plan blue from the state now, red)",
         origin="learning/graph",
     )
     values = rrb.Tabs(
-        _current("Q(s, a)", ["+ learning/q"]),
-        _current("Vssp(s, a) and the plan's value", ["+ learning/vssp", "+ learning/plan/value"]),
-        _current("Steps in this episode", ["+ learning/episode_steps"]),
-        _current("Discrete state", ["+ task/state"]),
+        _current("Q(s,·)", ["+ learning/q"]),
+        _current("Vssp(s,·)", ["+ learning/vssp", "+ learning/plan/value"]),
+        _current("steps so far", ["+ learning/episode_steps"]),
+        _current("state id", ["+ task/state"]),
     )
     text = rrb.TextLogView(
         name="Log",
@@ -119,7 +119,7 @@ def default_blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(world, task, curve, column_shares=[1, 1, 1]),
-            rrb.Horizontal(graph, values, text, column_shares=[5, 3, 3]),
+            rrb.Horizontal(graph, values, text, column_shares=[6, 3, 3]),
             row_shares=[11, 9],
         ),
         rrb.BlueprintPanel(state="collapsed"),
