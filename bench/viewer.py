@@ -123,16 +123,18 @@ def changed_fraction(first: bytes, second: bytes) -> float:
     return float(np.count_nonzero(a != b)) / a.size
 
 
-def look(browser: Chromium, url: str, *, wait: float, interval: float
+def look(browser: Chromium, url: str, *, wait: float, interval: float, latest: Path
          ) -> tuple[bytes, bool, float, int]:
-    """Open ``url`` and screenshot until the page settles or ``wait`` s pass: the last
-    screenshot, whether it settled, after how long (s), and how many were taken."""
+    """Open ``url`` and screenshot until the page settles or ``wait`` s pass (each one is
+    also written to ``latest``, to watch the progress): the last screenshot, whether it
+    settled, after how long (s), and how many were taken."""
     started = time.monotonic()
     browser.open(url)
     previous, shots = b"", 0
     while True:
         time.sleep(interval)
         png = browser.screenshot()
+        save(png, latest)
         shots += 1
         elapsed = time.monotonic() - started
         change = changed_fraction(previous, png) if previous else 1.0
@@ -154,7 +156,8 @@ def measure(run: Path, out: Path, executable: str, *, wait: float, interval: flo
     try:
         print(f"viewer link after {url_after:.1f} s: {url}", flush=True)
         with Chromium(executable, width=size[0], height=size[1]) as browser:
-            png, settled, settled_after, shots = look(browser, url, wait=wait, interval=interval)
+            png, settled, settled_after, shots = look(browser, url, wait=wait, interval=interval,
+                                                      latest=out / "viewer-latest.png")
     finally:
         code = stop(view)
     found = URL.search(url)
