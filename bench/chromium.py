@@ -163,9 +163,10 @@ class Chromium:
             raise BrowserError(f"{expression}: {reply['exceptionDetails'].get('text')}")
         return reply["result"].get("value")
 
-    def screenshot(self) -> bytes:
-        """A PNG of the page as it is drawn now."""
-        return base64.b64decode(self.call("Page.captureScreenshot", {"format": "png"})["data"])
+    def screenshot(self, *, timeout: float = REPLY_TIMEOUT_S) -> bytes:
+        """A PNG of the page as it is drawn next (waiting up to ``timeout`` s for a frame)."""
+        reply = self.call("Page.captureScreenshot", {"format": "png"}, timeout=timeout)
+        return base64.b64decode(reply["data"])
 
     def close(self) -> None:
         """Close the browser, kill it if it lingers, delete its profile."""
@@ -179,6 +180,8 @@ class Chromium:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(self.process.pid, signal.SIGKILL)
                 self.process.wait()
+        with contextlib.suppress(ProcessLookupError):  # helpers left in its group (crashpad)
+            os.killpg(self.process.pid, signal.SIGKILL)
         for fd in (self._commands, self._replies):
             with contextlib.suppress(OSError):
                 os.close(fd)

@@ -32,7 +32,7 @@ import numpy as np
 
 from bench.chromium import BrowserError, Chromium, find_chromium, save
 from interfaces.recording import recording_files
-from interfaces.viewer import port_free
+from interfaces.viewer import Stopped, exit_code, port_free, stop_signals
 
 SETTLED_FRACTION = 0.002
 """Fraction of pixels two screenshots may differ in and still count as the same picture
@@ -133,7 +133,8 @@ def look(browser: Chromium, url: str, *, wait: float, interval: float, latest: P
     previous, shots = b"", 0
     while True:
         time.sleep(interval)
-        png = browser.screenshot()
+        # a page busy loading draws its next frame late: wait for it as long as --wait allows
+        png = browser.screenshot(timeout=max(wait - (time.monotonic() - started), interval))
         save(png, latest)
         shots += 1
         elapsed = time.monotonic() - started
@@ -208,13 +209,18 @@ def main(argv: list[str]) -> int:
               "(apt-get install -y chromium)")
         return 0
     try:
-        args.out.mkdir(parents=True, exist_ok=True)
-        run = args.recording or make_recording(args.out / "run", args.episodes, args.seed)
-        result = measure(run, args.out, executable, wait=args.wait, interval=args.interval,
-                         size=args.size)
+        with stop_signals():  # SIGTERM, like Ctrl-C, closes Chromium and stops the viewer
+            args.out.mkdir(parents=True, exist_ok=True)
+            run = args.recording or make_recording(args.out / "run", args.episodes, args.seed)
+            result = measure(run, args.out, executable, wait=args.wait,
+                             interval=args.interval, size=args.size)
     except (OSError, RuntimeError, BrowserError, subprocess.CalledProcessError) as error:
         print(f"sspql bench viewer: {error}", file=sys.stderr)
         return 1
+    except (KeyboardInterrupt, Stopped) as interrupt:
+        print("sspql bench viewer: interrupted; the last screenshot is in "
+              f"{args.out / 'viewer-latest.png'}", file=sys.stderr)
+        return exit_code(interrupt)
     (args.out / "viewer.json").write_text(json.dumps(asdict(result), indent=2) + "\n")
     state = "settled" if result.settled else "still changing"
     print(f"recording:  {', '.join(result.recording)} ({result.recording_bytes / 2**20:.1f} MiB)")
