@@ -350,7 +350,8 @@ class ControllerRecorder:
 
     def _log_graph_grid(self, rr: Any) -> None:
         """The learned graph's grid: a box per position cell (region A's in green) and the
-        headings of its columns (bearing from the box) and rows (distance rings)."""
+        headings of its columns (bearing from the box) and rows (distance rings), short
+        enough to stay apart over cells some 60 pixels wide."""
         static = self._rec.static
         width, height = GRAPH_CELL
         rings = self.discretiser.n_rings
@@ -367,8 +368,7 @@ class ControllerRecorder:
         distances = [f"< {bounds[1]:g} m", *(f"{a:g}-{b:g} m" for a, b in zip(
             bounds[1:], bounds[2:], strict=False)), f"> {bounds[-1]:g} m"]
         step = 360 // N_SECTORS
-        bearings = [f"{k * step}-{(k + 1) * step}°" + (" A" if k in REGION_A_SECTORS else "")
-                    for k in range(N_SECTORS)]
+        bearings = [f"{k * step}-{(k + 1) * step}°" for k in range(N_SECTORS)]
         positions = [*(((k + 0.5) * width, -0.15 * height) for k in range(N_SECTORS)),
                      *((-0.5 * width, (r + 0.5) * height) for r in range(rings))]
         static("learning/graph/axes", rr.Points2D(

@@ -101,8 +101,8 @@ def default_blueprint() -> rrb.Blueprint:
         plot_legend=rrb.PlotLegend(visible=False),
     )
     graph = rrb.Spatial2DView(
-        name="Learned transitions (column: bearing, row: distance, clock: heading; "
-        "approach grey, turn orange; plan blue from the state now, red)",
+        name="Learned transitions (column: bearing, row: distance, clock: heading, green: "
+        "region A; approach grey, turn orange; plan blue from the state now, red)",
         origin="learning/graph",
     )
     values = rrb.Tabs(
