@@ -11,12 +11,18 @@ which is what random tie-breaking does on average) is scored:
 
 Measured per run: episodes and environment steps until the greedy score first reaches 95% of
 optimal (:func:`bench.ground_truth.target_score`), and from when it stays there to the end of
-the run (a noisy learner may touch the target once by luck), the final score, steps per
-episode, and the learner's own compute per step (wall time of training minus the env's
-``step``/``reset``).
-Summaries give the mean and a 95% Student-t interval over seeds. Results: ``DIR/<env>.json``
-and ``DIR/<env>.png``; ``--report`` then rewrites ``bench/REPORT.md`` from every result in DIR
-(see :mod:`bench.report`).
+the run (a noisy learner may touch the target once by luck), the final score (the mean of the
+last :data:`FINAL_FRACTION` of the evaluations, since one evaluation of a learner that still
+changes its policy is noise), steps per episode, and the learner's own compute per step (wall
+time of training minus the env's ``step``/``reset``).
+Summaries give the mean and a 95% Student-t interval over seeds, clipped to the range the
+figure can take (a score to the env's worst and optimal score, a count of episodes to the
+budget); seeds that reach the target are counted with a Wilson interval.
+
+The toy-text envs run by default with the budget and parameters of :data:`ENV_SETTINGS`
+(chosen so that every learner converges; ``--episodes``, ``--eval-every``, ``--max-steps`` and
+``--param`` override them). Results: ``DIR/<env>.json`` and ``DIR/<env>.png``; ``--report``
+then rewrites ``bench/REPORT.md`` from every result in DIR (see :mod:`bench.report`).
 """
 
 from __future__ import annotations
@@ -35,8 +41,16 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
-from bench.ground_truth import TabularMDP, optimal_score, policy_score, tabular_mdp, target_score
-from bench.stats import interval
+from bench.ground_truth import (
+    TabularMDP,
+    optimal_score,
+    policy_score,
+    score_range,
+    tabular_mdp,
+    target_score,
+)
+from bench.report import plot, write_report
+from bench.stats import fmt, interval, wilson
 from controller.learning import LEARNERS, Agent, learner_config, make_agent, train
 from sim.progress import ProgressBar
 
@@ -44,6 +58,27 @@ FloatArray = npt.NDArray[np.float64]
 
 TOY_TEXT = ("FrozenLake-v1", "FrozenLake8x8-v1", "Taxi-v4", "CliffWalking-v1")
 """The ground-truth envs of the report."""
+
+FINAL_FRACTION = 0.1
+"""The final score of a run is the mean of its last 10% of evaluations (at least one)."""
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    """The default budget and learner parameters of one env's comparison, and why."""
+
+    episodes: int
+    eval_every: int
+    max_steps: int | None
+    params: tuple[str, ...]
+    """``--param`` assignments, applied to every chosen learner that has the key."""
+    why: str
+    budgets: dict[str, int] = field(default_factory=dict)
+    """Learners that run fewer episodes than ``episodes`` (their curves flat long before)."""
+
+
+ENV_SETTINGS: dict[str, EnvSettings] = {}
+"""Per-env defaults; each ``why`` names the measurement in bench/REPORT.md behind it."""
 
 
 class TimedEnv(gym.Wrapper[Any, Any, Any, Any]):
@@ -118,6 +153,14 @@ class Setting:
     eval_every: int
     rollouts: int
     optimal: float | None
+    note: str = ""
+    """Why the budget and parameters are what they are (the env's ``ENV_SETTINGS.why``)."""
+    budgets: dict[str, int] = field(default_factory=dict)
+    """Per-learner episode budgets in place of ``episodes``."""
+
+    def episodes_of(self, learner: str) -> int:
+        """The episode budget of ``learner``."""
+        return self.budgets.get(learner, self.episodes)
 
 
 def make_env(setting: Setting) -> gym.Env[Any, Any]:
@@ -147,8 +190,9 @@ def run_one(
     episode_returns: list[float] = []
     eval_episodes, eval_steps, scores = [0], [0], [score(agent)]
     train_seconds = 0.0
-    while agent.episodes < setting.episodes:
-        chunk = min(setting.eval_every, setting.episodes - agent.episodes)
+    episodes = setting.episodes_of(learner)
+    while agent.episodes < episodes:
+        chunk = min(setting.eval_every, episodes - agent.episodes)
         start = time.perf_counter()
         episode_steps += train(
             agent,
@@ -175,10 +219,17 @@ def run_one(
         "steps_to_target": None if reached is None else eval_steps[reached],
         "episodes_to_hold": None if held is None else eval_episodes[held],
         "steps_to_hold": None if held is None else eval_steps[held],
-        "final_score": scores[-1],
+        "final_score": float(np.mean(scores[-final_window(len(scores)) :])),
+        "last_score": scores[-1],
         "agent_us_per_step": 1e6 * (train_seconds - env.seconds) / max(agent.steps, 1),
         "env_us_per_step": 1e6 * env.seconds / max(agent.steps, 1),
     }
+
+
+def final_window(evaluations: int) -> int:
+    """How many of a run's last evaluations make its final score (the first one, of the
+    untrained agent, is never among them unless it is the only one)."""
+    return max(1, round(FINAL_FRACTION * (evaluations - 1)))
 
 
 def _size(space: gym.Space[Any]) -> int:
@@ -204,14 +255,33 @@ def _holds_from(scores: list[float], optimum: float | None) -> int | None:
     return start if start < len(scores) else None
 
 
-def summarise(runs: list[dict[str, Any]], episodes: int) -> dict[str, Any]:
-    """Mean and 95% interval over seeds of each metric (not-reached runs counted apart)."""
+def summarise(
+    runs: list[dict[str, Any]], episodes: int, score_bounds: tuple[float, float] | None = None
+) -> dict[str, Any]:
+    """Mean and 95% interval over seeds of each metric (not-reached runs counted apart).
 
-    def stat(values: list[float]) -> dict[str, float | None]:
+    Intervals are clipped to what each figure can be: scores to ``score_bounds`` (the env's
+    worst and optimal score), episodes to ``[0, episodes]``, counts to be non-negative. The
+    fractions of seeds that reach and that hold the target get Wilson intervals.
+    """
+    budget = (0.0, float(episodes))
+    positive = (0.0, math.inf)
+
+    def stat(values: list[float], bounds: tuple[float, float] | None) -> dict[str, Any]:
         if not values:
-            return {"mean": None, "low": None, "high": None}
-        mean, low, high = interval(values)
-        return {"mean": float(mean), "low": float(low), "high": float(high)}
+            return {"mean": None, "low": None, "high": None, "min": None, "max": None}
+        mean, low, high = interval(values, bounds)
+        return {
+            "mean": float(mean),
+            "low": float(low),
+            "high": float(high),
+            "min": float(min(values)),
+            "max": float(max(values)),
+        }
+
+    def share(count: int) -> dict[str, float]:
+        low, high = wilson(count, len(runs))
+        return {"mean": count / len(runs), "low": low, "high": high}
 
     reached = [r for r in runs if r["episodes_to_target"] is not None]
     held = [r for r in runs if r["episodes_to_hold"] is not None]
@@ -219,21 +289,30 @@ def summarise(runs: list[dict[str, Any]], episodes: int) -> dict[str, Any]:
         "reached": len(reached),
         "held": len(held),
         "runs": len(runs),
-        "episodes_to_target": stat([r["episodes_to_target"] for r in reached]),
-        "steps_to_target": stat([r["steps_to_target"] for r in reached]),
-        "episodes_to_hold": stat([r["episodes_to_hold"] for r in held]),
-        "steps_to_hold": stat([r["steps_to_hold"] for r in held]),
-        "final_score": stat([r["final_score"] for r in runs]),
-        "total_steps": stat([float(sum(r["episode_steps"])) for r in runs]),
-        "agent_us_per_step": stat([r["agent_us_per_step"] for r in runs]),
+        "reached_share": share(len(reached)),
+        "held_share": share(len(held)),
+        "episodes_to_target": stat([r["episodes_to_target"] for r in reached], budget),
+        "steps_to_target": stat([r["steps_to_target"] for r in reached], positive),
+        "episodes_to_hold": stat([r["episodes_to_hold"] for r in held], budget),
+        "steps_to_hold": stat([r["steps_to_hold"] for r in held], positive),
+        "final_score": stat([r["final_score"] for r in runs], score_bounds),
+        "total_steps": stat([float(sum(r["episode_steps"])) for r in runs], positive),
+        "agent_us_per_step": stat([r["agent_us_per_step"] for r in runs], positive),
         "episodes": episodes,
     }
 
 
-def learner_params(agents: list[str], assignments: list[str]) -> dict[str, dict[str, Any]]:
-    """``key=value`` (for every learner that has the key) or ``learner:key=value``."""
+def learner_params(
+    agents: list[str], assignments: list[str], defaults: tuple[str, ...] = ()
+) -> dict[str, dict[str, Any]]:
+    """``key=value`` (for every learner that has the key) or ``learner:key=value``.
+
+    ``defaults`` (an env's :data:`ENV_SETTINGS` parameters) come first and set a key only for
+    the chosen learners that have it; ``assignments`` (the user's) then override them, and one
+    that no chosen learner can take is an error.
+    """
     params: dict[str, dict[str, Any]] = {name: {} for name in agents}
-    for assignment in assignments:
+    for assignment in (*defaults, *assignments):
         target, _, value_text = assignment.partition("=")
         if not value_text:
             raise ValueError(f"--param {assignment!r}: expected key=value or learner:key=value")
@@ -247,10 +326,11 @@ def learner_params(agents: list[str], assignments: list[str]) -> dict[str, dict[
             if learner
             else [n for n in agents if key in LEARNERS[n].config_type.__struct_fields__]
         )
-        if not names or (learner and learner not in params):
+        if assignment in assignments and (not names or (learner and learner not in params)):
             raise ValueError(f"--param {assignment!r}: no chosen learner has parameter {key!r}")
         for name in names:
-            params[name][key] = value
+            if name in params:
+                params[name][key] = value
     for name, chosen in params.items():
         learner_config(name, **chosen)  # fail now, naming the bad parameter
     return params
@@ -266,7 +346,11 @@ def compare(
             raise ValueError(f"{setting.env_id} needs Discrete spaces, has {space}")
     mdp = tabular_mdp(probe, setting.max_steps) if hasattr(probe.unwrapped, "P") else None
     optimum = optimal_score(mdp) if mdp is not None else setting.optimal
-    progress = ProgressBar(len(agents) * setting.seeds * setting.episodes, f"{setting.env_id}")
+    bounds = score_range(mdp) if mdp is not None else None
+    if bounds is None and optimum is not None:
+        bounds = (-math.inf, optimum)
+    total = setting.seeds * sum(setting.episodes_of(name) for name in agents)
+    progress = ProgressBar(total, f"{setting.env_id}")
     learners: dict[str, Any] = {}
     for name in agents:
         runs = [
@@ -276,7 +360,8 @@ def compare(
             "params": params[name],
             "config": msgspec.to_builtins(learner_config(name, **params[name])),
             "runs": runs,
-            "summary": summarise(runs, setting.episodes),
+            "episodes": setting.episodes_of(name),
+            "summary": summarise(runs, setting.episodes_of(name), bounds),
         }
     progress.close()
     return {
@@ -293,6 +378,9 @@ def compare(
         else ("given (--optimal)" if setting.optimal is not None else None),
         "optimal": optimum,
         "target": None if optimum is None else target_score(optimum),
+        "score_range": None if bounds is None else [bounds[0], bounds[1]],
+        "final_fraction": FINAL_FRACTION,
+        "settings_note": setting.note,
         "learners": learners,
     }
 
@@ -303,55 +391,6 @@ def slug(env_id: str, env_kwargs: dict[str, Any]) -> str:
     return (env_id + extra).replace("/", "_")
 
 
-def plot(result: dict[str, Any], path: Path) -> None:
-    """Greedy score vs episodes and vs env steps, and steps per episode (mean, 95% band)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axes = plt.subplots(1, 3, figsize=(16, 4.5))
-    for name, entry in result["learners"].items():
-        runs = entry["runs"]
-        episodes = runs[0]["eval_episodes"]
-        mean, low, high = interval([r["scores"] for r in runs])
-        (line,) = axes[0].plot(episodes, mean, label=name)
-        axes[0].fill_between(episodes, low, high, color=line.get_color(), alpha=0.12)
-        steps = np.mean([r["eval_steps"] for r in runs], axis=0)
-        axes[1].plot(steps, mean, color=line.get_color(), label=name)
-        per_episode = [r["episode_steps"] for r in runs]
-        mean_steps, low_steps, high_steps = interval(per_episode)
-        window = max(1, len(mean_steps) // 50)
-        smooth = np.convolve(mean_steps, np.ones(window) / window, mode="valid")
-        x = np.arange(smooth.size) + window
-        axes[2].plot(x, smooth, color=line.get_color(), label=name)
-        if window == 1:
-            axes[2].fill_between(x, low_steps, high_steps, color=line.get_color(), alpha=0.12)
-    for axis in axes[:2]:
-        if result["optimal"] is not None:
-            axis.axhline(result["optimal"], color="black", linestyle="--", label="optimal")
-            axis.axhline(result["target"], color="gray", linestyle=":", label="95% of optimal")
-        axis.set_ylabel("greedy score (expected return)")
-    if result["optimal"] is not None:  # the first panel zooms on the last 20 gaps to target
-        gap = result["optimal"] - result["target"]
-        axes[0].set_ylim(result["optimal"] - 20 * gap, result["optimal"] + 2 * gap)
-        axes[0].set_title("near the optimum (zoomed)", fontsize=9)
-    axes[0].set_xlabel("episodes")
-    axes[1].set_xlabel("environment steps")
-    axes[1].set_xscale("symlog", linthresh=100)
-    axes[1].set_xlim(left=0)
-    axes[2].set_xlabel("episode")
-    axes[2].set_ylabel("steps per episode (moving mean)")
-    axes[0].legend(fontsize=8)
-    figure.suptitle(
-        f"{result['env']} {result['env_kwargs'] or ''}: mean and 95% interval "
-        f"over {len(result['seeds'])} seeds"
-    )
-    figure.tight_layout()
-    figure.savefig(path, dpi=90)
-    plt.close(figure)
-
-
 def summary_lines(result: dict[str, Any]) -> list[str]:
     """One line per learner: the headline numbers, for stdout."""
     lines = [f"{result['env']}: optimal {result['optimal']}, target {result['target']}"]
@@ -359,18 +398,11 @@ def summary_lines(result: dict[str, Any]) -> list[str]:
         s = entry["summary"]
         lines.append(
             f"  {name:22s} reached {s['reached']}/{s['runs']}"
-            f"  episodes {_fmt(s['episodes_to_target'])}  steps {_fmt(s['steps_to_target'])}"
-            f"  held {s['held']}/{s['runs']} from {_fmt(s['episodes_to_hold'])} episodes"
-            f"  final {_fmt(s['final_score'])}  {_fmt(s['agent_us_per_step'])} us/step"
+            f"  episodes {fmt(s['episodes_to_target'])}  steps {fmt(s['steps_to_target'])}"
+            f"  held {s['held']}/{s['runs']} from {fmt(s['episodes_to_hold'])} episodes"
+            f"  final {fmt(s['final_score'])}  {fmt(s['agent_us_per_step'])} us/step"
         )
     return lines
-
-
-def _fmt(stat: dict[str, float | None]) -> str:
-    mean, low, high = stat["mean"], stat["low"], stat["high"]
-    if mean is None or low is None or high is None:
-        return "-"
-    return f"{mean:.4g} [{low:.4g}, {high:.4g}]" if math.isfinite(high - low) else f"{mean:.4g}"
 
 
 def main(argv: list[str]) -> int:
@@ -388,18 +420,25 @@ def main(argv: list[str]) -> int:
         help=f"comma-separated learners (default: all: {','.join(LEARNERS)})",
     )
     parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--episodes", type=int, default=500)
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="training episodes per run (default: the env's ENV_SETTINGS, else 500)",
+    )
     parser.add_argument(
         "--max-steps",
         type=int,
         default=None,
-        help="cap on steps per episode (needed for envs without a limit)",
+        help="cap on steps per episode (needed for envs without a limit; "
+        "default: the env's ENV_SETTINGS)",
     )
     parser.add_argument(
         "--eval-every",
         type=int,
         default=None,
-        help="episodes between greedy evaluations (default: episodes / 100)",
+        help="episodes between greedy evaluations (default: the env's ENV_SETTINGS, "
+        "else episodes / 100)",
     )
     parser.add_argument(
         "--rollouts",
@@ -418,7 +457,7 @@ def main(argv: list[str]) -> int:
         action="append",
         default=[],
         help="learner parameter: key=value (all learners having it) or "
-        "learner:key=value; repeatable",
+        "learner:key=value; repeatable; applied after the env's ENV_SETTINGS parameters",
     )
     parser.add_argument(
         "--tag", default="", help="suffix of the result files, to keep variants of one env apart"
@@ -438,22 +477,12 @@ def main(argv: list[str]) -> int:
             unknown = [a for a in agents if a not in LEARNERS]
             if unknown:
                 raise ValueError(f"unknown learner {unknown[0]!r}; known: {', '.join(LEARNERS)}")
-            params = learner_params(agents, args.param)
             env_kwargs = json.loads(args.env_kwargs)
-            if args.seeds < 1 or args.episodes < 1:
-                raise ValueError("--seeds and --episodes must be >= 1")
+            defaults = None if env_kwargs else ENV_SETTINGS.get(args.env)
+            params = learner_params(agents, args.param, defaults.params if defaults else ())
+            setting = _setting(args, env_kwargs, defaults)
         except (ValueError, json.JSONDecodeError) as error:
             parser.error(str(error))
-        setting = Setting(
-            args.env,
-            env_kwargs,
-            args.episodes,
-            args.seeds,
-            args.max_steps,
-            args.eval_every or max(1, args.episodes // 100),
-            args.rollouts,
-            args.optimal,
-        )
         result = compare(setting, agents, params)
         name = slug(args.env, env_kwargs) + (f"_{args.tag}" if args.tag else "")
         result["tag"] = args.tag
@@ -464,11 +493,40 @@ def main(argv: list[str]) -> int:
     elif not args.report:
         parser.error("give --env (and optionally --report), or --report alone")
     if args.report:
-        from bench.report import write_report
-
         path = write_report(args.out)
         print(f"wrote {path}")
     return 0
+
+
+def _setting(
+    args: argparse.Namespace, env_kwargs: dict[str, Any], defaults: EnvSettings | None
+) -> Setting:
+    """The run's setting: the command line's values, else the env's defaults (ValueError).
+
+    ``--episodes`` replaces the env's whole budget (every learner runs that many, evaluated
+    every hundredth unless ``--eval-every`` says otherwise).
+    """
+    budgets: dict[str, int]
+    if defaults is not None and args.episodes is None:
+        episodes, budgets, every = defaults.episodes, defaults.budgets, defaults.eval_every
+    else:
+        episodes = 500 if args.episodes is None else args.episodes
+        budgets, every = {}, max(1, episodes // 100)
+    eval_every = every if args.eval_every is None else args.eval_every
+    if args.seeds < 1 or episodes < 1 or eval_every < 1:
+        raise ValueError("--seeds, --episodes and --eval-every must be >= 1")
+    return Setting(
+        args.env,
+        env_kwargs,
+        episodes,
+        args.seeds,
+        defaults.max_steps if args.max_steps is None and defaults else args.max_steps,
+        eval_every,
+        args.rollouts,
+        args.optimal,
+        defaults.why if defaults else "",
+        budgets,
+    )
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@ Gymnasium's toy-text envs (FrozenLake, Taxi, CliffWalking) publish their dynamic
 builds a :class:`TabularMDP` and computes, exactly (no sampling):
 
 - the optimal score: the largest expected undiscounted return within the episode's horizon
-  (its time limit, or the cap the benchmark imposes), by backward induction over the horizon;
+  (its time limit, or the cap the benchmark imposes), by backward induction over the horizon,
+  and likewise the worst, so the range of every policy's score is known;
 - the score of any stationary policy (a distribution over actions per state) over the same
   horizon, from the env's initial-state distribution.
 
@@ -91,10 +92,22 @@ def _initial_distribution(inner: Any, n_states: int) -> FloatArray:
 
 def optimal_score(mdp: TabularMDP) -> float:
     """The best expected return within the horizon (backward induction, non-stationary)."""
+    return _extreme_score(mdp, best=True)
+
+
+def score_range(mdp: TabularMDP) -> tuple[float, float]:
+    """The worst and the best expected return any policy can have within the horizon.
+
+    Every policy's score lies in this range, so an interval over seeds can be clipped to it.
+    """
+    return _extreme_score(mdp, best=False), _extreme_score(mdp, best=True)
+
+
+def _extreme_score(mdp: TabularMDP, *, best: bool) -> float:
     value = np.zeros(mdp.n_states)
     for _ in range(mdp.horizon):
-        q = mdp.reward + mdp.continuation @ value
-        value = q.reshape(mdp.n_states, mdp.n_actions).max(axis=1)
+        q = (mdp.reward + mdp.continuation @ value).reshape(mdp.n_states, mdp.n_actions)
+        value = q.max(axis=1) if best else q.min(axis=1)
     return float(mdp.initial @ value)
 
 

@@ -2,9 +2,10 @@
 
 Reads every ``sspql bench compare`` result (``DIR/*.json`` with a ``learners`` key) and
 ``DIR/planning.json`` from ``sspql bench planning``, draws their plots again next to the report
-(``bench/report/``, with the benchmarks' own plot functions), and writes the Markdown. Every
-sentence about the results is computed from the numbers, so a rerun with other settings
-rewrites them consistently. Invoked by ``sspql bench compare --report --out DIR``.
+(``bench/report/``: :func:`plot` here, which ``bench compare`` also uses, and the planning
+benchmark's own), and writes the Markdown. Every sentence about the results is computed from
+the numbers, and says no more than a table or plot of the same report shows, so a rerun with
+other settings rewrites them consistently. Invoked by ``sspql bench compare --report --out DIR``.
 """
 
 from __future__ import annotations
@@ -13,7 +14,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-from bench import compare, planning
+import numpy as np
+
+from bench import planning
+from bench.stats import difference, fmt, interval
 
 BENCH = Path(__file__).resolve().parent
 REPORT = BENCH / "REPORT.md"
@@ -29,6 +33,8 @@ LEARNER_NOTES = {
     "Bellman error first",
 }
 
+Result = dict[str, Any]
+
 
 def write_report(results_dir: Path, out: Path = REPORT) -> Path:
     """Write the report from the results in ``results_dir``; returns its path."""
@@ -41,23 +47,29 @@ def write_report(results_dir: Path, out: Path = REPORT) -> Path:
     scale = json.loads(planning_path.read_text())["results"] if planning_path.exists() else []
     assets = out.parent / "report"
     assets.mkdir(parents=True, exist_ok=True)
-    lines = _header(comparisons)
+    results = [data for _, data in comparisons]
+    lines = _header(results)
+    lines += _settings(results)
+    lines += _headline(results, "sspql", "qlearning")
     for path, data in comparisons:
         image = path.with_suffix(".png").name
-        compare.plot(data, assets / image)
+        plot(data, assets / image)
         lines += _comparison(data, f"report/{image}")
+    lines += _variants(results)
     if scale:
         planning.plot(scale, assets / "planning.png")
         lines += _planning(scale)
-    lines += _choosing(comparisons, scale)
+    lines += _choosing(results, scale)
     out.write_text("\n".join(lines).rstrip() + "\n")
     return out
 
 
-def _header(comparisons: list[tuple[Path, dict[str, Any]]]) -> list[str]:
+def _header(results: list[Result]) -> list[str]:
     learners = sorted(
-        {name for _, d in comparisons for name in d["learners"]}, key=list(LEARNER_NOTES).index
+        {name for d in results for name in d["learners"]}, key=list(LEARNER_NOTES).index
     )
+    fractions = sorted({d["final_fraction"] for d in results}) or [0.1]
+    last = "/".join(f"{100 * f:g}%" for f in fractions)
     lines = [
         "# Choosing a learner: benchmarks",
         "",
@@ -80,16 +92,25 @@ def _header(comparisons: list[tuple[Path, dict[str, Any]]]) -> list[str]:
         "- Score: the expected undiscounted return within the episode's horizon, computed "
         "exactly by dynamic programming on `env.unwrapped.P` (`bench/ground_truth.py`), for "
         "the toy-text envs; for envs without `P`, the mean return of greedy rollouts.",
+        f"- *Final score*: per seed, the mean score of the last {last} of its evaluations "
+        "(a learner with a constant step size keeps changing its greedy policy, so one "
+        "evaluation is one draw of a noisy sequence); then the mean over seeds. *Seeds' "
+        "range* is the lowest and the highest seed's final score.",
         "- Target: 95% of optimal, i.e. within 5% of |optimum| of the optimal score "
         "(`target_score`); *episodes / steps to 95%* is the first evaluation at or above it, "
         "*holds from* the first one after which every evaluation stays there (a noisy "
-        "learner can touch the target once by luck; *held* counts the seeds that end there).",
-        "- Intervals are 95% Student-t over seeds; *reached* counts the seeds that hit the "
-        "target within the budget (episodes/steps statistics are over those seeds only).",
-        "- Parameters are the defaults (the paper's gamma 0.8, alpha 0.8, epsilon 0.1, "
-        "w_ssp 1.5) unless a section lists changes; the toy-text runs use gamma 0.99 for "
-        "every learner, because their score is the undiscounted return (with gamma 0.8 the "
-        "discounted optimum is a different, riskier policy).",
+        "learner can touch the target once by luck); *reached* and *held* count the seeds "
+        "that do so within the budget (episode and step statistics are over those seeds "
+        "only).",
+        "- Intervals: 95% Student-t over seeds, clipped to the range the figure can take: "
+        "a score to the env's worst and optimal score (both by dynamic programming, so no "
+        "interval claims a score above optimal), episodes to the budget. Counts of seeds "
+        "(*reached*, *held*) have 95% Wilson score intervals. A difference between two "
+        "learners is the 95% Welch interval of the difference of their means over seeds; "
+        "the report calls a difference shown only when that interval excludes 0.",
+        "- Budgets and parameters per env: the next section; every learner of an env runs "
+        "the same parameters, and the default ones (the paper's gamma 0.8, alpha 0.8, "
+        "epsilon 0.1, w_ssp 1.5) where the table lists no change.",
         "- *us/step* is the learner's own compute per environment step (training wall time "
         "minus the time inside the env), on a shared 2-core machine: compare within a table.",
         "",
@@ -97,29 +118,175 @@ def _header(comparisons: list[tuple[Path, dict[str, Any]]]) -> list[str]:
     return lines
 
 
-def _fmt(stat: dict[str, Any], digits: int = 3) -> str:
-    mean, low, high = stat["mean"], stat["low"], stat["high"]
-    if mean is None:
-        return "-"
-    if low is None or high is None or low == high:
-        return f"{mean:.{digits}g}"
-    return f"{mean:.{digits}g} [{low:.{digits}g}, {high:.{digits}g}]"
+def _settings(results: list[Result]) -> list[str]:
+    """The per-env budgets and parameters of the untagged runs, with their reasons."""
+    base = [d for d in results if not d.get("tag")]
+    if not base:
+        return []
+    lines = [
+        "## Settings per env",
+        "",
+        "`bench compare` runs these by default (`ENV_SETTINGS` in `bench/compare.py`); the "
+        "parameter variants further down are the measurements behind them.",
+        "",
+        "| env | seeds | episodes per run | evaluated every | step cap | parameters | why |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for data in base:
+        lines.append(
+            f"| {_title(data)} | {len(data['seeds'])} | {_budgets(data)} | "
+            f"{data['eval_every']:,} episodes | {data['max_steps'] or 'env limit'} | "
+            f"{_shared_params(data) or 'defaults'} | {data['settings_note'] or '-'} |"
+        )
+    return [*lines, ""]
 
 
-def _comparison(data: dict[str, Any], image: str) -> list[str]:
-    params = {name: entry["params"] for name, entry in data["learners"].items()}
-    shared = _shared_params(params)
-    title = (
+def _budgets(data: Result) -> str:
+    """``20,000`` or ``20,000 (dyna_q, prioritized_sweeping: 2,000)``."""
+    counts: dict[int, list[str]] = {}
+    for name, entry in data["learners"].items():
+        counts.setdefault(entry["episodes"], []).append(name)
+    main = max(counts, key=lambda n: (len(counts[n]), n))
+    others = [
+        f"{', '.join(f'`{n}`' for n in names)}: {count:,}"
+        for count, names in sorted(counts.items())
+        if count != main
+    ]
+    return f"{main:,}" + (f" ({'; '.join(others)})" if others else "")
+
+
+def _headline(results: list[Result], mine: str, other: str) -> list[str]:
+    """``mine`` against ``other`` on every untagged env that ran both: the report's summary."""
+    rows = [d for d in results if not d.get("tag") and {mine, other} <= set(d["learners"])]
+    if not rows:
+        return []
+    lines = [
+        f"## `{mine}` against `{other}`",
+        "",
+        f"Final score (mean of the last evaluations, then over seeds), the difference "
+        f"`{mine}` - `{other}` with its Welch interval, and the episodes to 95% of optimal "
+        "(first reached, and from when it holds) over the seeds that got there.",
+        "",
+        f"| env | optimal | `{mine}` final | `{other}` final | difference | "
+        f"`{mine}` episodes to 95% | `{other}` episodes to 95% | `{mine}` holds from | "
+        f"`{other}` holds from |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    verdicts = []
+    for data in rows:
+        a, b = data["learners"][mine]["summary"], data["learners"][other]["summary"]
+        delta = _difference(data["learners"][mine], data["learners"][other])
+        lines.append(
+            f"| {_title(data)} | {_optimal(data)} | {fmt(a['final_score'])} | "
+            f"{fmt(b['final_score'])} | {fmt(delta) if delta else '-'} | "
+            f"{_reach(a, 'target')} | {_reach(b, 'target')} | "
+            f"{_reach(a, 'hold')} | {_reach(b, 'hold')} |"
+        )
+        if delta is not None:
+            verdicts.append(f"{_title(data)}: {_verdict(delta, mine, other)}")
+    lines.append("")
+    if verdicts:
+        lines.append("- Final score: " + "; ".join(verdicts) + ".")
+    return [*lines, ""]
+
+
+def _difference(mine: dict[str, Any], other: dict[str, Any]) -> dict[str, float] | None:
+    """The Welch interval of one learner entry's final score minus another's (2+ seeds each)."""
+    a = [r["final_score"] for r in mine["runs"]]
+    b = [r["final_score"] for r in other["runs"]]
+    if len(a) < 2 or len(b) < 2:
+        return None
+    mean, low, high = difference(a, b)
+    return {"mean": mean, "low": low, "high": high}
+
+
+def _verdict(delta: dict[str, float], mine: str, other: str) -> str:
+    if delta["low"] > 0:
+        return f"`{mine}` higher by {fmt(delta)}"
+    if delta["high"] < 0:
+        flipped = {"mean": -delta["mean"], "low": -delta["high"], "high": -delta["low"]}
+        return f"`{mine}` lower by {fmt(flipped)}"
+    return f"no difference shown ({fmt(delta)} contains 0)"
+
+
+def _reach(summary: dict[str, Any], which: str) -> str:
+    """``k/n: mean [low, high]`` episodes for ``which`` = ``target`` (first reached) or ``hold``."""
+    count = summary["reached" if which == "target" else "held"]
+    episodes = summary["episodes_to_target" if which == "target" else "episodes_to_hold"]
+    return f"{count}/{summary['runs']}: {fmt(episodes)}" if count else f"0/{summary['runs']}"
+
+
+def _optimal(data: Result) -> str:
+    return "-" if data["optimal"] is None else f"{data['optimal']:.4g}"
+
+
+def _title(data: Result) -> str:
+    return (
         data["env"]
         + (f" {data['env_kwargs']}" if data["env_kwargs"] else "")
         + (f" ({data['tag']})" if data.get("tag") else "")
     )
+
+
+def plot(result: dict[str, Any], path: Path) -> None:
+    """Greedy score vs episodes and vs env steps, and steps per episode (mean, 95% band)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 3, figsize=(16, 4.5))
+    for name, entry in result["learners"].items():
+        runs = entry["runs"]
+        episodes = runs[0]["eval_episodes"]
+        mean, low, high = interval([r["scores"] for r in runs])
+        (line,) = axes[0].plot(episodes, mean, label=name)
+        axes[0].fill_between(episodes, low, high, color=line.get_color(), alpha=0.12)
+        steps = np.mean([r["eval_steps"] for r in runs], axis=0)
+        axes[1].plot(steps, mean, color=line.get_color(), label=name)
+        per_episode = [r["episode_steps"] for r in runs]
+        mean_steps, low_steps, high_steps = interval(per_episode)
+        window = max(1, len(mean_steps) // 50)
+        smooth = np.convolve(mean_steps, np.ones(window) / window, mode="valid")
+        x = np.arange(smooth.size) + window
+        axes[2].plot(x, smooth, color=line.get_color(), label=name)
+        if window == 1:
+            axes[2].fill_between(x, low_steps, high_steps, color=line.get_color(), alpha=0.12)
+    for axis in axes[:2]:
+        if result["optimal"] is not None:
+            axis.axhline(result["optimal"], color="black", linestyle="--", label="optimal")
+            axis.axhline(result["target"], color="gray", linestyle=":", label="95% of optimal")
+        axis.set_ylabel("greedy score (expected return)")
+    if result["optimal"] is not None:  # the first panel zooms on the last 20 gaps to target
+        gap = result["optimal"] - result["target"]
+        axes[0].set_ylim(result["optimal"] - 20 * gap, result["optimal"] + 2 * gap)
+        axes[0].set_title("near the optimum (zoomed)", fontsize=9)
+    axes[0].set_xlabel("episodes")
+    axes[1].set_xlabel("environment steps")
+    axes[1].set_xscale("symlog", linthresh=100)
+    axes[1].set_xlim(left=0)
+    axes[2].set_xlabel("episode")
+    axes[2].set_ylabel("steps per episode (moving mean)")
+    axes[0].legend(fontsize=8)
+    figure.suptitle(
+        f"{result['env']} {result['env_kwargs'] or ''}: mean and 95% interval "
+        f"over {len(result['seeds'])} seeds"
+    )
+    figure.tight_layout()
+    figure.savefig(path, dpi=90)
+    plt.close(figure)
+
+
+def _comparison(data: Result, image: str) -> list[str]:
+    shared = _shared_params(data)
+    title = _title(data)
     lines = [
         f"## {title}",
         "",
-        f"{len(data['seeds'])} seeds x {data['episodes']} episodes"
+        f"{len(data['seeds'])} seeds x {_budgets(data)} episodes"
         + (f", at most {data['max_steps']} steps each" if data["max_steps"] else "")
-        + f"; greedy policy scored every {data['eval_every']} episodes. Ground truth: "
+        + f"; greedy policy scored every {data['eval_every']} episodes, final score over the "
+        + f"last {100 * data['final_fraction']:g}% of the evaluations. Ground truth: "
         + f"{data['ground_truth'] or 'none'}"
         + (
             f" (score: mean return of {data['rollouts']} greedy rollouts per evaluation)"
@@ -127,37 +294,51 @@ def _comparison(data: dict[str, Any], image: str) -> list[str]:
             else ""
         )
         + (
-            f"; optimal score {data['optimal']:.4g}, target {data['target']:.4g}."
+            f"; optimal score {data['optimal']:.4g}, target {data['target']:.4g}"
             if data["optimal"] is not None
+            else ""
+        )
+        + (
+            f", worst score {data['score_range'][0]:.4g}."
+            if data["optimal"] is not None and data["score_range"] is not None
             else "."
         )
         + (f" Parameters changed from the defaults: {shared}." if shared else ""),
         "",
-        "| learner | reached | episodes to 95% | env steps to 95% | held | holds from "
-        "episode | holds from env step | final score | training steps | us/step |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| learner | episodes | reached | episodes to 95% | env steps to 95% | held | holds "
+        "from episode | final score | seeds' range | training steps | us/step |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, entry in data["learners"].items():
         s = entry["summary"]
+        final = s["final_score"]
         lines.append(
-            f"| `{name}` | {s['reached']}/{s['runs']} | {_fmt(s['episodes_to_target'])} | "
-            f"{_fmt(s['steps_to_target'])} | {s['held']}/{s['runs']} | "
-            f"{_fmt(s['episodes_to_hold'])} | {_fmt(s['steps_to_hold'])} | "
-            f"{_fmt(s['final_score'])} | {_fmt(s['total_steps'])} | "
-            f"{_fmt(s['agent_us_per_step'], 2)} |"
+            f"| `{name}` | {entry['episodes']:,} | {_share(s, 'reached')} | "
+            f"{fmt(s['episodes_to_target'])} | {fmt(s['steps_to_target'])} | "
+            f"{_share(s, 'held')} | {fmt(s['episodes_to_hold'])} | {fmt(final)} | "
+            f"{final['min']:.3g} to {final['max']:.3g} | {fmt(s['total_steps'])} | "
+            f"{fmt(s['agent_us_per_step'], 2)} |"
         )
     lines += ["", f"![{title}]({image})", ""]
     lines += _findings(data)
     return lines
 
 
-def _shared_params(params: dict[str, dict[str, Any]]) -> str:
-    items = sorted({(k, json.dumps(v)) for p in params.values() for k, v in p.items()})
+def _share(summary: dict[str, Any], which: str) -> str:
+    """``k/n [low, high]``: a count of seeds with its Wilson interval as a fraction."""
+    share = summary[f"{which}_share"]
+    return f"{summary[which]}/{summary['runs']} [{share['low']:.2f}, {share['high']:.2f}]"
+
+
+def _shared_params(data: Result) -> str:
+    items = sorted(
+        {(k, json.dumps(v)) for e in data["learners"].values() for k, v in e["params"].items()}
+    )
     return ", ".join(f"`{k}={v}`" for k, v in items)
 
 
-def _findings(data: dict[str, Any]) -> list[str]:
-    """Sentences computed from one comparison."""
+def _findings(data: Result) -> list[str]:
+    """Sentences computed from one comparison, each about a figure of its table."""
     entries = data["learners"]
     lines = []
     reached = {n: e["summary"] for n, e in entries.items() if e["summary"]["reached"]}
@@ -181,12 +362,19 @@ def _findings(data: dict[str, Any]) -> list[str]:
                 + "."
             )
     final = {n: e["summary"]["final_score"]["mean"] for n, e in entries.items()}
-    top = max(final.values())
-    best = [n for n, value in final.items() if value >= top - 1e-9 * max(1.0, abs(top))]
+    top = max(final, key=lambda n: final[n])
+    level = [
+        n
+        for n in entries
+        if n != top and (d := _difference(entries[n], entries[top])) and d["high"] >= 0
+    ]
     lines.append(
-        f"- Best final greedy score ({top:.4g}): "
-        + ", ".join(f"`{n}`" for n in best)
-        + ("" if len(best) == 1 else " (tied)")
+        f"- Highest mean final score: `{top}` ({fmt(entries[top]['summary']['final_score'])})"
+        + (
+            "; no difference from it shown for " + ", ".join(f"`{n}`" for n in level)
+            if level
+            else ""
+        )
         + "."
     )
     if "sspql" in entries and "qlearning" in entries:
@@ -203,6 +391,53 @@ def _findings(data: dict[str, Any]) -> list[str]:
         f"{cost[dearest]:.3g} us (`{dearest}`)."
     )
     return [*lines, ""]
+
+
+def _variants(results: list[Result]) -> list[str]:
+    """Tagged runs (parameter variants) against the untagged run of the same env: the
+    measurements behind the settings table."""
+    untagged = {(d["env"], json.dumps(d["env_kwargs"])): d for d in results if not d.get("tag")}
+    rows = []
+    for data in results:
+        reference = untagged.get((data["env"], json.dumps(data["env_kwargs"])))
+        if not data.get("tag") or reference is None:
+            continue
+        for name, entry in data["learners"].items():
+            base = reference["learners"].get(name)
+            if base is None or (entry["params"], entry["episodes"]) == (
+                base["params"],
+                base["episodes"],
+            ):
+                continue
+            changed = ", ".join(
+                f"`{key}={json.dumps(value)}`"
+                for key, value in sorted(entry["params"].items())
+                if base["params"].get(key) != value
+            )
+            a, b = entry["summary"], base["summary"]
+            delta = _difference(entry, base)
+            rows.append(
+                f"| {data['env']} | `{name}` | {changed or '-'} | {entry['episodes']:,} vs "
+                f"{base['episodes']:,} | {fmt(a['final_score'])} | {fmt(b['final_score'])} | "
+                f"{fmt(delta) if delta else '-'} | {a['final_score']['min']:.3g} to "
+                f"{a['final_score']['max']:.3g} | {_reach(a, 'hold')} | {_reach(b, 'hold')} |"
+            )
+    if not rows:
+        return []
+    return [
+        "## Parameter variants against the settings",
+        "",
+        "Each tagged run above against the same env's run with the settings of the table "
+        "(the same seeds); *difference* is the variant's final score minus the settings', "
+        "with its Welch interval.",
+        "",
+        "| env | learner | variant | episodes (variant vs settings) | variant final | "
+        "settings final | difference | variant seeds' range | variant holds from | "
+        "settings hold from |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        *rows,
+        "",
+    ]
 
 
 def _planning(results: list[dict[str, Any]]) -> list[str]:
@@ -250,14 +485,12 @@ def _bytes(n: float) -> str:
     return f"{n:.0f} PB"
 
 
-def _choosing(
-    comparisons: list[tuple[Path, dict[str, Any]]], scale: list[dict[str, Any]]
-) -> list[str]:
-    """The cross-env summary, every claim computed from the results."""
-    if not comparisons:
+def _choosing(results: list[Result], scale: list[dict[str, Any]]) -> list[str]:
+    """The cross-env summary, every claim computed from the results above."""
+    if not results:
         return []
     lines = ["## What this means for choosing a learner", ""]
-    base = [d for _, d in comparisons if not d.get("tag")]
+    base = [d for d in results if not d.get("tag")]
     wins: dict[str, list[str]] = {}
     for data in base:
         held = {
@@ -271,41 +504,25 @@ def _choosing(
     for name, envs in sorted(wins.items()):
         lines.append(
             f"- `{name}` held 95% of optimal on every seed from the fewest "
-            f"environment steps on: {', '.join(envs)}."
+            f"environment steps on (mean over seeds): {', '.join(envs)}."
         )
-    lines += _pairwise(base, "sspql", "qlearning", "SSPQL against Q-learning")
-    lines += _pairwise(base, "sspql_exact", "sspql", "The exact SSP bonus against the paper's")
-    lines += _variants(comparisons)
     costs: dict[str, list[float]] = {}
     for data in base:
         for name, entry in data["learners"].items():
             costs.setdefault(name, []).append(entry["summary"]["agent_us_per_step"]["mean"])
-    lines.append(
-        "- Compute per step across envs (us, min-max): "
-        + "; ".join(f"`{n}` {min(c):.3g}-{max(c):.3g}" for n, c in costs.items())
-        + "."
-    )
-    model_based = {"dyna_q", "prioritized_sweeping"}
-    if wins and set(wins) <= model_based:
+    if costs:
         lines.append(
-            "- Every env where some learner held the target on all seeds was won by a classic "
-            "model-based learner: where experience "
-            "is expensive (a robot), steps to a good policy are what counts and their "
-            "milliseconds per step are free, so they are the ones to try first; where steps "
-            "are cheap (a fast simulator), compute per step decides."
+            "- Compute per step across envs (us, min-max): "
+            + "; ".join(f"`{n}` {min(c):.3g}-{max(c):.3g}" for n, c in costs.items())
+            + "."
         )
-    lines += [
-        "- By construction: SSPQL's bonus needs goals. With the default goal rule an env "
-        "whose goal step pays nothing positive (CliffWalking) gives it no goal and SSPQL is "
-        'exactly Q-learning; `goal_rule="terminal"` or the task\'s `goal_states` give it '
-        "one. The bonus is part of the greedy policy (eq. 4) until `w` fades with visits "
-        "(`kappa`), so a bonus toward the most probable path rather than the best one "
-        "costs final score where the two differ (slippery worlds).",
-        "- By construction: `sspql_exact` only directs where the learned model says the "
-        "goal is certain (every seen outcome keeps it reachable). Where every route risks a "
-        "dead end (FrozenLake 4x4: no state reaches the goal with probability 1) it adds "
-        "nothing once the slips are seen; where safe routes exist it follows them.",
-    ]
+    lines.append(
+        "- By construction (the code, not a measurement): SSPQL's bonus plans toward "
+        "learned goals, and with the default goal rule (`positive`) a state becomes a goal "
+        "only when a step into it ends the episode with a positive reward; CliffWalking "
+        'pays -1 on every step, so without `goal_rule="terminal"` (its setting here) SSPQL '
+        "would have no goal there and be exactly Q-learning."
+    )
     if scale:
         largest = max(scale, key=lambda r: r["states"])
         lines.append(
@@ -314,58 +531,3 @@ def _choosing(
             "with memory proportional to the transitions seen."
         )
     return [*lines, ""]
-
-
-def _pairwise(results: list[dict[str, Any]], mine: str, other: str, title: str) -> list[str]:
-    """Per env: total training steps and final score of ``mine`` against ``other``."""
-    parts = []
-    for data in results:
-        entries = data["learners"]
-        if mine in entries and other in entries:
-            a, b = entries[mine]["summary"], entries[other]["summary"]
-            ratio = a["total_steps"]["mean"] / b["total_steps"]["mean"]
-            parts.append(
-                f"{data['env']} {ratio:.2f}x the steps, final score "
-                f"{a['final_score']['mean']:.3g} vs {b['final_score']['mean']:.3g}"
-            )
-    return [f"- {title}: " + "; ".join(parts) + "."] if parts else []
-
-
-def _variants(comparisons: list[tuple[Path, dict[str, Any]]]) -> list[str]:
-    """Tagged runs (parameter variants) against the untagged run of the same env."""
-    untagged = {
-        (d["env"], json.dumps(d["env_kwargs"])): d for _, d in comparisons if not d.get("tag")
-    }
-    lines = []
-    for _, data in comparisons:
-        reference = untagged.get((data["env"], json.dumps(data["env_kwargs"])))
-        if not data.get("tag") or reference is None:
-            continue
-        changed = ", ".join(
-            sorted(
-                {
-                    f"`{name}: {key}={json.dumps(value)}`"
-                    for name, entry in data["learners"].items()
-                    for key, value in entry["params"].items()
-                    if reference["learners"].get(name, {}).get("params", {}).get(key) != value
-                }
-            )
-        )
-        parts = []
-        for name, entry in data["learners"].items():
-            if (
-                name in reference["learners"]
-                and entry["params"] != reference["learners"][name]["params"]
-            ):
-                a, b = entry["summary"], reference["learners"][name]["summary"]
-                parts.append(
-                    f"`{name}` final score {a['final_score']['mean']:.3g} vs "
-                    f"{b['final_score']['mean']:.3g}, "
-                    f"{a['total_steps']['mean'] / b['total_steps']['mean']:.2f}x "
-                    "the steps"
-                )
-        if parts:
-            lines.append(
-                f"- {data['env']} with {changed} against the defaults: " + "; ".join(parts) + "."
-            )
-    return lines

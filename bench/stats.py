@@ -1,5 +1,6 @@
-"""Statistics shared by the benchmarks: means with 95% Student-t intervals over seeds, and
-percentile summaries of timings.
+"""Statistics shared by the benchmarks: means with 95% Student-t intervals over seeds (clipped
+to what the measured quantity can be), differences of two such means, Wilson intervals of
+success counts, percentile summaries of timings, and the one formatter of an interval.
 
 Every benchmark summarises with these, so one figure means the same in every report. They are
 units-agnostic: values come out in the unit they went in (scale durations first).
@@ -8,7 +9,7 @@ units-agnostic: values come out in the unit they went in (scale durations first)
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -17,10 +18,15 @@ from scipy import stats
 FloatArray = npt.NDArray[np.float64]
 
 
-def interval(runs: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+def interval(
+    runs: npt.ArrayLike, bounds: tuple[float, float] | None = None
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Mean and 95% confidence interval (Student t) over the first axis (one row per seed).
 
-    With a single run the interval collapses to the mean.
+    With a single run the interval collapses to the mean. ``bounds`` is the range the quantity
+    can take (e.g. a success probability's ``(0, 1)``, or the worst and the optimal score of an
+    env): the interval is clipped to it, since with few seeds the t interval of a mean near an
+    end of its range would otherwise claim impossible values.
     """
     data = np.asarray(runs, dtype=np.float64)
     mean = data.mean(axis=0)
@@ -28,7 +34,58 @@ def interval(runs: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
     if n < 2:
         return mean, mean.copy(), mean.copy()
     half = stats.t.ppf(0.975, n - 1) * data.std(axis=0, ddof=1) / math.sqrt(n)
-    return mean, mean - half, mean + half
+    low, high = mean - half, mean + half
+    if bounds is not None:
+        low, high = np.clip(low, *bounds), np.clip(high, *bounds)
+    return mean, low, high
+
+
+def difference(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
+    """Mean of ``a`` minus mean of ``b`` and its 95% Welch interval (independent samples).
+
+    The samples may differ in size and spread; each needs at least two values. Raises
+    ``ValueError`` otherwise. When both samples are constant the interval is the difference.
+    """
+    x, y = _finite(a), _finite(b)
+    if x.size < 2 or y.size < 2:
+        raise ValueError("a difference interval needs at least two values on each side")
+    delta = float(x.mean() - y.mean())
+    vx, vy = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
+    if vx + vy == 0.0:
+        return delta, delta, delta
+    dof = (vx + vy) ** 2 / (vx**2 / (x.size - 1) + vy**2 / (y.size - 1))
+    half = float(stats.t.ppf(0.975, dof) * math.sqrt(vx + vy))
+    return delta, delta - half, delta + half
+
+
+def wilson(successes: int, n: int) -> tuple[float, float]:
+    """95% Wilson score interval of a success probability from ``successes`` of ``n`` trials.
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at 0 or ``n``
+    successes, which matters for counts over ten seeds. Raises ``ValueError`` for ``n < 1`` or
+    ``successes`` outside [0, n].
+    """
+    if n < 1 or not 0 <= successes <= n:
+        raise ValueError(f"need 0 <= successes <= n and n >= 1, got {successes} of {n}")
+    z = float(stats.norm.ppf(0.975))
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def fmt(stat: Mapping[str, float | None], digits: int = 3) -> str:
+    """``mean [low, high]`` of a ``{"mean", "low", "high"}`` summary; ``-`` if it has no mean.
+
+    The interval is left out when it collapses to the mean (one run, or all runs equal) or is
+    not finite.
+    """
+    mean, low, high = stat["mean"], stat.get("low"), stat.get("high")
+    if mean is None:
+        return "-"
+    if low is None or high is None or low == high or not math.isfinite(high - low):
+        return f"{mean:.{digits}g}"
+    return f"{mean:.{digits}g} [{low:.{digits}g}, {high:.{digits}g}]"
 
 
 PERCENTS = (50.0, 90.0, 99.0)
