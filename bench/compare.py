@@ -77,8 +77,57 @@ class EnvSettings:
     """Learners that run fewer episodes than ``episodes`` (their curves flat long before)."""
 
 
-ENV_SETTINGS: dict[str, EnvSettings] = {}
-"""Per-env defaults; each ``why`` names the measurement in bench/REPORT.md behind it."""
+GAMMA = "gamma=0.99"
+"""The toy-text score is the undiscounted return: with the paper's gamma 0.8 the discounted
+optimum is another, riskier policy than the one scored."""
+
+MODEL_BASED_BUDGET = (
+    "the model-based learners (expected backups on the learned model) run fewer episodes: "
+    "their curves are flat long before, and they cost 10-100x the compute per step"
+)
+
+ENV_SETTINGS: dict[str, EnvSettings] = {
+    "FrozenLake-v1": EnvSettings(
+        episodes=5000,
+        eval_every=25,
+        max_steps=None,
+        params=(GAMMA, "alpha=0.1"),
+        budgets={"dyna_q": 2000, "prioritized_sweeping": 2000},
+        why="slippery: with the paper's alpha 0.8 each update follows one random slip and "
+        "the greedy policy keeps changing (the `alpha0.8` variant's seeds' range and holds); "
+        "alpha 0.1 averages over slips; 5,000 episodes leave the sample-based learners' "
+        "drift at about 0; " + MODEL_BASED_BUDGET,
+    ),
+    "FrozenLake8x8-v1": EnvSettings(
+        episodes=20000,
+        eval_every=100,
+        max_steps=None,
+        params=(GAMMA, "alpha=0.2"),
+        budgets={"dyna_q": 2000, "prioritized_sweeping": 2000},
+        why="slippery, and the goal 14 steps away: as FrozenLake-v1, a small alpha (the "
+        "`alpha0.8` variant against it) and a budget that leaves the drift at about 0; "
+        + MODEL_BASED_BUDGET,
+    ),
+    "Taxi-v4": EnvSettings(
+        episodes=3000,
+        eval_every=15,
+        max_steps=None,
+        params=(GAMMA,),
+        why="deterministic moves, so the paper's alpha 0.8 converges; 3,000 episodes, well "
+        "past where every learner holds the target",
+    ),
+    "CliffWalking-v1": EnvSettings(
+        episodes=500,
+        eval_every=5,
+        max_steps=200,
+        params=(GAMMA, 'goal_rule="terminal"'),
+        why="deterministic, the paper's alpha 0.8; no time limit of its own, so a 200-step "
+        "cap (the horizon of its score); every step pays -1, so SSPQL's goal is the terminal "
+        "state (`goal_rule`), else it would have none",
+    ),
+}
+"""Per-env defaults of ``bench compare``; each ``why`` names the figures of bench/REPORT.md
+that back it."""
 
 
 class TimedEnv(gym.Wrapper[Any, Any, Any, Any]):
@@ -208,6 +257,10 @@ def run_one(
         progress.update(chunk, f"{learner} seed {seed} score {scores[-1]:.3g}")
     optimum = optimal_score(mdp) if mdp is not None else setting.optimal
     reached, held = _first_reach(scores, optimum), _holds_from(scores, optimum)
+    window = final_window(len(scores))
+    final = float(np.mean(scores[-window:]))
+    before = scores[-2 * window : -window] if len(scores) > 2 * window else []
+    drift = final - float(np.mean(before)) if before else None
     return {
         "seed": seed,
         "eval_episodes": eval_episodes,
@@ -219,7 +272,8 @@ def run_one(
         "steps_to_target": None if reached is None else eval_steps[reached],
         "episodes_to_hold": None if held is None else eval_episodes[held],
         "steps_to_hold": None if held is None else eval_steps[held],
-        "final_score": float(np.mean(scores[-final_window(len(scores)) :])),
+        "final_score": final,
+        "drift": drift,
         "last_score": scores[-1],
         "agent_us_per_step": 1e6 * (train_seconds - env.seconds) / max(agent.steps, 1),
         "env_us_per_step": 1e6 * env.seconds / max(agent.steps, 1),
@@ -228,7 +282,11 @@ def run_one(
 
 def final_window(evaluations: int) -> int:
     """How many of a run's last evaluations make its final score (the first one, of the
-    untrained agent, is never among them unless it is the only one)."""
+    untrained agent, is never among them unless it is the only one).
+
+    The same number of evaluations before them gives the run's *drift*, the final score minus
+    their mean: near 0 when the budget let the learner converge, positive while it still learns.
+    """
     return max(1, round(FINAL_FRACTION * (evaluations - 1)))
 
 
@@ -296,6 +354,7 @@ def summarise(
         "episodes_to_hold": stat([r["episodes_to_hold"] for r in held], budget),
         "steps_to_hold": stat([r["steps_to_hold"] for r in held], positive),
         "final_score": stat([r["final_score"] for r in runs], score_bounds),
+        "drift": stat([r["drift"] for r in runs if r["drift"] is not None], None),
         "total_steps": stat([float(sum(r["episode_steps"])) for r in runs], positive),
         "agent_us_per_step": stat([r["agent_us_per_step"] for r in runs], positive),
         "episodes": episodes,

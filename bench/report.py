@@ -95,7 +95,10 @@ def _header(results: list[Result]) -> list[str]:
         f"- *Final score*: per seed, the mean score of the last {last} of its evaluations "
         "(a learner with a constant step size keeps changing its greedy policy, so one "
         "evaluation is one draw of a noisy sequence); then the mean over seeds. *Seeds' "
-        "range* is the lowest and the highest seed's final score.",
+        "range* is the lowest and the highest seed's final score. *Drift* is the final "
+        "score minus the mean of the same number of evaluations just before them: an "
+        "interval containing 0 shows no learning left within the budget, one above 0 a "
+        "learner still improving when the run ended.",
         "- Target: 95% of optimal, i.e. within 5% of |optimum| of the optimal score "
         "(`target_score`); *episodes / steps to 95%* is the first evaluation at or above it, "
         "*holds from* the first one after which every evaluation stays there (a noisy "
@@ -229,17 +232,19 @@ def _title(data: Result) -> str:
 
 
 def plot(result: dict[str, Any], path: Path) -> None:
-    """Greedy score vs episodes and vs env steps, and steps per episode (mean, 95% band)."""
+    """Greedy score vs episodes and vs env steps, and steps per episode (mean, 95% band;
+    the score's band clipped to the env's score range)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    bounds = None if result["score_range"] is None else tuple(result["score_range"])
     figure, axes = plt.subplots(1, 3, figsize=(16, 4.5))
     for name, entry in result["learners"].items():
         runs = entry["runs"]
         episodes = runs[0]["eval_episodes"]
-        mean, low, high = interval([r["scores"] for r in runs])
+        mean, low, high = interval([r["scores"] for r in runs], bounds)
         (line,) = axes[0].plot(episodes, mean, label=name)
         axes[0].fill_between(episodes, low, high, color=line.get_color(), alpha=0.12)
         steps = np.mean([r["eval_steps"] for r in runs], axis=0)
@@ -306,8 +311,8 @@ def _comparison(data: Result, image: str) -> list[str]:
         + (f" Parameters changed from the defaults: {shared}." if shared else ""),
         "",
         "| learner | episodes | reached | episodes to 95% | env steps to 95% | held | holds "
-        "from episode | final score | seeds' range | training steps | us/step |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "from episode | final score | seeds' range | drift | training steps | us/step |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, entry in data["learners"].items():
         s = entry["summary"]
@@ -316,7 +321,8 @@ def _comparison(data: Result, image: str) -> list[str]:
             f"| `{name}` | {entry['episodes']:,} | {_share(s, 'reached')} | "
             f"{fmt(s['episodes_to_target'])} | {fmt(s['steps_to_target'])} | "
             f"{_share(s, 'held')} | {fmt(s['episodes_to_hold'])} | {fmt(final)} | "
-            f"{final['min']:.3g} to {final['max']:.3g} | {fmt(s['total_steps'])} | "
+            f"{final['min']:.3g} to {final['max']:.3g} | {fmt(s['drift'])} | "
+            f"{fmt(s['total_steps'])} | "
             f"{fmt(s['agent_us_per_step'], 2)} |"
         )
     lines += ["", f"![{title}]({image})", ""]
@@ -361,6 +367,13 @@ def _findings(data: Result) -> list[str]:
                 + ", ".join(f"`{n}`" for n in missing)
                 + "."
             )
+    rising = [n for n, e in entries.items() if (e["summary"]["drift"]["low"] or 0.0) > 0.0]
+    if rising:
+        lines.append(
+            "- Still improving at the end of the budget (drift interval above 0): "
+            + ", ".join(f"`{n}`" for n in rising)
+            + "."
+        )
     final = {n: e["summary"]["final_score"]["mean"] for n, e in entries.items()}
     top = max(final, key=lambda n: final[n])
     level = [

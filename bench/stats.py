@@ -43,19 +43,17 @@ def interval(
 def difference(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
     """Mean of ``a`` minus mean of ``b`` and its 95% Welch interval (independent samples).
 
-    The samples may differ in size and spread; each needs at least two values. Raises
-    ``ValueError`` otherwise. When both samples are constant the interval is the difference.
+    The samples may differ in size and spread; each needs at least two values, else
+    ``ValueError``. When both samples are constant the interval collapses to the difference.
     """
     x, y = _finite(a), _finite(b)
     if x.size < 2 or y.size < 2:
         raise ValueError("a difference interval needs at least two values on each side")
     delta = float(x.mean() - y.mean())
-    vx, vy = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
-    if vx + vy == 0.0:
+    if x.var() + y.var() == 0.0:
         return delta, delta, delta
-    dof = (vx + vy) ** 2 / (vx**2 / (x.size - 1) + vy**2 / (y.size - 1))
-    half = float(stats.t.ppf(0.975, dof) * math.sqrt(vx + vy))
-    return delta, delta - half, delta + half
+    bounds = stats.ttest_ind(x, y, equal_var=False).confidence_interval(0.95)
+    return delta, float(bounds.low), float(bounds.high)
 
 
 def wilson(successes: int, n: int) -> tuple[float, float]:
@@ -67,11 +65,8 @@ def wilson(successes: int, n: int) -> tuple[float, float]:
     """
     if n < 1 or not 0 <= successes <= n:
         raise ValueError(f"need 0 <= successes <= n and n >= 1, got {successes} of {n}")
-    z = float(stats.norm.ppf(0.975))
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
+    bounds = stats.binomtest(successes, n).proportion_ci(0.95, method="wilson")
+    return float(bounds.low), float(bounds.high)
 
 
 def fmt(stat: Mapping[str, float | None], digits: int = 3) -> str:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bench import compare, planning
-from bench.ground_truth import optimal_score, policy_score, tabular_mdp, target_score
+from bench.ground_truth import optimal_score, policy_score, score_range, tabular_mdp, target_score
 from bench.report import write_report
 from controller.learning import make_agent
 
@@ -28,6 +28,15 @@ def test_ground_truth_matches_the_published_optima() -> None:
         -13.65)
 
 
+def test_score_range_spans_the_worst_and_the_optimal_policy() -> None:
+    lake = tabular_mdp(gym.make("FrozenLake-v1"))
+    assert lake is not None
+    assert score_range(lake) == pytest.approx((0.0, 0.7442), abs=1e-4)  # never reach the goal
+    taxi = tabular_mdp(gym.make("Taxi-v4"))
+    assert taxi is not None  # an illegal pick-up or drop-off (-10) on each of its 200 steps
+    assert score_range(taxi) == pytest.approx((-2000.0, 7.93), abs=1e-2)
+
+
 def test_greedy_distribution_scores_ties_as_a_mixture() -> None:
     mdp = tabular_mdp(gym.make("FrozenLake-v1"))
     assert mdp is not None
@@ -39,14 +48,23 @@ def test_greedy_distribution_scores_ties_as_a_mixture() -> None:
 
 def test_compare_planning_and_report(tmp_path: Path) -> None:
     assert compare.main(["--env", "FrozenLake-v1", "--agents", "qlearning,sspql",
-                         "--seeds", "2", "--episodes", "6", "--eval-every", "3",
+                         "--seeds", "2", "--episodes", "20", "--eval-every", "2",
                          "--param", "gamma=0.99", "--param", "sspql:kappa=1.0",
                          "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "FrozenLake-v1.json").read_text())
     assert result["optimal"] == pytest.approx(0.7442, abs=1e-4)
-    run = result["learners"]["sspql"]["runs"][0]
-    assert run["eval_episodes"] == [0, 3, 6] and len(run["episode_steps"]) == 6
-    assert result["learners"]["sspql"]["params"] == {"gamma": 0.99, "kappa": 1.0}
+    assert result["score_range"] == pytest.approx([0.0, 0.7442], abs=1e-4)
+    sspql = result["learners"]["sspql"]
+    run = sspql["runs"][0]
+    assert run["eval_episodes"] == list(range(0, 21, 2)) and len(run["episode_steps"]) == 20
+    assert compare.final_window(len(run["scores"])) == 1  # 10% of 10 evaluations
+    assert run["final_score"] == run["scores"][-1] == run["last_score"]
+    # the env's settings come first, the command line's win
+    assert sspql["params"] == {**_table_params("FrozenLake-v1", "sspql"),
+                               "gamma": 0.99, "kappa": 1.0}
+    final = sspql["summary"]["final_score"]
+    assert 0.0 <= final["low"] <= final["mean"] <= final["high"] <= result["optimal"]
+    assert final["min"] == min(r["final_score"] for r in sspql["runs"])
     assert (tmp_path / "FrozenLake-v1.png").stat().st_size > 0
     assert planning.main(["--sizes", "100,400", "--rounds", "1", "--episode", "50",
                           "--out", str(tmp_path)]) == 0
@@ -56,13 +74,64 @@ def test_compare_planning_and_report(tmp_path: Path) -> None:
     report = write_report(tmp_path, tmp_path / "out" / "REPORT.md")
     text = report.read_text()
     assert "## FrozenLake-v1" in text and "## Planning at scale" in text
+    assert "## `sspql` against `qlearning`" in text and "## Settings per env" in text
+    assert "costs final score where the two differ" not in text  # a claim no figure shows
     assert (tmp_path / "out" / "report" / "planning.png").exists()
+
+
+def _table_params(env_id: str, learner: str) -> dict[str, object]:
+    return compare.learner_params([learner], [], compare.ENV_SETTINGS[env_id].params)[learner]
+
+
+def test_final_score_is_the_mean_of_the_last_tenth_of_evaluations() -> None:
+    assert [compare.final_window(n) for n in (1, 2, 11, 101, 1001)] == [1, 1, 1, 10, 100]
+    runs = [{"episodes_to_target": None, "steps_to_target": None, "episodes_to_hold": None,
+             "steps_to_hold": None, "final_score": value, "drift": drift,
+             "episode_steps": [3, 4], "agent_us_per_step": 1.0}
+            for value, drift in ((0.70, 0.01), (0.74, None), (0.74, 0.03))]
+    summary = compare.summarise(runs, 100, (0.0, 0.7442))
+    assert summary["final_score"]["high"] == 0.7442 and summary["reached"] == 0
+    assert summary["drift"]["mean"] == pytest.approx(0.02)  # over the runs that have one
+    assert summary["reached_share"] == pytest.approx({"mean": 0.0, "low": 0.0, "high": 0.5615},
+                                                     abs=1e-4)
+
+
+def test_env_settings_set_defaults_that_the_command_line_overrides(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(compare.ENV_SETTINGS, "FrozenLake-v1", compare.EnvSettings(
+        episodes=6, eval_every=3, max_steps=50, params=("gamma=0.9", 'goal_rule="terminal"'),
+        why="a test", budgets={"qlearning": 3}))
+    assert compare.main(["--env", "FrozenLake-v1", "--agents", "qlearning,sspql", "--seeds", "2",
+                         "--param", "sspql:gamma=0.95", "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "FrozenLake-v1.json").read_text())
+    q, sspql = result["learners"]["qlearning"], result["learners"]["sspql"]
+    assert (result["max_steps"], result["eval_every"], result["settings_note"]) == (
+        50, 3, "a test")
+    assert q["episodes"] == 3 and q["runs"][0]["eval_episodes"] == [0, 3]
+    assert sspql["episodes"] == 6 and sspql["runs"][0]["eval_episodes"] == [0, 3, 6]
+    assert q["params"] == {"gamma": 0.9}  # goal_rule only for the learners that have it
+    assert sspql["params"] == {"gamma": 0.95, "goal_rule": "terminal"}
+    text = write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
+    assert "| FrozenLake-v1 | 2 | 6 (`qlearning`: 3) | 3 episodes | 50 |" in text
+    assert "a test |" in text
+    # --episodes replaces the whole budget; a variant's tag puts it beside the settings' run
+    assert compare.main(["--env", "FrozenLake-v1", "--agents", "qlearning", "--seeds", "2",
+                         "--episodes", "4", "--param", "alpha=0.5", "--tag", "alpha0.5",
+                         "--out", str(tmp_path)]) == 0
+    variant = json.loads((tmp_path / "FrozenLake-v1_alpha0.5.json").read_text())
+    assert variant["learners"]["qlearning"]["episodes"] == 4 and variant["eval_every"] == 1
+    text = write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
+    assert "## Parameter variants against the settings" in text
+    assert "| FrozenLake-v1 | `qlearning` | `alpha=0.5` | 4 vs 3 |" in text
 
 
 @pytest.mark.parametrize(("argv", "match"), [
     (["--env", "FrozenLake-v1", "--agents", "sarsa"], "unknown learner 'sarsa'"),
     (["--env", "FrozenLake-v1", "--param", "bogus=1"], "no chosen learner has parameter"),
     (["--env", "FrozenLake-v1", "--agents", "qlearning", "--param", "gamma=7"], "gamma"),
+    (["--env", "FrozenLake-v1", "--agents", "qlearning", "--param", "goal_rule=terminal"],
+     "no chosen learner has parameter 'goal_rule'"),
+    (["--env", "FrozenLake-v1", "--episodes", "0"], "must be >= 1"),
 ])
 def test_compare_refuses_bad_arguments(argv: list[str], match: str, tmp_path: Path,
                                        capsys: pytest.CaptureFixture[str]) -> None:
