@@ -50,10 +50,12 @@ def difference(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, fl
     if x.size < 2 or y.size < 2:
         raise ValueError("a difference interval needs at least two values on each side")
     delta = float(x.mean() - y.mean())
-    if x.var() + y.var() == 0.0:
+    vx, vy = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
+    if vx + vy == 0.0:
         return delta, delta, delta
-    bounds = stats.ttest_ind(x, y, equal_var=False).confidence_interval(0.95)
-    return delta, float(bounds.low), float(bounds.high)
+    dof = (vx + vy) ** 2 / (vx**2 / (x.size - 1) + vy**2 / (y.size - 1))
+    half = float(stats.t.ppf(0.975, dof)) * math.sqrt(vx + vy)
+    return delta, delta - half, delta + half
 
 
 def wilson(successes: int, n: int) -> tuple[float, float]:
