@@ -83,7 +83,8 @@ optimum is another, riskier policy than the one scored."""
 
 MODEL_BASED_BUDGET = (
     "the model-based learners (expected backups on the learned model) run fewer episodes: "
-    "their curves are flat long before, and they cost 10-100x the compute per step"
+    "their curves are flat long before (their holds-from and drift), and they cost many "
+    "times the compute per step (us/step)"
 )
 
 ENV_SETTINGS: dict[str, EnvSettings] = {
@@ -563,9 +564,11 @@ def _setting(
     """The run's setting: the command line's values, else the env's defaults (ValueError).
 
     ``--episodes`` replaces the env's whole budget (every learner runs that many, evaluated
-    every hundredth unless ``--eval-every`` says otherwise).
+    every hundredth unless ``--eval-every`` says otherwise). The env's reason (``why``) is
+    kept only for a run with the env's whole budget.
     """
     budgets: dict[str, int]
+    overridden = any(v is not None for v in (args.episodes, args.eval_every, args.max_steps))
     if defaults is not None and args.episodes is None:
         episodes, budgets, every = defaults.episodes, defaults.budgets, defaults.eval_every
     else:
@@ -583,7 +586,7 @@ def _setting(
         eval_every,
         args.rollouts,
         args.optimal,
-        defaults.why if defaults else "",
+        defaults.why if defaults and not overridden else "",
         budgets,
     )
 

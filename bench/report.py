@@ -272,11 +272,8 @@ def plot(result: dict[str, Any], path: Path) -> None:
     axes[1].set_xlim(left=0)
     axes[2].set_xlabel("episode")
     axes[2].set_ylabel("steps per episode (moving mean)")
-    axes[0].legend(fontsize=8)
-    figure.suptitle(
-        f"{result['env']} {result['env_kwargs'] or ''}: mean and 95% interval "
-        f"over {len(result['seeds'])} seeds"
-    )
+    axes[0].legend(fontsize=8, loc="lower right")
+    figure.suptitle(f"{_title(result)}: mean and 95% interval over {len(result['seeds'])} seeds")
     figure.tight_layout()
     figure.savefig(path, dpi=90)
     plt.close(figure)

@@ -120,6 +120,7 @@ def test_env_settings_set_defaults_that_the_command_line_overrides(
                          "--out", str(tmp_path)]) == 0
     variant = json.loads((tmp_path / "FrozenLake-v1_alpha0.5.json").read_text())
     assert variant["learners"]["qlearning"]["episodes"] == 4 and variant["eval_every"] == 1
+    assert variant["settings_note"] == ""  # the env's reason is not this budget's
     text = write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
     assert "## Parameter variants against the settings" in text
     assert "| FrozenLake-v1 | `qlearning` | `alpha=0.5` | 4 vs 3 |" in text
