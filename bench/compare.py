@@ -89,22 +89,22 @@ MODEL_BASED_BUDGET = (
 
 ENV_SETTINGS: dict[str, EnvSettings] = {
     "FrozenLake-v1": EnvSettings(
-        episodes=5000,
-        eval_every=25,
+        episodes=3000,
+        eval_every=15,
         max_steps=None,
         params=(GAMMA, "alpha=0.1"),
-        budgets={"dyna_q": 2000, "prioritized_sweeping": 2000},
+        budgets={"dyna_q": 1000, "prioritized_sweeping": 1000},
         why="slippery: with the paper's alpha 0.8 each update follows one random slip and "
         "the greedy policy keeps changing (the `alpha0.8` variant's seeds' range and holds); "
-        "alpha 0.1 averages over slips; 5,000 episodes leave the sample-based learners' "
+        "alpha 0.1 averages over slips; 3,000 episodes leave the sample-based learners' "
         "drift at about 0; " + MODEL_BASED_BUDGET,
     ),
     "FrozenLake8x8-v1": EnvSettings(
-        episodes=20000,
-        eval_every=100,
+        episodes=10000,
+        eval_every=50,
         max_steps=None,
-        params=(GAMMA, "alpha=0.2"),
-        budgets={"dyna_q": 2000, "prioritized_sweeping": 2000},
+        params=(GAMMA, "alpha=0.1"),
+        budgets={"dyna_q": 1000, "prioritized_sweeping": 1000},
         why="slippery, and the goal 14 steps away: as FrozenLake-v1, a small alpha (the "
         "`alpha0.8` variant against it) and a budget that leaves the drift at about 0; "
         + MODEL_BASED_BUDGET,
