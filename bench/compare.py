@@ -105,9 +105,9 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
         max_steps=None,
         params=(GAMMA, "alpha=0.1"),
         budgets={"dyna_q": 1000, "prioritized_sweeping": 1000},
-        why="slippery, and the goal 14 steps away: as FrozenLake-v1, a small alpha (the "
-        "`alpha0.8` variant against it) and a budget that leaves the drift at about 0; "
-        + MODEL_BASED_BUDGET,
+        why="slippery like FrozenLake-v1, so its alpha (chosen by FrozenLake-v1's `alpha0.8` "
+        "variant); the goal is 14 steps away, so a budget of 10,000 episodes, for a drift "
+        "of about 0; " + MODEL_BASED_BUDGET,
     ),
     "Taxi-v4": EnvSettings(
         episodes=3000,

@@ -204,11 +204,14 @@ def _difference(mine: dict[str, Any], other: dict[str, Any]) -> dict[str, float]
 
 
 def _verdict(delta: dict[str, float], mine: str, other: str) -> str:
+    """What a difference interval of ``mine`` - ``other`` shows, in words."""
     if delta["low"] > 0:
         return f"`{mine}` higher by {fmt(delta)}"
     if delta["high"] < 0:
         flipped = {"mean": -delta["mean"], "low": -delta["high"], "high": -delta["low"]}
         return f"`{mine}` lower by {fmt(flipped)}"
+    if delta["low"] == delta["high"]:
+        return "the same on every seed"
     return f"no difference shown ({fmt(delta)} contains 0)"
 
 
