@@ -12,7 +12,10 @@ configuration files and ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``). On t
 SocketCAN and python-can's ``virtual`` bus stays inside one process, so the ODrive emulator
 plays a USB-CAN adapter instead: it speaks the SLCAN ASCII protocol on a pseudo-terminal and
 this driver opens ``interface = "slcan"``, ``channel = "<pty slave path>"`` with
-``options = {sleep_after_open = 0}`` (a pty needs no USB settle time).
+``options = {sleep_after_open = 0}`` (a pty needs no USB settle time). A serial adapter's
+channel may be a udev link (``/dev/serial/by-id/...``): it is followed afresh each time the
+bus is (re)opened, and slcan writes count as failed only when bytes were left unsent
+(:mod:`drivers.slcan`).
 
 Safety, whatever the controller does:
 - speed limits (body and per motor) and acceleration limits on every command;
@@ -40,6 +43,7 @@ from typing import Literal
 import can
 import msgspec
 
+from drivers.devices import device_node
 from drivers.kinematics import DiffDrive, DiffDriveConfig, OdometryIntegrator
 from drivers.odrive import (
     AXIS_ERROR_ESTOP_REQUESTED,
@@ -53,6 +57,7 @@ from drivers.odrive import (
     UnknownFrame,
 )
 from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, serve
+from drivers.slcan import SlcanBus
 from interfaces.keys import Keys
 from interfaces.messages import CmdVel, EStop, Fault, Odometry
 from interfaces.node import DropLog, Event, Node, Received
@@ -76,14 +81,37 @@ class CanBusConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     options: dict[str, BusOption] = {}
 
     def open(self) -> can.BusABC:
-        """Open the bus through python-can (its config files fill what is left empty here)."""
-        kwargs: dict[str, object] = {
+        """Open the bus through python-can (its config files fill what is left empty here).
+
+        A serial adapter's channel is followed to its device node now, at each open
+        (:func:`drivers.devices.device_node`: a ``/dev/serial/by-id/...`` link may point at
+        another node after a replug); ``slcan`` opens :class:`drivers.slcan.SlcanBus`.
+        """
+        given: dict[str, object] = {
             "interface": self.interface or None,
             "channel": self.channel or None,
             "bitrate": self.bitrate or None,
             **self.options,
         }
-        return can.Bus(**kwargs)  # type: ignore[arg-type]
+        present = {key: value for key, value in given.items() if value is not None}
+        config = dict(can.util.load_config(config=present))
+        interface = config.pop("interface")
+        if interface in SERIAL_INTERFACES and config.get("channel"):
+            config["channel"] = _serial_channel(str(config["channel"]))
+        if interface == "slcan":
+            return SlcanBus(**config)
+        return can.Bus(interface=interface, ignore_config=True, **config)
+
+
+SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
+"""python-can interfaces whose channel is a serial device path."""
+
+
+def _serial_channel(channel: str) -> str:
+    """A serial channel with its device path followed to today's node (python-can's
+    ``PATH@BAUD`` form keeps its baud rate)."""
+    path, at, baud = channel.partition("@")
+    return device_node(path) + at + baud
 
 
 class LimitsConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -483,9 +511,6 @@ class CanBase:
 def _step_towards(current: float, target: float, max_step: float) -> float:
     return current + max(-max_step, min(max_step, target - current))
 
-
-SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
-"""python-can interfaces whose channel is a serial device path."""
 
 NAME = "can-base"
 """Node name: liveliness token ``alive/can-base``, fault key ``fault/can-base``."""

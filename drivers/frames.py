@@ -3,7 +3,8 @@
 The camera driver reads BGR frames from a :class:`FrameSource`:
 - :class:`OpenCvSource` (``source = "opencv"``): ``cv2.VideoCapture`` on ``/dev/video0``, a
   device index or a video file; failed reads are counted as drops and the device is reopened
-  with back-off.
+  with back-off, a ``/dev/v4l/by-id/...`` link followed afresh each time
+  (:func:`drivers.devices.device_node`).
 - :class:`FrameFileSource` (``source = "file"``): the newest frame in a file that a producer
   replaces atomically (write a temporary file, ``os.replace``). This is how the HIL emulator
   hands rendered frames across processes: nothing but a path on a local (tmpfs) directory, no
@@ -29,6 +30,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 import numpy.typing as npt
+
+from drivers.devices import device_node
 
 log = logging.getLogger(__name__)
 
@@ -117,13 +120,15 @@ class OpenCvSource:
         now = time.monotonic()
         if now < self._next_open:
             return None
-        target: int | str = int(self.device) if self.device.isdigit() else self.device
+        try:  # a /dev/v4l/by-id/... link: today's node, at every (re)open
+            target = int(self.device) if self.device.isdigit() else device_node(self.device)
+        except OSError as error:
+            self._retry_later(now, str(error))
+            return None
         capture = cv2.VideoCapture(target)
         if not capture.isOpened():
             capture.release()
-            self._next_open = now + self._backoff
-            log.warning("camera %s not available; retrying in %.1f s", self.device, self._backoff)
-            self._backoff = min(2.0 * self._backoff, self.backoff_max)
+            self._retry_later(now, "not available")
             return None
         capture.set(cv2.CAP_PROP_FRAME_WIDTH, self.size[0])
         capture.set(cv2.CAP_PROP_FRAME_HEIGHT, self.size[1])
@@ -133,6 +138,11 @@ class OpenCvSource:
         self._failures = 0
         self.reopens += 1
         return capture
+
+    def _retry_later(self, now: float, why: str) -> None:
+        self._next_open = now + self._backoff
+        log.warning("camera %s %s; retrying in %.1f s", self.device, why, self._backoff)
+        self._backoff = min(2.0 * self._backoff, self.backoff_max)
 
 
 class FrameFileWriter:

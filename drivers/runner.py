@@ -181,11 +181,19 @@ def load_setup(path: Path | None, section: str, kind: type[S], node: str) -> Dri
 def resolve_path(value: str, base: Path) -> str:
     """A path of a config file with ``$VAR`` / ``${VAR}`` expanded (e.g. systemd's
     ``${CREDENTIALS_DIRECTORY}``), then made relative to the file's directory ``base`` if it
-    is relative (as :mod:`sspql.config` does for every path it knows); empty stays empty."""
+    is relative (as :mod:`sspql.config` does for every path it knows); empty stays empty.
+
+    The directories are made absolute, the last part is kept as written: a device link
+    (``/dev/serial/by-id/...``, an emulator's pty link) must stay a link, followed at each
+    open (:func:`drivers.devices.device_node`), not frozen to the node it named at start-up.
+    """
     value = os.path.expandvars(value)
     if not value or Path(value).is_absolute():
         return value
-    return str((base / value).resolve())
+    path = base / value
+    if path.name == "..":
+        return str(path.resolve())
+    return str(path.parent.resolve() / path.name)
 
 
 def driver_arguments(prog: str, description: str) -> argparse.ArgumentParser:

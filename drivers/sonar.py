@@ -11,7 +11,9 @@ accepted, also mixed.
   ``max_range``), never its old reading forever.
 - :class:`SonarLink` owns the serial port through pymavlink: line noise and bad CRCs arrive as
   pymavlink's BAD_DATA and are counted; a read error (unplugged port) or a silent line closes
-  the port and reopens it with exponential back-off. Nothing here raises into the node.
+  the port and reopens it with exponential back-off, following a ``/dev/serial/by-id/...``
+  link afresh each time (:func:`drivers.devices.device_node`: the ring may come back under
+  another node). Nothing here raises into the node.
 - :class:`SonarRingReader` joins the two for the node loop; the emulator on a pseudo-terminal
   (``sim.emulators.sonar_ring``) feeds the same path the real ring does.
 """
@@ -28,6 +30,7 @@ from typing import Any
 
 import msgspec
 
+from drivers.devices import device_node
 from drivers.mavlink import mavutil
 from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, serve
 from interfaces.keys import Keys
@@ -278,7 +281,8 @@ class SonarLink:
         if now < self._next_attempt:
             return False
         try:
-            self._connection = self._connect(self.config.port, self.config.baud)
+            node = device_node(self.config.port)  # the link's target now, not at start-up
+            self._connection = self._connect(node, self.config.baud)
         except (OSError, ValueError) as error:
             self._next_attempt = now + self._backoff
             log.warning(
@@ -292,7 +296,7 @@ class SonarLink:
         self.stats.reconnects += 1
         self._backoff = self.config.reconnect_initial
         self._last_byte = now
-        log.info("sonar port %s open", self.config.port)
+        log.info("sonar port %s open (%s)", self.config.port, node)
         return True
 
 

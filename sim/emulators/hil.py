@@ -88,10 +88,14 @@ class HilWorld:
         self.drive = DiffDrive(hardware.can_base.kinematics)
         can = hardware.can_base
         self.nodes = (can.left_node, can.right_node)
-        self.can = SlcanPty(link=_link(can.bus.channel))
+        self.can = SlcanPty(link=can.bus.channel)  # links left by a killed run are replaced
         self.odrive = OdrivePair(self.can, self.nodes, odrive)
         self.geometry = hardware.sonar.geometry()
-        self.sonar = SonarRingPty(self.geometry, link=_link(hardware.sonar.port))
+        try:
+            self.sonar = SonarRingPty(self.geometry, link=hardware.sonar.port)
+        except OSError:
+            self.can.shutdown()
+            raise
         self.sonar_model = SonarRing(self.geometry, seed=seed)
         intrinsics = hardware.camera.segmenter.intrinsics
         renderer = FrameRenderer(
@@ -175,12 +179,6 @@ class HilWorld:
         return (self.odrive.axis(self.nodes[0]).position, self.odrive.axis(self.nodes[1]).position)
 
 
-def _link(path: str) -> Path:
-    link = Path(path)
-    link.parent.mkdir(parents=True, exist_ok=True)
-    return link
-
-
 def run_hil_world(
     hil: HilWorld,
     zenoh: ZenohConfig,
@@ -253,7 +251,10 @@ def main(argv: list[str]) -> int:
     zenoh = zenoh_from_args(args, listens=False, base=zenoh)
     configure_logging(args.log_level or level)
     scenarios = tuple(name for name in args.scenarios.split(",") if name)
-    hil = HilWorld(hardware, scenarios=scenarios, seed=args.seed)
+    try:
+        hil = HilWorld(hardware, scenarios=scenarios, seed=args.seed)
+    except (ValueError, OSError) as error:  # a bad scenario, a device path it cannot take
+        parser.error(str(error))
     try:
         ports = hil.ports()
         print(json.dumps(ports), flush=True)

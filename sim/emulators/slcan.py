@@ -12,12 +12,14 @@ the channel, ``C`` closes it, ``Sn`` sets the bitrate, ``V``/``N`` ask version a
 number; each is acknowledged with ``\\r`` (``\\a`` for an unknown command). Frames are
 ``tIIILDD..`` (11-bit), ``TIIIIIIIILDD..`` (29-bit), ``r``/``R`` for remote frames, each
 acknowledged with ``z``/``Z`` like a CANable. Frames go to the driver only while the channel is
-open, as on a real adapter.
+open, as on a real adapter. :meth:`SlcanPty.unplug` / :meth:`SlcanPty.replug` pull the adapter
+and bring it back under a new node name behind the same link.
 """
 
 from __future__ import annotations
 
 import logging
+import time
 from collections import deque
 from pathlib import Path
 
@@ -42,10 +44,12 @@ class SlcanPty(can.BusABC):
         self.pty = Pty(link)
         self.path = self.pty.path
         self.link = self.pty.link
+        self.plugged = True
         self.channel_open = False
         self.bitrate_command = ""
         self.malformed_lines = 0
         self.closed_drops = 0
+        self._lost = 0
         self._buffer = bytearray()
         self._frames: deque[can.Message] = deque()
         super().__init__(channel=self.path, **kwargs)  # type: ignore[arg-type]
@@ -53,9 +57,30 @@ class SlcanPty(can.BusABC):
     @property
     def dropped_frames(self) -> int:
         """Frames not delivered: the channel was closed, or the driver stopped reading."""
-        return self.closed_drops + self.pty.dropped
+        return self.closed_drops + self._lost + self.pty.dropped
+
+    def unplug(self) -> None:
+        """Pull the adapter out: the pty closes (the driver's reads fail), the link goes."""
+        if self.plugged:
+            self._lost += self.pty.dropped
+            self.pty.close()
+            self.plugged = self.channel_open = False
+            self._buffer.clear()
+            self._frames.clear()
+
+    def replug(self) -> None:
+        """Unplug if plugged, then come back as a new pty under another node name behind
+        the same link (a USB adapter re-enumerating); the channel is closed until the
+        driver opens it again, as on a real adapter."""
+        self.unplug()
+        self.pty = Pty(self.link, avoid=self.path)
+        self.path = self.pty.path
+        self.plugged = True
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if not self.plugged:
+            time.sleep(timeout or 0.0)
+            return None, False
         if not self._frames:
             self._take(self.pty.read(timeout))
         if self._frames:
@@ -77,11 +102,12 @@ class SlcanPty(can.BusABC):
     def shutdown(self) -> None:
         """Close the pty and remove the symlink."""
         super().shutdown()
-        self.pty.close()
+        self.unplug()
 
     def write_raw(self, data: bytes) -> None:
         """Put bytes on the line as they are (tests use it to inject line noise)."""
-        self.pty.write(data)
+        if self.plugged:
+            self.pty.write(data)
 
     def _take(self, chunk: bytes) -> None:
         self._buffer.extend(chunk)

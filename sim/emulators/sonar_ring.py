@@ -64,9 +64,11 @@ class SonarRingPty:
         return self.unplugged_writes + (self._pty.dropped if self._pty is not None else 0)
 
     def replug(self) -> None:
-        """(Re)create the pty and point the symlink at it."""
+        """Unplug if plugged, then come back as a new pty under another node name, the
+        symlink pointed at it (a USB device re-enumerating as ``/dev/ttyACM1``)."""
+        previous = self.path
         self.unplug()
-        self._pty = Pty(self.link)
+        self._pty = Pty(self.link, avoid=previous)
         self.path = self._pty.path
 
     def unplug(self) -> None:
