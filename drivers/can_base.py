@@ -68,6 +68,10 @@ log = logging.getLogger(__name__)
 
 BusOption = str | int | float | bool
 
+SEND_TIMEOUT_S = 0.05
+"""Longest a frame may wait for room in the adapter (s); a send that is not out by then is
+counted as failed."""
+
 _BUS_ERRORS = (can.CanError, ValueError, LookupError, OSError)
 """What python-can buses raise on a failing adapter or a garbled line: counted, never fatal."""
 
@@ -444,7 +448,7 @@ class CanBase:
 
     def _send(self, frame: can.Message) -> None:
         try:
-            self.bus.send(frame, timeout=0.05)
+            self.bus.send(frame, timeout=SEND_TIMEOUT_S)
         except _BUS_ERRORS as error:
             self.stats.send_errors += 1
             log.warning("CAN send error (%d so far): %s", self.stats.send_errors, error)
@@ -624,12 +628,15 @@ class CanBaseDriver:
         assert self.base is not None
         stats = self.base.stats
         seen = (stats.frames_in, stats.bus_errors + stats.send_errors)
-        if seen[0] != self._seen[0] or seen[1] == self._seen[1]:
+        # a cycle without a new error is not a recovery: the receive thread, failing, waits
+        # longer than a cycle between attempts; only a received frame is
+        if seen[0] != self._seen[0]:
             self._quiet_since = None
-        elif self._quiet_since is None:
-            self._quiet_since = now
-        elif now - self._quiet_since > self.config.bus_reset_s:
-            raise RuntimeError(f"CAN bus failing for {self.config.bus_reset_s:g} s: reopening")
+        elif seen[1] != self._seen[1]:
+            if self._quiet_since is None:
+                self._quiet_since = now
+            elif now - self._quiet_since > self.config.bus_reset_s:
+                raise RuntimeError(f"CAN bus failing for {self.config.bus_reset_s:g} s: reopening")
         self._seen = seen
 
     def _stop_receiving(self) -> None:
