@@ -13,6 +13,7 @@ BENCHMARKS: CommandTable = {
     "journal": ("bench.journal:main", "journal cost per transition, restart-to-resume time"),
     "recording": ("bench.recording:main", "Rerun logging overhead and .rrd size"),
     "world": ("bench.world:main", "simulator ticks/s and sonar/camera readings/s"),
+    "fault-nodes": ("bench.fault_nodes:main", "pauses, kills, unplugs, garbage into every node"),
 }
 
 
