@@ -334,7 +334,8 @@ class CanBase:
                 self.drops.record("malformed CAN frames", str(error))
                 return
             axis = self._axes.get(decoded.node_id)
-            if axis is None or decoded.cmd not in (Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES):
+            telemetry = decoded.cmd in (Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES)
+            if axis is None or not telemetry or frame.is_remote_frame:  # a request carries no data
                 self.stats.unknown_frames += 1
                 self.drops.record(
                     "unknown CAN frames", f"{decoded.cmd.name} of node {decoded.node_id}"
@@ -587,6 +588,8 @@ class CanBaseDriver:
 
     def cycle(self, node: Node, now: float) -> float:
         assert self.base is not None
+        if self._rx is not None and not self._rx.is_alive():
+            raise RuntimeError("CAN receive thread ended: reopening the bus")
         if now >= self._next_step:
             self.base.step(now)
             self._next_step = max(self._next_step + 1.0 / self.config.control_rate, now)

@@ -9,6 +9,7 @@ the ODrive emulator alike.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -148,4 +149,7 @@ class CanSimpleCodec:
         except Exception as error:  # cantools raises several types for bad payloads
             raise MalformedFrame(f"{message.name} from node {node_id}: {error}") from error
         assert isinstance(values, dict)
-        return Frame(node_id, cmd, {name: float(v) for name, v in values.items()})  # type: ignore[arg-type]
+        signals = {name: float(v) for name, v in values.items()}  # type: ignore[arg-type]
+        if not all(math.isfinite(v) for v in signals.values()):  # a NaN position poisons odometry
+            raise MalformedFrame(f"{message.name} from node {node_id}: non-finite {signals}")
+        return Frame(node_id, cmd, signals)

@@ -8,6 +8,7 @@ transport) is exercised in its own tests at the end.
 from __future__ import annotations
 
 import math
+import struct
 import threading
 import time
 import uuid
@@ -278,11 +279,22 @@ def test_bad_frames_are_counted_and_ignored(rig: Rig) -> None:
             arbitration_id=arbitration_id(0, Cmd.HEARTBEAT), is_extended_id=False, data=b""
         ),  # empty heartbeat
         can.Message(is_error_frame=True),
-    ]
+        can.Message(
+            arbitration_id=arbitration_id(0, Cmd.HEARTBEAT), is_extended_id=False,
+            is_remote_frame=True,
+        ),  # a request, no data: found by fuzzing (it raised KeyError in the receive thread)
+        *(
+            can.Message(
+                arbitration_id=arbitration_id(1, Cmd.GET_ENCODER_ESTIMATES),
+                is_extended_id=False, data=struct.pack("<ff", value, 0.0),
+            )
+            for value in (math.nan, math.inf)
+        ),  # non-finite positions: they made the odometry NaN, or raised in math.remainder
+    ]  # fmt: skip
     for frame in junk:
         rig.base.handle(frame, rig.now)
-    assert stats.unknown_frames - unknown == 3
-    assert stats.malformed_frames - malformed == 2
+    assert stats.unknown_frames - unknown == 4
+    assert stats.malformed_frames - malformed == 4
     assert stats.error_frames - errors == 1
     assert rig.base.odometry(rig.now) == before
     rig.run(0.5, CmdVel(0.2, 0.0))
