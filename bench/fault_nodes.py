@@ -93,12 +93,16 @@ from sim.render import FrameRenderer
 from sim.world import Pose, World
 
 M = TypeVar("M", bound=Message)
+Samples = list[tuple[float, M]]
+"""Messages of one key with their arrival times (monotonic s)."""
 
 HIL_CONFIG = Path(__file__).resolve().parent.parent / "config" / "hil.toml"
 START_S = 90.0
 """Longest a set-up may take until the controller learns (imports on two loaded cores)."""
+LEARN_S = 30.0
+"""Longest wait for the controller to notice a fault, command or learn again."""
 RESUME_S = 60.0
-"""Longest wait for the controller to notice a fault or to learn again."""
+"""Longest wait for learning once the base was re-armed."""
 DATA_S = 30.0
 """Longest wait for a replugged device's data."""
 MOVED_M = 1e-3
@@ -116,12 +120,14 @@ class Plan:
     garbage_per_key: int
     can_frames: int
     mavlink_bytes: int
+    hil: bool
+    """Whether the HIL set-up's nodes are paused and killed too (five more processes)."""
 
 
 FULL = Plan(pause_s=2.0, kills=3, unplugs=5, unplugged_s=1.0, garbage_per_key=10_000,
-            can_frames=100_000, mavlink_bytes=1_000_000)  # fmt: skip
+            can_frames=100_000, mavlink_bytes=2_000_000, hil=True)  # fmt: skip
 QUICK = Plan(pause_s=1.0, kills=1, unplugs=1, unplugged_s=0.5, garbage_per_key=200,
-             can_frames=2_000, mavlink_bytes=20_000)  # fmt: skip
+             can_frames=2_000, mavlink_bytes=20_000, hil=False)  # fmt: skip
 
 
 # -- watching and starting nodes -----------------------------------------------------------
@@ -220,25 +226,21 @@ class Nodes:
 
 
 class Progress:
-    """The controller's state and the simulator's truth, as this bench watches them."""
+    """The controller's state and the simulator's truth, as this bench watches them, and the
+    e-stop release that re-arms a base latched by a fault (what an operator would do)."""
 
     def __init__(self, observer: Observer, keys: Keys) -> None:
         self.observer = observer
+        self.keys = keys
         self.states = observer.watch(keys.controller_state, ControllerState)
         self.truths = observer.watch(keys.sim_truth, SimTruth)
+        self.spontaneous_rearms = 0
+        """Re-arms needed before a fault was injected (a heartbeat late under load)."""
 
     def step(self) -> int:
         """Learning steps so far (0 before the first state)."""
         states = self.observer.snapshot(self.states)
         return states[-1][1].step if states else 0
-
-    def learning(self, timeout: float) -> float | None:
-        """Wait until a learning step is taken after now; seconds it took, or None."""
-        started, step = time.monotonic(), self.step()
-        ok = self.observer.wait(
-            lambda: bool(self.states) and self.states[-1][1].step > step, timeout
-        )
-        return time.monotonic() - started if ok else None
 
     def first(self, since: float, match: Callable[[ControllerState], bool],
               timeout: float, until: float = math.inf) -> float | None:  # fmt: skip
@@ -251,13 +253,39 @@ class Progress:
         self.observer.wait(lambda: found(self.states) is not None, timeout)
         return found(self.observer.snapshot(self.states))
 
-    def resumed(self, since: float) -> dict[str, float | None]:
-        """Seconds from ``since`` until the controller commands, and until it learns, again."""
-        step = self.step()
-        return {
-            "commanding_after_s": self.first(since, lambda s: not s.paused, RESUME_S),
-            "learning_after_s": self.first(since, lambda s: s.step > step, RESUME_S),
+    def learning(self, since: float, timeout: float = LEARN_S) -> float | None:
+        """Seconds from ``since`` to the first learning step after it (None within
+        ``timeout`` s)."""
+        steps = [s.step for t, s in self.observer.snapshot(self.states) if t < since]
+        step = steps[-1] if steps else 0
+        return self.first(since, lambda s: s.step > step, timeout)
+
+    def release(self) -> None:
+        """Publish an e-stop release: it re-arms a base that a fault latched."""
+        self.observer.put(self.keys.estop, encode(EStop(engaged=False)))
+
+    def ready(self) -> None:
+        """Wait for a learning step, re-arming the base once if it stalls (counted)."""
+        if self.learning(time.monotonic()) is None:
+            self.spontaneous_rearms += 1
+            self.release()
+            if self.learning(time.monotonic(), RESUME_S) is None:
+                raise RuntimeError("the controller does not learn, even after a re-arm")
+
+    def resumed(self, since: float) -> dict[str, Any]:
+        """Seconds from ``since`` until the controller commands and learns again; when it
+        does not learn, the base is re-armed and the time from that release is given."""
+        result: dict[str, Any] = {
+            "commanding_after_s": self.first(since, lambda s: not s.paused, LEARN_S),
+            "learning_after_s": self.learning(since),
+            "rearm_needed": False,
         }
+        if result["learning_after_s"] is None:
+            released = time.monotonic()
+            self.release()
+            result["rearm_needed"] = True
+            result["learning_after_rearm_s"] = self.learning(released, RESUME_S)
+        return result
 
     def motion(self, start: float, end: float) -> dict[str, float | None]:
         """How far the true robot moved between ``start`` and ``end`` (m), and after how
@@ -280,20 +308,19 @@ class Progress:
 
 
 @contextlib.contextmanager
-def sim_setup(logs: Path) -> Iterator[tuple[Nodes, Progress, Observer, dict[str, str]]]:
+def sim_setup(logs: Path) -> Iterator[tuple[Nodes, Progress, dict[str, str]]]:
     """Base and controller in real time, learning; the observer connects to both."""
     endpoints = {"base": loopback(free_port()), "controller": loopback(free_port())}
-    keys = Keys("sim")
     with Nodes(logs) as nodes:
         nodes.start("sim-base", "sim-base", "--listen", endpoints["base"], "--mode", "realtime",
                     "--deadman", "0.5")  # fmt: skip
         nodes.start("controller", "controller", "--connect", endpoints["base"], "--listen",
                     endpoints["controller"], "--mode", "realtime")  # fmt: skip
         with Observer(connect=list(endpoints.values())) as observer:
-            progress = Progress(observer, keys)
-            if progress.learning(START_S) is None:
+            progress = Progress(observer, Keys("sim"))
+            if progress.learning(time.monotonic(), START_S) is None:
                 raise RuntimeError(f"the simulated set-up never learned (logs in {logs})")
-            yield nodes, progress, observer, endpoints
+            yield nodes, progress, endpoints
 
 
 DRIVERS = ("can-base", "sonar", "camera")
@@ -310,12 +337,15 @@ def hil_config(directory: Path, devices: str) -> Path:
 
 
 @contextlib.contextmanager
-def hil_setup(out: Path) -> Iterator[tuple[Nodes, Progress]]:
-    """The HIL deployment (emulator, three drivers, controller), learning."""
+def hil_setup(out: Path) -> Iterator[tuple[Nodes, Progress, dict[str, Samples[NodeStatus]]]]:
+    """The HIL deployment (emulator, three drivers, controller), learning; the drivers
+    connect to the observer too (their status, the e-stop release)."""
     config = hil_config(out / "hil", "devices")
     hub, observed = loopback(free_port()), loopback(free_port())
+    keys = Keys("hil")
     with Nodes(out / "logs" / "hil") as nodes, Observer(listen=[observed]) as observer:
-        progress = Progress(observer, Keys("hil"))
+        progress = Progress(observer, keys)
+        status = {name: observer.watch(keys.status(name), NodeStatus) for name in DRIVERS}
         nodes.start("controller", "controller", "--robot", "hil", "--mode", "realtime",
                     "--drivers", ",".join(DRIVERS), "--listen", hub,
                     "--connect", observed)  # fmt: skip
@@ -330,10 +360,11 @@ def hil_setup(out: Path) -> Iterator[tuple[Nodes, Progress]]:
                 raise RuntimeError(f"hil-world did not start (logs in {nodes.logs})")
             time.sleep(0.1)
         for driver in DRIVERS:
-            nodes.start(driver, "driver", driver, "--config", str(config), "--connect", hub)
-        if progress.learning(START_S) is None:
+            nodes.start(driver, "driver", driver, "--config", str(config), "--connect", hub,
+                        "--connect", observed)  # fmt: skip
+        if progress.learning(time.monotonic(), START_S) is None:
             raise RuntimeError(f"the HIL set-up never learned (logs in {nodes.logs})")
-        yield nodes, progress
+        yield nodes, progress, status
 
 
 # -- pause and kill ------------------------------------------------------------------------
@@ -341,7 +372,7 @@ def hil_setup(out: Path) -> Iterator[tuple[Nodes, Progress]]:
 
 def pause(nodes: Nodes, progress: Progress, name: str, pause_s: float) -> dict[str, Any]:
     """SIGSTOP ``name`` for ``pause_s`` s, SIGCONT it; what the controller and robot did."""
-    progress.learning(RESUME_S)  # start from a learning controller
+    progress.ready()
     stopped = time.monotonic()
     nodes.signal(name, signal.SIGSTOP)
     time.sleep(pause_s)  # the fault itself: the node stays stopped this long
@@ -365,30 +396,43 @@ def pause(nodes: Nodes, progress: Progress, name: str, pause_s: float) -> dict[s
 
 def kill(nodes: Nodes, progress: Progress, name: str) -> dict[str, Any]:
     """SIGKILL ``name``; once the controller has paused, start it again."""
-    progress.learning(RESUME_S)
+    progress.ready()
     killed = time.monotonic()
     nodes.signal(name, signal.SIGKILL)
-    noticed = progress.first(killed, lambda s: s.paused, RESUME_S)
+    noticed = progress.first(killed, lambda s: s.paused, LEARN_S)
     restarted = time.monotonic()
     nodes.restart(name)
     return {"node": name, "controller_paused_after_s": noticed, **progress.resumed(restarted),
             "died": [n for n in nodes.dead() if n != name]}  # fmt: skip
 
 
-def pauses_and_kills(out: Path, plan: Plan) -> dict[str, list[dict[str, Any]]]:
-    """Every node of both set-ups paused; every driver and the simulated base killed."""
-    results: dict[str, list[dict[str, Any]]] = {"pause": [], "kill": []}
-    with sim_setup(out / "logs" / "sim") as (nodes, progress, _, _):
+def sim_faults(out: Path, plan: Plan) -> dict[str, Any]:
+    """In the simulated set-up: controller and base paused, the base killed ``plan.kills``
+    times, then the malformed samples."""
+    results: dict[str, Any] = {"pause": [], "kill": []}
+    with sim_setup(out / "logs" / "sim") as (nodes, progress, endpoints):
         for name in ("controller", "sim-base"):
             results["pause"].append({"setup": "sim", **pause(nodes, progress, name, plan.pause_s)})
         for _ in range(plan.kills):
             results["kill"].append({"setup": "sim", **kill(nodes, progress, "sim-base")})
-    with hil_setup(out) as (nodes, progress):
+        results["garbage"] = garbage(nodes, progress, endpoints, plan.garbage_per_key)
+        results["spontaneous_rearms"] = {"sim": progress.spontaneous_rearms}
+    return results
+
+
+def hil_faults(out: Path, plan: Plan) -> dict[str, Any]:
+    """In the HIL set-up: every node paused, every driver killed ``plan.kills`` times; the
+    drivers' last status lines (their counters) at the end."""
+    results: dict[str, Any] = {"pause": [], "kill": []}
+    with hil_setup(out) as (nodes, progress, status):
         for name in ("controller", *DRIVERS, "hil-world"):
             results["pause"].append({"setup": "hil", **pause(nodes, progress, name, plan.pause_s)})
         for name in DRIVERS:
             for _ in range(plan.kills):
                 results["kill"].append({"setup": "hil", **kill(nodes, progress, name)})
+        results["spontaneous_rearms"] = {"hil": progress.spontaneous_rearms}
+        results["driver_status"] = {name: samples[-1][1].state if samples else ""
+                                    for name, samples in status.items()}  # fmt: skip
     return results
 
 
@@ -648,13 +692,14 @@ def _non_finite(example: Message, rng: np.random.Generator) -> bytes:
                                    for k, v in fields.items()})  # fmt: skip
 
 
-def garbage(out: Path, plan: Plan, seed: int = 7) -> dict[str, Any]:
-    """``plan.garbage_per_key`` malformed samples on every subscribed key of a learning
-    controller and its base (the lockstep frame to a lockstep controller of another robot)."""
+def garbage(nodes: Nodes, progress: Progress, endpoints: dict[str, str], per_key: int,
+            seed: int = 7) -> dict[str, Any]:  # fmt: skip
+    """``per_key`` malformed samples on every key the learning controller and base of the
+    simulated set-up subscribe to, the lockstep frame to a lockstep controller (of another
+    robot, started here); each node's drop count (its status) against what was sent."""
     rng = np.random.default_rng(seed)
     sim, lockstep = Keys("sim"), Keys("other-lockstep")
     samples = examples(stamp=1.0)
-    others = list(samples.values())
     targets: dict[str, tuple[str, type[Message]]] = {  # key -> (node whose status counts it, type)
         sim.cmd_vel: ("sim-base", CmdVel), sim.estop: ("sim-base", EStop),
         sim.sim_reset: ("sim-base", EpisodeRequest), sim.odom: ("controller", Odometry),
@@ -662,49 +707,49 @@ def garbage(out: Path, plan: Plan, seed: int = 7) -> dict[str, Any]:
         sim.sim_truth: ("controller", SimTruth), sim.faults: ("controller", Fault),
         lockstep.sim_frame: ("lockstep", SimFrame),
     }  # fmt: skip
-    with sim_setup(out / "logs" / "garbage") as (nodes, progress, observer, endpoints):
-        lock_endpoint = loopback(free_port())
-        nodes.start("lockstep", "controller", "--robot", lockstep.robot, "--connect",
-                    endpoints["base"], "--listen", lock_endpoint)  # fmt: skip
-        with Observer(connect=[lock_endpoint]) as lock_observer:
-            statuses = {
-                "sim-base": observer.watch(sim.status("sim-base"), NodeStatus),
-                "controller": observer.watch(sim.status("controller"), NodeStatus),
-                "lockstep": lock_observer.watch(lockstep.status("controller"), NodeStatus),
-            }
-            if not lock_observer.wait(lambda: bool(statuses["lockstep"]), START_S):
-                raise RuntimeError(f"the lockstep controller did not start ({nodes.logs})")
-            steps_before = progress.step()
-            started = time.monotonic()
-            sent = {key: 0 for key in targets}
-            batch = 500  # per key and round: well under a node's inbox (4096)
-            while any(count < plan.garbage_per_key for count in sent.values()):
-                for key, (_, kind) in targets.items():
-                    for _ in range(min(batch, plan.garbage_per_key - sent[key])):
-                        unlike = [m for m in others if type(m) is not kind]
-                        payload = malformed(samples[kind], rng, unlike)
-                        if key == sim.sim_reset:
-                            observer.session.get(key, handler=lambda _reply: None,
-                                                 payload=payload, timeout=2.0)  # fmt: skip
-                        else:
-                            observer.put(key if key != sim.faults else sim.fault("x"), payload)
-                        sent[key] += 1
+    observer = progress.observer
+    lock_endpoint = loopback(free_port())
+    nodes.start("lockstep", "controller", "--robot", lockstep.robot, "--connect",
+                endpoints["base"], "--listen", lock_endpoint)  # fmt: skip
+    with Observer(connect=[lock_endpoint]) as lock_observer:
+        statuses = {
+            "sim-base": observer.watch(sim.status("sim-base"), NodeStatus),
+            "controller": observer.watch(sim.status("controller"), NodeStatus),
+            "lockstep": lock_observer.watch(lockstep.status("controller"), NodeStatus),
+        }
+        if not observer.wait(lambda: all(statuses.values()), START_S):
+            raise RuntimeError(f"the lockstep controller did not start (logs in {nodes.logs})")
+        baseline = {key: _dropped(statuses[node], key) for key, (node, _) in targets.items()}
+        progress.ready()
+        steps_before, started = progress.step(), time.monotonic()
+        sent = {key: 0 for key in targets}
+        batch = 500  # per key and round: a node's inbox holds 4096
+        while any(count < per_key for count in sent.values()):
+            for key, (_, kind) in targets.items():
+                unlike = [m for m in samples.values() if type(m) is not kind]
+                for _ in range(min(batch, per_key - sent[key])):
+                    payload = malformed(samples[kind], rng, unlike)
+                    if key == sim.sim_reset:
+                        observer.session.get(key, handler=lambda _reply: None,
+                                             payload=payload, timeout=2.0)  # fmt: skip
+                    else:
+                        observer.put(sim.fault("bench") if key == sim.faults else key, payload)
+                    sent[key] += 1
 
-                def counted() -> bool:
-                    return all(_dropped(statuses[node], key) >= sent[key]
-                               for key, (node, _) in targets.items())  # fmt: skip
+            def counted() -> bool:
+                return all(_dropped(statuses[node], key) - baseline[key] >= sent[key]
+                           for key, (node, _) in targets.items())  # fmt: skip
 
-                counted_in_time = observer.wait(counted, RESUME_S)
-                if not counted_in_time:
-                    break
-            seconds = time.monotonic() - started
-            learned = progress.learning(RESUME_S) is not None
-            died = nodes.dead()
-    per_key = {key: {"node": node, "sent": sent[key], "dropped": _dropped(statuses[node], key)}
-               for key, (node, _) in targets.items()}  # fmt: skip
-    return {"per_key": per_key, "seconds": seconds, "mutations": list(MUTATIONS),
+            if not observer.wait(counted, LEARN_S):
+                break  # reported below: fewer dropped than sent
+        seconds = time.monotonic() - started
+        learned_after = progress.learning(time.monotonic())
+        per_node = {key: {"node": node, "sent": sent[key],
+                          "dropped": _dropped(statuses[node], key) - baseline[key]}
+                    for key, (node, _) in targets.items()}  # fmt: skip
+    return {"per_key": per_node, "seconds": seconds, "mutations": list(MUTATIONS),
             "learning_steps_meanwhile": progress.step() - steps_before,
-            "learning_after": learned, "died": died}  # fmt: skip
+            "learning_after_s": learned_after, "died": nodes.dead()}  # fmt: skip
 
 
 def _dropped(statuses: list[tuple[float, NodeStatus]], key: str) -> int:
@@ -974,21 +1019,24 @@ def run_node_faults(out_dir: Path, quick: bool) -> dict[str, Any]:
     plan = QUICK if quick else FULL
     out_dir.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {"quick": quick, "plan": dataclasses.asdict(plan)}
-    sections: list[tuple[str, Callable[[], Any]]] = [
-        ("pause_and_kill", lambda: pauses_and_kills(out_dir, plan)),
-        ("unplug", lambda: unplugging(out_dir, plan)),
-        ("garbage", lambda: garbage(out_dir, plan)),
-        ("can_frames", lambda: can_frames(plan.can_frames)),
-        ("mavlink_bytes", lambda: mavlink_bytes(plan.mavlink_bytes)),
+    sections: list[tuple[str, Callable[[], dict[str, Any]]]] = [
+        ("sim", lambda: sim_faults(out_dir, plan)),
+        ("unplug", lambda: {"unplug": unplugging(out_dir, plan)}),
+        ("can_frames", lambda: {"can_frames": can_frames(plan.can_frames)}),
+        ("mavlink_bytes", lambda: {"mavlink_bytes": mavlink_bytes(plan.mavlink_bytes)}),
     ]
+    if plan.hil:
+        sections.insert(1, ("hil", lambda: hil_faults(out_dir, plan)))
     for name, run in sections:
         print(f"fault-nodes: {name} ...", flush=True)
         started = time.monotonic()
-        value = run()
-        if name == "pause_and_kill":
-            results.update(value)
-        else:
-            results[name] = value
+        for key, value in run().items():  # pause and kill lists of both set-ups add up
+            if isinstance(value, list):
+                results.setdefault(key, []).extend(value)
+            elif isinstance(value, dict) and key in results:
+                results[key].update(value)
+            else:
+                results[key] = value
         results.setdefault("section_seconds", {})[name] = round(time.monotonic() - started, 1)
         (out_dir / "fault_nodes.json").write_text(json.dumps(results, indent=2) + "\n")
     results["crashes"] = crash_count(results)
@@ -997,12 +1045,14 @@ def run_node_faults(out_dir: Path, quick: bool) -> dict[str, Any]:
 
 
 def crash_count(results: dict[str, Any]) -> int:
-    """Every crash in ``results``: node processes that died, and the driver nodes' crashes."""
-    died = sum(len(entry["died"]) for part in ("pause", "kill", "unplug")
-               for entry in results.get(part, []))  # fmt: skip
-    died += len(results.get("garbage", {}).get("died", []))
-    return died + sum(results.get(part, {}).get("crashes", 0)
-                      for part in ("can_frames", "mavlink_bytes"))  # fmt: skip
+    """Every crash in ``results``: node processes that died (each once), and the driver
+    nodes' crashes under random CAN frames and MAVLink bytes."""
+    died = {f"{entry.get('setup', 'devices')}:{name}"
+            for part in ("pause", "kill", "unplug") for entry in results.get(part, [])
+            for name in entry["died"]}  # fmt: skip
+    died |= {f"sim:{name}" for name in results.get("garbage", {}).get("died", [])}
+    return len(died) + sum(results.get(part, {}).get("crashes", 0)
+                           for part in ("can_frames", "mavlink_bytes"))  # fmt: skip
 
 
 def _s(value: float | None) -> str:
@@ -1020,24 +1070,36 @@ def _rows(title: str, header: list[tuple[str, int]], rows: list[list[object]]) -
 
 def table(results: dict[str, Any]) -> str:
     """The results as readable tables."""
+    def learns(e: dict[str, Any]) -> str:
+        if not e["rearm_needed"]:
+            return _s(e["learning_after_s"])
+        return f"rearm+{_s(e['learning_after_rearm_s'])}"
+
     lines = _rows(
-        "SIGSTOP, then SIGCONT (s from SIGSTOP; moved: m the true robot went while stopped; "
-        "commands/learns: s from SIGCONT)",
+        "SIGSTOP, then SIGCONT (paused: s from SIGSTOP; moved: m the true robot went while "
+        "stopped, still: s until it stood still; commands, learns: s from SIGCONT, "
+        "rearm+: after an e-stop release)",
         [("setup", -5), ("node", -10), ("stopped", 7), ("paused", 6), ("moved", 6),
-         ("still", 5), ("commands", 8), ("learns", 6), ("died", 4), ("why paused", -1)],
+         ("still", 5), ("commands", 8), ("learns", 10), ("died", 4), ("why paused", -1)],
         [[e["setup"], e["node"], _s(e["stopped_s"]), _s(e["controller_paused_after_s"]),
-          _s(e["moved_m"]), _s(e["still_after_s"]), _s(e["commanding_after_s"]),
-          _s(e["learning_after_s"]), len(e["died"]), e["pause_reason"]]
-         for e in results.get("pause", [])],
+          _s(e["moved_m"]), _s(e["still_after_s"]), _s(e["commanding_after_s"]), learns(e),
+          len(e["died"]), e["pause_reason"]] for e in results.get("pause", [])],
     )  # fmt: skip
     lines += _rows(
-        "SIGKILL, restart once the controller paused (commands/learns: s from the restart)",
-        [("setup", -5), ("node", -10), ("paused", 6), ("commands", 8), ("learns", 6),
+        "SIGKILL, restarted once the controller paused (paused: s from the kill; commands, "
+        "learns: s from the restart)",
+        [("setup", -5), ("node", -10), ("paused", 6), ("commands", 8), ("learns", 10),
          ("died", 4)],
         [[e["setup"], e["node"], _s(e["controller_paused_after_s"]),
-          _s(e["commanding_after_s"]), _s(e["learning_after_s"]), len(e["died"])]
+          _s(e["commanding_after_s"]), learns(e), len(e["died"])]
          for e in results.get("kill", [])],
     )  # fmt: skip
+    rearms = results.get("spontaneous_rearms", {})
+    if rearms:
+        lines += ["", "re-arms needed with no fault injected (a heartbeat late under load): "
+                  + ", ".join(f"{setup} {count}" for setup, count in rearms.items())]
+    for name, state in results.get("driver_status", {}).items():
+        lines.append(f"  {name} at the end: {state}")
     lines += _rows(
         "unplugged, replugged under a new node (s from the replug until data flows)",
         [("device", -9), ("replugs", 7), ("recovered", 9), ("p50", 6), ("max", 6),
