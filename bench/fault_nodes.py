@@ -99,6 +99,8 @@ Samples = list[tuple[float, M]]
 HIL_CONFIG = Path(__file__).resolve().parent.parent / "config" / "hil.toml"
 START_S = 90.0
 """Longest a set-up may take until the controller learns (imports on two loaded cores)."""
+RECENT_S = 5.0
+"""A learning step this recent means the controller is learning."""
 LEARN_S = 30.0
 """Longest wait for the controller to notice a fault, command or learn again."""
 RESUME_S = 60.0
@@ -126,7 +128,7 @@ class Plan:
 
 FULL = Plan(pause_s=2.0, kills=3, unplugs=5, unplugged_s=1.0, garbage_per_key=10_000,
             can_frames=100_000, mavlink_bytes=2_000_000, hil=True)  # fmt: skip
-QUICK = Plan(pause_s=1.0, kills=1, unplugs=1, unplugged_s=0.5, garbage_per_key=200,
+QUICK = Plan(pause_s=1.5, kills=1, unplugs=1, unplugged_s=0.5, garbage_per_key=200,
              can_frames=2_000, mavlink_bytes=20_000, hil=False)  # fmt: skip
 
 
@@ -265,7 +267,13 @@ class Progress:
         self.observer.put(self.keys.estop, encode(EStop(engaged=False)))
 
     def ready(self) -> None:
-        """Wait for a learning step, re-arming the base once if it stalls (counted)."""
+        """Go on once the controller learns (a step in the last :data:`RECENT_S` s, or the
+        next one), re-arming the base once if it stalls (counted)."""
+        states = self.observer.snapshot(self.states)
+        changes = [t for (_, a), (t, b) in zip(states, states[1:], strict=False)
+                   if b.step > a.step]  # fmt: skip
+        if changes and time.monotonic() - changes[-1] < RECENT_S:
+            return
         if self.learning(time.monotonic()) is None:
             self.spontaneous_rearms += 1
             self.release()
@@ -732,6 +740,8 @@ def garbage(nodes: Nodes, progress: Progress, endpoints: dict[str, str], per_key
                     if key == sim.sim_reset:
                         observer.session.get(key, handler=lambda _reply: None,
                                              payload=payload, timeout=2.0)  # fmt: skip
+                    elif key == lockstep.sim_frame:  # peers do not route: to it directly
+                        lock_observer.put(key, payload)
                     else:
                         observer.put(sim.fault("bench") if key == sim.faults else key, payload)
                     sent[key] += 1
@@ -1136,6 +1146,9 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out} is not a directory")
+    (args.out / "logs").mkdir(parents=True, exist_ok=True)
+    logging.basicConfig(filename=args.out / "logs" / "in-process.log", level=logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")  # fmt: skip
     results = run_node_faults(args.out, args.quick)
     print(table(results))
     print(f"written to {args.out / 'fault_nodes.json'}")
