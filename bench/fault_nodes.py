@@ -46,6 +46,7 @@ import math
 import os
 import signal
 import struct
+import sys
 import threading
 import time
 import uuid
@@ -108,7 +109,7 @@ RESUME_S = 60.0
 DATA_S = 30.0
 """Longest wait for a replugged device's data."""
 MOVED_M = 1e-3
-"""Pose change (m or rad) between ground-truth samples that counts as moving."""
+"""Position change (m) between ground-truth samples that counts as moving."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -296,20 +297,22 @@ class Progress:
         return result
 
     def motion(self, start: float, end: float) -> dict[str, float | None]:
-        """How far the true robot moved between ``start`` and ``end`` (m), and after how
-        long it stood still for the rest of that window (None: no truth meanwhile)."""
-        window = [(t, s) for t, s in self.observer.snapshot(self.truths) if start <= t <= end]
+        """How far the true robot went between ``start`` and ``end`` (m) and turned (rad),
+        and after how long it stood still (no sample :data:`MOVED_M` from the one before) for
+        the rest of that window; None without truth meanwhile. The heading is left out of
+        "still": on the world's uneven floor it jitters while the motors coast down."""
+        samples = [(t, s) for t, s in self.observer.snapshot(self.truths) if start <= t <= end]
+        times, window = [t for t, _ in samples], [s for _, s in samples]
         if len(window) < 2:
-            return {"moved_m": None, "still_after_s": None}
-        moved = math.hypot(window[-1][1].robot_x - window[0][1].robot_x,
-                           window[-1][1].robot_y - window[0][1].robot_y)  # fmt: skip
-        still_since = window[0][0]
-        for (_, a), (t, b) in zip(window, window[1:], strict=False):
-            step = max(abs(b.robot_x - a.robot_x), abs(b.robot_y - a.robot_y),
-                       abs(b.robot_theta - a.robot_theta))  # fmt: skip
-            if step > MOVED_M:
+            return {"moved_m": None, "turned_rad": None, "still_after_s": None}
+        first, last = window[0], window[-1]
+        still_since = times[0]
+        for a, b, t in zip(window, window[1:], times[1:], strict=False):
+            if max(abs(b.robot_x - a.robot_x), abs(b.robot_y - a.robot_y)) > MOVED_M:
                 still_since = t
-        return {"moved_m": moved, "still_after_s": still_since - start}
+        turned = math.remainder(last.robot_theta - first.robot_theta, math.tau)
+        return {"moved_m": math.hypot(last.robot_x - first.robot_x, last.robot_y - first.robot_y),
+                "turned_rad": abs(turned), "still_after_s": still_since - start}  # fmt: skip
 
 
 # -- the set-ups ---------------------------------------------------------------------------
@@ -455,7 +458,7 @@ class Devices:
 
     def __init__(self, directory: Path) -> None:
         directory.mkdir(parents=True, exist_ok=True)
-        self.directory = directory
+        self.directory = directory.resolve()  # the camera link's target must be absolute
         self.sonar = SonarRingPty(SonarDriverConfig().geometry(), link=directory / "sonar.tty")
         self.can = SlcanPty(link=directory / "can.tty")
         self.odrive = OdrivePair(self.can, (0, 1))
@@ -1028,6 +1031,7 @@ def run_node_faults(out_dir: Path, quick: bool) -> dict[str, Any]:
     """Every section; written to ``out_dir/fault_nodes.json`` as they finish."""
     plan = QUICK if quick else FULL
     out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = out_dir.resolve()
     results: dict[str, Any] = {"quick": quick, "plan": dataclasses.asdict(plan)}
     sections: list[tuple[str, Callable[[], dict[str, Any]]]] = [
         ("sim", lambda: sim_faults(out_dir, plan)),
@@ -1086,14 +1090,16 @@ def table(results: dict[str, Any]) -> str:
         return f"rearm+{_s(e['learning_after_rearm_s'])}"
 
     lines = _rows(
-        "SIGSTOP, then SIGCONT (paused: s from SIGSTOP; moved: m the true robot went while "
-        "stopped, still: s until it stood still; commands, learns: s from SIGCONT, "
-        "rearm+: after an e-stop release)",
+        "SIGSTOP, then SIGCONT (paused: s from SIGSTOP; moved, turned: m and rad the true "
+        "robot went while stopped, still: s until its position stood still; commands, learns: "
+        "s from SIGCONT, rearm+: after an e-stop release)",
         [("setup", -5), ("node", -10), ("stopped", 7), ("paused", 6), ("moved", 6),
-         ("still", 5), ("commands", 8), ("learns", 10), ("died", 4), ("why paused", -1)],
+         ("turned", 6), ("still", 5), ("commands", 8), ("learns", 10), ("died", 4),
+         ("why paused", -1)],
         [[e["setup"], e["node"], _s(e["stopped_s"]), _s(e["controller_paused_after_s"]),
-          _s(e["moved_m"]), _s(e["still_after_s"]), _s(e["commanding_after_s"]), learns(e),
-          len(e["died"]), e["pause_reason"]] for e in results.get("pause", [])],
+          _s(e["moved_m"]), _s(e["turned_rad"]), _s(e["still_after_s"]),
+          _s(e["commanding_after_s"]), learns(e), len(e["died"]), e["pause_reason"]]
+         for e in results.get("pause", [])],
     )  # fmt: skip
     lines += _rows(
         "SIGKILL, restarted once the controller paused (paused: s from the kill; commands, "
@@ -1149,7 +1155,12 @@ def main(argv: list[str]) -> int:
     (args.out / "logs").mkdir(parents=True, exist_ok=True)
     logging.basicConfig(filename=args.out / "logs" / "in-process.log", level=logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")  # fmt: skip
-    results = run_node_faults(args.out, args.quick)
+    try:
+        results = run_node_faults(args.out, args.quick)
+    except RuntimeError as error:  # a set-up that never came up: the logs say why
+        print(f"sspql bench fault-nodes: {error}; the parts done are in "
+              f"{args.out / 'fault_nodes.json'}", file=sys.stderr)  # fmt: skip
+        return 1
     print(table(results))
     print(f"written to {args.out / 'fault_nodes.json'}")
     return 0 if results["crashes"] == 0 else 1
