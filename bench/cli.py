@@ -14,6 +14,7 @@ BENCHMARKS: CommandTable = {
     "recording": ("bench.recording:main", "Rerun logging overhead and .rrd size"),
     "world": ("bench.world:main", "simulator ticks/s and sonar/camera readings/s"),
     "faults": ("bench.faults:main", "fault injection: controller kills, damaged state"),
+    "fault-nodes": ("bench.fault_nodes:main", "pauses, kills, unplugs, garbage into every node"),
     "viewer": ("bench.viewer:main", "screenshots of sspql view --web in headless Chromium"),
 }
 

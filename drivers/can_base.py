@@ -12,7 +12,10 @@ configuration files and ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``). On t
 SocketCAN and python-can's ``virtual`` bus stays inside one process, so the ODrive emulator
 plays a USB-CAN adapter instead: it speaks the SLCAN ASCII protocol on a pseudo-terminal and
 this driver opens ``interface = "slcan"``, ``channel = "<pty slave path>"`` with
-``options = {sleep_after_open = 0}`` (a pty needs no USB settle time).
+``options = {sleep_after_open = 0}`` (a pty needs no USB settle time). A serial adapter's
+channel may be a udev link (``/dev/serial/by-id/...``): it is followed afresh each time the
+bus is (re)opened, and slcan writes count as failed only when bytes were left unsent
+(:mod:`drivers.slcan`).
 
 Safety, whatever the controller does:
 - speed limits (body and per motor) and acceleration limits on every command;
@@ -42,6 +45,7 @@ import can
 import msgspec
 from can.interfaces import VALID_INTERFACES
 
+from drivers.devices import device_node
 from drivers.kinematics import DiffDrive, DiffDriveConfig, OdometryIntegrator
 from drivers.odrive import (
     AXIS_ERROR_ESTOP_REQUESTED,
@@ -62,6 +66,7 @@ from drivers.runner import (
     resolve_path,
     serve,
 )
+from drivers.slcan import SlcanBus
 from interfaces.keys import Keys
 from interfaces.messages import CmdVel, EStop, Fault, Odometry
 from interfaces.node import DropLog, Event, Node, Received
@@ -71,6 +76,10 @@ from interfaces.validation import check_fields_positive, check_range
 log = logging.getLogger(__name__)
 
 BusOption = str | int | float | bool
+
+SEND_TIMEOUT_S = 0.05
+"""Longest a frame may wait for room in the adapter (s); a send that is not out by then is
+counted as failed."""
 
 _BUS_ERRORS = (can.CanError, ValueError, LookupError, OSError)
 """What python-can buses raise on a failing adapter or a garbled line: counted, never fatal."""
@@ -104,14 +113,37 @@ class CanBusConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         check_range("CanBusConfig.bitrate", self.bitrate, 0, MAX_BITRATE)
 
     def open(self) -> can.BusABC:
-        """Open the bus through python-can (its config files fill what is left empty here)."""
-        kwargs: dict[str, object] = {
+        """Open the bus through python-can (its config files fill what is left empty here).
+
+        A serial adapter's channel is followed to its device node now, at each open
+        (:func:`drivers.devices.device_node`: a ``/dev/serial/by-id/...`` link may point at
+        another node after a replug); ``slcan`` opens :class:`drivers.slcan.SlcanBus`.
+        """
+        given: dict[str, object] = {
             "interface": self.interface or None,
             "channel": self.channel or None,
             "bitrate": self.bitrate or None,
             **self.options,
         }
-        return can.Bus(**kwargs)  # type: ignore[arg-type]
+        present = {key: value for key, value in given.items() if value is not None}
+        config = dict(can.util.load_config(config=present))
+        interface = config.pop("interface")
+        if interface in SERIAL_INTERFACES and config.get("channel"):
+            config["channel"] = _serial_channel(str(config["channel"]))
+        if interface == "slcan":
+            return SlcanBus(**config)
+        return can.Bus(interface=interface, ignore_config=True, **config)
+
+
+SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
+"""python-can interfaces whose channel is a serial device path."""
+
+
+def _serial_channel(channel: str) -> str:
+    """A serial channel with its device path followed to today's node (python-can's
+    ``PATH@BAUD`` form keeps its baud rate)."""
+    path, at, baud = channel.partition("@")
+    return device_node(path) + at + baud
 
 
 class LimitsConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -350,7 +382,8 @@ class CanBase:
                 self.drops.record("malformed CAN frames", str(error))
                 return
             axis = self._axes.get(decoded.node_id)
-            if axis is None or decoded.cmd not in (Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES):
+            telemetry = decoded.cmd in (Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES)
+            if axis is None or not telemetry or frame.is_remote_frame:  # a request carries no data
                 self.stats.unknown_frames += 1
                 self.drops.record(
                     "unknown CAN frames", f"{decoded.cmd.name} of node {decoded.node_id}"
@@ -464,7 +497,7 @@ class CanBase:
 
     def _send(self, frame: can.Message) -> None:
         try:
-            self.bus.send(frame, timeout=0.05)
+            self.bus.send(frame, timeout=SEND_TIMEOUT_S)
         except _BUS_ERRORS as error:
             self.stats.send_errors += 1
             log.warning("CAN send error (%d so far): %s", self.stats.send_errors, error)
@@ -603,6 +636,8 @@ class CanBaseDriver:
 
     def cycle(self, node: Node, now: float) -> float:
         assert self.base is not None
+        if self._rx is not None and not self._rx.is_alive():
+            raise RuntimeError("CAN receive thread ended: reopening the bus")
         if now >= self._next_step:
             self.base.step(now)
             self._next_step = max(self._next_step + 1.0 / self.config.control_rate, now)
@@ -644,12 +679,15 @@ class CanBaseDriver:
         assert self.base is not None
         stats = self.base.stats
         seen = (stats.frames_in, stats.bus_errors + stats.send_errors)
-        if seen[0] != self._seen[0] or seen[1] == self._seen[1]:
+        # a cycle without a new error is not a recovery: the receive thread, failing, waits
+        # longer than a cycle between attempts; only a received frame is
+        if seen[0] != self._seen[0]:
             self._quiet_since = None
-        elif self._quiet_since is None:
-            self._quiet_since = now
-        elif now - self._quiet_since > self.config.bus_reset_s:
-            raise RuntimeError(f"CAN bus failing for {self.config.bus_reset_s:g} s: reopening")
+        elif seen[1] != self._seen[1]:
+            if self._quiet_since is None:
+                self._quiet_since = now
+            elif now - self._quiet_since > self.config.bus_reset_s:
+                raise RuntimeError(f"CAN bus failing for {self.config.bus_reset_s:g} s: reopening")
         self._seen = seen
 
     def _stop_receiving(self) -> None:

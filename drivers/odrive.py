@@ -10,6 +10,7 @@ byte offsets of its own. Used by the base driver and by the ODrive emulator alik
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from importlib.resources import files
 from importlib.resources.abc import Traversable
@@ -161,4 +162,7 @@ class CanSimpleCodec:
         except Exception as error:  # cantools raises several types for bad payloads
             raise MalformedFrame(f"{message.name} from node {node_id}: {error}") from error
         assert isinstance(values, dict)
-        return Frame(node_id, cmd, {name: float(v) for name, v in values.items()})  # type: ignore[arg-type]
+        signals = {name: float(v) for name, v in values.items()}  # type: ignore[arg-type]
+        if not all(math.isfinite(v) for v in signals.values()):  # a NaN position poisons odometry
+            raise MalformedFrame(f"{message.name} from node {node_id}: non-finite {signals}")
+        return Frame(node_id, cmd, signals)
