@@ -231,8 +231,8 @@ def optimal(
     """
     chunks = 8
     models = {model_name(task) for task in tasks}
-    jobs = chunks * ("approach" in models) + ("turn" in models)
-    bar = ProgressBar(jobs, "sampling the model for the optimal policy")
+    chunk_jobs = chunks * ("approach" in models) + ("turn" in models)
+    bar = ProgressBar(chunk_jobs, "sampling the model for the optimal policy")
     counts = sampled_counts(samples, 10_000, workers, bar, chunks, undone, models)
     bar.close()
     policies = solve(counts)

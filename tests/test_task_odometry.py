@@ -31,7 +31,8 @@ def run(moving: bool, ticks: int = 30) -> tuple[TrustedOdometry, list[Odometry]]
     for tick in range(ticks):
         x, stamp = 0.01 * tick, 0.1 * tick
         true_x = x if moving else 0.0
-        out.append(trusted.update(odom(x, stamp), scan(2.0 - true_x, 1.0 + true_x, stamp), GEOMETRY))
+        sonar = scan(2.0 - true_x, 1.0 + true_x, stamp)
+        out.append(trusted.update(odom(x, stamp), sonar, GEOMETRY))
     return trusted, out
 
 
