@@ -123,7 +123,7 @@ def service_round(directory: Path, sink: str, *, episodes: int, episode_ticks: i
     summary = run_sim(config)
     steps = sum(sum(summary["steps"][name]) for name in ("approach", "turn"))
     return Round(sink, sum(summary["ticks"]), summary["ticks_per_s"], steps,
-                 _size(directory / "recording.rrd"))
+                 _size(Path(summary["run_dir"]) / "recording.rrd"))
 
 
 def inprocess_round(directory: Path, sink: str, *, episodes: int, episode_ticks: int,

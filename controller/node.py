@@ -49,6 +49,7 @@ from typing import Any, Literal, Protocol
 
 import msgspec
 
+from controller import outcomes
 from controller.durable import AgentSpec, JournalError, StateError
 from controller.learners import (
     LEARNED_SUBTASKS,
@@ -181,8 +182,8 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
 class EpisodeRecord(msgspec.Struct, frozen=True):
     """One whole-task episode as the controller saw it.
 
-    ``outcome``: "goal" (the truth saw the box in the goal), "task" (the task believed it was
-    done), "limit" (``max_episode_ticks``) or "interrupted" (paused: not a learning result).
+    ``outcome``: one of :data:`controller.outcomes.OUTCOMES` ("in goal", "believed in goal",
+    "tick limit" at ``max_episode_ticks``, "interrupted" when paused: not a learning result).
     ``steps``: learning steps of approach and turn; ``ticks``: control ticks per sub-task.
     """
 
@@ -432,7 +433,7 @@ class Controller:
         self.paused, self.reason = True, reason
         self.task.pause(reason)
         if self.phase == "running":
-            self._finish("interrupted", False, now)
+            self._finish(outcomes.INTERRUPTED, False, now)
         elif self.phase == "starting":
             self.phase = "idle"
         self._stop_motors()
@@ -480,7 +481,7 @@ class Controller:
         self.episode = None
         self.end_reason = outcome
         self.records.append(record)
-        if outcome != "interrupted":
+        if outcome != outcomes.INTERRUPTED:
             self.completed += 1
         self.node.log.info(
             "episode %d: %s%s, steps %s, ticks %s",
@@ -511,12 +512,12 @@ class Controller:
         truth = self.latest.get(self.keys.sim_truth) if self.config.sim else None
         in_goal = isinstance(truth, SimTruth) and truth.box_in_goal
         if in_goal:
-            self._end_at(odom, "goal", True, now)
+            self._end_at(odom, outcomes.GOAL, True, now)
             return
         if self.config.max_episode_ticks and self.episode.ticks.total() >= (
             self.config.max_episode_ticks
         ):
-            self._end_at(odom, "limit", False, now)
+            self._end_at(odom, outcomes.LIMIT, False, now)
             return
         blobs = self.latest.get(self.keys.camera_blobs)
         fresh_blobs = None
@@ -535,7 +536,7 @@ class Controller:
         if self.observer is not None:
             self.observer.tick(odom, fresh_blobs, scan)
         if done:
-            self._end_at(odom, "task", in_goal or not self.config.sim, now)
+            self._end_at(odom, outcomes.BELIEVED, in_goal or not self.config.sim, now)
             return
         self._publish_state(odom)
 

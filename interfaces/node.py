@@ -43,6 +43,7 @@ import zenoh
 from interfaces.codec import MAX_PAYLOAD_BYTES, MessageError, decode, encode
 from interfaces.keys import Keys, check_name
 from interfaces.messages import Message, NodeStatus
+from interfaces.runs import write_atomically
 from interfaces.session import ZenohConfig, open_session
 
 M = TypeVar("M", bound=Message)
@@ -499,7 +500,4 @@ def configure_logging(level: str = "INFO") -> None:
 
 def write_result(path: str | Path, result: msgspec.Struct) -> None:
     """Write a node's result struct as JSON to ``path`` atomically (write, then rename)."""
-    target = Path(path)
-    partial = target.with_name(target.name + ".partial")
-    partial.write_bytes(msgspec.json.encode(result))
-    partial.replace(target)
+    write_atomically(path, msgspec.json.encode(result))

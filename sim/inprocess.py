@@ -4,37 +4,39 @@ The simulated world and its sensors feed the controller's :class:`~controller.ta
 tick by tick (search, approach, turn, push) until the box is in the goal, then the scene is
 reset to a scenario and the next episode starts; the learners carry over between episodes.
 Prints steps per episode per sub-task (learning steps for approach and turn, control ticks for
-the rule-based search and push) and, with ``--out DIR``, writes ``DIR/inprocess.json``.
+the rule-based search and push). With ``--out DIR`` each run writes into a new numbered folder
+``RUN = DIR/runs/NNN`` (:mod:`interfaces.runs`): ``RUN/episodes.jsonl``, a line appended as
+each episode ends, and ``RUN/summary.json`` at the end, also when the run is interrupted
+(SIGINT, SIGTERM: ``ended`` says so), so no finished episode is ever lost.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import msgspec
 
 from controller.learners import LearnerConfig, open_learners
 from controller.node import ControllerNodeConfig, agent_specs, make_task
+from controller.outcomes import BELIEVED, GOAL, LIMIT
 from controller.task import EpisodeEnd, PushRule, Subtask, presets
 from controller.task.presets import TASKS, without
+from interfaces.options import check_at_least, refuse, writable_dir
+from interfaces.runs import append_record, new_run, write_atomically
 from sim.envs import TaskSimConfig
+from sim.launch import scenario_names
 from sim.progress import ProgressBar
 from sim.scene import scene
 from sim.sensors import Camera, SonarRing, default_sonar_geometry
 from sim.world import World
-
-OUTCOMES = {
-    "in goal": "the box is truly in the goal",
-    "believed in goal": "the task believed the box in the goal and stopped; the truth says not",
-    "tick limit": "the episode ran out of control ticks",
-}
-"""How a whole-task episode ends (the same words as ``sspql sim``'s summary)."""
 
 
 @dataclass
@@ -47,7 +49,8 @@ class EpisodeReport:
     """The box is truly in the goal."""
     ticks: int
     ended: str = ""
-    """One of :data:`OUTCOMES`."""
+    """How it ended: "in goal", "believed in goal" or "tick limit" (the words of ``sspql sim``:
+    :data:`controller.outcomes.OUTCOMES`)."""
     approach_steps: list[int] = field(default_factory=list)
     """Learning steps of each approach episode (a failed turn or push starts another)."""
     turn_steps: list[int] = field(default_factory=list)
@@ -136,7 +139,7 @@ def run(
 def _finish(report: EpisodeReport, world: World, *, believed: bool) -> None:
     """Fill in how the episode ended from the world's truth."""
     report.success, report.ticks = world.box_in_goal(), world.tick
-    report.ended = "in goal" if report.success else "believed in goal" if believed else "tick limit"
+    report.ended = GOAL if report.success else BELIEVED if believed else LIMIT
     box, cfg = world.box, world.config
     report.box_to_wall = min(box.x, box.y, cfg.room_width - box.x, cfg.room_height - box.y)
 
@@ -156,6 +159,37 @@ def table(reports: list[EpisodeReport]) -> str:
     return "\n".join(lines)
 
 
+class Records:
+    """A run's records in its run folder: ``episodes.jsonl`` appended as each episode ends,
+    ``summary.json`` (every finished episode, and how the run ended) written at the end."""
+
+    def __init__(self, run_dir: Path, header: dict[str, Any]) -> None:
+        self.run_dir = run_dir
+        self.header = header
+        self.reports: list[EpisodeReport] = []
+
+    def add(self, report: EpisodeReport) -> None:
+        """Keep one finished episode (on disk at once: a crash after it does not lose it)."""
+        self.reports.append(report)
+        append_record(self.run_dir / "episodes.jsonl", asdict(report))
+
+    def finish(self, ended: str) -> Path:
+        """Write ``summary.json`` with ``ended`` ("finished", "interrupted"); returns its path."""
+        path = self.run_dir / "summary.json"
+        data = {**self.header, "ended": ended, "run_dir": str(self.run_dir),
+                "episodes": [asdict(r) for r in self.reports]}
+        write_atomically(path, json.dumps(data, indent=1).encode() + b"\n")
+        return path
+
+
+class Stopped(Exception):
+    """SIGTERM arrived (raised by its handler, as SIGINT raises KeyboardInterrupt)."""
+
+
+def _raise_stopped(_signum: int, _frame: FrameType | None) -> None:
+    raise Stopped
+
+
 def main(argv: list[str]) -> int:
     """``sspql inprocess --episodes E --seed S [--out DIR]``."""
     parser = argparse.ArgumentParser(prog="sspql inprocess", description=__doc__.split("\n")[0])
@@ -169,33 +203,44 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--max-ticks", type=int, default=30_000, help="control ticks before an episode gives up"
     )
-    parser.add_argument("--out", type=Path, default=None, help="write DIR/inprocess.json")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="write DIR/runs/NNN/{episodes.jsonl,summary.json}"
+    )
     args = parser.parse_args(argv)
-    if args.episodes < 1 or args.max_ticks < 1:
-        parser.error("--episodes and --max-ticks must be >= 1")
-    if args.seed < 0:
-        parser.error("--seed must be >= 0")
+    try:
+        check_at_least("--episodes", args.episodes, 1)
+        check_at_least("--max-ticks", args.max_ticks, 1)
+        check_at_least("--seed", args.seed, 0)
+        scenarios = scenario_names(args.scenarios)
+        try:
+            LearnerConfig(args.learner)
+        except ValueError as error:
+            raise ValueError(f"--learner: {error}") from None
+        run_dir = new_run(writable_dir("--out", args.out)) if args.out is not None else None
+    except ValueError as error:
+        return refuse(parser.prog, error)
+    header = {"seed": args.seed, "learner": args.learner, "task": args.task,
+              "scenarios": list(scenarios), "max_ticks": args.max_ticks}
+    records = Records(run_dir, header) if run_dir is not None else None
+    previous = signal.signal(signal.SIGTERM, _raise_stopped)
     try:
         reports = run(
             args.episodes,
             args.seed,
             learner=args.learner,
             undone=presets.undone(args.task),
-            scenarios=tuple(name for name in args.scenarios.split(",") if name),
+            scenarios=scenarios,
             max_ticks=args.max_ticks,
+            on_report=records.add if records is not None else None,
         )
-    except ValueError as error:
-        print(f"sspql inprocess: {error}", file=sys.stderr)
-        return 2
+    except (KeyboardInterrupt, Stopped) as stop:
+        signum = signal.SIGTERM if isinstance(stop, Stopped) else signal.SIGINT
+        kept = f"; finished episodes in {records.finish('interrupted')}" if records else ""
+        print(f"\nsspql inprocess: stopped by {signum.name}{kept}", file=sys.stderr)
+        return 128 + signum
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     print(table(reports))
-    if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        data: dict[str, Any] = {
-            "seed": args.seed,
-            "learner": args.learner,
-            "task": args.task,
-            "episodes": [asdict(r) for r in reports],
-        }
-        (args.out / "inprocess.json").write_text(json.dumps(data, indent=1))
-        print(f"wrote {args.out / 'inprocess.json'}")
+    if records is not None:
+        print(f"wrote {records.finish('finished')}")
     return 0

@@ -3,21 +3,25 @@
 The launcher picks a free port on 127.0.0.1, starts ``sspql sim-base`` listening on it and
 ``sspql controller`` connecting to it (``sys.executable -m sspql.cli``, each in its own
 session, with the parent-death signal set so neither outlives the launcher), and follows the
-controller's episode records (``DIR/episodes.jsonl``) for a progress bar on stderr. When the
-controller has run its episodes it exits by itself; then the base is stopped. On SIGINT or
-SIGTERM, a child's failure or the timeout, the controller is stopped first (it sends zero
-velocity, then closes its session), then the base; a child that does not exit in time is
-killed. ``DIR/summary.json`` holds the steps per sub-task and episode, the wall time and the
-lockstep ticks per second; each child's log is ``DIR/<node>.log``.
+controller's episode records for a progress bar on stderr. When the controller has run its
+episodes it exits by itself; then the base is stopped. On SIGINT or SIGTERM, a child's failure
+or the timeout, the controller is stopped first (it sends zero velocity, then closes its
+session), then the base; a child that does not exit in time is killed.
+
+Each run writes into a new numbered folder ``RUN = DIR/runs/NNN`` (:mod:`interfaces.runs`), so a
+rerun keeps the records of the earlier ones: ``RUN/episodes.jsonl`` (a line per finished
+episode, appended by the controller as it ends), ``RUN/summary.json`` (steps per sub-task and
+episode, wall time, lockstep ticks per second; written also when the run is interrupted or
+fails, with ``ended`` saying so) and each child's log ``RUN/<node>.log``.
 
 Learning is durable: the controller keeps its learners in ``--state-dir`` (default
-``DIR/state``, see ``sspql state show DIR/state``), so a run that is stopped or crashes, or a
-second run with the same ``--out``, goes on learning (and numbering episodes) where the last
-one stopped; ``sspql state reset DIR/state --yes`` starts afresh.
+``DIR/state``, shared by the runs; see ``sspql state show DIR/state``), so a run that is
+stopped or crashes, or a second run with the same ``--out``, goes on learning (and numbering
+episodes) where the last one stopped; ``sspql state reset DIR/state --yes`` starts afresh.
 
 Both nodes record to one Rerun recording (``--rerun``, default ``file``): the launcher hands
 them one recording id, each writes its part, and the parts are merged into
-``DIR/recording.rrd`` once both have exited (:class:`interfaces.recording.RunRecording`).
+``RUN/recording.rrd`` once both have exited (:class:`interfaces.recording.RunRecording`).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import logging
 import math
 import os
 import signal
@@ -39,13 +44,24 @@ from typing import IO, Any, Literal, TypeVar
 import msgspec
 import numpy as np
 
+from controller import outcomes
+from controller.learners import LearnerConfig
 from controller.node import LEARNED, SUBTASKS, ControllerResult, EpisodeRecord
 from controller.task import presets
 from interfaces.node import Shutdown
+from interfaces.options import (
+    check_at_least,
+    check_bindable,
+    check_port,
+    refuse,
+    writable_dir,
+)
 from interfaces.recording import RunRecording, parse_sink
 from interfaces.recording import add_arguments as add_recording_arguments
+from interfaces.runs import new_run, write_atomically
 from interfaces.session import loopback
 from sim.base_node import SimBaseResult
+from sim.world import SCENARIOS
 
 R = TypeVar("R", bound=msgspec.Struct)
 
@@ -60,9 +76,10 @@ PR_SET_PDEATHSIG = 1
 
 
 class SimRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """One ``sspql sim`` run. ``max_episode_ticks`` bounds an episode (0: none); ``timeout_s``
-    the whole run (0: none); ``port`` 0 picks a free one; ``state_dir`` '' learns in memory
-    (``sspql sim`` defaults it to ``out/state``)."""
+    """One ``sspql sim`` run. ``out`` holds the numbered run folders; ``max_episode_ticks``
+    bounds an episode (0: none); ``timeout_s`` the whole run (0: none); ``port`` 0 picks a
+    free one; ``state_dir`` '' learns in memory (``sspql sim`` defaults it to ``out/state``).
+    A bad value is a ValueError naming the ``sspql sim`` option that sets it."""
 
     out: str
     state_dir: str = ""
@@ -84,12 +101,37 @@ class SimRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Recording id shared by both nodes ('' : a new one)."""
 
     def __post_init__(self) -> None:
-        parse_sink(self.rerun)  # ValueError naming a bad sink
-        presets.undone(self.task)  # ValueError naming a bad task
-        if self.episodes < 1:
-            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
-        if self.max_episode_ticks < 0 or self.timeout_s < 0 or self.seed < 0:
-            raise ValueError("max_episode_ticks, timeout_s and seed must be >= 0")
+        try:
+            parse_sink(self.rerun)
+        except ValueError as error:
+            raise ValueError(f"--rerun: {error}") from None
+        try:
+            presets.undone(self.task)
+        except ValueError as error:
+            raise ValueError(f"--task: {error}") from None
+        check_at_least("--episodes", self.episodes, 1)
+        check_at_least("--seed", self.seed, 0)
+        check_at_least("--max-episode-ticks", self.max_episode_ticks, 0)
+        check_at_least("--timeout", self.timeout_s, 0)
+        check_port("--port", self.port, free=True)
+        try:
+            LearnerConfig(self.learner)  # the controller's own check of the name
+        except ValueError as error:
+            raise ValueError(f"--learner: {error}") from None
+        scenario_names(self.scenarios)
+        if not isinstance(logging.getLevelName(self.log_level.upper()), int):
+            raise ValueError(f"--log-level: unknown level {self.log_level!r}")
+
+
+def scenario_names(text: str) -> tuple[str, ...]:
+    """The scenarios of a ``--scenarios a,b`` option; ``ValueError`` naming it unless each is
+    known and there is one at least."""
+    names = tuple(name for name in text.split(",") if name)
+    unknown = [name for name in names if name not in SCENARIOS]
+    if unknown or not names:
+        problem = f"unknown scenario {unknown[0]!r}" if unknown else "names no scenario"
+        raise ValueError(f"--scenarios: {problem} (known: {', '.join(SCENARIOS)})")
+    return names
 
 
 class RunFailed(RuntimeError):
@@ -234,7 +276,7 @@ class Progress:
 
     def update(self, records: list[EpisodeRecord], new: list[EpisodeRecord]) -> None:
         """Redraw with ``records`` so far; ``new`` are the records added since last time."""
-        done = sum(1 for r in records if r.outcome != "interrupted")
+        done = sum(1 for r in records if r.outcome != outcomes.INTERRUPTED)
         elapsed = time.monotonic() - self.started
         if self.tty:
             filled = self.WIDTH * done // self.total
@@ -270,7 +312,7 @@ def summarise(
     """The summary: steps per sub-task per finished episode (learning steps of approach and
     turn, control ticks of the rule sub-tasks search and push), ticks, outcomes, rates, and
     from the nodes' results (when they wrote one) their dropped samples and loop latency."""
-    finished = [r for r in records if r.outcome != "interrupted"]
+    finished = [r for r in records if r.outcome != outcomes.INTERRUPTED]
     steps = {
         str(s): [(r.steps if s in LEARNED else r.ticks)[str(s)] for r in finished]
         for s in SUBTASKS
@@ -285,7 +327,7 @@ def summarise(
         "outcomes": [r.outcome for r in finished],
         "success": [r.success for r in finished],
         "scenarios": [r.scenario for r in finished],
-        "interrupted": [r.episode for r in records if r.outcome == "interrupted"],
+        "interrupted": [r.episode for r in records if r.outcome == outcomes.INTERRUPTED],
         "wall_s": wall_s,
         "ticks_per_s": total_ticks / episode_wall if episode_wall > 0 else 0.0,
         "dropped": {
@@ -312,55 +354,75 @@ def read_result(path: Path, kind: type[R]) -> R | None:
     return msgspec.json.decode(path.read_bytes(), type=kind)
 
 
+class Interrupted(Exception):
+    """The run was stopped by a signal (``signum``: SIGINT or SIGTERM); what it finished is
+    in ``summary`` (the run's ``summary.json``)."""
+
+    def __init__(self, signum: int, summary: Path) -> None:
+        super().__init__(f"stopped by {signal.Signals(signum).name}")
+        self.signum = signum
+        self.summary = summary
+
+
 def run_sim(config: SimRunConfig, *, shutdown: Shutdown | None = None) -> dict[str, Any]:
-    """Run the two nodes until the controller has its episodes; returns the summary, also
-    written to ``out/summary.json``. Raises :class:`RunFailed` on a child failure or timeout,
-    and KeyboardInterrupt when stopped by a signal (the children are stopped in any case)."""
-    out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
-    records_path = out / "episodes.jsonl"
-    for stale in (records_path, result_path(out, "controller"), result_path(out, "sim-base")):
-        stale.unlink(missing_ok=True)
+    """Run the two nodes in a new run folder of ``config.out`` until the controller has its
+    episodes; returns the summary (with ``run_dir``), also written to ``RUN/summary.json``.
+
+    Raises :class:`RunFailed` on a child failure or timeout and :class:`Interrupted` when
+    stopped by a signal; the children are stopped in any case and ``summary.json`` is written
+    first, with every episode finished so far and ``ended`` saying how the run ended."""
+    run_dir = new_run(config.out)
+    records_path, summary_path = run_dir / "episodes.jsonl", run_dir / "summary.json"
     shutdown = shutdown or Shutdown()
     started = time.monotonic()
     deadline = started + config.timeout_s if config.timeout_s else math.inf
     progress = Progress(config.episodes)
     records: list[EpisodeRecord] = []
-    recording = RunRecording(config.rerun, out, config.recording_id or None)
-    with (
-        contextlib.ExitStack() as finishing,
-        shutdown.handling_signals(),
-        running(config, out, recording) as children,
-    ):
-        finishing.callback(recording.finish)  # once both nodes have exited, even on failure
-        try:
-            while True:
-                latest = read_records(records_path)
-                if len(latest) != len(records):
-                    progress.update(latest, latest[len(records):])
-                    records = latest
-                controller_rc = children["controller"].exited()
-                if controller_rc == 0:
-                    break
-                for child in children.values():
-                    code = child.exited()
-                    if code is not None:
-                        raise RunFailed(f"{child.name} exited with {code}:\n{child.tail()}")
-                if shutdown.requested:
-                    raise KeyboardInterrupt
-                if time.monotonic() > deadline:
-                    raise RunFailed(f"timed out after {config.timeout_s:g} s")
-                time.sleep(POLL_S)
-        finally:
-            progress.close()
-    summary = summarise(
-        read_records(records_path),
-        time.monotonic() - started,
-        read_result(result_path(out, "controller"), ControllerResult),
-        read_result(result_path(out, "sim-base"), SimBaseResult),
-    )
-    summary["state_dir"] = config.state_dir
-    (out / "summary.json").write_text(json_text(summary))
+    recording = RunRecording(config.rerun, run_dir, config.recording_id or None)
+    ended = "failed"  # until it is known to be otherwise
+    try:
+        with (
+            contextlib.ExitStack() as finishing,
+            shutdown.handling_signals(),
+            running(config, run_dir, recording) as children,
+        ):
+            finishing.callback(recording.finish)  # once both nodes have exited, even on failure
+            try:
+                while True:
+                    latest = read_records(records_path)
+                    if len(latest) != len(records):
+                        progress.update(latest, latest[len(records):])
+                        records = latest
+                    controller_rc = children["controller"].exited()
+                    if controller_rc == 0:
+                        break
+                    for child in children.values():
+                        code = child.exited()
+                        if code is not None:
+                            raise RunFailed(f"{child.name} exited with {code}:\n{child.tail()}")
+                    if shutdown.requested:
+                        raise Interrupted(shutdown.signal or signal.SIGINT, summary_path)
+                    if time.monotonic() > deadline:
+                        raise RunFailed(f"timed out after {config.timeout_s:g} s")
+                    time.sleep(POLL_S)
+            finally:
+                progress.close()
+        ended = "finished"
+    except Interrupted:
+        ended = "interrupted"
+        raise
+    except KeyboardInterrupt:  # a SIGINT before the signal handlers were set
+        ended = "interrupted"
+        raise Interrupted(signal.SIGINT, summary_path) from None
+    finally:
+        summary = summarise(
+            read_records(records_path),
+            time.monotonic() - started,
+            read_result(result_path(run_dir, "controller"), ControllerResult),
+            read_result(result_path(run_dir, "sim-base"), SimBaseResult),
+        )
+        summary |= {"ended": ended, "run_dir": str(run_dir), "state_dir": config.state_dir}
+        write_atomically(summary_path, json_text(summary).encode())
     return summary
 
 
@@ -369,16 +431,16 @@ def json_text(value: Any) -> str:
     return msgspec.json.format(msgspec.json.encode(value), indent=2).decode() + "\n"
 
 
-def format_summary(summary: dict[str, Any], out: Path) -> str:
+def format_summary(summary: dict[str, Any]) -> str:
     """A readable table of the run: one row per episode, then totals."""
     steps = summary["steps"]
     names = list(steps)
-    header = f"{'episode':>7}  {'scenario':>8}  {'outcome':>8}  " + "  ".join(
+    header = f"{'episode':>7}  {'scenario':>8}  {'outcome':>16}  " + "  ".join(
         f"{name:>8}" for name in names
     )
     rows = [header]
     for i, outcome in enumerate(summary["outcomes"]):
-        row = f"{summary['episodes'][i]:>7}  {summary['scenarios'][i]:>8}  {outcome:>8}  "
+        row = f"{summary['episodes'][i]:>7}  {summary['scenarios'][i]:>8}  {outcome:>16}  "
         rows.append(row + "  ".join(f"{steps[name][i]:>8}" for name in names))
     successes = sum(summary["success"])
     rows += [
@@ -388,7 +450,7 @@ def format_summary(summary: dict[str, Any], out: Path) -> str:
         f"wall {summary['wall_s']:.1f} s, {summary['ticks_per_s']:.0f} ticks/s"
         + _latency_text(summary["loop_latency_us"]),
         f"malformed samples dropped: {sum(sum(d.values()) for d in summary['dropped'].values())}"
-        f"; written {out / 'summary.json'}",
+        f"; written {Path(summary['run_dir']) / 'summary.json'}",
     ]
     if summary["state_dir"]:
         rows.append(f"learned state in {summary['state_dir']} (sspql state show "
@@ -444,15 +506,20 @@ def main(argv: list[str]) -> int:
             rerun=args.rerun,
             recording_id=args.recording_id or "",
         )
+        if config.port:
+            check_bindable("--port", config.port)
+        writable_dir("--out", config.out)
+        writable_dir("--state-dir", config.state_dir)
     except ValueError as error:
-        parser.error(str(error))
+        return refuse(parser.prog, error)
     try:
         summary = run_sim(config)
     except RunFailed as error:
         print(f"sspql sim: {error}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("sspql sim: stopped; both nodes shut down", file=sys.stderr)
-        return 130
-    print(format_summary(summary, Path(config.out)))
+    except Interrupted as stop:
+        print(f"sspql sim: {stop}; both nodes shut down; every finished episode is in "
+              f"{stop.summary}", file=sys.stderr)
+        return 128 + stop.signum
+    print(format_summary(summary))
     return 0

@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import time
 from pathlib import Path
 
 import pytest
+from conftest import ProcessGroup
 
+from controller import outcomes
 from sim.inprocess import main, run
 
 
@@ -17,23 +22,55 @@ def test_reports_each_episode() -> None:
     for report in reports:
         assert 0 < report.ticks <= 1500
         assert report.search_ticks > 0  # every episode starts by locating box and goal
-        assert report.ended in ("in goal", "task done", "tick limit")
-        assert report.success == (report.ended == "in goal")
+        assert report.ended in (outcomes.GOAL, outcomes.BELIEVED, outcomes.LIMIT)
+        assert report.success == (report.ended == outcomes.GOAL)
 
 
-def test_main_prints_a_table_and_writes_json(
+def test_main_prints_a_table_and_keeps_each_run(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    argv = ["--episodes", "1", "--seed", "1", "--max-ticks", "400", "--out", str(tmp_path)]
+    argv = ["--episodes", "2", "--seed", "1", "--max-ticks", "400", "--out", str(tmp_path)]
     assert main(argv) == 0
     assert "approach(steps)" in capsys.readouterr().out
-    data = json.loads((tmp_path / "inprocess.json").read_text())
-    assert data["seed"] == 1 and len(data["episodes"]) == 1
+    first = tmp_path / "runs" / "001"
+    data = json.loads((first / "summary.json").read_text())
+    assert data["seed"] == 1 and data["ended"] == "finished" and len(data["episodes"]) == 2
     assert {"approach_steps", "turn_steps", "search_ticks", "push_ticks"} <= set(
         data["episodes"][0]
     )
+    lines = [json.loads(line) for line in (first / "episodes.jsonl").read_text().splitlines()]
+    assert lines == data["episodes"]  # each line as final as the summary's
+    assert main([*argv[:-1], str(tmp_path), "--episodes", "1"]) == 0  # a rerun: a new folder
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["001", "002"]
+    assert json.loads((first / "summary.json").read_text()) == data  # the first one kept
 
 
 def test_bad_arguments_exit_with_usage() -> None:
     with pytest.raises(SystemExit):
-        main(["--episodes", "0"])
+        main(["--episodes", "x"])
+    assert main(["--episodes", "0"]) == 2
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_stopped_run_keeps_every_finished_episode(
+    processes: ProcessGroup, tmp_path: Path, signum: signal.Signals
+) -> None:
+    child = processes.start(
+        "inprocess", "--episodes", "1000", "--max-ticks", "200", "--out", str(tmp_path),
+        stderr=subprocess.PIPE,
+    )
+    records = tmp_path / "runs" / "001" / "episodes.jsonl"
+    deadline = time.monotonic() + 60.0
+    while not (records.exists() and records.read_bytes().count(b"\n") >= 2):
+        assert child.poll() is None, child.communicate()[1].decode()
+        assert time.monotonic() < deadline, "no episodes finished in time"
+        time.sleep(0.05)  # polling a file: there is nothing to wait on
+    child.send_signal(signum)
+    _, stderr = child.communicate(timeout=30)
+    assert child.returncode == 128 + signum, stderr.decode()
+    assert b"Traceback" not in stderr
+    summary = json.loads((tmp_path / "runs" / "001" / "summary.json").read_text())
+    kept = [json.loads(line) for line in records.read_text().splitlines()]
+    assert summary["ended"] == "interrupted"
+    assert len(kept) >= 2 and summary["episodes"] == kept
+    assert [e["episode"] for e in kept] == list(range(len(kept)))

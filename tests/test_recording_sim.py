@@ -1,5 +1,5 @@
 """End to end: a short ``sspql sim`` (controller and simulated base as two processes) writes
-one recording, ``DIR/recording.rrd``, that rerun accepts and that holds both processes' data.
+one recording, ``DIR/runs/001/recording.rrd``, that rerun accepts and that holds both processes' data.
 
 Episodes here are too short for an approach episode to end (its step limit is 500), so the
 per-sub-task-episode series (``learning/steps/...``, the graph, the Q tables) are checked by
@@ -31,7 +31,7 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )
     assert result.returncode == 0, result.stderr[-2000:]
-    return out
+    return out / "runs" / "001"
 
 
 @pytest.fixture(scope="module")

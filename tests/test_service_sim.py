@@ -37,12 +37,13 @@ def test_sim_learns_and_two_runs_with_one_seed_agree(
     for child, (stdout, stderr) in zip(launched, outputs, strict=True):
         assert child.returncode == 0, stderr.decode()
         assert b"box in goal in" in stdout
-    first, second = (json.loads((out / "summary.json").read_text()) for out in runs)
+    first, second = (json.loads((out / "runs" / "001" / "summary.json").read_text())
+                     for out in runs)
 
     assert set(first["steps"]) == {"search", "approach", "turn", "push"}
     assert all(len(steps) == EPISODES for steps in first["steps"].values())
     assert first["wall_s"] > 0 and first["ticks_per_s"] > 0
-    assert first["interrupted"] == []
+    assert first["interrupted"] == [] and first["ended"] == "finished"
     assert all(ticks <= TICKS for ticks in first["ticks"])
     # it learned: every episode took learning steps of approach (the robot starts outside "A")
     assert all(steps > 0 for steps in first["steps"]["approach"])
@@ -52,7 +53,10 @@ def test_sim_learns_and_two_runs_with_one_seed_agree(
         assert first[key] == second[key], key
 
 
-def test_sim_stops_both_nodes_cleanly_on_sigint(processes: ProcessGroup, tmp_path: Path) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_sim_stops_both_nodes_cleanly_on_a_signal_and_keeps_finished_episodes(
+    processes: ProcessGroup, tmp_path: Path, signum: signal.Signals
+) -> None:
     out = tmp_path / "run"
     launcher = processes.start(
         "sim",
@@ -60,19 +64,25 @@ def test_sim_stops_both_nodes_cleanly_on_sigint(processes: ProcessGroup, tmp_pat
         *("--rerun", "off"),
         stderr=subprocess.PIPE,
     )
-    records = out / "episodes.jsonl"
+    run = out / "runs" / "001"
+    records = run / "episodes.jsonl"
     deadline = time.monotonic() + 60.0
     while not (records.exists() and records.read_bytes().count(b"\n") >= 1):
         assert launcher.poll() is None, launcher.communicate()[1].decode()
         assert time.monotonic() < deadline, "no episode finished in time"
         time.sleep(0.1)  # polling a file: there is nothing to wait on
-    launcher.send_signal(signal.SIGINT)
+    launcher.send_signal(signum)
     _, stderr = launcher.communicate(timeout=20)
-    assert launcher.returncode == 130, stderr.decode()
+    assert launcher.returncode == 128 + signum, stderr.decode()
     # both nodes exited through their own shutdown path (motors zeroed, session closed):
     # only that path writes the result file
     for node in ("controller", "sim-base"):
-        assert (out / f"{node}.result.json").exists(), node
+        assert (run / f"{node}.result.json").exists(), node
+    summary = json.loads((run / "summary.json").read_text())
+    finished = [json.loads(line) for line in records.read_text().splitlines()]
+    finished = [r for r in finished if r["outcome"] != "interrupted"]
+    assert summary["ended"] == "interrupted"
+    assert len(finished) >= 1 and summary["episodes"] == [r["episode"] for r in finished]
 
 
 def test_a_service_run_replays_in_one_process(processes: ProcessGroup, tmp_path: Path) -> None:
@@ -90,9 +100,10 @@ def test_a_service_run_replays_in_one_process(processes: ProcessGroup, tmp_path:
     )
     _, stderr = child.communicate(timeout=130)
     assert child.returncode == 0, stderr.decode()
-    service = json.loads((tmp_path / "summary.json").read_text())
+    service = json.loads((tmp_path / "runs" / "001" / "summary.json").read_text())
     replay = run(episodes, seed, max_ticks=ticks, progress=False)
     assert service["success"] == [r.success for r in replay]
+    assert service["outcomes"] == [r.ended for r in replay]  # in the same words
     assert service["ticks"] == [r.ticks for r in replay]
     assert service["steps"]["approach"] == [sum(r.approach_steps) for r in replay]
     assert service["steps"]["turn"] == [sum(r.turn_steps) for r in replay]

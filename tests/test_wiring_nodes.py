@@ -220,7 +220,7 @@ def test_sim_runs_keep_learning_in_their_state_directory(
 ) -> None:
     out = tmp_path / "run"
     summaries = []
-    for _ in range(2):  # the second run goes on from the first
+    for run in (1, 2):  # the second run goes on from the first
         launcher = processes.start(
             "sim", "--episodes", "1", "--max-episode-ticks", "200", "--out", str(out),
             "--rerun", "off", "--timeout", "60", stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -228,7 +228,8 @@ def test_sim_runs_keep_learning_in_their_state_directory(
         stdout, stderr = launcher.communicate(timeout=90)
         assert launcher.returncode == 0, stderr.decode()
         assert f"learned state in {out / 'state'}".encode() in stdout
-        summaries.append(msgspec.json.decode((out / "summary.json").read_bytes()))
-    assert [s["episodes"] for s in summaries] == [[0], [1]]
+        summaries.append(msgspec.json.decode((out / "runs" / f"00{run}" / "summary.json")
+                                             .read_bytes()))
+    assert [s["episodes"] for s in summaries] == [[0], [1]]  # each run's record kept
     assert open_read_only(out / "state" / "approach").progress.steps == sum(
         s["steps"]["approach"][0] for s in summaries)
