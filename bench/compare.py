@@ -15,8 +15,9 @@ the run (a noisy learner may touch the target once by luck), the final score, st
 episode, and the learner's own compute per step (wall time of training minus the env's
 ``step``/``reset``).
 Summaries give the mean and a 95% Student-t interval over seeds. Results: ``DIR/<env>.json``
-and ``DIR/<env>.png``; ``--report`` then rewrites ``bench/REPORT.md`` from every result in DIR
-(see :mod:`bench.report`).
+and ``DIR/<env>.png``, and each run (learner and seed) appended to ``DIR/<env>.runs.jsonl`` as
+it finishes, so an interrupted comparison keeps every finished run; ``--report`` then writes
+``DIR/REPORT.md`` from every result in DIR (see :mod:`bench.report`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,6 +40,8 @@ import numpy.typing as npt
 from bench.ground_truth import TabularMDP, optimal_score, policy_score, tabular_mdp, target_score
 from bench.stats import interval
 from controller.learning import LEARNERS, Agent, learner_config, make_agent, train
+from interfaces.options import check_at_least, refuse, writable_dir
+from interfaces.runs import append_record, count_records
 from sim.progress import ProgressBar
 
 FloatArray = npt.NDArray[np.float64]
@@ -256,22 +260,40 @@ def learner_params(agents: list[str], assignments: list[str]) -> dict[str, dict[
     return params
 
 
+def check_env(setting: Setting) -> None:
+    """``ValueError`` naming ``--env`` unless its env can be made and has Discrete spaces."""
+    try:
+        probe = make_env(setting)
+    except (gym.error.Error, TypeError) as error:  # unknown id, bad keyword arguments
+        raise ValueError(f"--env {setting.env_id}: {error}") from None
+    try:
+        for space in (probe.observation_space, probe.action_space):
+            if not isinstance(space, gym.spaces.Discrete):
+                raise ValueError(f"--env {setting.env_id}: needs Discrete spaces, has {space}")
+    finally:
+        probe.close()
+
+
 def compare(
-    setting: Setting, agents: list[str], params: dict[str, dict[str, Any]]
+    setting: Setting,
+    agents: list[str],
+    params: dict[str, dict[str, Any]],
+    on_run: Callable[[str, dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
-    """Run every learner on every seed; the JSON document of the comparison."""
+    """Run every learner on every seed; the JSON document of the comparison. ``on_run`` gets
+    each learner's name and run record as the run finishes."""
+    check_env(setting)
     probe = make_env(setting)
-    for space in (probe.observation_space, probe.action_space):
-        if not isinstance(space, gym.spaces.Discrete):
-            raise ValueError(f"{setting.env_id} needs Discrete spaces, has {space}")
     mdp = tabular_mdp(probe, setting.max_steps) if hasattr(probe.unwrapped, "P") else None
     optimum = optimal_score(mdp) if mdp is not None else setting.optimal
     progress = ProgressBar(len(agents) * setting.seeds * setting.episodes, f"{setting.env_id}")
     learners: dict[str, Any] = {}
     for name in agents:
-        runs = [
-            run_one(setting, name, params[name], seed, progress) for seed in range(setting.seeds)
-        ]
+        runs = []
+        for seed in range(setting.seeds):
+            runs.append(run_one(setting, name, params[name], seed, progress))
+            if on_run is not None:
+                on_run(name, runs[-1])
         learners[name] = {
             "params": params[name],
             "config": msgspec.to_builtins(learner_config(name, **params[name])),
@@ -427,25 +449,31 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--report",
         action="store_true",
-        help="then rewrite bench/REPORT.md from every result in --out "
-        "(alone, without --env: only rewrite it)",
+        help="then write OUT/REPORT.md from every result in --out "
+        "(alone, without --env: only write it)",
     )
     args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    if args.env is not None:
-        agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    if args.env is None and not args.report:
+        parser.error("give --env (and optionally --report), or --report alone")
+    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    try:
+        unknown = [a for a in agents if a not in LEARNERS]
+        if unknown:
+            raise ValueError(
+                f"--agents: unknown learner {unknown[0]!r}; known: {', '.join(LEARNERS)}"
+            )
+        params = learner_params(agents, args.param)
         try:
-            unknown = [a for a in agents if a not in LEARNERS]
-            if unknown:
-                raise ValueError(f"unknown learner {unknown[0]!r}; known: {', '.join(LEARNERS)}")
-            params = learner_params(agents, args.param)
             env_kwargs = json.loads(args.env_kwargs)
-            if args.seeds < 1 or args.episodes < 1:
-                raise ValueError("--seeds and --episodes must be >= 1")
-        except (ValueError, json.JSONDecodeError) as error:
-            parser.error(str(error))
+        except json.JSONDecodeError as error:
+            raise ValueError(f"--env-kwargs: {error}") from None
+        for option, value in (("--seeds", args.seeds), ("--episodes", args.episodes),
+                              ("--rollouts", args.rollouts), ("--max-steps", args.max_steps),
+                              ("--eval-every", args.eval_every)):
+            if value is not None:
+                check_at_least(option, value, 1)
         setting = Setting(
-            args.env,
+            args.env or "",
             env_kwargs,
             args.episodes,
             args.seeds,
@@ -454,19 +482,34 @@ def main(argv: list[str]) -> int:
             args.rollouts,
             args.optimal,
         )
-        result = compare(setting, agents, params)
+        if args.env is not None:
+            check_env(setting)
+        writable_dir("--out", args.out)
+    except ValueError as error:
+        return refuse(parser.prog, error)
+    if args.env is not None:
         name = slug(args.env, env_kwargs) + (f"_{args.tag}" if args.tag else "")
+        log = args.out / f"{name}.runs.jsonl"
+        log.unlink(missing_ok=True)  # this comparison's runs only
+
+        def keep(learner: str, run: dict[str, Any]) -> None:
+            append_record(log, {"learner": learner, **run})
+
+        try:
+            result = compare(setting, agents, params, keep)
+        except KeyboardInterrupt:
+            print(f"\nsspql bench compare: interrupted; {count_records(log)} finished runs in "
+                  f"{log}", file=sys.stderr)
+            return 130
         result["tag"] = args.tag
         (args.out / f"{name}.json").write_text(json.dumps(result) + "\n")
         plot(result, args.out / f"{name}.png")
         print("\n".join(summary_lines(result)))
         print(f"wrote {args.out / name}.json and .png")
-    elif not args.report:
-        parser.error("give --env (and optionally --report), or --report alone")
     if args.report:
         from bench.report import write_report
 
-        path = write_report(args.out)
+        path = write_report(args.out, args.out / "REPORT.md")
         print(f"wrote {path}")
     return 0
 

@@ -12,7 +12,9 @@ a time around the chosen values, to show what the ratio depends on.
 
 Writes ``DIR/results.json`` (``{"approach_a": {"sspql": [[steps per episode] per seed],
 "qlearning": [...], "optimal": mean}, "approach_b": ..., "turn": ..., "ratio": ...}``) and
-``DIR/paper.png``. Seeds run in parallel worker processes.
+``DIR/paper.png``. Seeds run in parallel worker processes; each learning run is appended to
+``DIR/learning.jsonl`` as it finishes (``{"task", "learner", "seed", "steps", "success"}``), so
+an interrupted bench keeps every finished run.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import signal
+import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -40,6 +44,8 @@ from bench.stats import interval, rate_interval
 from controller.learning import train
 from controller.task import Discretiser, make_approach_agent, make_turn_agent, presets, task_params
 from controller.task.presets import without
+from interfaces.options import check_at_least, refuse, writable_dir
+from interfaces.runs import append_record, count_records
 from sim.envs import TaskSimConfig
 from sim.progress import ProgressBar
 
@@ -151,21 +157,36 @@ def run_fixed_policy(run: PolicyRun) -> tuple[PolicyRun, list[int], list[bool], 
 
 
 def parallel(
-    work: Callable[[Any], Any], jobs: Sequence[Any], workers: int, bar: ProgressBar
+    work: Callable[[Any], Any],
+    jobs: Sequence[Any],
+    workers: int,
+    bar: ProgressBar,
+    on_result: Callable[[Any], None] | None = None,
 ) -> list[Any]:
-    """``work`` over ``jobs`` in ``workers`` processes (in-process for one), with progress."""
+    """``work`` over ``jobs`` in ``workers`` processes (in-process for one), with progress;
+    ``on_result`` gets each result as it comes. The workers ignore SIGINT: a Ctrl-C reaches
+    this process only, which ends the pool."""
     results: list[Any] = []
+
+    def done(result: Any) -> None:
+        results.append(result)
+        if on_result is not None:
+            on_result(result)
+        bar.update()
+
     if workers <= 1:
         for job in jobs:
-            results.append(work(job))
-            bar.update()
+            done(work(job))
         return results
     context = multiprocessing.get_context("spawn")
-    with context.Pool(workers) as pool:
+    with context.Pool(workers, initializer=_ignore_sigint) as pool:
         for result in pool.imap_unordered(work, jobs):
-            results.append(result)
-            bar.update()
+            done(result)
     return results
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def model_name(task: str) -> str:
@@ -299,9 +320,11 @@ def bench(
     refine_rounds: int = 3,
     tasks: Iterable[str] = TASKS,
     task: str = "robot",
+    on_learning: Callable[[Learned], None] | None = None,
 ) -> dict[str, Any]:
     """Run the comparison and the optimal policies on the named task configuration ("robot"
-    or "paper"); the results dictionary of ``results.json``."""
+    or "paper"); the results dictionary of ``results.json``. ``on_learning`` gets each
+    learning run as it finishes."""
     tasks = list(tasks)
     undone = presets.undone(task)
     started = time.perf_counter()
@@ -313,7 +336,7 @@ def bench(
     ]
     runs.sort(key=lambda run: (run.task == "turn", run.learner != "qlearning"))  # long first
     bar = ProgressBar(len(runs), "learning")
-    learned: list[Learned] = parallel(run_learning, runs, workers, bar)
+    learned: list[Learned] = parallel(run_learning, runs, workers, bar, on_learning)
     bar.close()
     results: dict[str, Any] = {
         name: {learner: [[] for _ in range(seeds)] for learner in LEARNERS} for name in tasks
@@ -694,11 +717,32 @@ def main(argv: list[str]) -> int:
         "--ablation-task-seeds", type=int, default=4, help="whole-task seeds per task variant"
     )
     args = parser.parse_args(argv)
-    for name in ("seeds", "episodes", "workers", "samples", "optimal_episodes", "ablation_seeds",
-                 "task_seeds", "task_episodes", "max_ticks", "ablation_task_seeds"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1")
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        for name in ("seeds", "episodes", "workers", "samples", "optimal_episodes",
+                     "ablation_seeds", "task_seeds", "task_episodes", "max_ticks",
+                     "ablation_task_seeds"):
+            check_at_least(f"--{name.replace('_', '-')}", getattr(args, name), 1)
+        writable_dir("--out", args.out)
+    except ValueError as error:
+        return refuse(parser.prog, error)
+    log = args.out / "learning.jsonl"
+    log.unlink(missing_ok=True)  # this run's learning runs only
+
+    def keep(done: Learned) -> None:
+        run = done.run
+        append_record(log, {"task": run.task, "learner": run.learner, "seed": run.seed,
+                            "steps": done.steps, "success": done.success})
+
+    try:
+        return _run(args, keep)
+    except KeyboardInterrupt:
+        print(f"\nsspql bench paper: interrupted; {count_records(log)} finished learning runs "
+              f"in {log}", file=sys.stderr)
+        return 130
+
+
+def _run(args: argparse.Namespace, keep: Callable[[Learned], None]) -> int:
+    """The work of :func:`main` once its options are checked."""
     results = bench(
         args.seeds,
         args.episodes,
@@ -706,6 +750,7 @@ def main(argv: list[str]) -> int:
         samples=args.samples,
         optimal_episodes=args.optimal_episodes,
         task=args.task,
+        on_learning=keep,
     )
     if args.whole_task:
         results["whole_task"] = whole_task(

@@ -1,10 +1,12 @@
-"""``bench/REPORT.md`` from benchmark results: tables, plots, and what they say.
+"""``REPORT.md`` from benchmark results: tables, plots, and what they say.
 
 Reads every ``sspql bench compare`` result (``DIR/*.json`` with a ``learners`` key) and
 ``DIR/planning.json`` from ``sspql bench planning``, draws their plots again next to the report
-(``bench/report/``, with the benchmarks' own plot functions), and writes the Markdown. Every
+(``report/`` beside it, with the benchmarks' own plot functions), and writes the Markdown. Every
 sentence about the results is computed from the numbers, so a rerun with other settings
-rewrites them consistently. Invoked by ``sspql bench compare --report --out DIR``.
+rewrites them consistently. Invoked by ``sspql bench compare --report --out DIR``, which writes
+``DIR/REPORT.md``; the repository's ``bench/REPORT.md`` and ``bench/report/`` are such a
+report, copied there.
 """
 
 from __future__ import annotations
@@ -14,10 +16,6 @@ from pathlib import Path
 from typing import Any
 
 from bench import compare, planning
-
-BENCH = Path(__file__).resolve().parent
-REPORT = BENCH / "REPORT.md"
-ASSETS = BENCH / "report"
 
 LEARNER_NOTES = {
     "qlearning": "Watkins' Q-learning, epsilon-greedy (the paper's baseline)",
@@ -30,7 +28,7 @@ LEARNER_NOTES = {
 }
 
 
-def write_report(results_dir: Path, out: Path = REPORT) -> Path:
+def write_report(results_dir: Path, out: Path) -> Path:
     """Write the report from the results in ``results_dir``; returns its path."""
     comparisons = []
     for path in sorted(results_dir.glob("*.json")):

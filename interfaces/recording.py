@@ -44,6 +44,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from interfaces.runs import run_folder
+
 log = logging.getLogger(__name__)
 
 APP_ID = "sspql"
@@ -618,9 +620,14 @@ def headless_help(files: Sequence[Path]) -> str:
 
 
 def view_main(argv: list[str]) -> int:
-    """``sspql view DIR``: open a run's recording in the Rerun viewer."""
+    """``sspql view DIR [--run N]``: open a run's recording in the Rerun viewer."""
     parser = argparse.ArgumentParser(prog="sspql view", description=view_main.__doc__)
-    parser.add_argument("path", help="a run's output directory or an .rrd file")
+    parser.add_argument(
+        "path", help="an output directory (its latest run), a run's folder or an .rrd file"
+    )
+    parser.add_argument(
+        "--run", type=int, metavar="N", default=None, help="open run N of DIR/runs/ instead"
+    )
     parser.add_argument(
         "--web", type=int, metavar="PORT", default=None, help="serve a web viewer on this port"
     )
@@ -628,9 +635,14 @@ def view_main(argv: list[str]) -> int:
         "--summary", action="store_true", help="print the entities and timelines, open nothing"
     )
     args = parser.parse_args(argv)
-    files = recording_files(args.path)
+    try:
+        folder = run_folder(args.path, args.run)
+    except ValueError as error:
+        print(f"sspql view: {error}", file=sys.stderr)
+        return 1
+    files = recording_files(folder)
     if not files:
-        print(f"sspql view: no Rerun recording in {args.path}", file=sys.stderr)
+        print(f"sspql view: no Rerun recording in {folder}", file=sys.stderr)
         return 1
     if args.summary:
         for file in files:

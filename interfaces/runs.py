@@ -1,4 +1,5 @@
-"""Numbered run folders: every run into one ``--out`` keeps its own records.
+"""Numbered run folders (every run into one ``--out`` keeps its own records) and the records
+written into them as a run goes.
 
 ``sspql sim`` and ``sspql inprocess`` write each run's records (``summary.json``,
 ``episodes.jsonl``, ``recording.rrd``, the nodes' logs) into a new folder
@@ -10,7 +11,9 @@ without replacing the record of the first. ``sspql view OUT`` opens the latest r
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 RUNS = "runs"
 """Name of the folder of numbered runs inside an output folder."""
@@ -63,3 +66,16 @@ def write_atomically(path: str | Path, data: bytes) -> None:
     partial = target.with_name(target.name + ".partial")
     partial.write_bytes(data)
     partial.replace(target)
+
+
+def append_record(path: str | Path, record: Any) -> None:
+    """Append ``record`` as one JSON line to ``path``; the file is closed (its line handed to
+    the system) when this returns, so a crash of the process after it loses nothing."""
+    with Path(path).open("a") as out:
+        out.write(json.dumps(record) + "\n")
+
+
+def count_records(path: str | Path) -> int:
+    """How many complete lines :func:`append_record` wrote to ``path`` (0 if it is missing)."""
+    target = Path(path)
+    return target.read_bytes().count(b"\n") if target.exists() else 0

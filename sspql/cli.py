@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -22,8 +24,18 @@ SUBCOMMANDS: CommandTable = {
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``sspql`` console script."""
-    return dispatch("sspql", SUBCOMMANDS, argv)
+    """Entry point of the ``sspql`` console script.
+
+    A reader that stops reading (``sspql view DIR --summary | head``) ends the output quietly,
+    as SIGPIPE ends other commands: exit 141 (128 + SIGPIPE), no traceback."""
+    try:
+        code = dispatch("sspql", SUBCOMMANDS, argv)
+        sys.stdout.flush()  # a closed pipe shows here, not at exit where it cannot be caught
+    except BrokenPipeError:
+        # later writes (the interpreter's flush at exit) go nowhere instead of failing again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
+    return code
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ import pytest
 
 from bench import compare, planning
 from bench.ground_truth import optimal_score, policy_score, tabular_mdp, target_score
-from bench.report import write_report
 from controller.learning import make_agent
 
 
@@ -48,24 +47,31 @@ def test_compare_planning_and_report(tmp_path: Path) -> None:
     assert run["eval_episodes"] == [0, 3, 6] and len(run["episode_steps"]) == 6
     assert result["learners"]["sspql"]["params"] == {"gamma": 0.99, "kappa": 1.0}
     assert (tmp_path / "FrozenLake-v1.png").stat().st_size > 0
+    kept = [json.loads(line) for line in (tmp_path / "FrozenLake-v1.runs.jsonl").open()]
+    assert [(r.pop("learner"), r) for r in kept] == [  # each run as it finished
+        (name, run) for name in ("qlearning", "sspql") for run in result["learners"][name]["runs"]]
     assert planning.main(["--sizes", "100,400", "--rounds", "1", "--episode", "50",
                           "--out", str(tmp_path)]) == 0
     rows = json.loads((tmp_path / "planning.json").read_text())["results"]
     assert {(r["shape"], r["states"]) for r in rows} == {
         (shape, n) for shape in planning.SHAPES for n in (100, 400)}
-    report = write_report(tmp_path, tmp_path / "out" / "REPORT.md")
-    text = report.read_text()
+    assert compare.main(["--report", "--out", str(tmp_path)]) == 0  # into --out, not bench/
+    text = (tmp_path / "REPORT.md").read_text()
     assert "## FrozenLake-v1" in text and "## Planning at scale" in text
-    assert (tmp_path / "out" / "report" / "planning.png").exists()
+    assert (tmp_path / "report" / "planning.png").exists()
 
 
 @pytest.mark.parametrize(("argv", "match"), [
-    (["--env", "FrozenLake-v1", "--agents", "sarsa"], "unknown learner 'sarsa'"),
+    (["--env", "FrozenLake-v1", "--agents", "sarsa"], "--agents: unknown learner 'sarsa'"),
     (["--env", "FrozenLake-v1", "--param", "bogus=1"], "no chosen learner has parameter"),
     (["--env", "FrozenLake-v1", "--agents", "qlearning", "--param", "gamma=7"], "gamma"),
+    (["--env", "NoSuchEnv-v0"], "--env NoSuchEnv-v0: "),
+    (["--env", "CartPole-v1"], "--env CartPole-v1: needs Discrete spaces"),
+    (["--env", "FrozenLake-v1", "--seeds", "0"], "--seeds must be >= 1"),
 ])
 def test_compare_refuses_bad_arguments(argv: list[str], match: str, tmp_path: Path,
                                        capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit):
-        compare.main([*argv, "--out", str(tmp_path)])
-    assert match in capsys.readouterr().err
+    assert compare.main([*argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert match in err and err.count("\n") == 1, err
+    assert list(tmp_path.iterdir()) == []  # refused before any work
