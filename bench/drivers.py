@@ -41,6 +41,7 @@ from drivers.sonar import SonarDriverConfig, SonarRingReader
 from interfaces.codec import encode
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, CmdVel, SonarScan
+from interfaces.options import refuse, writable_dir
 from interfaces.session import ZenohConfig, loopback, open_session
 from sim.emulators.odrive import OdrivePair
 from sim.emulators.slcan import SlcanPty
@@ -330,7 +331,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--sonar-seconds", type=float, default=5.0)
     parser.add_argument("--frames", type=int, default=500)
     args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        writable_dir("--out", args.out)
+    except ValueError as error:
+        return refuse(parser.prog, error)
     results: dict[str, object] = {
         "can_virtual": can_latency("virtual", args.samples),
         "can_slcan_pty": can_latency("slcan", args.samples),

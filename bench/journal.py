@@ -31,6 +31,7 @@ from controller.durable import AgentSpec, DurableLearner
 from controller.durable.journal import Journal
 from controller.task.discretiser import Discretiser
 from controller.task.primitives import Primitive
+from interfaces.options import refuse, writable_dir
 
 EPISODE_STEPS = 50
 
@@ -117,7 +118,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="restarts timed per size")
     args = parser.parse_args(argv)
     replay = [int(n) for n in args.replay.split(",") if n]
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        writable_dir("--out", args.out)
+    except ValueError as error:
+        return refuse(parser.prog, error)
     with tempfile.TemporaryDirectory(dir=args.out, prefix="journal-bench-") as scratch:
         costs = per_transition(Path(scratch), args.steps)
         restarts = restart(Path(scratch), replay, args.repeats)

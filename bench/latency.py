@@ -56,6 +56,7 @@ from interfaces.codec import decode, encode
 from interfaces.keys import Keys
 from interfaces.messages import BlobList, CmdVel, Odometry, SimFrame, SimTruth, SonarScan
 from interfaces.node import Received, open_node
+from interfaces.options import refuse, writable_dir
 from interfaces.recording import RunRecording
 from interfaces.session import ZenohConfig, loopback, open_session
 from sim.base_node import SimBaseResult
@@ -468,6 +469,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--low-latency", action="store_true", help="Zenoh low-latency transport")
     args = parser.parse_args(argv)
+    try:
+        writable_dir("--out", args.out)
+    except ValueError as error:
+        return refuse(parser.prog, error)
     run_latency(
         Path(args.out),
         rounds=args.rounds,

@@ -32,6 +32,7 @@ import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
 from controller.learning import SSPPlanner, TransitionModel
+from interfaces.options import refuse, writable_dir
 from sim.progress import ProgressBar
 
 N_ACTIONS = 4
@@ -160,7 +161,10 @@ def main(argv: list[str]) -> int:
     shapes = [x for x in args.shapes.split(",") if x]
     if any(x not in SHAPES for x in shapes) or any(n < N_GOALS for n in sizes):
         parser.error(f"shapes are {SHAPES}; sizes must be >= {N_GOALS}")
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        writable_dir("--out", args.out)
+    except ValueError as error:
+        return refuse(parser.prog, error)
     progress = ProgressBar(len(sizes) * len(shapes), "planning")
     results = []
     for shape in shapes:

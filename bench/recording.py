@@ -31,6 +31,7 @@ from controller.learning import make_agent
 from controller.recording import task_recording
 from controller.task import BoxPushTask, Discretiser, EpisodeEnd, TaskConfig, Transition
 from interfaces.messages import EpisodeStart
+from interfaces.options import refuse, writable_dir
 from interfaces.recording import APP_ID, Recording, init, new_recording_id
 from sim.launch import SimRunConfig, run_sim
 from sim.recording import SimRecorder
@@ -192,6 +193,10 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if min(args.rounds, args.episodes, args.episode_ticks) < 1:
         parser.error("--rounds, --episodes and --episode-ticks must be >= 1")
+    try:
+        writable_dir("--out", args.out)
+    except ValueError as error:
+        return refuse(parser.prog, error)
     result = measure(args.out, mode=args.mode, rounds=args.rounds, episodes=args.episodes,
                      episode_ticks=args.episode_ticks, seed=args.seed)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -109,6 +109,7 @@ from interfaces.node import (
     write_result,
 )
 from interfaces.notify import Notifier, reporting
+from interfaces.options import refuse, writable_dir, writable_parent
 from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.recording import from_arguments as open_recording
 from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
@@ -813,6 +814,16 @@ def main(
     systemd started it (READY once restored and listening, WATCHDOG from the loop, STATUS
     with its state line, STOPPING on the way out)."""
     setup, args = parse_args(argv, base, parents=parents)
+    try:  # every path the run writes, before any work (named as the user gave it)
+        if setup.config.state is not None:
+            option = "--state-dir" if args.state_dir is not None else "state.dir"
+            writable_dir(option, setup.config.state.dir)
+        for option, path in (("--episodes-file", setup.config.episodes_file),
+                             ("--result", args.result)):
+            if path:
+                writable_parent(option, path)
+    except ValueError as error:
+        return refuse("sspql controller", error)
     configure_logging(setup.log_level)
     notifier = Notifier.from_environment()
     hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)

@@ -25,19 +25,34 @@ def writable_dir(option: str, path: str | Path) -> Path:
     file in it; returns it. ``ValueError`` naming ``option`` when a file is in the way or the
     folder cannot be created or written."""
     folder = Path(path)
+    problem = _unwritable(folder, folder)
+    if problem is not None:
+        raise ValueError(f"{option} {folder}: {problem}")
+    return folder
+
+
+def writable_parent(option: str, path: str | Path) -> Path:
+    """:func:`writable_dir` for the folder a file ``path`` is to be written into."""
+    target = Path(path)
+    problem = _unwritable(target.parent, target)
+    if problem is not None:
+        raise ValueError(f"{option} {target}: {problem}")
+    return target
+
+
+def _unwritable(folder: Path, shown: Path) -> str | None:
+    """Why ``folder`` cannot be made and written (the text follows ``shown``, the path the
+    user gave), or None: then it exists."""
     blocker = next((p for p in (folder, *folder.parents) if p.exists() and not p.is_dir()), None)
-    if blocker == folder:
-        raise ValueError(f"{option} {folder}: is a file, not a folder")
     if blocker is not None:
-        raise ValueError(f"{option} {folder}: {blocker} is a file, not a folder")
+        return f"{'' if blocker == shown else f'{blocker} '}is a file, not a folder"
     try:
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-check-"):
             pass
     except OSError as error:
-        reason = error.strerror or str(error)
-        raise ValueError(f"{option} {folder}: cannot write there ({reason})") from None
-    return folder
+        return f"cannot write in {folder} ({error.strerror or error})"
+    return None
 
 
 def check_port(option: str, value: int, *, free: bool = False) -> int:

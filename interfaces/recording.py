@@ -646,8 +646,13 @@ def view_main(argv: list[str]) -> int:
         return 1
     if args.summary:
         for file in files:
+            try:
+                entities = summarise(file)
+            except RuntimeError as error:  # rerun's reader: not an .rrd, or a damaged one
+                print(f"sspql view: cannot read {file}: {error}", file=sys.stderr)
+                return 1
             print(f"{file}:")
-            for entity, info in summarise(file).items():
+            for entity, info in entities.items():
                 timelines = ", ".join(sorted(info.timelines)) or "-"
                 kind = " + static" if info.static else ""
                 print(f"  {entity}: {info.rows} rows on {timelines}{kind}")

@@ -57,6 +57,7 @@ from interfaces.node import (
     write_result,
 )
 from interfaces.notify import Notifier, reporting
+from interfaces.options import refuse, writable_parent
 from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.recording import from_arguments as open_recording
 from interfaces.safety import Deadman
@@ -387,6 +388,11 @@ def main(
 ) -> int:
     """``sspql sim-base [options]``, under systemd's notify protocol when systemd started it."""
     setup, args = parse_args(argv, base, parents=parents)
+    if args.result:
+        try:
+            writable_parent("--result", args.result)
+        except ValueError as error:
+            return refuse("sspql sim-base", error)
     configure_logging(setup.log_level)
     notifier = Notifier.from_environment()
     hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)

@@ -34,6 +34,7 @@ from controller.durable.store import (
     open_read_only,
 )
 from controller.learning import Agent, TransitionModel
+from interfaces.options import refuse, writable_dir
 
 
 def show(directory: Path) -> str:
@@ -143,6 +144,11 @@ def main(argv: list[str]) -> int:
     resetter.add_argument("dir", type=Path)
     resetter.add_argument("--yes", action="store_true", help="really delete")
     args = parser.parse_args(argv)
+    if args.command == "export":
+        try:
+            writable_dir("--out", args.out)
+        except ValueError as error:
+            return refuse(f"{parser.prog} export", error)
     directories = list(learner_dirs(args.dir))
     if not directories:
         print(f"sspql state: no learner journal in {args.dir}", file=sys.stderr)
