@@ -1,5 +1,6 @@
 """End to end: a short ``sspql sim`` (controller and simulated base as two processes) writes
-one recording, ``DIR/runs/001/recording.rrd``, that rerun accepts and that holds both processes' data.
+one recording, ``DIR/runs/001/recording.rrd``, that rerun accepts and that holds both
+processes' data.
 
 Episodes here are too short for an approach episode to end (its step limit is 500), so the
 per-sub-task-episode series (``learning/steps/...``, the graph, the Q tables) are checked by
