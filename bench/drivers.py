@@ -12,7 +12,7 @@
 - **Camera**: segmentation time per 640x480 frame of rendered scenes, and the whole pipeline
   through the frame file (write, read, segment).
 
-Results go to ``DIR/drivers.json`` and are printed.
+Results go to ``DIR/drivers.json`` and are printed as a table.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -341,6 +342,35 @@ def main(argv: list[str]) -> int:
         "sonar": sonar_rate_and_age(args.sonar_seconds),
         "camera": camera_time(args.frames, args.out),
     }
-    (args.out / "drivers.json").write_text(json.dumps(results, indent=2))
-    print(json.dumps(results, indent=2))
+    (args.out / "drivers.json").write_text(json.dumps(results, indent=2) + "\n")
+    print(table(results))
+    print(f"wrote {args.out / 'drivers.json'}")
     return 0
+
+
+ROWS = (
+    ("can_virtual", "zenoh_to_wire", "CAN virtual: cmd_vel -> frame on the bus"),
+    ("can_virtual", "driver_to_wire", "CAN virtual: driver's share"),
+    ("can_slcan_pty", "zenoh_to_wire", "CAN SLCAN pty: cmd_vel -> frame on the wire"),
+    ("can_slcan_pty", "driver_to_wire", "CAN SLCAN pty: driver's share"),
+    ("sonar", "cycle_to_scan", "sonar: cycle written -> scan published"),
+    ("sonar", "oldest_reading_age", "sonar: oldest reading's age in a scan"),
+    ("camera", "segment_640x480", "camera: segment a 640x480 frame"),
+    ("camera", "write_read_segment", "camera: frame file write, read, segment"),
+)
+"""The timed figures of ``drivers.json`` as table rows: (section, key, label)."""
+
+
+def table(results: dict[str, Any]) -> str:
+    """The figures as a table (milliseconds), then the sonar's scan rate and bad data."""
+    width = max(len(label) for *_, label in ROWS)
+    lines = [f"{'':<{width}}  {'n':>5}  {'p50 ms':>8}  {'p90 ms':>8}  {'p99 ms':>8}  "
+             f"{'max ms':>8}"]
+    for section, key, label in ROWS:
+        s = results[section][key]
+        lines.append(f"{label:<{width}}  {s['n']:>5}  {s['p50_ms']:>8.3f}  {s['p90_ms']:>8.3f}  "
+                     f"{s['p99_ms']:>8.3f}  {s['max_ms']:>8.3f}")
+    sonar = results["sonar"]
+    lines.append(f"sonar: {sonar['scan_rate_hz']:.2f} scans/s, {sonar['bad_data']:.0f} bad "
+                 "messages")
+    return "\n".join(lines)
