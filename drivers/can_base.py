@@ -29,6 +29,7 @@ Safety, whatever the controller does:
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
 import threading
@@ -76,14 +77,27 @@ class CanBusConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     options: dict[str, BusOption] = {}
 
     def open(self) -> can.BusABC:
-        """Open the bus through python-can (its config files fill what is left empty here)."""
+        """Open the bus through python-can (its config files fill what is left empty here).
+
+        SocketCAN's "[Errno 97] Address family not supported" is re-raised saying what it
+        means: this machine's kernel has no SocketCAN."""
         kwargs: dict[str, object] = {
             "interface": self.interface or None,
             "channel": self.channel or None,
             "bitrate": self.bitrate or None,
             **self.options,
         }
-        return can.Bus(**kwargs)  # type: ignore[arg-type]
+        try:
+            return can.Bus(**kwargs)  # type: ignore[arg-type]
+        except OSError as error:
+            if error.errno != errno.EAFNOSUPPORT:
+                raise
+            raise OSError(
+                error.errno,
+                f"{error.strerror}: SocketCAN is absent on this machine (no CAN support in its "
+                f"kernel: load the can and can_raw modules, or choose another python-can "
+                f"interface than {self.interface!r} in bus.interface)",
+            ) from error
 
 
 class LimitsConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -7,7 +7,9 @@ transport) is exercised in its own tests at the end.
 
 from __future__ import annotations
 
+import errno
 import math
+import socket
 import threading
 import time
 import uuid
@@ -419,3 +421,18 @@ def test_bus_from_python_cans_own_configuration(monkeypatch: pytest.MonkeyPatch)
     finally:
         bus.shutdown()
         other.shutdown()
+
+
+def _socketcan_absent() -> bool:
+    """Whether this kernel lacks SocketCAN (creating a CAN socket: EAFNOSUPPORT)."""
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except OSError as error:
+        return error.errno == errno.EAFNOSUPPORT
+    return False
+
+
+@pytest.mark.skipif(not _socketcan_absent(), reason="this machine has SocketCAN")
+def test_an_absent_socketcan_is_named_as_such() -> None:
+    with pytest.raises(OSError, match=r"\[Errno 97\] .*: SocketCAN is absent on this machine"):
+        CanBusConfig(interface="socketcan", channel="can0").open()
