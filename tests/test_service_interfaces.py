@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterator
 
 import msgspec
 import pytest
+import zenoh
 from service_support import node_pair
 
 from controller.node import ControllerNodeConfig
@@ -229,23 +230,49 @@ def test_publish_together_delivers_every_sample(two_nodes: tuple[Node, Node]) ->
 def test_a_full_inbox_counts_what_it_drops_and_keeps_the_rest(
     two_nodes: tuple[Node, Node],
 ) -> None:
+    # Deterministic only if every sample sent reaches the inbox and nothing else does: a
+    # publisher's put may be dropped by Zenoh itself when its queue is full (the default
+    # congestion control; on a loaded machine 3 of 5 quick puts went, about 1 run in 6), so
+    # these block instead; and a routing sample still in flight would take a place in the
+    # inbox, so a marker, sent after them on the same key, is received before the test begins
+    # (one sender's samples on one key arrive in order).
     alpha, beta = two_nodes
     keys = alpha.keys
     slow = Node(alpha.session, keys, "slow", inbox_size=2)  # a loop that fell behind
+
+    def send(tick: int) -> None:
+        command = CmdVel(linear=0.0, angular=0.0, tick=tick)
+        beta.session.put(keys.cmd_vel, encode(command),
+                         congestion_control=zenoh.CongestionControl.BLOCK)
+
     try:
         slow.subscribe(keys.cmd_vel, CmdVel)
-        stop = CmdVel(linear=0.0, angular=0.0)
-        _until_routed(slow, lambda: beta.publish(keys.cmd_vel, stop), {keys.cmd_vel})
+        _until_routed(slow, lambda: send(0), {keys.cmd_vel})
+        send(MARKER)
+        _until(slow, lambda e: isinstance(e, Received) and e.message.tick == MARKER)
         for tick in range(1, 6):
-            beta.publish(keys.cmd_vel, msgspec.structs.replace(stop, tick=tick))
+            send(tick)
         deadline = time.monotonic() + 5.0
         while slow.drops.total < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)
+            time.sleep(0.01)  # the count has no event to wait on
         assert slow.drops.snapshot() == {keys.cmd_vel: 3}
         kept = _events(slow, 2)
         assert [e.message.tick for e in kept if isinstance(e, Received)] == [1, 2]
+        assert slow.next_event(0.1) is None
     finally:
         slow.close()
+
+
+MARKER = 1000
+"""Tick of the sample that marks the end of the routing samples."""
+
+
+def _until(node: Node, predicate: Callable[[object], bool], timeout: float = 5.0) -> None:
+    """Take ``node``'s events until one satisfies ``predicate`` (AssertionError after
+    ``timeout``)."""
+    deadline = time.monotonic() + timeout
+    while not predicate(node.next_event(0.1)):
+        assert time.monotonic() < deadline, "the awaited event did not come"
 
 
 def test_a_signal_wakes_a_node_waiting_for_events_at_once(two_nodes: tuple[Node, Node]) -> None:
