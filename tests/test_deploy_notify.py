@@ -112,7 +112,9 @@ def test_abstract_namespace_socket() -> None:
 
 
 # A service main the way a node writes it: activate, READY, loop kicking the watchdog,
-# STOPPING when SIGTERM arrives (through the nodes' own Shutdown flag).
+# STOPPING when SIGTERM arrives (through the nodes' own Shutdown flag). Its READY status
+# says the watchdog interval it took from WATCHDOG_USEC; its STOPPING status how often its
+# loop kicked.
 SERVICE = textwrap.dedent(
     """
     import time
@@ -121,13 +123,15 @@ SERVICE = textwrap.dedent(
 
     notifier = Notifier.from_environment()
     shutdown = Shutdown()
+    kicks = 0
     with shutdown.handling_signals():
         time.sleep(0.2)                       # activation
-        notifier.ready("test service up")
+        notifier.ready(f"up, watchdog every {notifier.watchdog_interval} s")
         while not shutdown.requested:
             time.sleep(0.01)                  # one control tick
             notifier.kick()
-        notifier.stopping("SIGTERM")
+            kicks += 1
+        notifier.stopping(f"SIGTERM after {kicks} kicks")
     """
 )
 
@@ -135,6 +139,8 @@ SERVICE = textwrap.dedent(
 def test_a_service_process_ready_watchdog_and_stopping_on_sigterm(
     notify_socket: tuple[str, socket.socket],
 ) -> None:
+    # Each message is awaited on the socket (its 5 s timeout the deadline); the cadence in
+    # time is test_watchdog_cadence_is_half_of_watchdog_usec's, on a clock of its own.
     path, server = notify_socket
     started = time.monotonic()
     child = subprocess.Popen(  # noqa: S603 - our own code
@@ -142,19 +148,17 @@ def test_a_service_process_ready_watchdog_and_stopping_on_sigterm(
         env={**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000"},
     )
     try:
-        assert _receive(server) == "READY=1\nSTATUS=test service up"
+        assert _receive(server) == "READY=1\nSTATUS=up, watchdog every 0.1 s"
         assert time.monotonic() - started >= 0.2  # not before activation
-        stamps = []
         for _ in range(6):
             assert _receive(server) == "WATCHDOG=1"
-            stamps.append(time.monotonic())
-        gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
-        assert all(0.07 <= gap <= 0.3 for gap in gaps), gaps  # every ~100 ms (half of 200)
         child.send_signal(signal.SIGTERM)
-        message = _receive(server)
+        watchdogs, message = 6, _receive(server)
         while message == "WATCHDOG=1":
-            message = _receive(server)
-        assert message == "STOPPING=1\nSTATUS=SIGTERM"
+            watchdogs, message = watchdogs + 1, _receive(server)
+        stopping, _, kicks = message.rpartition(" after ")
+        assert stopping == "STOPPING=1\nSTATUS=SIGTERM" and kicks.endswith(" kicks")
+        assert watchdogs <= int(kicks.split()[0])  # a message only when the loop kicks
         assert child.wait(timeout=10) == 0
     finally:
         if child.poll() is None:
@@ -162,13 +166,27 @@ def test_a_service_process_ready_watchdog_and_stopping_on_sigterm(
         child.wait(timeout=10)
 
 
+class SteppingClock:
+    """A clock that advances ``step`` seconds at each reading: the notifier then sees time
+    pass by the loop's iterations, whatever the machine's load."""
+
+    def __init__(self, step: float) -> None:
+        self.step = step
+        self.readings = 0
+
+    def __call__(self) -> float:
+        self.readings += 1
+        return self.readings * self.step
+
+
 def test_a_real_node_loop_drives_ready_and_the_watchdog(
     notify_socket: tuple[str, socket.socket], loopback_port: int
 ) -> None:
     """The simulated base node's loop through NodeHooks: READY once it serves, then a
-    WATCHDOG every half interval from its loop."""
+    WATCHDOG every half interval of the notifier's clock, read once per kick of the loop."""
     path, server = notify_socket
-    notifier = Notifier(path, 400_000)
+    clock = SteppingClock(0.05)
+    notifier = Notifier(path, 400_000, clock=clock)  # a WATCHDOG every 0.2 s: 4 kicks
     hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
     stop = threading.Event()
     node = threading.Thread(target=run_sim_base, args=(
@@ -177,12 +195,9 @@ def test_a_real_node_loop_drives_ready_and_the_watchdog(
     node.start()
     try:
         assert _receive(server) == "READY=1"
-        stamps = []
         for _ in range(4):
             assert _receive(server) == "WATCHDOG=1"
-            stamps.append(time.monotonic())
-        gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
-        assert all(0.15 <= gap <= 0.5 for gap in gaps), gaps  # every ~200 ms
+        assert clock.readings >= 1 + 4 * 4  # READY's reading, then 4 kicks per WATCHDOG
     finally:
         stop.set()
         node.join(timeout=10)

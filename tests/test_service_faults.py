@@ -11,7 +11,6 @@ import math
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import msgspec
@@ -46,11 +45,10 @@ START_S = 30.0
 DEADMAN_S = 0.5
 
 
-def _kill(child: subprocess.Popen[bytes]) -> float:
-    """SIGKILL a node (no chance to clean up); returns the monotonic time of the kill."""
+def _kill(child: subprocess.Popen[bytes]) -> None:
+    """SIGKILL a node (no chance to clean up)."""
     os.killpg(child.pid, signal.SIGKILL)
     child.wait(timeout=10)
-    return time.monotonic()
 
 
 def test_base_killed_mid_episode_pauses_the_controller_until_a_new_base_comes(
@@ -94,15 +92,19 @@ def test_base_killed_mid_episode_pauses_the_controller_until_a_new_base_comes(
     assert (interrupted.episode, interrupted.outcome) == (running.episode, "interrupted")
 
 
-def test_base_stops_on_estop_and_within_its_deadman_time_when_the_controller_dies(
+def test_base_stops_on_estop_and_by_its_deadman_when_the_controller_dies(
     processes: ProcessGroup,
 ) -> None:
+    # What stops the base is asserted (its status names the deadman), not how fast in wall
+    # time, which a loaded machine stretches; the deadman's timing is tested with explicit
+    # times in test_service_interfaces.
     base_ep = loopback(free_port())
     realtime = ("--mode", "realtime")
     processes.start(*node_args("sim-base", base_ep, *realtime, "--deadman", str(DEADMAN_S)))
     controller = processes.start(*node_args("controller", base_ep, *realtime))
     with Probe([base_ep]) as probe:
         odometry = probe.watch(KEYS.odom, Odometry)
+        status = probe.watch(KEYS.status("sim-base"), NodeStatus)
         probe.wait(lambda: any(o.angular != 0.0 for o in odometry), START_S, "the base to move")
 
         def moving_since(index: int) -> bool:
@@ -112,20 +114,22 @@ def test_base_stops_on_estop_and_within_its_deadman_time_when_the_controller_die
             return any(o.linear == o.angular == 0.0 for o in odometry[index:])
 
         probe.put(KEYS.estop, encode(EStop(engaged=True, reason="test")))
-        probe.wait(lambda: stopped_since(len(odometry) - 1), 2.0, "the e-stop to halt the base")
+        probe.wait(lambda: stopped_since(len(odometry) - 1), 5.0, "the e-stop to halt the base")
         held = len(probe.snapshot(KEYS.odom))
         probe.wait(lambda: len(odometry) > held + 5, 5.0, "odometry while e-stopped")
         assert not moving_since(held)  # the controller still commands: the e-stop wins
         probe.put(KEYS.estop, encode(EStop(engaged=False)))
         probe.wait(lambda: moving_since(held), 5.0, "the base to move after the release")
 
-        killed_at = _kill(controller)
+        _kill(controller)
         seen = len(probe.snapshot(KEYS.odom))
         probe.wait(lambda: stopped_since(seen), 5.0, "the base to stop")
-        stopped_after = time.monotonic() - killed_at
         stopped = len(probe.snapshot(KEYS.odom))
+        reported = len(probe.snapshot(KEYS.status("sim-base")))
+        deadman = f"halted: no command for {DEADMAN_S:g} s (deadman)"
+        probe.wait(lambda: any(s.state.endswith(deadman) for s in status[reported:]), 5.0,
+                   "the base's status naming its deadman")
         probe.wait(lambda: len(odometry) > stopped + 5, 5.0, "more odometry")
-    assert stopped_after < DEADMAN_S + 0.5  # deadman, plus a tick and delivery
     still = odometry[stopped:]
     assert all((o.x, o.y, o.theta) == (still[0].x, still[0].y, still[0].theta) for o in still)
 
