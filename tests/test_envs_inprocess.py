@@ -51,6 +51,7 @@ def test_bad_arguments_exit_with_usage() -> None:
     assert main(["--episodes", "0"]) == 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_stopped_run_keeps_every_finished_episode(
     processes: ProcessGroup, tmp_path: Path, signum: signal.Signals

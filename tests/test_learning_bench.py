@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import ProcessGroup
 
 from bench import compare, planning
 from bench.ground_truth import optimal_score, policy_score, tabular_mdp, target_score
@@ -75,3 +79,27 @@ def test_compare_refuses_bad_arguments(argv: list[str], match: str, tmp_path: Pa
     err = capsys.readouterr().err
     assert match in err and err.count("\n") == 1, err
     assert list(tmp_path.iterdir()) == []  # refused before any work
+
+
+@pytest.mark.slow
+def test_an_interrupted_comparison_keeps_every_finished_run(
+    processes: ProcessGroup, tmp_path: Path
+) -> None:
+    child = processes.start(
+        "bench", "compare", "--env", "FrozenLake-v1", "--agents", "qlearning", "--seeds", "1000",
+        "--episodes", "30", "--eval-every", "10", "--out", str(tmp_path), stderr=subprocess.PIPE,
+    )
+    runs = tmp_path / "FrozenLake-v1.runs.jsonl"
+    deadline = time.monotonic() + 60.0
+    while not (runs.exists() and runs.read_bytes().count(b"\n") >= 2):
+        assert child.poll() is None, child.communicate()[1].decode()
+        assert time.monotonic() < deadline, "no runs finished in time"
+        time.sleep(0.05)  # polling a file: there is nothing to wait on
+    child.send_signal(signal.SIGINT)
+    _, stderr = child.communicate(timeout=30)
+    assert child.returncode == 130, stderr.decode()
+    assert b"Traceback" not in stderr and b"finished runs in" in stderr
+    kept = [json.loads(line) for line in runs.read_text().splitlines()]
+    assert [r["seed"] for r in kept] == list(range(len(kept))) and len(kept) >= 2
+    assert all(len(r["episode_steps"]) == 30 for r in kept)
+    assert not (tmp_path / "FrozenLake-v1.json").exists()  # no result claiming to be whole

@@ -109,3 +109,14 @@ def test_a_service_run_replays_in_one_process(processes: ProcessGroup, tmp_path:
     assert service["steps"]["turn"] == [sum(r.turn_steps) for r in replay]
     assert service["steps"]["search"] == [r.search_ticks for r in replay]
     assert service["steps"]["approach"][0] > 0  # the episodes did something to compare
+
+
+def test_a_failed_run_still_writes_its_summary(processes: ProcessGroup, tmp_path: Path) -> None:
+    launcher = processes.start(  # times out while the nodes are still starting
+        "sim", "--out", str(tmp_path), "--timeout", "0.2", "--rerun", "off",
+        stderr=subprocess.PIPE,
+    )
+    _, stderr = launcher.communicate(timeout=60)
+    assert launcher.returncode == 1 and b"timed out after 0.2 s" in stderr, stderr.decode()
+    summary = json.loads((tmp_path / "runs" / "001" / "summary.json").read_text())
+    assert summary["ended"] == "failed" and summary["episodes"] == []
