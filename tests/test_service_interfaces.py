@@ -177,20 +177,26 @@ def test_node_queries_are_validated_and_answered_through_the_loop(
     geometry = SonarGeometry(angles=[0.0, 1.0], beam_width=0.2, min_range=0.1, max_range=5.0)
     alpha.serve(keys.sim_reset, EpisodeRequest)
     alpha.serve_constant(keys.sonar_geometry, geometry)
+    # A fresh queryable is routed after a moment (a query before finds none and gets no
+    # reply): ask for the constant, declared last, until it answers, each time waiting out the
+    # query's timeout; sim_reset, declared before it on the same session, is routed by then.
+    deadline = time.monotonic() + 20.0
+    answered = None
+    while not isinstance(answered, Received):
+        assert time.monotonic() < deadline, "the queryables were never routed"
+        beta.ask(keys.sonar_geometry, EpisodeRequest(episode=0, reason=""), SonarGeometry, 1.0)
+        answered = beta.next_event(1.5)
+    assert answered.message == geometry
     beta.session.get(keys.sim_reset, payload=b"junk", timeout=2.0)  # refused, counted
     beta.ask(keys.sim_reset, EpisodeRequest(episode=3, reason="start"), EpisodeStart, 2.0)
-    beta.ask(keys.sonar_geometry, EpisodeRequest(episode=0, reason=""), SonarGeometry, 2.0)
     (request,) = _events(alpha, 1)
     assert isinstance(request, Request) and request.message.episode == 3
     deadline = time.monotonic() + 5.0  # the junk query may come after the valid one
     while not alpha.drops.total and time.monotonic() < deadline:
         assert alpha.next_event(0.05) is None
     request.reply(EpisodeStart(episode=3, scenario="a", tick=9, previous_box_in_goal=False))
-    replies = _events(beta, 2)
-    assert {type(e.message) for e in replies if isinstance(e, Received)} == {
-        EpisodeStart,
-        SonarGeometry,
-    }
+    (reply,) = _events(beta, 1)
+    assert isinstance(reply, Received) and isinstance(reply.message, EpisodeStart)
     assert alpha.drops.snapshot() == {keys.sim_reset: 1}
 
 
@@ -232,10 +238,10 @@ def test_a_full_inbox_counts_what_it_drops_and_keeps_the_rest(
 ) -> None:
     # Deterministic only if every sample sent reaches the inbox and nothing else does: a
     # publisher's put may be dropped by Zenoh itself when its queue is full (the default
-    # congestion control; on a loaded machine 3 of 5 quick puts went, about 1 run in 6), so
-    # these block instead; and a routing sample still in flight would take a place in the
-    # inbox, so a marker, sent after them on the same key, is received before the test begins
-    # (one sender's samples on one key arrive in order).
+    # congestion control; on a loaded machine ticks 3-5 of the 5 quick puts sometimes never
+    # arrived), so these block instead; and a routing sample still in flight would take a
+    # place in the inbox, so a marker, sent after them on the same key, is received before
+    # the test begins (one sender's samples on one key arrive in order).
     alpha, beta = two_nodes
     keys = alpha.keys
     slow = Node(alpha.session, keys, "slow", inbox_size=2)  # a loop that fell behind
