@@ -1,11 +1,13 @@
-"""``bench/REPORT.md`` from benchmark results: tables, plots, and what they say.
+"""``REPORT.md`` from benchmark results: tables, plots, and what they say.
 
 Reads every ``sspql bench compare`` result (``DIR/*.json`` with a ``learners`` key) and
 ``DIR/planning.json`` from ``sspql bench planning``, draws their plots again next to the report
-(``bench/report/``: :func:`plot` here, which ``bench compare`` also uses, and the planning
+(``report/`` beside it: :func:`plot` here, which ``bench compare`` also uses, and the planning
 benchmark's own), and writes the Markdown. Every sentence about the results is computed from
 the numbers, and says no more than a table or plot of the same report shows, so a rerun with
-other settings rewrites them consistently. Invoked by ``sspql bench compare --report --out DIR``.
+other settings rewrites them consistently. Invoked by ``sspql bench compare --report --out DIR``,
+which writes ``DIR/REPORT.md``; the repository's ``bench/REPORT.md`` and ``bench/report/`` are
+such a report, copied there.
 """
 
 from __future__ import annotations
@@ -18,10 +20,6 @@ import numpy as np
 
 from bench import planning
 from bench.stats import difference, fmt, interval
-
-BENCH = Path(__file__).resolve().parent
-REPORT = BENCH / "REPORT.md"
-ASSETS = BENCH / "report"
 
 LEARNER_NOTES = {
     "qlearning": "Watkins' Q-learning, epsilon-greedy (the paper's baseline)",
@@ -36,7 +34,7 @@ LEARNER_NOTES = {
 Result = dict[str, Any]
 
 
-def write_report(results_dir: Path, out: Path = REPORT) -> Path:
+def write_report(results_dir: Path, out: Path) -> Path:
     """Write the report from the results in ``results_dir``; returns its path."""
     comparisons = []
     for path in sorted(results_dir.glob("*.json")):

@@ -32,6 +32,7 @@ Safety, whatever the controller does:
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
 import threading
@@ -118,6 +119,8 @@ class CanBusConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         A serial adapter's channel is followed to its device node now, at each open
         (:func:`drivers.devices.device_node`: a ``/dev/serial/by-id/...`` link may point at
         another node after a replug); ``slcan`` opens :class:`drivers.slcan.SlcanBus`.
+        SocketCAN's "[Errno 97] Address family not supported" is re-raised saying what it
+        means: this machine's kernel has no SocketCAN.
         """
         given: dict[str, object] = {
             "interface": self.interface or None,
@@ -132,7 +135,17 @@ class CanBusConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             config["channel"] = _serial_channel(str(config["channel"]))
         if interface == "slcan":
             return SlcanBus(**config)
-        return can.Bus(interface=interface, ignore_config=True, **config)
+        try:
+            return can.Bus(interface=interface, ignore_config=True, **config)
+        except OSError as error:
+            if error.errno != errno.EAFNOSUPPORT:
+                raise
+            raise OSError(
+                error.errno,
+                f"{error.strerror}: SocketCAN is absent on this machine (no CAN support in its "
+                f"kernel: load the can and can_raw modules, or choose another python-can "
+                f"interface than {interface!r} in bus.interface)",
+            ) from error
 
 
 SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})

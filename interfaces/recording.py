@@ -45,6 +45,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from interfaces.runs import run_folder
 from interfaces.viewer import LOOPBACK, WebPorts, serve_web, supervise
 
 log = logging.getLogger(__name__)
@@ -639,9 +640,14 @@ def _port(text: str) -> int:
 
 
 def view_main(argv: list[str]) -> int:
-    """``sspql view DIR``: open a run's recording in the Rerun viewer."""
+    """``sspql view DIR [--run N]``: open a run's recording in the Rerun viewer."""
     parser = argparse.ArgumentParser(prog="sspql view", description=view_main.__doc__)
-    parser.add_argument("path", help="a run's output directory or an .rrd file")
+    parser.add_argument(
+        "path", help="an output directory (its latest run), a run's folder or an .rrd file"
+    )
+    parser.add_argument(
+        "--run", type=int, metavar="N", default=None, help="open run N of DIR/runs/ instead"
+    )
     parser.add_argument(
         "--web", type=_port, nargs="?", const=0, metavar="PORT", default=None,
         help="serve a web viewer on loopback, on PORT (default: a free one), and print its link",
@@ -650,14 +656,24 @@ def view_main(argv: list[str]) -> int:
         "--summary", action="store_true", help="print the entities and timelines, open nothing"
     )
     args = parser.parse_args(argv)
-    files = recording_files(args.path)
+    try:
+        folder = run_folder(args.path, args.run)
+    except ValueError as error:
+        print(f"sspql view: {error}", file=sys.stderr)
+        return 1
+    files = recording_files(folder)
     if not files:
-        print(f"sspql view: no Rerun recording in {args.path}", file=sys.stderr)
+        print(f"sspql view: no Rerun recording in {folder}", file=sys.stderr)
         return 1
     if args.summary:
         for file in files:
+            try:
+                entities = summarise(file)
+            except RuntimeError as error:  # rerun's reader: not an .rrd, or a damaged one
+                print(f"sspql view: cannot read {file}: {error}", file=sys.stderr)
+                return 1
             print(f"{file}:")
-            for entity, info in summarise(file).items():
+            for entity, info in entities.items():
                 timelines = ", ".join(sorted(info.timelines)) or "-"
                 kind = " + static" if info.static else ""
                 print(f"  {entity}: {info.rows} rows on {timelines}{kind}")
@@ -665,8 +681,8 @@ def view_main(argv: list[str]) -> int:
     if args.web is None and not has_display():
         print(headless_help(files))
         return 0
-    with tempfile.TemporaryDirectory(prefix="sspql-view-") as folder:
-        opened = [*files, layout_file(Path(folder))]
+    with tempfile.TemporaryDirectory(prefix="sspql-view-") as scratch:
+        opened = [*files, layout_file(Path(scratch))]
         if args.web is not None:
             return serve_web(lambda ports: viewer_command(opened, web=ports), args.web,
                              describe=web_help)

@@ -42,6 +42,7 @@ from controller.durable.store import (
 )
 from controller.learners import COUNTER_NAME, LEARNED_SUBTASKS, read_counter
 from controller.learning import Agent, TransitionModel
+from interfaces.options import refuse, writable_dir
 
 
 def show(directory: Path) -> tuple[str, bool]:
@@ -205,6 +206,11 @@ def main(argv: list[str]) -> int:
     resetter.add_argument("dir", type=Path)
     resetter.add_argument("--yes", action="store_true", help="really delete")
     args = parser.parse_args(argv)
+    if args.command == "export":
+        try:
+            writable_dir("--out", args.out)
+        except ValueError as error:
+            return refuse(f"{parser.prog} export", error)
     directories = list(learner_dirs(args.dir))
     if not directories:
         print(f"sspql state: no learner journal in {args.dir}", file=sys.stderr)
