@@ -29,6 +29,7 @@ import msgspec
 
 from controller.learning import make_agent
 from controller.recording import task_recording
+from controller.runlog import RunLogWriter
 from controller.task import BoxPushTask, Discretiser, EpisodeEnd, TaskConfig, Transition
 from interfaces.messages import EpisodeStart
 from interfaces.recording import APP_ID, Recording, init, new_recording_id
@@ -58,9 +59,11 @@ def lockstep_run(
     episode_ticks: int,
     seed: int = 0,
     task_config: TaskConfig | None = None,
+    runlog: RunLogWriter | None = None,
 ) -> LockstepRun:
     """The task in one process, stepping the world once per control tick, recording to
-    ``rec`` (closed at the end: the time to flush is part of the run's wall time)."""
+    ``rec`` (closed at the end: the time to flush is part of the run's wall time) and to
+    ``runlog`` when given (left open: its caller closes it)."""
     discretiser = Discretiser()
     approach = make_agent("sspql", discretiser.n_states, 4, seed=seed,
                           goal_states=discretiser.approach_goal_states())
@@ -69,7 +72,8 @@ def lockstep_run(
     world = World(seed=seed)
     sonar, camera = SonarRing(seed=seed + 2), Camera(seed=seed + 3)
     sim = SimRecorder(rec, world.config)
-    hooks = task_recording(rec, task, sonar_angles=sonar.geometry.angles)
+    hooks = task_recording(rec, task, sonar_angles=sonar.geometry.angles, runlog=runlog)
+    hooks.on_geometry(sonar.geometry)
     run = LockstepRun(ticks, [], [])
 
     def on_step(transition: Transition) -> None:
@@ -97,7 +101,7 @@ def lockstep_run(
         blobs = msgspec.structs.replace(camera.observe(world), **stamp)
         sim.on_tick(world, scan, blobs)
         command = task.tick(odom, blobs, scan)
-        hooks.tick(odom, blobs, scan)
+        hooks.tick(odom, blobs, scan, msgspec.structs.replace(command, **stamp))
         world.step(command.linear, command.angular)
     rec.close()
     run.wall_s = time.perf_counter() - started

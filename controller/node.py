@@ -60,6 +60,9 @@ from controller.learners import (
     open_learners,
 )
 from controller.recording import task_recording
+from controller.runlog import EpisodeRecord
+from controller.runlog import add_arguments as add_runlog_arguments
+from controller.runlog import from_arguments as open_runlog
 from controller.task import (
     BoxPushTask,
     Discretiser,
@@ -178,23 +181,6 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
             raise ValueError("ControllerNodeConfig: lockstep needs a simulator (sim = true)")
 
 
-class EpisodeRecord(msgspec.Struct, frozen=True):
-    """One whole-task episode as the controller saw it.
-
-    ``outcome``: "goal" (the truth saw the box in the goal), "task" (the task believed it was
-    done), "limit" (``max_episode_ticks``) or "interrupted" (paused: not a learning result).
-    ``steps``: learning steps of approach and turn; ``ticks``: control ticks per sub-task.
-    """
-
-    episode: int
-    scenario: str
-    outcome: str
-    success: bool
-    steps: dict[str, int]
-    ticks: dict[str, int]
-    wall_s: float
-
-
 class TaskObserver(Protocol):
     """What a recorder (e.g. ``controller.recording.TaskRecording``) gets from the task."""
 
@@ -202,7 +188,12 @@ class TaskObserver(Protocol):
 
     def on_episode(self, end: EpisodeEnd) -> None: ...
 
-    def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None) -> None: ...
+    def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None,
+             command: CmdVel | None = None) -> None: ...
+
+    def on_geometry(self, geometry: SonarGeometry) -> None: ...
+
+    def on_result(self, record: EpisodeRecord) -> None: ...
 
 
 class ControllerResult(msgspec.Struct):
@@ -393,6 +384,8 @@ class Controller:
         """Guard the drives with the sonars of ``geometry`` (the first answer only)."""
         if self.task.executor.guard is None:
             self.task.executor.guard = SonarGuard(geometry, self.config.guard)
+            if self.observer is not None:
+                self.observer.on_geometry(geometry)
             self.node.log.info(
                 "sonar guard on, over a ring of %d sonars (its geometry came after start-up)",
                 len(geometry.angles),
@@ -480,6 +473,8 @@ class Controller:
         self.episode = None
         self.end_reason = outcome
         self.records.append(record)
+        if self.observer is not None:
+            self.observer.on_result(record)
         if outcome != "interrupted":
             self.completed += 1
         self.node.log.info(
@@ -529,11 +524,13 @@ class Controller:
         self.episode.ticks[subtask] += 1
         self.ticks += 1
         done = self.task.done
+        answer = None
         if not done:  # answer first: the observer (recording) then overlaps the base's step
-            self._command(msgspec.structs.replace(command, tick=odom.tick, stamp=odom.stamp))
+            answer = msgspec.structs.replace(command, tick=odom.tick, stamp=odom.stamp)
+            self._command(answer)
             self.compute.add(time.monotonic() - now)
         if self.observer is not None:
-            self.observer.tick(odom, fresh_blobs, scan)
+            self.observer.tick(odom, fresh_blobs, scan, answer)
         if done:
             self._end_at(odom, "task", in_goal or not self.config.sim, now)
             return
@@ -693,6 +690,8 @@ def run_controller(
         geometry = fetch_sonar_geometry(node, config.geometry_timeout_s)
         task = make_task(config, learners, geometry)
         controller = Controller(config, node, task, learners, observer(task) if observer else None)
+        if geometry is not None and controller.observer is not None:
+            controller.observer.on_geometry(geometry)
         for key, kind in sensor_subscriptions(config, keys):
             node.subscribe(key, kind)
         node.subscribe(keys.faults, Fault)
@@ -759,6 +758,7 @@ def parse_args(
     add_zenoh_arguments(parser)
     parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
     add_recording_arguments(parser)
+    add_runlog_arguments(parser)
     parser.add_argument("--result", default="", help="write the run's result (JSON) here")
     args = parser.parse_args(argv)
     config = base.config if base else ControllerNodeConfig()
@@ -815,8 +815,10 @@ def main(
     configure_logging(setup.log_level)
     notifier = Notifier.from_environment()
     hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
-    with notifier, open_recording(args) as recording:
-        observer = functools.partial(task_recording, recording) if recording.enabled else None
+    with notifier, open_recording(args) as recording, open_runlog(args) as runlog:
+        observer = None
+        if recording.enabled or runlog is not None:
+            observer = functools.partial(task_recording, recording, runlog=runlog)
         try:
             result = run_controller(
                 setup.config, setup.zenoh, hooks=hooks, status=notifier.status, observer=observer

@@ -11,7 +11,8 @@ the true pose, so it overlays ``world/truth`` until odometry drifts; ``task/`` a
 - every tick, buffered and sent as columns: the odometry pose as the transform of
   ``world/odometry`` (a static marker and ``/heading``), whose frame ``world/sonar`` (the rays
   that saw something), ``world/camera/fov`` (a static wedge) and ``world/camera/blobs`` are in,
-  so their own geometry is in the robot frame;
+  so their own geometry is in the robot frame; ``world/cmd_vel`` (the command answered:
+  linear m/s and angular rad/s);
 - every ``estimate_period`` of simulated time and at every learning step:
   ``world/estimate/box`` and ``world/estimate/goal`` with ``.../ellipse`` (the ``n_sigma``
   uncertainty ellipses of the Kalman filters);
@@ -23,12 +24,15 @@ the true pose, so it overlays ``world/truth`` until odometry drifts; ``task/`` a
   (approach and turn steps so far in this task episode);
 - at episode ends: ``learning/steps/<subtask>``, ``learning/episodes`` (text),
   ``learning/graph/<subtask>`` (the learned transition graph) and
-  ``learning/q_table/<subtask>``;
+  ``learning/q_table/<subtask>``; at the end of a whole-task episode ``task/episodes`` (text);
 - static: ``task/frame``, ``task/box``, ``task/cells`` (all 36), ``task/region_a``;
   ``task/subtask`` whenever the sub-task changes.
 
 A plan is a fresh path of bounded length each step (never a growing one), and the graph and Q
 tables, which grow with what was learned, are logged only at episode ends.
+
+:class:`Recorder` is what :class:`TaskRecording` feeds; :class:`Recorders` feeds several
+(this Rerun recorder and the run log's ``controller.runlog.RunRecorder``) from one hook.
 """
 
 from __future__ import annotations
@@ -41,10 +45,11 @@ import numpy as np
 import numpy.typing as npt
 
 from controller.durable import DurableLearner
+from controller.runlog import EpisodeRecord, RunLogWriter, RunRecorder
 from controller.task.behaviour import BoxPushTask, EpisodeEnd, Subtask, Transition
 from controller.task.discretiser import N_HEADINGS, N_SECTORS, REGION_A_SECTORS, Discretiser
 from controller.task.primitives import Primitive
-from interfaces.messages import N_SONARS, BlobList, Odometry, SonarScan
+from interfaces.messages import N_SONARS, BlobList, CmdVel, Odometry, SonarGeometry, SonarScan
 from interfaces.recording import Recording, Stamp, planar, yaw_quaternions
 
 ACTION_NAMES = [primitive.name.lower() for primitive in Primitive]
@@ -106,6 +111,45 @@ class PointEstimate(Protocol):
     def covariance(self) -> np.ndarray: ...
 
 
+class Recorder(Protocol):
+    """What :class:`TaskRecording` records into: one method per kind of row, each stamped.
+    Units as in :class:`ControllerRecorder`, whose methods say what each is."""
+
+    @property
+    def enabled(self) -> bool: ...
+
+    def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None,
+             command: CmdVel | None = None) -> None: ...
+
+    def estimates(self, at: Stamp, box: Any, goal: Any) -> None: ...
+
+    def subtask(self, at: Stamp, subtask: str) -> None: ...
+
+    def transition(self, at: Stamp, subtask: str, s: int, a: int, r: float, s_next: int,
+                   terminated: bool) -> None: ...
+
+    def episode_steps(self, at: Stamp, approach: int, turn: int) -> None: ...
+
+    def task_state(self, at: Stamp, state: int, pose: tuple[float, float, float]) -> None: ...
+
+    def task_frame(self, at: Stamp, box: tuple[float, float], goal: tuple[float, float]
+                   ) -> None: ...
+
+    def values(self, at: Stamp, q: Sequence[float], vssp: Sequence[float]) -> None: ...
+
+    def plan(self, at: Stamp, path: Sequence[int], value: float, cost: float) -> None: ...
+
+    def episode_end(self, at: Stamp, subtask: str, steps: int, ticks: int, outcome: str, *,
+                    learned: bool) -> None: ...
+
+    def model(self, at: Stamp, subtask: str, state: npt.ArrayLike, next_state: npt.ArrayLike,
+              q_table: npt.ArrayLike) -> None: ...
+
+    def geometry(self, at: Stamp, geometry: SonarGeometry) -> None: ...
+
+    def result(self, at: Stamp, record: EpisodeRecord) -> None: ...
+
+
 class ControllerRecorder:
     """Logs the controller's view of one run; every method is a no-op when recording is off.
 
@@ -161,12 +205,27 @@ class ControllerRecorder:
 
     # -- every tick ------------------------------------------------------------------------------
 
-    def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None
-             ) -> None:
-        """One control tick: the odometry pose, the sonar rays that saw something and the
-        camera's blobs (a missing scan or frame draws none). The messages themselves are
-        buffered (they are immutable): all the geometry is computed, vectorised, at flush."""
-        self._ticks.append(at, (odom, scan, blobs))
+    def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None,
+             command: CmdVel | None = None) -> None:
+        """One control tick: the odometry pose, the sonar rays that saw something, the
+        camera's blobs and the command answered (a missing scan, frame or command draws
+        none). The messages themselves are buffered (they are immutable): all the geometry
+        is computed, vectorised, at flush."""
+        self._ticks.append(at, (odom, scan, blobs, command))
+
+    def geometry(self, at: Stamp, geometry: SonarGeometry) -> None:
+        """The sonar ring as its driver describes it: rays are drawn at its angles from now
+        on (and for the ticks still buffered)."""
+        self._sonar_angles = np.asarray(geometry.angles, dtype=np.float64)
+
+    def result(self, at: Stamp, record: EpisodeRecord) -> None:
+        """A whole-task episode ended: one line of ``task/episodes``."""
+        if not self._rec.enabled:
+            return
+        text = (f"episode {record.episode} ({record.scenario or 'no scenario'}): "
+                f"{record.outcome}{', box in goal' if record.success else ''}; learning steps "
+                f"{record.steps}, ticks {sum(record.ticks.values())}")
+        self._rec.log("task/episodes", at, lambda: [self._rec.sdk.TextLog(text)])
 
     def estimates(self, at: Stamp, box: PointEstimate | None, goal: PointEstimate | None) -> None:
         """The filtered box and goal positions with their covariances (None: not seen yet,
@@ -306,19 +365,26 @@ class ControllerRecorder:
         for path in ("learning/q", "learning/vssp"):
             static(path, rr.SeriesLines(names=ACTION_NAMES))
         static("learning/episode_steps", rr.SeriesLines(names=[str(s) for s in LEARNED]))
+        static("world/cmd_vel", rr.SeriesLines(names=["linear (m/s)", "angular (rad/s)"]))
 
     def _render_ticks(
-        self, rows: list[tuple[Odometry, SonarScan | None, BlobList | None]]
+        self, rows: list[tuple[Odometry, SonarScan | None, BlobList | None, CmdVel | None]]
     ) -> list[tuple[str, Any]]:
         rr = self._rec.sdk
-        x, y, theta = np.asarray([(o.x, o.y, o.theta) for o, _, _ in rows], dtype=np.float64).T
+        x, y, theta = np.asarray([(r[0].x, r[0].y, r[0].theta) for r in rows],
+                                 dtype=np.float64).T
         # The odometry pose is the transform of world/odometry, whose frame the robot-mounted
         # entities are in: their own geometry (rays, view wedge, blobs) is static or small.
         pose = rr.Transform3D.columns(translation=planar(x, y), quaternion=yaw_quaternions(theta))
+        commands = [r[3] for r in rows]
+        velocities = np.asarray([(c.linear, c.angular) for c in commands if c is not None],
+                                dtype=np.float64).reshape(-1, 2)
+        answered = [0 if c is None else 2 for c in commands]
         return [
             ("world/odometry", pose),
-            ("world/sonar", self._sonar_columns(rr, [scan for _, scan, _ in rows])),
-            ("world/camera/blobs", self._blob_columns(rr, [blobs for _, _, blobs in rows])),
+            ("world/sonar", self._sonar_columns(rr, [r[1] for r in rows])),
+            ("world/camera/blobs", self._blob_columns(rr, [r[2] for r in rows])),
+            ("world/cmd_vel", rr.Scalars.columns(scalars=velocities.ravel()).partition(answered)),
         ]
 
     def _sonar_columns(self, rr: Any, scans: list[SonarScan | None]) -> Any:
@@ -513,7 +579,7 @@ class TaskRecording:
     """
 
     def __init__(
-        self, recorder: ControllerRecorder, task: BoxPushTask, *, estimate_period: float = 0.5
+        self, recorder: Recorder, task: BoxPushTask, *, estimate_period: float = 0.5
     ) -> None:
         if not estimate_period >= 0.0:
             raise ValueError(f"estimate_period must be >= 0 s, got {estimate_period}")
@@ -525,6 +591,9 @@ class TaskRecording:
         self.step = 0
         self._events: list[tuple[int, Transition | EpisodeEnd]] = []
         self._estimated_at = -math.inf
+        self._at = Stamp(0.0, 0, task.episode)
+        """The latest tick's stamp: what node-level events (geometry, results) are stamped
+        with."""
         self._episode = task.episode
         self._episode_steps = dict.fromkeys(LEARNED, 0)
 
@@ -539,15 +608,27 @@ class TaskRecording:
         if self.recorder.enabled and end.outcome != "interrupted":
             self._events.append((self.step, end))
 
-    def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None) -> None:
-        """Record this tick's sensors and beliefs, then the steps and episodes it finished."""
+    def on_geometry(self, geometry: SonarGeometry) -> None:
+        """The sonar ring's geometry, when the controller learns it (at start-up or later)."""
+        if self.recorder.enabled:
+            self.recorder.geometry(self._at, geometry)
+
+    def on_result(self, record: EpisodeRecord) -> None:
+        """A whole-task episode ended (the controller's record of it)."""
+        if self.recorder.enabled:
+            self.recorder.result(self._at, record)
+
+    def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None,
+             command: CmdVel | None = None) -> None:
+        """Record this tick's sensors, command and beliefs, then the steps and episodes it
+        finished (``command`` None: the tick was not answered)."""
         recorder = self.recorder
         if not recorder.enabled:
             return
         task = self.task
-        at = Stamp(odom.stamp, self.step, task.episode)
+        at = self._at = Stamp(odom.stamp, self.step, task.episode)
         recorder.subtask(at, task.subtask)  # a StrEnum: compared and shown as its name
-        recorder.tick(at, odom, sonar, blobs)
+        recorder.tick(at, odom, sonar, blobs, command)
         events, self._events = self._events, []
         if events or odom.stamp - self._estimated_at >= self.estimate_period - TIME_TOLERANCE:
             self._estimated_at = odom.stamp
@@ -604,7 +685,7 @@ class TaskRecording:
         """Full state ids (0..431) of the sub-task's own state ids (an int or an array)."""
         if subtask is not Subtask.TURN:
             return local
-        turn_state = self.recorder.discretiser.turn_state
+        turn_state = self.task.discretiser.turn_state
         if isinstance(local, np.ndarray):
             return np.asarray([turn_state(int(s)) for s in local], dtype=np.int64)
         return turn_state(int(local))
@@ -618,14 +699,91 @@ def _moments(estimate: PointEstimate | None) -> tuple[float, ...] | None:
     return (estimate.x, estimate.y, a, b, d)
 
 
+class Recorders:
+    """Several recorders fed by one :class:`TaskRecording`; enabled when any is, and each
+    gets every row only while it is enabled itself."""
+
+    def __init__(self, *recorders: Recorder) -> None:
+        self._all = recorders
+
+    @property
+    def enabled(self) -> bool:
+        return any(r.enabled for r in self._all)
+
+    def _each(self) -> list[Recorder]:
+        return [r for r in self._all if r.enabled]
+
+    def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None,
+             command: CmdVel | None = None) -> None:
+        for r in self._each():
+            r.tick(at, odom, scan, blobs, command)
+
+    def estimates(self, at: Stamp, box: Any, goal: Any) -> None:
+        for r in self._each():
+            r.estimates(at, box, goal)
+
+    def subtask(self, at: Stamp, subtask: str) -> None:
+        for r in self._each():
+            r.subtask(at, subtask)
+
+    def transition(self, at: Stamp, subtask: str, s: int, a: int, r: float, s_next: int,
+                   terminated: bool) -> None:
+        for rec in self._each():
+            rec.transition(at, subtask, s, a, r, s_next, terminated)
+
+    def episode_steps(self, at: Stamp, approach: int, turn: int) -> None:
+        for r in self._each():
+            r.episode_steps(at, approach, turn)
+
+    def task_state(self, at: Stamp, state: int, pose: tuple[float, float, float]) -> None:
+        for r in self._each():
+            r.task_state(at, state, pose)
+
+    def task_frame(self, at: Stamp, box: tuple[float, float], goal: tuple[float, float]
+                   ) -> None:
+        for r in self._each():
+            r.task_frame(at, box, goal)
+
+    def values(self, at: Stamp, q: Sequence[float], vssp: Sequence[float]) -> None:
+        for r in self._each():
+            r.values(at, q, vssp)
+
+    def plan(self, at: Stamp, path: Sequence[int], value: float, cost: float) -> None:
+        for r in self._each():
+            r.plan(at, path, value, cost)
+
+    def episode_end(self, at: Stamp, subtask: str, steps: int, ticks: int, outcome: str, *,
+                    learned: bool) -> None:
+        for r in self._each():
+            r.episode_end(at, subtask, steps, ticks, outcome, learned=learned)
+
+    def model(self, at: Stamp, subtask: str, state: npt.ArrayLike, next_state: npt.ArrayLike,
+              q_table: npt.ArrayLike) -> None:
+        for r in self._each():
+            r.model(at, subtask, state, next_state, q_table)
+
+    def geometry(self, at: Stamp, geometry: SonarGeometry) -> None:
+        for r in self._each():
+            r.geometry(at, geometry)
+
+    def result(self, at: Stamp, record: EpisodeRecord) -> None:
+        for r in self._each():
+            r.result(at, record)
+
+
 def task_recording(
-    recording: Recording, task: BoxPushTask, *, sonar_angles: Sequence[float] | None = None
+    recording: Recording,
+    task: BoxPushTask,
+    *,
+    sonar_angles: Sequence[float] | None = None,
+    runlog: RunLogWriter | None = None,
 ) -> TaskRecording:
-    """The recorder of a controller running ``task``: camera view, robot and box sizes from
-    the task's perception model, its discretiser's cells; the default sonar ring unless
-    ``sonar_angles`` (rad, e.g. the base's ``SonarGeometry.angles``) says otherwise."""
+    """The recorder of a controller running ``task``, into the Rerun ``recording`` and the
+    ``runlog`` (when given): camera view, robot and box sizes from the task's perception
+    model, its discretiser's cells; the default sonar ring unless ``sonar_angles`` (rad, e.g.
+    the base's ``SonarGeometry.angles``) says otherwise, until ``on_geometry`` tells."""
     model = task.perception.config
-    recorder = ControllerRecorder(
+    recorder: Recorder = ControllerRecorder(
         recording,
         task.discretiser,
         sonar_angles=DEFAULT_SONAR_ANGLES if sonar_angles is None else sonar_angles,
@@ -633,4 +791,8 @@ def task_recording(
         robot_radius=model.robot_radius,
         box_side=model.box_side,
     )
+    if runlog is not None:
+        recorder = Recorders(recorder, RunRecorder(
+            runlog, state_positions(task.discretiser), mount_radius=model.robot_radius,
+            camera_fov=model.fov))
     return TaskRecording(recorder, task)

@@ -18,6 +18,9 @@ one stopped; ``sspql state reset DIR/state --yes`` starts afresh.
 Both nodes record to one Rerun recording (``--rerun``, default ``file``): the launcher hands
 them one recording id, each writes its part, and the parts are merged into
 ``DIR/recording.rrd`` once both have exited (:class:`interfaces.recording.RunRecording`).
+The controller also writes its run log, ``DIR/runlog.bin`` (:mod:`controller.runlog`), which
+``sspql export mcap DIR`` turns into ROS 2 messages; with ``--mcap`` a third process
+(``sspql export mcap --follow``) writes ``DIR/run.mcap`` as the run goes.
 """
 
 from __future__ import annotations
@@ -40,6 +43,8 @@ import msgspec
 import numpy as np
 
 from controller.node import LEARNED, SUBTASKS, ControllerResult, EpisodeRecord
+from controller.ros2.export import MCAP_FILE
+from controller.runlog import RUNLOG_FILE
 from controller.task import presets
 from interfaces.node import Shutdown
 from interfaces.recording import RunRecording, parse_sink
@@ -54,6 +59,10 @@ POLL_S = 0.1
 
 STOP_GRACE_S = 5.0
 """How long a child may take to exit after SIGTERM before it is killed."""
+
+EXPORT_CATCH_UP_S = 60.0
+"""How long the MCAP exporter may take, once the controller has stopped, to convert the rest
+of the run log by itself before it is stopped (it then closes the file with what it has)."""
 
 PR_SET_PDEATHSIG = 1
 """Linux ``prctl`` option: the signal a child gets when its parent dies."""
@@ -82,6 +91,8 @@ class SimRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Rerun sink of the run (``interfaces.recording.parse_sink``)."""
     recording_id: str = ""
     """Recording id shared by both nodes ('' : a new one)."""
+    mcap: bool = False
+    """Also write ``out/run.mcap`` (ROS 2 messages) while the run goes."""
 
     def __post_init__(self) -> None:
         parse_sink(self.rerun)  # ValueError naming a bad sink
@@ -198,9 +209,13 @@ def node_args(
             *(["--state-dir", config.state_dir] if config.state_dir else []),
             "--result",
             str(result_path(out, "controller")),
+            "--runlog",
+            str(out / RUNLOG_FILE),
             *recording.arguments("controller"),
             *common,
         ],
+        **({"export": ["export", "mcap", str(out), "--follow", "--out", str(out / MCAP_FILE)]}
+           if config.mcap else {}),
     }
 
 
@@ -208,7 +223,8 @@ def node_args(
 def running(
     config: SimRunConfig, out: Path, recording: RunRecording
 ) -> Iterator[dict[str, Child]]:
-    """Start base then controller; on leaving, stop the controller first, then the base."""
+    """Start base, controller (and the MCAP exporter); on leaving, stop the controller first,
+    then the base, then the exporter once it has converted the rest of the run log."""
     endpoint = loopback(config.port or free_port())
     children: dict[str, Child] = {}
     try:
@@ -219,6 +235,10 @@ def running(
         for name in ("controller", "sim-base"):
             if name in children:
                 children[name].stop()
+        if "export" in children:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                children["export"].process.wait(timeout=EXPORT_CATCH_UP_S)
+            children["export"].stop()
 
 
 class Progress:
@@ -319,7 +339,8 @@ def run_sim(config: SimRunConfig, *, shutdown: Shutdown | None = None) -> dict[s
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     records_path = out / "episodes.jsonl"
-    for stale in (records_path, result_path(out, "controller"), result_path(out, "sim-base")):
+    for stale in (records_path, result_path(out, "controller"), result_path(out, "sim-base"),
+                  out / RUNLOG_FILE, out / MCAP_FILE):
         stale.unlink(missing_ok=True)
     shutdown = shutdown or Shutdown()
     started = time.monotonic()
@@ -344,7 +365,7 @@ def run_sim(config: SimRunConfig, *, shutdown: Shutdown | None = None) -> dict[s
                     break
                 for child in children.values():
                     code = child.exited()
-                    if code is not None:
+                    if code is not None and (code != 0 or child.name != "export"):
                         raise RunFailed(f"{child.name} exited with {code}:\n{child.tail()}")
                 if shutdown.requested:
                     raise KeyboardInterrupt
@@ -360,6 +381,7 @@ def run_sim(config: SimRunConfig, *, shutdown: Shutdown | None = None) -> dict[s
         read_result(result_path(out, "sim-base"), SimBaseResult),
     )
     summary["state_dir"] = config.state_dir
+    summary["mcap"] = str(out / MCAP_FILE) if config.mcap else ""
     (out / "summary.json").write_text(json_text(summary))
     return summary
 
@@ -390,6 +412,9 @@ def format_summary(summary: dict[str, Any], out: Path) -> str:
         f"malformed samples dropped: {sum(sum(d.values()) for d in summary['dropped'].values())}"
         f"; written {out / 'summary.json'}",
     ]
+    if summary.get("mcap"):
+        rows.append(f"ROS 2 messages in {summary['mcap']} (see README: Foxglove, PlotJuggler, "
+                    "ros2 bag play)")
     if summary["state_dir"]:
         rows.append(f"learned state in {summary['state_dir']} (sspql state show "
                     f"{summary['state_dir']})")
@@ -425,6 +450,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--low-latency", action="store_true", help="Zenoh low-latency transport")
     parser.add_argument("--log-level", default="INFO", help="the nodes' log level")
     add_recording_arguments(parser, default="file")
+    parser.add_argument("--mcap", action="store_true",
+                        help=f"also write OUT/{MCAP_FILE} (ROS 2 messages) as the run goes")
     args = parser.parse_args(argv)
     try:
         config = SimRunConfig(
@@ -443,6 +470,7 @@ def main(argv: list[str]) -> int:
             log_level=args.log_level,
             rerun=args.rerun,
             recording_id=args.recording_id or "",
+            mcap=args.mcap,
         )
     except ValueError as error:
         parser.error(str(error))

@@ -18,6 +18,7 @@ SUBCOMMANDS: CommandTable = {
     "config": ("sspql.config:main", "check a deployment configuration file"),
     "state": ("controller.durable.cli:main", "show, export or reset the learned state"),
     "view": ("interfaces.recording:view_main", "open a run's Rerun recording"),
+    "export": ("controller.ros2.export:main", "export a run: mcap (ROS 2 messages)"),
 }
 
 

@@ -92,7 +92,7 @@ def test_goal_logged_per_scene(run: Run) -> None:
 
 @pytest.mark.parametrize(
     "entity",
-    ["/world/odometry", "/world/sonar", "/world/camera/blobs"],
+    ["/world/odometry", "/world/sonar", "/world/camera/blobs", "/world/cmd_vel"],
 )
 def test_controller_world_every_tick_on_all_timelines(run: Run, entity: str) -> None:
     info = run.contents[entity]
