@@ -62,7 +62,7 @@ STOP_GRACE_S = 5.0
 
 EXPORT_CATCH_UP_S = 60.0
 """How long the MCAP exporter may take, once the controller has stopped, to convert the rest
-of the run log by itself before it is stopped (it then closes the file with what it has)."""
+of the run log before it is killed (its file then lacks its summary)."""
 
 PR_SET_PDEATHSIG = 1
 """Linux ``prctl`` option: the signal a child gets when its parent dies."""
@@ -235,9 +235,11 @@ def running(
         for name in ("controller", "sim-base"):
             if name in children:
                 children[name].stop()
-        if "export" in children:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                children["export"].process.wait(timeout=EXPORT_CATCH_UP_S)
+        if "export" in children:  # the log is complete: SIGTERM has it convert the rest
+            exporter = children["export"].process
+            with contextlib.suppress(ProcessLookupError, subprocess.TimeoutExpired):
+                exporter.send_signal(signal.SIGTERM)
+                exporter.wait(timeout=EXPORT_CATCH_UP_S)
             children["export"].stop()
 
 

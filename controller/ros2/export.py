@@ -73,20 +73,26 @@ class Export:
     counts: Counts
     wall_s: float
     report: ReadReport
+    stopped: bool = False
+    """Stopped by a signal before the end of the log."""
 
 
 def export_mcap(
     runlog: Path,
     out: Path,
     *,
-    follow: Shutdown | None = None,
+    follow: bool = False,
+    stop: Shutdown | None = None,
     progress: Callable[[int, float], None] | None = None,
 ) -> Export:
-    """Convert ``runlog`` into ``out``. With ``follow``, wait for rows still to come until
-    the log's end row or a stop request (for a log that does not exist yet too); ``progress``
-    gets (ticks so far, fraction of the log's bytes read) now and then."""
+    """Convert ``runlog`` into ``out``; a request on ``stop`` ends the export early, the file
+    closed properly with what was converted. With ``follow``, wait for rows still to come
+    (and for a log that does not exist yet) until the log's end row; there a stop request
+    means "the writer is gone": the rest of the log is converted, then the file closed.
+    ``progress`` gets (ticks so far, fraction of the log's bytes read) now and then."""
     started = time.monotonic()
-    while follow is not None and not runlog.exists() and not follow.requested:
+    stop = stop or Shutdown()
+    while follow and not runlog.exists() and not stop.requested:
         time.sleep(FOLLOW_POLL_S)
     try:
         reader = RowReader(runlog)
@@ -104,11 +110,13 @@ def export_mcap(
         ended = False
         try:
             while not ended:
-                waiting = follow is not None and not follow.requested
+                waiting = follow and not stop.requested
                 for row in reader.rows(final=not waiting):
                     exporter.add(row)
                     ticks += isinstance(row, Tick)
                     ended = ended or isinstance(row, End)
+                    if stop.requested and not follow:
+                        break
                     if progress is not None and time.monotonic() - shown >= PROGRESS_S:
                         shown = time.monotonic()
                         progress(ticks, reader.position / max(runlog.stat().st_size, 1))
@@ -119,7 +127,8 @@ def export_mcap(
         finally:
             exporter.finish()  # even when stopped: what was converted is a valid file
     report = reader.finish()
-    return Export(out, report.rows, ticks, exporter.counts, time.monotonic() - started, report)
+    return Export(out, report.rows, ticks, exporter.counts, time.monotonic() - started, report,
+                  stopped=stop.requested and not follow)
 
 
 def mcap_main(argv: list[str]) -> int:
@@ -137,7 +146,7 @@ def mcap_main(argv: list[str]) -> int:
         out = args.out or default_output(runlog)
         shutdown = Shutdown()
         with shutdown.handling_signals():
-            result = export_mcap(runlog, out, follow=shutdown if args.follow else None,
+            result = export_mcap(runlog, out, follow=args.follow, stop=shutdown,
                                  progress=_progress(prog))
     except ExportError as error:
         print(f"{prog}: {error}", file=sys.stderr)
@@ -147,7 +156,9 @@ def mcap_main(argv: list[str]) -> int:
         print(f"{prog}: {runlog}: no readable rows (not a run log, or empty)", file=sys.stderr)
         return 1
     problem = result.report.problem()
-    if problem:
+    if result.stopped:
+        print(f"{prog}: stopped; {out} holds the run up to where it got", file=sys.stderr)
+    elif problem:
         print(f"{prog}: {runlog}: {problem}; everything readable was exported", file=sys.stderr)
     counts = result.counts
     print(f"wrote {out}: {result.ticks:,} ticks, {counts.total:,} messages on "
