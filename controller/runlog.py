@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import struct
 import time
 import zlib
@@ -34,6 +35,8 @@ import numpy.typing as npt
 
 from interfaces.messages import BlobList, CmdVel, Odometry, SonarGeometry, SonarScan
 from interfaces.recording import Stamp
+
+log = logging.getLogger(__name__)
 
 RUNLOG_FILE = "runlog.bin"
 """File name of the run log inside a run's output directory."""
@@ -81,8 +84,9 @@ class Geometry(Row, frozen=True):
 
 
 class Tick(Row, frozen=True):
-    """One control tick: odometry, the scan and the fresh camera frame it used (None: none
-    this tick) and the command it answered with (None: not answered, the episode ended)."""
+    """One control tick: odometry, the sonar scan and the camera frame that are new since the
+    last tick (None: none new; in real time a scan serves several ticks) and the command it
+    answered with (None: not answered, the episode ended)."""
 
     odom: Odometry
     scan: SonarScan | None
@@ -203,7 +207,10 @@ AnyRow = (Start | Geometry | Tick | Estimates | SubtaskChange | Step | TaskState
 
 
 class RunLogWriter:
-    """Appends rows to a run log file; :meth:`close` (or leaving the ``with``) ends it."""
+    """Appends rows to a run log file; :meth:`close` (or leaving the ``with``) ends it.
+
+    Logging must never stop control: when the file cannot be written any more (a full disk),
+    one warning is logged and the rows after it are dropped."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -238,8 +245,14 @@ class RunLogWriter:
         """Hand everything buffered to the operating system (a crash of this process then
         loses nothing of it)."""
         if self._buffer and not self._file.closed:
-            self._file.write(self._buffer)
-            self._file.flush()
+            try:
+                self._file.write(self._buffer)
+                self._file.flush()
+            except OSError as error:
+                log.warning("run log %s: cannot write (%s); it ends here, control goes on",
+                            self.path, error.strerror or error)
+                with contextlib.suppress(OSError):
+                    self._file.close()
             self._buffer.clear()
 
     def close(self) -> None:
@@ -273,10 +286,13 @@ class RunRecorder:
         self._mount_radius = mount_radius
         self._camera_fov = camera_fov
         self._subtask = ""
+        self._scan: SonarScan | None = None
 
     def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None,
              command: CmdVel | None = None) -> None:
-        self._writer.write(Tick(at, odom, scan, blobs, command))
+        fresh = scan if scan is not self._scan else None  # the same sample: logged once
+        self._scan = scan
+        self._writer.write(Tick(at, odom, fresh, blobs, command))
 
     def estimates(self, at: Stamp, box: Any, goal: Any) -> None:
         self._writer.write(Estimates(at, moments(box), moments(goal)))
@@ -480,5 +496,12 @@ def from_arguments(args: argparse.Namespace) -> Iterator[RunLogWriter | None]:
     if not args.runlog:
         yield None
         return
-    with RunLogWriter(args.runlog) as writer:
+    try:
+        writer = RunLogWriter(args.runlog)
+    except OSError as error:
+        log.warning("run log is off: cannot write %s (%s). Control goes on without it.",
+                    args.runlog, error.strerror or error)
+        yield None
+        return
+    with writer:
         yield writer
