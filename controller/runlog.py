@@ -209,13 +209,17 @@ AnyRow = (Start | Geometry | Tick | Estimates | SubtaskChange | Step | TaskState
 class RunLogWriter:
     """Appends rows to a run log file; :meth:`close` (or leaving the ``with``) ends it.
 
+    An existing file is appended to, never replaced: a controller restarted on the robot
+    adds a session (from its :class:`Start` row) to the same log, and readers skip a crashed
+    session's half-written last row as damage. (``sspql sim`` starts each run's log afresh.)
+
     Logging must never stop control: when the file cannot be written any more (a full disk),
     one warning is logged and the rows after it are dropped."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[bytes] = self.path.open("wb")
+        self._file: IO[bytes] = self.path.open("ab")
         self._encoder = msgspec.msgpack.Encoder()
         self._buffer = bytearray()
         self._first_pending = 0.0

@@ -98,3 +98,17 @@ def test_an_unwritable_log_is_off_with_a_warning(tmp_path: Path,
     assert "run log is off" in caplog.text
     with from_arguments(argparse.Namespace(runlog="")) as writer:
         assert writer is None
+
+
+def test_a_restarted_writer_appends_a_session(tmp_path: Path) -> None:
+    path = tmp_path / "log.bin"
+    first = write_ticks(path, 20)
+    data = path.read_bytes()
+    path.write_bytes(data[:-60])  # the first session crashed mid-row
+    second = write_ticks(path, 10)
+    rows, report = read_rows(path)
+    ticks = [row for row in rows if isinstance(row, Tick)]
+    kept = len(ticks) - len(second)
+    assert ticks == first[:kept] + second and len(first) - 2 <= kept < len(first)
+    assert report.damaged_at  # the crashed session's last row
+    assert sum(isinstance(row, Start) for row in rows) == 2 and report.ended
