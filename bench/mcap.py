@@ -5,9 +5,11 @@ the scene reset every ``--episode-ticks``), one run records to ``.rrd`` and to t
 once; then ``sspql export mcap`` converts the log in a process of its own. Reported per 1,000
 ticks: the ``.mcap``, run log and ``.rrd`` sizes and the export's wall time (its own count,
 without the interpreter's start-up); and, per length, the exporter's peak resident memory
-(``wait4``), which stays flat when the export streams. Also the run log's cost to the loop:
-the same seeded run with recording off and with the run log alone, alternated ``--rounds``
-times (median ticks per second). Results go to ``DIR/mcap.json``.
+(``wait4``), which stays flat when the export streams, and its CPU time; the CPU time per
+1,000 ticks is the difference between the longest and the shortest run's (the interpreter's
+start-up cancels out), a figure that load on the machine barely moves, unlike wall time.
+Also the run log's cost to the loop: the same seeded run with recording off and with the run
+log alone, alternated ``--rounds`` times (median ticks per second). Results go to ``DIR/mcap.json``.
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ _WROTE = re.compile(r"wrote .*: ([\d,]+) ticks, ([\d,]+) messages on (\d+) topic
 
 @dataclass
 class Length:
-    """One run length: sizes (bytes), messages, export wall time (s) and peak memory (KiB)."""
+    """One run length: sizes (bytes), messages, export wall time (s), the exporting
+    process's CPU time (s) and peak memory (KiB)."""
 
     ticks: int
     mcap_bytes: int
@@ -40,6 +43,7 @@ class Length:
     rrd_bytes: int
     messages: int
     export_s: float
+    export_cpu_s: float
     export_peak_rss_kib: int
 
     def per_1000(self, value: float) -> float:
@@ -55,14 +59,15 @@ class Result:
     runlog_kib_per_1000_ticks: float
     rrd_kib_per_1000_ticks: float
     export_s_per_1000_ticks: float
+    export_cpu_s_per_1000_ticks: float
     off_ticks_per_s: float
     runlog_ticks_per_s: float
     runlog_slowdown: float
 
 
-def export_process(directory: Path) -> tuple[int, float, int]:
-    """``sspql export mcap DIR`` in its own process: messages, its export time (s) and its
-    peak resident memory (KiB, from ``wait4``)."""
+def export_process(directory: Path) -> tuple[int, float, float, int]:
+    """``sspql export mcap DIR`` in its own process: messages, its export time (s), the
+    process's CPU time (s) and peak resident memory (KiB, from ``wait4``)."""
     log = directory / "export.out"
     with log.open("w") as out:
         child = subprocess.Popen(  # noqa: S603 - our own entry point
@@ -74,7 +79,8 @@ def export_process(directory: Path) -> tuple[int, float, int]:
     match = _WROTE.search(text)
     if child.returncode != 0 or match is None:
         raise RuntimeError(f"sspql export mcap {directory} failed: {text.strip()[-500:]}")
-    return int(match[2].replace(",", "")), float(match[4]), usage.ru_maxrss
+    return (int(match[2].replace(",", "")), float(match[4]), usage.ru_utime + usage.ru_stime,
+            usage.ru_maxrss)
 
 
 def measure_length(directory: Path, ticks: int, episode_ticks: int, seed: int) -> Length:
@@ -83,10 +89,10 @@ def measure_length(directory: Path, ticks: int, episode_ticks: int, seed: int) -
     rec = init(APP_ID, new_recording_id(), "file", out_dir=directory)
     with RunLogWriter(directory / RUNLOG_FILE) as writer:
         lockstep_run(rec, ticks=ticks, episode_ticks=episode_ticks, seed=seed, runlog=writer)
-    messages, export_s, peak = export_process(directory)
+    messages, export_s, cpu_s, peak = export_process(directory)
     return Length(ticks, (directory / MCAP_FILE).stat().st_size,
                   (directory / RUNLOG_FILE).stat().st_size,
-                  (directory / RECORDING_FILE).stat().st_size, messages, export_s, peak)
+                  (directory / RECORDING_FILE).stat().st_size, messages, export_s, cpu_s, peak)
 
 
 def loop_cost(directory: Path, *, rounds: int, ticks: int, episode_ticks: int, seed: int
@@ -131,18 +137,22 @@ def main(argv: list[str]) -> int:
               f"{done[-1].export_peak_rss_kib / 1024:,.0f} MiB", file=sys.stderr)
     off, logged = loop_cost(args.out, rounds=args.rounds, ticks=lengths[0],
                             episode_ticks=args.episode_ticks, seed=args.seed)
-    longest = done[-1]
+    shortest, longest = done[0], done[-1]
+    extra_ticks = longest.ticks - shortest.ticks
+    cpu = (1000 * (longest.export_cpu_s - shortest.export_cpu_s) / extra_ticks if extra_ticks
+           else longest.per_1000(longest.export_cpu_s))
     result = Result(
         done, longest.per_1000(longest.mcap_bytes) / 1024,
         longest.per_1000(longest.runlog_bytes) / 1024,
-        longest.per_1000(longest.rrd_bytes) / 1024, longest.per_1000(longest.export_s),
+        longest.per_1000(longest.rrd_bytes) / 1024, longest.per_1000(longest.export_s), cpu,
         off, logged, 1.0 - logged / off)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "mcap.json").write_text(json.dumps(asdict(result), indent=2) + "\n")
     print(f"per 1,000 ticks ({longest.ticks:,}-tick run, {longest.messages:,} messages):")
     print(f"  .mcap {result.mcap_kib_per_1000_ticks:,.0f} KiB, run log "
           f"{result.runlog_kib_per_1000_ticks:,.0f} KiB, .rrd {result.rrd_kib_per_1000_ticks:,.0f}"
-          f" KiB; export {result.export_s_per_1000_ticks:.2f} s")
+          f" KiB; export {result.export_s_per_1000_ticks:.2f} s wall, "
+          f"{result.export_cpu_s_per_1000_ticks:.2f} s CPU")
     print("  exporter peak memory: " + ", ".join(
         f"{d.export_peak_rss_kib / 1024:,.0f} MiB at {d.ticks:,} ticks" for d in done))
     print(f"  run log's cost to the loop: {off:,.0f} -> {logged:,.0f} ticks/s "

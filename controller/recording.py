@@ -45,7 +45,7 @@ import numpy as np
 import numpy.typing as npt
 
 from controller.durable import DurableLearner
-from controller.runlog import EpisodeRecord, RunLogWriter, RunRecorder
+from controller.runlog import EpisodeRecord, RunLogWriter, RunRecorder, moments
 from controller.task.behaviour import BoxPushTask, EpisodeEnd, Subtask, Transition
 from controller.task.discretiser import N_HEADINGS, N_SECTORS, REGION_A_SECTORS, Discretiser
 from controller.task.primitives import Primitive
@@ -231,7 +231,7 @@ class ControllerRecorder:
         """The filtered box and goal positions with their covariances (None: not seen yet,
         nothing drawn). Shown until the next call: callers may sample it less than every tick."""
         if self._rec.enabled:
-            self._estimates.append(at, (_moments(box), _moments(goal)))
+            self._estimates.append(at, (moments(box), moments(goal)))
 
     # -- every learning step -----------------------------------------------------------------
 
@@ -691,17 +691,9 @@ class TaskRecording:
         return turn_state(int(local))
 
 
-def _moments(estimate: PointEstimate | None) -> tuple[float, ...] | None:
-    """(x, y, var_x, cov_xy, var_y) of an estimate, or None."""
-    if estimate is None:
-        return None
-    a, b, _, d = estimate.covariance.ravel().tolist()
-    return (estimate.x, estimate.y, a, b, d)
-
-
 class Recorders:
-    """Several recorders fed by one :class:`TaskRecording`; enabled when any is, and each
-    gets every row only while it is enabled itself."""
+    """Several recorders fed by one :class:`TaskRecording`, enabled when any is (each does
+    nothing with what it gets while it is disabled itself)."""
 
     def __init__(self, *recorders: Recorder) -> None:
         self._all = recorders
@@ -710,8 +702,8 @@ class Recorders:
     def enabled(self) -> bool:
         return any(r.enabled for r in self._all)
 
-    def _each(self) -> list[Recorder]:
-        return [r for r in self._all if r.enabled]
+    def _each(self) -> tuple[Recorder, ...]:
+        return self._all
 
     def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None,
              command: CmdVel | None = None) -> None:
@@ -783,16 +775,18 @@ def task_recording(
     model, its discretiser's cells; the default sonar ring unless ``sonar_angles`` (rad, e.g.
     the base's ``SonarGeometry.angles``) says otherwise, until ``on_geometry`` tells."""
     model = task.perception.config
-    recorder: Recorder = ControllerRecorder(
-        recording,
-        task.discretiser,
-        sonar_angles=DEFAULT_SONAR_ANGLES if sonar_angles is None else sonar_angles,
-        camera_fov=model.fov,
-        robot_radius=model.robot_radius,
-        box_side=model.box_side,
-    )
+    recorders: list[Recorder] = []
+    if recording.enabled or runlog is None:
+        recorders.append(ControllerRecorder(
+            recording,
+            task.discretiser,
+            sonar_angles=DEFAULT_SONAR_ANGLES if sonar_angles is None else sonar_angles,
+            camera_fov=model.fov,
+            robot_radius=model.robot_radius,
+            box_side=model.box_side,
+        ))
     if runlog is not None:
-        recorder = Recorders(recorder, RunRecorder(
+        recorders.append(RunRecorder(
             runlog, state_positions(task.discretiser), mount_radius=model.robot_radius,
             camera_fov=model.fov))
-    return TaskRecording(recorder, task)
+    return TaskRecording(recorders[0] if len(recorders) == 1 else Recorders(*recorders), task)

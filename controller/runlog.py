@@ -351,7 +351,7 @@ def moments(estimate: Any) -> Moments | None:
     ``covariance``, or None."""
     if estimate is None:
         return None
-    a, b, _, d = (float(v) for v in np.asarray(estimate.covariance).ravel())
+    a, b, _, d = np.asarray(estimate.covariance, dtype=np.float64).ravel().tolist()
     return (float(estimate.x), float(estimate.y), a, b, d)
 
 

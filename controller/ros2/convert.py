@@ -72,9 +72,9 @@ from interfaces.messages import BlobList, CmdVel, Odometry, SonarScan
 ODOM, BASE, CAMERA, TASK = "odom", "base_link", "camera", "task"
 """Frame ids."""
 
-CHUNK_BYTES = 4 * 1024 * 1024
-"""Uncompressed bytes per MCAP chunk: what the writer holds in memory (and its index grows
-by one entry per chunk, ~1 KiB per 4 MiB of messages)."""
+CHUNK_BYTES = 1024 * 1024
+"""Uncompressed bytes per MCAP chunk (about 1,700 ticks): what the writer holds in memory;
+its index grows by one small entry per chunk."""
 
 LIBRARY = "sspql export mcap"
 
