@@ -357,9 +357,10 @@ def test_damaged_and_half_written_logs_export_what_is_readable(
     run.mkdir()
     (run / RUNLOG_FILE).write_bytes(data[: 2 * third + 7])  # and cut off mid-row
     assert mcap_main([str(run)]) == 0
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1
-    assert "damaged bytes skipped" in err and "half-written" in err
+    said = [line for line in capsys.readouterr().err.splitlines()
+            if "% of the log)" not in line]  # progress, on a slow machine
+    assert len(said) == 1
+    assert "damaged bytes skipped" in said[0] and "half-written" in said[0]
     _, messages, _ = read_mcap(run / "run.mcap")
     odom = len(messages["/odom"])
     assert TICKS // 2 < odom < 2 * TICKS // 3 + 50

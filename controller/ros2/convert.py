@@ -4,29 +4,25 @@ Topics (frames: ``odom`` the odometry frame, ``base_link`` the robot, ``sonar_NN
 sonar, ``camera``, ``box_estimate`` and ``goal_estimate`` the filtered objects, ``task`` the
 task frame of SPEC eq. 6: box at the origin, x towards the goal):
 
-========================= ======================================== ==============================
-topic                     type                                     when
-========================= ======================================== ==============================
-``/tf_static``            tf2_msgs/TFMessage (transient local)     sonar geometry known
-``/tf``                   tf2_msgs/TFMessage                       odom -> base_link every tick;
-                                                                   odom -> box_estimate,
-                                                                   goal_estimate, task with them
-``/odom``                 nav_msgs/Odometry                        every tick
-``/cmd_vel``              geometry_msgs/Twist                      every tick answered
-``/sonar/range_NN``       sensor_msgs/Range, frame ``sonar_NN``    every scan, one per sonar
-``/camera/blobs``         sspql_msgs/BlobArray, frame ``camera``   every fresh camera frame
-``/estimate/box``, ``/goal`` geometry_msgs/PoseWithCovarianceStamped filter read (0.5 s, steps)
-``/task/subtask``         std_msgs/String (transient local)        sub-task changes
-``/task/state``           sspql_msgs/TaskState                     learning steps
-``/task/episodes``        sspql_msgs/TaskEpisode                   whole-task episode ends
-``/learning/transition``  sspql_msgs/Transition                    learning steps
-``/learning/values``      sspql_msgs/ActionValues                  learning steps
-``/learning/plan``        nav_msgs/Path, frame ``task``            learning steps (SSPQL)
-``/learning/plan/info``   sspql_msgs/Plan                          learning steps (SSPQL)
-``/learning/episodes``    sspql_msgs/SubtaskEpisode                sub-task episode ends
-``/learning/q_table/S``   std_msgs/Float64MultiArray (state, action) learned sub-task S's ends
-``/learning/graph/S``     sspql_msgs/Graph                         learned sub-task S's ends
-========================= ======================================== ==============================
+- ``/tf_static`` (tf2_msgs/TFMessage, transient local): base_link -> each sonar and the
+  camera, when the sonar geometry is known;
+- ``/tf`` (tf2_msgs/TFMessage): odom -> base_link every tick; odom -> box_estimate,
+  goal_estimate with the estimates, odom -> task at learning steps;
+- ``/odom`` (nav_msgs/Odometry) every tick, ``/cmd_vel`` (geometry_msgs/Twist) every tick
+  answered;
+- ``/sonar/range_NN`` (sensor_msgs/Range, frame ``sonar_NN``): every scan, one per sonar;
+- ``/camera/blobs`` (sspql_msgs/BlobArray, frame ``camera``): every camera frame;
+- ``/estimate/box``, ``/estimate/goal`` (geometry_msgs/PoseWithCovarianceStamped): when the
+  filters are read (every 0.5 s of run time and at learning steps);
+- ``/task/subtask`` (std_msgs/String, transient local) when it changes; ``/task/state``
+  (sspql_msgs/TaskState) at learning steps; ``/task/episodes`` (sspql_msgs/TaskEpisode) at
+  whole-task episode ends;
+- ``/learning/transition`` (sspql_msgs/Transition), ``/learning/values``
+  (sspql_msgs/ActionValues), ``/learning/plan`` (nav_msgs/Path, frame ``task``) and
+  ``/learning/plan/info`` (sspql_msgs/Plan) at learning steps; ``/learning/episodes``
+  (sspql_msgs/SubtaskEpisode) at sub-task episode ends; ``/learning/q_table/<subtask>``
+  (std_msgs/Float64MultiArray, state x action) and ``/learning/graph/<subtask>``
+  (sspql_msgs/Graph) at a learned sub-task's episode ends.
 
 Every message's log time is the run time of its row (simulated time in lockstep, the
 controller's clock on the robot); headers carry the samples' own stamps. A sonar reading
