@@ -22,6 +22,9 @@ episodes) where the last one stopped; ``sspql state reset DIR/state --yes`` star
 Both nodes record to one Rerun recording (``--rerun``, default ``file``): the launcher hands
 them one recording id, each writes its part, and the parts are merged into
 ``RUN/recording.rrd`` once both have exited (:class:`interfaces.recording.RunRecording`).
+The controller also writes its run log, ``RUN/runlog.bin`` (:mod:`controller.runlog`), which
+``sspql export mcap RUN`` turns into ROS 2 messages; with ``--mcap`` a third process
+(``sspql export mcap --follow``) writes ``RUN/run.mcap`` as the run goes.
 """
 
 from __future__ import annotations
@@ -48,6 +51,8 @@ from controller import outcomes
 from controller.durable import DirectoryLock, StateError
 from controller.learners import LearnerConfig
 from controller.node import LEARNED, SUBTASKS, ControllerResult, EpisodeRecord
+from controller.ros2.export import MCAP_FILE
+from controller.runlog import RUNLOG_FILE
 from controller.task import presets
 from interfaces.node import Shutdown
 from interfaces.options import (
@@ -71,6 +76,10 @@ POLL_S = 0.1
 
 STOP_GRACE_S = 5.0
 """How long a child may take to exit after SIGTERM before it is killed."""
+
+EXPORT_CATCH_UP_S = 60.0
+"""How long the MCAP exporter may take, once the controller has stopped, to convert the rest
+of the run log before it is killed (its file then lacks its summary)."""
 
 PR_SET_PDEATHSIG = 1
 """Linux ``prctl`` option: the signal a child gets when its parent dies."""
@@ -100,6 +109,8 @@ class SimRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Rerun sink of the run (``interfaces.recording.parse_sink``)."""
     recording_id: str = ""
     """Recording id shared by both nodes ('' : a new one)."""
+    mcap: bool = False
+    """Also write ``out/run.mcap`` (ROS 2 messages) while the run goes."""
 
     def __post_init__(self) -> None:
         try:
@@ -252,9 +263,13 @@ def node_args(
             *(["--state-dir", config.state_dir] if config.state_dir else []),
             "--result",
             str(result_path(out, "controller")),
+            "--runlog",
+            str(out / RUNLOG_FILE),
             *recording.arguments("controller"),
             *common,
         ],
+        **({"export": ["export", "mcap", str(out), "--follow", "--out", str(out / MCAP_FILE)]}
+           if config.mcap else {}),
     }
 
 
@@ -262,8 +277,9 @@ def node_args(
 def running(
     config: SimRunConfig, out: Path, recording: RunRecording, lock: DirectoryLock | None = None
 ) -> Iterator[dict[str, Child]]:
-    """Start base then controller (handed the state directory's ``lock``); on leaving, stop
-    the controller first, then the base."""
+    """Start base, controller (handed the state directory's ``lock``) and the MCAP exporter if
+    asked; on leaving, stop the controller first, then the base, then the exporter once it has
+    converted the rest of the run log."""
     endpoint = loopback(config.port or free_port())
     children: dict[str, Child] = {}
     try:
@@ -275,6 +291,12 @@ def running(
         for name in ("controller", "sim-base"):
             if name in children:
                 children[name].stop()
+        if "export" in children:  # the log is complete: SIGTERM has it convert the rest
+            exporter = children["export"].process
+            with contextlib.suppress(ProcessLookupError, subprocess.TimeoutExpired):
+                exporter.send_signal(signal.SIGTERM)
+                exporter.wait(timeout=EXPORT_CATCH_UP_S)
+            children["export"].stop()
 
 
 class Progress:
@@ -426,7 +448,7 @@ def _run_locked(
                         break
                     for child in children.values():
                         code = child.exited()
-                        if code is not None:
+                        if code is not None and (code != 0 or child.name != "export"):
                             raise RunFailed(f"{child.name} exited with {code}:\n{child.tail()}")
                     if shutdown.requested:
                         raise Interrupted(shutdown.signal or signal.SIGINT, summary_path)
@@ -450,6 +472,7 @@ def _run_locked(
             read_result(result_path(run_dir, "sim-base"), SimBaseResult),
         )
         summary |= {"ended": ended, "run_dir": str(run_dir), "state_dir": config.state_dir}
+        summary["mcap"] = str(run_dir / MCAP_FILE) if config.mcap else ""
         write_atomically(summary_path, json_text(summary).encode())
     return summary
 
@@ -480,6 +503,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"malformed samples dropped: {sum(sum(d.values()) for d in summary['dropped'].values())}"
         f"; written {Path(summary['run_dir']) / 'summary.json'}",
     ]
+    if summary.get("mcap"):
+        rows.append(f"ROS 2 messages in {summary['mcap']} (see README: Foxglove, PlotJuggler, "
+                    "ros2 bag play)")
     if summary["state_dir"]:
         rows.append(f"learned state in {summary['state_dir']} (sspql state show "
                     f"{summary['state_dir']})")
@@ -515,6 +541,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--low-latency", action="store_true", help="Zenoh low-latency transport")
     parser.add_argument("--log-level", default="INFO", help="the nodes' log level")
     add_recording_arguments(parser, default="file")
+    parser.add_argument("--mcap", action="store_true",
+                        help=f"also write OUT/{MCAP_FILE} (ROS 2 messages) as the run goes")
     args = parser.parse_args(argv)
     try:
         config = SimRunConfig(
@@ -533,6 +561,7 @@ def main(argv: list[str]) -> int:
             log_level=args.log_level,
             rerun=args.rerun,
             recording_id=args.recording_id or "",
+            mcap=args.mcap,
         )
         if config.port:
             check_bindable("--port", config.port)
