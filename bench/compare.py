@@ -21,7 +21,8 @@ budget); seeds that reach the target are counted with a Wilson interval.
 
 The toy-text envs run by default with the budget and parameters of :data:`ENV_SETTINGS`
 (chosen so that every learner converges; ``--episodes``, ``--eval-every``, ``--max-steps`` and
-``--param`` override them). Results: ``DIR/<env>.json`` and ``DIR/<env>.png``; ``--report``
+``--param`` override them). Results: ``DIR/<env>.json`` and ``DIR/<env>.png``; ``--part``
+splits one comparison over processes (e.g. one learner each on a shared machine); ``--report``
 then rewrites ``bench/REPORT.md`` from every result in DIR (see :mod:`bench.report`).
 """
 
@@ -49,7 +50,7 @@ from bench.ground_truth import (
     tabular_mdp,
     target_score,
 )
-from bench.report import plot, write_report
+from bench.report import PART, plot, write_report
 from bench.stats import fmt, interval, wilson
 from controller.learning import LEARNERS, Agent, learner_config, make_agent, train
 from sim.progress import ProgressBar
@@ -522,6 +523,13 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--tag", default="", help="suffix of the result files, to keep variants of one env apart"
     )
+    parser.add_argument(
+        "--part",
+        default="",
+        help="name of this part of one comparison run in several processes (e.g. one "
+        "learner each, same settings): the result is DIR/<env>[_tag].part-NAME.json and "
+        "the report merges the parts",
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/bench"))
     parser.add_argument(
         "--report",
@@ -544,7 +552,11 @@ def main(argv: list[str]) -> int:
         except (ValueError, json.JSONDecodeError) as error:
             parser.error(str(error))
         result = compare(setting, agents, params)
-        name = slug(args.env, env_kwargs) + (f"_{args.tag}" if args.tag else "")
+        name = (
+            slug(args.env, env_kwargs)
+            + (f"_{args.tag}" if args.tag else "")
+            + (f"{PART}{args.part}" if args.part else "")
+        )
         result["tag"] = args.tag
         (args.out / f"{name}.json").write_text(json.dumps(result) + "\n")
         plot(result, args.out / f"{name}.png")
@@ -553,7 +565,10 @@ def main(argv: list[str]) -> int:
     elif not args.report:
         parser.error("give --env (and optionally --report), or --report alone")
     if args.report:
-        path = write_report(args.out)
+        try:
+            path = write_report(args.out)
+        except ValueError as error:
+            parser.error(str(error))
         print(f"wrote {path}")
     return 0
 

@@ -11,6 +11,7 @@ other settings rewrites them consistently. Invoked by ``sspql bench compare --re
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -38,11 +39,11 @@ Result = dict[str, Any]
 
 def write_report(results_dir: Path, out: Path = REPORT) -> Path:
     """Write the report from the results in ``results_dir``; returns its path."""
-    comparisons = []
-    for path in sorted(results_dir.glob("*.json")):
-        data = json.loads(path.read_text())
-        if "learners" in data:
-            comparisons.append((path, data))
+    comparisons = merge_parts(
+        (path, data)
+        for path in sorted(results_dir.glob("*.json"))
+        if "learners" in (data := json.loads(path.read_text()))
+    )
     planning_path = results_dir / "planning.json"
     scale = json.loads(planning_path.read_text())["results"] if planning_path.exists() else []
     assets = out.parent / "report"
@@ -51,10 +52,9 @@ def write_report(results_dir: Path, out: Path = REPORT) -> Path:
     lines = _header(results)
     lines += _settings(results)
     lines += _headline(results, "sspql", "qlearning")
-    for path, data in comparisons:
-        image = path.with_suffix(".png").name
-        plot(data, assets / image)
-        lines += _comparison(data, f"report/{image}")
+    for name, data in comparisons:
+        plot(data, assets / f"{name}.png")
+        lines += _comparison(data, f"report/{name}.png")
     lines += _variants(results)
     if scale:
         planning.plot(scale, assets / "planning.png")
@@ -62,6 +62,53 @@ def write_report(results_dir: Path, out: Path = REPORT) -> Path:
     lines += _choosing(results, scale)
     out.write_text("\n".join(lines).rstrip() + "\n")
     return out
+
+
+PART = ".part-"
+"""``bench compare --part NAME`` writes ``<env>[_tag].part-NAME.json``: one part of a comparison."""
+
+SHARED = (
+    "episodes",
+    "eval_every",
+    "max_steps",
+    "horizon",
+    "optimal",
+    "score_range",
+    "final_fraction",
+    "settings_note",
+)
+"""What the parts of one comparison must agree on."""
+
+
+def merge_parts(comparisons: Iterable[tuple[Path, Result]]) -> list[tuple[str, Result]]:
+    """Results named by file stem, with the parts of one comparison (same env, env arguments
+    and tag, e.g. one learner per process) merged into one; ``ValueError`` when parts
+    disagree on the settings or run the same learner."""
+    groups: dict[str, list[tuple[Path, Result]]] = {}
+    for path, data in comparisons:
+        groups.setdefault(path.stem.split(PART)[0], []).append((path, data))
+    merged = []
+    for name, parts in groups.items():
+        (first_path, first), others = parts[0], parts[1:]
+        learners = dict(first["learners"])
+        for path, data in others:
+            differ = [key for key in SHARED if data.get(key) != first.get(key)]
+            if differ:
+                raise ValueError(
+                    f"{path.name} and {first_path.name} are parts of one "
+                    f"comparison but differ in {', '.join(differ)}"
+                )
+            for learner, entry in data["learners"].items():
+                if learner in learners:
+                    raise ValueError(f"{path.name} and another part of {name} both ran {learner}")
+                learners[learner] = entry
+        order = list(LEARNER_NOTES)
+        ranked = sorted(learners, key=lambda n: order.index(n) if n in order else len(order))
+        seeds = sorted({run["seed"] for entry in learners.values() for run in entry["runs"]})
+        merged.append(
+            (name, {**first, "seeds": seeds, "learners": {n: learners[n] for n in ranked}})
+        )
+    return merged
 
 
 def _header(results: list[Result]) -> list[str]:
@@ -137,7 +184,7 @@ def _settings(results: list[Result]) -> list[str]:
     ]
     for data in base:
         lines.append(
-            f"| {_title(data)} | {len(data['seeds'])} | {_budgets(data)} | "
+            f"| {_title(data)} | {_seeds(data)} | {_budgets(data)} | "
             f"{data['eval_every']:,} episodes | {data['max_steps'] or 'env limit'} | "
             f"{_shared_params(data) or 'defaults'} | {data['settings_note'] or '-'} |"
         )
@@ -145,10 +192,20 @@ def _settings(results: list[Result]) -> list[str]:
 
 
 def _budgets(data: Result) -> str:
-    """``20,000`` or ``20,000 (dyna_q, prioritized_sweeping: 2,000)``."""
+    """``20,000`` or ``20,000 (`dyna_q`, `prioritized_sweeping`: 2,000)``."""
+    return _per_learner(data, lambda entry: int(entry["episodes"]))
+
+
+def _seeds(data: Result) -> str:
+    """``10`` or ``10 (`sspql_exact`: 5)``: seeds per learner."""
+    return _per_learner(data, lambda entry: len(entry["runs"]))
+
+
+def _per_learner(data: Result, value: Callable[[dict[str, Any]], int]) -> str:
+    """The most common ``value`` of the learners, then the learners with other values."""
     counts: dict[int, list[str]] = {}
     for name, entry in data["learners"].items():
-        counts.setdefault(entry["episodes"], []).append(name)
+        counts.setdefault(value(entry), []).append(name)
     main = max(counts, key=lambda n: (len(counts[n]), n))
     others = [
         f"{', '.join(f'`{n}`' for n in names)}: {count:,}"
@@ -276,7 +333,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
     axes[2].set_xlabel("episode")
     axes[2].set_ylabel("steps per episode (moving mean)")
     axes[0].legend(fontsize=8, loc="lower right")
-    figure.suptitle(f"{_title(result)}: mean and 95% interval over {len(result['seeds'])} seeds")
+    figure.suptitle(f"{_title(result)}: mean and 95% interval over {_seeds(result)} seeds")
     figure.tight_layout()
     figure.savefig(path, dpi=90)
     plt.close(figure)
@@ -288,7 +345,7 @@ def _comparison(data: Result, image: str) -> list[str]:
     lines = [
         f"## {title}",
         "",
-        f"{len(data['seeds'])} seeds x {_budgets(data)} episodes"
+        f"{_seeds(data)} seeds x {_budgets(data)} episodes"
         + (f", at most {data['max_steps']} steps each" if data["max_steps"] else "")
         + f"; greedy policy scored every {data['eval_every']} episodes, final score over the "
         + f"last {100 * data['final_fraction']:g}% of the evaluations. Ground truth: "

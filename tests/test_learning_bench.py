@@ -126,6 +126,31 @@ def test_env_settings_set_defaults_that_the_command_line_overrides(
     assert "| FrozenLake-v1 | `qlearning` | `alpha=0.5` | 4 vs 3 |" in text
 
 
+def test_parts_of_one_comparison_merge_into_one_section(tmp_path: Path) -> None:
+    def part(learner: str, name: str, *extra: str) -> None:
+        assert compare.main(["--env", "FrozenLake-v1", "--agents", learner, "--part", name,
+                             "--seeds", "1", "--episodes", "2", *extra,
+                             "--out", str(tmp_path)]) == 0
+
+    part("sspql", "b")
+    part("qlearning", "a", "--seeds", "2")
+    assert sorted(p.name for p in tmp_path.glob("*.json")) == [
+        "FrozenLake-v1.part-a.json", "FrozenLake-v1.part-b.json"]
+    text = write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
+    assert text.count("## FrozenLake-v1") == 1
+    assert "2 (`sspql`: 1) seeds x 2 episodes" in text  # seeds per learner
+    table = text[text.index("## FrozenLake-v1"):]
+    assert table.index("| `qlearning` | 2 |") < table.index("| `sspql` | 2 |")  # known order
+    assert (tmp_path / "out" / "report" / "FrozenLake-v1.png").exists()
+    part("sspql", "c")
+    with pytest.raises(ValueError, match="both ran sspql"):
+        write_report(tmp_path, tmp_path / "out" / "REPORT.md")
+    (tmp_path / "FrozenLake-v1.part-c.json").unlink()
+    part("sspql_exact", "c", "--episodes", "3")
+    with pytest.raises(ValueError, match="differ in episodes"):
+        write_report(tmp_path, tmp_path / "out" / "REPORT.md")
+
+
 @pytest.mark.parametrize(("argv", "match"), [
     (["--env", "FrozenLake-v1", "--agents", "sarsa"], "unknown learner 'sarsa'"),
     (["--env", "FrozenLake-v1", "--param", "bogus=1"], "no chosen learner has parameter"),
