@@ -23,7 +23,8 @@ The toy-text envs run by default with the budget and parameters of :data:`ENV_SE
 (chosen so that every learner converges; ``--episodes``, ``--eval-every``, ``--max-steps`` and
 ``--param`` override them). Results: ``DIR/<env>.json`` and ``DIR/<env>.png``, and each run
 (learner and seed) appended to ``DIR/<env>.runs.jsonl`` as it finishes, so an interrupted
-comparison keeps every finished run; ``--report`` then writes ``DIR/REPORT.md`` from every
+comparison keeps every finished run; ``--part`` splits one comparison over processes (e.g.
+one learner each on a shared machine); ``--report`` then writes ``DIR/REPORT.md`` from every
 result in DIR (see :mod:`bench.report`).
 """
 
@@ -52,7 +53,7 @@ from bench.ground_truth import (
     tabular_mdp,
     target_score,
 )
-from bench.report import plot, write_report
+from bench.report import PART, plot, write_report
 from bench.stats import fmt, interval, wilson
 from controller.learning import LEARNERS, Agent, learner_config, make_agent, train
 from interfaces.options import check_at_least, refuse, writable_dir
@@ -545,6 +546,13 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--tag", default="", help="suffix of the result files, to keep variants of one env apart"
     )
+    parser.add_argument(
+        "--part",
+        default="",
+        help="name of this part of one comparison run in several processes (e.g. one "
+        "learner each, same settings): the result is DIR/<env>[_tag].part-NAME.json and "
+        "the report merges the parts",
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/bench"))
     parser.add_argument(
         "--report",
@@ -580,7 +588,11 @@ def main(argv: list[str]) -> int:
     except ValueError as error:
         return refuse(parser.prog, error)
     if args.env is not None:
-        name = slug(args.env, env_kwargs) + (f"_{args.tag}" if args.tag else "")
+        name = (
+            slug(args.env, env_kwargs)
+            + (f"_{args.tag}" if args.tag else "")
+            + (f"{PART}{args.part}" if args.part else "")
+        )
         log = args.out / f"{name}.runs.jsonl"
         log.unlink(missing_ok=True)  # this comparison's runs only
 
@@ -599,7 +611,10 @@ def main(argv: list[str]) -> int:
         print("\n".join(summary_lines(result)))
         print(f"wrote {args.out / name}.json and .png")
     if args.report:
-        path = write_report(args.out, args.out / "REPORT.md")
+        try:
+            path = write_report(args.out, args.out / "REPORT.md")
+        except ValueError as error:
+            return refuse(parser.prog, error)
         print(f"wrote {path}")
     return 0
 
