@@ -62,9 +62,13 @@ def test_approach_spaces_reward_and_termination() -> None:
         assert not disc.in_region_a(int(observation))
         assert info["state"] == observation  # the observation is the perceived state
         rng = np.random.default_rng(0)
+        previous = info["state"]
         for _ in range(60):
             observation, reward, terminated, truncated, info = env.step(int(rng.integers(4)))
-            assert (reward, terminated) == tuple(disc.approach_outcome(int(observation)))
+            outcome = disc.approach_outcome(int(observation), previous)  # shaping included
+            assert (reward, terminated) == tuple(outcome)
+            assert info["success"] == terminated  # approach ends only in region "A"
+            previous = info["state"]
             if terminated or truncated:
                 break
     finally:
@@ -81,10 +85,14 @@ def test_turn_starts_in_region_a_and_ends_on_success_or_leaving() -> None:
             assert disc.in_region_a(info["state"])
             assert observation == disc.turn_index(info["state"])
             assert observation not in disc.turn_goal_states()
+            previous = info["state"]
             for _ in range(30):
                 observation, reward, terminated, _, info = env.step(2)  # keep turning left
-                assert (reward, terminated) == tuple(disc.turn_outcome(info["state"]))
+                outcome = disc.turn_outcome(info["state"], previous)
+                assert (reward, terminated) == tuple(outcome)
+                previous = info["state"]
                 if terminated:
+                    assert info["success"] == disc.in_region_a(info["state"])
                     break
             assert terminated  # turning in place reaches heading sector 0 or leaves "A"
     finally:

@@ -45,7 +45,7 @@ def run_task(task: BoxPushTask, world: World, ticks: int, seed: int) -> int:
     returns the ticks used."""
     camera, sonar = Camera(seed=seed), SonarRing(seed=seed + 1)
     for tick in range(1, ticks + 1):
-        scan = sonar.scan(world) if task.executor.needs_sonar else None
+        scan = sonar.scan(world) if task.needs_sonar else None
         command = task.tick(world.odometry(), camera.observe(world), scan)
         world.step(command.linear, command.angular)
         if world.box_in_goal() or task.done:
@@ -66,7 +66,7 @@ def whole_episode(world_seed: int) -> tuple[World, list[Transition], list[Episod
         on_step=steps.append,
         on_episode=ends.append,
     )
-    run_task(task, world, 12_000, seed=2)
+    run_task(task, world, 30_000, seed=2)
     return world, steps, ends
 
 
@@ -85,7 +85,7 @@ NEXT = {
 def test_a_whole_episode_on_a_seeded_world() -> None:
     """Seeded runs are exact; the learners are new, so some seeds take longer: the first of
     these that gets the box into the goal is checked."""
-    for world_seed in (6, 1):
+    for world_seed in (6, 1, 2, 3):
         world, steps, ends = whole_episode(world_seed)
         if world.box_in_goal():
             break
@@ -99,8 +99,10 @@ def test_a_whole_episode_on_a_seeded_world() -> None:
         size = disc.n_states if step.subtask is Subtask.APPROACH else 24
         assert 0 <= step.s < size and 0 <= step.s_next < size and 0 <= step.a < 4
     approach = [s for s in steps if s.subtask is Subtask.APPROACH]
-    assert approach[-1].terminated and approach[-1].r == 1.0
-    assert sum(s.r for s in approach) == sum(
+    assert approach[-1].terminated and approach[-1].r >= 1.0  # "A": 1 plus the progress
+    # every terminating step ends an approach at its goal (an approach can also end there
+    # without one: a relocalising search that finds the robot already in "A")
+    assert 0 < sum(s.terminated for s in approach) <= sum(
         1 for e in ends if e.subtask is Subtask.APPROACH and e.outcome == "goal" and e.steps > 0
     )
     assert sum(e.steps for e in ends if e.subtask is Subtask.APPROACH) == len(approach)

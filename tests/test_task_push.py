@@ -53,7 +53,7 @@ def test_a_push_short_of_the_goal_drives_into_the_box() -> None:
 
 
 def test_reaching_the_estimated_goal_backs_away_instead_of_declaring_success() -> None:
-    push, command = start_check(scene(goal_x=1.1))
+    push, command = start_check(scene(goal_x=1.05))
     assert push.outcome is PushOutcome.RUNNING
     assert command.linear < 0.0
     assert command.angular == pytest.approx(0.0)
@@ -67,7 +67,7 @@ def test_reaching_the_estimated_goal_backs_away_instead_of_declaring_success() -
     ],
 )
 def test_the_goal_seen_again_decides(seen_at: float, outcome: PushOutcome, reason: str) -> None:
-    perception = scene(goal_x=1.1)
+    perception = scene(goal_x=1.05)
     push, _ = start_check(perception)
     perception.seed("goal", seen_at, 0.0, 0.02, 1.05)  # a sighting while backing away
     command = push.update(odom_at(0.58, 1.1), perception)
@@ -76,7 +76,7 @@ def test_the_goal_seen_again_decides(seen_at: float, outcome: PushOutcome, reaso
 
 
 def test_the_push_fails_when_the_goal_stays_hidden_after_backing_away() -> None:
-    perception = scene(goal_x=1.1)
+    perception = scene(goal_x=1.05)
     push, _ = start_check(perception)
     x, stamp = 0.6, 1.0
     while push.outcome is PushOutcome.RUNNING:
@@ -91,7 +91,7 @@ def test_the_push_fails_when_the_goal_stays_hidden_after_backing_away() -> None:
 
 def test_the_sonar_guard_stops_the_check_when_something_is_behind() -> None:
     executor = PrimitiveExecutor(guard=SonarGuard(RING))
-    perception = scene(goal_x=1.1)
+    perception = scene(goal_x=1.05)
     push, _ = start_check(perception, executor)
     clear = push.update(odom_at(0.59, 1.1), perception, scan(behind=3.0))
     assert push.outcome is PushOutcome.RUNNING and clear.linear < 0.0
@@ -103,7 +103,7 @@ def test_the_sonar_guard_stops_the_check_when_something_is_behind() -> None:
 
 def test_a_push_ending_during_its_check_stops_the_backward_drive() -> None:
     executor = PrimitiveExecutor()
-    perception = scene(goal_x=1.1)
+    perception = scene(goal_x=1.05)
     push, _ = start_check(perception, executor)
     assert not executor.done
     push.update(odom_at(0.6, 1.0 + CONFIG.time_limit), perception)  # the push's time is up
@@ -112,7 +112,7 @@ def test_a_push_ending_during_its_check_stops_the_backward_drive() -> None:
 
 
 def test_reset_forgets_a_check_in_progress() -> None:
-    perception = scene(goal_x=1.1)
+    perception = scene(goal_x=1.05)
     push, _ = start_check(perception)
     push.reset()
     perception.seed("goal", 2.0, 0.0, 0.02, 2.0)  # the goal now far beyond the box

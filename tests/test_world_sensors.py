@@ -7,7 +7,7 @@ import statistics
 
 import pytest
 
-from interfaces.messages import SonarGeometry
+from interfaces.messages import SonarGeometry, SonarScan
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, camera_view
 from sim.world import Pose, World
 
@@ -23,8 +23,18 @@ def world_at(robot: Pose, box: Pose = BOX, seed: int = 0) -> World:
     return world
 
 
+def scans_over_ticks(ring: SonarRing, world: World, scans: int) -> list[SonarScan]:
+    """``scans`` scans of a robot standing still, one per tick (a scan's noise is drawn from
+    its tick: two scans in one tick read the same)."""
+    readings = []
+    for _ in range(scans):
+        readings.append(ring.scan(world))
+        world.step(0.0, 0.0)
+    return readings
+
+
 def mean_ranges(ring: SonarRing, world: World, scans: int = 40) -> list[float]:
-    readings = [ring.scan(world) for _ in range(scans)]
+    readings = scans_over_ticks(ring, world, scans)
     return [
         statistics.fmean(r.ranges[i] for r in readings if r.valid[i])
         for i in range(len(ring.geometry.angles))
@@ -76,7 +86,7 @@ def test_sonar_dropouts_are_flagged_invalid_at_max_range() -> None:
     assert not any(scan.valid)
     assert set(scan.ranges) == {scan.max_range}
     ring = SonarRing(config=SonarConfig(dropout_prob=0.25), seed=0)
-    flags = [v for _ in range(50) for v in ring.scan(world).valid]
+    flags = [v for scan in scans_over_ticks(ring, world, 50) for v in scan.valid]
     assert flags.count(False) / len(flags) == pytest.approx(0.25, abs=0.05)
 
 
