@@ -98,14 +98,15 @@ def test_sim_refuses_a_second_run_on_its_state_without_touching_the_first(
         "sim", *("--episodes", "100", "--max-episode-ticks", "300", "--out", str(out)),
         *("--rerun", "off"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
     )
-    records = out / "episodes.jsonl"
+    run = out / "runs" / "001"  # the first run's folder (a refused run makes none)
+    records = run / "episodes.jsonl"
     deadline = time.monotonic() + DEADLINE_S
     while not (records.exists() and records.read_bytes().count(b"\n") >= 1):
         assert first.poll() is None, first.communicate()[1].decode()
         assert time.monotonic() < deadline, "no episode finished in time"
         time.sleep(0.1)  # polling a file: there is nothing to wait on
     before = records.read_bytes()
-    logs = {name: (out / name).stat().st_size for name in ("controller.log", "sim-base.log")}
+    logs = {name: (run / name).stat().st_size for name in ("controller.log", "sim-base.log")}
 
     stderr = _refused(processes, "sim", "--out", str(out), "--episodes", "1", "--rerun", "off")
     assert stderr.count("\n") == 1
@@ -117,7 +118,8 @@ def test_sim_refuses_a_second_run_on_its_state_without_touching_the_first(
     # The first run went on, under the lock it handed its controller; nothing was truncated.
     assert first.poll() is None
     assert records.read_bytes().startswith(before)
-    assert all((out / name).stat().st_size >= size for name, size in logs.items())
+    assert all((run / name).stat().st_size >= size for name, size in logs.items())
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["001"]
     deadline = time.monotonic() + DEADLINE_S
     while records.read_bytes().count(b"\n") <= before.count(b"\n"):
         assert first.poll() is None, first.communicate()[1].decode()

@@ -83,7 +83,7 @@ def test_compare_planning_and_report(tmp_path: Path) -> None:
     assert "## FrozenLake-v1" in text and "## Planning at scale" in text
     assert "## `sspql` against `qlearning`" in text and "## Settings per env" in text
     assert "costs final score where the two differ" not in text  # a claim no figure shows
-    assert (tmp_path / "out" / "report" / "planning.png").exists()
+    assert (tmp_path / "report" / "planning.png").exists()
 
 
 def _table_params(env_id: str, learner: str) -> dict[str, object]:

@@ -135,8 +135,10 @@ def test_view_opens_the_latest_run_or_the_one_asked(
                         or 0)
     assert view_main([str(tmp_path)]) == 0
     assert view_main([str(tmp_path), "--run", "1"]) == 0
-    assert [c[1:] for c in opened] == [[str(tmp_path / "runs" / "002" / "recording.rrd")],
-                                       [str(tmp_path / "runs" / "001" / "recording.rrd")]]
+    # the recording, then today's layout beside it (interfaces.recording.layout_file)
+    assert [c[1] for c in opened] == [str(tmp_path / "runs" / "002" / "recording.rrd"),
+                                      str(tmp_path / "runs" / "001" / "recording.rrd")]
+    assert all(c[2].endswith("layout.rbl") for c in opened)
     assert view_main([str(tmp_path), "--run", "3"]) == 1
     assert "no run 3 in" in capsys.readouterr().err
 
