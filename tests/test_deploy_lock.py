@@ -127,8 +127,8 @@ def test_sim_refuses_a_second_run_on_its_state_without_touching_the_first(
         time.sleep(0.1)
     first.send_signal(signal.SIGINT)
     _, stderr_bytes = first.communicate(timeout=30)
-    assert b"stopped; both nodes shut down" in stderr_bytes, stderr_bytes.decode()
-    assert b"Traceback" not in (out / "controller.log").read_bytes()
+    assert b"stopped by SIGINT; both nodes shut down" in stderr_bytes, stderr_bytes.decode()
+    assert b"Traceback" not in (run / "controller.log").read_bytes()
 
 
 def test_state_reset_is_refused_while_a_writer_holds_the_directory(
