@@ -27,8 +27,9 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         cwd=ROOT, capture_output=True, text=True, timeout=150,
     )
     assert result.returncode == 0, result.stderr[-2000:]
-    assert f"ROS 2 messages in {out / 'run.mcap'}" in result.stdout
-    return out
+    run = out / "runs" / "001"  # the run's own folder (sspql sim: a numbered one per run)
+    assert f"ROS 2 messages in {run / 'run.mcap'}" in result.stdout
+    return run
 
 
 @pytest.mark.slow
