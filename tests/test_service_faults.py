@@ -70,14 +70,18 @@ def test_base_killed_mid_episode_pauses_the_controller_until_a_new_base_comes(
         probe.wait(lambda: states[-1].paused, 5.0, "the controller to pause")
         paused = probe.snapshot(KEYS.controller_state)[-1]
         assert "sim-base" in paused.reason or "no fresh" in paused.reason
-        issued = len(probe.snapshot(KEYS.cmd_vel))
+        # The pause's zero command carries the paused state's tick. Samples of one key come
+        # in order, but not against another key's: commands sent before the pause may still
+        # be on their way when the state is seen, so wait for the zero command itself.
+        probe.wait(lambda: any(c.tick == paused.tick and c.linear == c.angular == 0.0
+                               for c in commands), 5.0, "the pause's zero command")
         reported = len(probe.snapshot(KEYS.status("controller")))
         probe.wait(  # a while paused: the controller's status (once a second) says so
             lambda: any(s.state.startswith("paused") for s in status[reported:]),
             5.0,
             "the paused status",
         )
-        while_paused = probe.snapshot(KEYS.cmd_vel)[issued:]
+        while_paused = [c for c in probe.snapshot(KEYS.cmd_vel) if c.tick >= paused.tick]
 
         processes.start(*node_args("sim-base", base_ep))
         probe.wait(
@@ -87,7 +91,9 @@ def test_base_killed_mid_episode_pauses_the_controller_until_a_new_base_comes(
         )
         resumed_at = len(probe.snapshot(KEYS.cmd_vel))
         probe.wait(lambda: len(commands) > resumed_at + 20, 10.0, "commands to the new base")
-    assert all(c.linear == 0.0 and c.angular == 0.0 for c in while_paused), while_paused
+    # the last command before the new base is the pause's zero: nothing moved the robot after
+    assert while_paused[-1].linear == while_paused[-1].angular == 0.0, while_paused
+    assert all(c.linear == c.angular == 0.0 for c in while_paused if c.tick > paused.tick)
     interrupted = msgspec.json.decode(records.read_bytes().split(b"\n")[0], type=EpisodeRecord)
     assert (interrupted.episode, interrupted.outcome) == (running.episode, "interrupted")
 
