@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from bench.faults import SECTIONS, main
+from bench.faults_damage import DAMAGES
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -29,10 +30,15 @@ def test_bench_faults_quick_loses_and_doubles_nothing(
     assert kills["transitions_acted_on_seen"] <= kills["transitions_journaled"]
 
     cases = results["damage"]["cases"]
-    assert len(cases) >= 10
+    assert set(cases) == set(DAMAGES)
     for name, case in cases.items():
-        assert case["detected"] and case["learning_goes_on"], name
+        assert case["detected"] and case["learning_goes_on"], (name, case)
         assert case["steps_restored"] + case["steps_lost"] == case["steps_before"], name
+        assert case["rows_lost_reported"] <= case["rows_before"] - case["restored_from_row"]
+        journal_damaged = "journal" in name
+        assert case["set_aside"] == (journal_damaged and name != "journal missing"), name
+        if not journal_damaged:  # a snapshot's damage costs nothing: the journal has it all
+            assert case["steps_lost"] == 0 and case["rows_kept"] == case["rows_before"], name
 
     shown = capsys.readouterr().out
     assert "lost 0, doubled 0, restore mismatches 0" in shown

@@ -1,9 +1,10 @@
 """A damaged journal has a way back, and ``sspql state show`` only reads (issue 13).
 
-Every kind of damage of ``bench faults`` is detected on open and learning goes on; a row
-damaged on the disk costs exactly that row; a schema-1 journal is upgraded in place; ``state
+A row damaged on the disk costs exactly that row; an old one is reported by ``state show``;
+a repair cut short is finished or redone; a schema-1 journal is upgraded in place; ``state
 show`` creates no file in a (read-only) state directory, reports what is missing or damaged,
-and leaves quietly when its reader does.
+and leaves quietly when its reader does. (Every kind of damage, each detected on open with
+learning going on: ``bench faults --quick``, in tests/test_bench_faults.py.)
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ import pytest
 from conftest import ROOT
 from deploy_kill_child import SPEC, Durable, MemoryLearner, learn
 
-from bench.faults_damage import DAMAGES, run_case
 from controller.durable import DurableLearner, open_read_only
 from controller.durable.journal import Journal, JournalError
 from controller.durable.repair import REPAIR_NAME
@@ -37,20 +37,6 @@ def _learn_without_final_snapshot(directory: Path, steps: int) -> int:
         return learner.progress.seq
     finally:
         learner.close()
-
-
-@pytest.mark.parametrize("kind", list(DAMAGES))
-def test_every_kind_of_damage_is_detected_and_learning_goes_on(kind: str, tmp_path: Path) -> None:
-    case = run_case(tmp_path / "approach", DAMAGES[kind], np.random.default_rng(3), 300)
-    assert case["detected"] and case["learning_goes_on"], case
-    assert case["steps_restored"] + case["steps_lost"] == case["steps_before"]
-    assert case["rows_lost_reported"] <= case["rows_before"] - case["restored_from_row"]
-    journal_damaged = kind.startswith("journal") or "journal" in kind
-    assert case["set_aside"] == (journal_damaged and kind != "journal missing")
-    if not journal_damaged:  # a snapshot's damage costs nothing: the journal has every row
-        assert case["steps_lost"] == 0 and case["rows_kept"] == case["rows_before"]
-    if case["set_aside"]:
-        assert list((tmp_path / "approach").glob("journal.damaged-*.sqlite"))
 
 
 def test_a_row_damaged_on_disk_costs_that_row_alone(tmp_path: Path) -> None:
