@@ -62,3 +62,15 @@ def test_exporting_afterwards_gives_the_same_file(run_dir: Path, tmp_path: Path)
     assert result.returncode == 0, result.stderr
     assert result.stdout.startswith(f"wrote {again}: ")
     assert again.read_bytes() == (run_dir / "run.mcap").read_bytes()
+
+
+def test_an_output_folder_exports_its_latest_run(run_dir: Path, tmp_path: Path) -> None:
+    """``sspql export mcap OUT`` as the README gives it: OUT holds numbered runs."""
+    again = tmp_path / "latest.mcap"
+    result = subprocess.run(
+        [sys.executable, "-m", "sspql.cli", "export", "mcap", str(run_dir.parent.parent),
+         "--out", str(again)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    assert again.read_bytes() == (run_dir / "run.mcap").read_bytes()

@@ -23,6 +23,7 @@ from controller.ros2.convert import Counts, McapExporter
 from controller.runlog import RUNLOG_FILE, End, ReadReport, RowReader, Tick
 from interfaces.commands import CommandTable, dispatch
 from interfaces.node import Shutdown
+from interfaces.runs import run_folder
 
 MCAP_FILE = "run.mcap"
 """File name of a run's MCAP export inside its output directory."""
@@ -40,11 +41,14 @@ class ExportError(Exception):
 
 def find_runlog(path: str | Path, *, may_be_missing: bool = False) -> Path:
     """The run log of a run: ``path`` itself when it is a file, else the log in the run's
-    folder ``path`` (which a followed run may not have written yet: ``may_be_missing``).
-    The one place that knows where a run keeps it."""
+    folder ``path`` (an output folder of numbered runs: its latest run's; a followed run may
+    not have written it yet: ``may_be_missing``). The one place that knows where a run keeps
+    it."""
     target = Path(path)
     if target.is_file():
         return target
+    if not may_be_missing and target.is_dir():
+        target = run_folder(target)
     log = target / RUNLOG_FILE
     if may_be_missing:
         return log if target.is_dir() else target
