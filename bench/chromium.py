@@ -29,6 +29,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+from interfaces.processes import stop_child
+
 COMMAND_FD, REPLY_FD = 3, 4
 """The child's file descriptors of ``--remote-debugging-pipe``."""
 
@@ -174,12 +176,7 @@ class Chromium:
             with contextlib.suppress(BrowserError):
                 self._session = ""
                 self.call("Browser.close", timeout=STOP_GRACE_S)
-            try:
-                self.process.wait(timeout=STOP_GRACE_S)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(self.process.pid, signal.SIGKILL)
-                self.process.wait()
+            stop_child(self.process, STOP_GRACE_S, terminate=False)
         with contextlib.suppress(ProcessLookupError):  # helpers left in its group (crashpad)
             os.killpg(self.process.pid, signal.SIGKILL)
         for fd in (self._commands, self._replies):

@@ -84,12 +84,13 @@ from interfaces.messages import (
     SimTruth,
     SonarScan,
 )
+from interfaces.processes import free_port
 from interfaces.session import ZenohConfig, loopback, open_session
 from sim.emulators.odrive import OdrivePair
 from sim.emulators.pty import point_link
 from sim.emulators.slcan import SlcanPty
 from sim.emulators.sonar_ring import SonarRingPty
-from sim.launch import Child, free_port
+from sim.launch import Child
 from sim.render import FrameRenderer
 from sim.world import Pose, World
 

@@ -57,13 +57,13 @@ from interfaces.keys import Keys
 from interfaces.messages import BlobList, CmdVel, Odometry, SimFrame, SimTruth, SonarScan
 from interfaces.node import Received, open_node
 from interfaces.options import refuse, writable_dir
+from interfaces.processes import free_port
 from interfaces.recording import RunRecording
 from interfaces.session import ZenohConfig, loopback, open_session
 from sim.base_node import SimBaseResult
 from sim.launch import (
     Child,
     SimRunConfig,
-    free_port,
     json_text,
     node_args,
     percentiles_us,

@@ -12,7 +12,6 @@ SIGTERM, SIGHUP and Ctrl-C stop it before ``sspql view`` exits, quietly, and Lin
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import os
 import signal
 import socket
@@ -25,8 +24,9 @@ from types import FrameType
 from typing import TextIO
 from urllib.parse import quote
 
-LOOPBACK = "127.0.0.1"
-"""Where the viewer listens: loopback only (reach it from elsewhere with an SSH tunnel)."""
+from interfaces.processes import LOOPBACK, die_with_parent, free_port, stop_child
+
+__all__ = ["LOOPBACK", "free_port"]  # LOOPBACK: where the viewer listens (an SSH tunnel else)
 
 START_TIMEOUT_S = 30.0
 """Longest wait for a started viewer to listen on both ports."""
@@ -40,9 +40,6 @@ POLL_S = 0.05
 ATTEMPTS = 3
 """Starts tried with fresh ports when a viewer exits before it listens (a port picked free
 can be taken by another process before the viewer binds it)."""
-
-PR_SET_PDEATHSIG = 1
-"""Linux ``prctl`` option: the signal a child gets when its parent dies."""
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
 """Signals that stop the viewer like Ctrl-C (SIGINT) does."""
@@ -79,14 +76,6 @@ def web_url(web_port: int, grpc_port: int) -> str:
     return f"http://{LOOPBACK}:{web_port}/?url={quote(source_url(grpc_port), safe='')}"
 
 
-def free_port() -> int:
-    """A TCP port on loopback that nothing listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind((LOOPBACK, 0))
-        port: int = probe.getsockname()[1]
-        return port
-
-
 def port_free(port: int) -> bool:
     """Whether ``port`` can be bound on loopback now."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
@@ -105,15 +94,6 @@ def listening(port: int) -> bool:
             return True
     except OSError:
         return False
-
-
-def die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the parent dies, whatever kills it."""
-    parent = os.getppid()
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    if os.getppid() != parent:  # the parent died before prctl took effect
-        os._exit(1)
 
 
 @contextlib.contextmanager
@@ -168,16 +148,7 @@ class ViewerChild:
 
     def stop(self) -> int:
         """SIGTERM, wait up to :data:`STOP_GRACE_S`, then SIGKILL; the exit code."""
-        if self.process.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                self.process.terminate()
-            try:
-                self.process.wait(timeout=STOP_GRACE_S)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(self.process.pid, signal.SIGKILL)
-                self.process.wait()
-        return self.process.returncode
+        return stop_child(self.process, STOP_GRACE_S)
 
 
 def exit_code(interrupt: BaseException) -> int:

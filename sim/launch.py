@@ -31,12 +31,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import logging
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -62,6 +60,7 @@ from interfaces.options import (
     refuse,
     writable_dir,
 )
+from interfaces.processes import die_with_parent, free_port, stop_child
 from interfaces.recording import RunRecording, parse_sink
 from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.runs import new_run, write_atomically
@@ -81,8 +80,6 @@ EXPORT_CATCH_UP_S = 60.0
 """How long the MCAP exporter may take, once the controller has stopped, to convert the rest
 of the run log before it is killed (its file then lacks its summary)."""
 
-PR_SET_PDEATHSIG = 1
-"""Linux ``prctl`` option: the signal a child gets when its parent dies."""
 
 
 class SimRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -150,20 +147,6 @@ class RunFailed(RuntimeError):
     """A child process failed or the run timed out; the text says which."""
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port: int = probe.getsockname()[1]
-        return port
-
-
-def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the launcher dies, whatever kills it."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-
-
 class Child:
     """One node process, logging to ``log_path``; stopped by SIGTERM, killed if it lingers.
 
@@ -192,7 +175,7 @@ class Child:
             env={**os.environ, "PYTHONUNBUFFERED": "1", **handed},
             pass_fds=fds,
             start_new_session=True,
-            preexec_fn=_die_with_parent if sys.platform == "linux" else None,  # noqa: PLW1509
+            preexec_fn=die_with_parent if sys.platform == "linux" else None,  # noqa: PLW1509
         )
 
     def exited(self) -> int | None:
@@ -204,17 +187,9 @@ class Child:
         if self.process.stdin is not None:
             with contextlib.suppress(OSError):
                 self.process.stdin.close()
-        if self.process.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(timeout=STOP_GRACE_S)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(self.process.pid, signal.SIGKILL)
-                self.process.wait()
+        code = stop_child(self.process, STOP_GRACE_S)
         self._log.close()
-        return self.process.returncode
+        return code
 
     def tail(self, lines: int = 15) -> str:
         """The end of the child's log, for error messages."""

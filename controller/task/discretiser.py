@@ -58,17 +58,22 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     approach_shaping: float = 0.1
     """Weight of the potential-based shaping of ``approach`` (Ng, Harada and Russell 1999):
     each step also pays ``approach_shaping * (shaping_gamma * phi(s') - phi(s))`` with
-    ``phi(s) = -(ring + bearing sectors to "A")``: a gradient over the whole approach that
-    leaves the optimal policy unchanged (phi is 0 in "A"). 0: the paper's reward alone (1 on
-    entering "A", 0 otherwise), whose values 18 steps out are 0.8^18 = 0.02 with gamma 0.8."""
+    ``phi(s) = -(ring + bearing sectors to "A")`` (0 in "A"): a gradient over the whole
+    approach. 0: the paper's reward alone (1 on entering "A", 0 otherwise), whose values 18
+    steps out are 0.8^18 = 0.02 with gamma 0.8."""
     turn_shaping: float = 0.1
     """Weight of the same shaping of ``turn`` with ``phi(s) = -(heading sectors to facing the
     goal)`` (0 once the step ends the sub-task): which way to turn shows after one try of
     each, where the paper's reward shows it only once the goal's value has spread back. 0:
     the paper's reward."""
     shaping_gamma: float = 1.0
-    """The discount of the shaping terms: the learners' gamma (the paper's 0.8), for which
-    the shaping leaves the optimal policy exactly unchanged."""
+    """The discount of the shaping terms. 1: a pure progress reward, whose sum along any path
+    is the potential's difference between its ends, so it only says which way is closer (with
+    discounting it favours progress made early, which the fewest-steps goal wants anyway).
+    The learners' 0.8 would leave the optimal policy exactly unchanged, but with a negative
+    potential it pays ``0.2 * weight * distance`` per step for standing still: in ``turn``
+    (6 seeds x 30 episodes) the learners then lingered far from the goal heading, SSPQL's
+    success in episodes 16-30 26% against 52% with 1."""
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.turn_failure_reward) or self.turn_failure_reward > 0.0:
