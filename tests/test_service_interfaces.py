@@ -158,11 +158,12 @@ def test_node_drops_and_counts_malformed_samples_and_delivers_valid_ones(
     alpha.subscribe(keys.cmd_vel, CmdVel)
     alpha.watch_liveliness()
     assert _events(alpha, 1) == [Presence("beta", True)]
+    _routed_and_quiet(alpha, beta, keys.cmd_vel)
     odom = Odometry(x=0.0, y=0.0, theta=0.0, linear=0.0, angular=0.0, stamp=0.0)
     nan = msgspec.msgpack.encode({"type": "CmdVel", "linear": math.nan, "angular": 0.0})
-    for payload in (b"\x00garbage", encode(odom), nan, b"\x93" * 100_000):
-        beta.session.put(keys.cmd_vel, payload)
-    beta.publish(keys.cmd_vel, CmdVel(linear=0.2, angular=0.0, tick=7))
+    valid = encode(CmdVel(linear=0.2, angular=0.0, tick=7))
+    for payload in (b"\x00garbage", encode(odom), nan, b"\x93" * 100_000, valid):
+        _put(beta, keys.cmd_vel, payload)
     (event,) = _events(alpha, 1)
     assert event == Received(keys.cmd_vel, CmdVel(linear=0.2, angular=0.0, tick=7))
     assert alpha.drops.snapshot() == {keys.cmd_vel: 4}
@@ -236,28 +237,14 @@ def test_publish_together_delivers_every_sample(two_nodes: tuple[Node, Node]) ->
 def test_a_full_inbox_counts_what_it_drops_and_keeps_the_rest(
     two_nodes: tuple[Node, Node],
 ) -> None:
-    # Deterministic only if every sample sent reaches the inbox and nothing else does: a
-    # publisher's put may be dropped by Zenoh itself when its queue is full (the default
-    # congestion control; on a loaded machine ticks 3-5 of the 5 quick puts sometimes never
-    # arrived), so these block instead; and a routing sample still in flight would take a
-    # place in the inbox, so a marker, sent after them on the same key, is received before
-    # the test begins (one sender's samples on one key arrive in order).
     alpha, beta = two_nodes
     keys = alpha.keys
     slow = Node(alpha.session, keys, "slow", inbox_size=2)  # a loop that fell behind
-
-    def send(tick: int) -> None:
-        command = CmdVel(linear=0.0, angular=0.0, tick=tick)
-        beta.session.put(keys.cmd_vel, encode(command),
-                         congestion_control=zenoh.CongestionControl.BLOCK)
-
     try:
         slow.subscribe(keys.cmd_vel, CmdVel)
-        _until_routed(slow, lambda: send(0), {keys.cmd_vel})
-        send(MARKER)
-        _until(slow, lambda e: isinstance(e, Received) and e.message.tick == MARKER)
+        _routed_and_quiet(slow, beta, keys.cmd_vel)
         for tick in range(1, 6):
-            send(tick)
+            _put(beta, keys.cmd_vel, encode(CmdVel(linear=0.0, angular=0.0, tick=tick)))
         deadline = time.monotonic() + 5.0
         while slow.drops.total < 3 and time.monotonic() < deadline:
             time.sleep(0.01)  # the count has no event to wait on
@@ -273,12 +260,27 @@ MARKER = 1000
 """Tick of the sample that marks the end of the routing samples."""
 
 
-def _until(node: Node, predicate: Callable[[object], bool], timeout: float = 5.0) -> None:
-    """Take ``node``'s events until one satisfies ``predicate`` (AssertionError after
-    ``timeout``)."""
-    deadline = time.monotonic() + timeout
-    while not predicate(node.next_event(0.1)):
-        assert time.monotonic() < deadline, "the awaited event did not come"
+def _put(sender: Node, key: str, payload: bytes) -> None:
+    """Publish ``payload`` on ``key``, blocking rather than letting Zenoh drop it: with the
+    default congestion control, a quick burst on a loaded machine lost samples before they
+    left (in about 1 run in 7 here), which a test counting samples cannot tell from a bug."""
+    sender.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def _routed_and_quiet(node: Node, sender: Node, key: str) -> None:
+    """Return once samples ``sender`` publishes on ``key`` reach ``node`` (a fresh
+    subscription is routed after a moment: what is published before is lost) and none of the
+    samples sent to find that out is still on its way: a marker sent after them, on the same
+    key and so arriving after them, has been taken out of ``node``'s inbox."""
+    command = CmdVel(linear=0.0, angular=0.0)
+    _until_routed(node, lambda: _put(sender, key, encode(command)), {key})
+    _put(sender, key, encode(msgspec.structs.replace(command, tick=MARKER)))
+    deadline = time.monotonic() + 5.0
+    while True:
+        event = node.next_event(0.1)
+        if isinstance(event, Received) and getattr(event.message, "tick", None) == MARKER:
+            return
+        assert time.monotonic() < deadline, "the marker did not come"
 
 
 def test_a_signal_wakes_a_node_waiting_for_events_at_once(two_nodes: tuple[Node, Node]) -> None:
