@@ -159,9 +159,11 @@ class TaskSim:
                 return not executor.timed_out
             self._tick(command.linear, command.angular)
 
-    def state(self) -> int:
-        """The robot's state (0..431) from the perception's estimates."""
-        return self.perception.state(self.perception.odometry.corrected(self.world.odometry()))
+    def state(self, previous: int | None = None) -> int:
+        """The robot's state (0..431) from the perception's estimates (``previous``: the last
+        ``turn`` state, for region "A"'s hysteresis)."""
+        odom = self.perception.odometry.corrected(self.world.odometry())
+        return self.perception.state(odom, previous)
 
     def true_state(self) -> int:
         """The state the simulator's truth would give (for diagnostics, never for learning)."""
@@ -185,6 +187,8 @@ class _BoxPushEnv(gym.Env, ABC):  # Discrete spaces, plain int observations (as 
     """What both sub-task envs share: the sim, the Discrete(4) actions and the step loop."""
 
     metadata: dict[str, Any] = {"render_modes": []}
+    holds_region_a = False
+    """Whether a step's state keeps region "A" within its margin (``turn``, as the task does)."""
 
     def __init__(self, config: TaskSimConfig | None = None) -> None:
         if config is not None and not isinstance(config, TaskSimConfig):
@@ -212,14 +216,14 @@ class _BoxPushEnv(gym.Env, ABC):  # Discrete spaces, plain int observations (as 
         previous = self._full_state
         completed = self.sim.run(int(action))
         self._between_steps()
-        observation = self._observe()
+        observation = self._observe(previous if self.holds_region_a else None)
         reward, terminated = self._outcome(previous, self._full_state)
         info = self._info(completed)
         info["success"] = terminated and self.discretiser.in_region_a(self._full_state)
         return observation, reward, terminated, False, info
 
-    def _observe(self) -> int:
-        self._full_state = self.sim.state()
+    def _observe(self, previous: int | None = None) -> int:
+        self._full_state = self.sim.state(previous)
         return self._local(self._full_state)
 
     def _info(self, completed: bool) -> dict[str, Any]:
@@ -295,6 +299,7 @@ class BoxPushTurnEnv(_BoxPushEnv):
 
     seed_sigma = 0.05
     """Standard deviation (m) of the start estimates of box and goal around the truth."""
+    holds_region_a = True
 
     def __init__(self, config: TaskSimConfig | None = None) -> None:
         super().__init__(config)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -11,6 +13,10 @@ from gymnasium.utils.env_checker import check_env
 
 import sim  # noqa: F401 - registers the envs
 from controller.task import Discretiser
+from controller.task.frame import TaskFrame
+from sim.envs import TaskSim
+from sim.scene import scene
+from sim.world import Pose
 
 ENVS = [
     ("sspql/BoxPushApproach-v0", {"initial_config": "a"}),
@@ -97,6 +103,23 @@ def test_turn_starts_in_region_a_and_ends_on_success_or_leaving() -> None:
             assert terminated  # turning in place reaches heading sector 0 or leaves "A"
     finally:
         env.close()
+
+
+def test_turn_states_keep_region_a_within_its_margin() -> None:
+    """A robot just outside "A" is in "A" for a step that started there (the turn's
+    hysteresis), and outside it for any other caller."""
+    task_sim = TaskSim()
+    start = scene(task_sim.config.scene, 0, 0)
+    frame = TaskFrame.from_points((start.box.x, start.box.y), start.goal)
+    bearing = math.radians(145.0)  # 0.04 m past the 150-degree side of "A", at 0.5 m
+    x, y = frame.inverse_point(0.5 * math.cos(bearing), 0.5 * math.sin(bearing))
+    heading = frame.inverse_heading(0.0)
+    task_sim.place(dataclasses.replace(start, robot=Pose(x, y, heading)))
+    task_sim.perceive_truth(np.random.default_rng(0), 1e-6)
+    disc = task_sim.discretiser
+    inside = disc.compose(0, 5, 0)
+    assert disc.parts(task_sim.state()) == (0, 4, 0)
+    assert disc.parts(task_sim.state(previous=inside)) == (0, 5, 0)
 
 
 def test_bad_arguments_are_refused() -> None:

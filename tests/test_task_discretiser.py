@@ -75,6 +75,40 @@ def test_region_a(disc: Discretiser) -> None:
     assert not disc.in_region_a(disc.compose(0, 4, 0))
 
 
+def _polar(distance: float, degrees: float) -> tuple[float, float]:
+    return distance * math.cos(math.radians(degrees)), distance * math.sin(math.radians(degrees))
+
+
+def test_distance_to_region_a(disc: Discretiser) -> None:
+    assert disc.distance_to_region_a(*_polar(0.5, 180.0)) == 0.0
+    assert disc.distance_to_region_a(*_polar(0.9, 180.0)) == pytest.approx(0.1)
+    # 10 degrees past the 150-degree side at 0.5 m: the perpendicular to that side.
+    assert disc.distance_to_region_a(*_polar(0.5, 140.0)) == pytest.approx(
+        0.5 * math.sin(math.radians(10.0))
+    )
+    # Beyond the ring and past a side: the distance to the side's outer end.
+    corner = _polar(0.8, 210.0)
+    point = _polar(1.0, 230.0)
+    assert disc.distance_to_region_a(*point) == pytest.approx(math.dist(corner, point))
+
+
+def test_region_a_holds_within_its_margin_only_from_region_a(disc: Discretiser) -> None:
+    in_a = disc.state(*_polar(0.5, 155.0), 0.0)
+    assert disc.in_region_a(in_a)
+    near = _polar(0.5, 145.0)  # 0.04 m past the 150-degree side, in sector 4
+    far = _polar(0.5, 125.0)  # 0.21 m past it
+    assert disc.parts(disc.state(*near, 0.0)) == (0, 4, 0)  # no previous: the sharp boundary
+    assert disc.parts(disc.state(*near, 0.0, previous=in_a)) == (0, 5, 0)
+    assert disc.parts(disc.state(*near, math.pi, previous=in_a)) == (0, 5, 6)  # heading kept
+    assert disc.parts(disc.state(*far, 0.0, previous=in_a)) == (0, 4, 0)
+    outside = disc.compose(0, 4, 0)
+    assert disc.parts(disc.state(*near, 0.0, previous=outside)) == (0, 4, 0)
+    behind = _polar(0.85, 200.0)  # 0.05 m beyond ring 0, sector 6
+    assert disc.parts(disc.state(*behind, 0.0, previous=in_a)) == (0, 6, 0)
+    sharp = Discretiser(DiscretiserConfig(region_a_margin=0.0))  # the paper's task
+    assert sharp.parts(sharp.state(*near, 0.0, previous=in_a)) == (0, 4, 0)
+
+
 def test_turn_index_round_trip(disc: Discretiser) -> None:
     indices = [disc.turn_index(s) for s in disc.region_a_states()]
     assert sorted(indices) == list(range(24))
@@ -141,6 +175,8 @@ def test_config_validation_and_custom_rings() -> None:
         DiscretiserConfig(turn_failure_reward=1.0)
     with pytest.raises(ValueError, match="approach_shaping"):
         DiscretiserConfig(approach_shaping=math.inf)
+    with pytest.raises(ValueError, match="region_a_margin"):
+        DiscretiserConfig(region_a_margin=-0.1)
     with pytest.raises(msgspec.ValidationError, match="increase strictly"):
         msgspec.json.decode(b'{"ring_bounds": [2.0, 1.0]}', type=DiscretiserConfig)
     custom = Discretiser(DiscretiserConfig(ring_bounds=(0.5, 1.0, 2.0)))

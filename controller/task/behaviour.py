@@ -210,7 +210,8 @@ class BoxPushTask:
             subtask = self.subtask
             if subtask not in self.agents:
                 return self._push(odom, sonar) if subtask is Subtask.PUSH else _stop(odom)
-            state = self.perception.state(odom)
+            previous = self.state if subtask is Subtask.TURN else None
+            state = self.perception.state(odom, previous)
             local = self._local(subtask, state)
             self.state = state
             if self._pending is not None:

@@ -61,11 +61,17 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     ``phi(s) = -(ring + bearing sectors to "A")`` (0 in "A"): a gradient over the whole
     approach. 0: the paper's reward alone (1 on entering "A", 0 otherwise), whose values 18
     steps out are 0.8^18 = 0.02 with gamma 0.8."""
-    turn_shaping: float = 0.1
+    turn_shaping: float = 0.2
     """Weight of the same shaping of ``turn`` with ``phi(s) = -(heading sectors to facing the
     goal)`` (0 once the step ends the sub-task): which way to turn shows after one try of
     each, where the paper's reward shows it only once the goal's value has spread back. 0:
     the paper's reward."""
+    region_a_margin: float = 0.15
+    """Hysteresis (m) of region "A" in ``turn``: a robot whose previous state was in "A" still
+    counts as in it while its estimated position lies within this distance outside "A".
+    Turning in place on the edge of "A" moves the estimated position only by estimate noise
+    (a camera fix of the box at 0.4 m moves it by centimetres), and without a margin that
+    noise alone ended turn episodes as failures. 0: the paper's sharp boundary."""
     shaping_gamma: float = 1.0
     """The discount of the shaping terms. 1: a pure progress reward, whose sum along any path
     is the potential's difference between its ends, so it only says which way is closer (with
@@ -88,6 +94,11 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
         if not 0.0 < self.shaping_gamma <= 1.0:
             raise ValueError(
                 f"DiscretiserConfig.shaping_gamma must be in (0, 1], got {self.shaping_gamma}"
+            )
+        if not (math.isfinite(self.region_a_margin) and self.region_a_margin >= 0.0):
+            raise ValueError(
+                f"DiscretiserConfig.region_a_margin must be finite and >= 0, got "
+                f"{self.region_a_margin}"
             )
         bounds = self.ring_bounds
         if not bounds:
@@ -146,17 +157,48 @@ class Discretiser:
         shifted = (heading + HEADING_WIDTH / 2.0) % (2.0 * math.pi)
         return int(shifted // HEADING_WIDTH) % N_HEADINGS
 
-    def state(self, x: float, y: float, heading: float) -> int:
-        """The state id of a task-frame pose (m, m, rad)."""
+    def state(self, x: float, y: float, heading: float, previous: int | None = None) -> int:
+        """The state id of a task-frame pose (m, m, rad).
+
+        With ``previous`` in region "A" (a ``turn`` step) a position within
+        ``region_a_margin`` of "A" is still given the nearest "A" cell (hysteresis).
+        """
         _check_finite("x", x)
         _check_finite("y", y)
         ring = self.ring(math.hypot(x, y))
         sector = self.sector(math.atan2(y, x))
-        return self.compose(ring, sector, self.heading_sector(heading))
+        heading_sector = self.heading_sector(heading)
+        held = (
+            previous is not None
+            and self.config.region_a_margin > 0.0
+            and not (ring == 0 and sector in REGION_A_SECTORS)
+            and self.in_region_a(previous)
+            and self.distance_to_region_a(x, y) <= self.config.region_a_margin
+        )
+        if held:
+            sector = REGION_A_SECTORS[0] if y >= 0.0 else REGION_A_SECTORS[1]
+            return self.compose(0, sector, heading_sector)
+        return self.compose(ring, sector, heading_sector)
 
     def state_in(self, frame: TaskFrame, x: float, y: float, theta: float) -> int:
         """The state id of a robot pose (m, m, rad) given in the frame ``frame`` was built in."""
         return self.state(*frame.pose(x, y, theta))
+
+    def distance_to_region_a(self, x: float, y: float) -> float:
+        """Distance (m) from a task-frame point to region "A" (the wedge of ring 0 between
+        bearings 150 and 210 degrees); 0 inside it."""
+        radius = self.config.ring_bounds[0]
+        low, high = (REGION_A_SECTORS[0] * SECTOR_WIDTH, (REGION_A_SECTORS[-1] + 1) * SECTOR_WIDTH)
+        bearing = math.atan2(y, x) % (2.0 * math.pi)
+        distance = math.hypot(x, y)
+        if low <= bearing <= high:
+            return max(0.0, distance - radius)
+        nearest = math.inf
+        for edge in (low, high):  # the wedge's straight sides, from the box out to the ring
+            along = min(max(x * math.cos(edge) + y * math.sin(edge), 0.0), radius)
+            foot_x, foot_y = along * math.cos(edge), along * math.sin(edge)
+            nearest = min(nearest, math.hypot(x - foot_x, y - foot_y))
+        return nearest
 
     # -- ids -----------------------------------------------------------------------------------
 

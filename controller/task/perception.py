@@ -408,9 +408,10 @@ class Perception:
         """The robot's pose (m, m, rad) in the task frame of the estimates."""
         return self.task_frame().pose(odom.x, odom.y, odom.theta)
 
-    def state(self, odom: Odometry) -> int:
-        """The robot's discrete state (0..431) from the estimates and odometry."""
-        return self.discretiser.state(*self.task_pose(odom))
+    def state(self, odom: Odometry, previous: int | None = None) -> int:
+        """The robot's discrete state (0..431) from the estimates and odometry (``previous``:
+        the last ``turn`` state, for region "A"'s hysteresis, see :meth:`Discretiser.state`)."""
+        return self.discretiser.state(*self.task_pose(odom), previous)
 
     def seed(self, colour: Colour, x: float, y: float, sigma: float, stamp: float) -> None:
         """Start an object's estimate at (x, y) (odometry frame) with std ``sigma`` (m).

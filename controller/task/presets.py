@@ -17,6 +17,7 @@ import msgspec
 CHANGES: dict[str, dict[str, dict[str, Any]]] = {
     "rings": {"discretiser": {"ring_bounds": (0.65, 1.2)}},
     "turn_penalty": {"discretiser": {"turn_failure_reward": 0.0}},
+    "hysteresis": {"discretiser": {"region_a_margin": 0.0}},
     "shaping": {"discretiser": {"approach_shaping": 0.0, "turn_shaping": 0.0}},
     "push_checks": {
         "push": {"stop_on_overshoot": False, "stop_on_stall": False, "limit_to_expected": False}
@@ -29,6 +30,7 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
 
 - ``rings``: ring 0 of 0.8 m (not 0.65), so one forward step need not leave region "A";
 - ``turn_penalty``: leaving "A" during ``turn`` pays -1 (not 0);
+- ``hysteresis``: during ``turn`` "A" is left only 0.15 m beyond its edge (not at it);
 - ``shaping``: potential-based shaping of ``approach`` and ``turn`` (a gradient over the
   distance to region "A" and over the heading to the goal);
 - ``push_checks``: the push stops and checks on overshoot, stall and overtime;
