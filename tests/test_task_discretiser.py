@@ -122,7 +122,11 @@ def test_turn_index_round_trip(disc: Discretiser) -> None:
 
 def test_approach_outcome(disc: Discretiser) -> None:
     assert disc.approach_outcome(disc.compose(0, 6, 7)) == (1.0, True)
-    assert disc.approach_outcome(disc.compose(1, 6, 0)) == (0.0, False)
+    step = disc.config.approach_step_reward
+    assert step < 0.0  # the robot's task: each step short of "A" costs
+    assert disc.approach_outcome(disc.compose(1, 6, 0)) == (step, False)
+    paper = Discretiser(DiscretiserConfig(approach_step_reward=0.0))
+    assert paper.approach_outcome(paper.compose(1, 6, 0)) == (0.0, False)
     assert set(disc.approach_goal_states()) == set(disc.region_a_states())
 
 
@@ -137,12 +141,13 @@ def test_approach_shaping_rewards_progress_and_keeps_the_goal_best(disc: Discret
     weight, gamma = disc.config.approach_shaping, disc.config.shaping_gamma
     far, nearer = disc.compose(2, 1, 0), disc.compose(1, 2, 0)  # 6 cells out, then 4
     reward, terminated = disc.approach_outcome(nearer, far)
-    assert not terminated and reward == pytest.approx(weight * (gamma * -4 + 6))
+    step = disc.config.approach_step_reward
+    assert not terminated and reward == pytest.approx(step + weight * (gamma * -4 + 6))
     back, _ = disc.approach_outcome(far, nearer)
     assert back < 0.0 < reward  # moving away costs, moving closer pays
     entering, done = disc.approach_outcome(disc.compose(0, 6, 0), disc.compose(1, 6, 0))
     assert done and entering == pytest.approx(1.0 + weight * 1)
-    paper = Discretiser(DiscretiserConfig(approach_shaping=0.0))
+    paper = Discretiser(DiscretiserConfig(approach_shaping=0.0, approach_step_reward=0.0))
     assert paper.approach_outcome(nearer, far) == (0.0, False)
 
 
@@ -175,6 +180,8 @@ def test_config_validation_and_custom_rings() -> None:
         DiscretiserConfig(turn_failure_reward=1.0)
     with pytest.raises(ValueError, match="approach_shaping"):
         DiscretiserConfig(approach_shaping=math.inf)
+    with pytest.raises(ValueError, match="approach_step_reward"):
+        DiscretiserConfig(approach_step_reward=0.5)
     with pytest.raises(ValueError, match="region_a_margin"):
         DiscretiserConfig(region_a_margin=-0.1)
     with pytest.raises(msgspec.ValidationError, match="increase strictly"):

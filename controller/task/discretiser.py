@@ -61,6 +61,14 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     ``phi(s) = -(ring + bearing sectors to "A")`` (0 in "A"): a gradient over the whole
     approach. 0: the paper's reward alone (1 on entering "A", 0 otherwise), whose values 18
     steps out are 0.8^18 = 0.02 with gamma 0.8."""
+    approach_step_reward: float = -0.02
+    """Reward of every ``approach`` step that does not reach "A" (the paper: 0). With 0, a
+    primitive that changes nothing (stopped by a wall, or turning back and forth on one spot)
+    keeps most of its value (0.8 of the state's per repeat) and the learner repeats it: in
+    the late 500-step ``approach`` episodes of SSPQL, 30-40% of the steps returned to the
+    state they left. A small cost per step makes every loop lose value until another action
+    wins, and says "fewer steps is better" also where the shaping is flat (turns, big cells
+    of the outer ring)."""
     turn_shaping: float = 0.2
     """Weight of the same shaping of ``turn`` with ``phi(s) = -(heading sectors to facing the
     goal)`` (0 once the step ends the sub-task): which way to turn shows after one try of
@@ -86,6 +94,11 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
             raise ValueError(
                 f"DiscretiserConfig.turn_failure_reward must be finite and <= 0, got "
                 f"{self.turn_failure_reward}"
+            )
+        if not (math.isfinite(self.approach_step_reward) and self.approach_step_reward <= 0.0):
+            raise ValueError(
+                f"DiscretiserConfig.approach_step_reward must be finite and <= 0, got "
+                f"{self.approach_step_reward}"
             )
         for name in ("approach_shaping", "turn_shaping"):
             weight = getattr(self, name)
@@ -264,11 +277,11 @@ class Discretiser:
         return ring + around
 
     def approach_outcome(self, state: int, previous: int | None = None) -> Outcome:
-        """``approach``: reward 1 and the end when the robot's cell is region "A", plus the
-        shaping term of the step from ``previous`` (see ``approach_shaping``; none without
+        """``approach``: reward 1 and the end when the robot's cell is region "A" (else
+        ``approach_step_reward``), plus the shaping term of the step from ``previous`` (see ``approach_shaping``; none without
         ``previous``)."""
         reached = self.in_region_a(state)
-        reward = 1.0 if reached else 0.0
+        reward = 1.0 if reached else self.config.approach_step_reward
         if previous is not None:
             reward += self._shaping(
                 self.config.approach_shaping,

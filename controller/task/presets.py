@@ -19,6 +19,7 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
     "turn_penalty": {"discretiser": {"turn_failure_reward": 0.0}},
     "hysteresis": {"discretiser": {"region_a_margin": 0.0}},
     "shaping": {"discretiser": {"approach_shaping": 0.0, "turn_shaping": 0.0}},
+    "step_cost": {"discretiser": {"approach_step_reward": 0.0}},
     "push_checks": {
         "push": {"stop_on_overshoot": False, "stop_on_stall": False, "limit_to_expected": False}
     },
@@ -33,6 +34,7 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
 - ``hysteresis``: during ``turn`` "A" is left only 0.15 m beyond its edge (not at it);
 - ``shaping``: potential-based shaping of ``approach`` and ``turn`` (a gradient over the
   distance to region "A" and over the heading to the goal);
+- ``step_cost``: every ``approach`` step that does not reach "A" pays -0.02 (not 0);
 - ``push_checks``: the push stops and checks on overshoot, stall and overtime;
 - ``fresh_goal``: the push starts only towards a goal estimate that is still certain;
 - ``stall_odometry``: odometry that the sonars contradict is taken back;
