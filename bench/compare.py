@@ -33,6 +33,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -398,9 +399,17 @@ def learner_params(
 
 
 def compare(
-    setting: Setting, agents: list[str], params: dict[str, dict[str, Any]]
+    setting: Setting,
+    agents: list[str],
+    params: dict[str, dict[str, Any]],
+    on_seed: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
-    """Run every learner on every seed; the JSON document of the comparison."""
+    """Run every learner on every seed; the JSON document of the comparison.
+
+    ``on_seed`` gets the document so far after each finished seed (the learners done, and the
+    seeds done of the current one), so a long run can be saved as it goes and stopped at any
+    time with every finished seed kept.
+    """
     probe = make_env(setting)
     for space in (probe.observation_space, probe.action_space):
         if not isinstance(space, gym.spaces.Discrete):
@@ -413,19 +422,7 @@ def compare(
     total = setting.seeds * sum(setting.episodes_of(name) for name in agents)
     progress = ProgressBar(total, f"{setting.env_id}")
     learners: dict[str, Any] = {}
-    for name in agents:
-        runs = [
-            run_one(setting, name, params[name], seed, progress) for seed in range(setting.seeds)
-        ]
-        learners[name] = {
-            "params": params[name],
-            "config": msgspec.to_builtins(learner_config(name, **params[name])),
-            "runs": runs,
-            "episodes": setting.episodes_of(name),
-            "summary": summarise(runs, setting.episodes_of(name), bounds),
-        }
-    progress.close()
-    return {
+    result = {
         "env": setting.env_id,
         "env_kwargs": setting.env_kwargs,
         "episodes": setting.episodes,
@@ -444,6 +441,21 @@ def compare(
         "settings_note": setting.note,
         "learners": learners,
     }
+    for name in agents:
+        runs: list[dict[str, Any]] = []
+        for seed in range(setting.seeds):
+            runs.append(run_one(setting, name, params[name], seed, progress))
+            learners[name] = {
+                "params": params[name],
+                "config": msgspec.to_builtins(learner_config(name, **params[name])),
+                "runs": runs,
+                "episodes": setting.episodes_of(name),
+                "summary": summarise(runs, setting.episodes_of(name), bounds),
+            }
+            if on_seed is not None:
+                on_seed(result)
+    progress.close()
+    return result
 
 
 def slug(env_id: str, env_kwargs: dict[str, Any]) -> str:
@@ -551,14 +563,20 @@ def main(argv: list[str]) -> int:
             setting = _setting(args, env_kwargs, defaults)
         except (ValueError, json.JSONDecodeError) as error:
             parser.error(str(error))
-        result = compare(setting, agents, params)
         name = (
             slug(args.env, env_kwargs)
             + (f"_{args.tag}" if args.tag else "")
             + (f"{PART}{args.part}" if args.part else "")
         )
+        path = args.out / f"{name}.json"
+
+        def save(result: dict[str, Any]) -> None:
+            partial = path.with_suffix(".json.partial")
+            partial.write_text(json.dumps({**result, "tag": args.tag}) + "\n")
+            partial.replace(path)  # a reader never sees half a file
+
+        result = compare(setting, agents, params, save)
         result["tag"] = args.tag
-        (args.out / f"{name}.json").write_text(json.dumps(result) + "\n")
         plot(result, args.out / f"{name}.png")
         print("\n".join(summary_lines(result)))
         print(f"wrote {args.out / name}.json and .png")
