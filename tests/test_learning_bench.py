@@ -126,6 +126,17 @@ def test_env_settings_set_defaults_that_the_command_line_overrides(
     assert "| FrozenLake-v1 | `qlearning` | `alpha=0.5` | 4 vs 3 |" in text
 
 
+def test_compare_hands_out_its_result_after_every_seed() -> None:
+    setting = compare.Setting("FrozenLake-v1", {}, 2, 2, None, 1, 1, None)
+    seen: list[dict[str, int]] = []
+    result = compare.compare(
+        setting, ["qlearning", "sspql"], {"qlearning": {}, "sspql": {}},
+        lambda partial: seen.append({n: len(e["runs"]) for n, e in partial["learners"].items()}))
+    assert seen == [{"qlearning": 1}, {"qlearning": 2}, {"qlearning": 2, "sspql": 1},
+                    {"qlearning": 2, "sspql": 2}]
+    assert result["learners"]["sspql"]["summary"]["runs"] == 2
+
+
 def test_parts_of_one_comparison_merge_into_one_section(tmp_path: Path) -> None:
     def part(learner: str, name: str, *extra: str) -> None:
         assert compare.main(["--env", "FrozenLake-v1", "--agents", learner, "--part", name,
