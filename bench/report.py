@@ -177,7 +177,10 @@ def _settings(results: list[Result]) -> list[str]:
         "## Settings per env",
         "",
         "`bench compare` runs these by default (`ENV_SETTINGS` in `bench/compare.py`); the "
-        "parameter variants further down are the measurements behind them.",
+        "parameter variants further down are the measurements behind them. One env: "
+        "`sspql bench compare --env ENV --seeds 10 --out DIR` (or one process per learner: "
+        "`--agents L --part L`), a variant: `--agents qlearning,sspql --param alpha=0.8 "
+        "--tag alpha0.8`; then `sspql bench compare --report --out DIR`.",
         "",
         "| env | seeds | episodes per run | evaluated every | step cap | parameters | why |",
         "| --- | --- | --- | --- | --- | --- | --- |",
@@ -498,7 +501,8 @@ def _variants(results: list[Result]) -> list[str]:
         "## Parameter variants against the settings",
         "",
         "Each tagged run above against the same env's run with the settings of the table "
-        "(the same seeds); *difference* is the variant's final score minus the settings', "
+        "(seeds counted from 0 in both); *difference* is the variant's final score minus "
+        "the settings', "
         "with its Welch interval.",
         "",
         "| env | learner | variant | episodes (variant vs settings) | variant final | "
