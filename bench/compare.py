@@ -51,8 +51,8 @@ from bench.ground_truth import (
     tabular_mdp,
     target_score,
 )
-from bench.report import PART, plot, write_report
-from bench.stats import fmt, interval, wilson
+from bench.report import PART, plot, summarise, write_report
+from bench.stats import fmt
 from controller.learning import LEARNERS, Agent, learner_config, make_agent, train
 from sim.progress import ProgressBar
 
@@ -210,9 +210,16 @@ class Setting:
     budgets: dict[str, int] = field(default_factory=dict)
     """Per-learner episode budgets in place of ``episodes``."""
 
+    first_seed: int = 0
+    """Seeds ``first_seed .. first_seed + seeds - 1`` (parts of one comparison split by seed)."""
+
     def episodes_of(self, learner: str) -> int:
         """The episode budget of ``learner``."""
         return self.budgets.get(learner, self.episodes)
+
+    def seed_range(self) -> range:
+        """The seeds this setting runs."""
+        return range(self.first_seed, self.first_seed + self.seeds)
 
 
 def make_env(setting: Setting) -> gym.Env[Any, Any]:
@@ -316,54 +323,6 @@ def _holds_from(scores: list[float], optimum: float | None) -> int | None:
     return start if start < len(scores) else None
 
 
-def summarise(
-    runs: list[dict[str, Any]], episodes: int, score_bounds: tuple[float, float] | None = None
-) -> dict[str, Any]:
-    """Mean and 95% interval over seeds of each metric (not-reached runs counted apart).
-
-    Intervals are clipped to what each figure can be: scores to ``score_bounds`` (the env's
-    worst and optimal score), episodes to ``[0, episodes]``, counts to be non-negative. The
-    fractions of seeds that reach and that hold the target get Wilson intervals.
-    """
-    budget = (0.0, float(episodes))
-    positive = (0.0, math.inf)
-
-    def stat(values: list[float], bounds: tuple[float, float] | None) -> dict[str, Any]:
-        if not values:
-            return {"mean": None, "low": None, "high": None, "min": None, "max": None}
-        mean, low, high = interval(values, bounds)
-        return {
-            "mean": float(mean),
-            "low": float(low),
-            "high": float(high),
-            "min": float(min(values)),
-            "max": float(max(values)),
-        }
-
-    def share(count: int) -> dict[str, float]:
-        low, high = wilson(count, len(runs))
-        return {"mean": count / len(runs), "low": low, "high": high}
-
-    reached = [r for r in runs if r["episodes_to_target"] is not None]
-    held = [r for r in runs if r["episodes_to_hold"] is not None]
-    return {
-        "reached": len(reached),
-        "held": len(held),
-        "runs": len(runs),
-        "reached_share": share(len(reached)),
-        "held_share": share(len(held)),
-        "episodes_to_target": stat([r["episodes_to_target"] for r in reached], budget),
-        "steps_to_target": stat([r["steps_to_target"] for r in reached], positive),
-        "episodes_to_hold": stat([r["episodes_to_hold"] for r in held], budget),
-        "steps_to_hold": stat([r["steps_to_hold"] for r in held], positive),
-        "final_score": stat([r["final_score"] for r in runs], score_bounds),
-        "drift": stat([r["drift"] for r in runs if r["drift"] is not None], None),
-        "total_steps": stat([float(sum(r["episode_steps"])) for r in runs], positive),
-        "agent_us_per_step": stat([r["agent_us_per_step"] for r in runs], positive),
-        "episodes": episodes,
-    }
-
-
 def learner_params(
     agents: list[str], assignments: list[str], defaults: tuple[str, ...] = ()
 ) -> dict[str, dict[str, Any]]:
@@ -426,7 +385,7 @@ def compare(
         "env": setting.env_id,
         "env_kwargs": setting.env_kwargs,
         "episodes": setting.episodes,
-        "seeds": list(range(setting.seeds)),
+        "seeds": list(setting.seed_range()),
         "max_steps": setting.max_steps,
         "horizon": mdp.horizon if mdp is not None else setting.max_steps,
         "eval_every": setting.eval_every,
@@ -443,7 +402,7 @@ def compare(
     }
     for name in agents:
         runs: list[dict[str, Any]] = []
-        for seed in range(setting.seeds):
+        for seed in setting.seed_range():
             runs.append(run_one(setting, name, params[name], seed, progress))
             learners[name] = {
                 "params": params[name],
@@ -493,6 +452,12 @@ def main(argv: list[str]) -> int:
         help=f"comma-separated learners (default: all: {','.join(LEARNERS)})",
     )
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        help="run seeds FIRST .. FIRST+SEEDS-1 (with --part: split one comparison by seed)",
+    )
     parser.add_argument(
         "--episodes",
         type=int,
@@ -608,8 +573,8 @@ def _setting(
         episodes = 500 if args.episodes is None else args.episodes
         budgets, every = {}, max(1, episodes // 100)
     eval_every = every if args.eval_every is None else args.eval_every
-    if args.seeds < 1 or episodes < 1 or eval_every < 1:
-        raise ValueError("--seeds, --episodes and --eval-every must be >= 1")
+    if args.seeds < 1 or episodes < 1 or eval_every < 1 or args.first_seed < 0:
+        raise ValueError("--seeds, --episodes and --eval-every must be >= 1, --first-seed >= 0")
     return Setting(
         args.env,
         env_kwargs,
@@ -621,6 +586,7 @@ def _setting(
         args.optimal,
         defaults.why if defaults and not overridden else "",
         budgets,
+        args.first_seed,
     )
 
 

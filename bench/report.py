@@ -11,6 +11,7 @@ other settings rewrites them consistently. Invoked by ``sspql bench compare --re
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from bench import planning
-from bench.stats import difference, fmt, interval
+from bench.stats import difference, fmt, interval, wilson
 
 BENCH = Path(__file__).resolve().parent
 REPORT = BENCH / "REPORT.md"
@@ -64,6 +65,54 @@ def write_report(results_dir: Path, out: Path = REPORT) -> Path:
     return out
 
 
+def summarise(
+    runs: list[dict[str, Any]], episodes: int, score_bounds: tuple[float, float] | None = None
+) -> dict[str, Any]:
+    """Mean and 95% interval over seeds of each metric (not-reached runs counted apart).
+
+    Intervals are clipped to what each figure can be: scores to ``score_bounds`` (the env's
+    worst and optimal score), episodes to ``[0, episodes]``, counts to be non-negative. The
+    fractions of seeds that reach and that hold the target get Wilson intervals.
+    """
+    budget = (0.0, float(episodes))
+    positive = (0.0, math.inf)
+
+    def stat(values: list[float], bounds: tuple[float, float] | None) -> dict[str, Any]:
+        if not values:
+            return {"mean": None, "low": None, "high": None, "min": None, "max": None}
+        mean, low, high = interval(values, bounds)
+        return {
+            "mean": float(mean),
+            "low": float(low),
+            "high": float(high),
+            "min": float(min(values)),
+            "max": float(max(values)),
+        }
+
+    def share(count: int) -> dict[str, float]:
+        low, high = wilson(count, len(runs))
+        return {"mean": count / len(runs), "low": low, "high": high}
+
+    reached = [r for r in runs if r["episodes_to_target"] is not None]
+    held = [r for r in runs if r["episodes_to_hold"] is not None]
+    return {
+        "reached": len(reached),
+        "held": len(held),
+        "runs": len(runs),
+        "reached_share": share(len(reached)),
+        "held_share": share(len(held)),
+        "episodes_to_target": stat([r["episodes_to_target"] for r in reached], budget),
+        "steps_to_target": stat([r["steps_to_target"] for r in reached], positive),
+        "episodes_to_hold": stat([r["episodes_to_hold"] for r in held], budget),
+        "steps_to_hold": stat([r["steps_to_hold"] for r in held], positive),
+        "final_score": stat([r["final_score"] for r in runs], score_bounds),
+        "drift": stat([r["drift"] for r in runs if r["drift"] is not None], None),
+        "total_steps": stat([float(sum(r["episode_steps"])) for r in runs], positive),
+        "agent_us_per_step": stat([r["agent_us_per_step"] for r in runs], positive),
+        "episodes": episodes,
+    }
+
+
 PART = ".part-"
 """``bench compare --part NAME`` writes ``<env>[_tag].part-NAME.json``: one part of a comparison."""
 
@@ -82,8 +131,8 @@ SHARED = (
 
 def merge_parts(comparisons: Iterable[tuple[Path, Result]]) -> list[tuple[str, Result]]:
     """Results named by file stem, with the parts of one comparison (same env, env arguments
-    and tag, e.g. one learner per process) merged into one; ``ValueError`` when parts
-    disagree on the settings or run the same learner."""
+    and tag, e.g. one learner or a few seeds per process) merged into one; ``ValueError``
+    when parts disagree on the settings or both ran one seed of a learner."""
     groups: dict[str, list[tuple[Path, Result]]] = {}
     for path, data in comparisons:
         groups.setdefault(path.stem.split(PART)[0], []).append((path, data))
@@ -99,9 +148,7 @@ def merge_parts(comparisons: Iterable[tuple[Path, Result]]) -> list[tuple[str, R
                     f"comparison but differ in {', '.join(differ)}"
                 )
             for learner, entry in data["learners"].items():
-                if learner in learners:
-                    raise ValueError(f"{path.name} and another part of {name} both ran {learner}")
-                learners[learner] = entry
+                learners[learner] = _merge_learner(learners.get(learner), entry, data, path)
         order = list(LEARNER_NOTES)
         ranked = sorted(learners, key=lambda n: order.index(n) if n in order else len(order))
         seeds = sorted({run["seed"] for entry in learners.values() for run in entry["runs"]})
@@ -109,6 +156,25 @@ def merge_parts(comparisons: Iterable[tuple[Path, Result]]) -> list[tuple[str, R
             (name, {**first, "seeds": seeds, "learners": {n: learners[n] for n in ranked}})
         )
     return merged
+
+
+def _merge_learner(
+    have: dict[str, Any] | None, part: dict[str, Any], data: Result, path: Path
+) -> dict[str, Any]:
+    """One learner's entry from two parts: their runs together (distinct seeds, the same
+    parameters), summarised again."""
+    if have is None:
+        return part
+    if have["params"] != part["params"]:
+        raise ValueError(
+            f"{path.name} runs {part['params']} where another part runs {have['params']}"
+        )
+    seeds = {run["seed"] for run in have["runs"]}
+    if seeds & {run["seed"] for run in part["runs"]}:
+        raise ValueError(f"{path.name} and another part both ran a seed of the same learner")
+    runs = sorted([*have["runs"], *part["runs"]], key=lambda run: run["seed"])
+    bounds = None if data["score_range"] is None else tuple(data["score_range"])
+    return {**have, "runs": runs, "summary": summarise(runs, have["episodes"], bounds)}
 
 
 def _header(results: list[Result]) -> list[str]:

@@ -11,7 +11,7 @@ import pytest
 
 from bench import compare, planning
 from bench.ground_truth import optimal_score, policy_score, score_range, tabular_mdp, target_score
-from bench.report import write_report
+from bench.report import merge_parts, summarise, write_report
 from controller.learning import make_agent
 
 
@@ -89,7 +89,7 @@ def test_final_score_is_the_mean_of_the_last_tenth_of_evaluations() -> None:
              "steps_to_hold": None, "final_score": value, "drift": drift,
              "episode_steps": [3, 4], "agent_us_per_step": 1.0}
             for value, drift in ((0.70, 0.01), (0.74, None), (0.74, 0.03))]
-    summary = compare.summarise(runs, 100, (0.0, 0.7442))
+    summary = summarise(runs, 100, (0.0, 0.7442))
     assert summary["final_score"]["high"] == 0.7442 and summary["reached"] == 0
     assert summary["drift"]["mean"] == pytest.approx(0.02)  # over the runs that have one
     assert summary["reached_share"] == pytest.approx({"mean": 0.0, "low": 0.0, "high": 0.5615},
@@ -143,23 +143,31 @@ def test_parts_of_one_comparison_merge_into_one_section(tmp_path: Path) -> None:
                              "--seeds", "1", "--episodes", "2", *extra,
                              "--out", str(tmp_path)]) == 0
 
+    def report() -> str:
+        return write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
+
     part("sspql", "b")
     part("qlearning", "a", "--seeds", "2")
     assert sorted(p.name for p in tmp_path.glob("*.json")) == [
         "FrozenLake-v1.part-a.json", "FrozenLake-v1.part-b.json"]
-    text = write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
+    text = report()
     assert text.count("## FrozenLake-v1") == 1
     assert "2 (`sspql`: 1) seeds x 2 episodes" in text  # seeds per learner
     table = text[text.index("## FrozenLake-v1"):]
     assert table.index("| `qlearning` | 2 |") < table.index("| `sspql` | 2 |")  # known order
     assert (tmp_path / "out" / "report" / "FrozenLake-v1.png").exists()
-    part("sspql", "c")
-    with pytest.raises(ValueError, match="both ran sspql"):
-        write_report(tmp_path, tmp_path / "out" / "REPORT.md")
-    (tmp_path / "FrozenLake-v1.part-c.json").unlink()
-    part("sspql_exact", "c", "--episodes", "3")
+    part("sspql", "c", "--first-seed", "1")  # split by seed: sspql's seed 1
+    assert "2 seeds x 2 episodes" in report()
+    [(_, merged)] = merge_parts((p, json.loads(p.read_text())) for p in tmp_path.glob("*.json"))
+    sspql = merged["learners"]["sspql"]
+    assert [r["seed"] for r in sspql["runs"]] == [0, 1] and sspql["summary"]["runs"] == 2
+    part("sspql", "d")  # seed 0 again
+    with pytest.raises(ValueError, match="both ran a seed"):
+        report()
+    (tmp_path / "FrozenLake-v1.part-d.json").unlink()
+    part("sspql_exact", "d", "--episodes", "3")
     with pytest.raises(ValueError, match="differ in episodes"):
-        write_report(tmp_path, tmp_path / "out" / "REPORT.md")
+        report()
 
 
 @pytest.mark.parametrize(("argv", "match"), [
@@ -169,6 +177,7 @@ def test_parts_of_one_comparison_merge_into_one_section(tmp_path: Path) -> None:
     (["--env", "FrozenLake-v1", "--agents", "qlearning", "--param", "goal_rule=terminal"],
      "no chosen learner has parameter 'goal_rule'"),
     (["--env", "FrozenLake-v1", "--episodes", "0"], "must be >= 1"),
+    (["--env", "FrozenLake-v1", "--first-seed", "-1"], "--first-seed >= 0"),
 ])
 def test_compare_refuses_bad_arguments(argv: list[str], match: str, tmp_path: Path,
                                        capsys: pytest.CaptureFixture[str]) -> None:
