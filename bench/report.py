@@ -228,7 +228,8 @@ def _header(results: list[Result]) -> list[str]:
         "the same parameters, and the default ones (the paper's gamma 0.8, alpha 0.8, "
         "epsilon 0.1, w_ssp 1.5) where the table lists no change.",
         "- *us/step* is the learner's own compute per environment step (training wall time "
-        "minus the time inside the env), on a shared 2-core machine: compare within a table.",
+        "minus the time inside the env); wall time grows with the machine's load, and these "
+        "runs share 2 cores with other work: compare within a table, by order of magnitude.",
         "",
     ]
     return lines
@@ -301,10 +302,11 @@ def _headline(results: list[Result], mine: str, other: str) -> list[str]:
         f"`{other}` holds from |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    verdicts = []
+    scores, speeds = [], []
     for data in rows:
-        a, b = data["learners"][mine]["summary"], data["learners"][other]["summary"]
-        delta = _difference(data["learners"][mine], data["learners"][other])
+        x, y = data["learners"][mine], data["learners"][other]
+        a, b = x["summary"], y["summary"]
+        delta = _difference(x, y)
         lines.append(
             f"| {_title(data)} | {_optimal(data)} | {fmt(a['final_score'])} | "
             f"{fmt(b['final_score'])} | {fmt(delta) if delta else '-'} | "
@@ -312,30 +314,41 @@ def _headline(results: list[Result], mine: str, other: str) -> list[str]:
             f"{_reach(a, 'hold')} | {_reach(b, 'hold')} |"
         )
         if delta is not None:
-            verdicts.append(f"{_title(data)}: {_verdict(delta, mine, other)}")
+            scores.append(f"{_title(data)}: {_verdict(delta, mine, ('higher', 'lower'))}")
+        sooner = _difference(x, y, "episodes_to_target")
+        if sooner is not None:
+            speeds.append(f"{_title(data)}: {_verdict(sooner, mine, ('later', 'sooner'))}")
     lines.append("")
-    if verdicts:
-        lines.append("- Final score: " + "; ".join(verdicts) + ".")
+    if scores:
+        lines.append("- Final score: " + "; ".join(scores) + ".")
+    if speeds:
+        lines.append(
+            "- Episodes to 95% of optimal (seeds that reached it): " + "; ".join(speeds) + "."
+        )
     return [*lines, ""]
 
 
-def _difference(mine: dict[str, Any], other: dict[str, Any]) -> dict[str, float] | None:
-    """The Welch interval of one learner entry's final score minus another's (2+ seeds each)."""
-    a = [r["final_score"] for r in mine["runs"]]
-    b = [r["final_score"] for r in other["runs"]]
+def _difference(
+    mine: dict[str, Any], other: dict[str, Any], key: str = "final_score"
+) -> dict[str, float] | None:
+    """The Welch interval of one learner entry's ``key`` minus another's, over the runs that
+    have one (2+ on each side, else None)."""
+    a = [r[key] for r in mine["runs"] if r[key] is not None]
+    b = [r[key] for r in other["runs"] if r[key] is not None]
     if len(a) < 2 or len(b) < 2:
         return None
     mean, low, high = difference(a, b)
     return {"mean": mean, "low": low, "high": high}
 
 
-def _verdict(delta: dict[str, float], mine: str, other: str) -> str:
-    """What a difference interval of ``mine`` - ``other`` shows, in words."""
+def _verdict(delta: dict[str, float], mine: str, words: tuple[str, str]) -> str:
+    """What a difference interval of ``mine`` - the other shows, in words: ``words`` say
+    what a positive and a negative difference mean."""
     if delta["low"] > 0:
-        return f"`{mine}` higher by {fmt(delta)}"
+        return f"`{mine}` {words[0]} by {fmt(delta)}"
     if delta["high"] < 0:
         flipped = {"mean": -delta["mean"], "low": -delta["high"], "high": -delta["low"]}
-        return f"`{mine}` lower by {fmt(flipped)}"
+        return f"`{mine}` {words[1]} by {fmt(flipped)}"
     if delta["low"] == delta["high"]:
         return "the same on every seed"
     return f"no difference shown ({fmt(delta)} contains 0)"
@@ -476,9 +489,12 @@ def _findings(data: Result) -> list[str]:
     reached = {n: e["summary"] for n, e in entries.items() if e["summary"]["reached"]}
     if data["optimal"] is not None:
         if reached:
-            fastest = min(
+            fastest = min(  # most seeds reaching it (as a share: seeds may differ), then soonest
                 reached,
-                key=lambda n: (-reached[n]["reached"], reached[n]["episodes_to_target"]["mean"]),
+                key=lambda n: (
+                    -reached[n]["reached"] / reached[n]["runs"],
+                    reached[n]["episodes_to_target"]["mean"],
+                ),
             )
             s = reached[fastest]
             lines.append(

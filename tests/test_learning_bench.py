@@ -75,6 +75,7 @@ def test_compare_planning_and_report(tmp_path: Path) -> None:
     text = report.read_text()
     assert "## FrozenLake-v1" in text and "## Planning at scale" in text
     assert "## `sspql` against `qlearning`" in text and "## Settings per env" in text
+    assert "- Final score: FrozenLake-v1: " in text  # the difference, in words
     assert "costs final score where the two differ" not in text  # a claim no figure shows
     assert (tmp_path / "out" / "report" / "planning.png").exists()
 
