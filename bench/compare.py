@@ -21,9 +21,12 @@ budget); seeds that reach the target are counted with a Wilson interval.
 
 The toy-text envs run by default with the budget and parameters of :data:`ENV_SETTINGS`
 (chosen so that every learner converges; ``--episodes``, ``--eval-every``, ``--max-steps`` and
-``--param`` override them). Results: ``DIR/<env>.json`` and ``DIR/<env>.png``; ``--part``
-splits one comparison over processes (e.g. one learner each on a shared machine); ``--report``
-then rewrites ``bench/REPORT.md`` from every result in DIR (see :mod:`bench.report`).
+``--param`` override them). Results: ``DIR/<env>.json`` and ``DIR/<env>.png``; the JSON is
+replaced (atomically) after every finished seed, with ``"complete": false`` until the last, so
+an interrupted or killed comparison keeps every finished run in a readable result.
+``--part`` splits one comparison over processes (e.g. one learner, or with ``--first-seed``
+a few seeds, each on a shared machine); ``--report`` then writes ``DIR/REPORT.md`` from every
+result in DIR, merging the parts (see :mod:`bench.report`).
 """
 
 from __future__ import annotations
@@ -54,6 +57,8 @@ from bench.ground_truth import (
 from bench.report import PART, plot, summarise, write_report
 from bench.stats import fmt
 from controller.learning import LEARNERS, Agent, learner_config, make_agent, train
+from interfaces.options import check_at_least, refuse, writable_dir
+from interfaces.runs import write_atomically
 from sim.progress import ProgressBar
 
 FloatArray = npt.NDArray[np.float64]
@@ -357,6 +362,20 @@ def learner_params(
     return params
 
 
+def check_env(setting: Setting) -> None:
+    """``ValueError`` naming ``--env`` unless its env can be made and has Discrete spaces."""
+    try:
+        probe = make_env(setting)
+    except (gym.error.Error, TypeError) as error:  # unknown id, bad keyword arguments
+        raise ValueError(f"--env {setting.env_id}: {error}") from None
+    try:
+        for space in (probe.observation_space, probe.action_space):
+            if not isinstance(space, gym.spaces.Discrete):
+                raise ValueError(f"--env {setting.env_id}: needs Discrete spaces, has {space}")
+    finally:
+        probe.close()
+
+
 def compare(
     setting: Setting,
     agents: list[str],
@@ -366,13 +385,12 @@ def compare(
     """Run every learner on every seed; the JSON document of the comparison.
 
     ``on_seed`` gets the document so far after each finished seed (the learners done, and the
-    seeds done of the current one), so a long run can be saved as it goes and stopped at any
-    time with every finished seed kept.
+    seeds done of the current one; ``"complete"`` false), so a long run can be saved as it
+    goes and stopped at any time with every finished seed kept. The returned document has
+    ``"complete"`` true.
     """
+    check_env(setting)
     probe = make_env(setting)
-    for space in (probe.observation_space, probe.action_space):
-        if not isinstance(space, gym.spaces.Discrete):
-            raise ValueError(f"{setting.env_id} needs Discrete spaces, has {space}")
     mdp = tabular_mdp(probe, setting.max_steps) if hasattr(probe.unwrapped, "P") else None
     optimum = optimal_score(mdp) if mdp is not None else setting.optimal
     bounds = score_range(mdp) if mdp is not None else None
@@ -399,6 +417,7 @@ def compare(
         "final_fraction": FINAL_FRACTION,
         "settings_note": setting.note,
         "learners": learners,
+        "complete": False,
     }
     for name in agents:
         runs: list[dict[str, Any]] = []
@@ -414,6 +433,7 @@ def compare(
             if on_seed is not None:
                 on_seed(result)
     progress.close()
+    result["complete"] = True
     return result
 
 
@@ -511,49 +531,75 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--report",
         action="store_true",
-        help="then rewrite bench/REPORT.md from every result in --out "
-        "(alone, without --env: only rewrite it)",
+        help="then write OUT/REPORT.md from every result in --out "
+        "(alone, without --env: only write it)",
     )
     args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    if args.env is not None:
-        agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    if args.env is None and not args.report:
+        parser.error("give --env (and optionally --report), or --report alone")
+    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    try:
+        unknown = [a for a in agents if a not in LEARNERS]
+        if unknown:
+            raise ValueError(
+                f"--agents: unknown learner {unknown[0]!r}; known: {', '.join(LEARNERS)}"
+            )
         try:
-            unknown = [a for a in agents if a not in LEARNERS]
-            if unknown:
-                raise ValueError(f"unknown learner {unknown[0]!r}; known: {', '.join(LEARNERS)}")
             env_kwargs = json.loads(args.env_kwargs)
-            defaults = None if env_kwargs else ENV_SETTINGS.get(args.env)
-            params = learner_params(agents, args.param, defaults.params if defaults else ())
-            setting = _setting(args, env_kwargs, defaults)
-        except (ValueError, json.JSONDecodeError) as error:
-            parser.error(str(error))
+        except json.JSONDecodeError as error:
+            raise ValueError(f"--env-kwargs: {error}") from None
+        for option, value in (("--seeds", args.seeds), ("--episodes", args.episodes),
+                              ("--rollouts", args.rollouts), ("--max-steps", args.max_steps),
+                              ("--eval-every", args.eval_every)):
+            if value is not None:
+                check_at_least(option, value, 1)
+        check_at_least("--first-seed", args.first_seed, 0)
+        defaults = None if env_kwargs else ENV_SETTINGS.get(args.env or "")
+        params = learner_params(agents, args.param, defaults.params if defaults else ())
+        setting = _setting(args, env_kwargs, defaults)
+        if args.env is not None:
+            check_env(setting)
+        writable_dir("--out", args.out)
+    except ValueError as error:
+        return refuse(parser.prog, error)
+    if args.env is not None:
         name = (
             slug(args.env, env_kwargs)
             + (f"_{args.tag}" if args.tag else "")
             + (f"{PART}{args.part}" if args.part else "")
         )
         path = args.out / f"{name}.json"
+        for stale in (path, path.with_suffix(".png")):
+            stale.unlink(missing_ok=True)  # this comparison's results only
 
         def save(result: dict[str, Any]) -> None:
-            partial = path.with_suffix(".json.partial")
-            partial.write_text(json.dumps({**result, "tag": args.tag}) + "\n")
-            partial.replace(path)  # a reader never sees half a file
+            write_atomically(path, (json.dumps({**result, "tag": args.tag}) + "\n").encode())
 
-        result = compare(setting, agents, params, save)
+        try:
+            result = compare(setting, agents, params, save)
+        except KeyboardInterrupt:
+            print(f"\nsspql bench compare: interrupted; {saved_runs(path)} finished runs kept "
+                  f"in {path}", file=sys.stderr)
+            return 130
         result["tag"] = args.tag
+        save(result)
         plot(result, args.out / f"{name}.png")
         print("\n".join(summary_lines(result)))
         print(f"wrote {args.out / name}.json and .png")
-    elif not args.report:
-        parser.error("give --env (and optionally --report), or --report alone")
     if args.report:
         try:
-            path = write_report(args.out)
+            path = write_report(args.out, args.out / "REPORT.md")
         except ValueError as error:
-            parser.error(str(error))
+            return refuse(parser.prog, error)
         print(f"wrote {path}")
     return 0
+
+
+def saved_runs(path: Path) -> int:
+    """How many runs (learners and seeds) the result at ``path`` holds (0 if it is missing)."""
+    if not path.exists():
+        return 0
+    return sum(len(entry["runs"]) for entry in json.loads(path.read_text())["learners"].values())
 
 
 def _setting(
@@ -573,8 +619,6 @@ def _setting(
         episodes = 500 if args.episodes is None else args.episodes
         budgets, every = {}, max(1, episodes // 100)
     eval_every = every if args.eval_every is None else args.eval_every
-    if args.seeds < 1 or episodes < 1 or eval_every < 1 or args.first_seed < 0:
-        raise ValueError("--seeds, --episodes and --eval-every must be >= 1, --first-seed >= 0")
     return Setting(
         args.env,
         env_kwargs,

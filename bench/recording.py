@@ -29,8 +29,10 @@ import msgspec
 
 from controller.learning import make_agent
 from controller.recording import task_recording
+from controller.runlog import RunLogWriter
 from controller.task import BoxPushTask, Discretiser, EpisodeEnd, TaskConfig, Transition
 from interfaces.messages import EpisodeStart
+from interfaces.options import refuse, writable_dir
 from interfaces.recording import APP_ID, Recording, init, new_recording_id
 from sim.launch import SimRunConfig, run_sim
 from sim.recording import SimRecorder
@@ -58,9 +60,11 @@ def lockstep_run(
     episode_ticks: int,
     seed: int = 0,
     task_config: TaskConfig | None = None,
+    runlog: RunLogWriter | None = None,
 ) -> LockstepRun:
     """The task in one process, stepping the world once per control tick, recording to
-    ``rec`` (closed at the end: the time to flush is part of the run's wall time)."""
+    ``rec`` (closed at the end: the time to flush is part of the run's wall time) and to
+    ``runlog`` when given (left open: its caller closes it)."""
     discretiser = Discretiser()
     approach = make_agent("sspql", discretiser.n_states, 4, seed=seed,
                           goal_states=discretiser.approach_goal_states())
@@ -69,7 +73,8 @@ def lockstep_run(
     world = World(seed=seed)
     sonar, camera = SonarRing(seed=seed + 2), Camera(seed=seed + 3)
     sim = SimRecorder(rec, world.config)
-    hooks = task_recording(rec, task, sonar_angles=sonar.geometry.angles)
+    hooks = task_recording(rec, task, sonar_angles=sonar.geometry.angles, runlog=runlog)
+    hooks.on_geometry(sonar.geometry)
     run = LockstepRun(ticks, [], [])
 
     def on_step(transition: Transition) -> None:
@@ -97,7 +102,7 @@ def lockstep_run(
         blobs = msgspec.structs.replace(camera.observe(world), **stamp)
         sim.on_tick(world, scan, blobs)
         command = task.tick(odom, blobs, scan)
-        hooks.tick(odom, blobs, scan)
+        hooks.tick(odom, blobs, scan, msgspec.structs.replace(command, **stamp))
         world.step(command.linear, command.angular)
     rec.close()
     run.wall_s = time.perf_counter() - started
@@ -123,7 +128,7 @@ def service_round(directory: Path, sink: str, *, episodes: int, episode_ticks: i
     summary = run_sim(config)
     steps = sum(sum(summary["steps"][name]) for name in ("approach", "turn"))
     return Round(sink, sum(summary["ticks"]), summary["ticks_per_s"], steps,
-                 _size(directory / "recording.rrd"))
+                 _size(Path(summary["run_dir"]) / "recording.rrd"))
 
 
 def inprocess_round(directory: Path, sink: str, *, episodes: int, episode_ticks: int,
@@ -192,6 +197,10 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if min(args.rounds, args.episodes, args.episode_ticks) < 1:
         parser.error("--rounds, --episodes and --episode-ticks must be >= 1")
+    try:
+        writable_dir("--out", args.out)
+    except ValueError as error:
+        return refuse(parser.prog, error)
     result = measure(args.out, mode=args.mode, rounds=args.rounds, episodes=args.episodes,
                      episode_ticks=args.episode_ticks, seed=args.seed)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -1,11 +1,13 @@
-"""``bench/REPORT.md`` from benchmark results: tables, plots, and what they say.
+"""``REPORT.md`` from benchmark results: tables, plots, and what they say.
 
 Reads every ``sspql bench compare`` result (``DIR/*.json`` with a ``learners`` key) and
 ``DIR/planning.json`` from ``sspql bench planning``, draws their plots again next to the report
-(``bench/report/``: :func:`plot` here, which ``bench compare`` also uses, and the planning
+(``report/`` beside it: :func:`plot` here, which ``bench compare`` also uses, and the planning
 benchmark's own), and writes the Markdown. Every sentence about the results is computed from
 the numbers, and says no more than a table or plot of the same report shows, so a rerun with
-other settings rewrites them consistently. Invoked by ``sspql bench compare --report --out DIR``.
+other settings rewrites them consistently. Invoked by ``sspql bench compare --report --out DIR``,
+which writes ``DIR/REPORT.md``; the repository's ``bench/REPORT.md`` and ``bench/report/`` are
+such a report, copied there.
 """
 
 from __future__ import annotations
@@ -21,10 +23,6 @@ import numpy as np
 from bench import planning
 from bench.stats import difference, fmt, interval, wilson
 
-BENCH = Path(__file__).resolve().parent
-REPORT = BENCH / "REPORT.md"
-ASSETS = BENCH / "report"
-
 LEARNER_NOTES = {
     "qlearning": "Watkins' Q-learning, epsilon-greedy (the paper's baseline)",
     "sspql": "the paper: Q + eq. 5 weight x eq. 3 Vssp from one Dijkstra SSP (eqs. 1-3)",
@@ -38,7 +36,7 @@ LEARNER_NOTES = {
 Result = dict[str, Any]
 
 
-def write_report(results_dir: Path, out: Path = REPORT) -> Path:
+def write_report(results_dir: Path, out: Path) -> Path:
     """Write the report from the results in ``results_dir``; returns its path."""
     comparisons = merge_parts(
         (path, data)

@@ -49,6 +49,7 @@ from typing import Any, Literal, Protocol
 
 import msgspec
 
+from controller import outcomes
 from controller.durable import AgentSpec, JournalError, StateError
 from controller.learners import (
     LEARNED_SUBTASKS,
@@ -60,6 +61,9 @@ from controller.learners import (
     open_learners,
 )
 from controller.recording import task_recording
+from controller.runlog import EpisodeRecord
+from controller.runlog import add_arguments as add_runlog_arguments
+from controller.runlog import from_arguments as open_runlog
 from controller.task import (
     BoxPushTask,
     Discretiser,
@@ -78,6 +82,7 @@ from controller.task import (
     Subtask,
     TaskConfig,
     Transition,
+    presets,
 )
 from interfaces.keys import Keys
 from interfaces.messages import (
@@ -107,6 +112,7 @@ from interfaces.node import (
     write_result,
 )
 from interfaces.notify import Notifier, reporting
+from interfaces.options import refuse, writable_dir, writable_parent
 from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.recording import from_arguments as open_recording
 from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
@@ -177,23 +183,6 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
             raise ValueError("ControllerNodeConfig: lockstep needs a simulator (sim = true)")
 
 
-class EpisodeRecord(msgspec.Struct, frozen=True):
-    """One whole-task episode as the controller saw it.
-
-    ``outcome``: "goal" (the truth saw the box in the goal), "task" (the task believed it was
-    done), "limit" (``max_episode_ticks``) or "interrupted" (paused: not a learning result).
-    ``steps``: learning steps of approach and turn; ``ticks``: control ticks per sub-task.
-    """
-
-    episode: int
-    scenario: str
-    outcome: str
-    success: bool
-    steps: dict[str, int]
-    ticks: dict[str, int]
-    wall_s: float
-
-
 class TaskObserver(Protocol):
     """What a recorder (e.g. ``controller.recording.TaskRecording``) gets from the task."""
 
@@ -201,7 +190,12 @@ class TaskObserver(Protocol):
 
     def on_episode(self, end: EpisodeEnd) -> None: ...
 
-    def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None) -> None: ...
+    def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None,
+             command: CmdVel | None = None) -> None: ...
+
+    def on_geometry(self, geometry: SonarGeometry) -> None: ...
+
+    def on_result(self, record: EpisodeRecord) -> None: ...
 
 
 class ControllerResult(msgspec.Struct):
@@ -392,6 +386,8 @@ class Controller:
         """Guard the drives with the sonars of ``geometry`` (the first answer only)."""
         if self.task.executor.guard is None:
             self.task.executor.guard = SonarGuard(geometry, self.config.guard)
+            if self.observer is not None:
+                self.observer.on_geometry(geometry)
             self.node.log.info(
                 "sonar guard on, over a ring of %d sonars (its geometry came after start-up)",
                 len(geometry.angles),
@@ -431,7 +427,7 @@ class Controller:
         self.paused, self.reason = True, reason
         self.task.pause(reason)
         if self.phase == "running":
-            self._finish("interrupted", False, now)
+            self._finish(outcomes.INTERRUPTED, False, now)
         elif self.phase == "starting":
             self.phase = "idle"
         self._stop_motors()
@@ -479,7 +475,9 @@ class Controller:
         self.episode = None
         self.end_reason = outcome
         self.records.append(record)
-        if outcome != "interrupted":
+        if self.observer is not None:
+            self.observer.on_result(record)
+        if outcome != outcomes.INTERRUPTED:
             self.completed += 1
         self.node.log.info(
             "episode %d: %s%s, steps %s, ticks %s",
@@ -510,12 +508,12 @@ class Controller:
         truth = self.latest.get(self.keys.sim_truth) if self.config.sim else None
         in_goal = isinstance(truth, SimTruth) and truth.box_in_goal
         if in_goal:
-            self._end_at(odom, "goal", True, now)
+            self._end_at(odom, outcomes.GOAL, True, now)
             return
         if self.config.max_episode_ticks and self.episode.ticks.total() >= (
             self.config.max_episode_ticks
         ):
-            self._end_at(odom, "limit", False, now)
+            self._end_at(odom, outcomes.LIMIT, False, now)
             return
         blobs = self.latest.get(self.keys.camera_blobs)
         fresh_blobs = None
@@ -528,13 +526,15 @@ class Controller:
         self.episode.ticks[subtask] += 1
         self.ticks += 1
         done = self.task.done
+        answer = None
         if not done:  # answer first: the observer (recording) then overlaps the base's step
-            self._command(msgspec.structs.replace(command, tick=odom.tick, stamp=odom.stamp))
+            answer = msgspec.structs.replace(command, tick=odom.tick, stamp=odom.stamp)
+            self._command(answer)
             self.compute.add(time.monotonic() - now)
         if self.observer is not None:
-            self.observer.tick(odom, fresh_blobs, scan)
+            self.observer.tick(odom, fresh_blobs, scan, answer)
         if done:
-            self._end_at(odom, "task", in_goal or not self.config.sim, now)
+            self._end_at(odom, outcomes.BELIEVED, in_goal or not self.config.sim, now)
             return
         self._publish_state(odom)
 
@@ -692,6 +692,8 @@ def run_controller(
         geometry = fetch_sonar_geometry(node, config.geometry_timeout_s)
         task = make_task(config, learners, geometry)
         controller = Controller(config, node, task, learners, observer(task) if observer else None)
+        if geometry is not None and controller.observer is not None:
+            controller.observer.on_geometry(geometry)
         for key, kind in sensor_subscriptions(config, keys):
             node.subscribe(key, kind)
         node.subscribe(keys.faults, Fault)
@@ -743,6 +745,11 @@ def parse_args(
     parser.add_argument(
         "--drivers", help="comma-separated driver nodes that must be alive (default: sim-base)"
     )
+    parser.add_argument(
+        "--task",
+        choices=presets.TASKS,
+        help="the robot's task (the default) or the paper's (controller/task/presets.py)",
+    )
     parser.add_argument("--learner", help="learner of both sub-tasks (default: sspql)")
     parser.add_argument("--seed", type=int, help="seed of approach's learner, turn's is +1 (0)")
     parser.add_argument("--episodes", type=int, help="episodes to run (default 0: until stopped)")
@@ -753,10 +760,13 @@ def parse_args(
     add_zenoh_arguments(parser)
     parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
     add_recording_arguments(parser)
+    add_runlog_arguments(parser)
     parser.add_argument("--result", default="", help="write the run's result (JSON) here")
     args = parser.parse_args(argv)
     config = base.config if base else ControllerNodeConfig()
     try:
+        if args.task is not None:
+            config = presets.task_config(config, args.task)
         config = msgspec.structs.replace(config, **_overrides(config, args))
     except (ValueError, TypeError) as error:
         parser.error(str(error))
@@ -804,11 +814,23 @@ def main(
     systemd started it (READY once restored and listening, WATCHDOG from the loop, STATUS
     with its state line, STOPPING on the way out)."""
     setup, args = parse_args(argv, base, parents=parents)
+    try:  # every path the run writes, before any work (named as the user gave it)
+        if setup.config.state is not None:
+            option = "--state-dir" if args.state_dir is not None else "state.dir"
+            writable_dir(option, setup.config.state.dir)
+        for option, path in (("--episodes-file", setup.config.episodes_file),
+                             ("--result", args.result)):
+            if path:
+                writable_parent(option, path)
+    except ValueError as error:
+        return refuse("sspql controller", error)
     configure_logging(setup.log_level)
     notifier = Notifier.from_environment()
     hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
-    with notifier, open_recording(args) as recording:
-        observer = functools.partial(task_recording, recording) if recording.enabled else None
+    with notifier, open_recording(args) as recording, open_runlog(args) as runlog:
+        observer = None
+        if recording.enabled or runlog is not None:
+            observer = functools.partial(task_recording, recording, runlog=runlog)
         try:
             result = run_controller(
                 setup.config, setup.zenoh, hooks=hooks, status=notifier.status, observer=observer

@@ -11,7 +11,8 @@ the true pose, so it overlays ``world/truth`` until odometry drifts; ``task/`` a
 - every tick, buffered and sent as columns: the odometry pose as the transform of
   ``world/odometry`` (a static marker and ``/heading``), whose frame ``world/sonar`` (the rays
   that saw something), ``world/camera/fov`` (a static wedge) and ``world/camera/blobs`` are in,
-  so their own geometry is in the robot frame;
+  so their own geometry is in the robot frame; ``world/cmd_vel`` (the command answered:
+  linear m/s and angular rad/s);
 - every ``estimate_period`` of simulated time and at every learning step:
   ``world/estimate/box`` and ``world/estimate/goal`` with ``.../ellipse`` (the ``n_sigma``
   uncertainty ellipses of the Kalman filters);
@@ -19,16 +20,28 @@ the true pose, so it overlays ``world/truth`` until odometry drifts; ``task/`` a
   ``/heading``), ``task/cell`` (the current cell highlighted), ``task/state``,
   ``world/estimate/task_frame``, ``learning/q`` and ``learning/vssp`` (one series per action),
   ``learning/plan`` (the stochastic shortest path through the cells) with
-  ``learning/plan/value`` (its Vssp) and ``learning/plan/cost``, ``learning/episode_steps``
-  (approach and turn steps so far in this task episode);
+  ``learning/plan/value`` (its Vssp) and ``learning/plan/cost``, the same path on the learned
+  graph (``learning/graph/plan``: its first node, the current state, in red),
+  ``learning/episode_steps`` (approach and turn steps so far in this task episode);
 - at episode ends: ``learning/steps/<subtask>``, ``learning/episodes`` (text),
   ``learning/graph/<subtask>`` (the learned transition graph) and
-  ``learning/q_table/<subtask>``;
-- static: ``task/frame``, ``task/box``, ``task/cells`` (all 36), ``task/region_a``;
-  ``task/subtask`` whenever the sub-task changes.
+  ``learning/q_table/<subtask>``; at the end of a whole-task episode ``task/episodes`` (text);
+- static: ``task/frame``, ``task/box``, ``task/cells`` (all 36), ``task/region_a``, the
+  learned graph's grid and the series styles; ``task/subtask`` whenever the sub-task changes.
+
+The learned graph is drawn in a 2D view on :func:`graph_positions`' grid (a column per
+bearing sector, a row per ring, each state at its heading on a clock face in its cell), with
+the cells as boxes and their headings as labels: in the task frame's metres the states of a
+cell lie centimetres apart and pile up into one spot, and a graph view draws every label
+(and a box per entity) over the nodes. Entities: ``learning/graph/<subtask>`` (the states)
+and ``.../edges`` (arrows), ``learning/graph/plan`` and ``.../path``, static
+``learning/graph/cells``, ``learning/graph/region_a`` and ``learning/graph/axes``.
 
 A plan is a fresh path of bounded length each step (never a growing one), and the graph and Q
 tables, which grow with what was learned, are logged only at episode ends.
+
+:class:`Recorder` is what :class:`TaskRecording` feeds; :class:`Recorders` feeds several
+(this Rerun recorder and the run log's ``controller.runlog.RunRecorder``) from one hook.
 """
 
 from __future__ import annotations
@@ -41,10 +54,11 @@ import numpy as np
 import numpy.typing as npt
 
 from controller.durable import DurableLearner
+from controller.runlog import EpisodeRecord, RunLogWriter, RunRecorder, moments
 from controller.task.behaviour import BoxPushTask, EpisodeEnd, Subtask, Transition
 from controller.task.discretiser import N_HEADINGS, N_SECTORS, REGION_A_SECTORS, Discretiser
 from controller.task.primitives import Primitive
-from interfaces.messages import N_SONARS, BlobList, Odometry, SonarScan
+from interfaces.messages import N_SONARS, BlobList, CmdVel, Odometry, SonarGeometry, SonarScan
 from interfaces.recording import Recording, Stamp, planar, yaw_quaternions
 
 ACTION_NAMES = [primitive.name.lower() for primitive in Primitive]
@@ -88,6 +102,24 @@ DEFAULT_SONAR_ANGLES = tuple(2.0 * math.pi * i / N_SONARS for i in range(N_SONAR
 CAMERA_DRAW_RANGE = 4.0
 """How far (m) the camera's view wedge is drawn when the caller does not say."""
 
+GRAPH_CELL = (100.0, 150.0)
+"""Width and height (units of the graph's 2D view, +y down) of a position cell in its grid."""
+
+GRAPH_CLOCK = 42.0
+"""Radius of the clock face on which a cell's states sit by heading (same units)."""
+
+GRAPH_NODE_RADIUS = 4.0
+"""Radius of a learned state (same units); the plan's are larger."""
+
+GRAPH_COLOURS = {"approach": (90, 90, 90), "turn": (230, 140, 30)}
+"""Colours of the learned states and transitions of each sub-task."""
+
+GRAPH_EDGE_ALPHA = 150
+"""Opacity of the learned transitions' arrows, so crossing ones stay legible."""
+
+STEPS_COLOURS = {"approach": (40, 110, 230), "turn": (230, 140, 30)}
+"""Colours of each sub-task's learning curve (``learning/steps/<subtask>``)."""
+
 HEADING_OFFSET = 0.06
 """A state is drawn this far (m) from its cell centre, towards its heading, so the states of
 one cell (and the path through them) stay apart."""
@@ -104,6 +136,45 @@ class PointEstimate(Protocol):
 
     @property
     def covariance(self) -> np.ndarray: ...
+
+
+class Recorder(Protocol):
+    """What :class:`TaskRecording` records into: one method per kind of row, each stamped.
+    Units as in :class:`ControllerRecorder`, whose methods say what each is."""
+
+    @property
+    def enabled(self) -> bool: ...
+
+    def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None,
+             command: CmdVel | None = None) -> None: ...
+
+    def estimates(self, at: Stamp, box: Any, goal: Any) -> None: ...
+
+    def subtask(self, at: Stamp, subtask: str) -> None: ...
+
+    def transition(self, at: Stamp, subtask: str, s: int, a: int, r: float, s_next: int,
+                   terminated: bool) -> None: ...
+
+    def episode_steps(self, at: Stamp, approach: int, turn: int) -> None: ...
+
+    def task_state(self, at: Stamp, state: int, pose: tuple[float, float, float]) -> None: ...
+
+    def task_frame(self, at: Stamp, box: tuple[float, float], goal: tuple[float, float]
+                   ) -> None: ...
+
+    def values(self, at: Stamp, q: Sequence[float], vssp: Sequence[float]) -> None: ...
+
+    def plan(self, at: Stamp, path: Sequence[int], value: float, cost: float) -> None: ...
+
+    def episode_end(self, at: Stamp, subtask: str, steps: int, ticks: int, outcome: str, *,
+                    learned: bool) -> None: ...
+
+    def model(self, at: Stamp, subtask: str, state: npt.ArrayLike, next_state: npt.ArrayLike,
+              q_table: npt.ArrayLike) -> None: ...
+
+    def geometry(self, at: Stamp, geometry: SonarGeometry) -> None: ...
+
+    def result(self, at: Stamp, record: EpisodeRecord) -> None: ...
 
 
 class ControllerRecorder:
@@ -142,6 +213,7 @@ class ControllerRecorder:
         self._subtask = ""
         self._outlines = cell_outlines(self.discretiser)
         self._positions = state_positions(self.discretiser)
+        self._graph_positions = graph_positions(self.discretiser)
         channel = recording.channel
         self._ticks = channel(self._render_ticks)
         self._estimates = channel(self._render_estimates)
@@ -161,18 +233,33 @@ class ControllerRecorder:
 
     # -- every tick ------------------------------------------------------------------------------
 
-    def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None
-             ) -> None:
-        """One control tick: the odometry pose, the sonar rays that saw something and the
-        camera's blobs (a missing scan or frame draws none). The messages themselves are
-        buffered (they are immutable): all the geometry is computed, vectorised, at flush."""
-        self._ticks.append(at, (odom, scan, blobs))
+    def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None,
+             command: CmdVel | None = None) -> None:
+        """One control tick: the odometry pose, the sonar rays that saw something, the
+        camera's blobs and the command answered (a missing scan, frame or command draws
+        none). The messages themselves are buffered (they are immutable): all the geometry
+        is computed, vectorised, at flush."""
+        self._ticks.append(at, (odom, scan, blobs, command))
+
+    def geometry(self, at: Stamp, geometry: SonarGeometry) -> None:
+        """The sonar ring as its driver describes it: rays are drawn at its angles from now
+        on (and for the ticks still buffered)."""
+        self._sonar_angles = np.asarray(geometry.angles, dtype=np.float64)
+
+    def result(self, at: Stamp, record: EpisodeRecord) -> None:
+        """A whole-task episode ended: one line of ``task/episodes``."""
+        if not self._rec.enabled:
+            return
+        text = (f"episode {record.episode} ({record.scenario or 'no scenario'}): "
+                f"{record.outcome}{', box in goal' if record.success else ''}; learning steps "
+                f"{record.steps}, ticks {sum(record.ticks.values())}")
+        self._rec.log("task/episodes", at, lambda: [self._rec.sdk.TextLog(text)])
 
     def estimates(self, at: Stamp, box: PointEstimate | None, goal: PointEstimate | None) -> None:
         """The filtered box and goal positions with their covariances (None: not seen yet,
         nothing drawn). Shown until the next call: callers may sample it less than every tick."""
         if self._rec.enabled:
-            self._estimates.append(at, (_moments(box), _moments(goal)))
+            self._estimates.append(at, (moments(box), moments(goal)))
 
     # -- every learning step -----------------------------------------------------------------
 
@@ -246,22 +333,30 @@ class ControllerRecorder:
             return
         edges = np.stack([np.asarray(state), np.asarray(next_state)], axis=1)
         table = np.array(q_table, dtype=np.float32)
-        self._rec.log(f"learning/graph/{subtask}", at, lambda: self._graph(edges))
+        path = f"learning/graph/{subtask}"
+        self._rec.log(path, at, lambda: self._graph_nodes(subtask, edges))
+        self._rec.log(f"{path}/edges", at, lambda: self._graph_arrows(subtask, edges))
         self._rec.log(f"learning/q_table/{subtask}", at, lambda: [
             self._rec.sdk.Tensor(table, dim_names=("state", "action"))])
 
-    def _graph(self, edges: np.ndarray) -> list[Any]:
-        """GraphNodes at the states' task-frame points and the distinct directed edges."""
-        rr = self._rec.sdk
-        pairs = np.unique(edges, axis=0)
-        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-        nodes = np.unique(pairs)
-        # The graph view draws +y downwards: mirror y so it matches the task view.
-        positions = self._positions[nodes] * (1.0, -1.0)
-        return [
-            rr.GraphNodes([str(n) for n in nodes], positions=positions),
-            rr.GraphEdges([(str(a), str(b)) for a, b in pairs], graph_type="directed"),
-        ]
+    def _graph_nodes(self, subtask: str, edges: np.ndarray) -> list[Any]:
+        """The states of the learned transitions, on the layout grid."""
+        nodes = np.unique(distinct_moves(edges))
+        return [self._rec.sdk.Points2D(
+            self._graph_positions[nodes], radii=GRAPH_NODE_RADIUS,
+            colors=GRAPH_COLOURS.get(subtask, CELL_COLOUR), labels=[f"s={n}" for n in nodes],
+            show_labels=False, draw_order=3.0)]
+
+    def _graph_arrows(self, subtask: str, edges: np.ndarray) -> list[Any]:
+        """The distinct learned transitions as arrows from state to state, shortened at both
+        ends so the heads are not hidden under the nodes."""
+        pairs = distinct_moves(edges)
+        start, end = self._graph_positions[pairs[:, 0]], self._graph_positions[pairs[:, 1]]
+        along = end - start
+        gap = along / np.linalg.norm(along, axis=1, keepdims=True) * 1.5 * GRAPH_NODE_RADIUS
+        colour = (*GRAPH_COLOURS.get(subtask, CELL_COLOUR), GRAPH_EDGE_ALPHA)
+        return [self._rec.sdk.Arrows2D(origins=start + gap, vectors=along - 2 * gap, radii=0.8,
+                                       colors=colour, draw_order=2.0)]
 
     # -- rendering -----------------------------------------------------------------------------
 
@@ -306,19 +401,61 @@ class ControllerRecorder:
         for path in ("learning/q", "learning/vssp"):
             static(path, rr.SeriesLines(names=ACTION_NAMES))
         static("learning/episode_steps", rr.SeriesLines(names=[str(s) for s in LEARNED]))
+        for subtask in LEARNED:
+            name, colour = str(subtask), STEPS_COLOURS[str(subtask)]
+            static(f"learning/steps/{name}", rr.SeriesLines(names=name, colors=colour),
+                   rr.SeriesPoints(names=name, colors=colour, marker_sizes=3.0))
+        static("world/cmd_vel", rr.SeriesLines(names=["linear (m/s)", "angular (rad/s)"]))
+        self._log_graph_grid(rr)
+
+    def _log_graph_grid(self, rr: Any) -> None:
+        """The learned graph's grid: a box per position cell (region A's in green) and the
+        headings of its columns (bearing from the box) and rows (distance rings), short
+        enough to stay apart over cells some 60 pixels wide."""
+        static = self._rec.static
+        width, height = GRAPH_CELL
+        rings = self.discretiser.n_rings
+        corners = [(sector * width, ring * height) for ring in range(rings)
+                   for sector in range(N_SECTORS)]
+        static("learning/graph/cells", rr.Boxes2D(
+            mins=corners, sizes=[GRAPH_CELL] * len(corners), colors=CELL_COLOUR, radii=0.6,
+            draw_order=1.0))
+        static("learning/graph/region_a", rr.Boxes2D(
+            mins=[(sector * width, 0.0) for sector in REGION_A_SECTORS],
+            sizes=[GRAPH_CELL] * len(REGION_A_SECTORS), colors=REGION_A_COLOUR, radii=1.2,
+            draw_order=1.5))
+        bounds = [0.0, *self.discretiser.config.ring_bounds]
+        distances = [f"< {bounds[1]:g} m", *(f"{a:g}-{b:g} m" for a, b in zip(
+            bounds[1:], bounds[2:], strict=False)), f"> {bounds[-1]:g} m"]
+        step = 360 // N_SECTORS
+        bearings = [f"{k * step}-{(k + 1) * step}°" for k in range(N_SECTORS)]
+        positions = [*(((k + 0.5) * width, -0.15 * height) for k in range(N_SECTORS)),
+                     *((-0.5 * width, (r + 0.5) * height) for r in range(rings))]
+        static("learning/graph/axes", rr.Points2D(
+            positions, radii=0.5, colors=CELL_COLOUR, labels=[*bearings, *distances],
+            show_labels=True))
+        static("learning/graph/plan/path", rr.LineStrips2D.from_fields(
+            radii=2.0, colors=PLAN_COLOUR, draw_order=4.0))
+        static("learning/graph/plan", rr.Points2D.from_fields(draw_order=5.0, show_labels=False))
 
     def _render_ticks(
-        self, rows: list[tuple[Odometry, SonarScan | None, BlobList | None]]
+        self, rows: list[tuple[Odometry, SonarScan | None, BlobList | None, CmdVel | None]]
     ) -> list[tuple[str, Any]]:
         rr = self._rec.sdk
-        x, y, theta = np.asarray([(o.x, o.y, o.theta) for o, _, _ in rows], dtype=np.float64).T
+        x, y, theta = np.asarray([(r[0].x, r[0].y, r[0].theta) for r in rows],
+                                 dtype=np.float64).T
         # The odometry pose is the transform of world/odometry, whose frame the robot-mounted
         # entities are in: their own geometry (rays, view wedge, blobs) is static or small.
         pose = rr.Transform3D.columns(translation=planar(x, y), quaternion=yaw_quaternions(theta))
+        commands = [r[3] for r in rows]
+        velocities = np.asarray([(c.linear, c.angular) for c in commands if c is not None],
+                                dtype=np.float64).reshape(-1, 2)
+        answered = [0 if c is None else 2 for c in commands]
         return [
             ("world/odometry", pose),
-            ("world/sonar", self._sonar_columns(rr, [scan for _, scan, _ in rows])),
-            ("world/camera/blobs", self._blob_columns(rr, [blobs for _, _, blobs in rows])),
+            ("world/sonar", self._sonar_columns(rr, [r[1] for r in rows])),
+            ("world/camera/blobs", self._blob_columns(rr, [r[2] for r in rows])),
+            ("world/cmd_vel", rr.Scalars.columns(scalars=velocities.ravel()).partition(answered)),
         ]
 
     def _sonar_columns(self, rr: Any, scans: list[SonarScan | None]) -> Any:
@@ -452,6 +589,28 @@ class ControllerRecorder:
              rr.LineStrips3D.columns(strips=strips, labels=labels).partition(lengths)),
             ("learning/plan/value", rr.Scalars.columns(scalars=value)),
             ("learning/plan/cost", rr.Scalars.columns(scalars=cost)),
+            *self._plan_graph_columns(rr, [row[0] for row in rows]),
+        ]
+
+    def _plan_graph_columns(
+        self, rr: Any, paths: list[tuple[int, ...]]
+    ) -> list[tuple[str, Any]]:
+        """Each plan on the learned graph's grid: its states (the first, the current state,
+        larger and red) and the path through them."""
+        states = np.asarray([s for path in paths for s in path], dtype=np.int64)
+        offsets = np.cumsum([0, *map(len, paths)])[:-1]
+        first = np.zeros(len(states), dtype=bool)
+        first[[offset for offset, path in zip(offsets, paths, strict=True) if path]] = True
+        colours = np.where(first[:, None], HIGHLIGHT_COLOUR, PLAN_COLOUR).astype(np.uint8)
+        radii = np.where(first, 2.5 * GRAPH_NODE_RADIUS, 1.5 * GRAPH_NODE_RADIUS)
+        lengths = [len(path) for path in paths]
+        strips = [self._graph_positions[list(path)] for path in paths if path]
+        return [
+            ("learning/graph/plan", rr.Points2D.columns(
+                positions=self._graph_positions[states], colors=colours, radii=radii,
+                labels=[f"s={s}" for s in states]).partition(lengths)),
+            ("learning/graph/plan/path", rr.LineStrips2D.columns(strips=strips).partition(
+                [1 if path else 0 for path in paths])),
         ]
 
 
@@ -498,6 +657,29 @@ def state_positions(discretiser: Discretiser) -> np.ndarray:
     return positions
 
 
+def distinct_moves(edges: np.ndarray) -> np.ndarray:
+    """The distinct ``(state, next_state)`` rows of ``edges`` that change the state."""
+    pairs = np.unique(edges, axis=0)
+    return pairs[pairs[:, 0] != pairs[:, 1]]
+
+
+def graph_positions(discretiser: Discretiser) -> np.ndarray:
+    """(states, 2) places (2D view units, +y down) of each full state id in the learned
+    graph's grid: column = bearing sector, row = ring (nearest the box on top), and within
+    the cell a point on a clock face at the state's heading (counter-clockwise from +x, which
+    points to the right)."""
+    width, height = GRAPH_CELL
+    positions = np.empty((discretiser.n_states, 2))
+    for state in range(discretiser.n_states):
+        ring, sector, heading = discretiser.parts(state)
+        facing = heading * 2.0 * np.pi / N_HEADINGS
+        positions[state] = (
+            (sector + 0.5) * width + GRAPH_CLOCK * np.cos(facing),
+            (ring + 0.5) * height - GRAPH_CLOCK * np.sin(facing),
+        )
+    return positions
+
+
 # -- feeding the recorder from a running task -------------------------------------------------
 
 
@@ -513,7 +695,7 @@ class TaskRecording:
     """
 
     def __init__(
-        self, recorder: ControllerRecorder, task: BoxPushTask, *, estimate_period: float = 0.5
+        self, recorder: Recorder, task: BoxPushTask, *, estimate_period: float = 0.5
     ) -> None:
         if not estimate_period >= 0.0:
             raise ValueError(f"estimate_period must be >= 0 s, got {estimate_period}")
@@ -525,6 +707,9 @@ class TaskRecording:
         self.step = 0
         self._events: list[tuple[int, Transition | EpisodeEnd]] = []
         self._estimated_at = -math.inf
+        self._at = Stamp(0.0, 0, task.episode)
+        """The latest tick's stamp: what node-level events (geometry, results) are stamped
+        with."""
         self._episode = task.episode
         self._episode_steps = dict.fromkeys(LEARNED, 0)
 
@@ -539,15 +724,27 @@ class TaskRecording:
         if self.recorder.enabled and end.outcome != "interrupted":
             self._events.append((self.step, end))
 
-    def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None) -> None:
-        """Record this tick's sensors and beliefs, then the steps and episodes it finished."""
+    def on_geometry(self, geometry: SonarGeometry) -> None:
+        """The sonar ring's geometry, when the controller learns it (at start-up or later)."""
+        if self.recorder.enabled:
+            self.recorder.geometry(self._at, geometry)
+
+    def on_result(self, record: EpisodeRecord) -> None:
+        """A whole-task episode ended (the controller's record of it)."""
+        if self.recorder.enabled:
+            self.recorder.result(self._at, record)
+
+    def tick(self, odom: Odometry, blobs: BlobList | None, sonar: SonarScan | None,
+             command: CmdVel | None = None) -> None:
+        """Record this tick's sensors, command and beliefs, then the steps and episodes it
+        finished (``command`` None: the tick was not answered)."""
         recorder = self.recorder
         if not recorder.enabled:
             return
         task = self.task
-        at = Stamp(odom.stamp, self.step, task.episode)
+        at = self._at = Stamp(odom.stamp, self.step, task.episode)
         recorder.subtask(at, task.subtask)  # a StrEnum: compared and shown as its name
-        recorder.tick(at, odom, sonar, blobs)
+        recorder.tick(at, odom, sonar, blobs, command)
         events, self._events = self._events, []
         if events or odom.stamp - self._estimated_at >= self.estimate_period - TIME_TOLERANCE:
             self._estimated_at = odom.stamp
@@ -604,33 +801,108 @@ class TaskRecording:
         """Full state ids (0..431) of the sub-task's own state ids (an int or an array)."""
         if subtask is not Subtask.TURN:
             return local
-        turn_state = self.recorder.discretiser.turn_state
+        turn_state = self.task.discretiser.turn_state
         if isinstance(local, np.ndarray):
             return np.asarray([turn_state(int(s)) for s in local], dtype=np.int64)
         return turn_state(int(local))
 
 
-def _moments(estimate: PointEstimate | None) -> tuple[float, ...] | None:
-    """(x, y, var_x, cov_xy, var_y) of an estimate, or None."""
-    if estimate is None:
-        return None
-    a, b, _, d = estimate.covariance.ravel().tolist()
-    return (estimate.x, estimate.y, a, b, d)
+class Recorders:
+    """Several recorders fed by one :class:`TaskRecording`, enabled when any is (each does
+    nothing with what it gets while it is disabled itself)."""
+
+    def __init__(self, *recorders: Recorder) -> None:
+        self._all = recorders
+
+    @property
+    def enabled(self) -> bool:
+        return any(r.enabled for r in self._all)
+
+    def _each(self) -> tuple[Recorder, ...]:
+        return self._all
+
+    def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None,
+             command: CmdVel | None = None) -> None:
+        for r in self._each():
+            r.tick(at, odom, scan, blobs, command)
+
+    def estimates(self, at: Stamp, box: Any, goal: Any) -> None:
+        for r in self._each():
+            r.estimates(at, box, goal)
+
+    def subtask(self, at: Stamp, subtask: str) -> None:
+        for r in self._each():
+            r.subtask(at, subtask)
+
+    def transition(self, at: Stamp, subtask: str, s: int, a: int, r: float, s_next: int,
+                   terminated: bool) -> None:
+        for rec in self._each():
+            rec.transition(at, subtask, s, a, r, s_next, terminated)
+
+    def episode_steps(self, at: Stamp, approach: int, turn: int) -> None:
+        for r in self._each():
+            r.episode_steps(at, approach, turn)
+
+    def task_state(self, at: Stamp, state: int, pose: tuple[float, float, float]) -> None:
+        for r in self._each():
+            r.task_state(at, state, pose)
+
+    def task_frame(self, at: Stamp, box: tuple[float, float], goal: tuple[float, float]
+                   ) -> None:
+        for r in self._each():
+            r.task_frame(at, box, goal)
+
+    def values(self, at: Stamp, q: Sequence[float], vssp: Sequence[float]) -> None:
+        for r in self._each():
+            r.values(at, q, vssp)
+
+    def plan(self, at: Stamp, path: Sequence[int], value: float, cost: float) -> None:
+        for r in self._each():
+            r.plan(at, path, value, cost)
+
+    def episode_end(self, at: Stamp, subtask: str, steps: int, ticks: int, outcome: str, *,
+                    learned: bool) -> None:
+        for r in self._each():
+            r.episode_end(at, subtask, steps, ticks, outcome, learned=learned)
+
+    def model(self, at: Stamp, subtask: str, state: npt.ArrayLike, next_state: npt.ArrayLike,
+              q_table: npt.ArrayLike) -> None:
+        for r in self._each():
+            r.model(at, subtask, state, next_state, q_table)
+
+    def geometry(self, at: Stamp, geometry: SonarGeometry) -> None:
+        for r in self._each():
+            r.geometry(at, geometry)
+
+    def result(self, at: Stamp, record: EpisodeRecord) -> None:
+        for r in self._each():
+            r.result(at, record)
 
 
 def task_recording(
-    recording: Recording, task: BoxPushTask, *, sonar_angles: Sequence[float] | None = None
+    recording: Recording,
+    task: BoxPushTask,
+    *,
+    sonar_angles: Sequence[float] | None = None,
+    runlog: RunLogWriter | None = None,
 ) -> TaskRecording:
-    """The recorder of a controller running ``task``: camera view, robot and box sizes from
-    the task's perception model, its discretiser's cells; the default sonar ring unless
-    ``sonar_angles`` (rad, e.g. the base's ``SonarGeometry.angles``) says otherwise."""
+    """The recorder of a controller running ``task``, into the Rerun ``recording`` and the
+    ``runlog`` (when given): camera view, robot and box sizes from the task's perception
+    model, its discretiser's cells; the default sonar ring unless ``sonar_angles`` (rad, e.g.
+    the base's ``SonarGeometry.angles``) says otherwise, until ``on_geometry`` tells."""
     model = task.perception.config
-    recorder = ControllerRecorder(
-        recording,
-        task.discretiser,
-        sonar_angles=DEFAULT_SONAR_ANGLES if sonar_angles is None else sonar_angles,
-        camera_fov=model.fov,
-        robot_radius=model.robot_radius,
-        box_side=model.box_side,
-    )
-    return TaskRecording(recorder, task)
+    recorders: list[Recorder] = []
+    if recording.enabled or runlog is None:
+        recorders.append(ControllerRecorder(
+            recording,
+            task.discretiser,
+            sonar_angles=DEFAULT_SONAR_ANGLES if sonar_angles is None else sonar_angles,
+            camera_fov=model.fov,
+            robot_radius=model.robot_radius,
+            box_side=model.box_side,
+        ))
+    if runlog is not None:
+        recorders.append(RunRecorder(
+            runlog, state_positions(task.discretiser), mount_radius=model.robot_radius,
+            camera_fov=model.fov))
+    return TaskRecording(recorders[0] if len(recorders) == 1 else Recorders(*recorders), task)

@@ -12,7 +12,10 @@ configuration files and ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``). On t
 SocketCAN and python-can's ``virtual`` bus stays inside one process, so the ODrive emulator
 plays a USB-CAN adapter instead: it speaks the SLCAN ASCII protocol on a pseudo-terminal and
 this driver opens ``interface = "slcan"``, ``channel = "<pty slave path>"`` with
-``options = {sleep_after_open = 0}`` (a pty needs no USB settle time).
+``options = {sleep_after_open = 0}`` (a pty needs no USB settle time). A serial adapter's
+channel may be a udev link (``/dev/serial/by-id/...``): it is followed afresh each time the
+bus is (re)opened, and slcan writes count as failed only when bytes were left unsent
+(:mod:`drivers.slcan`).
 
 Safety, whatever the controller does:
 - speed limits (body and per motor) and acceleration limits on every command;
@@ -29,17 +32,21 @@ Safety, whatever the controller does:
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import can
 import msgspec
+from can.interfaces import VALID_INTERFACES
 
+from drivers.devices import device_node
 from drivers.kinematics import DiffDrive, DiffDriveConfig, OdometryIntegrator
 from drivers.odrive import (
     AXIS_ERROR_ESTOP_REQUESTED,
@@ -52,38 +59,104 @@ from drivers.odrive import (
     MalformedFrame,
     UnknownFrame,
 )
-from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, serve
+from drivers.runner import (
+    Device,
+    apply_overrides,
+    driver_arguments,
+    load_setup,
+    resolve_path,
+    serve,
+)
+from drivers.slcan import SlcanBus
 from interfaces.keys import Keys
 from interfaces.messages import CmdVel, EStop, Fault, Odometry
 from interfaces.node import DropLog, Event, Node, Received
 from interfaces.safety import Deadman
-from interfaces.validation import check_fields_positive
+from interfaces.validation import check_fields_positive, check_range
 
 log = logging.getLogger(__name__)
 
 BusOption = str | int | float | bool
 
+SEND_TIMEOUT_S = 0.05
+"""Longest a frame may wait for room in the adapter (s); a send that is not out by then is
+counted as failed."""
+
 _BUS_ERRORS = (can.CanError, ValueError, LookupError, OSError)
 """What python-can buses raise on a failing adapter or a garbled line: counted, never fatal."""
 
+SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
+"""python-can interfaces whose channel is a serial device path."""
+
+MAX_BITRATE = 1_000_000
+"""Classic CAN's highest bit rate (bit/s)."""
+
 
 class CanBusConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """python-can bus parameters; ``options`` are passed to ``can.Bus`` as keyword arguments."""
+    """python-can bus parameters; ``options`` are passed to ``can.Bus`` as keyword arguments.
+
+    ``interface``: one of python-can's (``can.interfaces.VALID_INTERFACES``); ``bitrate`` in
+    bit/s, 0 (like an empty ``interface`` or ``channel``) leaves it to python-can's
+    configuration.
+    """
 
     interface: str = "socketcan"
     channel: str = "can0"
     bitrate: int = 500_000
     options: dict[str, BusOption] = {}
 
+    def __post_init__(self) -> None:
+        if self.interface and self.interface not in VALID_INTERFACES:
+            raise ValueError(
+                f"CanBusConfig.interface {self.interface!r} is not a python-can interface "
+                f"(expected one of: {', '.join(sorted(VALID_INTERFACES))})"
+            )
+        check_range("CanBusConfig.bitrate", self.bitrate, 0, MAX_BITRATE)
+
     def open(self) -> can.BusABC:
-        """Open the bus through python-can (its config files fill what is left empty here)."""
-        kwargs: dict[str, object] = {
+        """Open the bus through python-can (its config files fill what is left empty here).
+
+        A serial adapter's channel is followed to its device node now, at each open
+        (:func:`drivers.devices.device_node`: a ``/dev/serial/by-id/...`` link may point at
+        another node after a replug); ``slcan`` opens :class:`drivers.slcan.SlcanBus`.
+        SocketCAN's "[Errno 97] Address family not supported" is re-raised saying what it
+        means: this machine's kernel has no SocketCAN.
+        """
+        given: dict[str, object] = {
             "interface": self.interface or None,
             "channel": self.channel or None,
             "bitrate": self.bitrate or None,
             **self.options,
         }
-        return can.Bus(**kwargs)  # type: ignore[arg-type]
+        present = {key: value for key, value in given.items() if value is not None}
+        config = dict(can.util.load_config(config=present))
+        interface = config.pop("interface")
+        if interface in SERIAL_INTERFACES and config.get("channel"):
+            config["channel"] = _serial_channel(str(config["channel"]))
+        if interface == "slcan":
+            return SlcanBus(**config)
+        try:
+            return can.Bus(interface=interface, ignore_config=True, **config)
+        except OSError as error:
+            if error.errno != errno.EAFNOSUPPORT:
+                raise
+            raise OSError(
+                error.errno,
+                f"{error.strerror}: SocketCAN is absent on this machine (no CAN support in its "
+                f"kernel: load the can and can_raw modules, or choose another python-can "
+                f"interface than {interface!r} in bus.interface)",
+            ) from error
+
+
+SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
+"""python-can interfaces whose channel is a serial device path."""
+
+
+def _serial_channel(channel: str) -> str:
+    """A serial channel with its device path followed to today's node (python-can's
+    ``PATH@BAUD`` form keeps its baud rate)."""
+    path, at, baud = channel.partition("@")
+    return device_node(path) + at + baud
 
 
 class LimitsConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -113,7 +186,7 @@ class SafetyConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 class CanBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Everything the CAN base driver needs; ``dbc`` empty means the repository's DBC.
+    """Everything the CAN base driver needs; ``dbc`` empty means the DBC shipped in this package.
 
     ``bus_reset_s``: bus errors with no frame received for this long reopen the bus.
     """
@@ -138,6 +211,26 @@ class CanBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("CanBaseConfig.left_node and right_node must differ")
         if not (self.control_rate > 0 and self.odometry_rate > 0):
             raise ValueError("CanBaseConfig rates must be positive")
+
+    def hardware(self) -> Device | None:
+        """The local device the bus opens, if it has one: a SocketCAN network interface or a
+        serial adapter's tty (None for virtual, network and vendor-library buses)."""
+        interface, channel = self.bus.interface, self.bus.channel
+        if not channel:
+            return None
+        if interface == "socketcan":
+            return Device(f"CAN interface {channel}", f"/sys/class/net/{channel}")
+        if interface in SERIAL_INTERFACES:
+            return Device(f"CAN adapter ({interface}) {channel}", channel)
+        return None
+
+    def resolved(self, base: Path) -> CanBaseConfig:
+        """This config with its paths (a serial adapter's channel, the DBC) relative to
+        ``base``, the deployment file's folder (see :func:`~drivers.runner.resolve_path`)."""
+        bus = self.bus
+        if bus.interface in SERIAL_INTERFACES:  # the channel is a device path
+            bus = msgspec.structs.replace(bus, channel=resolve_path(bus.channel, base))
+        return msgspec.structs.replace(self, bus=bus, dbc=resolve_path(self.dbc, base))
 
 
 @dataclass
@@ -302,7 +395,8 @@ class CanBase:
                 self.drops.record("malformed CAN frames", str(error))
                 return
             axis = self._axes.get(decoded.node_id)
-            if axis is None or decoded.cmd not in (Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES):
+            telemetry = decoded.cmd in (Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES)
+            if axis is None or not telemetry or frame.is_remote_frame:  # a request carries no data
                 self.stats.unknown_frames += 1
                 self.drops.record(
                     "unknown CAN frames", f"{decoded.cmd.name} of node {decoded.node_id}"
@@ -416,7 +510,7 @@ class CanBase:
 
     def _send(self, frame: can.Message) -> None:
         try:
-            self.bus.send(frame, timeout=0.05)
+            self.bus.send(frame, timeout=SEND_TIMEOUT_S)
         except _BUS_ERRORS as error:
             self.stats.send_errors += 1
             log.warning("CAN send error (%d so far): %s", self.stats.send_errors, error)
@@ -483,9 +577,6 @@ class CanBase:
 def _step_towards(current: float, target: float, max_step: float) -> float:
     return current + max(-max_step, min(max_step, target - current))
 
-
-SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
-"""python-can interfaces whose channel is a serial device path."""
 
 NAME = "can-base"
 """Node name: liveliness token ``alive/can-base``, fault key ``fault/can-base``."""
@@ -558,6 +649,8 @@ class CanBaseDriver:
 
     def cycle(self, node: Node, now: float) -> float:
         assert self.base is not None
+        if self._rx is not None and not self._rx.is_alive():
+            raise RuntimeError("CAN receive thread ended: reopening the bus")
         if now >= self._next_step:
             self.base.step(now)
             self._next_step = max(self._next_step + 1.0 / self.config.control_rate, now)
@@ -599,12 +692,15 @@ class CanBaseDriver:
         assert self.base is not None
         stats = self.base.stats
         seen = (stats.frames_in, stats.bus_errors + stats.send_errors)
-        if seen[0] != self._seen[0] or seen[1] == self._seen[1]:
+        # a cycle without a new error is not a recovery: the receive thread, failing, waits
+        # longer than a cycle between attempts; only a received frame is
+        if seen[0] != self._seen[0]:
             self._quiet_since = None
-        elif self._quiet_since is None:
-            self._quiet_since = now
-        elif now - self._quiet_since > self.config.bus_reset_s:
-            raise RuntimeError(f"CAN bus failing for {self.config.bus_reset_s:g} s: reopening")
+        elif seen[1] != self._seen[1]:
+            if self._quiet_since is None:
+                self._quiet_since = now
+            elif now - self._quiet_since > self.config.bus_reset_s:
+                raise RuntimeError(f"CAN bus failing for {self.config.bus_reset_s:g} s: reopening")
         self._seen = seen
 
     def _stop_receiving(self) -> None:
@@ -635,11 +731,6 @@ def main(argv: list[str]) -> int:
         setup = apply_overrides(load_setup(args.config, "can_base", CanBaseConfig, NAME), args)
     except ValueError as error:
         parser.error(str(error))
-    config: CanBaseConfig = setup.section
-    if config.bus.interface in SERIAL_INTERFACES:  # the channel is a device path
-        channel = resolve_path(config.bus.channel, setup.base_dir)
-        config = msgspec.structs.replace(
-            config, bus=msgspec.structs.replace(config.bus, channel=channel)
-        )
-    config = msgspec.structs.replace(config, dbc=resolve_path(config.dbc, setup.base_dir))
+    section: CanBaseConfig = setup.section
+    config = section.resolved(setup.base_dir)
     return serve(lambda keys: CanBaseDriver(config, keys), setup, NAME)

@@ -11,7 +11,9 @@ accepted, also mixed.
   ``max_range``), never its old reading forever.
 - :class:`SonarLink` owns the serial port through pymavlink: line noise and bad CRCs arrive as
   pymavlink's BAD_DATA and are counted; a read error (unplugged port) or a silent line closes
-  the port and reopens it with exponential back-off. Nothing here raises into the node.
+  the port and reopens it with exponential back-off, following a ``/dev/serial/by-id/...``
+  link afresh each time (:func:`drivers.devices.device_node`: the ring may come back under
+  another node). Nothing here raises into the node.
 - :class:`SonarRingReader` joins the two for the node loop; the emulator on a pseudo-terminal
   (``sim.emulators.sonar_ring``) feeds the same path the real ring does.
 """
@@ -24,15 +26,25 @@ import select
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import msgspec
 
+from drivers.devices import device_node
 from drivers.mavlink import mavutil
-from drivers.runner import apply_overrides, driver_arguments, load_setup, resolve_path, serve
+from drivers.runner import (
+    Device,
+    apply_overrides,
+    driver_arguments,
+    load_setup,
+    resolve_path,
+    serve,
+)
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, SonarGeometry, SonarScan
 from interfaces.node import DropLog, Event, Node
+from interfaces.validation import check_positive
 
 log = logging.getLogger(__name__)
 
@@ -69,14 +81,22 @@ class SonarDriverConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
         if not 0 <= self.min_range < self.max_range:
             raise ValueError("SonarDriverConfig needs 0 <= min_range < max_range")
         for name in (
+            "baud",
             "stale_after",
             "max_scan_interval",
             "reconnect_initial",
             "reconnect_max",
             "reopen_after_silence",
         ):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"SonarDriverConfig.{name} must be positive")
+            check_positive(f"SonarDriverConfig.{name}", getattr(self, name))
+
+    def hardware(self) -> Device:
+        """The serial port the ring is on."""
+        return Device(f"sonar serial port {self.port}", self.port)
+
+    def resolved(self, base: Path) -> SonarDriverConfig:
+        """This config with ``port`` relative to ``base``, the deployment file's folder."""
+        return msgspec.structs.replace(self, port=resolve_path(self.port, base))
 
     def geometry(self) -> SonarGeometry:
         """The ring as the :class:`SonarGeometry` message (radians)."""
@@ -278,7 +298,8 @@ class SonarLink:
         if now < self._next_attempt:
             return False
         try:
-            self._connection = self._connect(self.config.port, self.config.baud)
+            node = device_node(self.config.port)  # the link's target now, not at start-up
+            self._connection = self._connect(node, self.config.baud)
         except (OSError, ValueError) as error:
             self._next_attempt = now + self._backoff
             log.warning(
@@ -292,7 +313,7 @@ class SonarLink:
         self.stats.reconnects += 1
         self._backoff = self.config.reconnect_initial
         self._last_byte = now
-        log.info("sonar port %s open", self.config.port)
+        log.info("sonar port %s open (%s)", self.config.port, node)
         return True
 
 
@@ -385,6 +406,6 @@ def main(argv: list[str]) -> int:
         setup = apply_overrides(load_setup(args.config, "sonar", SonarDriverConfig, NAME), args)
     except ValueError as error:
         parser.error(str(error))
-    config: SonarDriverConfig = setup.section
-    config = msgspec.structs.replace(config, port=resolve_path(config.port, setup.base_dir))
+    section: SonarDriverConfig = setup.section
+    config = section.resolved(setup.base_dir)
     return serve(lambda keys: SonarDriver(config, keys), setup, NAME)

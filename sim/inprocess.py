@@ -4,37 +4,39 @@ The simulated world and its sensors feed the controller's :class:`~controller.ta
 tick by tick (search, approach, turn, push) until the box is in the goal, then the scene is
 reset to a scenario and the next episode starts; the learners carry over between episodes.
 Prints steps per episode per sub-task (learning steps for approach and turn, control ticks for
-the rule-based search and push) and, with ``--out DIR``, writes ``DIR/inprocess.json``.
+the rule-based search and push). With ``--out DIR`` each run writes into a new numbered folder
+``RUN = DIR/runs/NNN`` (:mod:`interfaces.runs`): ``RUN/episodes.jsonl``, a line appended as
+each episode ends, and ``RUN/summary.json`` at the end, also when the run is interrupted
+(SIGINT, SIGTERM: ``ended`` says so), so no finished episode is ever lost.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
-import numpy as np
+import msgspec
 
-from controller.task import (
-    BoxPushTask,
-    EpisodeEnd,
-    Perception,
-    PrimitiveExecutor,
-    SearchRule,
-    SonarGuard,
-    Subtask,
-    TaskConfig,
-    make_approach_agent,
-    make_turn_agent,
-)
-from sim.envs import TaskSimConfig, jittered
+from controller.learners import LearnerConfig, open_learners
+from controller.node import ControllerNodeConfig, agent_specs, make_task
+from controller.outcomes import BELIEVED, GOAL, LIMIT
+from controller.task import EpisodeEnd, PushRule, Subtask, presets
+from controller.task.presets import TASKS, without
+from interfaces.options import check_at_least, refuse, writable_dir
+from interfaces.runs import append_record, new_run, write_atomically
+from sim.envs import TaskSimConfig
+from sim.launch import scenario_names
 from sim.progress import ProgressBar
-from sim.sensors import Camera, SonarRing
-from sim.world import SCENARIOS, World
+from sim.scene import scene
+from sim.sensors import Camera, SonarRing, default_sonar_geometry
+from sim.world import World
 
 
 @dataclass
@@ -47,15 +49,20 @@ class EpisodeReport:
     """The box is truly in the goal."""
     ticks: int
     ended: str = ""
-    """"in goal", "task done" (the estimates said so, the truth did not) or "tick limit"."""
+    """How it ended: "in goal", "believed in goal" or "tick limit" (the words of ``sspql sim``:
+    :data:`controller.outcomes.OUTCOMES`)."""
     approach_steps: list[int] = field(default_factory=list)
     """Learning steps of each approach episode (a failed turn or push starts another)."""
     turn_steps: list[int] = field(default_factory=list)
     search_ticks: int = 0
     push_ticks: int = 0
+    pushes: list[str] = field(default_factory=list)
+    """How each push ended: why it stopped driving, then its verdict."""
+    box_to_wall: float = 0.0
+    """Least distance (m) from the box's centre to a wall at the end."""
 
-    def record(self, end: EpisodeEnd) -> None:
-        """Add one finished sub-task episode."""
+    def record(self, end: EpisodeEnd, push: PushRule) -> None:
+        """Add one finished sub-task episode (``push``: the task's push rule, for its reason)."""
         if end.subtask is Subtask.APPROACH:
             self.approach_steps.append(end.steps)
         elif end.subtask is Subtask.TURN:
@@ -64,15 +71,18 @@ class EpisodeReport:
             self.search_ticks += end.ticks
         elif end.subtask is Subtask.PUSH:
             self.push_ticks += end.ticks
+            stopped = f"{push.stopped}: " if push.stopped else ""
+            self.pushes.append(f"{stopped}{push.reason or end.outcome}")
 
 
-def scenarios(choice: str) -> Iterator[str]:
-    """The scenario names episode after episode: one of them, or "a" and "b" alternating."""
-    while True:
-        if choice == "alternate":
-            yield from ("a", "b")
-        else:
-            yield choice
+def task_setup(learner: str, seed: int, undone: tuple[str, ...] = ()) -> ControllerNodeConfig:
+    """The controller configuration ``sspql sim`` runs with these options: ``learner`` for
+    both sub-tasks (seeds ``seed`` and ``seed + 1``) on the robot's task with the ``undone``
+    changes undone (:mod:`controller.task.presets`)."""
+    config = without(ControllerNodeConfig(), undone)
+    return msgspec.structs.replace(
+        config, approach=LearnerConfig(learner, seed), turn=LearnerConfig(learner, seed + 1)
+    )
 
 
 def run(
@@ -80,71 +90,104 @@ def run(
     seed: int,
     *,
     learner: str = "sspql",
-    scenario: str = "alternate",
+    undone: tuple[str, ...] = (),
+    scenarios: tuple[str, ...] = ("a", "b"),
     max_ticks: int = 30_000,
     config: TaskSimConfig | None = None,
     progress: bool = True,
+    on_report: Callable[[EpisodeReport], None] | None = None,
 ) -> list[EpisodeReport]:
-    """Run ``episodes`` whole-task episodes. An episode ends when the box is in the goal (the
-    truth: ``success``), when the task believes it is (its estimates may be wrong) or after
-    ``max_ticks`` control ticks."""
-    cfg = config or TaskSimConfig()
-    seeds = np.random.SeedSequence(seed).generate_state(4)
-    rng = np.random.default_rng(seeds[0])
-    world = World(cfg.world, seed=int(seeds[1]))
-    camera = Camera(cfg.camera, seed=int(seeds[2]))
-    sonar = SonarRing(config=cfg.sonar, seed=int(seeds[3]))
-    perception = Perception(cfg.perception)
-    executor = PrimitiveExecutor(cfg.primitives, guard=SonarGuard(sonar.geometry, cfg.guard))
+    """Run ``episodes`` whole-task episodes, each in the scene :func:`sim.scene.scene` gives
+    episode ``n`` of ``seed`` (as the simulated base does). An episode ends when the box is in
+    the goal (the truth: ``success``), when the task believes it is (its estimates may be
+    wrong) or after ``max_ticks`` control ticks. ``on_report`` gets each finished episode."""
+    sim = config or TaskSimConfig()
+    scene_config = msgspec.structs.replace(sim.scene, scenarios=scenarios)
+    setup = task_setup(learner, seed, undone)
+    world = World(sim.world)
+    geometry = default_sonar_geometry()
     reports: list[EpisodeReport] = []
-    task = BoxPushTask(
-        make_approach_agent(learner, seed=seed, discretiser=perception.discretiser),
-        make_turn_agent(learner, seed=seed + 1),
-        config=TaskConfig(),
-        perception=perception,
-        executor=executor,
-        search=SearchRule(executor, cfg.search),
-        on_episode=lambda end: reports[-1].record(end),  # a reset reports to the last one
-    )
     bar = ProgressBar(episodes, "episodes") if progress else None
-    names = scenarios(scenario)
-    for episode in range(episodes):
-        name = next(names)
-        start = SCENARIOS[name]
-        robot = jittered(start.robot, rng, cfg.jitter_position, cfg.jitter_heading)
-        box = jittered(start.box, rng, cfg.jitter_position, cfg.jitter_heading)
-        world.reset(robot=robot, box=box, goal=start.goal)
-        task.reset()
-        reports.append(EpisodeReport(episode, name, success=False, ticks=0))
-        while world.tick < max_ticks:
-            odom = world.odometry()
-            scan = sonar.scan(world) if executor.needs_sonar else None
-            command = task.tick(odom, camera.observe(world), scan)
-            world.step(command.linear, command.angular)
-            if world.box_in_goal() or task.done:
-                break
-        report = reports[-1]
-        report.success, report.ticks = world.box_in_goal(), world.tick
-        report.ended = "in goal" if report.success else "task done" if task.done else "tick limit"
-        if bar is not None:
-            bar.update(label=f"episode {episode}: {report.ended}")
+    with open_learners(agent_specs(setup), None) as learners:
+        behaviour = make_task(setup, learners, geometry)
+        behaviour.on_episode = lambda end: reports[-1].record(end, behaviour.push)
+        for episode in range(episodes):
+            start = scene(scene_config, seed, episode)
+            world.reset(robot=start.robot, box=start.box, goal=start.goal, seed=start.world_seed)
+            camera = Camera(sim.camera, seed=start.camera_seed)
+            sonar = SonarRing(geometry, config=sim.sonar, seed=start.sonar_seed)
+            report = EpisodeReport(episode, start.scenario, success=False, ticks=0)
+            reports.append(report)
+            while world.tick < max_ticks and not world.box_in_goal():
+                scan = sonar.scan(world) if behaviour.needs_sonar else None
+                command = behaviour.tick(world.odometry(), camera.observe(world), scan)
+                if behaviour.done:
+                    break
+                world.step(command.linear, command.angular)
+            believed = behaviour.done
+            behaviour.reset()  # as the controller ends an episode: a running sub-task is cut
+            _finish(report, world, believed=believed)
+            if on_report is not None:
+                on_report(report)
+            if bar is not None:
+                bar.update(label=f"episode {episode}: {report.ended}")
     if bar is not None:
         bar.close()
     return reports
 
 
+def _finish(report: EpisodeReport, world: World, *, believed: bool) -> None:
+    """Fill in how the episode ended from the world's truth."""
+    report.success, report.ticks = world.box_in_goal(), world.tick
+    report.ended = GOAL if report.success else BELIEVED if believed else LIMIT
+    box, cfg = world.box, world.config
+    report.box_to_wall = min(box.x, box.y, cfg.room_width - box.x, cfg.room_height - box.y)
+
+
 def table(reports: list[EpisodeReport]) -> str:
     """Steps per episode per sub-task, one line per episode."""
     lines = [
-        "episode scenario ended       ticks  search(ticks)  approach(steps)  turn(steps)"
-        "  push(ticks)"
+        "episode scenario ended             ticks  search(ticks)  approach(steps)  turn(steps)"
+        "  push(ticks)  pushes"
     ]
     for r in reports:
         lines.append(
-            f"{r.episode:7d} {r.scenario:>8} {r.ended:<10} {r.ticks:6d} {r.search_ticks:14d} "
-            f"{sum(r.approach_steps):16d} {sum(r.turn_steps):12d} {r.push_ticks:12d}"
+            f"{r.episode:7d} {r.scenario:>8} {r.ended:<16} {r.ticks:6d} {r.search_ticks:14d} "
+            f"{sum(r.approach_steps):16d} {sum(r.turn_steps):12d} {r.push_ticks:12d}  "
+            f"{len(r.pushes):6d}"
         )
     return "\n".join(lines)
+
+
+class Records:
+    """A run's records in its run folder: ``episodes.jsonl`` appended as each episode ends,
+    ``summary.json`` (every finished episode, and how the run ended) written at the end."""
+
+    def __init__(self, run_dir: Path, header: dict[str, Any]) -> None:
+        self.run_dir = run_dir
+        self.header = header
+        self.reports: list[EpisodeReport] = []
+
+    def add(self, report: EpisodeReport) -> None:
+        """Keep one finished episode (on disk at once: a crash after it does not lose it)."""
+        self.reports.append(report)
+        append_record(self.run_dir / "episodes.jsonl", asdict(report))
+
+    def finish(self, ended: str) -> Path:
+        """Write ``summary.json`` with ``ended`` ("finished", "interrupted"); returns its path."""
+        path = self.run_dir / "summary.json"
+        data = {**self.header, "ended": ended, "run_dir": str(self.run_dir),
+                "episodes": [asdict(r) for r in self.reports]}
+        write_atomically(path, json.dumps(data, indent=1).encode() + b"\n")
+        return path
+
+
+class Stopped(Exception):
+    """SIGTERM arrived (raised by its handler, as SIGINT raises KeyboardInterrupt)."""
+
+
+def _raise_stopped(_signum: int, _frame: FrameType | None) -> None:
+    raise Stopped
 
 
 def main(argv: list[str]) -> int:
@@ -154,34 +197,50 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the world and the learners")
     parser.add_argument("--learner", default="sspql", help="learner name (sspql, qlearning)")
     parser.add_argument(
-        "--scenario", default="alternate", choices=["a", "b", "alternate"], help="start scenario"
+        "--task", default="robot", choices=TASKS, help="the robot's task or the paper's"
     )
+    parser.add_argument("--scenarios", default="a,b", help="scenarios cycled per episode")
     parser.add_argument(
         "--max-ticks", type=int, default=30_000, help="control ticks before an episode gives up"
     )
-    parser.add_argument("--out", type=Path, default=None, help="write DIR/inprocess.json")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="write DIR/runs/NNN/{episodes.jsonl,summary.json}"
+    )
     args = parser.parse_args(argv)
-    if args.episodes < 1 or args.max_ticks < 1:
-        parser.error("--episodes and --max-ticks must be >= 1")
+    try:
+        check_at_least("--episodes", args.episodes, 1)
+        check_at_least("--max-ticks", args.max_ticks, 1)
+        check_at_least("--seed", args.seed, 0)
+        scenarios = scenario_names(args.scenarios)
+        try:
+            LearnerConfig(args.learner)
+        except ValueError as error:
+            raise ValueError(f"--learner: {error}") from None
+        run_dir = new_run(writable_dir("--out", args.out)) if args.out is not None else None
+    except ValueError as error:
+        return refuse(parser.prog, error)
+    header = {"seed": args.seed, "learner": args.learner, "task": args.task,
+              "scenarios": list(scenarios), "max_ticks": args.max_ticks}
+    records = Records(run_dir, header) if run_dir is not None else None
+    previous = signal.signal(signal.SIGTERM, _raise_stopped)
     try:
         reports = run(
             args.episodes,
             args.seed,
             learner=args.learner,
-            scenario=args.scenario,
+            undone=presets.undone(args.task),
+            scenarios=scenarios,
             max_ticks=args.max_ticks,
+            on_report=records.add if records is not None else None,
         )
-    except ValueError as error:
-        print(f"sspql inprocess: {error}", file=sys.stderr)
-        return 2
+    except (KeyboardInterrupt, Stopped) as stop:
+        signum = signal.SIGTERM if isinstance(stop, Stopped) else signal.SIGINT
+        kept = f"; finished episodes in {records.finish('interrupted')}" if records else ""
+        print(f"\nsspql inprocess: stopped by {signum.name}{kept}", file=sys.stderr)
+        return 128 + signum
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     print(table(reports))
-    if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        data: dict[str, Any] = {
-            "seed": args.seed,
-            "learner": args.learner,
-            "episodes": [asdict(r) for r in reports],
-        }
-        (args.out / "inprocess.json").write_text(json.dumps(data, indent=1))
-        print(f"wrote {args.out / 'inprocess.json'}")
+    if records is not None:
+        print(f"wrote {records.finish('finished')}")
     return 0

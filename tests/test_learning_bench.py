@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import ProcessGroup
 
 from bench import compare, planning
 from bench.ground_truth import optimal_score, policy_score, score_range, tabular_mdp, target_score
@@ -66,18 +70,19 @@ def test_compare_planning_and_report(tmp_path: Path) -> None:
     assert 0.0 <= final["low"] <= final["mean"] <= final["high"] <= result["optimal"]
     assert final["min"] == min(r["final_score"] for r in sspql["runs"])
     assert (tmp_path / "FrozenLake-v1.png").stat().st_size > 0
+    assert result["complete"] is True and list(tmp_path.glob("*.partial")) == []
     assert planning.main(["--sizes", "100,400", "--rounds", "1", "--episode", "50",
                           "--out", str(tmp_path)]) == 0
     rows = json.loads((tmp_path / "planning.json").read_text())["results"]
     assert {(r["shape"], r["states"]) for r in rows} == {
         (shape, n) for shape in planning.SHAPES for n in (100, 400)}
-    report = write_report(tmp_path, tmp_path / "out" / "REPORT.md")
-    text = report.read_text()
+    assert compare.main(["--report", "--out", str(tmp_path)]) == 0  # into --out, not bench/
+    text = (tmp_path / "REPORT.md").read_text()
     assert "## FrozenLake-v1" in text and "## Planning at scale" in text
     assert "## `sspql` against `qlearning`" in text and "## Settings per env" in text
     assert "- Final score: FrozenLake-v1: " in text  # the difference, in words
     assert "costs final score where the two differ" not in text  # a claim no figure shows
-    assert (tmp_path / "out" / "report" / "planning.png").exists()
+    assert (tmp_path / "report" / "planning.png").exists()
 
 
 def _table_params(env_id: str, learner: str) -> dict[str, object]:
@@ -132,10 +137,13 @@ def test_compare_hands_out_its_result_after_every_seed() -> None:
     seen: list[dict[str, int]] = []
     result = compare.compare(
         setting, ["qlearning", "sspql"], {"qlearning": {}, "sspql": {}},
-        lambda partial: seen.append({n: len(e["runs"]) for n, e in partial["learners"].items()}))
-    assert seen == [{"qlearning": 1}, {"qlearning": 2}, {"qlearning": 2, "sspql": 1},
-                    {"qlearning": 2, "sspql": 2}]
-    assert result["learners"]["sspql"]["summary"]["runs"] == 2
+        lambda partial: seen.append(
+            {n: len(e["runs"]) for n, e in partial["learners"].items()}
+            | {"complete": partial["complete"]}))
+    assert seen == [{"qlearning": 1, "complete": False}, {"qlearning": 2, "complete": False},
+                    {"qlearning": 2, "sspql": 1, "complete": False},
+                    {"qlearning": 2, "sspql": 2, "complete": False}]
+    assert result["learners"]["sspql"]["summary"]["runs"] == 2 and result["complete"] is True
 
 
 def test_parts_of_one_comparison_merge_into_one_section(tmp_path: Path) -> None:
@@ -172,16 +180,52 @@ def test_parts_of_one_comparison_merge_into_one_section(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("argv", "match"), [
-    (["--env", "FrozenLake-v1", "--agents", "sarsa"], "unknown learner 'sarsa'"),
+    (["--env", "FrozenLake-v1", "--agents", "sarsa"], "--agents: unknown learner 'sarsa'"),
     (["--env", "FrozenLake-v1", "--param", "bogus=1"], "no chosen learner has parameter"),
     (["--env", "FrozenLake-v1", "--agents", "qlearning", "--param", "gamma=7"], "gamma"),
     (["--env", "FrozenLake-v1", "--agents", "qlearning", "--param", "goal_rule=terminal"],
      "no chosen learner has parameter 'goal_rule'"),
     (["--env", "FrozenLake-v1", "--episodes", "0"], "must be >= 1"),
-    (["--env", "FrozenLake-v1", "--first-seed", "-1"], "--first-seed >= 0"),
+    (["--env", "FrozenLake-v1", "--first-seed", "-1"], "--first-seed must be >= 0"),
+    (["--env", "NoSuchEnv-v0"], "--env NoSuchEnv-v0: "),
+    (["--env", "CartPole-v1"], "--env CartPole-v1: needs Discrete spaces"),
+    (["--env", "FrozenLake-v1", "--seeds", "0"], "--seeds must be >= 1"),
 ])
 def test_compare_refuses_bad_arguments(argv: list[str], match: str, tmp_path: Path,
                                        capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit):
-        compare.main([*argv, "--out", str(tmp_path)])
-    assert match in capsys.readouterr().err
+    assert compare.main([*argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert match in err and err.count("\n") == 1, err
+    assert list(tmp_path.iterdir()) == []  # refused before any work
+
+
+@pytest.mark.slow
+def test_an_interrupted_comparison_keeps_every_finished_run(
+    processes: ProcessGroup, tmp_path: Path
+) -> None:
+    child = processes.start(
+        "bench", "compare", "--env", "FrozenLake-v1", "--agents", "qlearning", "--seeds", "1000",
+        "--episodes", "30", "--eval-every", "10", "--out", str(tmp_path), stderr=subprocess.PIPE,
+    )
+    saved = tmp_path / "FrozenLake-v1.json"
+
+    def finished() -> list[dict[str, object]]:  # replaced atomically: absent or whole
+        data = json.loads(saved.read_text()) if saved.exists() else {"learners": {}}
+        return list(data["learners"].get("qlearning", {"runs": []})["runs"])
+
+    deadline = time.monotonic() + 60.0
+    while len(finished()) < 2:
+        assert child.poll() is None, child.communicate()[1].decode()
+        assert time.monotonic() < deadline, "no runs finished in time"
+        time.sleep(0.05)  # polling a file: there is nothing to wait on
+    child.send_signal(signal.SIGINT)
+    _, stderr = child.communicate(timeout=30)
+    assert child.returncode == 130, stderr.decode()
+    assert b"Traceback" not in stderr
+    result = json.loads(saved.read_text())
+    kept = result["learners"]["qlearning"]
+    assert f"{len(kept['runs'])} finished runs kept in {saved}".encode() in stderr
+    assert [r["seed"] for r in kept["runs"]] == list(range(len(kept["runs"])))
+    assert len(kept["runs"]) >= 2 and kept["summary"]["runs"] == len(kept["runs"])
+    assert all(len(r["episode_steps"]) == 30 for r in kept["runs"])
+    assert result["complete"] is False  # no result claiming to be whole

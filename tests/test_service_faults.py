@@ -11,7 +11,6 @@ import math
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import msgspec
@@ -46,11 +45,10 @@ START_S = 30.0
 DEADMAN_S = 0.5
 
 
-def _kill(child: subprocess.Popen[bytes]) -> float:
-    """SIGKILL a node (no chance to clean up); returns the monotonic time of the kill."""
+def _kill(child: subprocess.Popen[bytes]) -> None:
+    """SIGKILL a node (no chance to clean up)."""
     os.killpg(child.pid, signal.SIGKILL)
     child.wait(timeout=10)
-    return time.monotonic()
 
 
 def test_base_killed_mid_episode_pauses_the_controller_until_a_new_base_comes(
@@ -72,14 +70,18 @@ def test_base_killed_mid_episode_pauses_the_controller_until_a_new_base_comes(
         probe.wait(lambda: states[-1].paused, 5.0, "the controller to pause")
         paused = probe.snapshot(KEYS.controller_state)[-1]
         assert "sim-base" in paused.reason or "no fresh" in paused.reason
-        issued = len(probe.snapshot(KEYS.cmd_vel))
+        # The pause's zero command carries the paused state's tick. Samples of one key come
+        # in order, but not against another key's: commands sent before the pause may still
+        # be on their way when the state is seen, so wait for the zero command itself.
+        probe.wait(lambda: any(c.tick == paused.tick and c.linear == c.angular == 0.0
+                               for c in commands), 5.0, "the pause's zero command")
         reported = len(probe.snapshot(KEYS.status("controller")))
         probe.wait(  # a while paused: the controller's status (once a second) says so
             lambda: any(s.state.startswith("paused") for s in status[reported:]),
             5.0,
             "the paused status",
         )
-        while_paused = probe.snapshot(KEYS.cmd_vel)[issued:]
+        while_paused = [c for c in probe.snapshot(KEYS.cmd_vel) if c.tick >= paused.tick]
 
         processes.start(*node_args("sim-base", base_ep))
         probe.wait(
@@ -89,20 +91,26 @@ def test_base_killed_mid_episode_pauses_the_controller_until_a_new_base_comes(
         )
         resumed_at = len(probe.snapshot(KEYS.cmd_vel))
         probe.wait(lambda: len(commands) > resumed_at + 20, 10.0, "commands to the new base")
-    assert all(c.linear == 0.0 and c.angular == 0.0 for c in while_paused), while_paused
+    # the last command before the new base is the pause's zero: nothing moved the robot after
+    assert while_paused[-1].linear == while_paused[-1].angular == 0.0, while_paused
+    assert all(c.linear == c.angular == 0.0 for c in while_paused if c.tick > paused.tick)
     interrupted = msgspec.json.decode(records.read_bytes().split(b"\n")[0], type=EpisodeRecord)
     assert (interrupted.episode, interrupted.outcome) == (running.episode, "interrupted")
 
 
-def test_base_stops_on_estop_and_within_its_deadman_time_when_the_controller_dies(
+def test_base_stops_on_estop_and_by_its_deadman_when_the_controller_dies(
     processes: ProcessGroup,
 ) -> None:
+    # What stops the base is asserted (its status names the deadman), not how fast in wall
+    # time, which a loaded machine stretches; the deadman's timing is tested with explicit
+    # times in test_service_interfaces.
     base_ep = loopback(free_port())
     realtime = ("--mode", "realtime")
     processes.start(*node_args("sim-base", base_ep, *realtime, "--deadman", str(DEADMAN_S)))
     controller = processes.start(*node_args("controller", base_ep, *realtime))
     with Probe([base_ep]) as probe:
         odometry = probe.watch(KEYS.odom, Odometry)
+        status = probe.watch(KEYS.status("sim-base"), NodeStatus)
         probe.wait(lambda: any(o.angular != 0.0 for o in odometry), START_S, "the base to move")
 
         def moving_since(index: int) -> bool:
@@ -112,20 +120,22 @@ def test_base_stops_on_estop_and_within_its_deadman_time_when_the_controller_die
             return any(o.linear == o.angular == 0.0 for o in odometry[index:])
 
         probe.put(KEYS.estop, encode(EStop(engaged=True, reason="test")))
-        probe.wait(lambda: stopped_since(len(odometry) - 1), 2.0, "the e-stop to halt the base")
+        probe.wait(lambda: stopped_since(len(odometry) - 1), 5.0, "the e-stop to halt the base")
         held = len(probe.snapshot(KEYS.odom))
         probe.wait(lambda: len(odometry) > held + 5, 5.0, "odometry while e-stopped")
         assert not moving_since(held)  # the controller still commands: the e-stop wins
         probe.put(KEYS.estop, encode(EStop(engaged=False)))
         probe.wait(lambda: moving_since(held), 5.0, "the base to move after the release")
 
-        killed_at = _kill(controller)
+        _kill(controller)
         seen = len(probe.snapshot(KEYS.odom))
         probe.wait(lambda: stopped_since(seen), 5.0, "the base to stop")
-        stopped_after = time.monotonic() - killed_at
         stopped = len(probe.snapshot(KEYS.odom))
+        reported = len(probe.snapshot(KEYS.status("sim-base")))
+        deadman = f"halted: no command for {DEADMAN_S:g} s (deadman)"
+        probe.wait(lambda: any(s.state.endswith(deadman) for s in status[reported:]), 5.0,
+                   "the base's status naming its deadman")
         probe.wait(lambda: len(odometry) > stopped + 5, 5.0, "more odometry")
-    assert stopped_after < DEADMAN_S + 0.5  # deadman, plus a tick and delivery
     still = odometry[stopped:]
     assert all((o.x, o.y, o.theta) == (still[0].x, still[0].y, still[0].theta) for o in still)
 

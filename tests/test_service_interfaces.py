@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterator
 
 import msgspec
 import pytest
+import zenoh
 from service_support import node_pair
 
 from controller.node import ControllerNodeConfig
@@ -30,6 +31,7 @@ from interfaces.node import DropLog, Freshness, Node, Presence, Received, Reques
 from interfaces.safety import Applied, Deadman
 from interfaces.session import ZenohConfig, is_loopback, loopback, zenoh_config
 from sim.base_node import SimBaseConfig
+from sim.scene import SceneConfig
 
 
 def test_keys_are_versioned_robot_scoped_and_refuse_bad_names() -> None:
@@ -63,7 +65,7 @@ def test_zenoh_config_is_loopback_only_unless_allowed() -> None:
 
 def test_node_configs_refuse_bad_values_by_name() -> None:
     with pytest.raises(ValueError, match="unknown scenario 'z'"):
-        SimBaseConfig(scenarios=("a", "z"))
+        SimBaseConfig(scene=SceneConfig(scenarios=("a", "z")))
     with pytest.raises(ValueError, match="stale_s"):
         ControllerNodeConfig(stale_s=0.0)
     with pytest.raises(ValueError, match="lockstep needs a simulator"):
@@ -156,11 +158,12 @@ def test_node_drops_and_counts_malformed_samples_and_delivers_valid_ones(
     alpha.subscribe(keys.cmd_vel, CmdVel)
     alpha.watch_liveliness()
     assert _events(alpha, 1) == [Presence("beta", True)]
+    _routed_and_quiet(alpha, beta, keys.cmd_vel)
     odom = Odometry(x=0.0, y=0.0, theta=0.0, linear=0.0, angular=0.0, stamp=0.0)
     nan = msgspec.msgpack.encode({"type": "CmdVel", "linear": math.nan, "angular": 0.0})
-    for payload in (b"\x00garbage", encode(odom), nan, b"\x93" * 100_000):
-        beta.session.put(keys.cmd_vel, payload)
-    beta.publish(keys.cmd_vel, CmdVel(linear=0.2, angular=0.0, tick=7))
+    valid = encode(CmdVel(linear=0.2, angular=0.0, tick=7))
+    for payload in (b"\x00garbage", encode(odom), nan, b"\x93" * 100_000, valid):
+        _put(beta, keys.cmd_vel, payload)
     (event,) = _events(alpha, 1)
     assert event == Received(keys.cmd_vel, CmdVel(linear=0.2, angular=0.0, tick=7))
     assert alpha.drops.snapshot() == {keys.cmd_vel: 4}
@@ -175,20 +178,26 @@ def test_node_queries_are_validated_and_answered_through_the_loop(
     geometry = SonarGeometry(angles=[0.0, 1.0], beam_width=0.2, min_range=0.1, max_range=5.0)
     alpha.serve(keys.sim_reset, EpisodeRequest)
     alpha.serve_constant(keys.sonar_geometry, geometry)
+    # A fresh queryable is routed after a moment (a query before finds none and gets no
+    # reply): ask for the constant, declared last, until it answers, each time waiting out the
+    # query's timeout; sim_reset, declared before it on the same session, is routed by then.
+    deadline = time.monotonic() + 20.0
+    answered = None
+    while not isinstance(answered, Received):
+        assert time.monotonic() < deadline, "the queryables were never routed"
+        beta.ask(keys.sonar_geometry, EpisodeRequest(episode=0, reason=""), SonarGeometry, 1.0)
+        answered = beta.next_event(1.5)
+    assert answered.message == geometry
     beta.session.get(keys.sim_reset, payload=b"junk", timeout=2.0)  # refused, counted
     beta.ask(keys.sim_reset, EpisodeRequest(episode=3, reason="start"), EpisodeStart, 2.0)
-    beta.ask(keys.sonar_geometry, EpisodeRequest(episode=0, reason=""), SonarGeometry, 2.0)
     (request,) = _events(alpha, 1)
     assert isinstance(request, Request) and request.message.episode == 3
     deadline = time.monotonic() + 5.0  # the junk query may come after the valid one
     while not alpha.drops.total and time.monotonic() < deadline:
         assert alpha.next_event(0.05) is None
     request.reply(EpisodeStart(episode=3, scenario="a", tick=9, previous_box_in_goal=False))
-    replies = _events(beta, 2)
-    assert {type(e.message) for e in replies if isinstance(e, Received)} == {
-        EpisodeStart,
-        SonarGeometry,
-    }
+    (reply,) = _events(beta, 1)
+    assert isinstance(reply, Received) and isinstance(reply.message, EpisodeStart)
     assert alpha.drops.snapshot() == {keys.sim_reset: 1}
 
 
@@ -233,18 +242,45 @@ def test_a_full_inbox_counts_what_it_drops_and_keeps_the_rest(
     slow = Node(alpha.session, keys, "slow", inbox_size=2)  # a loop that fell behind
     try:
         slow.subscribe(keys.cmd_vel, CmdVel)
-        stop = CmdVel(linear=0.0, angular=0.0)
-        _until_routed(slow, lambda: beta.publish(keys.cmd_vel, stop), {keys.cmd_vel})
+        _routed_and_quiet(slow, beta, keys.cmd_vel)
         for tick in range(1, 6):
-            beta.publish(keys.cmd_vel, msgspec.structs.replace(stop, tick=tick))
+            _put(beta, keys.cmd_vel, encode(CmdVel(linear=0.0, angular=0.0, tick=tick)))
         deadline = time.monotonic() + 5.0
         while slow.drops.total < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)
+            time.sleep(0.01)  # the count has no event to wait on
         assert slow.drops.snapshot() == {keys.cmd_vel: 3}
         kept = _events(slow, 2)
         assert [e.message.tick for e in kept if isinstance(e, Received)] == [1, 2]
+        assert slow.next_event(0.1) is None
     finally:
         slow.close()
+
+
+MARKER = 1000
+"""Tick of the sample that marks the end of the routing samples."""
+
+
+def _put(sender: Node, key: str, payload: bytes) -> None:
+    """Publish ``payload`` on ``key``, blocking rather than letting Zenoh drop it: with the
+    default congestion control, a quick burst on a loaded machine lost samples before they
+    left (in about 1 run in 7 here), which a test counting samples cannot tell from a bug."""
+    sender.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def _routed_and_quiet(node: Node, sender: Node, key: str) -> None:
+    """Return once samples ``sender`` publishes on ``key`` reach ``node`` (a fresh
+    subscription is routed after a moment: what is published before is lost) and none of the
+    samples sent to find that out is still on its way: a marker sent after them, on the same
+    key and so arriving after them, has been taken out of ``node``'s inbox."""
+    command = CmdVel(linear=0.0, angular=0.0)
+    _until_routed(node, lambda: _put(sender, key, encode(command)), {key})
+    _put(sender, key, encode(msgspec.structs.replace(command, tick=MARKER)))
+    deadline = time.monotonic() + 5.0
+    while True:
+        event = node.next_event(0.1)
+        if isinstance(event, Received) and getattr(event.message, "tick", None) == MARKER:
+            return
+        assert time.monotonic() < deadline, "the marker did not come"
 
 
 def test_a_signal_wakes_a_node_waiting_for_events_at_once(two_nodes: tuple[Node, Node]) -> None:

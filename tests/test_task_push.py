@@ -53,7 +53,7 @@ def test_a_push_short_of_the_goal_drives_into_the_box() -> None:
 
 
 def test_reaching_the_estimated_goal_backs_away_instead_of_declaring_success() -> None:
-    push, command = start_check(scene(goal_x=1.1))
+    push, command = start_check(scene(goal_x=1.05))
     assert push.outcome is PushOutcome.RUNNING
     assert command.linear < 0.0
     assert command.angular == pytest.approx(0.0)
@@ -62,12 +62,12 @@ def test_reaching_the_estimated_goal_backs_away_instead_of_declaring_success() -
 @pytest.mark.parametrize(
     ("seen_at", "outcome", "reason"),
     [
-        (1.2, PushOutcome.SUCCESS, "box in goal (goal seen again)"),
+        (1.12, PushOutcome.SUCCESS, "box in goal (goal seen again)"),
         (1.5, PushOutcome.FAILED, "box 0.50 m from the goal seen again"),
     ],
 )
 def test_the_goal_seen_again_decides(seen_at: float, outcome: PushOutcome, reason: str) -> None:
-    perception = scene(goal_x=1.1)
+    perception = scene(goal_x=1.05)
     push, _ = start_check(perception)
     perception.seed("goal", seen_at, 0.0, 0.02, 1.05)  # a sighting while backing away
     command = push.update(odom_at(0.58, 1.1), perception)
@@ -76,7 +76,7 @@ def test_the_goal_seen_again_decides(seen_at: float, outcome: PushOutcome, reaso
 
 
 def test_the_push_fails_when_the_goal_stays_hidden_after_backing_away() -> None:
-    perception = scene(goal_x=1.1)
+    perception = scene(goal_x=1.05)
     push, _ = start_check(perception)
     x, stamp = 0.6, 1.0
     while push.outcome is PushOutcome.RUNNING:
@@ -91,7 +91,7 @@ def test_the_push_fails_when_the_goal_stays_hidden_after_backing_away() -> None:
 
 def test_the_sonar_guard_stops_the_check_when_something_is_behind() -> None:
     executor = PrimitiveExecutor(guard=SonarGuard(RING))
-    perception = scene(goal_x=1.1)
+    perception = scene(goal_x=1.05)
     push, _ = start_check(perception, executor)
     clear = push.update(odom_at(0.59, 1.1), perception, scan(behind=3.0))
     assert push.outcome is PushOutcome.RUNNING and clear.linear < 0.0
@@ -103,7 +103,7 @@ def test_the_sonar_guard_stops_the_check_when_something_is_behind() -> None:
 
 def test_a_push_ending_during_its_check_stops_the_backward_drive() -> None:
     executor = PrimitiveExecutor()
-    perception = scene(goal_x=1.1)
+    perception = scene(goal_x=1.05)
     push, _ = start_check(perception, executor)
     assert not executor.done
     push.update(odom_at(0.6, 1.0 + CONFIG.time_limit), perception)  # the push's time is up
@@ -112,10 +112,78 @@ def test_a_push_ending_during_its_check_stops_the_backward_drive() -> None:
 
 
 def test_reset_forgets_a_check_in_progress() -> None:
-    perception = scene(goal_x=1.1)
+    perception = scene(goal_x=1.05)
     push, _ = start_check(perception)
     push.reset()
     perception.seed("goal", 2.0, 0.0, 0.02, 2.0)  # the goal now far beyond the box
     command = push.update(odom_at(0.6, 3.0), perception)
     assert push.outcome is PushOutcome.RUNNING
     assert command.linear > 0.0  # pushing again, not backing away
+
+
+def drive(push: PushRule, perception: Perception, xs: list[float], t0: float = 1.0) -> None:
+    """Push ticks 0.1 s apart with the robot at each x, the box estimate kept 0.4 m ahead."""
+    for i, x in enumerate(xs):
+        stamp = t0 + 0.1 * i
+        perception.seed("box", x + 0.4, 0.0, 0.02, stamp)
+        push.update(odom_at(x, stamp), perception)
+        if push.stopped:
+            return
+
+
+def test_a_box_passing_the_goal_stops_the_push_and_checks() -> None:
+    perception = scene(goal_x=1.5)
+    perception.seed("goal", 1.5, 0.2, 0.02, 0.0)  # the box passes 0.2 m beside the goal
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    drive(push, perception, [0.6 + 0.02 * i for i in range(40)])
+    assert push.stopped == "overshoot" and push.outcome is PushOutcome.RUNNING
+    assert push.executor.primitive is not None and not push.executor.done  # backing away
+
+
+def test_growth_far_from_the_goal_is_noise_not_overshoot() -> None:
+    perception = scene(goal_x=3.0)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    push.update(odom_at(0.6, 1.0), perception)
+    perception.seed("box", 0.8, 0.0, 0.02, 1.1)  # the box estimate jumps back 0.2 m
+    command = push.update(odom_at(0.6, 1.1), perception)
+    assert push.stopped == "" and command.linear > 0.0
+
+
+def test_the_paper_push_drives_past_the_goal() -> None:
+    paper = PushConfig(stop_on_overshoot=False, stop_on_stall=False, limit_to_expected=False,
+                       require_fresh_goal=False, goal_tolerance=0.01)
+    push = PushRule(PrimitiveExecutor(), paper)
+    perception = scene(goal_x=1.5)
+    perception.seed("goal", 1.5, 0.2, 0.02, 0.0)
+    drive(push, perception, [0.6 + 0.02 * i for i in range(40)])
+    assert push.stopped == "" and push.outcome is PushOutcome.RUNNING
+
+
+def test_a_push_that_takes_longer_than_expected_checks() -> None:
+    perception = scene(goal_x=2.0)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    push.update(odom_at(0.6, 1.0), perception)
+    expected = (2.0 - 0.6) / CONFIG.speed
+    limit = CONFIG.expected_time_factor * expected + CONFIG.expected_time_slack
+    push.update(odom_at(0.6, 1.0 + limit - 0.1), perception)
+    assert push.stopped == ""
+    push.update(odom_at(0.6, 1.0 + limit), perception)
+    assert push.stopped == "longer than expected"
+
+
+def test_a_stalled_robot_stops_pushing_and_checks() -> None:
+    perception = scene(goal_x=2.0)
+    perception.odometry.stalled = True  # as the sonars would say (tests/test_task_odometry.py)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    command = push.update(odom_at(0.6, 1.0), perception)
+    assert push.stopped == "stalled" and command.linear <= 0.0
+
+
+def test_no_push_towards_a_stale_goal() -> None:
+    perception = Perception()
+    perception.seed("box", 1.0, 0.0, 0.02, 0.0)
+    perception.seed("goal", 2.0, 0.0, 0.8, 0.0)  # known to 0.8 m only
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    command = push.update(odom_at(0.6, 1.0), perception)
+    assert push.outcome is PushOutcome.FAILED and push.reason.startswith("goal estimate too stale")
+    assert (command.linear, command.angular) == (0.0, 0.0)
