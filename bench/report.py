@@ -208,8 +208,8 @@ def _header(results: list[Result]) -> list[str]:
         "evaluation is one draw of a noisy sequence); then the mean over seeds. *Seeds' "
         "range* is the lowest and the highest seed's final score. *Drift* is the final "
         "score minus the mean of the same number of evaluations just before them: an "
-        "interval containing 0 shows no learning left within the budget, one above 0 a "
-        "learner still improving when the run ended.",
+        "interval containing 0 shows no change the seeds can tell from noise, one above 0 "
+        "a learner still improving when the run ended, one below 0 one getting worse.",
         "- Target: 95% of optimal, i.e. within 5% of |optimum| of the optimal score "
         "(`target_score`); *episodes / steps to 95%* is the first evaluation at or above it, "
         "*holds from* the first one after which every evaluation stays there (a noisy "
@@ -487,18 +487,14 @@ def _findings(data: Result) -> list[str]:
     reached = {n: e["summary"] for n, e in entries.items() if e["summary"]["reached"]}
     if data["optimal"] is not None:
         if reached:
-            fastest = min(  # most seeds reaching it (as a share: seeds may differ), then soonest
-                reached,
-                key=lambda n: (
-                    -reached[n]["reached"] / reached[n]["runs"],
-                    reached[n]["episodes_to_target"]["mean"],
-                ),
-            )
-            s = reached[fastest]
+            most = max(s["reached"] / s["runs"] for s in reached.values())
+            sure = {n: entries[n] for n, s in reached.items() if s["reached"] / s["runs"] == most}
             lines.append(
-                f"- Fastest to 95% of optimal: `{fastest}` ({s['reached']}/{s['runs']} "
-                f"seeds, {s['episodes_to_target']['mean']:.4g} episodes, "
-                f"{s['steps_to_target']['mean']:.4g} env steps on average)."
+                "- Fewest episodes to 95% of optimal, of the learners that reached it on "
+                + ("every seed" if most == 1 else f"the largest share of seeds ({most:.0%})")
+                + ": "
+                + _leader(sure, "episodes_to_target", lower=True)
+                + "."
             )
         missing = [n for n in entries if n not in reached]
         if missing:
@@ -514,22 +510,7 @@ def _findings(data: Result) -> list[str]:
             + ", ".join(f"`{n}`" for n in rising)
             + "."
         )
-    final = {n: e["summary"]["final_score"]["mean"] for n, e in entries.items()}
-    top = max(final, key=lambda n: final[n])
-    level = [
-        n
-        for n in entries
-        if n != top and (d := _difference(entries[n], entries[top])) and d["high"] >= 0
-    ]
-    lines.append(
-        f"- Highest mean final score: `{top}` ({fmt(entries[top]['summary']['final_score'])})"
-        + (
-            "; no difference from it shown for " + ", ".join(f"`{n}`" for n in level)
-            if level
-            else ""
-        )
-        + "."
-    )
+    lines.append(f"- Highest mean final score: {_leader(entries, 'final_score', lower=False)}.")
     if "sspql" in entries and "qlearning" in entries:
         ratio = (
             entries["sspql"]["summary"]["total_steps"]["mean"]
@@ -544,6 +525,31 @@ def _findings(data: Result) -> list[str]:
         f"{cost[dearest]:.3g} us (`{dearest}`)."
     )
     return [*lines, ""]
+
+
+def _leader(entries: dict[str, Any], key: str, *, lower: bool) -> str:
+    """The learner with the best mean ``key`` (lowest when ``lower``), in words with the
+    learners its Welch difference does not tell apart and those with too few seeds to tell
+    (fewer than 2 with a value, either side): what the table's figures show, no more."""
+    means = {n: e["summary"][key]["mean"] for n, e in entries.items()}
+    values = {r[key] for e in entries.values() for r in e["runs"]}
+    if len(entries) > 1 and len(values) == 1:
+        return f"the same for every learner on every seed ({values.pop():.4g})"
+    top = (min if lower else max)(means, key=lambda n: means[n])
+    count = len([r for r in entries[top]["runs"] if r[key] is not None])
+    text = f"`{top}` ({fmt(entries[top]['summary'][key])}" + (", 1 seed)" if count == 1 else ")")
+    level, few = [], []
+    for name in entries:
+        delta = _difference(entries[name], entries[top], key) if name != top else None
+        if name != top and delta is None:
+            few.append(name)
+        elif delta is not None and delta["low"] <= 0.0 <= delta["high"]:
+            level.append(name)
+    if level:
+        text += "; no difference from it shown for " + ", ".join(f"`{n}`" for n in level)
+    if few:
+        text += "; too few seeds to tell it from " + ", ".join(f"`{n}`" for n in few)
+    return text
 
 
 def _variants(results: list[Result]) -> list[str]:
@@ -645,21 +651,21 @@ def _choosing(results: list[Result], scale: list[dict[str, Any]]) -> list[str]:
         return []
     lines = ["## What this means for choosing a learner", ""]
     base = [d for d in results if not d.get("tag")]
-    wins: dict[str, list[str]] = {}
+    held = []
     for data in base:
-        held = {
-            n: e["summary"]
+        steady = {
+            n: e
             for n, e in data["learners"].items()
             if data["optimal"] is not None and e["summary"]["held"] == e["summary"]["runs"]
         }
-        if held:
-            best = min(held, key=lambda n: held[n]["steps_to_hold"]["mean"])
-            wins.setdefault(best, []).append(data["env"])
-    for name, envs in sorted(wins.items()):
-        lines.append(
-            f"- `{name}` held 95% of optimal on every seed from the fewest "
-            f"environment steps on (mean over seeds): {', '.join(envs)}."
-        )
+        if steady:
+            held.append(f"  - {_title(data)}: {_leader(steady, 'episodes_to_hold', lower=True)}.")
+    if held:
+        lines += [
+            "- Holds 95% of optimal from the fewest episodes on, of the learners that hold it "
+            "on every seed:",
+            *held,
+        ]
     costs: dict[str, list[float]] = {}
     for data in base:
         for name, entry in data["learners"].items():

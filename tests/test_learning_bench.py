@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import ProcessGroup
 
-from bench import compare, planning
+from bench import compare, planning, report
 from bench.ground_truth import optimal_score, policy_score, score_range, tabular_mdp, target_score
 from bench.report import merge_parts, summarise, write_report
 from controller.learning import make_agent
@@ -146,37 +146,55 @@ def test_compare_hands_out_its_result_after_every_seed() -> None:
     assert result["learners"]["sspql"]["summary"]["runs"] == 2 and result["complete"] is True
 
 
+def test_a_leader_is_named_only_as_far_as_its_seeds_show() -> None:
+    def entry(*finals: float) -> dict[str, object]:
+        runs = [{"final_score": value} for value in finals]
+        return {"runs": runs, "summary": {"final_score": {
+            "mean": float(np.mean(finals)), "low": None, "high": None}}}
+
+    entries = {"a": entry(0.70, 0.72, 0.71), "b": entry(0.50, 0.52, 0.51),
+               "c": entry(0.69, 0.73), "d": entry(0.9)}
+    text = report._leader(entries, "final_score", lower=False)  # d is best on 1 seed only
+    assert text == "`d` (0.9, 1 seed); too few seeds to tell it from `a`, `b`, `c`"
+    del entries["d"]
+    text = report._leader(entries, "final_score", lower=False)
+    assert text == "`a` (0.71); no difference from it shown for `c`"  # b is shown lower
+    same = {"a": entry(-13.0, -13.0), "b": entry(-13.0)}
+    assert report._leader(same, "final_score", lower=True) == (
+        "the same for every learner on every seed (-13)")
+
+
 def test_parts_of_one_comparison_merge_into_one_section(tmp_path: Path) -> None:
     def part(learner: str, name: str, *extra: str) -> None:
         assert compare.main(["--env", "FrozenLake-v1", "--agents", learner, "--part", name,
                              "--seeds", "1", "--episodes", "2", *extra,
                              "--out", str(tmp_path)]) == 0
 
-    def report() -> str:
+    def written() -> str:
         return write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
 
     part("sspql", "b")
     part("qlearning", "a", "--seeds", "2")
     assert sorted(p.name for p in tmp_path.glob("*.json")) == [
         "FrozenLake-v1.part-a.json", "FrozenLake-v1.part-b.json"]
-    text = report()
+    text = written()
     assert text.count("## FrozenLake-v1") == 1
     assert "2 (`sspql`: 1) seeds x 2 episodes" in text  # seeds per learner
     table = text[text.index("## FrozenLake-v1"):]
     assert table.index("| `qlearning` | 2 |") < table.index("| `sspql` | 2 |")  # known order
     assert (tmp_path / "out" / "report" / "FrozenLake-v1.png").exists()
     part("sspql", "c", "--first-seed", "1")  # split by seed: sspql's seed 1
-    assert "2 seeds x 2 episodes" in report()
+    assert "2 seeds x 2 episodes" in written()
     [(_, merged)] = merge_parts((p, json.loads(p.read_text())) for p in tmp_path.glob("*.json"))
     sspql = merged["learners"]["sspql"]
     assert [r["seed"] for r in sspql["runs"]] == [0, 1] and sspql["summary"]["runs"] == 2
     part("sspql", "d")  # seed 0 again
     with pytest.raises(ValueError, match="both ran a seed"):
-        report()
+        written()
     (tmp_path / "FrozenLake-v1.part-d.json").unlink()
     part("sspql_exact", "d", "--episodes", "3")
     with pytest.raises(ValueError, match="differ in episodes"):
-        report()
+        written()
 
 
 @pytest.mark.parametrize(("argv", "match"), [
