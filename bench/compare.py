@@ -114,7 +114,8 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
         budgets={"dyna_q": 1000, "prioritized_sweeping": 1000},
         why="slippery like FrozenLake-v1, so its alpha (chosen by FrozenLake-v1's `alpha0.8` "
         "variant); the goal is 14 steps away, so a budget of 10,000 episodes, for a drift "
-        "of about 0; " + MODEL_BASED_BUDGET,
+        "of about 0 (few seeds hold the target within it: *held*); the model-based learners run "
+        "fewer episodes: they cost many times the compute per step (us/step)",
     ),
     "Taxi-v4": EnvSettings(
         episodes=3000,

@@ -244,7 +244,8 @@ def _settings(results: list[Result]) -> list[str]:
         "`bench compare` runs these by default (`ENV_SETTINGS` in `bench/compare.py`); the "
         "parameter variants further down are the measurements behind them. One env: "
         "`sspql bench compare --env ENV --seeds 10 --out DIR` (or one process per learner: "
-        "`--agents L --part L`), a variant: `--agents qlearning,sspql --param alpha=0.8 "
+        "`--agents L --part L`, or per few seeds: `--first-seed S --seeds N --part L-S`), "
+        "a variant: `--agents qlearning,sspql --param alpha=0.8 "
         "--tag alpha0.8`; then `sspql bench compare --report --out DIR`.",
         "",
         "| env | seeds | episodes per run | evaluated every | step cap | parameters | why |",
