@@ -21,11 +21,12 @@ budget); seeds that reach the target are counted with a Wilson interval.
 
 The toy-text envs run by default with the budget and parameters of :data:`ENV_SETTINGS`
 (chosen so that every learner converges; ``--episodes``, ``--eval-every``, ``--max-steps`` and
-``--param`` override them). Results: ``DIR/<env>.json`` and ``DIR/<env>.png``, and each run
-(learner and seed) appended to ``DIR/<env>.runs.jsonl`` as it finishes, so an interrupted
-comparison keeps every finished run; ``--part`` splits one comparison over processes (e.g.
-one learner each on a shared machine); ``--report`` then writes ``DIR/REPORT.md`` from every
-result in DIR (see :mod:`bench.report`).
+``--param`` override them). Results: ``DIR/<env>.json`` and ``DIR/<env>.png``; the JSON is
+replaced (atomically) after every finished seed, with ``"complete": false`` until the last, so
+an interrupted or killed comparison keeps every finished run in a readable result.
+``--part`` splits one comparison over processes (e.g. one learner, or with ``--first-seed``
+a few seeds, each on a shared machine); ``--report`` then writes ``DIR/REPORT.md`` from every
+result in DIR, merging the parts (see :mod:`bench.report`).
 """
 
 from __future__ import annotations
@@ -53,11 +54,11 @@ from bench.ground_truth import (
     tabular_mdp,
     target_score,
 )
-from bench.report import PART, plot, write_report
-from bench.stats import fmt, interval, wilson
+from bench.report import PART, plot, summarise, write_report
+from bench.stats import fmt
 from controller.learning import LEARNERS, Agent, learner_config, make_agent, train
 from interfaces.options import check_at_least, refuse, writable_dir
-from interfaces.runs import append_record, count_records
+from interfaces.runs import write_atomically
 from sim.progress import ProgressBar
 
 FloatArray = npt.NDArray[np.float64]
@@ -113,7 +114,8 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
         budgets={"dyna_q": 1000, "prioritized_sweeping": 1000},
         why="slippery like FrozenLake-v1, so its alpha (chosen by FrozenLake-v1's `alpha0.8` "
         "variant); the goal is 14 steps away, so a budget of 10,000 episodes, for a drift "
-        "of about 0; " + MODEL_BASED_BUDGET,
+        "of about 0 (few seeds hold the target within it: *held*); the model-based learners run "
+        "fewer episodes: they cost many times the compute per step (us/step)",
     ),
     "Taxi-v4": EnvSettings(
         episodes=3000,
@@ -214,9 +216,16 @@ class Setting:
     budgets: dict[str, int] = field(default_factory=dict)
     """Per-learner episode budgets in place of ``episodes``."""
 
+    first_seed: int = 0
+    """Seeds ``first_seed .. first_seed + seeds - 1`` (parts of one comparison split by seed)."""
+
     def episodes_of(self, learner: str) -> int:
         """The episode budget of ``learner``."""
         return self.budgets.get(learner, self.episodes)
+
+    def seed_range(self) -> range:
+        """The seeds this setting runs."""
+        return range(self.first_seed, self.first_seed + self.seeds)
 
 
 def make_env(setting: Setting) -> gym.Env[Any, Any]:
@@ -320,54 +329,6 @@ def _holds_from(scores: list[float], optimum: float | None) -> int | None:
     return start if start < len(scores) else None
 
 
-def summarise(
-    runs: list[dict[str, Any]], episodes: int, score_bounds: tuple[float, float] | None = None
-) -> dict[str, Any]:
-    """Mean and 95% interval over seeds of each metric (not-reached runs counted apart).
-
-    Intervals are clipped to what each figure can be: scores to ``score_bounds`` (the env's
-    worst and optimal score), episodes to ``[0, episodes]``, counts to be non-negative. The
-    fractions of seeds that reach and that hold the target get Wilson intervals.
-    """
-    budget = (0.0, float(episodes))
-    positive = (0.0, math.inf)
-
-    def stat(values: list[float], bounds: tuple[float, float] | None) -> dict[str, Any]:
-        if not values:
-            return {"mean": None, "low": None, "high": None, "min": None, "max": None}
-        mean, low, high = interval(values, bounds)
-        return {
-            "mean": float(mean),
-            "low": float(low),
-            "high": float(high),
-            "min": float(min(values)),
-            "max": float(max(values)),
-        }
-
-    def share(count: int) -> dict[str, float]:
-        low, high = wilson(count, len(runs))
-        return {"mean": count / len(runs), "low": low, "high": high}
-
-    reached = [r for r in runs if r["episodes_to_target"] is not None]
-    held = [r for r in runs if r["episodes_to_hold"] is not None]
-    return {
-        "reached": len(reached),
-        "held": len(held),
-        "runs": len(runs),
-        "reached_share": share(len(reached)),
-        "held_share": share(len(held)),
-        "episodes_to_target": stat([r["episodes_to_target"] for r in reached], budget),
-        "steps_to_target": stat([r["steps_to_target"] for r in reached], positive),
-        "episodes_to_hold": stat([r["episodes_to_hold"] for r in held], budget),
-        "steps_to_hold": stat([r["steps_to_hold"] for r in held], positive),
-        "final_score": stat([r["final_score"] for r in runs], score_bounds),
-        "drift": stat([r["drift"] for r in runs if r["drift"] is not None], None),
-        "total_steps": stat([float(sum(r["episode_steps"])) for r in runs], positive),
-        "agent_us_per_step": stat([r["agent_us_per_step"] for r in runs], positive),
-        "episodes": episodes,
-    }
-
-
 def learner_params(
     agents: list[str], assignments: list[str], defaults: tuple[str, ...] = ()
 ) -> dict[str, dict[str, Any]]:
@@ -420,10 +381,15 @@ def compare(
     setting: Setting,
     agents: list[str],
     params: dict[str, dict[str, Any]],
-    on_run: Callable[[str, dict[str, Any]], None] | None = None,
+    on_seed: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
-    """Run every learner on every seed; the JSON document of the comparison. ``on_run`` gets
-    each learner's name and run record as the run finishes."""
+    """Run every learner on every seed; the JSON document of the comparison.
+
+    ``on_seed`` gets the document so far after each finished seed (the learners done, and the
+    seeds done of the current one; ``"complete"`` false), so a long run can be saved as it
+    goes and stopped at any time with every finished seed kept. The returned document has
+    ``"complete"`` true.
+    """
     check_env(setting)
     probe = make_env(setting)
     mdp = tabular_mdp(probe, setting.max_steps) if hasattr(probe.unwrapped, "P") else None
@@ -434,25 +400,11 @@ def compare(
     total = setting.seeds * sum(setting.episodes_of(name) for name in agents)
     progress = ProgressBar(total, f"{setting.env_id}")
     learners: dict[str, Any] = {}
-    for name in agents:
-        runs = []
-        for seed in range(setting.seeds):
-            runs.append(run_one(setting, name, params[name], seed, progress))
-            if on_run is not None:
-                on_run(name, runs[-1])
-        learners[name] = {
-            "params": params[name],
-            "config": msgspec.to_builtins(learner_config(name, **params[name])),
-            "runs": runs,
-            "episodes": setting.episodes_of(name),
-            "summary": summarise(runs, setting.episodes_of(name), bounds),
-        }
-    progress.close()
-    return {
+    result = {
         "env": setting.env_id,
         "env_kwargs": setting.env_kwargs,
         "episodes": setting.episodes,
-        "seeds": list(range(setting.seeds)),
+        "seeds": list(setting.seed_range()),
         "max_steps": setting.max_steps,
         "horizon": mdp.horizon if mdp is not None else setting.max_steps,
         "eval_every": setting.eval_every,
@@ -466,7 +418,24 @@ def compare(
         "final_fraction": FINAL_FRACTION,
         "settings_note": setting.note,
         "learners": learners,
+        "complete": False,
     }
+    for name in agents:
+        runs: list[dict[str, Any]] = []
+        for seed in setting.seed_range():
+            runs.append(run_one(setting, name, params[name], seed, progress))
+            learners[name] = {
+                "params": params[name],
+                "config": msgspec.to_builtins(learner_config(name, **params[name])),
+                "runs": runs,
+                "episodes": setting.episodes_of(name),
+                "summary": summarise(runs, setting.episodes_of(name), bounds),
+            }
+            if on_seed is not None:
+                on_seed(result)
+    progress.close()
+    result["complete"] = True
+    return result
 
 
 def slug(env_id: str, env_kwargs: dict[str, Any]) -> str:
@@ -504,6 +473,12 @@ def main(argv: list[str]) -> int:
         help=f"comma-separated learners (default: all: {','.join(LEARNERS)})",
     )
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        help="run seeds FIRST .. FIRST+SEEDS-1 (with --part: split one comparison by seed)",
+    )
     parser.add_argument(
         "--episodes",
         type=int,
@@ -579,6 +554,7 @@ def main(argv: list[str]) -> int:
                               ("--eval-every", args.eval_every)):
             if value is not None:
                 check_at_least(option, value, 1)
+        check_at_least("--first-seed", args.first_seed, 0)
         defaults = None if env_kwargs else ENV_SETTINGS.get(args.env or "")
         params = learner_params(agents, args.param, defaults.params if defaults else ())
         setting = _setting(args, env_kwargs, defaults)
@@ -593,20 +569,21 @@ def main(argv: list[str]) -> int:
             + (f"_{args.tag}" if args.tag else "")
             + (f"{PART}{args.part}" if args.part else "")
         )
-        log = args.out / f"{name}.runs.jsonl"
-        log.unlink(missing_ok=True)  # this comparison's runs only
+        path = args.out / f"{name}.json"
+        for stale in (path, path.with_suffix(".png")):
+            stale.unlink(missing_ok=True)  # this comparison's results only
 
-        def keep(learner: str, run: dict[str, Any]) -> None:
-            append_record(log, {"learner": learner, **run})
+        def save(result: dict[str, Any]) -> None:
+            write_atomically(path, (json.dumps({**result, "tag": args.tag}) + "\n").encode())
 
         try:
-            result = compare(setting, agents, params, keep)
+            result = compare(setting, agents, params, save)
         except KeyboardInterrupt:
-            print(f"\nsspql bench compare: interrupted; {count_records(log)} finished runs in "
-                  f"{log}", file=sys.stderr)
+            print(f"\nsspql bench compare: interrupted; {saved_runs(path)} finished runs kept "
+                  f"in {path}", file=sys.stderr)
             return 130
         result["tag"] = args.tag
-        (args.out / f"{name}.json").write_text(json.dumps(result) + "\n")
+        save(result)
         plot(result, args.out / f"{name}.png")
         print("\n".join(summary_lines(result)))
         print(f"wrote {args.out / name}.json and .png")
@@ -617,6 +594,13 @@ def main(argv: list[str]) -> int:
             return refuse(parser.prog, error)
         print(f"wrote {path}")
     return 0
+
+
+def saved_runs(path: Path) -> int:
+    """How many runs (learners and seeds) the result at ``path`` holds (0 if it is missing)."""
+    if not path.exists():
+        return 0
+    return sum(len(entry["runs"]) for entry in json.loads(path.read_text())["learners"].values())
 
 
 def _setting(
@@ -636,8 +620,6 @@ def _setting(
         episodes = 500 if args.episodes is None else args.episodes
         budgets, every = {}, max(1, episodes // 100)
     eval_every = every if args.eval_every is None else args.eval_every
-    if args.seeds < 1 or episodes < 1 or eval_every < 1:
-        raise ValueError("--seeds, --episodes and --eval-every must be >= 1")
     return Setting(
         args.env,
         env_kwargs,
@@ -649,6 +631,7 @@ def _setting(
         args.optimal,
         defaults.why if defaults and not overridden else "",
         budgets,
+        args.first_seed,
     )
 
 

@@ -13,6 +13,7 @@ such a report, copied there.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from bench import planning
-from bench.stats import difference, fmt, interval
+from bench.stats import difference, fmt, interval, wilson
 
 LEARNER_NOTES = {
     "qlearning": "Watkins' Q-learning, epsilon-greedy (the paper's baseline)",
@@ -62,6 +63,54 @@ def write_report(results_dir: Path, out: Path) -> Path:
     return out
 
 
+def summarise(
+    runs: list[dict[str, Any]], episodes: int, score_bounds: tuple[float, float] | None = None
+) -> dict[str, Any]:
+    """Mean and 95% interval over seeds of each metric (not-reached runs counted apart).
+
+    Intervals are clipped to what each figure can be: scores to ``score_bounds`` (the env's
+    worst and optimal score), episodes to ``[0, episodes]``, counts to be non-negative. The
+    fractions of seeds that reach and that hold the target get Wilson intervals.
+    """
+    budget = (0.0, float(episodes))
+    positive = (0.0, math.inf)
+
+    def stat(values: list[float], bounds: tuple[float, float] | None) -> dict[str, Any]:
+        if not values:
+            return {"mean": None, "low": None, "high": None, "min": None, "max": None}
+        mean, low, high = interval(values, bounds)
+        return {
+            "mean": float(mean),
+            "low": float(low),
+            "high": float(high),
+            "min": float(min(values)),
+            "max": float(max(values)),
+        }
+
+    def share(count: int) -> dict[str, float]:
+        low, high = wilson(count, len(runs))
+        return {"mean": count / len(runs), "low": low, "high": high}
+
+    reached = [r for r in runs if r["episodes_to_target"] is not None]
+    held = [r for r in runs if r["episodes_to_hold"] is not None]
+    return {
+        "reached": len(reached),
+        "held": len(held),
+        "runs": len(runs),
+        "reached_share": share(len(reached)),
+        "held_share": share(len(held)),
+        "episodes_to_target": stat([r["episodes_to_target"] for r in reached], budget),
+        "steps_to_target": stat([r["steps_to_target"] for r in reached], positive),
+        "episodes_to_hold": stat([r["episodes_to_hold"] for r in held], budget),
+        "steps_to_hold": stat([r["steps_to_hold"] for r in held], positive),
+        "final_score": stat([r["final_score"] for r in runs], score_bounds),
+        "drift": stat([r["drift"] for r in runs if r["drift"] is not None], None),
+        "total_steps": stat([float(sum(r["episode_steps"])) for r in runs], positive),
+        "agent_us_per_step": stat([r["agent_us_per_step"] for r in runs], positive),
+        "episodes": episodes,
+    }
+
+
 PART = ".part-"
 """``bench compare --part NAME`` writes ``<env>[_tag].part-NAME.json``: one part of a comparison."""
 
@@ -80,8 +129,8 @@ SHARED = (
 
 def merge_parts(comparisons: Iterable[tuple[Path, Result]]) -> list[tuple[str, Result]]:
     """Results named by file stem, with the parts of one comparison (same env, env arguments
-    and tag, e.g. one learner per process) merged into one; ``ValueError`` when parts
-    disagree on the settings or run the same learner."""
+    and tag, e.g. one learner or a few seeds per process) merged into one; ``ValueError``
+    when parts disagree on the settings or both ran one seed of a learner."""
     groups: dict[str, list[tuple[Path, Result]]] = {}
     for path, data in comparisons:
         groups.setdefault(path.stem.split(PART)[0], []).append((path, data))
@@ -97,9 +146,7 @@ def merge_parts(comparisons: Iterable[tuple[Path, Result]]) -> list[tuple[str, R
                     f"comparison but differ in {', '.join(differ)}"
                 )
             for learner, entry in data["learners"].items():
-                if learner in learners:
-                    raise ValueError(f"{path.name} and another part of {name} both ran {learner}")
-                learners[learner] = entry
+                learners[learner] = _merge_learner(learners.get(learner), entry, data, path)
         order = list(LEARNER_NOTES)
         ranked = sorted(learners, key=lambda n: order.index(n) if n in order else len(order))
         seeds = sorted({run["seed"] for entry in learners.values() for run in entry["runs"]})
@@ -107,6 +154,25 @@ def merge_parts(comparisons: Iterable[tuple[Path, Result]]) -> list[tuple[str, R
             (name, {**first, "seeds": seeds, "learners": {n: learners[n] for n in ranked}})
         )
     return merged
+
+
+def _merge_learner(
+    have: dict[str, Any] | None, part: dict[str, Any], data: Result, path: Path
+) -> dict[str, Any]:
+    """One learner's entry from two parts: their runs together (distinct seeds, the same
+    parameters), summarised again."""
+    if have is None:
+        return part
+    if have["params"] != part["params"]:
+        raise ValueError(
+            f"{path.name} runs {part['params']} where another part runs {have['params']}"
+        )
+    seeds = {run["seed"] for run in have["runs"]}
+    if seeds & {run["seed"] for run in part["runs"]}:
+        raise ValueError(f"{path.name} and another part both ran a seed of the same learner")
+    runs = sorted([*have["runs"], *part["runs"]], key=lambda run: run["seed"])
+    bounds = None if data["score_range"] is None else tuple(data["score_range"])
+    return {**have, "runs": runs, "summary": summarise(runs, have["episodes"], bounds)}
 
 
 def _header(results: list[Result]) -> list[str]:
@@ -142,8 +208,8 @@ def _header(results: list[Result]) -> list[str]:
         "evaluation is one draw of a noisy sequence); then the mean over seeds. *Seeds' "
         "range* is the lowest and the highest seed's final score. *Drift* is the final "
         "score minus the mean of the same number of evaluations just before them: an "
-        "interval containing 0 shows no learning left within the budget, one above 0 a "
-        "learner still improving when the run ended.",
+        "interval containing 0 shows no change the seeds can tell from noise, one above 0 "
+        "a learner still improving when the run ended, one below 0 one getting worse.",
         "- Target: 95% of optimal, i.e. within 5% of |optimum| of the optimal score "
         "(`target_score`); *episodes / steps to 95%* is the first evaluation at or above it, "
         "*holds from* the first one after which every evaluation stays there (a noisy "
@@ -160,7 +226,8 @@ def _header(results: list[Result]) -> list[str]:
         "the same parameters, and the default ones (the paper's gamma 0.8, alpha 0.8, "
         "epsilon 0.1, w_ssp 1.5) where the table lists no change.",
         "- *us/step* is the learner's own compute per environment step (training wall time "
-        "minus the time inside the env), on a shared 2-core machine: compare within a table.",
+        "minus the time inside the env); wall time grows with the machine's load, and these "
+        "runs share 2 cores with other work: compare within a table, by order of magnitude.",
         "",
     ]
     return lines
@@ -175,7 +242,11 @@ def _settings(results: list[Result]) -> list[str]:
         "## Settings per env",
         "",
         "`bench compare` runs these by default (`ENV_SETTINGS` in `bench/compare.py`); the "
-        "parameter variants further down are the measurements behind them.",
+        "parameter variants further down are the measurements behind them. One env: "
+        "`sspql bench compare --env ENV --seeds 10 --out DIR` (or one process per learner: "
+        "`--agents L --part L`, or per few seeds: `--first-seed S --seeds N --part L-S`), "
+        "a variant: `--agents qlearning,sspql --param alpha=0.8 "
+        "--tag alpha0.8`; then `sspql bench compare --report --out DIR`.",
         "",
         "| env | seeds | episodes per run | evaluated every | step cap | parameters | why |",
         "| --- | --- | --- | --- | --- | --- | --- |",
@@ -230,10 +301,11 @@ def _headline(results: list[Result], mine: str, other: str) -> list[str]:
         f"`{other}` holds from |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    verdicts = []
+    scores, speeds = [], []
     for data in rows:
-        a, b = data["learners"][mine]["summary"], data["learners"][other]["summary"]
-        delta = _difference(data["learners"][mine], data["learners"][other])
+        x, y = data["learners"][mine], data["learners"][other]
+        a, b = x["summary"], y["summary"]
+        delta = _difference(x, y)
         lines.append(
             f"| {_title(data)} | {_optimal(data)} | {fmt(a['final_score'])} | "
             f"{fmt(b['final_score'])} | {fmt(delta) if delta else '-'} | "
@@ -241,30 +313,41 @@ def _headline(results: list[Result], mine: str, other: str) -> list[str]:
             f"{_reach(a, 'hold')} | {_reach(b, 'hold')} |"
         )
         if delta is not None:
-            verdicts.append(f"{_title(data)}: {_verdict(delta, mine, other)}")
+            scores.append(f"{_title(data)}: {_verdict(delta, mine, ('higher', 'lower'))}")
+        sooner = _difference(x, y, "episodes_to_target")
+        if sooner is not None:
+            speeds.append(f"{_title(data)}: {_verdict(sooner, mine, ('later', 'sooner'))}")
     lines.append("")
-    if verdicts:
-        lines.append("- Final score: " + "; ".join(verdicts) + ".")
+    if scores:
+        lines.append("- Final score: " + "; ".join(scores) + ".")
+    if speeds:
+        lines.append(
+            "- Episodes to 95% of optimal (seeds that reached it): " + "; ".join(speeds) + "."
+        )
     return [*lines, ""]
 
 
-def _difference(mine: dict[str, Any], other: dict[str, Any]) -> dict[str, float] | None:
-    """The Welch interval of one learner entry's final score minus another's (2+ seeds each)."""
-    a = [r["final_score"] for r in mine["runs"]]
-    b = [r["final_score"] for r in other["runs"]]
+def _difference(
+    mine: dict[str, Any], other: dict[str, Any], key: str = "final_score"
+) -> dict[str, float] | None:
+    """The Welch interval of one learner entry's ``key`` minus another's, over the runs that
+    have one (2+ on each side, else None)."""
+    a = [r[key] for r in mine["runs"] if r[key] is not None]
+    b = [r[key] for r in other["runs"] if r[key] is not None]
     if len(a) < 2 or len(b) < 2:
         return None
     mean, low, high = difference(a, b)
     return {"mean": mean, "low": low, "high": high}
 
 
-def _verdict(delta: dict[str, float], mine: str, other: str) -> str:
-    """What a difference interval of ``mine`` - ``other`` shows, in words."""
+def _verdict(delta: dict[str, float], mine: str, words: tuple[str, str]) -> str:
+    """What a difference interval of ``mine`` - the other shows, in words: ``words`` say
+    what a positive and a negative difference mean."""
     if delta["low"] > 0:
-        return f"`{mine}` higher by {fmt(delta)}"
+        return f"`{mine}` {words[0]} by {fmt(delta)}"
     if delta["high"] < 0:
         flipped = {"mean": -delta["mean"], "low": -delta["high"], "high": -delta["low"]}
-        return f"`{mine}` lower by {fmt(flipped)}"
+        return f"`{mine}` {words[1]} by {fmt(flipped)}"
     if delta["low"] == delta["high"]:
         return "the same on every seed"
     return f"no difference shown ({fmt(delta)} contains 0)"
@@ -405,15 +488,14 @@ def _findings(data: Result) -> list[str]:
     reached = {n: e["summary"] for n, e in entries.items() if e["summary"]["reached"]}
     if data["optimal"] is not None:
         if reached:
-            fastest = min(
-                reached,
-                key=lambda n: (-reached[n]["reached"], reached[n]["episodes_to_target"]["mean"]),
-            )
-            s = reached[fastest]
+            most = max(s["reached"] / s["runs"] for s in reached.values())
+            sure = {n: entries[n] for n, s in reached.items() if s["reached"] / s["runs"] == most}
             lines.append(
-                f"- Fastest to 95% of optimal: `{fastest}` ({s['reached']}/{s['runs']} "
-                f"seeds, {s['episodes_to_target']['mean']:.4g} episodes, "
-                f"{s['steps_to_target']['mean']:.4g} env steps on average)."
+                "- Fewest episodes to 95% of optimal, of the learners that reached it on "
+                + ("every seed" if most == 1 else f"the largest share of seeds ({most:.0%})")
+                + ": "
+                + _leader(sure, "episodes_to_target", lower=True)
+                + "."
             )
         missing = [n for n in entries if n not in reached]
         if missing:
@@ -429,22 +511,7 @@ def _findings(data: Result) -> list[str]:
             + ", ".join(f"`{n}`" for n in rising)
             + "."
         )
-    final = {n: e["summary"]["final_score"]["mean"] for n, e in entries.items()}
-    top = max(final, key=lambda n: final[n])
-    level = [
-        n
-        for n in entries
-        if n != top and (d := _difference(entries[n], entries[top])) and d["high"] >= 0
-    ]
-    lines.append(
-        f"- Highest mean final score: `{top}` ({fmt(entries[top]['summary']['final_score'])})"
-        + (
-            "; no difference from it shown for " + ", ".join(f"`{n}`" for n in level)
-            if level
-            else ""
-        )
-        + "."
-    )
+    lines.append(f"- Highest mean final score: {_leader(entries, 'final_score', lower=False)}.")
     if "sspql" in entries and "qlearning" in entries:
         ratio = (
             entries["sspql"]["summary"]["total_steps"]["mean"]
@@ -459,6 +526,31 @@ def _findings(data: Result) -> list[str]:
         f"{cost[dearest]:.3g} us (`{dearest}`)."
     )
     return [*lines, ""]
+
+
+def _leader(entries: dict[str, Any], key: str, *, lower: bool) -> str:
+    """The learner with the best mean ``key`` (lowest when ``lower``), in words with the
+    learners its Welch difference does not tell apart and those with too few seeds to tell
+    (fewer than 2 with a value, either side): what the table's figures show, no more."""
+    means = {n: e["summary"][key]["mean"] for n, e in entries.items()}
+    values = {r[key] for e in entries.values() for r in e["runs"]}
+    if len(entries) > 1 and len(values) == 1:
+        return f"the same for every learner on every seed ({values.pop():.4g})"
+    top = (min if lower else max)(means, key=lambda n: means[n])
+    count = len([r for r in entries[top]["runs"] if r[key] is not None])
+    text = f"`{top}` ({fmt(entries[top]['summary'][key])}" + (", 1 seed)" if count == 1 else ")")
+    level, few = [], []
+    for name in entries:
+        delta = _difference(entries[name], entries[top], key) if name != top else None
+        if name != top and delta is None:
+            few.append(name)
+        elif delta is not None and delta["low"] <= 0.0 <= delta["high"]:
+            level.append(name)
+    if level:
+        text += "; no difference from it shown for " + ", ".join(f"`{n}`" for n in level)
+    if few:
+        text += "; too few seeds to tell it from " + ", ".join(f"`{n}`" for n in few)
+    return text
 
 
 def _variants(results: list[Result]) -> list[str]:
@@ -496,7 +588,8 @@ def _variants(results: list[Result]) -> list[str]:
         "## Parameter variants against the settings",
         "",
         "Each tagged run above against the same env's run with the settings of the table "
-        "(the same seeds); *difference* is the variant's final score minus the settings', "
+        "(seeds counted from 0 in both); *difference* is the variant's final score minus "
+        "the settings', "
         "with its Welch interval.",
         "",
         "| env | learner | variant | episodes (variant vs settings) | variant final | "
@@ -559,21 +652,21 @@ def _choosing(results: list[Result], scale: list[dict[str, Any]]) -> list[str]:
         return []
     lines = ["## What this means for choosing a learner", ""]
     base = [d for d in results if not d.get("tag")]
-    wins: dict[str, list[str]] = {}
+    held = []
     for data in base:
-        held = {
-            n: e["summary"]
+        steady = {
+            n: e
             for n, e in data["learners"].items()
             if data["optimal"] is not None and e["summary"]["held"] == e["summary"]["runs"]
         }
-        if held:
-            best = min(held, key=lambda n: held[n]["steps_to_hold"]["mean"])
-            wins.setdefault(best, []).append(data["env"])
-    for name, envs in sorted(wins.items()):
-        lines.append(
-            f"- `{name}` held 95% of optimal on every seed from the fewest "
-            f"environment steps on (mean over seeds): {', '.join(envs)}."
-        )
+        if steady:
+            held.append(f"  - {_title(data)}: {_leader(steady, 'episodes_to_hold', lower=True)}.")
+    if held:
+        lines += [
+            "- Holds 95% of optimal from the fewest episodes on, of the learners that hold it "
+            "on every seed:",
+            *held,
+        ]
     costs: dict[str, list[float]] = {}
     for data in base:
         for name, entry in data["learners"].items():

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from conftest import ProcessGroup
 
-from bench import compare, planning
+from bench import compare, planning, report
 from bench.ground_truth import optimal_score, policy_score, score_range, tabular_mdp, target_score
-from bench.report import write_report
+from bench.report import merge_parts, summarise, write_report
 from controller.learning import make_agent
 
 
@@ -70,9 +70,7 @@ def test_compare_planning_and_report(tmp_path: Path) -> None:
     assert 0.0 <= final["low"] <= final["mean"] <= final["high"] <= result["optimal"]
     assert final["min"] == min(r["final_score"] for r in sspql["runs"])
     assert (tmp_path / "FrozenLake-v1.png").stat().st_size > 0
-    kept = [json.loads(line) for line in (tmp_path / "FrozenLake-v1.runs.jsonl").open()]
-    assert [(r.pop("learner"), r) for r in kept] == [  # each run as it finished
-        (name, run) for name in ("qlearning", "sspql") for run in result["learners"][name]["runs"]]
+    assert result["complete"] is True and list(tmp_path.glob("*.partial")) == []
     assert planning.main(["--sizes", "100,400", "--rounds", "1", "--episode", "50",
                           "--out", str(tmp_path)]) == 0
     rows = json.loads((tmp_path / "planning.json").read_text())["results"]
@@ -82,6 +80,7 @@ def test_compare_planning_and_report(tmp_path: Path) -> None:
     text = (tmp_path / "REPORT.md").read_text()
     assert "## FrozenLake-v1" in text and "## Planning at scale" in text
     assert "## `sspql` against `qlearning`" in text and "## Settings per env" in text
+    assert "- Final score: FrozenLake-v1: " in text  # the difference, in words
     assert "costs final score where the two differ" not in text  # a claim no figure shows
     assert (tmp_path / "report" / "planning.png").exists()
 
@@ -96,7 +95,7 @@ def test_final_score_is_the_mean_of_the_last_tenth_of_evaluations() -> None:
              "steps_to_hold": None, "final_score": value, "drift": drift,
              "episode_steps": [3, 4], "agent_us_per_step": 1.0}
             for value, drift in ((0.70, 0.01), (0.74, None), (0.74, 0.03))]
-    summary = compare.summarise(runs, 100, (0.0, 0.7442))
+    summary = summarise(runs, 100, (0.0, 0.7442))
     assert summary["final_score"]["high"] == 0.7442 and summary["reached"] == 0
     assert summary["drift"]["mean"] == pytest.approx(0.02)  # over the runs that have one
     assert summary["reached_share"] == pytest.approx({"mean": 0.0, "low": 0.0, "high": 0.5615},
@@ -133,29 +132,69 @@ def test_env_settings_set_defaults_that_the_command_line_overrides(
     assert "| FrozenLake-v1 | `qlearning` | `alpha=0.5` | 4 vs 3 |" in text
 
 
+def test_compare_hands_out_its_result_after_every_seed() -> None:
+    setting = compare.Setting("FrozenLake-v1", {}, 2, 2, None, 1, 1, None)
+    seen: list[dict[str, int]] = []
+    result = compare.compare(
+        setting, ["qlearning", "sspql"], {"qlearning": {}, "sspql": {}},
+        lambda partial: seen.append(
+            {n: len(e["runs"]) for n, e in partial["learners"].items()}
+            | {"complete": partial["complete"]}))
+    assert seen == [{"qlearning": 1, "complete": False}, {"qlearning": 2, "complete": False},
+                    {"qlearning": 2, "sspql": 1, "complete": False},
+                    {"qlearning": 2, "sspql": 2, "complete": False}]
+    assert result["learners"]["sspql"]["summary"]["runs"] == 2 and result["complete"] is True
+
+
+def test_a_leader_is_named_only_as_far_as_its_seeds_show() -> None:
+    def entry(*finals: float) -> dict[str, object]:
+        runs = [{"final_score": value} for value in finals]
+        return {"runs": runs, "summary": {"final_score": {
+            "mean": float(np.mean(finals)), "low": None, "high": None}}}
+
+    entries = {"a": entry(0.70, 0.72, 0.71), "b": entry(0.50, 0.52, 0.51),
+               "c": entry(0.69, 0.73), "d": entry(0.9)}
+    text = report._leader(entries, "final_score", lower=False)  # d is best on 1 seed only
+    assert text == "`d` (0.9, 1 seed); too few seeds to tell it from `a`, `b`, `c`"
+    del entries["d"]
+    text = report._leader(entries, "final_score", lower=False)
+    assert text == "`a` (0.71); no difference from it shown for `c`"  # b is shown lower
+    same = {"a": entry(-13.0, -13.0), "b": entry(-13.0)}
+    assert report._leader(same, "final_score", lower=True) == (
+        "the same for every learner on every seed (-13)")
+
+
 def test_parts_of_one_comparison_merge_into_one_section(tmp_path: Path) -> None:
     def part(learner: str, name: str, *extra: str) -> None:
         assert compare.main(["--env", "FrozenLake-v1", "--agents", learner, "--part", name,
                              "--seeds", "1", "--episodes", "2", *extra,
                              "--out", str(tmp_path)]) == 0
 
+    def written() -> str:
+        return write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
+
     part("sspql", "b")
     part("qlearning", "a", "--seeds", "2")
     assert sorted(p.name for p in tmp_path.glob("*.json")) == [
         "FrozenLake-v1.part-a.json", "FrozenLake-v1.part-b.json"]
-    text = write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
+    text = written()
     assert text.count("## FrozenLake-v1") == 1
     assert "2 (`sspql`: 1) seeds x 2 episodes" in text  # seeds per learner
     table = text[text.index("## FrozenLake-v1"):]
     assert table.index("| `qlearning` | 2 |") < table.index("| `sspql` | 2 |")  # known order
     assert (tmp_path / "out" / "report" / "FrozenLake-v1.png").exists()
-    part("sspql", "c")
-    with pytest.raises(ValueError, match="both ran sspql"):
-        write_report(tmp_path, tmp_path / "out" / "REPORT.md")
-    (tmp_path / "FrozenLake-v1.part-c.json").unlink()
-    part("sspql_exact", "c", "--episodes", "3")
+    part("sspql", "c", "--first-seed", "1")  # split by seed: sspql's seed 1
+    assert "2 seeds x 2 episodes" in written()
+    [(_, merged)] = merge_parts((p, json.loads(p.read_text())) for p in tmp_path.glob("*.json"))
+    sspql = merged["learners"]["sspql"]
+    assert [r["seed"] for r in sspql["runs"]] == [0, 1] and sspql["summary"]["runs"] == 2
+    part("sspql", "d")  # seed 0 again
+    with pytest.raises(ValueError, match="both ran a seed"):
+        written()
+    (tmp_path / "FrozenLake-v1.part-d.json").unlink()
+    part("sspql_exact", "d", "--episodes", "3")
     with pytest.raises(ValueError, match="differ in episodes"):
-        write_report(tmp_path, tmp_path / "out" / "REPORT.md")
+        written()
 
 
 @pytest.mark.parametrize(("argv", "match"), [
@@ -165,6 +204,7 @@ def test_parts_of_one_comparison_merge_into_one_section(tmp_path: Path) -> None:
     (["--env", "FrozenLake-v1", "--agents", "qlearning", "--param", "goal_rule=terminal"],
      "no chosen learner has parameter 'goal_rule'"),
     (["--env", "FrozenLake-v1", "--episodes", "0"], "must be >= 1"),
+    (["--env", "FrozenLake-v1", "--first-seed", "-1"], "--first-seed must be >= 0"),
     (["--env", "NoSuchEnv-v0"], "--env NoSuchEnv-v0: "),
     (["--env", "CartPole-v1"], "--env CartPole-v1: needs Discrete spaces"),
     (["--env", "FrozenLake-v1", "--seeds", "0"], "--seeds must be >= 1"),
@@ -185,17 +225,25 @@ def test_an_interrupted_comparison_keeps_every_finished_run(
         "bench", "compare", "--env", "FrozenLake-v1", "--agents", "qlearning", "--seeds", "1000",
         "--episodes", "30", "--eval-every", "10", "--out", str(tmp_path), stderr=subprocess.PIPE,
     )
-    runs = tmp_path / "FrozenLake-v1.runs.jsonl"
+    saved = tmp_path / "FrozenLake-v1.json"
+
+    def finished() -> list[dict[str, object]]:  # replaced atomically: absent or whole
+        data = json.loads(saved.read_text()) if saved.exists() else {"learners": {}}
+        return list(data["learners"].get("qlearning", {"runs": []})["runs"])
+
     deadline = time.monotonic() + 60.0
-    while not (runs.exists() and runs.read_bytes().count(b"\n") >= 2):
+    while len(finished()) < 2:
         assert child.poll() is None, child.communicate()[1].decode()
         assert time.monotonic() < deadline, "no runs finished in time"
         time.sleep(0.05)  # polling a file: there is nothing to wait on
     child.send_signal(signal.SIGINT)
     _, stderr = child.communicate(timeout=30)
     assert child.returncode == 130, stderr.decode()
-    assert b"Traceback" not in stderr and b"finished runs in" in stderr
-    kept = [json.loads(line) for line in runs.read_text().splitlines()]
-    assert [r["seed"] for r in kept] == list(range(len(kept))) and len(kept) >= 2
-    assert all(len(r["episode_steps"]) == 30 for r in kept)
-    assert not (tmp_path / "FrozenLake-v1.json").exists()  # no result claiming to be whole
+    assert b"Traceback" not in stderr
+    result = json.loads(saved.read_text())
+    kept = result["learners"]["qlearning"]
+    assert f"{len(kept['runs'])} finished runs kept in {saved}".encode() in stderr
+    assert [r["seed"] for r in kept["runs"]] == list(range(len(kept["runs"])))
+    assert len(kept["runs"]) >= 2 and kept["summary"]["runs"] == len(kept["runs"])
+    assert all(len(r["episode_steps"]) == 30 for r in kept["runs"])
+    assert result["complete"] is False  # no result claiming to be whole
