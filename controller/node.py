@@ -50,6 +50,7 @@ from typing import Any, Literal, Protocol
 import msgspec
 
 from controller import outcomes
+from controller.answer_first import answer_first
 from controller.durable import AgentSpec, JournalError, StateError
 from controller.learners import (
     LEARNED_SUBTASKS,
@@ -281,6 +282,10 @@ class Controller:
         self.lockstep = config.mode == "lockstep"
         task.on_step = self._on_step
         task.on_episode = self._on_episode
+        self._ticking: Odometry | None = None
+        """Real time: the sample being ticked, until it is answered."""
+        if not self.lockstep:  # a sample's command never waits for the learning step
+            answer_first(task.agents, self._answer_first)
         watched = {self.keys.odom: config.stale_s, self.keys.sonar_ranges: config.stale_s}
         self.freshness = Freshness(watched)
         self.trigger = self.keys.sim_frame if self.lockstep else self.keys.odom
@@ -304,6 +309,7 @@ class Controller:
         self.learning_steps = 0
         self._published_state: tuple[object, ...] | None = None
         self.ticks = 0
+        self._tick_started = 0.0
         self._check_due = -math.inf
         self._geometry_due = -math.inf
         self.compute = Timings()
@@ -522,15 +528,21 @@ class Controller:
         sonar = self.latest.get(self.keys.sonar_ranges)
         scan = sonar if isinstance(sonar, SonarScan) else None
         subtask = str(self.task.subtask)
-        command = self.task.tick(odom, fresh_blobs, scan)
+        self._ticking, self._tick_started = odom, now
+        try:
+            command = self.task.tick(odom, fresh_blobs, scan)
+        finally:
+            self._ticking = None
         self.episode.ticks[subtask] += 1
         self.ticks += 1
         done = self.task.done
         answer = None
         if not done:  # answer first: the observer (recording) then overlaps the base's step
             answer = msgspec.structs.replace(command, tick=odom.tick, stamp=odom.stamp)
+            first = self.answered_tick != odom.tick  # not answered ahead of a learning step
             self._command(answer)
-            self.compute.add(time.monotonic() - now)
+            if first:
+                self.compute.add(time.monotonic() - now)
         if self.observer is not None:
             self.observer.tick(odom, fresh_blobs, scan, answer)
         if done:
@@ -545,6 +557,16 @@ class Controller:
         if not self.lockstep:
             self._command(_zero(odom))
         self._publish_state(odom)
+
+    def _answer_first(self) -> None:
+        """Real time, called ahead of every learning call: answer the sample being ticked now
+        (once) with zero velocity, the command of the primitive that has just ended, so the
+        learning step runs after its sample's command is sent (:mod:`controller.answer_first`)."""
+        odom = self._ticking
+        if odom is not None:
+            self._ticking = None
+            self._command(_zero(odom))
+            self.compute.add(time.monotonic() - self._tick_started)
 
     def _command(self, command: CmdVel) -> None:
         self.node.publish(self.keys.cmd_vel, command)

@@ -53,6 +53,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from controller.answer_first import unwrap
 from controller.durable import DurableLearner
 from controller.runlog import EpisodeRecord, RunLogWriter, RunRecorder, moments
 from controller.task.behaviour import BoxPushTask, EpisodeEnd, Subtask, Transition
@@ -794,7 +795,7 @@ class TaskRecording:
     def _learner(self, subtask: Subtask) -> object | None:
         """The learning agent of ``subtask`` (inside its durable journal when it has one),
         whose Q, plan and model are recorded; None for the rule sub-tasks."""
-        agent = self.task.agents.get(subtask)
+        agent = unwrap(self.task.agents.get(subtask))  # a real-time controller's wrapper
         return agent.agent if isinstance(agent, DurableLearner) else agent
 
     def _full(self, subtask: Subtask, local: Any) -> Any:
