@@ -31,7 +31,19 @@ figures pool every block; each block's own figures and ratios are reported too.
 - ``controller_compute_us``: the part of the loop spent in the controller, from a tick's
   last sample leaving its inbox to the command being sent (task, perception, learner).
 
-The first :data:`WARMUP` round trips and ticks of each block are not timed. Target: loop p99
+- ``realtime``: the controller as the robot runs it (``config/robot.toml``: real time, the
+  learners journaled on disk with fsync, Rerun recording to a file, SSPQL's replans as
+  configured) against ``sspql sim-base`` in real time with odometry at the drivers' rate
+  (``sspql can-base``'s), ``--realtime-s`` seconds per block: ``sample_to_command_us`` from
+  an odometry sample leaving the base to the first command for it arriving (p50, p99, max;
+  the learning step runs after that command: :mod:`controller.answer_first`), and
+  ``plumbing_floor_us``, the same base answered at once by a stand-in subscribed to what the
+  controller subscribes to (``python -m bench.latency zero-realtime``). Targets: p99 at most
+  1.2x the floor's, max under 10 ms, and no gap between commands as long as the deadman's
+  (``max_command_gap_ms``).
+
+The first :data:`WARMUP` round trips and ticks of each block are not timed (the first
+:data:`REALTIME_WARMUP` samples of a real-time run). Target: loop p99
 at most twice the raw round trip's p99 (``target_met``, pooled). Written to
 ``DIR/latency.json``.
 """
@@ -40,6 +52,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import queue
 import sys
@@ -51,7 +64,9 @@ import msgspec
 import numpy as np
 import zenoh
 
-from controller.node import ControllerResult
+from controller.node import ControllerNodeConfig, ControllerResult, sensor_subscriptions
+from controller.runlog import RUNLOG_FILE
+from drivers.can_base import CanBaseConfig
 from interfaces.codec import decode, encode
 from interfaces.keys import Keys
 from interfaces.messages import BlobList, CmdVel, Odometry, SimFrame, SimTruth, SonarScan
@@ -60,7 +75,7 @@ from interfaces.options import refuse, writable_dir
 from interfaces.processes import free_port
 from interfaces.recording import RunRecording
 from interfaces.session import ZenohConfig, loopback, open_session
-from sim.base_node import SimBaseResult
+from sim.base_node import SimBaseConfig, SimBaseResult
 from sim.launch import (
     Child,
     SimRunConfig,
@@ -323,6 +338,117 @@ def plumbing_floor(ticks: int, seed: int, out: Path, *, low_latency: bool) -> li
     return measured.loop_latency_s[WARMUP:]
 
 
+REALTIME_WARMUP = 20
+"""Samples of each real-time run not timed (a second at the drivers' odometry rate)."""
+
+REALTIME_TARGET_RATIO = 1.2
+"""Real-time target: sample-to-command p99 at most this many times the floor's p99 ..."""
+
+REALTIME_TARGET_MAX_S = 0.010
+"""... and no sample's command later than this (s) after it."""
+
+
+def odometry_period_s() -> float:
+    """The period (s) of the odometry the robot's base driver publishes (``sspql can-base``'s
+    default rate): the real-time runs' tick."""
+    return 1.0 / CanBaseConfig().odometry_rate
+
+
+def realtime_base(config: SimRunConfig, endpoint: str, out: Path) -> Child:
+    """``sspql sim-base`` in real time at the drivers' odometry rate, listening on
+    ``endpoint`` (its log and result in ``out``)."""
+    args = node_args(config, endpoint, out, RunRecording("off", out))["sim-base"]
+    return Child("sim-base", [*args, "--dt", repr(odometry_period_s())], out / "sim-base.log")
+
+
+def run_for(seconds: float, child: Child, beside: Child, started: Path) -> None:
+    """Let ``child`` and ``beside`` run ``seconds`` once ``started`` has bytes (the child is
+    past its start-up); RuntimeError if either exits or it does not start within
+    :data:`RUN_TIMEOUT_S`."""
+    deadline = time.monotonic() + RUN_TIMEOUT_S
+    end = math.inf
+    while (now := time.monotonic()) < end:
+        if child.exited() is not None or beside.exited() is not None or now > deadline:
+            raise RuntimeError(f"the real-time run failed:\n{child.tail()}\n{beside.tail()}")
+        if end == math.inf and started.exists() and started.stat().st_size > 0:
+            end = now + seconds
+        time.sleep(0.1)  # polling child processes and a file: nothing to block on
+
+
+def realtime_loop(
+    seconds: float, seed: int, out: Path, *, low_latency: bool
+) -> tuple[SimBaseResult, ControllerResult]:
+    """``seconds`` of the controller as ``config/robot.toml`` runs it (real time, learners
+    journaled on disk with fsync in ``out/state``, Rerun recording to a file, SSPQL replanning
+    as configured) against the base in real time at the drivers' odometry rate."""
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in (result_path(out, "controller"), result_path(out, "sim-base")):
+        stale.unlink(missing_ok=True)
+    config = SimRunConfig(
+        out=str(out), state_dir=str(out / "state"), episodes=1000, seed=seed, mode="realtime",
+        rerun="file", low_latency=low_latency, log_level="WARNING",
+    )
+    endpoint = loopback(free_port())
+    recording = RunRecording("file", out)
+    base = realtime_base(config, endpoint, out)
+    try:
+        controller_args = node_args(config, endpoint, out, recording)["controller"]
+        controller = Child("controller", controller_args, out / "controller.log")
+        try:  # the run log gets its first bytes about a second into the first episode
+            run_for(seconds, controller, base, out / RUNLOG_FILE)
+        finally:
+            controller.stop()
+    finally:
+        base.stop()
+    measured = read_result(result_path(out, "sim-base"), SimBaseResult)
+    result = read_result(result_path(out, "controller"), ControllerResult)
+    if measured is None or result is None:
+        raise RuntimeError(f"a real-time node wrote no result:\n{base.tail()}")
+    return measured, result
+
+
+def answer_zero_realtime(endpoint: str, low_latency: bool) -> int:
+    """The stand-in controller of :func:`realtime_floor`: subscribed to what a real-time
+    controller subscribes to, it answers each odometry sample with zero velocity at once,
+    until SIGTERM (it prints a line once subscribed)."""
+    keys = Keys()
+    config = ZenohConfig(connect=[endpoint], low_latency=low_latency)
+    with open_node(config, keys, "controller") as node:
+        for key, kind in sensor_subscriptions(ControllerNodeConfig(mode="realtime"), keys):
+            node.subscribe(key, kind)
+        print("answering", flush=True)
+        while not node.stopping:
+            event = node.next_event(0.05)
+            if isinstance(event, Received) and isinstance(event.message, Odometry):
+                odom = event.message
+                node.publish(keys.cmd_vel, CmdVel(0.0, 0.0, tick=odom.tick, stamp=odom.stamp))
+    return 0
+
+
+def realtime_floor(seconds: float, seed: int, out: Path, *, low_latency: bool) -> list[float]:
+    """Sample-to-command times (s) of ``seconds`` of the real-time base answered by
+    :func:`answer_zero_realtime`: the plumbing alone, at the same rate."""
+    out.mkdir(parents=True, exist_ok=True)
+    result_path(out, "sim-base").unlink(missing_ok=True)
+    config = SimRunConfig(out=str(out), seed=seed, mode="realtime", rerun="off",
+                          low_latency=low_latency, log_level="WARNING")
+    endpoint = loopback(free_port())
+    base = realtime_base(config, endpoint, out)
+    try:
+        zero_args = ["bench", "latency", "zero-realtime", endpoint, str(int(low_latency))]
+        answering = Child("zero", zero_args, out / "zero.log")
+        try:
+            run_for(seconds, answering, base, out / "zero.log")
+        finally:
+            answering.stop()
+    finally:
+        base.stop()
+    measured = read_result(result_path(out, "sim-base"), SimBaseResult)
+    if measured is None:
+        raise RuntimeError(f"the base wrote no result:\n{base.tail()}")
+    return measured.loop_latency_s[REALTIME_WARMUP:]
+
+
 class Block(msgspec.Struct):
     """One block of the bench: round trips (raw, then through the relay), then a control loop
     run, then the plumbing floor, right after one another."""
@@ -336,21 +462,28 @@ class Block(msgspec.Struct):
     loop_p99_over_rtt_p99: float
     floor_p99_over_rtt_p99: float
     relay_p99_over_rtt_p99: float
+    realtime_sample_to_command_us: dict[str, float]
+    realtime_floor_us: dict[str, float]
 
 
 def run_latency(
-    out: Path, *, rounds: int, ticks: int, blocks: int, seed: int, low_latency: bool = False
+    out: Path, *, rounds: int, ticks: int, blocks: int, seed: int, low_latency: bool = False,
+    realtime_s: float = 20.0,
 ) -> dict[str, object]:
     """Measure both in ``blocks`` alternating blocks and write ``out/latency.json``; returns
     what it wrote. Each block times ``rounds // blocks`` round trips, then ``ticks // blocks``
-    lockstep ticks (seed ``seed + block``, scenarios a and b in turn), so both figures see the
-    same spells of machine load; the reported figures pool every block."""
+    lockstep ticks (seed ``seed + block``, scenarios a and b in turn), then ``realtime_s``
+    seconds of the real-time controller and as long of its plumbing floor, so all figures see
+    the same spells of machine load; the reported figures pool every block."""
     if blocks < 1 or ticks // blocks <= WARMUP or rounds // blocks < 1:
         raise ValueError(
             f"need blocks >= 1, ticks per block > {WARMUP} and a round per block, got "
             f"{blocks} blocks of {ticks // max(blocks, 1)} ticks and {rounds // max(blocks, 1)}"
             " rounds"
         )
+    if not realtime_s * CanBaseConfig().odometry_rate > REALTIME_WARMUP:
+        raise ValueError(f"need real-time runs longer than their {REALTIME_WARMUP} untimed "
+                         f"samples, got {realtime_s} s")
     out.mkdir(parents=True, exist_ok=True)
     load_before = os.getloadavg()
     sent, answered = tick_payload_sizes()
@@ -359,6 +492,9 @@ def run_latency(
     loop: list[float] = []
     floor: list[float] = []
     compute: list[float] = []
+    realtime: list[float] = []
+    realtime_floor_s: list[float] = []
+    command_gap = 0.0
     done: list[Block] = []
     ticks_run, loop_wall = 0, 0.0
     with Echo(sent, answered, out, low_latency=low_latency) as echo:
@@ -373,6 +509,16 @@ def run_latency(
                 ticks // blocks, seed + block, out / f"block-{block}" / "floor",
                 low_latency=low_latency,
             )
+            rt_base, _ = realtime_loop(
+                realtime_s, seed + block, out / f"block-{block}" / "realtime",
+                low_latency=low_latency,
+            )
+            block_realtime = rt_base.loop_latency_s[REALTIME_WARMUP:]
+            block_rt_floor = realtime_floor(
+                realtime_s, seed + block, out / f"block-{block}" / "realtime-floor",
+                low_latency=low_latency,
+            )
+            command_gap = max(command_gap, rt_base.max_command_gap_s)
             block_loop = base.loop_latency_s[WARMUP:]
             block_compute = controller.tick_compute_s[WARMUP:]
             wall = sum(record.wall_s for record in controller.episodes)
@@ -388,6 +534,8 @@ def run_latency(
                 loop_p99_over_rtt_p99=loop_us["p99"] / rtt_us["p99"],
                 floor_p99_over_rtt_p99=floor_us["p99"] / rtt_us["p99"],
                 relay_p99_over_rtt_p99=relay_us["p99"] / rtt_us["p99"],
+                realtime_sample_to_command_us=_with_max(block_realtime),
+                realtime_floor_us=percentiles_us(block_rt_floor),
             ))
             print(f"block {block + 1}/{blocks}: round trip p99 {rtt_us['p99']:.0f} us, loop "
                   f"p99 {loop_us['p99']:.0f} us, plumbing floor p99 {floor_us['p99']:.0f} us",
@@ -397,6 +545,8 @@ def run_latency(
             loop += block_loop
             floor += block_floor
             compute += block_compute
+            realtime += block_realtime
+            realtime_floor_s += block_rt_floor
             ticks_run += controller.ticks
             loop_wall += wall
     rtt_us, loop_us = percentiles_us(rtt), percentiles_us(loop)
@@ -424,6 +574,7 @@ def run_latency(
         "rtt_rounds": len(rtt),
         "loop_ticks": len(loop),
         "warmup_excluded_per_block": WARMUP,
+        "realtime": realtime_report(realtime, realtime_floor_s, command_gap),
         "load_average_1_5_15_min": {"start": list(load_before), "end": list(os.getloadavg())},
         "cpus": os.cpu_count(),
     }
@@ -441,7 +592,49 @@ def run_latency(
         f"{report['ticks_per_s']:.0f} lockstep ticks/s; load average {load_before[0]:.1f} on "
         f"{os.cpu_count()} CPUs"
     )
+    rt = report["realtime"]
+    assert isinstance(rt, dict)
+    loop_rt, floor_rt = rt["sample_to_command_us"], rt["plumbing_floor_us"]
+    print(
+        f"real time ({rt['samples']} samples every {rt['odometry_period_ms']:g} ms): sample to "
+        f"command p50 {loop_rt['p50']:.0f} us, p99 {loop_rt['p99']:.0f} us, max "
+        f"{loop_rt['max']:.0f} us; its floor p50 {floor_rt['p50']:.0f} us, p99 "
+        f"{floor_rt['p99']:.0f} us ({rt['p99_over_floor_p99']:.2f}x: target "
+        f"{REALTIME_TARGET_RATIO:g}x, max < {REALTIME_TARGET_MAX_S * 1e3:g} ms: "
+        f"{'met' if rt['target_met'] else 'missed'}); longest gap between commands "
+        f"{rt['max_command_gap_ms']:.0f} ms (deadman {rt['deadman_ms']:.0f} ms)"
+    )
     return report
+
+
+def _with_max(samples_s: list[float]) -> dict[str, float]:
+    """p50, p99 and max of ``samples_s`` (seconds) in microseconds."""
+    return {**percentiles_us(samples_s), "max": max(samples_s) * 1e6} if samples_s else {}
+
+
+def realtime_report(
+    realtime_s: list[float], floor_s: list[float], command_gap_s: float
+) -> dict[str, object]:
+    """The real-time figures pooled over the blocks, with their targets: p99 at most
+    :data:`REALTIME_TARGET_RATIO` times the floor's, max under :data:`REALTIME_TARGET_MAX_S`,
+    and no gap between two commands the deadman would stop the base for."""
+    loop, floor = _with_max(realtime_s), percentiles_us(floor_s)
+    ratio = loop["p99"] / floor["p99"] if loop and floor else math.nan
+    deadman_s = SimBaseConfig().deadman_s
+    return {
+        "sample_to_command_us": loop,
+        "plumbing_floor_us": floor,
+        "p99_over_floor_p99": ratio,
+        "max_command_gap_ms": command_gap_s * 1e3,
+        "deadman_ms": deadman_s * 1e3,
+        "samples": len(realtime_s),
+        "odometry_period_ms": odometry_period_s() * 1e3,
+        "target_met": bool(
+            ratio <= REALTIME_TARGET_RATIO
+            and loop["max"] < REALTIME_TARGET_MAX_S * 1e6
+            and command_gap_s < deadman_s
+        ),
+    }
 
 
 def main(argv: list[str]) -> int:
@@ -450,6 +643,8 @@ def main(argv: list[str]) -> int:
         return echo(argv[1], int(argv[2]), argv[3] == "1")
     if argv[:1] == ["relay"]:
         return relay(argv[1], argv[2] == "1")
+    if argv[:1] == ["zero-realtime"]:
+        return answer_zero_realtime(argv[1], argv[2] == "1")
     if argv[:1] == ["zero"]:
         return answer_zero(argv[1], int(argv[2]), argv[3] == "1")
     parser = argparse.ArgumentParser(prog="sspql bench latency", description=__doc__.split("\n")[0])
@@ -466,6 +661,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--blocks", type=int, default=5, help="alternating blocks of round trips and ticks"
     )
+    parser.add_argument(
+        "--realtime-s", type=float, default=20.0,
+        help="seconds of each real-time run per block (controller, then its floor)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--low-latency", action="store_true", help="Zenoh low-latency transport")
     args = parser.parse_args(argv)
@@ -480,5 +679,6 @@ def main(argv: list[str]) -> int:
         blocks=args.blocks,
         seed=args.seed,
         low_latency=args.low_latency,
+        realtime_s=args.realtime_s,
     )
     return 0

@@ -208,6 +208,8 @@ class ControllerResult(msgspec.Struct):
     ticks: int
     wall_s: float
     tick_compute_s: list[float]
+    cpu_s: float = 0.0
+    """Processor time (s, all threads) of the run, start-up included."""
 
 
 def agent_specs(config: ControllerNodeConfig) -> dict[LearnedSubtask, AgentSpec]:
@@ -740,6 +742,7 @@ def run_controller(
             ticks=controller.ticks,
             wall_s=time.monotonic() - started,
             tick_compute_s=controller.compute.values(),
+            cpu_s=time.process_time(),
         )
 
 

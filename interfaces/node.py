@@ -279,8 +279,11 @@ class Node:
         self._inbox: queue.SimpleQueue[tuple[int, str, object]] = queue.SimpleQueue()
         self._inbox_size = inbox_size
         self._kinds: dict[str, type[Message]] = {}
-        self._declared: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = []
+        self._declared: list[
+            zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.MatchingListener[None]
+        ] = []
         self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}  # by (key, express)
+        self._matching: dict[str, bool] = {}
         self._status_due = 0.0
         self._token = session.liveliness().declare_token(keys.alive(name))
         self.shutdown.on_request(lambda: self._inbox.put_nowait((_WAKE, "", None)))
@@ -295,9 +298,11 @@ class Node:
     def subscribe(self, key: str, kind: type[Message]) -> None:
         """Deliver samples on ``key`` that validate as ``kind`` as :class:`Received` events."""
         self._expect(key, kind)
-        self._declared.append(
-            self.session.declare_subscriber(key, lambda sample: self._push(_SAMPLE, key, sample))
-        )
+        def push(sample: zenoh.Sample) -> None:
+            self._push(_SAMPLE, key, sample)
+
+        handler = zenoh.handlers.Callback(push, indirect=False)  # on Zenoh's receiving thread
+        self._declared.append(self.session.declare_subscriber(key, handler))
 
     def serve(self, key: str, kind: type[Message]) -> None:
         """Deliver queries on ``key`` whose payload validates as ``kind`` as :class:`Request`."""
@@ -427,17 +432,39 @@ class Node:
     def publish_together(self, samples: Sequence[tuple[str, Message]]) -> None:
         """Publish each ``(key, message)`` of ``samples`` (e.g. one tick's sensor readings) in
         one Zenoh batch: all but the last are queued without waking Zenoh's sender, and the
-        last, express, sends the batch. Cheaper than a :meth:`publish` each and as prompt."""
-        last = len(samples) - 1
-        for index, (key, message) in enumerate(samples):
+        last, express, sends the batch. Cheaper than a :meth:`publish` each and as prompt.
+
+        Samples on keys no subscriber matches right now are neither encoded nor sent (Zenoh
+        would drop them anyway: there is no history), so a tick's readings cost nothing on
+        keys nobody listens to, e.g. the lockstep base's per-interface keys."""
+        wanted = [(key, message) for key, message in samples if self._matched(key)]
+        last = len(wanted) - 1
+        for index, (key, message) in enumerate(wanted):
             self._put(key, message, express=index == last)
 
-    def _put(self, key: str, message: Message, *, express: bool) -> None:
+    def _matched(self, key: str) -> bool:
+        """Whether a subscriber matches ``key`` now, as a matching listener last said (asking
+        Zenoh each time costs more than a small sample's encoding)."""
+        matched = self._matching.get(key)
+        if matched is None:
+            publisher = self._publisher(key, express=False)
+
+            def changed(status: zenoh.MatchingStatus) -> None:
+                self._matching[key] = status.matching
+
+            self._declared.append(publisher.declare_matching_listener(changed))
+            matched = self._matching.setdefault(key, publisher.matching_status.matching)
+        return matched
+
+    def _publisher(self, key: str, *, express: bool) -> zenoh.Publisher:
         publisher = self._publishers.get((key, express))
         if publisher is None:
             publisher = self.session.declare_publisher(key, express=express)
             self._publishers[key, express] = publisher
-        publisher.put(encode(message))
+        return publisher
+
+    def _put(self, key: str, message: Message, *, express: bool) -> None:
+        self._publisher(key, express=express).put(encode(message))
 
     def report(self, describe: Callable[[], str], now: float, *, force: bool = False) -> None:
         """Publish this node's :class:`NodeStatus` if a period passed since the last (or

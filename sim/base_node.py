@@ -108,15 +108,20 @@ class SimBaseRecorder(Protocol):
 
 
 class SimBaseResult(msgspec.Struct):
-    """What a run of the base did; ``loop_latency_s`` is lockstep only: per tick (the latest
-    100,000), from its samples leaving the base to its command arriving (ticks that needed a
-    resend left out)."""
+    """What a run of the base did. ``loop_latency_s``: per tick (the latest 100,000), from its
+    samples leaving the base to the first command for it arriving (lockstep: ticks that
+    needed a resend left out; real time: ticks never answered left out).
+    ``max_command_gap_s``: the longest time between two commands after the first (what the
+    deadman saw)."""
 
     ticks: int
     episodes: int
     wall_s: float
     dropped: dict[str, int]
     loop_latency_s: list[float]
+    max_command_gap_s: float = 0.0
+    cpu_s: float = 0.0
+    """Processor time (s, all threads) of the run, start-up included."""
 
 
 class SimBase:
@@ -146,6 +151,10 @@ class SimBase:
         self._frame: SimFrame
         self._published_at = 0.0
         self._resent = False
+        self._answered = -1
+        """The last tick a command arrived for (real time: its first one is timed)."""
+        self._commanded_at: float | None = None
+        self.max_command_gap = 0.0
         self.resend_due = math.inf
         self.start_episode(0)
 
@@ -186,7 +195,6 @@ class SimBase:
             tick=self.tick, odom=self.odometry(now), sonar=sonar, blobs=blobs, truth=truth
         )
         self._publish(now)
-        self.node.publish(self.keys.sim_clock, SimClock(tick=self.tick, t=self.time))
         self._resent = False
         if self.recorder is not None:  # after publishing: overlaps the controller's tick
             self.recorder.on_tick(self.world, sonar, blobs)
@@ -211,6 +219,7 @@ class SimBase:
                 (self.keys.sonar_ranges, frame.sonar),
                 (self.keys.camera_blobs, frame.blobs),
                 (self.keys.sim_truth, frame.truth),
+                (self.keys.sim_clock, SimClock(tick=frame.tick, t=self.time)),
                 (self.keys.odom, frame.odom),
             ]
         )
@@ -244,7 +253,13 @@ class SimBase:
 
     def command(self, command: CmdVel, now: float) -> None:
         """Take a command; in lockstep, the one for the current tick also steps the world."""
+        if self._commanded_at is not None:
+            self.max_command_gap = max(self.max_command_gap, now - self._commanded_at)
+        self._commanded_at = now
         if not self.lockstep:
+            if command.tick == self.tick and command.tick != self._answered:
+                self._answered = command.tick
+                self.latencies.add(now - self._published_at)
             self.deadman.accept(command, now)
             return
         if command.tick != self.tick:
@@ -300,6 +315,8 @@ def run_sim_base(
             wall_s=time.monotonic() - started,
             dropped=node.drops.snapshot(),
             loop_latency_s=base.latencies.values(),
+            max_command_gap_s=base.max_command_gap,
+            cpu_s=time.process_time(),
         )
 
 
@@ -353,6 +370,9 @@ def parse_args(
         "--scenarios", help="comma-separated scenario names, cycled per episode (default: a,b)"
     )
     parser.add_argument("--deadman", type=float, help="seconds without cmd_vel (default: 0.5)")
+    parser.add_argument(
+        "--dt", type=float, help="seconds per tick (default: 0.1; real time: the odometry period)"
+    )
     add_zenoh_arguments(parser)
     parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
     add_recording_arguments(parser)
@@ -369,6 +389,9 @@ def parse_args(
         config = msgspec.structs.replace(
             config, **{name: value for name, value in given.items() if value is not None}
         )
+        if args.dt is not None:
+            world = msgspec.structs.replace(config.world, dt=args.dt)
+            config = msgspec.structs.replace(config, world=world)
         if args.scenarios is not None:
             names = tuple(name for name in args.scenarios.split(",") if name)
             scene_config = msgspec.structs.replace(config.scene, scenarios=names)
