@@ -17,16 +17,19 @@ Recording must never stop control: when rerun cannot be imported, the output fil
 written or no viewer listens (rerun's own connect blocks for 5 s), :func:`init` logs one
 warning and returns a disabled :class:`Recording` whose methods do nothing.
 
-Logging must never stall control either: per-tick and per-step rows go into
-:class:`Channel` buffers (plain Python tuples, a few microseconds each) that a sender thread
-turns into columns and sends with ``send_columns`` in batches (every ``flush_rows`` rows or
-``flush_seconds`` of wall time, so a viewer still sees the run live). Each row is stamped with
+Logging must never stall control either: per-tick and per-step rows (plain Python tuples of
+the messages themselves) are appended to one queue, the only work on the control thread (no
+lock, no clock, no encoding); a sender thread sorts them by :class:`Channel`, turns each
+channel's rows into columns and sends them with ``send_columns`` in batches (every
+``flush_rows`` rows or ``flush_seconds`` of wall time, so a viewer still sees the run live),
+and everything still queued is sent when the recording closes. Each row is stamped with
 the three timelines of :class:`Stamp`: simulated time, learning step and episode.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import importlib
 import logging
 import os
@@ -68,10 +71,14 @@ CONNECT_TIMEOUT_S = 0.5
 CLOSE_TIMEOUT_S = 5.0
 """Longest wait for buffered data to reach its sink when a recording closes."""
 
-SWITCH_INTERVAL_S = 0.0005
+MAX_QUEUED_ROWS = 1_000_000
+"""Rows that may wait for the sender (a few hundred MB at most); past it rows are dropped."""
+
+SWITCH_INTERVAL_S = 0.0001
 """GIL switch interval (s) while a sender thread runs. With Python's default (5 ms) a
 rendering sender makes the control loop, and the Zenoh threads handing it samples, wait up to
-5 ms per hand-over: measured, lockstep ran ~17% slower while recording, ~3% with 0.5 ms."""
+5 ms per hand-over: measured, lockstep ran ~17% slower while recording, ~3% with 0.5 ms; at
+0.1 ms a hand-over waits at most a tenth of a tick."""
 
 
 class Stamp(NamedTuple):
@@ -104,8 +111,6 @@ class Channel:
         self._recording = recording
         self._render = render
         self._counters = counters
-        self._stamps: list[Stamp] = []
-        self._rows: list[Any] = []
 
     def append(self, stamp: Stamp, row: Any) -> None:
         """Buffer one row; it is sent at the recording's next flush."""
@@ -113,13 +118,7 @@ class Channel:
             return
         if self._counters and (stamp.step is None or stamp.episode is None):
             raise ValueError(f"this channel needs step and episode in its stamps, got {stamp}")
-        self._recording._buffer(self._stamps, self._rows, stamp, row)
-
-    def take(self) -> tuple[list[Stamp], list[Any]]:
-        """The buffered stamps and rows, leaving the buffer empty (under the recording's lock)."""
-        taken = self._stamps, self._rows
-        self._stamps, self._rows = [], []
-        return taken
+        self._recording._buffer(self, stamp, row)
 
     def send(self, stream: Any, rr: Any, stamps: list[Stamp], rows: list[Any]) -> None:
         """Render ``rows`` and send them with their time columns."""
@@ -172,11 +171,13 @@ class Recording:
         self._wake = threading.Event()
         self._closing = False
         self._channels: list[Channel] = []
-        self._singles: list[tuple[str, Stamp, Callable[[], Sequence[Any]]]] = []
+        self._queue: collections.deque[tuple[Channel | str, Stamp, Any]] = collections.deque()
+        """Rows (channel, stamp, row) and single rows (path, stamp, build), in order: the
+        control thread appends, the sender pops (both atomic: no lock on the tick path)."""
+        self.dropped = 0
+        """Rows refused because :data:`MAX_QUEUED_ROWS` were waiting (the sender fell behind)."""
         self._flush_rows = flush_rows
         self._flush_seconds = flush_seconds
-        self._pending = 0
-        self._first_pending = 0.0
         self._sender: threading.Thread | None = None
         self._switch_interval = sys.getswitchinterval()
         if self.enabled:
@@ -207,8 +208,7 @@ class Recording:
         nobody changes afterwards: pass copies)."""
         if not self.enabled:
             return
-        with self._lock:
-            self._singles.append((path, stamp, build))
+        self._enqueue((path, stamp, build))
         self._wake.set()
 
     def _log_now(self, path: str, stamp: Stamp, archetypes: Sequence[Any]) -> None:
@@ -221,21 +221,21 @@ class Recording:
             self.stream.set_time(EPISODE, sequence=stamp.episode)
         self.stream.log(path, *archetypes)
 
-    def _buffer(self, stamps: list[Stamp], rows: list[Any], stamp: Stamp, row: Any) -> None:
-        """Append a channel's row; wake the sender when enough rows or wall time gathered."""
-        now = time.monotonic()
-        with self._lock:
-            stamps.append(stamp)
-            rows.append(row)
-            if self._pending == 0:
-                self._first_pending = now
-            self._pending += 1
-            due = (
-                self._pending >= self._flush_rows
-                or now - self._first_pending >= self._flush_seconds
-            )
-        if due:
+    def _buffer(self, channel: Channel, stamp: Stamp, row: Any) -> None:
+        """Queue a channel's row (the only work on the control thread: one append); wake the
+        sender once ``flush_rows`` rows wait (it also wakes every ``flush_seconds``)."""
+        self._enqueue((channel, stamp, row))
+        if len(self._queue) >= self._flush_rows:
             self._wake.set()
+
+    def _enqueue(self, item: tuple[Channel | str, Stamp, Any]) -> None:
+        if len(self._queue) >= MAX_QUEUED_ROWS:  # never block control, never grow unbounded
+            if not self.dropped:
+                log.warning("Rerun: %d rows wait to be sent; dropping rows until it catches up",
+                            MAX_QUEUED_ROWS)
+            self.dropped += 1
+            return
+        self._queue.append(item)
 
     def flush(self) -> None:
         """Have everything buffered sent soon (on the sender thread; returns at once)."""
@@ -243,13 +243,23 @@ class Recording:
             self._wake.set()
 
     def _send_pending(self) -> None:
-        """Take every channel's rows (briefly locked) and send them (unlocked)."""
+        """Take every queued row (as many as there are now: appends may go on meanwhile),
+        render each channel's rows together and send them, then the single rows."""
         with self._sending:
-            with self._lock:
-                batches = [(channel, *channel.take()) for channel in self._channels]
-                singles, self._singles = self._singles, []
-                self._pending = 0
-            for channel, stamps, rows in batches:
+            queue = self._queue
+            batches: dict[Channel, tuple[list[Stamp], list[Any]]] = {
+                channel: ([], []) for channel in self._channels
+            }
+            singles: list[tuple[str, Stamp, Callable[[], Sequence[Any]]]] = []
+            for _ in range(len(queue)):
+                where, stamp, row = queue.popleft()
+                if isinstance(where, Channel):
+                    stamps, rows = batches.setdefault(where, ([], []))
+                    stamps.append(stamp)
+                    rows.append(row)
+                else:
+                    singles.append((where, stamp, row))
+            for channel, (stamps, rows) in batches.items():
                 channel.send(self.stream, self.sdk, stamps, rows)
                 time.sleep(0)  # hand the GIL to a waiting control loop between batches
             for path, stamp, build in singles:
@@ -257,7 +267,7 @@ class Recording:
 
     def _send_loop(self) -> None:
         while not self._closing:
-            self._wake.wait()
+            self._wake.wait(self._flush_seconds)
             self._wake.clear()
             try:
                 self._send_pending()

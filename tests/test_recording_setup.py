@@ -105,10 +105,27 @@ def test_file_sink_writes_rows_on_every_timeline(tmp_path: Path) -> None:
     assert timeline_values(path, "/plots/event", "sim_time")[0].microseconds == 300_000
 
 
+def test_every_queued_row_reaches_the_file_when_the_recording_closes(tmp_path: Path) -> None:
+    """Rows appended while the sender thread is sending, and rows still queued at close, are
+    all in the file: two channels, the sender woken every 7 rows, closed at once after."""
+    with init(APP_ID, new_recording_id(), "file", out_dir=tmp_path) as rec:
+        rec._flush_rows, rec._flush_seconds = 7, 3600.0  # woken by rows only, mid-appends
+        scalars(rec, "plots/a", [float(i) for i in range(1000)])
+        scalars(rec, "plots/b", [float(i) for i in range(500)])
+        rec.log("plots/last", Stamp(99.0, 0, 0), lambda: [rr.TextLog("queued at close")])
+    path = tmp_path / "recording.rrd"
+    verify(path)
+    contents = summarise(path)
+    assert contents["/plots/a"].rows == 1000
+    assert contents["/plots/b"].rows == 500
+    assert contents["/plots/last"].rows == 1
+    assert timeline_values(path, "/plots/a", "step") == list(range(1000))  # in order
+
+
 def test_sender_thread_shortens_the_gil_switch_interval_while_recording(tmp_path: Path) -> None:
     before = sys.getswitchinterval()
     with init(APP_ID, new_recording_id(), "file", out_dir=tmp_path):
-        assert sys.getswitchinterval() == min(before, recording.SWITCH_INTERVAL_S)
+        assert sys.getswitchinterval() == pytest.approx(min(before, recording.SWITCH_INTERVAL_S))
     assert sys.getswitchinterval() == before
 
 
