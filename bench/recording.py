@@ -2,7 +2,9 @@
 
 Runs the same seeded lockstep run with recording off and to a file, alternating, ``--rounds``
 times each, in this one invocation, and reports the median lockstep ticks per second of each,
-the slowdown (target: under 10%) and the ``.rrd`` size per 1000 ticks. Two modes:
+the slowdown (target: under 3%), the processes' processor time per tick (which load from
+other work on a shared machine changes much less than the rates) and the ``.rrd`` size per
+1000 ticks. Two modes:
 
 - ``service`` (default): ``sspql sim``, the controller and the simulated base as two
   processes on loopback Zenoh, ``--episodes`` episodes of at most ``--episode-ticks`` ticks;
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from dataclasses import asdict, dataclass
@@ -28,18 +31,20 @@ from pathlib import Path
 import msgspec
 
 from controller.learning import make_agent
+from controller.node import ControllerResult
 from controller.recording import task_recording
 from controller.runlog import RunLogWriter
 from controller.task import BoxPushTask, Discretiser, EpisodeEnd, TaskConfig, Transition
 from interfaces.messages import EpisodeStart
 from interfaces.options import refuse, writable_dir
 from interfaces.recording import APP_ID, Recording, init, new_recording_id
-from sim.launch import SimRunConfig, run_sim
+from sim.base_node import SimBaseResult
+from sim.launch import SimRunConfig, read_result, result_path, run_sim
 from sim.recording import SimRecorder
 from sim.sensors import Camera, SonarRing
 from sim.world import SCENARIOS, World
 
-TARGET_SLOWDOWN = 0.10
+TARGET_SLOWDOWN = 0.03
 """Largest accepted fraction by which recording slows the lockstep loop."""
 
 
@@ -111,13 +116,16 @@ def lockstep_run(
 
 @dataclass
 class Round:
-    """One measured run: its sink, ticks, lockstep rate, learning steps and file size."""
+    """One measured run: its sink, ticks, lockstep rate, learning steps, file size and the
+    processor time per tick (us, all threads) of each process (service: controller and base;
+    in process: the one), which other load on the machine does not change much."""
 
     sink: str
     ticks: int
     ticks_per_s: float
     learning_steps: int
     rrd_bytes: int
+    cpu_us_per_tick: dict[str, float]
 
 
 def service_round(directory: Path, sink: str, *, episodes: int, episode_ticks: int,
@@ -127,8 +135,22 @@ def service_round(directory: Path, sink: str, *, episodes: int, episode_ticks: i
                           max_episode_ticks=episode_ticks, rerun=sink, log_level="WARNING")
     summary = run_sim(config)
     steps = sum(sum(summary["steps"][name]) for name in ("approach", "turn"))
-    return Round(sink, sum(summary["ticks"]), summary["ticks_per_s"], steps,
-                 _size(Path(summary["run_dir"]) / "recording.rrd"))
+    run, ticks = Path(summary["run_dir"]), sum(summary["ticks"])
+    return Round(sink, ticks, summary["ticks_per_s"], steps, _size(run / "recording.rrd"),
+                 _cpu_us_per_tick(run, ticks))
+
+
+def _cpu_us_per_tick(run: Path, ticks: int) -> dict[str, float]:
+    """Processor time per tick (us) of each node of the run in ``run``, from its result."""
+    cpu = {}
+    kinds: tuple[tuple[str, type[ControllerResult] | type[SimBaseResult]], ...] = (
+        ("controller", ControllerResult), ("sim-base", SimBaseResult))
+    for node, kind in kinds:
+        result = read_result(result_path(run, node), kind)
+        if result is None:
+            raise RuntimeError(f"{node} wrote no result in {run}")
+        cpu[node] = result.cpu_s * 1e6 / ticks
+    return cpu
 
 
 def inprocess_round(directory: Path, sink: str, *, episodes: int, episode_ticks: int,
@@ -136,9 +158,11 @@ def inprocess_round(directory: Path, sink: str, *, episodes: int, episode_ticks:
     """:func:`lockstep_run` with ``sink``; ticks per wall second including the final flush."""
     rec = init(APP_ID, new_recording_id(), sink, out_dir=directory)
     ticks = episodes * episode_ticks
+    cpu = time.process_time()
     run = lockstep_run(rec, ticks=ticks, episode_ticks=episode_ticks, seed=seed)
+    cpu_us = (time.process_time() - cpu) * 1e6 / ticks
     return Round(sink, ticks, ticks / run.wall_s, len(run.steps),
-                 _size(directory / "recording.rrd"))
+                 _size(directory / "recording.rrd"), {"inprocess": cpu_us})
 
 
 MODES = {"service": service_round, "inprocess": inprocess_round}
@@ -160,6 +184,9 @@ class Result:
     off_ticks_per_s: float
     on_ticks_per_s: float
     slowdown: float
+    cpu_us_per_tick_off: float
+    cpu_us_per_tick_on: float
+    """Medians of the processes' processor time per tick, summed over the processes."""
     best_off_ticks_per_s: float
     best_on_ticks_per_s: float
     best_slowdown: float
@@ -180,8 +207,10 @@ def measure(out: Path, *, mode: str, rounds: int, episodes: int, episode_ticks: 
     on = [r.ticks_per_s for r in done if r.sink == "file"]
     median_off, median_on = statistics.median(off), statistics.median(on)
     size = statistics.median(r.rrd_bytes * 1000 / r.ticks for r in done if r.sink == "file")
-    return Result(mode, median_off, median_on, 1.0 - median_on / median_off, max(off), max(on),
-                  1.0 - max(on) / max(off), size, done)
+    cpu_off, cpu_on = (statistics.median(sum(r.cpu_us_per_tick.values()) for r in done
+                                         if r.sink == sink) for sink in ("off", "file"))
+    return Result(mode, median_off, median_on, 1.0 - median_on / median_off, cpu_off, cpu_on,
+                  max(off), max(on), 1.0 - max(on) / max(off), size, done)
 
 
 def main(argv: list[str]) -> int:
@@ -212,6 +241,8 @@ def main(argv: list[str]) -> int:
           f"{result.best_off_ticks_per_s:,.0f} ticks/s")
     print(f"  recording on:  {result.on_ticks_per_s:,.0f}, "
           f"{result.best_on_ticks_per_s:,.0f} ticks/s")
+    print(f"  processor time per tick (all processes): off {result.cpu_us_per_tick_off:,.0f} us, "
+          f"on {result.cpu_us_per_tick_on:,.0f} us; load average {os.getloadavg()[0]:.1f}")
     print(f"  slowdown: {100 * result.slowdown:.1f}%, {100 * result.best_slowdown:.1f}% "
           f"(target < {100 * TARGET_SLOWDOWN:.0f}% on the median: {'met' if met else 'MISSED'})")
     print(f"  .rrd size: {result.rrd_bytes_per_1000_ticks / 1024:,.0f} KiB per 1000 ticks "

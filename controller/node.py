@@ -209,7 +209,7 @@ class ControllerResult(msgspec.Struct):
     wall_s: float
     tick_compute_s: list[float]
     cpu_s: float = 0.0
-    """Processor time (s, all threads) of the run, start-up included."""
+    """Processor time (s, all threads) of the run once ready (start-up left out)."""
 
 
 def agent_specs(config: ControllerNodeConfig) -> dict[LearnedSubtask, AgentSpec]:
@@ -723,6 +723,7 @@ def run_controller(
         node.subscribe(keys.faults, Fault)
         node.watch_liveliness()
         hooks.notify_ready()
+        cpu = time.process_time()
         describe = reporting(lambda: controller.state, status)
         try:
             while not node.stopping and controller.phase != "finished":
@@ -742,7 +743,7 @@ def run_controller(
             ticks=controller.ticks,
             wall_s=time.monotonic() - started,
             tick_compute_s=controller.compute.values(),
-            cpu_s=time.process_time(),
+            cpu_s=time.process_time() - cpu,
         )
 
 

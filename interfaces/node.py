@@ -453,7 +453,8 @@ class Node:
                 self._matching[key] = status.matching
 
             self._declared.append(publisher.declare_matching_listener(changed))
-            matched = self._matching.setdefault(key, publisher.matching_status.matching)
+            status = publisher.matching_status  # a MatchingStatus (its stub says bool)
+            matched = self._matching.setdefault(key, bool(getattr(status, "matching", status)))
         return matched
 
     def _publisher(self, key: str, *, express: bool) -> zenoh.Publisher:

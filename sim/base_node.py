@@ -121,7 +121,7 @@ class SimBaseResult(msgspec.Struct):
     loop_latency_s: list[float]
     max_command_gap_s: float = 0.0
     cpu_s: float = 0.0
-    """Processor time (s, all threads) of the run, start-up included."""
+    """Processor time (s, all threads) of the run once ready (start-up left out)."""
 
 
 class SimBase:
@@ -303,6 +303,7 @@ def run_sim_base(
         node.serve(keys.sim_reset, EpisodeRequest)
         node.serve_constant(keys.sonar_geometry, base.geometry)
         hooks.notify_ready()
+        cpu = time.process_time()
         node.log.info("%s base %r up (%s)", config.mode, config.robot, zenoh_summary(zenoh))
         try:
             _loop(base, node, hooks, reporting(lambda: base.state, status))
@@ -316,7 +317,7 @@ def run_sim_base(
             dropped=node.drops.snapshot(),
             loop_latency_s=base.latencies.values(),
             max_command_gap_s=base.max_command_gap,
-            cpu_s=time.process_time(),
+            cpu_s=time.process_time() - cpu,
         )
 
 

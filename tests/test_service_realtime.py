@@ -47,9 +47,9 @@ def node(loopback_port: int) -> Iterator[Node]:
 
 
 def drive(node: Node) -> list[tuple[str, int]]:
-    """A real-time controller (no simulator) against an in-process world, fed sample by sample until its
-    approach learner has observed two transitions; every command sent and every learning
-    call, in the order they happened."""
+    """A real-time controller (no simulator) against an in-process world, fed sample by
+    sample until its approach learner has observed two transitions; every command sent and
+    every learning call, in the order they happened."""
     config = ControllerNodeConfig(mode="realtime", sim=False, drivers=("base",))
     events: list[tuple[str, int]] = []
     tick = [0]
