@@ -535,7 +535,7 @@ def run_latency(
                 floor_p99_over_rtt_p99=floor_us["p99"] / rtt_us["p99"],
                 relay_p99_over_rtt_p99=relay_us["p99"] / rtt_us["p99"],
                 realtime_sample_to_command_us=_with_max(block_realtime),
-                realtime_floor_us=percentiles_us(block_rt_floor),
+                realtime_floor_us=_with_max(block_rt_floor),
             ))
             print(f"block {block + 1}/{blocks}: round trip p99 {rtt_us['p99']:.0f} us, loop "
                   f"p99 {loop_us['p99']:.0f} us, plumbing floor p99 {floor_us['p99']:.0f} us",
@@ -618,7 +618,7 @@ def realtime_report(
     """The real-time figures pooled over the blocks, with their targets: p99 at most
     :data:`REALTIME_TARGET_RATIO` times the floor's, max under :data:`REALTIME_TARGET_MAX_S`,
     and no gap between two commands the deadman would stop the base for."""
-    loop, floor = _with_max(realtime_s), percentiles_us(floor_s)
+    loop, floor = _with_max(realtime_s), _with_max(floor_s)
     ratio = loop["p99"] / floor["p99"] if loop and floor else math.nan
     deadman_s = SimBaseConfig().deadman_s
     return {
