@@ -299,6 +299,7 @@ class Node:
     def subscribe(self, key: str, kind: type[Message]) -> None:
         """Deliver samples on ``key`` that validate as ``kind`` as :class:`Received` events."""
         self._expect(key, kind)
+
         def push(sample: zenoh.Sample) -> None:
             self._push(_SAMPLE, key, sample)
 

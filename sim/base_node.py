@@ -71,6 +71,9 @@ from sim.world import World, WorldConfig
 POLL_S = 0.05
 """Longest wait for an event, so stop requests and watchdog kicks are never late."""
 
+SENT_KEPT = 100
+"""Real time: ticks whose send time is kept to time their answers (5 s at 20 Hz)."""
+
 
 class SimBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The simulated base node. Times in seconds, speeds in m/s and rad/s.
@@ -110,7 +113,8 @@ class SimBaseRecorder(Protocol):
 class SimBaseResult(msgspec.Struct):
     """What a run of the base did. ``loop_latency_s``: per tick (the latest 100,000), from its
     samples leaving the base to the first command for it arriving (lockstep: ticks that
-    needed a resend left out; real time: ticks never answered left out).
+    needed a resend left out; real time: ticks answered after :data:`SENT_KEPT` newer ones
+    or never left out).
     ``max_command_gap_s``: the longest time between two commands after the first (what the
     deadman saw)."""
 
@@ -152,7 +156,10 @@ class SimBase:
         self._published_at = 0.0
         self._resent = False
         self._answered = -1
-        """The last tick a command arrived for (real time: its first one is timed)."""
+        """The latest tick a command arrived for (real time: a tick's first one is timed)."""
+        self._sent_at: dict[int, float] = {}
+        """Real time: when the latest ticks' samples left (tick -> monotonic s), so an answer
+        that comes after the next tick was sent is timed too."""
         self._commanded_at: float | None = None
         self.max_command_gap = 0.0
         self.resend_due = math.inf
@@ -212,6 +219,10 @@ class SimBase:
         subscribes to costs Zenoh next to nothing)."""
         frame = self._frame
         self._published_at = time.monotonic()  # the loop latency starts as the samples leave
+        if not self.lockstep:
+            self._sent_at[frame.tick] = self._published_at
+            if len(self._sent_at) > SENT_KEPT:
+                del self._sent_at[next(iter(self._sent_at))]  # the oldest
         if self.lockstep:
             self.node.publish(self.keys.sim_frame, frame)
         self.node.publish_together(
@@ -257,9 +268,10 @@ class SimBase:
             self.max_command_gap = max(self.max_command_gap, now - self._commanded_at)
         self._commanded_at = now
         if not self.lockstep:
-            if command.tick == self.tick and command.tick != self._answered:
+            sent = self._sent_at.get(command.tick)
+            if sent is not None and command.tick > self._answered:
                 self._answered = command.tick
-                self.latencies.add(now - self._published_at)
+                self.latencies.add(now - sent)
             self.deadman.accept(command, now)
             return
         if command.tick != self.tick:

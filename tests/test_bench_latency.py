@@ -37,7 +37,8 @@ def test_latency_bench_writes_each_figure_of_every_block(tmp_path: Path) -> None
     assert 0 < loop["p50"] <= loop["p99"] <= loop["max"]
     assert 0 < floor["p50"] <= floor["p99"]
     assert realtime["p99_over_floor_p99"] == pytest.approx(loop["p99"] / floor["p99"])
-    assert realtime["samples"] > 0 and 0 < realtime["max_command_gap_ms"]
+    assert realtime["samples"] > 0
+    assert 0 < realtime["max_command_gap_ms"] < realtime["deadman_ms"]  # never halted
     assert all(block["realtime_sample_to_command_us"] for block in written["blocks"])
     assert (tmp_path / "block-0" / "realtime" / "recording.controller.rrd").exists()
     assert (tmp_path / "block-0" / "realtime" / "state").is_dir()  # journaled on disk
