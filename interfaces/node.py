@@ -4,10 +4,10 @@ Zenoh runs subscriber and queryable callbacks on its own threads, so a callback 
 appends the raw sample to a bounded inbox (a :class:`queue.SimpleQueue`, whose hand-over to
 a waiting loop costs about half that of a :class:`queue.Queue`) and returns: it never blocks,
 decodes or acts. (zenoh-python hands each item from the thread that received it to a Python
-thread of the callback's own; subscriptions call ours on the receiving thread instead,
-``Callback(..., indirect=False)``, one hand-over less per sample, which took a tenth off the
-loop's p99; queryables, replies and liveliness keep the default: replies to queries went
-missing with it in a test.) The node's loop (the main thread) takes
+thread of the callback's own; calling ours on the receiving thread instead,
+``Callback(..., indirect=False)``, took a tenth off the loop's p99, but replies to queries
+went missing with it in a test, and on a loaded machine (load 11-15 on 2 cores) lockstep ran
+slower with it on subscriptions alone (8 of 8 alternating runs), so the default stays.) The node's loop (the main thread) takes
 events out with :meth:`Node.next_event`, which validates each payload through
 :func:`interfaces.codec.decode`. A sample that fails is dropped, counted per key and logged
 (rate-limited) with its key; the loop never sees it. Every node holds a liveliness token
@@ -299,12 +299,9 @@ class Node:
     def subscribe(self, key: str, kind: type[Message]) -> None:
         """Deliver samples on ``key`` that validate as ``kind`` as :class:`Received` events."""
         self._expect(key, kind)
-
-        def push(sample: zenoh.Sample) -> None:
-            self._push(_SAMPLE, key, sample)
-
-        handler = zenoh.handlers.Callback(push, indirect=False)  # on Zenoh's receiving thread
-        self._declared.append(self.session.declare_subscriber(key, handler))
+        self._declared.append(
+            self.session.declare_subscriber(key, lambda sample: self._push(_SAMPLE, key, sample))
+        )
 
     def serve(self, key: str, kind: type[Message]) -> None:
         """Deliver queries on ``key`` whose payload validates as ``kind`` as :class:`Request`."""
