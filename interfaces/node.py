@@ -1,14 +1,14 @@
 """The plumbing every node shares: validated inputs through one inbox, staleness, shutdown.
 
 Zenoh runs subscriber and queryable callbacks on its own threads, so a callback here only
-appends the raw sample to a bounded inbox (a :class:`queue.SimpleQueue`, whose hand-over to
-a waiting loop costs about half that of a :class:`queue.Queue`) and returns: it never blocks,
+appends the raw sample to a bounded inbox (a :class:`queue.SimpleQueue`, whose hand-over to a
+waiting loop costs about half that of a :class:`queue.Queue`) and returns: it never blocks,
 decodes or acts. (zenoh-python hands each item from the thread that received it to a Python
-thread of the callback's own; calling ours on the receiving thread instead,
-``Callback(..., indirect=False)``, took a tenth off the loop's p99, but replies to queries
-went missing with it in a test, and on a loaded machine (load 11-15 on 2 cores) lockstep ran
-slower with it on subscriptions alone (8 of 8 alternating runs), so the default stays.) The node's loop (the main thread) takes
-events out with :meth:`Node.next_event`, which validates each payload through
+thread of the callback's own; calling ours on the receiving thread instead, ``Callback(...,
+indirect=False)``, took a tenth off the loop's p99, but replies to queries went missing with it
+in a test, and on a loaded machine (load 11-15 on 2 cores) lockstep ran slower with it on
+subscriptions alone (8 of 8 alternating runs), so the default stays.) The node's loop (the main
+thread) takes events out with :meth:`Node.next_event`, which validates each payload through
 :func:`interfaces.codec.decode`. A sample that fails is dropped, counted per key and logged
 (rate-limited) with its key; the loop never sees it. Every node holds a liveliness token
 ``alive/<name>`` while it runs and publishes a :class:`~interfaces.messages.NodeStatus` (with
