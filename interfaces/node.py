@@ -1,13 +1,14 @@
 """The plumbing every node shares: validated inputs through one inbox, staleness, shutdown.
 
 Zenoh runs subscriber and queryable callbacks on its own threads, so a callback here only
-appends the raw sample to a bounded inbox (a :class:`queue.SimpleQueue`, whose hand-over to
-a waiting loop costs about half that of a :class:`queue.Queue`) and returns: it never blocks,
+appends the raw sample to a bounded inbox (a :class:`queue.SimpleQueue`, whose hand-over to a
+waiting loop costs about half that of a :class:`queue.Queue`) and returns: it never blocks,
 decodes or acts. (zenoh-python hands each item from the thread that received it to a Python
-thread of the callback's own; calling ours on the receiving thread instead,
-``Callback(..., indirect=False)``, took a tenth off the loop's p99, but replies to queries
-went missing with it in a test, so the default stays.) The node's loop (the main thread) takes
-events out with :meth:`Node.next_event`, which validates each payload through
+thread of the callback's own; calling ours on the receiving thread instead, ``Callback(...,
+indirect=False)``, took a tenth off the loop's p99, but replies to queries went missing with it
+in a test, and on a loaded machine (load 11-15 on 2 cores) lockstep ran slower with it on
+subscriptions alone (8 of 8 alternating runs), so the default stays.) The node's loop (the main
+thread) takes events out with :meth:`Node.next_event`, which validates each payload through
 :func:`interfaces.codec.decode`. A sample that fails is dropped, counted per key and logged
 (rate-limited) with its key; the loop never sees it. Every node holds a liveliness token
 ``alive/<name>`` while it runs and publishes a :class:`~interfaces.messages.NodeStatus` (with
@@ -279,8 +280,11 @@ class Node:
         self._inbox: queue.SimpleQueue[tuple[int, str, object]] = queue.SimpleQueue()
         self._inbox_size = inbox_size
         self._kinds: dict[str, type[Message]] = {}
-        self._declared: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = []
+        self._declared: list[
+            zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.MatchingListener[None]
+        ] = []
         self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}  # by (key, express)
+        self._matching: dict[str, bool] = {}
         self._status_due = 0.0
         self._token = session.liveliness().declare_token(keys.alive(name))
         self.shutdown.on_request(lambda: self._inbox.put_nowait((_WAKE, "", None)))
@@ -427,17 +431,40 @@ class Node:
     def publish_together(self, samples: Sequence[tuple[str, Message]]) -> None:
         """Publish each ``(key, message)`` of ``samples`` (e.g. one tick's sensor readings) in
         one Zenoh batch: all but the last are queued without waking Zenoh's sender, and the
-        last, express, sends the batch. Cheaper than a :meth:`publish` each and as prompt."""
-        last = len(samples) - 1
-        for index, (key, message) in enumerate(samples):
+        last, express, sends the batch. Cheaper than a :meth:`publish` each and as prompt.
+
+        Samples on keys no subscriber matches right now are neither encoded nor sent (Zenoh
+        would drop them anyway: there is no history), so a tick's readings cost nothing on
+        keys nobody listens to, e.g. the lockstep base's per-interface keys."""
+        wanted = [(key, message) for key, message in samples if self._matched(key)]
+        last = len(wanted) - 1
+        for index, (key, message) in enumerate(wanted):
             self._put(key, message, express=index == last)
 
-    def _put(self, key: str, message: Message, *, express: bool) -> None:
+    def _matched(self, key: str) -> bool:
+        """Whether a subscriber matches ``key`` now, as a matching listener last said (asking
+        Zenoh each time costs more than a small sample's encoding)."""
+        matched = self._matching.get(key)
+        if matched is None:
+            publisher = self._publisher(key, express=False)
+
+            def changed(status: zenoh.MatchingStatus) -> None:
+                self._matching[key] = status.matching
+
+            self._declared.append(publisher.declare_matching_listener(changed))
+            status = publisher.matching_status  # a MatchingStatus (its stub says bool)
+            matched = self._matching.setdefault(key, bool(getattr(status, "matching", status)))
+        return matched
+
+    def _publisher(self, key: str, *, express: bool) -> zenoh.Publisher:
         publisher = self._publishers.get((key, express))
         if publisher is None:
             publisher = self.session.declare_publisher(key, express=express)
             self._publishers[key, express] = publisher
-        publisher.put(encode(message))
+        return publisher
+
+    def _put(self, key: str, message: Message, *, express: bool) -> None:
+        self._publisher(key, express=express).put(encode(message))
 
     def report(self, describe: Callable[[], str], now: float, *, force: bool = False) -> None:
         """Publish this node's :class:`NodeStatus` if a period passed since the last (or

@@ -71,6 +71,9 @@ from sim.world import World, WorldConfig
 POLL_S = 0.05
 """Longest wait for an event, so stop requests and watchdog kicks are never late."""
 
+SENT_KEPT = 100
+"""Real time: ticks whose send time is kept to time their answers (5 s at 20 Hz)."""
+
 
 class SimBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The simulated base node. Times in seconds, speeds in m/s and rad/s.
@@ -108,15 +111,21 @@ class SimBaseRecorder(Protocol):
 
 
 class SimBaseResult(msgspec.Struct):
-    """What a run of the base did; ``loop_latency_s`` is lockstep only: per tick (the latest
-    100,000), from its samples leaving the base to its command arriving (ticks that needed a
-    resend left out)."""
+    """What a run of the base did. ``loop_latency_s``: per tick (the latest 100,000), from its
+    samples leaving the base to the first command for it arriving (lockstep: ticks that
+    needed a resend left out; real time: ticks answered after :data:`SENT_KEPT` newer ones
+    or never left out).
+    ``max_command_gap_s``: the longest time between two commands after the first (what the
+    deadman saw)."""
 
     ticks: int
     episodes: int
     wall_s: float
     dropped: dict[str, int]
     loop_latency_s: list[float]
+    max_command_gap_s: float = 0.0
+    cpu_s: float = 0.0
+    """Processor time (s, all threads) of the run once ready (start-up left out)."""
 
 
 class SimBase:
@@ -146,6 +155,13 @@ class SimBase:
         self._frame: SimFrame
         self._published_at = 0.0
         self._resent = False
+        self._answered = -1
+        """The latest tick a command arrived for (real time: a tick's first one is timed)."""
+        self._sent_at: dict[int, float] = {}
+        """Real time: when the latest ticks' samples left (tick -> monotonic s), so an answer
+        that comes after the next tick was sent is timed too."""
+        self._commanded_at: float | None = None
+        self.max_command_gap = 0.0
         self.resend_due = math.inf
         self.start_episode(0)
 
@@ -186,7 +202,6 @@ class SimBase:
             tick=self.tick, odom=self.odometry(now), sonar=sonar, blobs=blobs, truth=truth
         )
         self._publish(now)
-        self.node.publish(self.keys.sim_clock, SimClock(tick=self.tick, t=self.time))
         self._resent = False
         if self.recorder is not None:  # after publishing: overlaps the controller's tick
             self.recorder.on_tick(self.world, sonar, blobs)
@@ -204,6 +219,10 @@ class SimBase:
         subscribes to costs Zenoh next to nothing)."""
         frame = self._frame
         self._published_at = time.monotonic()  # the loop latency starts as the samples leave
+        if not self.lockstep:
+            self._sent_at[frame.tick] = self._published_at
+            if len(self._sent_at) > SENT_KEPT:
+                del self._sent_at[next(iter(self._sent_at))]  # the oldest
         if self.lockstep:
             self.node.publish(self.keys.sim_frame, frame)
         self.node.publish_together(
@@ -211,6 +230,7 @@ class SimBase:
                 (self.keys.sonar_ranges, frame.sonar),
                 (self.keys.camera_blobs, frame.blobs),
                 (self.keys.sim_truth, frame.truth),
+                (self.keys.sim_clock, SimClock(tick=frame.tick, t=self.time)),
                 (self.keys.odom, frame.odom),
             ]
         )
@@ -244,7 +264,14 @@ class SimBase:
 
     def command(self, command: CmdVel, now: float) -> None:
         """Take a command; in lockstep, the one for the current tick also steps the world."""
+        if self._commanded_at is not None:
+            self.max_command_gap = max(self.max_command_gap, now - self._commanded_at)
+        self._commanded_at = now
         if not self.lockstep:
+            sent = self._sent_at.get(command.tick)
+            if sent is not None and command.tick > self._answered:
+                self._answered = command.tick
+                self.latencies.add(now - sent)
             self.deadman.accept(command, now)
             return
         if command.tick != self.tick:
@@ -288,6 +315,7 @@ def run_sim_base(
         node.serve(keys.sim_reset, EpisodeRequest)
         node.serve_constant(keys.sonar_geometry, base.geometry)
         hooks.notify_ready()
+        cpu = time.process_time()
         node.log.info("%s base %r up (%s)", config.mode, config.robot, zenoh_summary(zenoh))
         try:
             _loop(base, node, hooks, reporting(lambda: base.state, status))
@@ -300,6 +328,8 @@ def run_sim_base(
             wall_s=time.monotonic() - started,
             dropped=node.drops.snapshot(),
             loop_latency_s=base.latencies.values(),
+            max_command_gap_s=base.max_command_gap,
+            cpu_s=time.process_time() - cpu,
         )
 
 
@@ -353,6 +383,9 @@ def parse_args(
         "--scenarios", help="comma-separated scenario names, cycled per episode (default: a,b)"
     )
     parser.add_argument("--deadman", type=float, help="seconds without cmd_vel (default: 0.5)")
+    parser.add_argument(
+        "--dt", type=float, help="seconds per tick (default: 0.1; real time: the odometry period)"
+    )
     add_zenoh_arguments(parser)
     parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
     add_recording_arguments(parser)
@@ -369,6 +402,9 @@ def parse_args(
         config = msgspec.structs.replace(
             config, **{name: value for name, value in given.items() if value is not None}
         )
+        if args.dt is not None:
+            world = msgspec.structs.replace(config.world, dt=args.dt)
+            config = msgspec.structs.replace(config, world=world)
         if args.scenarios is not None:
             names = tuple(name for name in args.scenarios.split(",") if name)
             scene_config = msgspec.structs.replace(config.scene, scenarios=names)
