@@ -278,8 +278,8 @@ class Discretiser:
 
     def approach_outcome(self, state: int, previous: int | None = None) -> Outcome:
         """``approach``: reward 1 and the end when the robot's cell is region "A" (else
-        ``approach_step_reward``), plus the shaping term of the step from ``previous`` (see ``approach_shaping``; none without
-        ``previous``)."""
+        ``approach_step_reward``), plus the shaping term of the step from ``previous`` (see
+        ``approach_shaping``; none without ``previous``)."""
         reached = self.in_region_a(state)
         reward = 1.0 if reached else self.config.approach_step_reward
         if previous is not None:
