@@ -17,6 +17,8 @@ build is the same code with every state changed, so both give identical numbers.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
@@ -57,6 +59,22 @@ def edge_costs(
     return source, target, cheapest * total_p ** (-omega)
 
 
+class EdgeChanges(NamedTuple):
+    """The edges ``source -> target`` whose cost one :meth:`CostGraph.sync` changed, with the
+    cost before (inf for a new edge) and after."""
+
+    source: IntArray
+    target: IntArray
+    old: FloatArray
+    new: FloatArray
+
+    @classmethod
+    def none(cls) -> EdgeChanges:
+        """No change."""
+        empty = np.zeros(0, dtype=np.int64)
+        return cls(empty, empty, np.zeros(0), np.zeros(0))
+
+
 class CostGraph:
     """Eq. 1 costs of a model's edges as a reversed CSR matrix, synced incrementally.
 
@@ -82,6 +100,8 @@ class CostGraph:
         self._used = np.zeros(n_states, dtype=np.int32)  # edges in each row; the rest spare
         self._columns = np.zeros(0, dtype=np.int32)
         self._costs: FloatArray = np.zeros(0, dtype=np.float64)
+        self.last_changes = EdgeChanges.none()
+        """The edges the last :meth:`sync` changed (what an incremental replan repairs)."""
 
     @property
     def n_edges(self) -> int:
@@ -101,6 +121,7 @@ class CostGraph:
         """
         visits = model.visits.ravel()
         changed = np.flatnonzero(visits != self._synced_visits)
+        self.last_changes = EdgeChanges.none()
         if changed.size == 0:
             return changed
         self._synced_visits[changed] = visits[changed]
@@ -109,10 +130,26 @@ class CostGraph:
                                           action_costs=self.action_costs)
         where = self._find(target, source)
         known = where >= 0
+        old = np.full(cost.size, np.inf)
+        old[known] = self._costs[where[known]]
+        moved = old != cost
+        self.last_changes = EdgeChanges(source[moved], target[moved], old[moved], cost[moved])
         self._costs[where[known]] = cost[known]
         if not known.all():
             self._insert(target[~known], source[~known], cost[~known])
         return states
+
+    def out_edges(self, model: TransitionModel,
+                  states: IntArray) -> tuple[IntArray, IntArray, FloatArray]:
+        """Every edge leaving ``states`` (sorted, unique) as (source, target, cost*), the costs
+        read from the graph (synced with ``model``), sorted by source then target."""
+        rows = model.rows(states)
+        keep = rows.state != rows.next_state
+        source, target = rows.state[keep], rows.next_state[keep]
+        if source.size:
+            first = np.r_[True, (source[1:] != source[:-1]) | (target[1:] != target[:-1])]
+            source, target = source[first], target[first]
+        return source, target, self._costs[self._find(target, source)]
 
     def _find(self, rows: IntArray, columns: IntArray) -> IntArray:
         """Slot of each edge ``[row, column]``, or -1: a binary search in each sorted row."""

@@ -2,19 +2,21 @@
 
 One multi-source Dijkstra from the goal set over the reversed eq. 1 graph
 (``scipy.sparse.csgraph.dijkstra``, a binary heap in C: ``O((m + n) log n)``) gives every state
-its successor on its cheapest path to a goal. Then eq. 3: each hop ``s_k -> s_k+1`` uses the
-action with the largest ``P(s_k+1|s_k, a)`` (ties: lowest index) and
-``Vssp(s_1, a_1) = prod_k P(s_k+1|s_k, a_k)``, evaluated on demand (see :class:`Plan`).
+its successor on its cheapest path to a goal (a replan after few changes repairs the last
+plan's paths instead, with the same answer: :mod:`controller.learning.paths`). Then eq. 3:
+each hop ``s_k -> s_k+1`` uses the action with the largest ``P(s_k+1|s_k, a)`` (ties: lowest
+index) and ``Vssp(s_1, a_1) = prod_k P(s_k+1|s_k, a_k)``,
+evaluated on demand (see :class:`Plan`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-from scipy.sparse.csgraph import dijkstra
 
 from controller.learning.graph import CostGraph
 from controller.learning.model import FloatArray, IntArray, TransitionModel
+from controller.learning.paths import GoalPaths
 
 
 class Plan:
@@ -121,14 +123,16 @@ class Plan:
 class SSPPlanner:
     """Plans on a model with the paper's Dijkstra SSP.
 
-    Between plans it keeps the eq. 1 graph and each state's eq. 3 hop (action and probability
-    toward its successor), and recomputes both only where the model or the successor changed:
-    a replan costs one Dijkstra plus work proportional to what the last episode changed.
+    Between plans it keeps the eq. 1 graph, the paths and each state's eq. 3 hop (action and
+    probability toward its successor), and recomputes them only where the model, a distance or
+    the successor changed: a replan costs work proportional to what the last episode changed,
+    and one Dijkstra where that is cheaper (``paths.incremental`` says which it was).
     """
 
     def __init__(self, n_states: int, n_actions: int, *, omega: float,
                  action_costs: npt.ArrayLike) -> None:
         self.graph = CostGraph(n_states, n_actions, omega=omega, action_costs=action_costs)
+        self.paths = GoalPaths(n_states)
         self._hop_target = np.full(n_states, -1, dtype=np.int64)
         self._hop_action = np.full(n_states, -1, dtype=np.int64)
         self._hop_p = np.zeros(n_states)
@@ -139,10 +143,8 @@ class SSPPlanner:
         if goals.size == 0:
             return Plan.empty(model.n_states)
         changed = self.graph.sync(model)
-        costs, predecessor, _ = dijkstra(self.graph.reversed_matrix(), directed=True,
-                                         indices=goals, min_only=True, return_predecessors=True)
-        # In the reversed graph a state's predecessor is its successor on the forward path.
-        successor = np.where(predecessor >= 0, predecessor, -1).astype(np.int64)
+        self.paths.update(self.graph, model, goals, self.graph.last_changes)
+        successor, costs = self.paths.successor.copy(), self.paths.distance.copy()
         self._update_hops(model, successor, changed)
         on_path = successor >= 0
         return Plan(successor, np.where(on_path, self._hop_action, -1), costs,

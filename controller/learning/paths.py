@@ -1,0 +1,205 @@
+"""Every state's cheapest path to the goal set on the eq. 1 graph, kept up to date between plans.
+
+A cold plan is one multi-source ``scipy.sparse.csgraph.dijkstra`` from the goals over the
+reversed graph (SPEC section 1). After an episode only a few edge costs change, so a replan
+repairs the previous answer instead (a dynamic shortest-path update in the style of Ramalingam
+and Reps' DynamicSWSF-FP):
+
+1. *Increases* (an edge's cost went up, a goal was dropped): the states whose path used the
+   edge, and everything whose path runs through them (their subtree in the successor tree),
+   lose their distance; each takes the best offer of its edges into unaffected states.
+2. *Decreases* (an edge got cheaper or appeared, a goal was added) offer a shorter distance to
+   the edge's source.
+3. A Dijkstra seeded with those offers (Python ``heapq``) settles the changed states; a
+   distance is only ever lowered by ``d(s') + cost*(s, s')``, the very float sum scipy forms.
+
+The distances are the unique fixed point of ``d(s) = min_s' d(s') + cost*(s, s')`` (0 at goals,
+float sums as written), so they equal a cold Dijkstra's bit for bit. Each state's successor is
+then chosen by a rule of the distances alone, so that the plan depends on the graph only and
+never on how it was computed: among the ``s'`` with ``d(s') + cost*(s, s') == d(s)`` the one
+nearest the goal (least ``d(s')``), ties to the highest state index. That is the choice scipy's
+Fibonacci heap made in every tie measured (over 25,000 ties on grids and random graphs, and
+every replan of an ``approach`` run): a cold plan keeps scipy's predecessors and only checks
+the rule (O(m), vectorised).
+
+The repair runs in Python, about a microsecond per edge it scans against tens of nanoseconds
+per edge for scipy, so it gives up and plans cold when it would scan more than
+:data:`REPAIR_BUDGET` of the graph's edges (measured by ``sspql bench planning``).
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+from controller.learning.graph import CostGraph, EdgeChanges
+from controller.learning.model import (
+    FloatArray,
+    IntArray,
+    TransitionModel,
+    concatenated_ranges,
+)
+
+REPAIR_BUDGET = 0.02
+"""Edges a repair may scan, as a fraction of the graph's slots, before a cold plan replaces it.
+
+Measured break-even (see README.md): the Python repair costs about as much as a cold scipy
+plan when it scans 2-5% of the edges."""
+
+CHUNK = 1 << 20
+"""Graph slots checked per block when a cold plan checks the successor rule (bounds memory)."""
+
+
+class GoalPaths:
+    """Distances to the goal set and successors on the cheapest paths (``-1``: goal or none).
+
+    ``distance`` and ``successor`` (length ``n_states``) are updated in place by
+    :meth:`update`; copy them to keep a snapshot. ``incremental`` says whether the last update
+    was a repair (True) or a cold plan.
+    """
+
+    def __init__(self, n_states: int) -> None:
+        self.distance: FloatArray = np.full(n_states, np.inf)
+        self.successor: IntArray = np.full(n_states, -1, dtype=np.int64)
+        self.incremental = False
+        self._goals = np.zeros(n_states, dtype=bool)
+        self._planned = False
+
+    def update(self, graph: CostGraph, model: TransitionModel, goals: IntArray,
+               changes: EdgeChanges) -> None:
+        """Bring the paths up to date with ``graph`` (just synced with ``model``; ``changes``
+        what that sync changed) and ``goals`` (sorted, unique, not empty)."""
+        is_goal = np.zeros(self._goals.size, dtype=bool)
+        is_goal[goals] = True
+        matrix = graph.reversed_matrix()
+        budget = int(REPAIR_BUDGET * matrix.indices.size)
+        self.incremental = (self._planned and changes.source.size <= budget
+                            and self._repair(matrix, graph, model, is_goal, changes, budget))
+        if not self.incremental:
+            self._cold(matrix, graph, model, goals)
+        self._goals = is_goal
+        self._planned = True
+
+    # ------------------------------------------------------------------------ cold plan
+
+    def _cold(self, matrix: sp.csr_array, graph: CostGraph, model: TransitionModel,
+              goals: IntArray) -> None:
+        distance, predecessor, _ = dijkstra(matrix, directed=True, indices=goals,
+                                            min_only=True, return_predecessors=True)
+        self.distance = distance
+        self.successor = np.where(predecessor >= 0, predecessor, -1).astype(np.int64)
+        self._choose(graph, model, self._off_rule(matrix.indptr, matrix.indices, matrix.data))
+
+    def _off_rule(self, indptr: IntArray, columns: IntArray, costs: FloatArray) -> IntArray:
+        """States with a better successor by the rule than the one they have (scipy's)."""
+        d, successor = self.distance, self.successor
+        rows = np.repeat(np.arange(d.size, dtype=np.int64), np.diff(indptr))
+        off = []
+        for start in range(0, rows.size, CHUNK):
+            t, s = rows[start:start + CHUNK], columns[start:start + CHUNK]
+            tight = (d[t] + costs[start:start + CHUNK] == d[s]) & (successor[s] >= 0)
+            t, s = t[tight], s[tight]
+            chosen = successor[s]
+            better = (d[t] < d[chosen]) | ((d[t] == d[chosen]) & (t > chosen))
+            off.append(s[better])
+        return np.unique(np.concatenate(off)) if off else np.zeros(0, dtype=np.int64)
+
+    # ------------------------------------------------------------------------ repair
+
+    def _repair(self, matrix: sp.csr_array, graph: CostGraph, model: TransitionModel,
+                is_goal: np.ndarray, changes: EdgeChanges, budget: int) -> bool:
+        """Repair the paths in place; False (paths undefined) if it would exceed ``budget``."""
+        indptr, columns, costs = matrix.indptr, matrix.indices, matrix.data
+        d, successor = self.distance, self.successor
+        before: dict[int, float] = {}  # distance of every state touched, before the update
+
+        # 1. Increases: the subtrees hanging from raised tree edges and dropped goals.
+        up = changes.new > changes.old
+        raised = changes.source[up][successor[changes.source[up]] == changes.target[up]]
+        roots = np.union1d(raised, np.flatnonzero(self._goals & ~is_goal))
+        affected = np.zeros(d.size, dtype=bool)
+        affected[roots] = True
+        stack, work = roots.tolist(), 0
+        while stack:
+            x = stack.pop()
+            a, b = int(indptr[x]), int(indptr[x + 1])
+            work += b - a
+            if work > budget:
+                return False
+            for y in columns[a:b].tolist():
+                if successor[y] == x and not affected[y]:
+                    affected[y] = True
+                    stack.append(y)
+        heap: list[tuple[float, int]] = []
+        lost = np.flatnonzero(affected)
+        if lost.size:
+            before.update(zip(lost.tolist(), d[lost].tolist(), strict=True))
+            d[lost] = np.inf
+            source, target, cost = graph.out_edges(model, lost)
+            keep = ~affected[target]
+            self._offer(heap, before, source[keep], d[target[keep]] + cost[keep])
+
+        # 2. Decreases: new goals, cheaper or new edges.
+        new_goals = np.flatnonzero(is_goal & ~self._goals)
+        self._offer(heap, before, new_goals, np.zeros(new_goals.size))
+        down = changes.new < changes.old
+        self._offer(heap, before, changes.source[down],
+                    d[changes.target[down]] + changes.new[down])
+
+        # 3. Settle: Dijkstra from the offers, relaxing into any state it improves.
+        while heap:
+            value, x = heapq.heappop(heap)
+            if value != d[x]:
+                continue  # superseded by a lower offer
+            a, b = int(indptr[x]), int(indptr[x + 1])
+            work += b - a
+            if work > budget:
+                return False
+            for y, w in zip(columns[a:b].tolist(), costs[a:b].tolist(), strict=True):
+                offer = value + w
+                if offer < d[y]:
+                    if y not in before:
+                        before[y] = float(d[y])
+                    d[y] = offer
+                    heapq.heappush(heap, (offer, y))
+
+        # 4. Successors wherever a distance, an edge cost or the goal set changed.
+        touched = np.fromiter(before, dtype=np.int64, count=len(before))
+        moved = touched[d[touched] != np.fromiter(before.values(), dtype=np.float64,
+                                                  count=len(before))]
+        lengths = (indptr[moved + 1] - indptr[moved]).astype(np.int64)
+        upstream = columns[concatenated_ranges(indptr[moved].astype(np.int64), lengths)]
+        self._choose(graph, model, np.unique(np.concatenate(
+            [moved, upstream, changes.source, roots, new_goals])))
+        return True
+
+    def _offer(self, heap: list[tuple[float, int]], before: dict[int, float],
+               states: IntArray, offers: FloatArray) -> None:
+        """Lower each state's distance to its offer where that is lower, and queue it."""
+        d = self.distance
+        better = offers < d[states]
+        for s, offer in zip(states[better].tolist(), offers[better].tolist(), strict=True):
+            if offer < d[s]:  # a state may get several offers
+                if s not in before:
+                    before[s] = float(d[s])
+                d[s] = offer
+                heapq.heappush(heap, (offer, s))
+
+    # ------------------------------------------------------------------------ successors
+
+    def _choose(self, graph: CostGraph, model: TransitionModel, states: IntArray) -> None:
+        """Set the successor of ``states`` (sorted, unique) by the rule of the module doc."""
+        if states.size == 0:
+            return
+        d = self.distance
+        source, target, cost = graph.out_edges(model, states)
+        tight = np.isfinite(d[source]) & (d[target] + cost == d[source])
+        source, target = source[tight], target[tight]
+        order = np.lexsort((-target, d[target], source))
+        source, target = source[order], target[order]
+        first = np.r_[True, source[1:] != source[:-1]] if source.size else np.zeros(0, bool)
+        self.successor[states] = -1
+        self.successor[source[first]] = target[first]
