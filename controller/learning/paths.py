@@ -58,13 +58,15 @@ class GoalPaths:
 
     ``distance`` and ``successor`` (length ``n_states``) are updated in place by
     :meth:`update`; copy them to keep a snapshot. ``incremental`` says whether the last update
-    was a repair (True) or a cold plan.
+    was a repair (True) or a cold plan, ``scanned`` how many graph slots its repair scanned
+    (up to where it gave up, if it did).
     """
 
     def __init__(self, n_states: int) -> None:
         self.distance: FloatArray = np.full(n_states, np.inf)
         self.successor: IntArray = np.full(n_states, -1, dtype=np.int64)
         self.incremental = False
+        self.scanned = 0
         self._goals = np.zeros(n_states, dtype=bool)
         self._planned = False
 
@@ -76,6 +78,7 @@ class GoalPaths:
         is_goal[goals] = True
         matrix = graph.reversed_matrix()
         budget = int(REPAIR_BUDGET * matrix.indices.size)
+        self.scanned = 0
         self.incremental = (self._planned and changes.source.size <= budget
                             and self._repair(matrix, graph, model, is_goal, changes, budget))
         if not self.incremental:
@@ -127,6 +130,7 @@ class GoalPaths:
             x = stack.pop()
             a, b = int(indptr[x]), int(indptr[x + 1])
             work += b - a
+            self.scanned = work
             if work > budget:
                 return False
             for y in columns[a:b].tolist():
@@ -156,6 +160,7 @@ class GoalPaths:
                 continue  # superseded by a lower offer
             a, b = int(indptr[x]), int(indptr[x + 1])
             work += b - a
+            self.scanned = work
             if work > budget:
                 return False
             for y, w in zip(columns[a:b].tolist(), costs[a:b].tolist(), strict=True):
