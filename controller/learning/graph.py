@@ -141,15 +141,10 @@ class CostGraph:
 
     def out_edges(self, model: TransitionModel,
                   states: IntArray) -> tuple[IntArray, IntArray, FloatArray]:
-        """Every edge leaving ``states`` (sorted, unique) as (source, target, cost*), the costs
-        read from the graph (synced with ``model``), sorted by source then target."""
-        rows = model.rows(states)
-        keep = rows.state != rows.next_state
-        source, target = rows.state[keep], rows.next_state[keep]
-        if source.size:
-            first = np.r_[True, (source[1:] != source[:-1]) | (target[1:] != target[:-1])]
-            source, target = source[first], target[first]
-        return source, target, self._costs[self._find(target, source)]
+        """Every edge leaving ``states`` (sorted, unique) as (source, target, cost*), sorted
+        by source then target; the costs are the graph's own (the same computation on the same
+        counts, as the graph is synced with ``model``)."""
+        return edge_costs(model, states, omega=self.omega, action_costs=self.action_costs)
 
     def _find(self, rows: IntArray, columns: IntArray) -> IntArray:
         """Slot of each edge ``[row, column]``, or -1: a binary search in each sorted row."""

@@ -117,6 +117,9 @@ class GoalPaths:
         """Repair the paths in place; False (paths undefined) if it would exceed ``budget``."""
         indptr, columns, costs = matrix.indptr, matrix.indices, matrix.data
         d, successor = self.distance, self.successor
+        # Memoryviews: element access from Python several times faster than numpy's.
+        d_at, successor_at, indptr_at = d.data, successor.data, indptr.data
+        columns_at, costs_at = columns.data, costs.data
         before: dict[int, float] = {}  # distance of every state touched, before the update
 
         # 1. Increases: the subtrees hanging from raised tree edges and dropped goals.
@@ -125,17 +128,18 @@ class GoalPaths:
         roots = np.union1d(raised, np.flatnonzero(self._goals & ~is_goal))
         affected = np.zeros(d.size, dtype=bool)
         affected[roots] = True
+        affected_at = affected.data
         stack, work = roots.tolist(), 0
         while stack:
             x = stack.pop()
-            a, b = int(indptr[x]), int(indptr[x + 1])
+            a, b = indptr_at[x], indptr_at[x + 1]
             work += b - a
             self.scanned = work
             if work > budget:
                 return False
-            for y in columns[a:b].tolist():
-                if successor[y] == x and not affected[y]:
-                    affected[y] = True
+            for y in columns_at[a:b]:
+                if successor_at[y] == x and not affected_at[y]:
+                    affected_at[y] = True
                     stack.append(y)
         heap: list[tuple[float, int]] = []
         lost = np.flatnonzero(affected)
@@ -156,19 +160,19 @@ class GoalPaths:
         # 3. Settle: Dijkstra from the offers, relaxing into any state it improves.
         while heap:
             value, x = heapq.heappop(heap)
-            if value != d[x]:
+            if value != d_at[x]:
                 continue  # superseded by a lower offer
-            a, b = int(indptr[x]), int(indptr[x + 1])
+            a, b = indptr_at[x], indptr_at[x + 1]
             work += b - a
             self.scanned = work
             if work > budget:
                 return False
-            for y, w in zip(columns[a:b].tolist(), costs[a:b].tolist(), strict=True):
+            for y, w in zip(columns_at[a:b], costs_at[a:b], strict=True):
                 offer = value + w
-                if offer < d[y]:
+                if offer < d_at[y]:
                     if y not in before:
-                        before[y] = float(d[y])
-                    d[y] = offer
+                        before[y] = d_at[y]
+                    d_at[y] = offer
                     heapq.heappush(heap, (offer, y))
 
         # 4. Successors wherever a distance, an edge cost or the goal set changed.
@@ -184,12 +188,12 @@ class GoalPaths:
     def _offer(self, heap: list[tuple[float, int]], before: dict[int, float],
                states: IntArray, offers: FloatArray) -> None:
         """Lower each state's distance to its offer where that is lower, and queue it."""
-        d = self.distance
-        better = offers < d[states]
+        d = self.distance.data
+        better = offers < self.distance[states]
         for s, offer in zip(states[better].tolist(), offers[better].tolist(), strict=True):
             if offer < d[s]:  # a state may get several offers
                 if s not in before:
-                    before[s] = float(d[s])
+                    before[s] = d[s]
                 d[s] = offer
                 heapq.heappush(heap, (offer, s))
 
