@@ -30,12 +30,13 @@ per edge for scipy, so it gives up and plans cold when it would scan more than
 from __future__ import annotations
 
 import heapq
+from typing import Protocol
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from controller.learning.graph import CostGraph, EdgeChanges
+from controller.learning.graph import EdgeChanges
 from controller.learning.model import (
     FloatArray,
     IntArray,
@@ -44,13 +45,27 @@ from controller.learning.model import (
 )
 
 REPAIR_BUDGET = 0.02
-"""Edges a repair may scan, as a fraction of the graph's slots, before a cold plan replaces it.
+"""Edges a repair may scan, as a fraction of a cold Dijkstra's work (the graph's slots plus its
+states), before a cold plan replaces it.
 
 Measured break-even (see README.md): the Python repair costs about as much as a cold scipy
 plan when it scans 2-5% of the edges."""
 
 CHUNK = 1 << 20
 """Graph slots checked per block when a cold plan checks the successor rule (bounds memory)."""
+
+
+class PathGraph(Protocol):
+    """What the paths need of a graph (:class:`controller.learning.graph.CostGraph`)."""
+
+    def reversed_matrix(self) -> sp.csr_array:
+        """Edge ``s -> s'`` of cost ``c`` as ``[s', s] = c``; rows sorted by column."""
+        ...
+
+    def out_edges(self, model: TransitionModel,
+                  states: IntArray) -> tuple[IntArray, IntArray, FloatArray]:
+        """(source, target, cost) of every edge leaving ``states``, by source then target."""
+        ...
 
 
 class GoalPaths:
@@ -70,14 +85,14 @@ class GoalPaths:
         self._goals = np.zeros(n_states, dtype=bool)
         self._planned = False
 
-    def update(self, graph: CostGraph, model: TransitionModel, goals: IntArray,
+    def update(self, graph: PathGraph, model: TransitionModel, goals: IntArray,
                changes: EdgeChanges) -> None:
         """Bring the paths up to date with ``graph`` (just synced with ``model``; ``changes``
         what that sync changed) and ``goals`` (sorted, unique, not empty)."""
         is_goal = np.zeros(self._goals.size, dtype=bool)
         is_goal[goals] = True
         matrix = graph.reversed_matrix()
-        budget = int(REPAIR_BUDGET * matrix.indices.size)
+        budget = int(REPAIR_BUDGET * (matrix.indices.size + is_goal.size))
         self.scanned = 0
         self.incremental = (self._planned and changes.source.size <= budget
                             and self._repair(matrix, graph, model, is_goal, changes, budget))
@@ -88,7 +103,7 @@ class GoalPaths:
 
     # ------------------------------------------------------------------------ cold plan
 
-    def _cold(self, matrix: sp.csr_array, graph: CostGraph, model: TransitionModel,
+    def _cold(self, matrix: sp.csr_array, graph: PathGraph, model: TransitionModel,
               goals: IntArray) -> None:
         distance, predecessor, _ = dijkstra(matrix, directed=True, indices=goals,
                                             min_only=True, return_predecessors=True)
@@ -112,7 +127,7 @@ class GoalPaths:
 
     # ------------------------------------------------------------------------ repair
 
-    def _repair(self, matrix: sp.csr_array, graph: CostGraph, model: TransitionModel,
+    def _repair(self, matrix: sp.csr_array, graph: PathGraph, model: TransitionModel,
                 is_goal: np.ndarray, changes: EdgeChanges, budget: int) -> bool:
         """Repair the paths in place; False (paths undefined) if it would exceed ``budget``."""
         indptr, columns, costs = matrix.indptr, matrix.indices, matrix.data
@@ -199,7 +214,7 @@ class GoalPaths:
 
     # ------------------------------------------------------------------------ successors
 
-    def _choose(self, graph: CostGraph, model: TransitionModel, states: IntArray) -> None:
+    def _choose(self, graph: PathGraph, model: TransitionModel, states: IntArray) -> None:
         """Set the successor of ``states`` (sorted, unique) by the rule of the module doc."""
         if states.size == 0:
             return
