@@ -164,6 +164,15 @@ def test_ties_go_to_the_nearest_then_highest_successor() -> None:
     paths.update(DenseGraph(costs), None, np.array([4]), EdgeChanges.none())
     assert paths.distance.tolist() == [3.0, 1.0, 1.0, 2.0, 0.0]
     assert paths.successor.tolist() == [2, 4, 4, 1, -1]
+    # A cold plan checks scipy's choice against the rule (in blocks of rows) and fixes it.
+    matrix = DenseGraph(costs).reversed_matrix()
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(paths_module, "CHUNK", 2)
+        for wrong in (1, 3):
+            paths.successor[0] = wrong
+            assert paths._off_rule(matrix.indptr, matrix.indices, matrix.data).tolist() == [0]
+        paths.successor[0] = 2
+        assert paths._off_rule(matrix.indptr, matrix.indices, matrix.data).tolist() == []
 
 
 # ----------------------------------------------------------------------------- in the planner

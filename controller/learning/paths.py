@@ -51,8 +51,8 @@ states), before a cold plan replaces it.
 Measured break-even (see README.md): the Python repair costs about as much as a cold scipy
 plan when it scans 2-5% of the edges."""
 
-CHUNK = 1 << 20
-"""Graph slots checked per block when a cold plan checks the successor rule (bounds memory)."""
+CHUNK = 1 << 17
+"""Graph rows checked per block when a cold plan checks the successor rule (bounds memory)."""
 
 
 class PathGraph(Protocol):
@@ -114,11 +114,13 @@ class GoalPaths:
     def _off_rule(self, indptr: IntArray, columns: IntArray, costs: FloatArray) -> IntArray:
         """States with a better successor by the rule than the one they have (scipy's)."""
         d, successor = self.distance, self.successor
-        rows = np.repeat(np.arange(d.size, dtype=np.int64), np.diff(indptr))
         off = []
-        for start in range(0, rows.size, CHUNK):
-            t, s = rows[start:start + CHUNK], columns[start:start + CHUNK]
-            tight = (d[t] + costs[start:start + CHUNK] == d[s]) & (successor[s] >= 0)
+        for first in range(0, d.size, CHUNK):  # CHUNK rows at a time: bounded temporaries
+            last = min(first + CHUNK, d.size)
+            lo, hi = int(indptr[first]), int(indptr[last])
+            t = np.repeat(np.arange(first, last, dtype=np.int64), np.diff(indptr[first:last + 1]))
+            s = columns[lo:hi]
+            tight = (d[t] + costs[lo:hi] == d[s]) & (successor[s] >= 0)
             t, s = t[tight], s[tight]
             chosen = successor[s]
             better = (d[t] < d[chosen]) | ((d[t] == d[chosen]) & (t > chosen))
