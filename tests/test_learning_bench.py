@@ -73,11 +73,20 @@ def test_compare_planning_and_report(tmp_path: Path) -> None:
     kept = [json.loads(line) for line in (tmp_path / "FrozenLake-v1.runs.jsonl").open()]
     assert [(r.pop("learner"), r) for r in kept] == [  # each run as it finished
         (name, run) for name in ("qlearning", "sspql") for run in result["learners"][name]["runs"]]
-    assert planning.main(["--sizes", "100,400", "--rounds", "1", "--episode", "50",
+    assert planning.main(["--sizes", "100,400", "--rounds", "2", "--episode", "50",
+                          "--replan-sizes", "400", "--changes", "1,400",
                           "--out", str(tmp_path)]) == 0
-    rows = json.loads((tmp_path / "planning.json").read_text())["results"]
+    written = json.loads((tmp_path / "planning.json").read_text())
+    rows = written["results"]
     assert {(r["shape"], r["states"]) for r in rows} == {
         (shape, n) for shape in planning.SHAPES for n in (100, 400)}
+    replans = {(r["shape"], r["observations"]): r for r in written["replans"]}
+    assert set(replans) == {(shape, k) for shape in planning.SHAPES for k in (1, 400)}
+    for r in replans.values():  # the bench itself checks each repaired plan against a cold one
+        assert r["states"] == 400 and r["rounds"] == 2 and 0 <= r["repairs"] <= 2
+        assert 0.0 < r["repair_median_s"] <= r["repair_p90_s"]
+        assert 0.0 < r["cold_median_s"] <= r["cold_p90_s"]
+    assert all(replans[shape, 400]["repairs"] == 0 for shape in planning.SHAPES)  # too many
     assert compare.main(["--report", "--out", str(tmp_path)]) == 0  # into --out, not bench/
     text = (tmp_path / "REPORT.md").read_text()
     assert "## FrozenLake-v1" in text and "## Planning at scale" in text
