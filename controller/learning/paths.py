@@ -48,8 +48,9 @@ REPAIR_BUDGET = 0.02
 """Edges a repair may scan, as a fraction of a cold Dijkstra's work (the graph's slots plus its
 states), before a cold plan replaces it.
 
-Measured break-even (see README.md): the Python repair costs about as much as a cold scipy
-plan when it scans 2-5% of the edges."""
+At 1e5 states a repair that ran to the end cost as much CPU as a cold plan at about 4-6% scanned
+(random and grid models, 2026-12-16); a repair that gives up has spent its budget for nothing,
+so the budget sits below the break-even: giving up then costs at most ~1.3x a cold plan."""
 
 CHUNK = 1 << 17
 """Graph rows checked per block when a cold plan checks the successor rule (bounds memory)."""
