@@ -48,7 +48,10 @@ def stop_child(process: subprocess.Popen[Any], grace_s: float, *, terminate: boo
         try:
             process.wait(timeout=grace_s)
         except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
+            try:
                 os.killpg(process.pid, signal.SIGKILL)
+            except ProcessLookupError:  # not a group leader (no new session): the child alone
+                with contextlib.suppress(ProcessLookupError):
+                    process.kill()
             process.wait()
     return process.returncode

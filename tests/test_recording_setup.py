@@ -32,6 +32,7 @@ from interfaces.recording import (
     viewer_command,
     viewer_url,
 )
+from interfaces.processes import stop_child
 from interfaces.viewer import WebPorts
 
 
@@ -244,7 +245,7 @@ def test_connect_streams_to_a_listening_server(loopback_port: int, tmp_path: Pat
         assert _rows(saved, "/plots/streamed") == 4
     finally:
         server.send_signal(signal.SIGINT)
-        server.wait(timeout=10)
+        stop_child(server, 30.0, terminate=False)  # SIGKILL if it has not ended by then
 
 
 def _rows(path: Path, entity: str) -> int:
