@@ -14,6 +14,7 @@ import pytest
 import rerun as rr
 
 from interfaces import recording
+from interfaces.processes import stop_child
 from interfaces.recording import (
     APP_ID,
     Recording,
@@ -32,7 +33,6 @@ from interfaces.recording import (
     viewer_command,
     viewer_url,
 )
-from interfaces.processes import stop_child
 from interfaces.viewer import WebPorts
 
 
