@@ -111,9 +111,8 @@ class Estimate(NamedTuple):
     @property
     def sigma(self) -> float:
         """The largest standard deviation (m): square root of the covariance's top eigenvalue."""
-        (a, b), (_, d) = self.covariance
-        half_trace, det = 0.5 * (a + d), a * d - b * b
-        return math.sqrt(half_trace + math.sqrt(max(half_trace * half_trace - det, 0.0)))
+        (a, b), (_, d) = self.covariance.tolist()
+        return _top_sigma(a, b, d)
 
     @property
     def point(self) -> tuple[float, float]:
@@ -124,13 +123,26 @@ class Estimate(NamedTuple):
 class ObjectFilter:
     """A static 2D point tracked by a filterpy KalmanFilter (F = H = I).
 
-    Process noise is accumulated per tick and applied as one predict step when the estimate
-    is next corrected or read: the same result as a predict every tick, at a fraction of the
-    cost (the in-process loop runs this thousands of times per second). With F = I that
-    step is ``P += Q`` (x stays), done here in closed form, to the bit what filterpy's
-    general ``predict`` computes; and filterpy's ``update`` inverts its 2x2 innovation
-    covariance in closed form (:func:`_inverse2`). Both run on the controller's tick, where
-    filterpy's general matrix code cost 20-60 us each.
+    filterpy's ``update`` is the measurement step (about one tick in four: see
+    ``PerceptionConfig.fuse_interval``), with its 2x2 innovation covariance inverted in closed
+    form (:func:`_inverse2`). Everything else a tick does to an object runs on a plain-float
+    copy of the state (``x``, ``P``), where numpy's per-call overhead on 2-vectors and 2x2
+    matrices (about a microsecond per operation, thousands of ticks per second) was most of the
+    in-process loop's cost; the filter's arrays are written from that copy before each
+    ``update`` and the copy is read back after it:
+
+    - Process noise is accumulated per tick and applied as one predict step when the estimate
+      is next corrected or read: the same result as a predict every tick, at a fraction of the
+      cost. With F = I that step is ``P += Q`` with Q = q I (x stays): element by element the
+      additions filterpy's ``predict`` makes (``P[i][j] + Q[i][j]``, off-diagonal ``+ 0.0``),
+      so the float copy holds to the bit what ``kf.P`` would.
+    - Reads (position, sigma, the gate's Mahalanobis distance) take the floats; an element of
+      an array and the float read from it are the same IEEE double, and so is every
+      elementwise ``+`` and ``-`` done either way.
+
+    filterpy's own ``update`` stays: its matrix products run in BLAS, whose fused multiply-adds
+    a closed form in Python cannot reproduce to the bit, so replacing it would change results
+    in the last bits (and, rarely, a discrete state after them).
     """
 
     def __init__(self) -> None:
@@ -145,26 +157,30 @@ class ObjectFilter:
         """Time (s) of the last measurement offered (accepted or not)."""
         self._pending = 0.0
         self._outliers = 0
+        # The float copy of kf.x and kf.P (row-major); kf's arrays are behind while _stale.
+        self._x = self._y = 0.0
+        self._p = (0.0, 0.0, 0.0, 0.0)
+        self._stale = False
 
     @property
     def position(self) -> tuple[float, float]:
         """The estimated point (m); meaningful once ``initialised``."""
-        x, y = self.kf.x
-        return float(x), float(y)
+        return self._x, self._y
 
     def keep_away(self, x: float, y: float, distance: float) -> None:
         """Move the estimate radially out to ``distance`` (m) from (x, y) if it is nearer: a
         solid object cannot overlap the robot, so a robot driving into it pushes it ahead."""
         if not self.initialised:
             return
-        ex, ey = self.position
+        ex, ey = self._x, self._y
         gap = math.hypot(ex - x, ey - y)
         if gap >= distance:
             return
         if gap < 1e-9:
             return
         scale = distance / gap
-        self.kf.x = np.array([x + (ex - x) * scale, y + (ey - y) * scale])
+        self._x, self._y = x + (ex - x) * scale, y + (ey - y) * scale
+        self._stale = True
 
     def grow(self, variance: float) -> None:
         """Add ``variance`` (m^2) per axis of process noise (applied lazily)."""
@@ -173,9 +189,20 @@ class ObjectFilter:
 
     def _predict(self) -> None:
         """The pending predict step: ``P = F P F^T + Q`` with F = I, Q = pending * I."""
-        if self._pending > 0.0:
-            self.kf.P = self.kf.P + _IDENTITY2 * self._pending
+        q = self._pending
+        if q > 0.0:
+            a, b, c, d = self._p
+            self._p = (a + q, b + 0.0, c + 0.0, d + q)
             self._pending = 0.0
+            self._stale = True
+
+    def sigma(self) -> float | None:
+        """The estimate's :attr:`Estimate.sigma` (m), None before the first measurement."""
+        if not self.initialised:
+            return None
+        self._predict()
+        a, b, _, d = self._p
+        return _top_sigma(a, b, d)
 
     def correct(
         self, z: np.ndarray, r: np.ndarray, stamp: float, gate: float, restart_after: int
@@ -186,8 +213,15 @@ class ObjectFilter:
         self.fused = stamp
         self._predict()
         if self.initialised:
-            if _mahalanobis2(z - self.kf.x, self.kf.P + r) <= gate:
-                self.kf.update(z, R=r)
+            (zx, zy), ((ra, rb), (rc, rd)) = z.tolist(), r.tolist()
+            a, b, c, d = self._p
+            if _mahalanobis2(zx - self._x, zy - self._y, a + ra, b + rb, d + rd) <= gate:
+                kf = self.kf
+                if self._stale:
+                    kf.x = np.array([self._x, self._y])
+                    kf.P = np.array([[a, b], [c, d]])
+                kf.update(z, R=r)
+                self._read_back()
                 self.seen, self._outliers = stamp, 0
                 return
             self._outliers += 1
@@ -195,19 +229,31 @@ class ObjectFilter:
                 return
         self.kf.x = z.copy()
         self.kf.P = r.copy()
+        self._read_back()
         self.initialised = True
         self.seen, self._outliers = stamp, 0
+
+    def _read_back(self) -> None:
+        """Take the float copy from the filter's arrays (after filterpy wrote them)."""
+        self._x, self._y = self.kf.x.tolist()
+        (a, b), (c, d) = self.kf.P.tolist()
+        self._p = (a, b, c, d)
+        self._stale = False
 
     def estimate(self) -> Estimate | None:
         """The current estimate, or None before the first measurement."""
         if not self.initialised:
             return None
         self._predict()
-        x, y = self.position
-        return Estimate(x, y, self.kf.P.copy(), self.seen)
+        a, b, c, d = self._p
+        return Estimate(self._x, self._y, np.array([[a, b], [c, d]]), self.seen)
 
 
-_IDENTITY2 = np.eye(2)
+def _top_sigma(a: float, b: float, d: float) -> float:
+    """The largest standard deviation (m) of the covariance [[a, b], [b, d]] (m^2): the square
+    root of its top eigenvalue."""
+    half_trace, det = 0.5 * (a + d), a * d - b * b
+    return math.sqrt(half_trace + math.sqrt(max(half_trace * half_trace - det, 0.0)))
 
 
 def _inverse2(m: np.ndarray) -> np.ndarray:
@@ -219,13 +265,12 @@ def _inverse2(m: np.ndarray) -> np.ndarray:
     return np.array([[d / det, -b / det], [-c / det, a / det]])
 
 
-def _mahalanobis2(d: np.ndarray, s: np.ndarray) -> float:
-    """``d^T S^-1 d`` for a 2-vector and a symmetric 2x2 covariance, in closed form."""
-    (a, b), (_, c) = s
+def _mahalanobis2(dx: float, dy: float, a: float, b: float, c: float) -> float:
+    """``d^T S^-1 d`` for d = (dx, dy) and a symmetric 2x2 covariance S = [[a, b], [b, c]], in
+    closed form."""
     det = a * c - b * b
     if det <= 0.0:
         return math.inf
-    dx, dy = float(d[0]), float(d[1])
     return (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
 
 
@@ -394,8 +439,8 @@ class Perception:
 
     def uncertain(self, sigma: float) -> bool:
         """Whether an object is unseen or known less well than ``sigma`` (m) along any axis."""
-        box, goal = self.box, self.goal
-        return box is None or goal is None or max(box.sigma, goal.sigma) > sigma
+        box, goal = self._filters["box"].sigma(), self._filters["goal"].sigma()
+        return box is None or goal is None or max(box, goal) > sigma
 
     def task_frame(self) -> TaskFrame:
         """The task frame (eq. 6) of the current estimates; ValueError if one is unseen."""
