@@ -41,9 +41,17 @@ class Square(NamedTuple):
         return self.x + self.cos * lx - self.sin * ly, self.y + self.sin * lx + self.cos * ly
 
     def corners(self) -> tuple[tuple[float, float], ...]:
-        """The four corners in world coordinates, counter-clockwise."""
-        h = self.half
-        return tuple(self.to_world(lx, ly) for lx, ly in ((h, h), (-h, h), (-h, -h), (h, -h)))
+        """The four corners in world coordinates, counter-clockwise: :meth:`to_world` of
+        (h, h), (-h, h), (-h, -h) and (h, -h), with its products shared (``c * -h`` is
+        ``-(c * h)`` and ``a + -b`` is ``a - b`` exactly)."""
+        x, y, c, s, h = self
+        ch, sh = c * h, s * h
+        return (
+            (x + ch - sh, y + sh + ch),
+            (x - ch - sh, y - sh + ch),
+            (x - ch + sh, y - sh - ch),
+            (x + ch + sh, y + sh - ch),
+        )
 
 
 class Contact(NamedTuple):

@@ -79,7 +79,9 @@ class SonarRing:
 
     A scan's noise is drawn from ``(seed, world tick)`` alone (a counter-based generator), not
     from a stream: a runner that scans only on the ticks it needs (``sspql inprocess``) reads
-    exactly what one scanning every tick (the simulated base) reads on those ticks.
+    exactly what one scanning every tick (the simulated base) reads on those ticks. One
+    Philox generator is kept and its state set to that counter for each scan: the same draws
+    as a fresh generator, without the fresh one's cost (it seeds itself from the OS first).
     """
 
     def __init__(
@@ -94,6 +96,9 @@ class SonarRing:
         self.config = config or SonarConfig()
         entropy = np.random.SeedSequence(seed).generate_state(2, np.uint64)
         self._key = [int(k) for k in entropy]
+        self._philox = np.random.Philox(key=self._key)
+        self._rng = np.random.Generator(self._philox)
+        self._state = self._philox.state  # a fresh generator's state; only the counter varies
         n = self.config.rays_per_beam
         width = self.geometry.beam_width
         offsets = [0.0] if n == 1 else [width * (i / (n - 1) - 0.5) for i in range(n)]
@@ -106,12 +111,15 @@ class SonarRing:
         robot = world.robot
         box = world.box_square
         width, height = world.config.room_width, world.config.room_height
-        rng = np.random.Generator(np.random.Philox(key=self._key, counter=[0, world.tick, 0, 0]))
+        self._state["state"]["counter"] = np.array([0, world.tick, 0, 0], dtype=np.uint64)
+        self._philox.state = self._state
+        rng = self._rng
         n = len(geometry.angles)
         dropouts = rng.random(n).tolist()
         noise = rng.standard_normal(n).tolist()
         ranges: list[float] = []
         valid: list[bool] = []
+        reach2 = 2.0 * box.half * box.half
         for mount, dropout, normal in zip(geometry.angles, dropouts, noise, strict=True):
             axis = robot.theta + mount
             ax, ay = math.cos(axis), math.sin(axis)
@@ -121,10 +129,17 @@ class SonarRing:
                 valid.append(False)
                 continue
             echo = math.inf
+            vx, vy = box.x - ox, box.y - oy
+            distance2 = vx * vx + vy * vy
             for turn_cos, turn_sin in self._ray_turns:
                 dx, dy = ax * turn_cos - ay * turn_sin, ay * turn_cos + ax * turn_sin
                 wall = ray_to_room(ox, oy, dx, dy, width, height)
-                echo = min(echo, wall, ray_to_square(ox, oy, dx, dy, box))
+                # ray_to_square's own first test, here to spare the call for rays that miss
+                along = vx * dx + vy * dy
+                if distance2 - along * along > reach2 or (along < 0.0 and distance2 > reach2):
+                    echo = min(echo, wall)
+                else:
+                    echo = min(echo, wall, ray_to_square(ox, oy, dx, dy, box))
             if echo > geometry.max_range:
                 reading = geometry.max_range
             else:
@@ -194,8 +209,8 @@ def camera_view(world: World, config: CameraConfig) -> list[ObjectView]:
     box = world.box_square
     views: list[ObjectView] = []
     box_distance = math.hypot(box.x - robot.x, box.y - robot.y)
-    extent = square_angular_extent(robot.x, robot.y, box)
-    if extent is not None and box_distance <= config.max_range:
+    extent = square_angular_extent(robot.x, robot.y, box) if box_distance <= config.max_range else None
+    if extent is not None:
         right = wrap_angle(extent[0] - robot.theta)
         views.extend(_clip("box", right, right + extent[1] - extent[0], box_distance, config))
     gx, gy = world.goal

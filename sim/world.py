@@ -234,6 +234,19 @@ class World:
         self._tick = 0
         # Longest move per collision substep: keeps the robot from tunnelling into the box.
         self._max_substep = 0.25 * min(self._config.robot_radius, self._config.box_side)
+        cfg = self._config
+        r = cfg.robot_radius
+        self._x_max, self._y_max = cfg.room_width - r, cfg.room_height - r
+        # Centres farther apart than this (m, squared) cannot touch: the disc's radius plus the
+        # square's half-diagonal, and a margin far above rounding.
+        self._apart2 = (r + 0.5 * cfg.box_side * math.sqrt(2.0) + 1e-6) ** 2
+        rho = cfg.slip.correlation
+        innovation = math.sqrt(1.0 - rho * rho)
+        self._slip_v_scale = innovation * cfg.slip.linear_std
+        self._slip_w_scale = innovation * cfg.slip.angular_std
+        # Caches of what the sensors read several times a tick (None: to be rebuilt).
+        self._square: Square | None = None
+        self._pose: Pose | None = None
 
     @property
     def config(self) -> WorldConfig:
@@ -277,6 +290,7 @@ class World:
             self._normal = NormalStream(seed)
         self._rx, self._ry, self._rth = robot.x, robot.y, wrap_angle(robot.theta)
         self._bx, self._by, self._bth = box.x, box.y, wrap_angle(box.theta)
+        self._square = self._pose = None
         self._ox, self._oy, self._oth = self._rx, self._ry, self._rth
         self._ov = self._ow = 0.0
         self._slip_v = self._slip_w = 0.0
@@ -289,6 +303,7 @@ class World:
 
         Speeds saturate at the config's limits; the robot stops at walls and pushes the box.
         """
+        self._pose = None
         if not self._ready:
             raise RuntimeError("World.step called before World.reset")
         if not (math.isfinite(linear) and math.isfinite(angular)):
@@ -307,7 +322,10 @@ class World:
             self._ry += v_true * h * math.sin(heading)
             self._rth = wrap_angle(self._rth + w_true * h)
             self._keep_robot_in_room()
-            self._push_box()
+            square = self._box_square()
+            dx, dy = self._rx - square.x, self._ry - square.y
+            if dx * dx + dy * dy <= self._apart2:  # else disc and box are surely apart
+                self._push_box()
         self._tick += 1
 
     def _integrate_odometry(self, v: float, w: float, dt: float) -> None:
@@ -324,11 +342,9 @@ class World:
         bias = cfg.actuator
         v_b = v * (bias.forward_gain if v >= 0.0 else bias.backward_gain)
         w_b = w * (bias.turn_gain_ccw if w >= 0.0 else bias.turn_gain_cw) + bias.yaw_drift * v_b
-        slip = cfg.slip
-        rho = slip.correlation
-        innovation = math.sqrt(1.0 - rho * rho)
-        self._slip_v = rho * self._slip_v + innovation * slip.linear_std * self._normal()
-        self._slip_w = rho * self._slip_w + innovation * slip.angular_std * self._normal()
+        rho = cfg.slip.correlation
+        self._slip_v = rho * self._slip_v + self._slip_v_scale * self._normal()
+        self._slip_w = rho * self._slip_w + self._slip_w_scale * self._normal()
         v_true = v_b * (1.0 + self._slip_v)
         w_true = w_b * (1.0 + self._slip_w)
         if v_b != 0.0 or w_b != 0.0:
@@ -342,10 +358,9 @@ class World:
 
     def _keep_robot_in_room(self) -> None:
         """Stop the robot's disc at the walls (it slides along them)."""
-        cfg = self._config
-        r = cfg.robot_radius
-        self._rx = min(max(self._rx, r), cfg.room_width - r)
-        self._ry = min(max(self._ry, r), cfg.room_height - r)
+        r = self._config.robot_radius
+        self._rx = min(max(self._rx, r), self._x_max)
+        self._ry = min(max(self._ry, r), self._y_max)
 
     def _push_box(self) -> None:
         """Move the box out of the robot's disc (with friction noise), then the robot out of
@@ -365,6 +380,7 @@ class World:
         self._bx += ux * along - uy * lateral
         self._by += uy * along + ux * lateral
         self._bth = wrap_angle(self._bth + turn + friction.rotation_std * along * normal())
+        self._square = None
         self._keep_box_in_room()
         contact = disc_square_contact(self._rx, self._ry, cfg.robot_radius, self._box_square())
         if contact is not None:
@@ -380,15 +396,21 @@ class World:
         ys = [y for _, y in corners]
         self._bx += max(0.0, -min(xs)) + min(0.0, cfg.room_width - max(xs))
         self._by += max(0.0, -min(ys)) + min(0.0, cfg.room_height - max(ys))
+        self._square = None
 
     def _box_square(self) -> Square:
-        return Square.at(self._bx, self._by, self._bth, self._config.box_side)
+        """The box's square, built once per box pose (the sensors read it every tick)."""
+        if self._square is None:
+            self._square = Square.at(self._bx, self._by, self._bth, self._config.box_side)
+        return self._square
 
     @property
     def robot(self) -> Pose:
         """True robot pose (world frame)."""
         self._require_reset()
-        return Pose(self._rx, self._ry, self._rth)
+        if self._pose is None:
+            self._pose = Pose(self._rx, self._ry, self._rth)
+        return self._pose
 
     @property
     def box(self) -> Pose:
