@@ -103,6 +103,9 @@ class TaskSim:
         in that direction: a ray cast per beam ray is the costliest part of a tick."""
         seeds = np.random.SeedSequence(seed).generate_state(2)
         for forward, child in zip((True, False), seeds, strict=True):
+            if forward in self._cones:
+                self._cones[forward][1].reseed(int(child))
+                continue
             indices = self.guard.ahead if forward else self.guard.behind
             angles = [self.sonar_geometry.angles[i] for i in indices]
             geometry = msgspec.structs.replace(self.sonar_geometry, angles=angles)

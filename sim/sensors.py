@@ -11,7 +11,7 @@ Bearings are relative to the robot's forward axis, left positive (rad); ranges i
 from __future__ import annotations
 
 import math
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import msgspec
 import numpy as np
@@ -94,16 +94,31 @@ class SonarRing:
         self.geometry = geometry or default_sonar_geometry()
         _check_sonar_geometry(self.geometry)
         self.config = config or SonarConfig()
-        entropy = np.random.SeedSequence(seed).generate_state(2, np.uint64)
-        self._key = [int(k) for k in entropy]
-        self._philox = np.random.Philox(key=self._key)
+        self._philox = np.random.Philox(0)
         self._rng = np.random.Generator(self._philox)
-        self._state = self._philox.state  # a fresh generator's state; only the counter varies
+        self._state: dict[str, Any] = {}
+        self.reseed(seed)
         n = self.config.rays_per_beam
         width = self.geometry.beam_width
         offsets = [0.0] if n == 1 else [width * (i / (n - 1) - 0.5) for i in range(n)]
         # Rotation (cos, sin) of each ray of a beam from the beam's axis.
         self._ray_turns = [(math.cos(o), math.sin(o)) for o in offsets]
+
+    def reseed(self, seed: int | None) -> None:
+        """Draw the noise from ``seed`` from now on: the ring as built with that seed."""
+        entropy = np.random.SeedSequence(seed).generate_state(2, np.uint64)
+        # The key as numpy's Philox(key=[int, int]) has always made it: the list passes through
+        # float64 (ints beyond int64), rounded, then into uint64; kept, so seeds read as before.
+        key = np.zeros(2, dtype=np.uint64)
+        key[:] = np.asarray([int(k) for k in entropy])
+        self._state = {  # a fresh Philox generator's state with that key; scans set the counter
+            "bit_generator": "Philox",
+            "state": {"counter": np.zeros(4, dtype=np.uint64), "key": key},
+            "buffer": np.zeros(4, dtype=np.uint64),
+            "buffer_pos": 4,
+            "has_uint32": 0,
+            "uinteger": 0,
+        }
 
     def scan(self, world: World) -> SonarScan:
         """One full ring reading of ``world`` at its current time."""

@@ -150,6 +150,10 @@ class ObjectFilter:
         self.kf.F = np.eye(2)
         self.kf.H = np.eye(2)
         self.kf.inv = _inverse2
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the object (the first measurement will start the filter afresh)."""
         self.initialised = False
         self.seen = 0.0
         """Time (s) of the last measurement accepted."""
@@ -282,7 +286,7 @@ class Perception:
     ) -> None:
         self.config = config or PerceptionConfig()
         self.discretiser = discretiser or Discretiser()
-        self._filters: dict[str, ObjectFilter] = {}
+        self._filters = {"box": ObjectFilter(), "goal": ObjectFilter()}
         self._last: Odometry | None = None
         self.odometry = TrustedOdometry(self.config.stall)
         """The stall check of the odometry (used when ``stall_aware``)."""
@@ -290,7 +294,8 @@ class Perception:
 
     def reset(self) -> None:
         """Forget both objects (a new scene)."""
-        self._filters = {"box": ObjectFilter(), "goal": ObjectFilter()}
+        for target in self._filters.values():
+            target.reset()
         self._last = None
         self.odometry.reset()
 
