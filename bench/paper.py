@@ -22,10 +22,12 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import multiprocessing.pool
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -156,6 +158,27 @@ def run_fixed_policy(run: PolicyRun) -> tuple[PolicyRun, list[int], list[bool], 
         env.close()
 
 
+_shared: dict[int, multiprocessing.pool.Pool] = {}
+"""The pools of :func:`worker_pool` blocks now open, by size."""
+
+
+@contextmanager
+def worker_pool(workers: int) -> Iterator[None]:
+    """One pool of ``workers`` processes for every :func:`parallel` call of that size inside
+    the block: a worker costs a second or two of CPU to start (it imports numpy, scipy,
+    filterpy and the simulator), and a bench calls :func:`parallel` five times or more."""
+    if workers <= 1 or workers in _shared:
+        yield
+        return
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(workers, initializer=_ignore_sigint) as pool:
+        _shared[workers] = pool
+        try:
+            yield
+        finally:
+            del _shared[workers]
+
+
 def parallel(
     work: Callable[[Any], Any],
     jobs: Sequence[Any],
@@ -163,9 +186,10 @@ def parallel(
     bar: ProgressBar,
     on_result: Callable[[Any], None] | None = None,
 ) -> list[Any]:
-    """``work`` over ``jobs`` in ``workers`` processes (in-process for one), with progress;
-    ``on_result`` gets each result as it comes. The workers ignore SIGINT: a Ctrl-C reaches
-    this process only, which ends the pool."""
+    """``work`` over ``jobs`` in ``workers`` processes (in-process for one; the pool of an
+    enclosing :func:`worker_pool`, else a pool of its own), with progress; ``on_result`` gets
+    each result as it comes. The workers ignore SIGINT: a Ctrl-C reaches this process only,
+    which ends the pool."""
     results: list[Any] = []
 
     def done(result: Any) -> None:
@@ -178,9 +202,8 @@ def parallel(
         for job in jobs:
             done(work(job))
         return results
-    context = multiprocessing.get_context("spawn")
-    with context.Pool(workers, initializer=_ignore_sigint) as pool:
-        for result in pool.imap_unordered(work, jobs):
+    with worker_pool(workers):
+        for result in _shared[workers].imap_unordered(work, jobs):
             done(result)
     return results
 
@@ -742,7 +765,8 @@ def main(argv: list[str]) -> int:
                             "steps": done.steps, "success": done.success})
 
     try:
-        return _run(args, keep)
+        with worker_pool(args.workers):
+            return _run(args, keep)
     except KeyboardInterrupt:
         print(f"\nsspql bench paper: interrupted; {count_records(log)} finished learning runs "
               f"in {log}", file=sys.stderr)

@@ -76,6 +76,7 @@ class TrustedOdometry:
         self._history: deque[_Sample] = deque()
         self._offset = (0.0, 0.0)
         self._last: Odometry | None = None
+        self._axial: tuple[SonarGeometry | None, list[tuple[int, float]]] = (None, [])
 
     def reset(self) -> None:
         """Forget the history and the correction (a new scene: odometry restarts)."""
@@ -131,10 +132,7 @@ class TrustedOdometry:
             return
         contact = geometry.min_range + cfg.contact_range
         able = confirmed = 0
-        for i, angle in enumerate(geometry.angles):
-            cosine = math.cos(angle)
-            if abs(cosine) < cfg.axis_cosine:
-                continue
+        for i, cosine in self._axial_sonars(geometry):
             if not (first.valid[i] and sonar.valid[i]):
                 continue
             before, now = first.ranges[i], sonar.ranges[i]
@@ -152,6 +150,19 @@ class TrustedOdometry:
             if stalled and not self.stalled:  # the window's motion was never real
                 self._shift(odom.x - first.x, odom.y - first.y)
             self._set(stalled)
+
+    def _axial_sonars(self, geometry: SonarGeometry) -> list[tuple[int, float]]:
+        """The sonars of ``geometry`` looking along the axis: (index, cosine of the angle),
+        worked out once per ring geometry."""
+        known, axial = self._axial
+        if geometry is not known:
+            axial = [
+                (i, math.cos(angle))
+                for i, angle in enumerate(geometry.angles)
+                if abs(math.cos(angle)) >= self.config.axis_cosine
+            ]
+            self._axial = (geometry, axial)
+        return axial
 
     def _set(self, stalled: bool) -> None:
         if stalled and not self.stalled:
