@@ -6,6 +6,7 @@ from interfaces.commands import CommandTable, dispatch
 
 BENCHMARKS: CommandTable = {
     "paper": ("bench.paper:main", "Figs. 9-11: SSPQL vs Q-learning on approach a/b and turn"),
+    "results-diff": ("bench.results_diff:main", "two bench paper results.json: same results?"),
     "compare": ("bench.compare:main", "every learner on any Discrete Gymnasium env"),
     "planning": ("bench.planning:main", "replan time at 1e3..1e6 states vs bare Dijkstra"),
     "latency": ("bench.latency:main", "Zenoh round trip and control-loop latency"),

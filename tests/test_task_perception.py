@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
+from filterpy.kalman import KalmanFilter
 
-from controller.task.perception import Perception, PerceptionConfig
+from bench.optimal import make_env
+from controller.learning import train
+from controller.task import make_approach_agent, make_turn_agent
+from controller.task.perception import Estimate, Perception, PerceptionConfig
 from interfaces.messages import Blob, BlobList, Odometry
 from sim.sensors import Camera, CameraConfig
 from sim.world import ActuatorBias, Pose, WheelSlip, World, WorldConfig
@@ -135,3 +140,114 @@ def test_config_validation() -> None:
     with pytest.raises(ValueError, match="colour"):
         Perception().seed("wall", 0.0, 0.0, 0.1, 0.0)  # type: ignore[arg-type]
     assert np.isfinite(PerceptionConfig().gate)
+
+
+class GeneralFilter:
+    """The reference of :class:`ObjectFilter`: filterpy's general path, a ``predict`` on every
+    growth of the noise and ``update`` with numpy's inverse; the gate and sigma by numpy's
+    general linear algebra."""
+
+    def __init__(self) -> None:
+        self.kf = KalmanFilter(dim_x=2, dim_z=2)
+        self.kf.F = np.eye(2)
+        self.kf.H = np.eye(2)
+        self.reset()
+
+    def reset(self) -> None:
+        self.initialised, self.seen, self.fused, self.outliers = False, 0.0, -math.inf, 0
+
+    @property
+    def position(self) -> tuple[float, float]:
+        return float(self.kf.x[0]), float(self.kf.x[1])
+
+    def grow(self, variance: float) -> None:
+        if self.initialised:
+            self.kf.predict(Q=np.eye(2) * variance)
+
+    def keep_away(self, x: float, y: float, distance: float) -> None:
+        if not self.initialised:
+            return
+        offset = self.kf.x - np.array([x, y])
+        gap = float(np.linalg.norm(offset))
+        if 1e-9 <= gap < distance:
+            self.kf.x = np.array([x, y]) + offset * (distance / gap)
+
+    def correct(self, z: np.ndarray, r: np.ndarray, stamp: float, gate: float,
+                restart_after: int) -> None:
+        self.fused = stamp
+        if self.initialised:
+            d = z - self.kf.x
+            if d @ np.linalg.inv(self.kf.P + r) @ d <= gate:
+                self.kf.update(z, R=r)
+                self.seen, self.outliers = stamp, 0
+                return
+            self.outliers += 1
+            if self.outliers < restart_after:
+                return
+        self.kf.x, self.kf.P = z.copy(), r.copy()
+        self.initialised, self.seen, self.outliers = True, stamp, 0
+
+    def sigma(self) -> float | None:
+        return float(np.sqrt(np.linalg.eigvalsh(self.kf.P).max())) if self.initialised else None
+
+    def estimate(self) -> Estimate | None:
+        if not self.initialised:
+            return None
+        return Estimate(*self.position, self.kf.P.copy(), self.seen)
+
+
+@pytest.mark.parametrize("task", ["approach_a", "turn"])
+def test_fast_filters_follow_filterpy_general_path_on_the_same_inputs(task: str) -> None:
+    """Two seeds x three episodes (at most 25 steps each) of a sub-task env: a second
+    perception on filterpy's general path, fed every tick's odometry, blobs and sonars, holds
+    the same estimates (1e-12) after every step, and sees the same things (located or not)."""
+    env = make_env(task)
+    sim = env.unwrapped.sim
+    fast = sim.perception
+    general = Perception(fast.config, fast.discretiser)
+    general._filters = {"box": GeneralFilter(), "goal": GeneralFilter()}  # type: ignore[dict-item]
+    fast_update, fast_reset, fast_seed = fast.update, fast.reset, fast.seed
+
+    def update(*args: Any) -> Odometry:
+        general.update(*args)
+        return fast_update(*args)
+
+    def reset() -> None:
+        general.reset()
+        fast_reset()
+
+    def seed(*args: Any) -> None:
+        general.seed(*args)
+        fast_seed(*args)
+
+    fast.update, fast.reset, fast.seed = update, reset, seed  # type: ignore[method-assign]
+    compared = 0
+
+    def check() -> None:
+        nonlocal compared
+        for name in ("box", "goal"):
+            a, b = getattr(fast, name), getattr(general, name)
+            assert (a is None) == (b is None)
+            if a is not None and b is not None:
+                assert (a.x, a.y, a.stamp) == pytest.approx((b.x, b.y, b.stamp), abs=1e-12)
+                assert np.allclose(a.covariance, b.covariance, rtol=0.0, atol=1e-12)
+                assert a.sigma == pytest.approx(b.sigma, abs=1e-12)
+                compared += 1
+        assert fast.located() == general.located()
+
+    step = env.step
+
+    def checked_step(action: int) -> Any:
+        out = step(action)
+        check()
+        return out
+
+    env.step = checked_step  # type: ignore[method-assign]
+    try:
+        for seed_ in (0, 1):
+            agent = (make_turn_agent if task == "turn" else make_approach_agent)("sspql",
+                                                                              seed=seed_)
+            train(agent, env, 3, seed=seed_, max_steps=25)
+    finally:
+        env.close()
+    assert compared > 50

@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 import statistics
 
+import numpy as np
 import pytest
 
 from interfaces.messages import SonarGeometry, SonarScan
+from sim.noise import NormalStream
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, camera_view
 from sim.world import Pose, World
 
@@ -163,3 +165,39 @@ def test_camera_is_seeded() -> None:
     runs = [[Camera(seed=s).observe(world) for _ in range(20)] for s in (6, 6, 7)]
     assert runs[0] == runs[1]
     assert runs[0] != runs[2]
+
+
+def test_a_scan_draws_what_a_fresh_generator_at_its_tick_draws() -> None:
+    """The ring keeps one Philox generator and resets it per scan: the dropouts and noise of
+    each tick are those of ``Philox(key=seed's two words as ints, counter=[0, tick, 0, 0])``
+    (the generator every scan was built as), whatever was scanned before, and a ring reseeded
+    reads as one built with the new seed."""
+    geometry = SonarGeometry(angles=[0.0], beam_width=0.1, min_range=0.0, max_range=50.0)
+    config = SonarConfig(range_std=1.0, range_std_rel=0.0, dropout_prob=0.0, rays_per_beam=1)
+    world = world_at(Pose(1.0, 1.0, 0.0))  # 4 m to the wall ahead (x = 5), the box off-axis
+    reseeded = SonarRing(geometry, config=config, seed=1)
+    for seed in (7, 2**40 + 3):
+        ring = SonarRing(geometry, config=config, seed=seed)
+        reseeded.reseed(seed)
+        key = [int(k) for k in np.random.SeedSequence(seed).generate_state(2, np.uint64)]
+        for tick in (3, 0, 3, 11):
+            while world.tick != tick:
+                if world.tick > tick:
+                    world.reset(robot=Pose(1.0, 1.0, 0.0), box=BOX)
+                else:
+                    world.step(0.0, 0.0)
+            rng = np.random.Generator(np.random.Philox(key=key, counter=[0, tick, 0, 0]))
+            rng.random(1)  # the dropout draw
+            expected = 5.0 - 1.0 - config.mount_radius + float(rng.standard_normal(1)[0])
+            assert ring.scan(world).ranges[0] == pytest.approx(expected, abs=1e-12)
+            assert reseeded.scan(world).ranges == ring.scan(world).ranges
+
+
+def test_normal_stream_serves_one_block_in_slices() -> None:
+    """Served a slice at a time, the numbers are the block's; the generator moves on by a
+    whole block when one is drawn, as the camera's detection draws from it see."""
+    stream, rng = NormalStream(5), np.random.default_rng(5)
+    served = [stream() for _ in range(5000)]
+    blocks = rng.standard_normal(4096).tolist() + rng.standard_normal(4096).tolist()
+    assert served == blocks[:5000]
+    assert stream.rng.random() == rng.random()  # both two whole blocks on
