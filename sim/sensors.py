@@ -96,7 +96,7 @@ class SonarRing:
         self.config = config or SonarConfig()
         self._philox = np.random.Philox(0)
         self._rng = np.random.Generator(self._philox)
-        self._state: dict[str, Any] = {}
+        self._state: Any = {}  # numpy types it as a private TypedDict
         self.reseed(seed)
         n = self.config.rays_per_beam
         width = self.geometry.beam_width
@@ -224,7 +224,8 @@ def camera_view(world: World, config: CameraConfig) -> list[ObjectView]:
     box = world.box_square
     views: list[ObjectView] = []
     box_distance = math.hypot(box.x - robot.x, box.y - robot.y)
-    extent = square_angular_extent(robot.x, robot.y, box) if box_distance <= config.max_range else None
+    in_range = box_distance <= config.max_range
+    extent = square_angular_extent(robot.x, robot.y, box) if in_range else None
     if extent is not None:
         right = wrap_angle(extent[0] - robot.theta)
         views.extend(_clip("box", right, right + extent[1] - extent[0], box_distance, config))

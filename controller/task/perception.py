@@ -217,7 +217,7 @@ class ObjectFilter:
         self.fused = stamp
         self._predict()
         if self.initialised:
-            (zx, zy), ((ra, rb), (rc, rd)) = z.tolist(), r.tolist()
+            (zx, zy), ((ra, rb), (_, rd)) = z.tolist(), r.tolist()
             a, b, c, d = self._p
             if _mahalanobis2(zx - self._x, zy - self._y, a + ra, b + rb, d + rd) <= gate:
                 kf = self.kf
