@@ -14,6 +14,11 @@ ahead of it, and repeated measurements far outside the estimate's uncertainty (t
 moved) restart the filter.
 
 The learner's state is computed from these estimates, never from a simulator's truth.
+
+filterpy does the measurement update, where its general matrix code earns its cost (and its
+BLAS products set the results' last bits); the per-tick rest (process noise, reads, the gate)
+runs on plain floats that hold to the bit what filterpy's arrays would (see
+:class:`ObjectFilter`, and the test that runs it beside filterpy's general path).
 """
 
 from __future__ import annotations
