@@ -363,7 +363,9 @@ def test_damaged_and_half_written_logs_export_what_is_readable(
     assert "damaged bytes skipped" in said[0] and "half-written" in said[0]
     _, messages, _ = read_mcap(run / "run.mcap")
     odom = len(messages["/odom"])
-    assert TICKS // 2 < odom < 2 * TICKS // 3 + 50
+    # Rows differ in size (sonar rides only on the ticks the task reads it), so the first two
+    # thirds of the bytes hold about, not exactly, two thirds of the ticks.
+    assert TICKS // 2 < odom < 3 * TICKS // 4
 
 
 def test_a_folder_without_a_run_is_one_line(tmp_path: Path,
