@@ -31,7 +31,9 @@ from interfaces.recording import (
 )
 
 TASK_EPISODES = 3
-TICKS_PER_EPISODE = 700
+TICKS_PER_EPISODE = 2000
+"""Long enough that every scene ends a learned sub-task episode: on the robot's task an
+approach step can take over 100 ticks (searches again, primitives stopped at a wall)."""
 LIMITS = TaskConfig(approach_max_steps=12, turn_max_steps=6)
 
 ALL_TIMELINES = {"sim_time", "step", "episode"}
@@ -136,10 +138,8 @@ def test_steps_timeline_counts_learning_steps(run: Run) -> None:
 def test_plan_and_steps_series_for_each_episode(run: Run) -> None:
     learned = [end for end in run.ends if end.subtask in ("approach", "turn")
                and end.outcome != "interrupted"]
-    # Sub-task episodes ended in more than one task episode (an approach may run through a
-    # whole 700-tick scene, cut there as "interrupted"), so the series span episodes.
-    assert len({end.episode for end in learned}) >= 2
-    episodes = set(range(1, TASK_EPISODES + 1))  # every scene has learning steps, so plans
+    episodes = set(range(1, TASK_EPISODES + 1))
+    assert {end.episode for end in learned} == episodes
     for subtask in ("approach", "turn"):
         ends = [end for end in learned if end.subtask == subtask]
         entity = f"/learning/steps/{subtask}"
