@@ -178,20 +178,20 @@ class Discretiser:
         """
         _check_finite("x", x)
         _check_finite("y", y)
-        ring = self.ring(math.hypot(x, y))
-        sector = self.sector(math.atan2(y, x))
         heading_sector = self.heading_sector(heading)
+        state = self.compose(
+            self.ring(math.hypot(x, y)), self.sector(math.atan2(y, x)), heading_sector
+        )
         held = (
             previous is not None
-            and self.config.region_a_margin > 0.0
-            and not (ring == 0 and sector in REGION_A_SECTORS)
+            and not self.in_region_a(state)
             and self.in_region_a(previous)
-            and self.distance_to_region_a(x, y) <= self.config.region_a_margin
+            and self.distance_to_region_a(x, y) < self.config.region_a_margin  # 0: never
         )
-        if held:
-            sector = REGION_A_SECTORS[0] if y >= 0.0 else REGION_A_SECTORS[1]
-            return self.compose(0, sector, heading_sector)
-        return self.compose(ring, sector, heading_sector)
+        if not held:
+            return state
+        nearest = REGION_A_SECTORS[0] if y >= 0.0 else REGION_A_SECTORS[1]
+        return self.compose(0, nearest, heading_sector)
 
     def state_in(self, frame: TaskFrame, x: float, y: float, theta: float) -> int:
         """The state id of a robot pose (m, m, rad) given in the frame ``frame`` was built in."""
