@@ -64,7 +64,7 @@ from interfaces.safety import Deadman
 from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
 from interfaces.setup import NodeSetup
 from sim.recording import SimRecorder
-from sim.scene import SceneConfig, scene
+from sim.scene import RunClock, SceneConfig, reset_world, scene
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import World, WorldConfig
 
@@ -148,7 +148,7 @@ class SimBase:
         self.deadman = Deadman(
             config.deadman_s, config.max_linear, config.max_angular, logger=node.log
         )
-        self.tick = 0
+        self.clock = RunClock(config.world.dt)
         self.episode = -1
         self.episodes_started = 0
         self.latencies = Timings()
@@ -166,16 +166,21 @@ class SimBase:
         self.start_episode(0)
 
     @property
+    def tick(self) -> int:
+        """The run's current tick (:class:`sim.scene.RunClock`)."""
+        return self.clock.tick
+
+    @property
     def time(self) -> float:
         """Simulated time of the run (s)."""
-        return self.tick * self.config.world.dt
+        return self.clock.time
 
     def start_episode(self, episode: int) -> EpisodeStart:
         """Reset world and sensors to the scene of ``episode`` (:func:`sim.scene.scene`)."""
         previous = self.world.box_in_goal() if self.episode >= 0 else False
         start = scene(self.config.scene, self.config.seed, episode)
         name = start.scenario
-        self.world.reset(robot=start.robot, box=start.box, goal=start.goal, seed=start.world_seed)
+        reset_world(self.world, start)
         self.sonar = SonarRing(self.geometry, config=self.config.sonar, seed=start.sonar_seed)
         self.camera = Camera(self.config.camera, seed=start.camera_seed)
         self.episode = episode
@@ -194,10 +199,10 @@ class SimBase:
     # -- one tick --
     def sense(self, now: float) -> None:
         """Read every sensor of the current tick and publish it."""
-        stamp = {"tick": self.tick, "stamp": self.time}
-        sonar = msgspec.structs.replace(self.sonar.scan(self.world), **stamp)
-        blobs = msgspec.structs.replace(self.camera.observe(self.world), **stamp)
-        truth = msgspec.structs.replace(self.world.truth(self.episode, self.time), **stamp)
+        clock = self.clock
+        sonar = clock.stamp(self.sonar.scan(self.world))
+        blobs = clock.stamp(self.camera.observe(self.world))
+        truth = clock.stamp(self.world.truth(self.episode, self.time))
         self._frame = SimFrame(
             tick=self.tick, odom=self.odometry(now), sonar=sonar, blobs=blobs, truth=truth
         )
@@ -208,7 +213,7 @@ class SimBase:
 
     def odometry(self, now: float) -> Odometry:
         """The world's odometry at this tick; at rest while the base is halted."""
-        odom = msgspec.structs.replace(self.world.odometry(), tick=self.tick, stamp=self.time)
+        odom = self.clock.stamp(self.world.odometry())
         if self.deadman.apply(now).halted:
             odom = msgspec.structs.replace(odom, linear=0.0, angular=0.0)
         return odom
@@ -246,14 +251,14 @@ class SimBase:
         """Advance the world one ``dt`` with what the deadman allows, then sense."""
         applied = self.deadman.apply(now)
         self.world.step(applied.linear, applied.angular)
-        self.tick += 1
+        self.clock.advance()
         self.sense(now)
 
     # -- events --
     def handle(self, event: Event, now: float) -> None:
         """Act on one validated event from the node's inbox."""
         if isinstance(event, Request) and isinstance(event.message, EpisodeRequest):
-            self.tick += 1  # the new episode's first tick: no old command can match it
+            self.clock.advance()  # the new episode's first tick: no old command can match it
             event.reply(self.start_episode(event.message.episode))
             self.episodes_started += 1
             self.sense(now)

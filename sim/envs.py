@@ -41,7 +41,7 @@ from controller.task import (
     TaskFrame,
 )
 from interfaces.messages import Odometry, SonarScan
-from sim.scene import Scene, SceneConfig, scene
+from sim.scene import Scene, SceneConfig, reset_world, scene
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import SCENARIOS, Pose, World, WorldConfig
 
@@ -91,7 +91,7 @@ class TaskSim:
 
     def place(self, start: Scene) -> None:
         """Reset the world and the sensors' noise to ``start``; forget the objects."""
-        self.world.reset(robot=start.robot, box=start.box, goal=start.goal, seed=start.world_seed)
+        reset_world(self.world, start)
         self.camera = Camera(self.config.camera, seed=start.camera_seed)
         self._seed_sonars(start.sonar_seed)
         self.perception.reset()

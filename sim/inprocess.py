@@ -29,12 +29,13 @@ from controller.node import ControllerNodeConfig, agent_specs, make_task
 from controller.outcomes import BELIEVED, GOAL, LIMIT
 from controller.task import EpisodeEnd, PushRule, Subtask, presets
 from controller.task.presets import TASKS, without
+from interfaces.messages import CmdVel, Odometry
 from interfaces.options import check_at_least, refuse, writable_dir
 from interfaces.runs import append_record, new_run, write_atomically
 from sim.envs import TaskSimConfig
 from sim.launch import scenario_names
 from sim.progress import ProgressBar
-from sim.scene import scene
+from sim.scene import RunClock, reset_world, scene
 from sim.sensors import Camera, SonarRing, default_sonar_geometry
 from sim.world import World
 
@@ -55,11 +56,20 @@ class EpisodeReport:
     """Learning steps of each approach episode (a failed turn or push starts another)."""
     turn_steps: list[int] = field(default_factory=list)
     search_ticks: int = 0
+    """Control ticks spent in search, also one the episode's end cut (as the controller
+    counts them: a search for the estimates approach asks for is approach's)."""
     push_ticks: int = 0
     pushes: list[str] = field(default_factory=list)
     """How each push ended: why it stopped driving, then its verdict."""
     box_to_wall: float = 0.0
     """Least distance (m) from the box's centre to a wall at the end."""
+
+    def count_tick(self, subtask: Subtask) -> None:
+        """One control tick spent in ``subtask`` (the sub-task the tick began in)."""
+        if subtask is Subtask.SEARCH:
+            self.search_ticks += 1
+        elif subtask is Subtask.PUSH:
+            self.push_ticks += 1
 
     def record(self, end: EpisodeEnd, push: PushRule) -> None:
         """Add one finished sub-task episode (``push``: the task's push rule, for its reason)."""
@@ -67,10 +77,7 @@ class EpisodeReport:
             self.approach_steps.append(end.steps)
         elif end.subtask is Subtask.TURN:
             self.turn_steps.append(end.steps)
-        elif end.subtask is Subtask.SEARCH:
-            self.search_ticks += end.ticks
         elif end.subtask is Subtask.PUSH:
-            self.push_ticks += end.ticks
             stopped = f"{push.stopped}: " if push.stopped else ""
             self.pushes.append(f"{stopped}{push.reason or end.outcome}")
 
@@ -96,15 +103,20 @@ def run(
     config: TaskSimConfig | None = None,
     progress: bool = True,
     on_report: Callable[[EpisodeReport], None] | None = None,
+    on_tick: Callable[[Odometry, CmdVel], None] | None = None,
 ) -> list[EpisodeReport]:
     """Run ``episodes`` whole-task episodes, each in the scene :func:`sim.scene.scene` gives
-    episode ``n`` of ``seed`` (as the simulated base does). An episode ends when the box is in
-    the goal (the truth: ``success``), when the task believes it is (its estimates may be
-    wrong) or after ``max_ticks`` control ticks. ``on_report`` gets each finished episode."""
+    episode ``n`` of ``seed``, its samples stamped on the run's clock (both as the simulated
+    base does: a ``sspql sim`` run with the same seed and tick limit gives the same episodes, to
+    the last bit of every command). An episode ends when the box is in the goal (the truth:
+    ``success``), when the task believes it is (its estimates may be wrong) or after
+    ``max_ticks`` control ticks. ``on_report`` gets each finished episode; ``on_tick`` each
+    tick's odometry and the command the task answered it with (to debug a run tick by tick)."""
     sim = config or TaskSimConfig()
     scene_config = msgspec.structs.replace(sim.scene, scenarios=scenarios)
     setup = task_setup(learner, seed, undone)
     world = World(sim.world)
+    clock = RunClock(sim.world.dt)
     geometry = default_sonar_geometry()
     reports: list[EpisodeReport] = []
     bar = ProgressBar(episodes, "episodes") if progress else None
@@ -113,17 +125,24 @@ def run(
         behaviour.on_episode = lambda end: reports[-1].record(end, behaviour.push)
         for episode in range(episodes):
             start = scene(scene_config, seed, episode)
-            world.reset(robot=start.robot, box=start.box, goal=start.goal, seed=start.world_seed)
+            reset_world(world, start)
+            clock.advance()  # the episode's first tick, as the base starts it
             camera = Camera(sim.camera, seed=start.camera_seed)
             sonar = SonarRing(geometry, config=sim.sonar, seed=start.sonar_seed)
             report = EpisodeReport(episode, start.scenario, success=False, ticks=0)
             reports.append(report)
             while world.tick < max_ticks and not world.box_in_goal():
-                scan = sonar.scan(world) if behaviour.needs_sonar else None
-                command = behaviour.tick(world.odometry(), camera.observe(world), scan)
+                scan = clock.stamp(sonar.scan(world)) if behaviour.needs_sonar else None
+                odom = clock.stamp(world.odometry())
+                subtask = behaviour.subtask
+                command = behaviour.tick(odom, clock.stamp(camera.observe(world)), scan)
+                report.count_tick(subtask)
+                if on_tick is not None:
+                    on_tick(odom, command)
                 if behaviour.done:
                     break
                 world.step(command.linear, command.angular)
+                clock.advance()
             believed = behaviour.done
             behaviour.reset()  # as the controller ends an episode: a running sub-task is cut
             _finish(report, world, believed=believed)

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TypeVar
 
 import msgspec
 import numpy as np
 
 from interfaces.validation import check_range
-from sim.world import SCENARIOS, Pose
+from sim.world import SCENARIOS, Pose, World
 
 STREAMS = ("world", "sonar", "camera", "placement")
 """The independent random streams of an episode."""
@@ -90,3 +91,38 @@ def scene(config: SceneConfig, seed: int, episode: int) -> Scene:
         sonar_seed=episode_seed(seed, episode, "sonar"),
         camera_seed=episode_seed(seed, episode, "camera"),
     )
+
+
+def reset_world(world: World, start: Scene) -> None:
+    """Put ``world`` where ``start`` begins: robot, box and goal placed, its noise re-seeded."""
+    world.reset(robot=start.robot, box=start.box, goal=start.goal, seed=start.world_seed)
+
+
+Sample = TypeVar("Sample", bound=msgspec.Struct)
+"""A sample message with ``tick`` and ``stamp`` fields (odometry, scans, frames, truth)."""
+
+
+class RunClock:
+    """The run's clock, on which every runner stamps its samples: ticks count over the whole
+    run (never reset, so an answer to a tick of an earlier episode can never match), each
+    episode's first tick is one after the last tick of the episode before, and a tick's time is
+    ``tick * dt`` (s). The controller's filters take differences of these stamps, so a run
+    replayed in one process (``sspql inprocess``) must stamp exactly as the simulated base does
+    to give the same episodes to the last bit."""
+
+    def __init__(self, dt: float) -> None:
+        self.dt = dt
+        self.tick = 0
+
+    @property
+    def time(self) -> float:
+        """Time of the current tick (s)."""
+        return self.tick * self.dt
+
+    def advance(self) -> None:
+        """The next tick: the world stepped, or a new episode's first tick."""
+        self.tick += 1
+
+    def stamp(self, sample: Sample) -> Sample:
+        """``sample`` stamped with the current tick and its time."""
+        return msgspec.structs.replace(sample, tick=self.tick, stamp=self.time)

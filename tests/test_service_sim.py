@@ -87,10 +87,15 @@ def test_sim_stops_both_nodes_cleanly_on_a_signal_and_keeps_finished_episodes(
 
 def test_a_service_run_replays_in_one_process(processes: ProcessGroup, tmp_path: Path) -> None:
     """``sspql sim`` and ``sspql inprocess`` with one seed and tick limit give the same
-    episodes (one scene, sensors read on the same ticks with the same noise)."""
+    episodes (one scene, one run clock, sensors read on the same ticks with the same noise),
+    down to the last bit of every tick's command, although only the service run records (its
+    run log reads the estimates every few ticks). Seed 11's second episode pushes the box in:
+    its commands steer by the filtered estimates, where a read that moved a result would show."""
+    from controller.runlog import RUNLOG_FILE, Tick, read_rows
+    from interfaces.messages import CmdVel, Odometry
     from sim.inprocess import run
 
-    episodes, ticks, seed = 2, 1500, 3
+    episodes, ticks, seed = 2, 1500, 11
     child = processes.start(
         "sim",
         *("--episodes", str(episodes), "--seed", str(seed), "--out", str(tmp_path)),
@@ -100,15 +105,26 @@ def test_a_service_run_replays_in_one_process(processes: ProcessGroup, tmp_path:
     )
     _, stderr = child.communicate(timeout=130)
     assert child.returncode == 0, stderr.decode()
-    service = json.loads((tmp_path / "runs" / "001" / "summary.json").read_text())
-    replay = run(episodes, seed, max_ticks=ticks, progress=False)
+    run_dir = tmp_path / "runs" / "001"
+    service = json.loads((run_dir / "summary.json").read_text())
+    replayed: list[tuple[Odometry, CmdVel]] = []
+    replay = run(episodes, seed, max_ticks=ticks, progress=False,
+                 on_tick=lambda odom, command: replayed.append((odom, command)))
     assert service["success"] == [r.success for r in replay]
     assert service["outcomes"] == [r.ended for r in replay]  # in the same words
     assert service["ticks"] == [r.ticks for r in replay]
     assert service["steps"]["approach"] == [sum(r.approach_steps) for r in replay]
     assert service["steps"]["turn"] == [sum(r.turn_steps) for r in replay]
     assert service["steps"]["search"] == [r.search_ticks for r in replay]
-    assert service["steps"]["approach"][0] > 0  # the episodes did something to compare
+    assert service["steps"]["push"] == [r.push_ticks for r in replay]
+    assert replay[1].push_ticks > 0  # the push happened: there are estimate-steered commands
+    rows, _ = read_rows(run_dir / RUNLOG_FILE)
+    logged = [(r.odom, r.command) for r in rows if isinstance(r, Tick) and r.command is not None]
+    assert len(logged) == len(replayed) > sum(service["ticks"]) - episodes
+    for (odom, command), (odom_again, command_again) in zip(logged, replayed, strict=True):
+        assert (odom.tick, odom.stamp, odom.x, odom.y, odom.theta) == (
+            odom_again.tick, odom_again.stamp, odom_again.x, odom_again.y, odom_again.theta)
+        assert (command.linear, command.angular) == (command_again.linear, command_again.angular)
 
 
 def test_a_failed_run_still_writes_its_summary(processes: ProcessGroup, tmp_path: Path) -> None:

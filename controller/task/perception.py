@@ -137,10 +137,12 @@ class ObjectFilter:
     ``update`` and the copy is read back after it:
 
     - Process noise is accumulated per tick and applied as one predict step when the estimate
-      is next corrected or read: the same result as a predict every tick, at a fraction of the
-      cost. With F = I that step is ``P += Q`` with Q = q I (x stays): element by element the
-      additions filterpy's ``predict`` makes (``P[i][j] + Q[i][j]``, off-diagonal ``+ 0.0``),
-      so the float copy holds to the bit what ``kf.P`` would.
+      is next corrected, at a fraction of the cost of a predict every tick. With F = I that
+      step is ``P += Q`` with Q = q I (x stays): element by element the additions filterpy's
+      ``predict`` makes (``P[i][j] + Q[i][j]``, off-diagonal ``+ 0.0``). A read (position,
+      sigma, the estimate) sees the predicted covariance but changes nothing: whether and how
+      often anyone looks (the task's rules, a recording) never moves a result by a bit, so a
+      recorded service run and an unrecorded in-process replay compute the same floats.
     - Reads (position, sigma, the gate's Mahalanobis distance) take the floats; an element of
       an array and the float read from it are the same IEEE double, and so is every
       elementwise ``+`` and ``-`` done either way.
@@ -165,6 +167,7 @@ class ObjectFilter:
         self.fused = -math.inf
         """Time (s) of the last measurement offered (accepted or not)."""
         self._pending = 0.0
+        """Process noise (m^2 per axis) added since the last correction, not yet in ``_p``."""
         self._outliers = 0
         # The float copy of kf.x and kf.P (row-major); kf's arrays are behind while _stale.
         self._x = self._y = 0.0
@@ -196,21 +199,20 @@ class ObjectFilter:
         if self.initialised:
             self._pending += variance
 
-    def _predict(self) -> None:
-        """The pending predict step: ``P = F P F^T + Q`` with F = I, Q = pending * I."""
+    def _predicted(self) -> tuple[float, float, float, float]:
+        """The covariance after the pending predict step, ``P = F P F^T + Q`` with F = I and
+        Q = pending * I (row-major), leaving the state as it is."""
         q = self._pending
         if q > 0.0:
             a, b, c, d = self._p
-            self._p = (a + q, b + 0.0, c + 0.0, d + q)
-            self._pending = 0.0
-            self._stale = True
+            return (a + q, b + 0.0, c + 0.0, d + q)
+        return self._p
 
     def sigma(self) -> float | None:
         """The estimate's :attr:`Estimate.sigma` (m), None before the first measurement."""
         if not self.initialised:
             return None
-        self._predict()
-        a, b, _, d = self._p
+        a, b, _, d = self._predicted()
         return _top_sigma(a, b, d)
 
     def correct(
@@ -220,13 +222,12 @@ class ObjectFilter:
         (squared Mahalanobis distance) is dropped, unless it is the ``restart_after``-th such
         in a row: then the filter restarts there (the object really moved)."""
         self.fused = stamp
-        self._predict()
         if self.initialised:
             (zx, zy), ((ra, rb), (_, rd)) = z.tolist(), r.tolist()
-            a, b, c, d = self._p
+            a, b, c, d = self._predicted()
             if _mahalanobis2(zx - self._x, zy - self._y, a + ra, b + rb, d + rd) <= gate:
                 kf = self.kf
-                if self._stale:
+                if self._stale or self._pending > 0.0:
                     kf.x = np.array([self._x, self._y])
                     kf.P = np.array([[a, b], [c, d]])
                 kf.update(z, R=r)
@@ -247,14 +248,14 @@ class ObjectFilter:
         self._x, self._y = self.kf.x.tolist()
         (a, b), (c, d) = self.kf.P.tolist()
         self._p = (a, b, c, d)
+        self._pending = 0.0
         self._stale = False
 
     def estimate(self) -> Estimate | None:
         """The current estimate, or None before the first measurement."""
         if not self.initialised:
             return None
-        self._predict()
-        a, b, c, d = self._p
+        a, b, c, d = self._predicted()
         return Estimate(self._x, self._y, np.array([[a, b], [c, d]]), self.seen)
 
 

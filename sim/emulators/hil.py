@@ -46,7 +46,7 @@ from sim.emulators.odrive import OdriveEmulatorConfig, OdrivePair
 from sim.emulators.slcan import SlcanPty
 from sim.emulators.sonar_ring import SonarRingPty
 from sim.render import FrameRenderer, RenderConfig
-from sim.scene import SceneConfig, scene
+from sim.scene import SceneConfig, reset_world, scene
 from sim.sensors import CameraConfig, SonarRing
 from sim.world import World, WorldConfig
 
@@ -125,7 +125,7 @@ class HilWorld:
         previous = self.world.box_in_goal() if self.episode >= 0 else False
         start = scene(self.scene, self.seed, episode)
         name = start.scenario
-        self.world.reset(robot=start.robot, box=start.box, goal=start.goal, seed=start.world_seed)
+        reset_world(self.world, start)
         self.sonar_model = SonarRing(self.geometry, seed=start.sonar_seed)
         self.episode = episode
         log.info("episode %d: scenario %r", episode, name)
