@@ -279,9 +279,9 @@ class BoxPushApproachEnv(_BoxPushEnv):
     def _between_steps(self) -> None:
         """Search again when an estimate went stale, as the whole task's approach does
         (``search.relocalise``, :meth:`controller.task.BoxPushTask`)."""
-        search = self.sim.config.search
-        if search.relocalise and self.sim.perception.uncertain(search.relocalise_sigma):
-            self.sim.search(return_to=self.sim.world.odometry().theta)
+        search, odom = self.sim.config.search, self.sim.world.odometry()
+        if search.relocalise and self.sim.perception.stale(odom, search):
+            self.sim.search(return_to=odom.theta)
 
     def _local(self, state: int) -> int:
         return state

@@ -13,6 +13,7 @@ from bench.optimal import make_env
 from controller.learning import train
 from controller.task import make_approach_agent, make_turn_agent
 from controller.task.perception import Estimate, Perception, PerceptionConfig
+from controller.task.rules import SearchConfig
 from interfaces.messages import Blob, BlobList, Odometry
 from sim.sensors import Camera, CameraConfig
 from sim.world import ActuatorBias, Pose, WheelSlip, World, WorldConfig
@@ -251,3 +252,60 @@ def test_fast_filters_follow_filterpy_general_path_on_the_same_inputs(task: str)
     finally:
         env.close()
     assert compared > 50
+
+
+def test_reading_an_estimate_changes_nothing_it_later_computes() -> None:
+    """A recorded run reads the estimates every few ticks, an unrecorded replay never: both
+    must compute the same floats (the lazy predict step is applied only at a correction)."""
+    read, unread = Perception(), Perception()
+    for perception in (read, unread):
+        perception.seed("box", 2.0, 0.0, 0.05, stamp=0.0)
+        perception.seed("goal", 4.0, 0.0, 0.05, stamp=0.0)
+    frame = BlobList(blobs=[Blob(colour="box", bearing=0.01, size=0.15, range=2.0)], stamp=0.0)
+    theta = 0.0
+    for tick in range(1, 80):
+        theta += 0.013
+        odom = odom_at(0.01 * tick, 0.0, theta, 0.1 * tick)
+        blobs = frame if tick % 10 == 0 else BlobList(blobs=[], stamp=0.0)
+        for perception in (read, unread):
+            perception.update(odom, blobs)
+        if tick % 3 == 0:
+            assert read.box is not None and read.goal is not None and read.box.sigma > 0.0
+    for colour in ("box", "goal"):
+        mine, theirs = getattr(read, colour), getattr(unread, colour)
+        assert (mine.x, mine.y, mine.covariance.tolist()) == (
+            theirs.x, theirs.y, theirs.covariance.tolist())
+
+
+@pytest.mark.parametrize(
+    ("goal", "hidden"),
+    [((4.0, 0.0), True), ((4.0, 0.1), True), ((4.0, 1.0), False), ((0.8, 0.0), False),
+     ((-2.0, 0.0), False)],
+)
+def test_goal_hidden_when_the_box_stands_in_its_line_of_sight(
+    goal: tuple[float, float], hidden: bool
+) -> None:
+    perception = Perception()
+    perception.seed("box", 1.0, 0.0, 0.05, stamp=0.0)
+    perception.seed("goal", *goal, 0.05, stamp=0.0)
+    assert perception.goal_hidden(odom_at(0.0, 0.0, 0.0, 0.0)) is hidden
+
+
+def test_approach_looks_only_for_what_a_look_could_see() -> None:
+    """With ``bounded_look``: a far box may be proportionally less certain, and a goal the box
+    hides is not looked for; without it, any estimate beyond ``relocalise_sigma`` is stale."""
+    bounded, paper = SearchConfig(), SearchConfig(bounded_look=False)
+    robot = odom_at(0.0, 0.0, 0.0, 0.0)
+    far = Perception()
+    far.seed("box", 3.0, 1.0, 0.5, stamp=0.0)  # 3.2 m away, known to 0.5 m
+    far.seed("goal", 3.0, 3.0, 0.1, stamp=0.0)
+    assert not far.stale(robot, bounded) and far.stale(robot, paper)
+    near = Perception()
+    near.seed("box", 1.0, 0.0, 0.5, stamp=0.0)
+    near.seed("goal", 3.0, 0.0, 0.1, stamp=0.0)
+    assert near.stale(robot, bounded)
+    behind = Perception()
+    behind.seed("box", 1.0, 0.0, 0.05, stamp=0.0)
+    behind.seed("goal", 3.0, 0.0, 1.0, stamp=0.0)  # lost, but behind the box from here
+    assert not behind.stale(robot, bounded) and behind.stale(robot, paper)
+    assert behind.stale(odom_at(1.0, 1.5, 0.0, 0.0), bounded)  # from the side it is in view

@@ -9,7 +9,7 @@ import pytest
 from controller.task.frame import wrap_angle
 from controller.task.perception import Perception
 from controller.task.primitives import PrimitiveExecutor, SonarGuard
-from controller.task.rules import PushConfig, PushOutcome, PushRule
+from controller.task.rules import PushConfig, PushOutcome, PushRule, SearchConfig, SearchRule
 from interfaces.messages import CmdVel, Odometry, SonarScan
 from sim.sensors import SonarRing
 
@@ -187,3 +187,30 @@ def test_no_push_towards_a_stale_goal() -> None:
     command = push.update(odom_at(0.6, 1.0), perception)
     assert push.outcome is PushOutcome.FAILED and push.reason.startswith("goal estimate too stale")
     assert (command.linear, command.angular) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("bounded", [True, False])
+def test_a_look_around_ends_after_one_revolution_even_unlocated(bounded: bool) -> None:
+    """Approach's look (a search asked to return to its heading) that never locates the
+    objects turns once round and back, and ends (``bounded_look``); unbounded it searches on,
+    driving forward after the revolution as the first search does."""
+    config = SearchConfig(bounded_look=bounded)
+    search = SearchRule(PrimitiveExecutor(), config)
+    perception = Perception()  # never sees anything: never located
+    search.reset(return_to=0.0)
+    theta, dt, commands = 0.0, 0.1, []
+    for tick in range(400):
+        odom = Odometry(x=0.0, y=0.0, theta=wrap_angle(theta), linear=0.0, angular=0.0,
+                        stamp=dt * tick, tick=tick)
+        command = search.update(odom, perception)
+        commands.append(command)
+        if search.done:
+            break
+        theta += command.angular * dt
+    revolution_ticks = config.revolution / config.turn_rate / dt
+    if bounded:
+        assert search.done and revolution_ticks < len(commands) < 2 * revolution_ticks
+        assert all(c.linear == 0.0 for c in commands)  # it turned in place, never drove
+        assert abs(wrap_angle(theta)) < math.radians(3.0)  # facing as before
+    else:
+        assert not search.done and any(c.linear > 0.0 for c in commands)

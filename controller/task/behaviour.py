@@ -127,6 +127,9 @@ class BoxPushTask:
         self._ticks = 0
         self._relocalising = False
         """Whether approach is searching between two steps (its estimates went stale)."""
+        self._looked = False
+        """Whether approach has looked around since its last primitive began (with
+        ``search.bounded_look``: at most one look per learning step)."""
         self._pending: tuple[int, int, int] | None = None
         """The running step: its local state, action and full state id."""
 
@@ -206,6 +209,7 @@ class BoxPushTask:
             if not self.search.done:
                 return command
             self._relocalising = False
+            self._looked = True
         for _ in range(len(Subtask)):  # an episode may end at once and hand over
             subtask = self.subtask
             if subtask not in self.agents:
@@ -222,12 +226,13 @@ class BoxPushTask:
                 if terminated:  # already there at the start: an episode of no steps
                     self._hand_over(subtask, state, self._ending(subtask, state), learn=False)
                     continue
-            if self._stale(subtask):
+            if self._stale(subtask, odom):
                 self._relocalising = True
                 self.search.reset(return_to=odom.theta)
                 return self.search.update(odom, self.perception, sonar)
             action = int(self.agents[subtask].act(local))
             self._pending = (local, action, state)
+            self._looked = False
             self.action = action
             self.executor.start(action, odom)
             return self.executor.update(odom, sonar)
@@ -287,13 +292,14 @@ class BoxPushTask:
             return self.discretiser.approach_outcome(state, previous)
         return self.discretiser.turn_outcome(state, previous)
 
-    def _stale(self, subtask: Subtask) -> bool:
+    def _stale(self, subtask: Subtask, odom: Odometry) -> bool:
         """Whether approach should search again before its next step (``search.relocalise``)."""
         search = self.search.config
         return (
             subtask is Subtask.APPROACH
             and search.relocalise
-            and self.perception.uncertain(search.relocalise_sigma)
+            and not (search.bounded_look and self._looked)
+            and self.perception.stale(odom, search)
         )
 
     def _ending(self, subtask: Subtask, state: int) -> str:
@@ -312,6 +318,7 @@ class BoxPushTask:
         self._ticks = 0
         self._pending = None
         self._relocalising = False
+        self._looked = False
         self.action = -1
         self.executor.stop()
         if subtask is Subtask.SEARCH:

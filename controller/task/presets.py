@@ -26,6 +26,7 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
     "fresh_goal": {"push": {"require_fresh_goal": False}},
     "stall_odometry": {"perception": {"stall_aware": False}},
     "relocalise": {"search": {"relocalise": False}},
+    "bounded_look": {"search": {"bounded_look": False}},
 }
 """Per change of the robot's task: section -> field -> the paper's value.
 
@@ -38,7 +39,8 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
 - ``push_checks``: the push stops and checks on overshoot, stall and overtime;
 - ``fresh_goal``: the push starts only towards a goal estimate that is still certain;
 - ``stall_odometry``: odometry that the sonars contradict is taken back;
-- ``relocalise``: approach searches again when its estimates have gone stale.
+- ``relocalise``: approach searches again when its estimates have gone stale;
+- ``bounded_look``: such a look ends after one revolution, at most one per learning step.
 """
 
 TASKS = ("robot", "paper")

@@ -47,9 +47,19 @@ class SearchConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     true one at 20% of approach steps in the simulator, and learning had mostly noise to
     learn from."""
     relocalise_sigma: float = 0.4
+    bounded_look: bool = True
+    """A relocalising look ends after one ``revolution`` even if an estimate is still less
+    certain than ``located_sigma``; approach looks at most once per learning step; and beyond
+    ``look_range`` (m) from the box, the box may be known less well in proportion to its
+    distance before approach looks (``relocalise_sigma * distance / look_range``: the bearing
+    sector the state takes from it is as certain as at ``look_range``). Far from the box the
+    camera's range noise keeps its estimate from ever getting certain: in the simulator such
+    looks went on for 600-1,700 ticks each, and looks one after another used up 25,000 of an
+    episode's 30,000 ticks (the tick-limit episodes)."""
+    look_range: float = 1.4
 
     def __post_init__(self) -> None:
-        for name in ("turn_rate", "revolution", "relocalise_sigma"):
+        for name in ("turn_rate", "revolution", "relocalise_sigma", "look_range"):
             check_positive(f"SearchConfig.{name}", getattr(self, name))
 
 
@@ -58,7 +68,8 @@ class SearchRule:
 
     Started with a heading to return to (:meth:`reset`), it turns back to that heading once
     both are located: a look around that leaves the robot facing as before (approach's
-    relocalising, whose learner chose that heading)."""
+    relocalising, whose learner chose that heading); with ``bounded_look`` the look also ends
+    (turning back) after one ``revolution``, located or not."""
 
     def __init__(self, executor: PrimitiveExecutor, config: SearchConfig | None = None) -> None:
         self.config = config or SearchConfig()
@@ -92,6 +103,8 @@ class SearchRule:
             self._turned += abs(wrap_angle(odom.theta - self._last_theta))
         self._last_theta = odom.theta
         if self._turned >= self.config.revolution:
+            if self._return_to is not None and self.config.bounded_look:
+                return self._finish(odom, sonar)  # a look around, not a search: it ends
             self._turned = 0.0
             self._last_theta = None
             self.executor.start(Primitive.FORWARD, odom)
