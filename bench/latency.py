@@ -64,7 +64,8 @@ import msgspec
 import numpy as np
 import zenoh
 
-from controller.node import ControllerNodeConfig, ControllerResult, sensor_subscriptions
+from controller.config import ControllerNodeConfig, sensor_subscriptions
+from controller.results import ControllerResult
 from controller.runlog import RUNLOG_FILE
 from drivers.can_base import CanBaseConfig
 from interfaces.codec import decode, encode

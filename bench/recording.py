@@ -31,8 +31,8 @@ from pathlib import Path
 import msgspec
 
 from controller.learning import make_agent
-from controller.node import ControllerResult
 from controller.recording import task_recording
+from controller.results import ControllerResult
 from controller.runlog import RunLogWriter
 from controller.task import BoxPushTask, Discretiser, EpisodeEnd, TaskConfig, Transition
 from interfaces.messages import EpisodeStart

@@ -36,54 +36,37 @@ episode is appended as a JSON line to ``episodes_file`` when one is given.
 
 from __future__ import annotations
 
-import argparse
-import functools
 import math
-import sys
 import threading
 import time
-from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Protocol
 
 import msgspec
 
 from controller import outcomes
 from controller.answer_first import answer_first
-from controller.durable import AgentSpec, JournalError, StateError
+from controller.config import ControllerNodeConfig, sensor_subscriptions
+from controller.durable import AgentSpec
 from controller.learners import (
     LEARNED_SUBTASKS,
     LearnedSubtask,
-    LearnerConfig,
-    StateConfig,
     TaskLearners,
     agent_spec,
     open_learners,
 )
-from controller.recording import task_recording
-from controller.runlog import EpisodeRecord
-from controller.runlog import add_arguments as add_runlog_arguments
-from controller.runlog import from_arguments as open_runlog
+from controller.results import ControllerResult, EpisodeCounts, EpisodeRecord
 from controller.task import (
     BoxPushTask,
     Discretiser,
-    DiscretiserConfig,
     EpisodeEnd,
-    GuardConfig,
     Perception,
-    PerceptionConfig,
-    PrimitiveConfig,
     PrimitiveExecutor,
-    PushConfig,
     PushRule,
-    SearchConfig,
     SearchRule,
     SonarGuard,
-    Subtask,
-    TaskConfig,
     Transition,
-    presets,
 )
 from interfaces.keys import Keys
 from interfaces.messages import (
@@ -108,26 +91,13 @@ from interfaces.node import (
     Presence,
     Received,
     Timings,
-    configure_logging,
     open_node,
-    write_result,
 )
-from interfaces.notify import Notifier, reporting
-from interfaces.options import refuse, writable_dir, writable_parent
-from interfaces.recording import add_arguments as add_recording_arguments
-from interfaces.recording import from_arguments as open_recording
-from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
-from interfaces.setup import NodeSetup
-from interfaces.validation import check_positive
+from interfaces.notify import reporting
+from interfaces.session import ZenohConfig
 
 POLL_S = 0.05
 """Longest wait for an event, so staleness, stop requests and watchdog kicks are never late."""
-
-SUBTASKS = (Subtask.SEARCH, Subtask.APPROACH, Subtask.TURN, Subtask.PUSH)
-"""The sub-tasks an episode's counts are reported for, in order."""
-
-LEARNED = frozenset({Subtask.APPROACH, Subtask.TURN})
-"""The sub-tasks whose steps are learning steps (search and push are counted in ticks)."""
 
 CHECK_PERIOD_S = 0.02
 """How often staleness and liveliness are looked at (well under any staleness limit)."""
@@ -137,52 +107,6 @@ GEOMETRY_RETRY_S = 0.1
 
 GEOMETRY_ASK_S = 1.0
 """Period of the asks for the sonar geometry after start-up, while drives are unguarded."""
-
-
-class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The controller node. Times in seconds.
-
-    ``episodes``: stop after this many finished (not interrupted) episodes of this run; 0
-    runs until stopped. ``max_episode_ticks``: end an episode after this many control ticks
-    (0: never). ``drivers``: the nodes whose liveliness tokens must be present (and whose
-    faults pause it) to command. ``approach`` / ``turn``: the learners of the two learned
-    sub-tasks; ``state``: where they are kept (None: in memory). ``geometry_timeout_s``: how
-    long to keep asking for the sonar geometry at start-up before running without the sonar
-    ``guard``. The rest configures the task's parts (step limits, states, perception,
-    primitives, the search and push rules).
-    """
-
-    robot: str = "sim"
-    name: str = "controller"
-    mode: Literal["lockstep", "realtime"] = "lockstep"
-    sim: bool = True
-    drivers: tuple[str, ...] = ("sim-base",)
-    episodes: int = 0
-    max_episode_ticks: int = 0
-    stale_s: float = 0.5
-    reset_timeout_s: float = 1.0
-    geometry_timeout_s: float = 5.0
-    episodes_file: str = ""
-    approach: LearnerConfig = LearnerConfig(seed=0)
-    turn: LearnerConfig = LearnerConfig(seed=1)
-    state: StateConfig | None = None
-    task: TaskConfig = TaskConfig()
-    discretiser: DiscretiserConfig = DiscretiserConfig()
-    perception: PerceptionConfig = PerceptionConfig()
-    primitives: PrimitiveConfig = PrimitiveConfig()
-    guard: GuardConfig = GuardConfig()
-    search: SearchConfig = SearchConfig()
-    push: PushConfig = PushConfig()
-
-    def __post_init__(self) -> None:
-        for name in ("stale_s", "reset_timeout_s", "geometry_timeout_s"):
-            check_positive(f"ControllerNodeConfig.{name}", getattr(self, name))
-        for name in ("episodes", "max_episode_ticks"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"ControllerNodeConfig.{name} must be >= 0")
-        if self.mode == "lockstep" and not self.sim:
-            raise ValueError("ControllerNodeConfig: lockstep needs a simulator (sim = true)")
-
 
 class TaskObserver(Protocol):
     """What a recorder (e.g. ``controller.recording.TaskRecording``) gets from the task."""
@@ -197,19 +121,6 @@ class TaskObserver(Protocol):
     def on_geometry(self, geometry: SonarGeometry) -> None: ...
 
     def on_result(self, record: EpisodeRecord) -> None: ...
-
-
-class ControllerResult(msgspec.Struct):
-    """What a controller run did; ``tick_compute_s``: per answered tick (the latest 100,000),
-    from its last sample leaving the inbox to its command being sent."""
-
-    episodes: list[EpisodeRecord]
-    dropped: dict[str, int]
-    ticks: int
-    wall_s: float
-    tick_compute_s: list[float]
-    cpu_s: float = 0.0
-    """Processor time (s, all threads) of the run once ready (start-up left out)."""
 
 
 def agent_specs(config: ControllerNodeConfig) -> dict[LearnedSubtask, AgentSpec]:
@@ -236,28 +147,6 @@ def make_task(
         search=SearchRule(executor, config.search),
         push=PushRule(executor, config.push),
     )
-
-
-class _Episode:
-    """Counts of the episode running now."""
-
-    def __init__(self, number: int, scenario: str, now: float) -> None:
-        self.number = number
-        self.scenario = scenario
-        self.started = now
-        self.steps: Counter[str] = Counter()
-        self.ticks: Counter[str] = Counter()
-
-    def record(self, outcome: str, success: bool, now: float) -> EpisodeRecord:
-        return EpisodeRecord(
-            episode=self.number,
-            scenario=self.scenario,
-            outcome=outcome,
-            success=success,
-            steps={str(s): self.steps[str(s)] for s in SUBTASKS if s in LEARNED},
-            ticks={str(s): self.ticks[str(s)] for s in SUBTASKS},
-            wall_s=now - self.started,
-        )
 
 
 class Controller:
@@ -299,7 +188,7 @@ class Controller:
         self.phase = "idle"
         self.paused, self.reason = True, "waiting for drivers and sensor data"
         task.pause(self.reason)
-        self.episode: _Episode | None = None
+        self.episode: EpisodeCounts | None = None
         self.next_episode = learners.next_episode
         self.end_reason = "start"
         self.reset_due = math.inf
@@ -469,7 +358,7 @@ class Controller:
 
     def _begin(self, number: int, scenario: str, first_tick: int, now: float) -> None:
         self.node.log.info("episode %d started (scenario %r)", number, scenario)
-        self.episode = _Episode(number, scenario, now)
+        self.episode = EpisodeCounts(number, scenario, now)
         self.next_episode = number + 1
         self.learners.episode_started(number)
         self.answered_tick = first_tick - 1
@@ -646,22 +535,6 @@ def _zero(odom: Odometry) -> CmdVel:
     return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
 
 
-def sensor_subscriptions(
-    config: ControllerNodeConfig, keys: Keys
-) -> tuple[tuple[str, type[Message]], ...]:
-    """What the controller of ``config`` subscribes to for its sensors: in lockstep the
-    simulator's frames only, in real time each interface (and the truth against a simulator)."""
-    if config.mode == "lockstep":
-        return ((keys.sim_frame, SimFrame),)
-    truth = ((keys.sim_truth, SimTruth),) if config.sim else ()
-    return (
-        (keys.odom, Odometry),
-        (keys.sonar_ranges, SonarScan),
-        (keys.camera_blobs, BlobList),
-        *truth,
-    )
-
-
 def fetch_sonar_geometry(node: Node, timeout_s: float) -> SonarGeometry | None:
     """The sonar ring's geometry from its queryable, asked again every
     :data:`GEOMETRY_RETRY_S` until a valid answer comes, ``timeout_s`` (s) pass or the node is
@@ -745,127 +618,3 @@ def run_controller(
             tick_compute_s=controller.compute.values(),
             cpu_s=time.process_time() - cpu,
         )
-
-
-ControllerSetup = NodeSetup[ControllerNodeConfig]
-"""What a controller process runs with (config, Zenoh session, log level)."""
-
-
-def parse_args(
-    argv: Sequence[str],
-    base: ControllerSetup | None = None,
-    *,
-    parents: Sequence[argparse.ArgumentParser] = (),
-) -> tuple[ControllerSetup, argparse.Namespace]:
-    """The controller's setup from the command line: each option given replaces its value in
-    ``base`` (a deployment file's, or the defaults); also the other options (recording,
-    result). ``parents`` add options handled by the caller (``--config``)."""
-    parser = argparse.ArgumentParser(
-        prog="sspql controller", description=__doc__.split("\n")[0], parents=list(parents)
-    )
-    parser.add_argument("--robot", help="robot name in the key expressions (default: sim)")
-    parser.add_argument(
-        "--mode", choices=["lockstep", "realtime"], help="default: lockstep, realtime with --no-sim"
-    )
-    parser.add_argument("--no-sim", action="store_true", help="no simulator (a real robot)")
-    parser.add_argument(
-        "--drivers", help="comma-separated driver nodes that must be alive (default: sim-base)"
-    )
-    parser.add_argument(
-        "--task",
-        choices=presets.TASKS,
-        help="the robot's task (the default) or the paper's (controller/task/presets.py)",
-    )
-    parser.add_argument("--learner", help="learner of both sub-tasks (default: sspql)")
-    parser.add_argument("--seed", type=int, help="seed of approach's learner, turn's is +1 (0)")
-    parser.add_argument("--episodes", type=int, help="episodes to run (default 0: until stopped)")
-    parser.add_argument("--max-episode-ticks", type=int, help="default 0: no limit")
-    parser.add_argument("--stale", type=float, help="seconds before data is stale (0.5)")
-    parser.add_argument("--episodes-file", help="append episode records (JSON lines)")
-    parser.add_argument("--state-dir", help="keep the learned state here (default: in memory)")
-    add_zenoh_arguments(parser)
-    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
-    add_recording_arguments(parser)
-    add_runlog_arguments(parser)
-    parser.add_argument("--result", default="", help="write the run's result (JSON) here")
-    args = parser.parse_args(argv)
-    config = base.config if base else ControllerNodeConfig()
-    try:
-        if args.task is not None:
-            config = presets.task_config(config, args.task)
-        config = msgspec.structs.replace(config, **_overrides(config, args))
-    except (ValueError, TypeError) as error:
-        parser.error(str(error))
-    zenoh = zenoh_from_args(args, listens=False, base=base.zenoh if base else None)
-    level = args.log_level or (base.log_level if base else "INFO")
-    return ControllerSetup(config, zenoh, level), args
-
-
-def _overrides(config: ControllerNodeConfig, args: argparse.Namespace) -> dict[str, Any]:
-    """The fields of ``config`` that the options given change."""
-    given = {
-        "robot": args.robot,
-        "episodes": args.episodes,
-        "max_episode_ticks": args.max_episode_ticks,
-        "stale_s": args.stale,
-        "episodes_file": args.episodes_file,
-    }
-    changes: dict[str, Any] = {name: value for name, value in given.items() if value is not None}
-    if args.no_sim:
-        changes |= {"sim": False, "mode": args.mode or "realtime"}
-    elif args.mode is not None:
-        changes["mode"] = args.mode
-    if args.drivers is not None:
-        changes["drivers"] = tuple(name for name in args.drivers.split(",") if name)
-    for offset, subtask in enumerate(LEARNED_SUBTASKS):
-        learner: LearnerConfig = getattr(config, subtask)
-        if args.learner is not None and args.learner != learner.name:
-            learner = LearnerConfig(args.learner, learner.seed)  # its own default parameters
-        if args.seed is not None:
-            learner = msgspec.structs.replace(learner, seed=args.seed + offset)
-        changes[subtask] = learner
-    if args.state_dir is not None:
-        state = config.state or StateConfig()
-        changes["state"] = msgspec.structs.replace(state, dir=args.state_dir)
-    return changes
-
-
-def main(
-    argv: Sequence[str],
-    base: ControllerSetup | None = None,
-    *,
-    parents: Sequence[argparse.ArgumentParser] = (),
-) -> int:
-    """``sspql controller [options]``: run the node under systemd's notify protocol when
-    systemd started it (READY once restored and listening, WATCHDOG from the loop, STATUS
-    with its state line, STOPPING on the way out)."""
-    setup, args = parse_args(argv, base, parents=parents)
-    try:  # every path the run writes, before any work (named as the user gave it)
-        if setup.config.state is not None:
-            option = "--state-dir" if args.state_dir is not None else "state.dir"
-            writable_dir(option, setup.config.state.dir)
-        for option, path in (("--episodes-file", setup.config.episodes_file),
-                             ("--result", args.result)):
-            if path:
-                writable_parent(option, path)
-    except ValueError as error:
-        return refuse("sspql controller", error)
-    configure_logging(setup.log_level)
-    notifier = Notifier.from_environment()
-    hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
-    with notifier, open_recording(args) as recording, open_runlog(args) as runlog:
-        observer = None
-        if recording.enabled or runlog is not None:
-            observer = functools.partial(task_recording, recording, runlog=runlog)
-        try:
-            result = run_controller(
-                setup.config, setup.zenoh, hooks=hooks, status=notifier.status, observer=observer
-            )
-        except (StateError, JournalError) as error:  # the learned state cannot be used
-            print(f"sspql controller: {error}", file=sys.stderr)
-            return 1
-        finally:
-            notifier.stopping()
-    if args.result:
-        write_result(args.result, result)
-    return 0

@@ -55,7 +55,8 @@ import numpy.typing as npt
 
 from controller.answer_first import unwrap
 from controller.durable import DurableLearner
-from controller.runlog import EpisodeRecord, RunLogWriter, RunRecorder, moments
+from controller.results import EpisodeRecord
+from controller.runlog import RunLogWriter, RunRecorder, moments
 from controller.task.behaviour import BoxPushTask, EpisodeEnd, Subtask, Transition
 from controller.task.discretiser import N_HEADINGS, N_SECTORS, REGION_A_SECTORS, Discretiser
 from controller.task.primitives import Primitive

@@ -33,6 +33,7 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
+from controller.results import EpisodeRecord
 from interfaces.messages import BlobList, CmdVel, Odometry, SonarGeometry, SonarScan
 from interfaces.recording import Stamp
 
@@ -169,23 +170,6 @@ class Model(Row, frozen=True):
     state: list[int]
     next_state: list[int]
     q_table: list[list[float]]
-
-
-class EpisodeRecord(msgspec.Struct, frozen=True):
-    """One whole-task episode as the controller saw it.
-
-    ``outcome``: one of :data:`controller.outcomes.OUTCOMES` ("in goal", "believed in goal",
-    "tick limit" at ``max_episode_ticks``, "interrupted" when paused: not a learning result).
-    ``steps``: learning steps of approach and turn; ``ticks``: control ticks per sub-task.
-    """
-
-    episode: int
-    scenario: str
-    outcome: str
-    success: bool
-    steps: dict[str, int]
-    ticks: dict[str, int]
-    wall_s: float
 
 
 class Result(Row, frozen=True):

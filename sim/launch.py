@@ -48,7 +48,7 @@ import numpy as np
 from controller import outcomes
 from controller.durable import DirectoryLock, StateError
 from controller.learners import LearnerConfig
-from controller.node import LEARNED, SUBTASKS, ControllerResult, EpisodeRecord
+from controller.results import LEARNED, SUBTASKS, ControllerResult, EpisodeRecord
 from controller.ros2.export import MCAP_FILE
 from controller.runlog import RUNLOG_FILE
 from controller.task import presets

@@ -37,9 +37,9 @@ from typing import Literal
 
 import msgspec
 
+from controller.config import ControllerNodeConfig
 from controller.durable import AgentSpec
 from controller.learners import LearnedSubtask, LearnerConfig, StateConfig, agent_spec
-from controller.node import ControllerNodeConfig
 from controller.task.behaviour import TaskConfig
 from controller.task.discretiser import DiscretiserConfig
 from controller.task.perception import PerceptionConfig

@@ -1,7 +1,7 @@
 """``sspql controller`` and ``sspql sim-base`` with ``--config FILE``: a deployment file as the
 base of the node's options.
 
-The nodes own their options (``controller.node.parse_args``, ``sim.base_node.parse_args``)
+The nodes own their options (``controller.cli.parse_args``, ``sim.base_node.parse_args``)
 but may not import this layer, so the deployment file is read here: ``--config FILE`` is
 decoded and validated whole by :func:`sspql.config.load` (refused with the file, key path and
 what was expected), the node's part of it (``Deployment.controller_node()`` or
@@ -25,7 +25,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from controller import node
+from controller import cli as controller_cli
 from sim import base_node
 from sspql.config import ConfigError, Deployment, load
 
@@ -63,9 +63,9 @@ def controller_main(argv: list[str]) -> int:
     base = None
     if deployment is not None:
         config = deployment.controller_node()
-        base = node.ControllerSetup(config, deployment.zenoh_for(config.name),
+        base = controller_cli.ControllerSetup(config, deployment.zenoh_for(config.name),
                                     deployment.logging.level)
-    return node.main(argv, base, parents=[config_option()])
+    return controller_cli.main(argv, base, parents=[config_option()])
 
 
 def sim_base_main(argv: list[str]) -> int:

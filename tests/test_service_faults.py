@@ -19,7 +19,7 @@ import pytest
 from conftest import ProcessGroup, free_port
 from service_support import KEYS, Probe, node_args
 
-from controller.node import EpisodeRecord
+from controller.results import EpisodeRecord
 from interfaces.codec import encode
 from interfaces.keys import Keys
 from interfaces.messages import (

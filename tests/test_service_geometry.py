@@ -12,14 +12,9 @@ from collections.abc import Iterator
 import pytest
 from service_support import node_pair
 
+from controller.config import ControllerNodeConfig
 from controller.learners import open_learners
-from controller.node import (
-    Controller,
-    ControllerNodeConfig,
-    agent_specs,
-    fetch_sonar_geometry,
-    make_task,
-)
+from controller.node import Controller, agent_specs, fetch_sonar_geometry, make_task
 from controller.task import GuardConfig
 from interfaces.messages import SonarGeometry
 from interfaces.node import Node

@@ -15,7 +15,7 @@ import pytest
 import zenoh
 from service_support import node_pair
 
-from controller.node import ControllerNodeConfig
+from controller.config import ControllerNodeConfig
 from interfaces.codec import encode
 from interfaces.keys import Keys
 from interfaces.messages import (

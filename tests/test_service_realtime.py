@@ -10,8 +10,9 @@ import msgspec
 import pytest
 from service_support import node_pair
 
+from controller.config import ControllerNodeConfig
 from controller.learners import open_learners
-from controller.node import Controller, ControllerNodeConfig, agent_specs, make_task
+from controller.node import Controller, agent_specs, make_task
 from interfaces.messages import CmdVel, Message
 from interfaces.node import Node, Presence, Received
 from sim.sensors import Camera, SonarRing, default_sonar_geometry

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from controller.node import ControllerNodeConfig
+from controller.config import ControllerNodeConfig
 from controller.task import presets
 from sim.envs import TaskSimConfig
 

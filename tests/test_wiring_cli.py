@@ -14,7 +14,7 @@ import pytest
 from conftest import ROOT
 
 from bench import compare, drivers, journal, latency, paper, planning, recording
-from controller import node
+from controller import cli
 from controller.durable import cli as state_cli
 from interfaces import options
 from interfaces.recording import view_main
@@ -35,8 +35,8 @@ OUT_COMMANDS: list[tuple[str, Main, list[str]]] = [
     ("bench drivers", drivers.main, ["--out", "{}"]),
     ("bench journal", journal.main, ["--out", "{}"]),
     ("state export", state_cli.main, ["export", "{ok}", "--out", "{}"]),
-    ("controller", node.main, ["--state-dir", "{}"]),
-    ("controller", node.main, ["--result", "{}/result.json"]),
+    ("controller", cli.main, ["--state-dir", "{}"]),
+    ("controller", cli.main, ["--result", "{}/result.json"]),
     ("sim-base", base_node.main, ["--result", "{}/result.json"]),
 ]
 """Every subcommand writing somewhere, with the option that says where ("{}": the bad path,

@@ -13,9 +13,11 @@ import msgspec
 import pytest
 from conftest import ROOT
 
+from controller.cli import ControllerSetup, parse_args
+from controller.config import ControllerNodeConfig
 from controller.durable import StateError
 from controller.learners import COUNTER_NAME, LearnerConfig, StateConfig, open_learners
-from controller.node import ControllerNodeConfig, ControllerSetup, agent_specs, parse_args
+from controller.node import agent_specs
 from drivers.camera import CameraDriverConfig
 from drivers.runner import apply_overrides, driver_arguments, load_setup
 from interfaces.notify import Notifier

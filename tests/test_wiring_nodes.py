@@ -25,7 +25,7 @@ from service_support import KEYS, Probe, node_args
 
 from controller.durable import open_read_only
 from controller.learners import COUNTER_NAME
-from controller.node import EpisodeRecord
+from controller.results import EpisodeRecord
 from interfaces.codec import encode
 from interfaces.messages import CmdVel, ControllerState, Fault
 from interfaces.session import loopback

@@ -1,0 +1,155 @@
+"""``sspql controller``: perception, task, learners and motion primitives as one Zenoh node.
+
+The command line of :mod:`controller.node`: its options over a base setup (a deployment
+file's, given by :mod:`sspql.nodes`, or the defaults), the paths it writes checked before any
+work, and the run under systemd's notify protocol.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import msgspec
+
+from controller.config import ControllerNodeConfig
+from controller.durable import JournalError, StateError
+from controller.learners import LEARNED_SUBTASKS, LearnerConfig, StateConfig
+from controller.node import run_controller
+from controller.recording import task_recording
+from controller.runlog import add_arguments as add_runlog_arguments
+from controller.runlog import from_arguments as open_runlog
+from controller.task import presets
+from interfaces.node import NodeHooks, configure_logging, write_result
+from interfaces.notify import Notifier
+from interfaces.options import refuse, writable_dir, writable_parent
+from interfaces.recording import add_arguments as add_recording_arguments
+from interfaces.recording import from_arguments as open_recording
+from interfaces.session import add_zenoh_arguments, zenoh_from_args
+from interfaces.setup import NodeSetup
+
+ControllerSetup = NodeSetup[ControllerNodeConfig]
+"""What a controller process runs with (config, Zenoh session, log level)."""
+
+
+def parse_args(
+    argv: Sequence[str],
+    base: ControllerSetup | None = None,
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+) -> tuple[ControllerSetup, argparse.Namespace]:
+    """The controller's setup from the command line: each option given replaces its value in
+    ``base`` (a deployment file's, or the defaults); also the other options (recording,
+    result). ``parents`` add options handled by the caller (``--config``)."""
+    parser = argparse.ArgumentParser(
+        prog="sspql controller", description=__doc__.split("\n")[0], parents=list(parents)
+    )
+    parser.add_argument("--robot", help="robot name in the key expressions (default: sim)")
+    parser.add_argument(
+        "--mode", choices=["lockstep", "realtime"], help="default: lockstep, realtime with --no-sim"
+    )
+    parser.add_argument("--no-sim", action="store_true", help="no simulator (a real robot)")
+    parser.add_argument(
+        "--drivers", help="comma-separated driver nodes that must be alive (default: sim-base)"
+    )
+    parser.add_argument(
+        "--task",
+        choices=presets.TASKS,
+        help="the robot's task (the default) or the paper's (controller/task/presets.py)",
+    )
+    parser.add_argument("--learner", help="learner of both sub-tasks (default: sspql)")
+    parser.add_argument("--seed", type=int, help="seed of approach's learner, turn's is +1 (0)")
+    parser.add_argument("--episodes", type=int, help="episodes to run (default 0: until stopped)")
+    parser.add_argument("--max-episode-ticks", type=int, help="default 0: no limit")
+    parser.add_argument("--stale", type=float, help="seconds before data is stale (0.5)")
+    parser.add_argument("--episodes-file", help="append episode records (JSON lines)")
+    parser.add_argument("--state-dir", help="keep the learned state here (default: in memory)")
+    add_zenoh_arguments(parser)
+    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
+    add_recording_arguments(parser)
+    add_runlog_arguments(parser)
+    parser.add_argument("--result", default="", help="write the run's result (JSON) here")
+    args = parser.parse_args(argv)
+    config = base.config if base else ControllerNodeConfig()
+    try:
+        if args.task is not None:
+            config = presets.task_config(config, args.task)
+        config = msgspec.structs.replace(config, **_overrides(config, args))
+    except (ValueError, TypeError) as error:
+        parser.error(str(error))
+    zenoh = zenoh_from_args(args, listens=False, base=base.zenoh if base else None)
+    level = args.log_level or (base.log_level if base else "INFO")
+    return ControllerSetup(config, zenoh, level), args
+
+
+def _overrides(config: ControllerNodeConfig, args: argparse.Namespace) -> dict[str, Any]:
+    """The fields of ``config`` that the options given change."""
+    given = {
+        "robot": args.robot,
+        "episodes": args.episodes,
+        "max_episode_ticks": args.max_episode_ticks,
+        "stale_s": args.stale,
+        "episodes_file": args.episodes_file,
+    }
+    changes: dict[str, Any] = {name: value for name, value in given.items() if value is not None}
+    if args.no_sim:
+        changes |= {"sim": False, "mode": args.mode or "realtime"}
+    elif args.mode is not None:
+        changes["mode"] = args.mode
+    if args.drivers is not None:
+        changes["drivers"] = tuple(name for name in args.drivers.split(",") if name)
+    for offset, subtask in enumerate(LEARNED_SUBTASKS):
+        learner: LearnerConfig = getattr(config, subtask)
+        if args.learner is not None and args.learner != learner.name:
+            learner = LearnerConfig(args.learner, learner.seed)  # its own default parameters
+        if args.seed is not None:
+            learner = msgspec.structs.replace(learner, seed=args.seed + offset)
+        changes[subtask] = learner
+    if args.state_dir is not None:
+        state = config.state or StateConfig()
+        changes["state"] = msgspec.structs.replace(state, dir=args.state_dir)
+    return changes
+
+
+def main(
+    argv: Sequence[str],
+    base: ControllerSetup | None = None,
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+) -> int:
+    """``sspql controller [options]``: run the node under systemd's notify protocol when
+    systemd started it (READY once restored and listening, WATCHDOG from the loop, STATUS
+    with its state line, STOPPING on the way out)."""
+    setup, args = parse_args(argv, base, parents=parents)
+    try:  # every path the run writes, before any work (named as the user gave it)
+        if setup.config.state is not None:
+            option = "--state-dir" if args.state_dir is not None else "state.dir"
+            writable_dir(option, setup.config.state.dir)
+        for option, path in (("--episodes-file", setup.config.episodes_file),
+                             ("--result", args.result)):
+            if path:
+                writable_parent(option, path)
+    except ValueError as error:
+        return refuse("sspql controller", error)
+    configure_logging(setup.log_level)
+    notifier = Notifier.from_environment()
+    hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
+    with notifier, open_recording(args) as recording, open_runlog(args) as runlog:
+        observer = None
+        if recording.enabled or runlog is not None:
+            observer = functools.partial(task_recording, recording, runlog=runlog)
+        try:
+            result = run_controller(
+                setup.config, setup.zenoh, hooks=hooks, status=notifier.status, observer=observer
+            )
+        except (StateError, JournalError) as error:  # the learned state cannot be used
+            print(f"sspql controller: {error}", file=sys.stderr)
+            return 1
+        finally:
+            notifier.stopping()
+    if args.result:
+        write_result(args.result, result)
+    return 0
