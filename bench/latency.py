@@ -64,7 +64,7 @@ import msgspec
 import numpy as np
 import zenoh
 
-from controller.config import ControllerNodeConfig, sensor_subscriptions
+from controller.config import Wiring, sensor_subscriptions
 from controller.results import ControllerResult
 from controller.runlog import RUNLOG_FILE
 from drivers.can_base import CanBaseConfig
@@ -415,7 +415,7 @@ def answer_zero_realtime(endpoint: str, low_latency: bool) -> int:
     keys = Keys()
     config = ZenohConfig(connect=[endpoint], low_latency=low_latency)
     with open_node(config, keys, "controller") as node:
-        for key, kind in sensor_subscriptions(ControllerNodeConfig(mode="realtime"), keys):
+        for key, kind in sensor_subscriptions(Wiring(mode="realtime"), keys):
             node.subscribe(key, kind)
         print("answering", flush=True)
         while not node.stopping:

@@ -11,11 +11,11 @@ import argparse
 import functools
 import sys
 from collections.abc import Sequence
-from typing import Any
+from dataclasses import dataclass
 
 import msgspec
 
-from controller.config import ControllerNodeConfig
+from controller.config import ControllerConfig, Wiring
 from controller.durable import JournalError, StateError
 from controller.learners import LEARNED_SUBTASKS, LearnerConfig, StateConfig
 from controller.node import run_controller
@@ -29,10 +29,15 @@ from interfaces.options import refuse, writable_dir, writable_parent
 from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.recording import from_arguments as open_recording
 from interfaces.session import add_zenoh_arguments, zenoh_from_args
-from interfaces.setup import NodeSetup
+from interfaces.setup import NodeSetup, given
 
-ControllerSetup = NodeSetup[ControllerNodeConfig]
-"""What a controller process runs with (config, Zenoh session, log level)."""
+
+@dataclass(frozen=True)
+class ControllerSetup(NodeSetup[ControllerConfig]):
+    """What a controller process runs with: its configuration, Zenoh session and log level,
+    and how it is wired into its deployment."""
+
+    wiring: Wiring = Wiring()
 
 
 def parse_args(
@@ -43,7 +48,9 @@ def parse_args(
 ) -> tuple[ControllerSetup, argparse.Namespace]:
     """The controller's setup from the command line: each option given replaces its value in
     ``base`` (a deployment file's, or the defaults); also the other options (recording,
-    result). ``parents`` add options handled by the caller (``--config``)."""
+    result). ``parents`` add options handled by the caller (``--config``). An option whose
+    ``dest`` is a field of :class:`ControllerConfig` or :class:`Wiring` replaces that field
+    (:func:`interfaces.setup.given`)."""
     parser = argparse.ArgumentParser(
         prog="sspql controller", description=__doc__.split("\n")[0], parents=list(parents)
     )
@@ -53,10 +60,12 @@ def parse_args(
     )
     parser.add_argument("--no-sim", action="store_true", help="no simulator (a real robot)")
     parser.add_argument(
-        "--drivers", help="comma-separated driver nodes that must be alive (default: sim-base)"
+        "--drivers", type=_names,
+        help="comma-separated driver nodes that must be alive (default: sim-base)"
     )
     parser.add_argument(
         "--task",
+        dest="preset",
         choices=presets.TASKS,
         help="the robot's task (the default) or the paper's (controller/task/presets.py)",
     )
@@ -64,7 +73,8 @@ def parse_args(
     parser.add_argument("--seed", type=int, help="seed of approach's learner, turn's is +1 (0)")
     parser.add_argument("--episodes", type=int, help="episodes to run (default 0: until stopped)")
     parser.add_argument("--max-episode-ticks", type=int, help="default 0: no limit")
-    parser.add_argument("--stale", type=float, help="seconds before data is stale (0.5)")
+    parser.add_argument("--stale", dest="stale_s", type=float,
+                        help="seconds before data is stale (0.5)")
     parser.add_argument("--episodes-file", help="append episode records (JSON lines)")
     parser.add_argument("--state-dir", help="keep the learned state here (default: in memory)")
     add_zenoh_arguments(parser)
@@ -73,45 +83,47 @@ def parse_args(
     add_runlog_arguments(parser)
     parser.add_argument("--result", default="", help="write the run's result (JSON) here")
     args = parser.parse_args(argv)
-    config = base.config if base else ControllerNodeConfig()
+    config = base.config if base else ControllerConfig()
     try:
-        if args.task is not None:
-            config = presets.task_config(config, args.task)
-        config = msgspec.structs.replace(config, **_overrides(config, args))
+        if args.preset is not None:
+            config = presets.task_config(config, args.preset)
+        config = msgspec.structs.replace(given(config, args), **_learners(config, args))
+        wiring = _wiring(given(base.wiring if base else Wiring(), args), args)
     except (ValueError, TypeError) as error:
         parser.error(str(error))
     zenoh = zenoh_from_args(args, listens=False, base=base.zenoh if base else None)
     level = args.log_level or (base.log_level if base else "INFO")
-    return ControllerSetup(config, zenoh, level), args
+    return ControllerSetup(config, zenoh, level, wiring), args
 
 
-def _overrides(config: ControllerNodeConfig, args: argparse.Namespace) -> dict[str, Any]:
-    """The fields of ``config`` that the options given change."""
-    given = {
-        "robot": args.robot,
-        "episodes": args.episodes,
-        "max_episode_ticks": args.max_episode_ticks,
-        "stale_s": args.stale,
-        "episodes_file": args.episodes_file,
-    }
-    changes: dict[str, Any] = {name: value for name, value in given.items() if value is not None}
-    if args.no_sim:
-        changes |= {"sim": False, "mode": args.mode or "realtime"}
-    elif args.mode is not None:
-        changes["mode"] = args.mode
-    if args.drivers is not None:
-        changes["drivers"] = tuple(name for name in args.drivers.split(",") if name)
+def _names(text: str) -> tuple[str, ...]:
+    """A comma-separated list of node names."""
+    return tuple(name for name in text.split(",") if name)
+
+
+def _learners(config: ControllerConfig, args: argparse.Namespace) -> dict[str, LearnerConfig]:
+    """Each learned sub-task's learner with ``--learner`` (its own default parameters) and
+    ``--seed`` (+1 per sub-task) applied."""
+    changes: dict[str, LearnerConfig] = {}
     for offset, subtask in enumerate(LEARNED_SUBTASKS):
         learner: LearnerConfig = getattr(config, subtask)
         if args.learner is not None and args.learner != learner.name:
-            learner = LearnerConfig(args.learner, learner.seed)  # its own default parameters
+            learner = LearnerConfig(args.learner, learner.seed)
         if args.seed is not None:
             learner = msgspec.structs.replace(learner, seed=args.seed + offset)
         changes[subtask] = learner
-    if args.state_dir is not None:
-        state = config.state or StateConfig()
-        changes["state"] = msgspec.structs.replace(state, dir=args.state_dir)
     return changes
+
+
+def _wiring(wiring: Wiring, args: argparse.Namespace) -> Wiring:
+    """``wiring`` with ``--no-sim`` (real time unless ``--mode`` says otherwise) and
+    ``--state-dir`` applied."""
+    if args.no_sim:
+        wiring = msgspec.structs.replace(wiring, sim=False, mode=args.mode or "realtime")
+    if args.state_dir is not None:
+        state = msgspec.structs.replace(wiring.state or StateConfig(), dir=args.state_dir)
+        wiring = msgspec.structs.replace(wiring, state=state)
+    return wiring
 
 
 def main(
@@ -125,9 +137,9 @@ def main(
     with its state line, STOPPING on the way out)."""
     setup, args = parse_args(argv, base, parents=parents)
     try:  # every path the run writes, before any work (named as the user gave it)
-        if setup.config.state is not None:
+        if setup.wiring.state is not None:
             option = "--state-dir" if args.state_dir is not None else "state.dir"
-            writable_dir(option, setup.config.state.dir)
+            writable_dir(option, setup.wiring.state.dir)
         for option, path in (("--episodes-file", setup.config.episodes_file),
                              ("--result", args.result)):
             if path:
@@ -143,7 +155,8 @@ def main(
             observer = functools.partial(task_recording, recording, runlog=runlog)
         try:
             result = run_controller(
-                setup.config, setup.zenoh, hooks=hooks, status=notifier.status, observer=observer
+                setup.config, setup.wiring, setup.zenoh, hooks=hooks, status=notifier.status,
+                observer=observer,
             )
         except (StateError, JournalError) as error:  # the learned state cannot be used
             print(f"sspql controller: {error}", file=sys.stderr)

@@ -1,4 +1,5 @@
-"""The controller's configuration: run limits, wiring, the task's parts and both learners."""
+"""The controller's configuration: one type, the deployment file's ``[controller]`` table
+(:class:`ControllerConfig`), and the wiring the rest of a deployment gives it (:class:`Wiring`)."""
 
 from __future__ import annotations
 
@@ -16,29 +17,25 @@ from controller.task import (
     SearchConfig,
     TaskConfig,
 )
-from interfaces.keys import Keys
+from interfaces.keys import Keys, check_name
 from interfaces.messages import BlobList, Message, Odometry, SimFrame, SimTruth, SonarScan
 from interfaces.validation import check_positive
 
 
-class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The controller node. Times in seconds.
+class ControllerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The controller, as the deployment file's ``[controller]`` table holds it. Times in
+    seconds.
 
-    ``episodes``: stop after this many finished (not interrupted) episodes of this run; 0
-    runs until stopped. ``max_episode_ticks``: end an episode after this many control ticks
-    (0: never). ``drivers``: the nodes whose liveliness tokens must be present (and whose
-    faults pause it) to command. ``approach`` / ``turn``: the learners of the two learned
-    sub-tasks; ``state``: where they are kept (None: in memory). ``geometry_timeout_s``: how
-    long to keep asking for the sonar geometry at start-up before running without the sonar
-    ``guard``. The rest configures the task's parts (step limits, states, perception,
-    primitives, the search and push rules).
+    ``name``: its node name. ``episodes``: stop after this many finished (not interrupted)
+    episodes of this run; 0 runs until stopped. ``max_episode_ticks``: end an episode after
+    this many control ticks (0: never). ``approach`` / ``turn``: the learners of the two
+    learned sub-tasks. ``geometry_timeout_s``: how long to keep asking for the sonar geometry
+    at start-up before running without the sonar ``guard``. The rest configures the task's
+    parts (step limits, states, perception, primitives, the search and push rules). How it
+    is wired into a deployment (robot, simulator, drivers, state) is :class:`Wiring`.
     """
 
-    robot: str = "sim"
     name: str = "controller"
-    mode: Literal["lockstep", "realtime"] = "lockstep"
-    sim: bool = True
-    drivers: tuple[str, ...] = ("sim-base",)
     episodes: int = 0
     max_episode_ticks: int = 0
     stale_s: float = 0.5
@@ -47,7 +44,6 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
     episodes_file: str = ""
     approach: LearnerConfig = LearnerConfig(seed=0)
     turn: LearnerConfig = LearnerConfig(seed=1)
-    state: StateConfig | None = None
     task: TaskConfig = TaskConfig()
     discretiser: DiscretiserConfig = DiscretiserConfig()
     perception: PerceptionConfig = PerceptionConfig()
@@ -57,23 +53,40 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
     push: PushConfig = PushConfig()
 
     def __post_init__(self) -> None:
+        check_name("ControllerConfig.name", self.name)
         for name in ("stale_s", "reset_timeout_s", "geometry_timeout_s"):
-            check_positive(f"ControllerNodeConfig.{name}", getattr(self, name))
+            check_positive(f"ControllerConfig.{name}", getattr(self, name))
         for name in ("episodes", "max_episode_ticks"):
             if getattr(self, name) < 0:
-                raise ValueError(f"ControllerNodeConfig.{name} must be >= 0")
+                raise ValueError(f"ControllerConfig.{name} must be >= 0")
+
+
+class Wiring(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """How a controller is wired into its deployment (what the deployment file says around
+    the ``[controller]`` table, or the command line): the robot's name in the keys, the time
+    mode, whether a simulator runs (it resets the episodes and tells the truth), the
+    ``drivers`` whose liveliness tokens must be present (and whose faults pause it) to
+    command, and where the learners are kept (``state``; None: in memory)."""
+
+    robot: str = "sim"
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    sim: bool = True
+    drivers: tuple[str, ...] = ("sim-base",)
+    state: StateConfig | None = None
+
+    def __post_init__(self) -> None:
         if self.mode == "lockstep" and not self.sim:
-            raise ValueError("ControllerNodeConfig: lockstep needs a simulator (sim = true)")
+            raise ValueError("Wiring: lockstep needs a simulator (sim = true)")
 
 
 def sensor_subscriptions(
-    config: ControllerNodeConfig, keys: Keys
+    wiring: Wiring, keys: Keys
 ) -> tuple[tuple[str, type[Message]], ...]:
-    """What the controller of ``config`` subscribes to for its sensors: in lockstep the
+    """What the controller wired by ``wiring`` subscribes to for its sensors: in lockstep the
     simulator's frames only, in real time each interface (and the truth against a simulator)."""
-    if config.mode == "lockstep":
+    if wiring.mode == "lockstep":
         return ((keys.sim_frame, SimFrame),)
-    truth = ((keys.sim_truth, SimTruth),) if config.sim else ()
+    truth = ((keys.sim_truth, SimTruth),) if wiring.sim else ()
     return (
         (keys.odom, Odometry),
         (keys.sonar_ranges, SonarScan),

@@ -47,7 +47,7 @@ import msgspec
 
 from controller import outcomes
 from controller.answer_first import answer_first
-from controller.config import ControllerNodeConfig, sensor_subscriptions
+from controller.config import ControllerConfig, Wiring, sensor_subscriptions
 from controller.durable import AgentSpec
 from controller.learners import (
     LEARNED_SUBTASKS,
@@ -123,7 +123,7 @@ class TaskObserver(Protocol):
     def on_result(self, record: EpisodeRecord) -> None: ...
 
 
-def agent_specs(config: ControllerNodeConfig) -> dict[LearnedSubtask, AgentSpec]:
+def agent_specs(config: ControllerConfig) -> dict[LearnedSubtask, AgentSpec]:
     """The learner of each learned sub-task, over the states of ``config.discretiser``."""
     return {
         subtask: agent_spec(subtask, getattr(config, subtask), config.discretiser)
@@ -132,7 +132,7 @@ def agent_specs(config: ControllerNodeConfig) -> dict[LearnedSubtask, AgentSpec]
 
 
 def make_task(
-    config: ControllerNodeConfig, learners: TaskLearners, geometry: SonarGeometry | None
+    config: ControllerConfig, learners: TaskLearners, geometry: SonarGeometry | None
 ) -> BoxPushTask:
     """The task of ``config`` learning with ``learners``; its drives guarded by the sonars of
     ``geometry`` (None: unguarded)."""
@@ -158,19 +158,21 @@ class Controller:
 
     def __init__(
         self,
-        config: ControllerNodeConfig,
+        config: ControllerConfig,
+        wiring: Wiring,
         node: Node,
         task: BoxPushTask,
         learners: TaskLearners,
         observer: TaskObserver | None = None,
     ) -> None:
         self.config = config
+        self.wiring = wiring
         self.node = node
         self.keys = node.keys
         self.task = task
         self.learners = learners
         self.observer = observer
-        self.lockstep = config.mode == "lockstep"
+        self.lockstep = wiring.mode == "lockstep"
         task.on_step = self._on_step
         task.on_episode = self._on_episode
         self._ticking: Odometry | None = None
@@ -294,7 +296,7 @@ class Controller:
         """A driver's fault report: an active fault of a configured driver pauses, its
         clearing lifts that pause (faults of nodes this controller does not wait for are
         logged only)."""
-        if fault.source not in self.config.drivers:
+        if fault.source not in self.wiring.drivers:
             self.node.log.info(
                 "fault of %s (not a driver of this controller): %s", fault.source, fault.message
             )
@@ -308,7 +310,7 @@ class Controller:
 
     def _pause_reason(self, now: float) -> str:
         parts = []
-        missing = [name for name in self.config.drivers if name not in self.present]
+        missing = [name for name in self.wiring.drivers if name not in self.present]
         if missing:
             parts.append(f"driver {', '.join(missing)} not alive")
         parts += [f"fault of {name}: {text}" for name, text in sorted(self.faults.items())]
@@ -339,7 +341,7 @@ class Controller:
     # -- episodes --
     def _start_next(self, now: float) -> None:
         number = self.next_episode
-        if not self.config.sim:
+        if not self.wiring.sim:
             self._begin(number, "", self.answered_tick + 1, now)
             return
         self.node.ask(
@@ -402,7 +404,7 @@ class Controller:
                 self._command(_zero(odom))
             return
         assert self.episode is not None
-        truth = self.latest.get(self.keys.sim_truth) if self.config.sim else None
+        truth = self.latest.get(self.keys.sim_truth) if self.wiring.sim else None
         in_goal = isinstance(truth, SimTruth) and truth.box_in_goal
         if in_goal:
             self._end_at(odom, outcomes.GOAL, True, now)
@@ -437,7 +439,7 @@ class Controller:
         if self.observer is not None:
             self.observer.tick(odom, fresh_blobs, scan, answer)
         if done:
-            self._end_at(odom, outcomes.BELIEVED, in_goal or not self.config.sim, now)
+            self._end_at(odom, outcomes.BELIEVED, in_goal or not self.wiring.sim, now)
             return
         self._publish_state(odom)
 
@@ -562,7 +564,8 @@ def fetch_sonar_geometry(node: Node, timeout_s: float) -> SonarGeometry | None:
 
 
 def run_controller(
-    config: ControllerNodeConfig,
+    config: ControllerConfig,
+    wiring: Wiring,
     zenoh: ZenohConfig,
     *,
     hooks: NodeHooks | None = None,
@@ -572,26 +575,27 @@ def run_controller(
 ) -> ControllerResult:
     """Run the controller until its episodes are done, SIGINT/SIGTERM, or ``stop``.
 
-    The learners are restored (``config.state``) and the sonar geometry asked for
+    The learners are restored (``wiring.state``) and the sonar geometry asked for
     (:func:`fetch_sonar_geometry`) first, so ``hooks.ready`` means "restored, guarded, declared
     and listening"; ``status`` gets the node's state line (about once a second);
     ``observer`` builds a recorder for the task (called once the task exists). On the way out
     the motors are stopped, the session closed, then the durable learners snapshotted.
     """
     hooks = hooks or NodeHooks()
-    keys = Keys(config.robot)
+    keys = Keys(wiring.robot)
     started = time.monotonic()
     with (
-        open_learners(agent_specs(config), config.state) as learners,
+        open_learners(agent_specs(config), wiring.state) as learners,
         open_node(zenoh, keys, config.name, stop=stop) as node,
     ):
         node.log.info("%s", learners.describe())
         geometry = fetch_sonar_geometry(node, config.geometry_timeout_s)
         task = make_task(config, learners, geometry)
-        controller = Controller(config, node, task, learners, observer(task) if observer else None)
+        controller = Controller(config, wiring, node, task, learners,
+                                observer(task) if observer else None)
         if geometry is not None and controller.observer is not None:
             controller.observer.on_geometry(geometry)
-        for key, kind in sensor_subscriptions(config, keys):
+        for key, kind in sensor_subscriptions(wiring, keys):
             node.subscribe(key, kind)
         node.subscribe(keys.faults, Fault)
         node.watch_liveliness()

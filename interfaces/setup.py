@@ -7,12 +7,16 @@ there is one implementation of each node's options and flags always win over the
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass
 from typing import Generic, TypeVar
+
+import msgspec
 
 from interfaces.session import ZenohConfig
 
 C = TypeVar("C")
+S = TypeVar("S", bound=msgspec.Struct)
 
 
 @dataclass(frozen=True)  # no slots: a slotted frozen generic cannot be built as NodeSetup[X]()
@@ -22,3 +26,15 @@ class NodeSetup(Generic[C]):
     config: C
     zenoh: ZenohConfig
     log_level: str = "INFO"
+
+
+def given(config: S, args: argparse.Namespace) -> S:
+    """``config`` with every field an option was given for replaced: the option whose
+    ``dest`` is the field's name, when its value is not None (its default). The one way a
+    node's options override its base, so an option is named once, where it is declared."""
+    changes = {
+        name: value
+        for name in config.__struct_fields__
+        if (value := getattr(args, name, None)) is not None
+    }
+    return msgspec.structs.replace(config, **changes)

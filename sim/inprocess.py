@@ -24,8 +24,9 @@ from typing import Any
 
 import msgspec
 
+from controller.config import ControllerConfig
 from controller.learners import LearnerConfig, open_learners
-from controller.node import ControllerNodeConfig, agent_specs, make_task
+from controller.node import agent_specs, make_task
 from controller.outcomes import BELIEVED, GOAL, LIMIT
 from controller.task import EpisodeEnd, PushRule, Subtask, presets
 from controller.task.presets import TASKS, without
@@ -75,11 +76,11 @@ class EpisodeReport:
             self.pushes.append(f"{stopped}{push.reason or end.outcome}")
 
 
-def task_setup(learner: str, seed: int, undone: tuple[str, ...] = ()) -> ControllerNodeConfig:
+def task_setup(learner: str, seed: int, undone: tuple[str, ...] = ()) -> ControllerConfig:
     """The controller configuration ``sspql sim`` runs with these options: ``learner`` for
     both sub-tasks (seeds ``seed`` and ``seed + 1``) on the robot's task with the ``undone``
     changes undone (:mod:`controller.task.presets`)."""
-    config = without(ControllerNodeConfig(), undone)
+    config = without(ControllerConfig(), undone)
     return msgspec.structs.replace(
         config, approach=LearnerConfig(learner, seed), turn=LearnerConfig(learner, seed + 1)
     )

@@ -2,7 +2,7 @@
 
 Each component owns its configuration struct beside its code (``ZenohConfig`` in
 :mod:`interfaces.session`, ``SimBaseConfig`` in :mod:`sim.base_node`, ``CanBaseConfig`` in
-:mod:`drivers.can_base`, the task's structs in :mod:`controller.task`, ...); this module
+:mod:`drivers.can_base`, ``ControllerConfig`` in :mod:`controller.config`, ...); this module
 composes them into :class:`Deployment` and adds what belongs to the deployment as a whole:
 the robot's name, the Zenoh session of each node, the state directory, logging, and checks
 *across* components (the controller's speeds within the base's limits, the perceived box the
@@ -37,14 +37,8 @@ from typing import Literal
 
 import msgspec
 
-from controller.config import ControllerNodeConfig
-from controller.durable import AgentSpec
-from controller.learners import LearnedSubtask, LearnerConfig, StateConfig, agent_spec
-from controller.task.behaviour import TaskConfig
-from controller.task.discretiser import DiscretiserConfig
-from controller.task.perception import PerceptionConfig
-from controller.task.primitives import GuardConfig, PrimitiveConfig
-from controller.task.rules import PushConfig, SearchConfig
+from controller.config import ControllerConfig, Wiring
+from controller.learners import StateConfig
 from drivers.camera import CameraDriverConfig
 from drivers.can_base import CanBaseConfig
 from drivers.runner import Device, resolve_path
@@ -66,42 +60,6 @@ class LoggingConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Log level of every node (logs go to stderr: journald under systemd)."""
 
     level: LogLevel = "INFO"
-
-
-_NODE = ControllerNodeConfig()
-"""The controller node's defaults, so this file's defaults can never drift from them."""
-
-
-class LearningConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The learners of the two learned sub-tasks."""
-
-    approach: LearnerConfig = _NODE.approach
-    turn: LearnerConfig = _NODE.turn
-
-
-class ControllerSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The controller node: its run limits (see :class:`ControllerNodeConfig`), task,
-    perception, motion primitives, safety guard and learners. Its robot name, mode, whether a
-    simulator runs and which drivers it waits for follow from the rest of the deployment."""
-
-    name: str = _NODE.name
-    episodes: int = _NODE.episodes
-    max_episode_ticks: int = _NODE.max_episode_ticks
-    stale_s: float = _NODE.stale_s
-    reset_timeout_s: float = _NODE.reset_timeout_s
-    geometry_timeout_s: float = _NODE.geometry_timeout_s
-    episodes_file: str = _NODE.episodes_file
-    task: TaskConfig = _NODE.task
-    discretiser: DiscretiserConfig = _NODE.discretiser
-    perception: PerceptionConfig = _NODE.perception
-    primitives: PrimitiveConfig = _NODE.primitives
-    guard: GuardConfig = _NODE.guard
-    search: SearchConfig = _NODE.search
-    push: PushConfig = _NODE.push
-    learning: LearningConfig = LearningConfig()
-
-    def __post_init__(self) -> None:
-        check_name("ControllerSection.name", self.name)
 
 
 class DriversSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -130,7 +88,7 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     zenoh_files: dict[str, str] = {}
     state: StateConfig = StateConfig()
     logging: LoggingConfig = LoggingConfig()
-    controller: ControllerSection = ControllerSection()
+    controller: ControllerConfig = ControllerConfig()
     sim: SimBaseConfig | None = None
     drivers: DriversSection = DriversSection()
 
@@ -156,7 +114,7 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 f"sim.robot is {self.sim.robot!r} but robot is {self.robot!r}: set the robot "
                 f"name once, at the top"
             )
-        self.controller_node()
+        self.wiring()
         self._check_speeds()
         if self.sim is not None:
             _check_equal("sim.world.box_side", self.sim.world.box_side,
@@ -177,26 +135,13 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             if getattr(self.drivers, section) is not None:
                 yield node
 
-    def controller_node(self) -> ControllerNodeConfig:
-        """The controller node's configuration (validated by it): the ``controller`` table,
-        the learners, the state directory, and what the rest of the deployment implies."""
-        c = self.controller
-        return ControllerNodeConfig(
-            robot=self.robot, name=c.name,
-            mode=self.sim.mode if self.sim is not None else "realtime",
-            sim=self.sim is not None, drivers=tuple(self.driver_nodes()),
-            episodes=c.episodes, max_episode_ticks=c.max_episode_ticks, stale_s=c.stale_s,
-            reset_timeout_s=c.reset_timeout_s, geometry_timeout_s=c.geometry_timeout_s,
-            episodes_file=c.episodes_file,
-            approach=c.learning.approach, turn=c.learning.turn, state=self.state, task=c.task,
-            discretiser=c.discretiser, perception=c.perception, primitives=c.primitives,
-            guard=c.guard, search=c.search, push=c.push,
-        )
-
-    def agent_spec(self, subtask: LearnedSubtask) -> AgentSpec:
-        """The durable learner of ``subtask``: its learner, the task's states and goals."""
-        learner: LearnerConfig = getattr(self.controller.learning, subtask)
-        return agent_spec(subtask, learner, self.controller.discretiser)
+    def wiring(self) -> Wiring:
+        """How the controller is wired into this deployment (validated by it): the robot's
+        name, the simulator's time mode (real time with the drivers), whether a simulator
+        runs, the nodes serving it and the state directory."""
+        return Wiring(robot=self.robot, mode=self.sim.mode if self.sim is not None else "realtime",
+                      sim=self.sim is not None, drivers=tuple(self.driver_nodes()),
+                      state=self.state)
 
     def zenoh_for(self, node: str) -> ZenohConfig:
         """The Zenoh session of ``node``: its own entry or ``default``, with its file."""

@@ -4,7 +4,7 @@ base of the node's options.
 The nodes own their options (``controller.cli.parse_args``, ``sim.base_node.parse_args``)
 but may not import this layer, so the deployment file is read here: ``--config FILE`` is
 decoded and validated whole by :func:`sspql.config.load` (refused with the file, key path and
-what was expected), the node's part of it (``Deployment.controller_node()`` or
+what was expected), the node's part of it (``Deployment.controller`` and its ``wiring()``, or
 ``Deployment.sim_base()``, its session ``Deployment.zenoh_for(name)``, ``logging.level``)
 becomes the base, and any option also given on the command line replaces its value. Without
 ``--config`` the node runs from its options and defaults alone, exactly as before.
@@ -62,9 +62,9 @@ def controller_main(argv: list[str]) -> int:
     deployment = _deployment("sspql controller", argv)
     base = None
     if deployment is not None:
-        config = deployment.controller_node()
+        config = deployment.controller
         base = controller_cli.ControllerSetup(config, deployment.zenoh_for(config.name),
-                                    deployment.logging.level)
+                                              deployment.logging.level, deployment.wiring())
     return controller_cli.main(argv, base, parents=[config_option()])
 
 

@@ -15,6 +15,7 @@ import msgspec
 import pytest
 from conftest import ROOT
 
+from controller.node import agent_specs
 from controller.task import SSPQL_PARAMS, GuardConfig, PerceptionConfig, task_params
 from controller.task.discretiser import N_TURN_STATES, Discretiser
 from drivers.can_base import CanBaseConfig, LimitsConfig
@@ -97,12 +98,12 @@ def test_examples_cover_sim_robot_and_hil() -> None:
          "'WARNING', 'ERROR')"),
         (MINIMAL + "[zenoh.controller]\nmode = 'router'\nconnect = [1]\n",
          "zenoh.controller.connect[0]: Expected `str`, got `int`"),
-        (MINIMAL + "[controller.learning.approach]\nparams = { alhpa = 0.5 }\n",
-         "controller.learning.approach: unknown parameter 'alhpa' for learner 'sspql'"),
-        (MINIMAL + "[controller.learning.turn]\nparams = { epsilon = 1.5 }\n",
-         "controller.learning.turn: learner 'sspql': epsilon must be in [0.0, 1.0], got 1.5"),
-        (MINIMAL + "[controller.learning.turn]\nname = 'sarsa'\n",
-         "controller.learning.turn: unknown learner 'sarsa'"),
+        (MINIMAL + "[controller.approach]\nparams = { alhpa = 0.5 }\n",
+         "controller.approach: unknown parameter 'alhpa' for learner 'sspql'"),
+        (MINIMAL + "[controller.turn]\nparams = { epsilon = 1.5 }\n",
+         "controller.turn: learner 'sspql': epsilon must be in [0.0, 1.0], got 1.5"),
+        (MINIMAL + "[controller.turn]\nname = 'sarsa'\n",
+         "controller.turn: unknown learner 'sarsa'"),
         (HARDWARE + "[drivers.can_base.limits]\nmax_linear = -1.0\n",
          "drivers.can_base.limits: LimitsConfig.max_linear must be positive, got -1.0"),
         (MINIMAL + "[sim.world]\ndt = 0.0\n", "sim.world: WorldConfig.dt must be in"),
@@ -180,18 +181,19 @@ def test_paths_are_relative_to_the_file_and_expand_variables(
 
 def test_the_deployment_derives_each_nodes_configuration() -> None:
     sim = load(ROOT / "config" / "sim.toml")
-    node = sim.controller_node()
+    node = sim.wiring()
     assert (node.robot, node.sim, node.drivers, node.mode) == ("sim", True, ("sim-base",),
                                                               "lockstep")
     assert sim.sim_base().robot == "sim"
-    approach, turn = sim.agent_spec("approach"), sim.agent_spec("turn")
+    specs = agent_specs(sim.controller)
+    approach, turn = specs["approach"], specs["turn"]
     assert approach.n_states == Discretiser().n_states and approach.n_actions == 4
     assert approach.goal_states == Discretiser().approach_goal_states()
     assert (turn.n_states, turn.seed) == (N_TURN_STATES, 1)
     assert approach.params == task_params("sspql", alpha=0.8, gamma=0.8, epsilon=0.1)
     assert approach.params["kappa"] == SSPQL_PARAMS["kappa"]  # the task's, not the bare default
     approach.build()  # the registry accepts it
-    robot = load(ROOT / "config" / "robot.toml").controller_node()
+    robot = load(ROOT / "config" / "robot.toml").wiring()
     assert (robot.sim, robot.mode, robot.drivers) == (False, "realtime",
                                                       ("can-base", "sonar", "camera"))
 
@@ -199,12 +201,12 @@ def test_the_deployment_derives_each_nodes_configuration() -> None:
 def test_the_file_overrides_single_learner_parameters_and_the_guard(tmp_path: Path) -> None:
     path = tmp_path / "deploy.toml"
     path.write_text(MINIMAL + "[controller.guard]\nstop_range = 0.3\n"
-                    "[controller.learning.approach]\nparams = { kappa = 1.0 }\n")
+                    "[controller.approach]\nparams = { kappa = 1.0 }\n")
     deployment = load(path)
-    node = deployment.controller_node()
-    assert node.guard.stop_range == 0.3
-    assert deployment.agent_spec("approach").params == task_params("sspql", kappa=1.0)
-    assert deployment.agent_spec("turn").params == task_params("sspql")
+    assert deployment.controller.guard.stop_range == 0.3
+    specs = agent_specs(deployment.controller)
+    assert specs["approach"].params == task_params("sspql", kappa=1.0)
+    assert specs["turn"].params == task_params("sspql")
 
 
 def test_config_check_command_exit_codes(tmp_path: Path,

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import pytest
 from service_support import node_pair
 
-from controller.config import ControllerNodeConfig
+from controller.config import ControllerConfig, Wiring
 from controller.learners import open_learners
 from controller.node import Controller, agent_specs, fetch_sonar_geometry, make_task
 from controller.task import GuardConfig
@@ -42,7 +42,7 @@ def test_the_geometry_served_later_is_fetched_and_guards_the_drives(
         late.cancel()
         late.join()
     assert geometry == GEOMETRY
-    config = ControllerNodeConfig(guard=GuardConfig(stop_range=0.2))
+    config = ControllerConfig(guard=GuardConfig(stop_range=0.2))
     with open_learners(agent_specs(config), None) as learners:
         guard = make_task(config, learners, geometry).executor.guard
     assert guard is not None and guard.config.stop_range == 0.2
@@ -58,7 +58,7 @@ def test_no_geometry_within_the_deadline_means_no_guard_and_a_warning(
         assert fetch_sonar_geometry(controller, 0.3) is None
     assert 0.3 <= time.monotonic() - started < 3.0
     assert "without the sonar guard" in caplog.text
-    config = ControllerNodeConfig()
+    config = ControllerConfig()
     with open_learners(agent_specs(config), None) as learners:
         assert make_task(config, learners, None).executor.guard is None
 
@@ -67,10 +67,10 @@ def test_a_geometry_that_comes_after_start_up_turns_the_guard_on(
     nodes: tuple[Node, Node], caplog: pytest.LogCaptureFixture
 ) -> None:
     sonar, node = nodes
-    config = ControllerNodeConfig(guard=GuardConfig(stop_range=0.3))
+    config = ControllerConfig(guard=GuardConfig(stop_range=0.3))
     with open_learners(agent_specs(config), None) as learners:
         task = make_task(config, learners, None)  # started unguarded: nobody answered in time
-        controller = Controller(config, node, task, learners)
+        controller = Controller(config, Wiring(), node, task, learners)
         sonar.serve_constant(sonar.keys.sonar_geometry, GEOMETRY)  # the sonar driver, late
         deadline = time.monotonic() + 10.0
         with caplog.at_level(logging.INFO):

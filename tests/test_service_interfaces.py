@@ -15,7 +15,7 @@ import pytest
 import zenoh
 from service_support import node_pair
 
-from controller.config import ControllerNodeConfig
+from controller.config import ControllerConfig, Wiring
 from interfaces.codec import encode
 from interfaces.keys import Keys
 from interfaces.messages import (
@@ -67,9 +67,9 @@ def test_node_configs_refuse_bad_values_by_name() -> None:
     with pytest.raises(ValueError, match="unknown scenario 'z'"):
         SimBaseConfig(scene=SceneConfig(scenarios=("a", "z")))
     with pytest.raises(ValueError, match="stale_s"):
-        ControllerNodeConfig(stale_s=0.0)
+        ControllerConfig(stale_s=0.0)
     with pytest.raises(ValueError, match="lockstep needs a simulator"):
-        ControllerNodeConfig(sim=False)
+        Wiring(sim=False)
     with pytest.raises(msgspec.ValidationError, match="unknown field `bogus`"):
         msgspec.json.decode(b'{"bogus": 1}', type=SimBaseConfig)
 

@@ -10,7 +10,7 @@ import msgspec
 import pytest
 from service_support import node_pair
 
-from controller.config import ControllerNodeConfig
+from controller.config import ControllerConfig, Wiring
 from controller.learners import open_learners
 from controller.node import Controller, agent_specs, make_task
 from interfaces.messages import CmdVel, Message
@@ -51,7 +51,8 @@ def drive(node: Node) -> list[tuple[str, int]]:
     """A real-time controller (no simulator) against an in-process world, fed sample by
     sample until its approach learner has observed two transitions; every command sent and
     every learning call, in the order they happened."""
-    config = ControllerNodeConfig(mode="realtime", sim=False, drivers=("base",))
+    config = ControllerConfig()
+    wiring = Wiring(mode="realtime", sim=False, drivers=("base",))
     events: list[tuple[str, int]] = []
     tick = [0]
     published = node.publish
@@ -70,7 +71,7 @@ def drive(node: Node) -> list[tuple[str, int]]:
         learners.approach = Logged(learners.approach, events, tick)
         learners.turn = Logged(learners.turn, events, tick)
         task = make_task(config, learners, geometry)
-        controller = Controller(config, node, task, learners)
+        controller = Controller(config, wiring, node, task, learners)
         controller.handle(Presence("base", True), 0.0)
         for tick[0] in range(1, MAX_TICKS):
             now = tick[0] * world.config.dt

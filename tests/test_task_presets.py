@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import pytest
 
-from controller.config import ControllerNodeConfig
+from controller.config import ControllerConfig
 from controller.task import presets
 from sim.envs import TaskSimConfig
 
 
 def test_the_paper_task_undoes_every_change_of_the_robot_task() -> None:
-    robot = ControllerNodeConfig()
+    robot = ControllerConfig()
     paper = presets.task_config(robot, "paper")
     assert paper.discretiser.ring_bounds == (0.65, 1.2)
     assert paper.discretiser.turn_failure_reward == 0.0

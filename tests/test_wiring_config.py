@@ -14,7 +14,7 @@ import pytest
 from conftest import ROOT
 
 from controller.cli import ControllerSetup, parse_args
-from controller.config import ControllerNodeConfig
+from controller.config import ControllerConfig
 from controller.durable import StateError
 from controller.learners import COUNTER_NAME, LearnerConfig, StateConfig, open_learners
 from controller.node import agent_specs
@@ -50,24 +50,24 @@ def test_zenoh_options_over_a_base_session() -> None:
 
 def test_the_controller_gets_every_section_of_its_deployment_and_flags_win() -> None:
     robot = load(ROOT / "config" / "robot.toml")
-    node = robot.controller_node()
+    node, wiring = robot.controller, robot.wiring()
     assert node.primitives.timeout == 6.0  # robot.toml's, not the default
-    assert node.state == robot.state and node.approach == robot.controller.learning.approach
-    assert agent_specs(node)["turn"] == robot.agent_spec("turn")
-    base = ControllerSetup(node, robot.zenoh_for("controller"), "WARNING")
+    assert wiring.state == robot.state
+    base = ControllerSetup(node, robot.zenoh_for("controller"), "WARNING", wiring)
     setup, _ = parse_args(["--episodes", "3", "--seed", "5", "--state-dir", "/tmp/s",
                            "--connect", "tcp/127.0.0.1:9000"], base)
     config = setup.config
     assert (config.episodes, config.approach.seed, config.turn.seed) == (3, 5, 6)
     assert config.approach.params == node.approach.params  # the file's learner parameters
-    assert config.state == StateConfig(dir="/tmp/s", snapshot_every=node.state.snapshot_every)
-    assert (config.primitives, config.drivers, config.mode) == (node.primitives, node.drivers,
-                                                                 "realtime")
+    assert setup.wiring.state == StateConfig(dir="/tmp/s",
+                                             snapshot_every=robot.state.snapshot_every)
+    assert (config.primitives, setup.wiring.drivers, setup.wiring.mode) == (
+        node.primitives, wiring.drivers, "realtime")
     assert setup.zenoh.connect == ["tcp/127.0.0.1:9000"] and setup.zenoh.listen == []
     assert setup.log_level == "WARNING"
     plain, _ = parse_args(["--learner", "qlearning", "--no-sim"])
     assert plain.config.approach == LearnerConfig("qlearning", 0)
-    assert (plain.config.sim, plain.config.mode, plain.config.state) == (False, "realtime", None)
+    assert (plain.wiring.sim, plain.wiring.mode, plain.wiring.state) == (False, "realtime", None)
 
 
 def test_node_options_refuse_bad_values_with_a_usage_error(
@@ -138,24 +138,24 @@ device = "0"
 def test_durable_learners_keep_the_episode_count_and_memory_ones_start_at_zero(
     tmp_path: Path,
 ) -> None:
-    config = ControllerNodeConfig(state=StateConfig(dir=str(tmp_path)))
-    with open_learners(agent_specs(config), config.state) as learners:
+    config, state = ControllerConfig(), StateConfig(dir=str(tmp_path))
+    with open_learners(agent_specs(config), state) as learners:
         assert learners.next_episode == 0
         learners.approach.observe(0, 1, 0.0, 1, False)
         learners.episode_started(6)
-    with open_learners(agent_specs(config), config.state) as learners:
+    with open_learners(agent_specs(config), state) as learners:
         assert learners.next_episode == 7
         assert "approach 1 steps / 0 episodes" in learners.describe()
     with open_learners(agent_specs(config), None) as learners:
         assert (learners.next_episode, learners.describe()) == (0, "learning in memory")
     (tmp_path / COUNTER_NAME).write_text("[]")
     with pytest.raises(StateError, match="not an episode counter"), \
-            open_learners(agent_specs(config), config.state):
+            open_learners(agent_specs(config), state):
         pass
     other = msgspec.structs.replace(config, approach=LearnerConfig("qlearning"))
     (tmp_path / COUNTER_NAME).unlink()
     with pytest.raises(StateError, match="holds the experience of learner"), \
-            open_learners(agent_specs(other), other.state):
+            open_learners(agent_specs(other), state):
         pass
 
 
