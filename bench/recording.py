@@ -30,11 +30,13 @@ from pathlib import Path
 
 import msgspec
 
-from controller.learning import make_agent
+from controller.config import ControllerConfig
+from controller.learners import LearnerConfig, agent_specs, open_learners
+from controller.node import make_task
 from controller.recording import task_recording
 from controller.results import ControllerResult
 from controller.runlog import RunLogWriter
-from controller.task import BoxPushTask, Discretiser, EpisodeEnd, TaskConfig, Transition
+from controller.task import EpisodeEnd, TaskConfig, Transition
 from interfaces.messages import EpisodeStart
 from interfaces.options import refuse, writable_dir
 from interfaces.recording import APP_ID, Recording, init, new_recording_id
@@ -69,47 +71,48 @@ def lockstep_run(
 ) -> LockstepRun:
     """The task in one process, stepping the world once per control tick, recording to
     ``rec`` (closed at the end: the time to flush is part of the run's wall time) and to
-    ``runlog`` when given (left open: its caller closes it)."""
-    discretiser = Discretiser()
-    approach = make_agent("sspql", discretiser.n_states, 4, seed=seed,
-                          goal_states=discretiser.approach_goal_states())
-    turn = make_agent("sspql", 24, 4, seed=seed + 1, goal_states=discretiser.turn_goal_states())
-    task = BoxPushTask(approach, turn, config=task_config)
-    world = World(seed=seed)
-    sonar, camera = SonarRing(seed=seed + 2), Camera(seed=seed + 3)
-    sim = SimRecorder(rec, world.config)
-    hooks = task_recording(rec, task, sonar_angles=sonar.geometry.angles, runlog=runlog)
-    hooks.on_geometry(sonar.geometry)
-    run = LockstepRun(ticks, [], [])
+    ``runlog`` when given (left open: its caller closes it). The task and its learners are
+    the robot's (:func:`controller.node.make_task` over the default :class:`ControllerConfig`,
+    learners seeded ``seed`` and ``seed + 1``)."""
+    config = ControllerConfig(approach=LearnerConfig(seed=seed), turn=LearnerConfig(seed=seed + 1),
+                              task=task_config or TaskConfig())
+    with open_learners(agent_specs(config), None) as learners:  # the robot's, in memory
+        task = make_task(config, learners, None)
+        world = World(seed=seed)
+        sonar, camera = SonarRing(seed=seed + 2), Camera(seed=seed + 3)
+        sim = SimRecorder(rec, world.config)
+        hooks = task_recording(rec, task, sonar_angles=sonar.geometry.angles, runlog=runlog)
+        hooks.on_geometry(sonar.geometry)
+        run = LockstepRun(ticks, [], [])
 
-    def on_step(transition: Transition) -> None:
-        run.steps.append(transition)
-        hooks.on_step(transition)
+        def on_step(transition: Transition) -> None:
+            run.steps.append(transition)
+            hooks.on_step(transition)
 
-    def on_episode(end: EpisodeEnd) -> None:
-        run.ends.append(end)
-        hooks.on_episode(end)
+        def on_episode(end: EpisodeEnd) -> None:
+            run.ends.append(end)
+            hooks.on_episode(end)
 
-    task.on_step, task.on_episode = on_step, on_episode
-    dt = world.config.dt
-    started = time.perf_counter()
-    for tick in range(ticks):
-        if tick % episode_ticks == 0:
-            episode = tick // episode_ticks
-            name = "ab"[episode % 2]
-            scenario = SCENARIOS[name]
-            world.reset(robot=scenario.robot, box=scenario.box, goal=scenario.goal)
-            task.reset()
-            sim.on_episode(EpisodeStart(episode, name, tick, False, tick * dt))
-        stamp = {"tick": tick, "stamp": tick * dt}  # run-wide time, as the base publishes
-        odom = msgspec.structs.replace(world.odometry(), **stamp)
-        scan = msgspec.structs.replace(sonar.scan(world), **stamp)
-        blobs = msgspec.structs.replace(camera.observe(world), **stamp)
-        sim.on_tick(world, scan, blobs)
-        command = task.tick(odom, blobs, scan)
-        hooks.tick(odom, blobs, scan, msgspec.structs.replace(command, **stamp))
-        world.step(command.linear, command.angular)
-    rec.close()
+        task.on_step, task.on_episode = on_step, on_episode
+        dt = world.config.dt
+        started = time.perf_counter()
+        for tick in range(ticks):
+            if tick % episode_ticks == 0:
+                episode = tick // episode_ticks
+                name = "ab"[episode % 2]
+                scenario = SCENARIOS[name]
+                world.reset(robot=scenario.robot, box=scenario.box, goal=scenario.goal)
+                task.reset()
+                sim.on_episode(EpisodeStart(episode, name, tick, False, tick * dt))
+            stamp = {"tick": tick, "stamp": tick * dt}  # run-wide time, as the base publishes
+            odom = msgspec.structs.replace(world.odometry(), **stamp)
+            scan = msgspec.structs.replace(sonar.scan(world), **stamp)
+            blobs = msgspec.structs.replace(camera.observe(world), **stamp)
+            sim.on_tick(world, scan, blobs)
+            command = task.tick(odom, blobs, scan)
+            hooks.tick(odom, blobs, scan, msgspec.structs.replace(command, **stamp))
+            world.step(command.linear, command.angular)
+        rec.close()
     run.wall_s = time.perf_counter() - started
     return run
 

@@ -21,22 +21,19 @@ import json
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import TYPE_CHECKING, Any, Union
 
 import msgspec
 
 from controller.durable import AgentSpec, DirectoryLock, DurableLearner, StateError
 from controller.learning import learner_config
 from controller.learning.state import write_atomic
-from controller.task.agents import task_params
+from controller.task.agents import LEARNED_SUBTASKS, LearnedSubtask, agent_spec, task_params
 from controller.task.behaviour import Agent
-from controller.task.discretiser import N_TURN_STATES, Discretiser, DiscretiserConfig
-from controller.task.primitives import Primitive
+from controller.task.discretiser import Discretiser
 
-LearnedSubtask = Literal["approach", "turn"]
-
-LEARNED_SUBTASKS: tuple[LearnedSubtask, ...] = ("approach", "turn")
-"""The learned sub-tasks, each with its own learner (and directory when durable)."""
+if TYPE_CHECKING:  # controller.config imports this module's configuration structs
+    from controller.config import ControllerConfig
 
 COUNTER_NAME = "controller.json"
 """The episode counter's file name inside the state directory."""
@@ -85,21 +82,16 @@ class StateConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             )
 
 
-def agent_spec(
-    subtask: LearnedSubtask, learner: LearnerConfig, discretiser: DiscretiserConfig
-) -> AgentSpec:
-    """The learner of ``subtask``: ``learner`` (with the task's parameters under its own) over
-    the sub-task's states and goals (approach: every state of the discretiser, goals region
-    "A"; turn: the 24 states of "A", goals facing the goal)."""
-    if subtask == "approach":
-        states = Discretiser(discretiser)
-        n_states, goals = states.n_states, states.approach_goal_states()
-    elif subtask == "turn":
-        n_states, goals = N_TURN_STATES, Discretiser.turn_goal_states()
-    else:
-        raise ValueError(f"subtask must be one of {LEARNED_SUBTASKS}, got {subtask!r}")
-    return AgentSpec(learner.name, n_states, len(Primitive), seed=learner.seed,
-                     goal_states=goals, params=learner.effective_params())
+def agent_specs(config: ControllerConfig) -> dict[LearnedSubtask, AgentSpec]:
+    """The learner of each learned sub-task of ``config`` (:func:`controller.task.agents.
+    agent_spec`, the one way every runner builds them), over its discretiser's states."""
+    discretiser = Discretiser(config.discretiser)
+    specs = {}
+    for subtask in LEARNED_SUBTASKS:
+        learner: LearnerConfig = getattr(config, subtask)
+        specs[subtask] = agent_spec(subtask, learner.name, seed=learner.seed,
+                                    discretiser=discretiser, **learner.params)
+    return specs
 
 
 @dataclass(slots=True)

@@ -48,14 +48,7 @@ import msgspec
 from controller import outcomes
 from controller.answer_first import answer_first
 from controller.config import ControllerConfig, Wiring, sensor_subscriptions
-from controller.durable import AgentSpec
-from controller.learners import (
-    LEARNED_SUBTASKS,
-    LearnedSubtask,
-    TaskLearners,
-    agent_spec,
-    open_learners,
-)
+from controller.learners import TaskLearners, agent_specs, open_learners
 from controller.results import ControllerResult, EpisodeCounts, EpisodeRecord
 from controller.task import (
     BoxPushTask,
@@ -121,14 +114,6 @@ class TaskObserver(Protocol):
     def on_geometry(self, geometry: SonarGeometry) -> None: ...
 
     def on_result(self, record: EpisodeRecord) -> None: ...
-
-
-def agent_specs(config: ControllerConfig) -> dict[LearnedSubtask, AgentSpec]:
-    """The learner of each learned sub-task, over the states of ``config.discretiser``."""
-    return {
-        subtask: agent_spec(subtask, getattr(config, subtask), config.discretiser)
-        for subtask in LEARNED_SUBTASKS
-    }
 
 
 def make_task(

@@ -57,6 +57,7 @@ from controller.answer_first import unwrap
 from controller.durable import DurableLearner
 from controller.results import EpisodeRecord
 from controller.runlog import RunLogWriter, RunRecorder, moments
+from controller.task.agents import LEARNED_SUBTASKS
 from controller.task.behaviour import BoxPushTask, EpisodeEnd, Subtask, Transition
 from controller.task.discretiser import N_HEADINGS, N_SECTORS, REGION_A_SECTORS, Discretiser
 from controller.task.primitives import Primitive
@@ -66,8 +67,6 @@ from interfaces.recording import Recording, Stamp, planar, yaw_quaternions
 ACTION_NAMES = [primitive.name.lower() for primitive in Primitive]
 """Series names of the per-action plots, in action-id order."""
 
-LEARNED = (Subtask.APPROACH, Subtask.TURN)
-"""The learned sub-tasks, in the order of the ``learning/episode_steps`` series."""
 
 ODOMETRY_COLOUR = (40, 110, 230)
 OBJECT_COLOURS = {"box": (230, 120, 20), "goal": (40, 180, 60)}
@@ -402,9 +401,9 @@ class ControllerRecorder:
         static("learning/plan", rr.LineStrips3D.from_fields(radii=0.01, colors=PLAN_COLOUR))
         for path in ("learning/q", "learning/vssp"):
             static(path, rr.SeriesLines(names=ACTION_NAMES))
-        static("learning/episode_steps", rr.SeriesLines(names=[str(s) for s in LEARNED]))
-        for subtask in LEARNED:
-            name, colour = str(subtask), STEPS_COLOURS[str(subtask)]
+        static("learning/episode_steps", rr.SeriesLines(names=list(LEARNED_SUBTASKS)))
+        for name in LEARNED_SUBTASKS:
+            colour = STEPS_COLOURS[name]
             static(f"learning/steps/{name}", rr.SeriesLines(names=name, colors=colour),
                    rr.SeriesPoints(names=name, colors=colour, marker_sizes=3.0))
         static("world/cmd_vel", rr.SeriesLines(names=["linear (m/s)", "angular (rad/s)"]))
@@ -713,7 +712,7 @@ class TaskRecording:
         """The latest tick's stamp: what node-level events (geometry, results) are stamped
         with."""
         self._episode = task.episode
-        self._episode_steps = dict.fromkeys(LEARNED, 0)
+        self._episode_steps: dict[str, int] = dict.fromkeys(LEARNED_SUBTASKS, 0)
 
     def on_step(self, transition: Transition) -> None:
         """Queue a finished learning step (recorded at the next :meth:`tick`)."""
@@ -763,8 +762,8 @@ class TaskRecording:
         recorder, task = self.recorder, self.task
         recorder.transition(at, str(t.subtask), t.s, t.a, t.r, t.s_next, t.terminated)
         if task.episode != self._episode:
-            self._episode, self._episode_steps = task.episode, dict.fromkeys(LEARNED, 0)
-        self._episode_steps[t.subtask] += 1
+            self._episode, self._episode_steps = task.episode, dict.fromkeys(LEARNED_SUBTASKS, 0)
+        self._episode_steps[str(t.subtask)] += 1
         recorder.episode_steps(at, *self._episode_steps.values())
         perception = task.perception
         if task.state >= 0 and perception.box is not None and perception.goal is not None:

@@ -10,13 +10,12 @@ from collections import Counter
 
 import msgspec
 
+from controller.task.agents import LEARNED_SUBTASKS
 from controller.task.behaviour import Subtask
 
 SUBTASKS = (Subtask.SEARCH, Subtask.APPROACH, Subtask.TURN, Subtask.PUSH)
 """The sub-tasks an episode's counts are reported for, in order."""
 
-LEARNED = frozenset({Subtask.APPROACH, Subtask.TURN})
-"""The sub-tasks whose steps are learning steps (search and push are counted in ticks)."""
 
 
 class EpisodeRecord(msgspec.Struct, frozen=True):
@@ -52,7 +51,7 @@ class EpisodeCounts:
             scenario=self.scenario,
             outcome=outcome,
             success=success,
-            steps={str(s): self.steps[str(s)] for s in SUBTASKS if s in LEARNED},
+            steps={str(s): self.steps[str(s)] for s in SUBTASKS if s in LEARNED_SUBTASKS},
             ticks={str(s): self.ticks[str(s)] for s in SUBTASKS},
             wall_s=now - self.started,
         )

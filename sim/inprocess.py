@@ -25,8 +25,8 @@ from typing import Any
 import msgspec
 
 from controller.config import ControllerConfig
-from controller.learners import LearnerConfig, open_learners
-from controller.node import agent_specs, make_task
+from controller.learners import LearnerConfig, agent_specs, open_learners
+from controller.node import make_task
 from controller.outcomes import BELIEVED, GOAL, LIMIT
 from controller.task import EpisodeEnd, PushRule, Subtask, presets
 from controller.task.presets import TASKS, without

@@ -48,10 +48,11 @@ import numpy as np
 from controller import outcomes
 from controller.durable import DirectoryLock, StateError
 from controller.learners import LearnerConfig
-from controller.results import LEARNED, SUBTASKS, ControllerResult, EpisodeRecord
+from controller.results import SUBTASKS, ControllerResult, EpisodeRecord
 from controller.ros2.export import MCAP_FILE
 from controller.runlog import RUNLOG_FILE
 from controller.task import presets
+from controller.task.agents import LEARNED_SUBTASKS as LEARNED
 from interfaces.node import Shutdown
 from interfaces.options import (
     check_at_least,

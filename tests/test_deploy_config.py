@@ -15,7 +15,7 @@ import msgspec
 import pytest
 from conftest import ROOT
 
-from controller.node import agent_specs
+from controller.learners import agent_specs
 from controller.task import SSPQL_PARAMS, GuardConfig, PerceptionConfig, task_params
 from controller.task.discretiser import N_TURN_STATES, Discretiser
 from drivers.can_base import CanBaseConfig, LimitsConfig

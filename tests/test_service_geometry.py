@@ -13,8 +13,8 @@ import pytest
 from service_support import node_pair
 
 from controller.config import ControllerConfig, Wiring
-from controller.learners import open_learners
-from controller.node import Controller, agent_specs, fetch_sonar_geometry, make_task
+from controller.learners import agent_specs, open_learners
+from controller.node import Controller, fetch_sonar_geometry, make_task
 from controller.task import GuardConfig
 from interfaces.messages import SonarGeometry
 from interfaces.node import Node

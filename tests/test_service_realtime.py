@@ -11,8 +11,8 @@ import pytest
 from service_support import node_pair
 
 from controller.config import ControllerConfig, Wiring
-from controller.learners import open_learners
-from controller.node import Controller, agent_specs, make_task
+from controller.learners import agent_specs, open_learners
+from controller.node import Controller, make_task
 from interfaces.messages import CmdVel, Message
 from interfaces.node import Node, Presence, Received
 from sim.sensors import Camera, SonarRing, default_sonar_geometry

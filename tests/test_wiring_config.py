@@ -16,8 +16,13 @@ from conftest import ROOT
 from controller.cli import ControllerSetup, parse_args
 from controller.config import ControllerConfig
 from controller.durable import StateError
-from controller.learners import COUNTER_NAME, LearnerConfig, StateConfig, open_learners
-from controller.node import agent_specs
+from controller.learners import (
+    COUNTER_NAME,
+    LearnerConfig,
+    StateConfig,
+    agent_specs,
+    open_learners,
+)
 from drivers.camera import CameraDriverConfig
 from drivers.runner import apply_overrides, driver_arguments, load_setup
 from interfaces.notify import Notifier

@@ -1,13 +1,22 @@
-"""The two learners of the task (``approach``: 432 states, ``turn``: 24), made one way for
-every runner (in-process, the controller node, the paper bench)."""
+"""The two learned sub-tasks of the task (``approach``: 432 states, ``turn``: 24) and their
+learners, made one way for every runner (in-process, the controller node, the benchmarks):
+:func:`agent_spec` says what to build, :meth:`~controller.durable.AgentSpec.build` builds it
+(a durable learner is restored from the same spec)."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
-from controller.learning import Agent, make_agent
+from controller.durable import AgentSpec
+from controller.learning import Agent
 from controller.task.discretiser import N_TURN_STATES, Discretiser
 from controller.task.primitives import Primitive
+
+LearnedSubtask = Literal["approach", "turn"]
+
+LEARNED_SUBTASKS: tuple[LearnedSubtask, ...] = ("approach", "turn")
+"""The learned sub-tasks, in order, each with its own learner (and directory when durable);
+the other sub-tasks (search, push) are rules, counted in ticks rather than learning steps."""
 
 PAPER_PARAMS: dict[str, Any] = {"gamma": 0.8, "alpha": 0.8, "epsilon": 0.1}
 """The paper's Q-function parameters (Sec. IV-D), for every learner."""
@@ -31,28 +40,36 @@ def task_params(learner: str, **overrides: Any) -> dict[str, Any]:
     return params
 
 
+def agent_spec(
+    subtask: LearnedSubtask,
+    learner: str,
+    *,
+    seed: int,
+    discretiser: Discretiser | None = None,
+    **params: Any,
+) -> AgentSpec:
+    """The learner ``learner`` of ``subtask`` with the task's parameters (``params`` over
+    them, :func:`task_params`) over the sub-task's states and goals: approach, every state of
+    ``discretiser`` (default: the robot's), goals region "A"; turn, the 24 states of "A",
+    goals facing the goal."""
+    if subtask == "approach":
+        states = discretiser or Discretiser()
+        n_states, goals = states.n_states, states.approach_goal_states()
+    elif subtask == "turn":
+        n_states, goals = N_TURN_STATES, Discretiser.turn_goal_states()
+    else:
+        raise ValueError(f"subtask must be one of {LEARNED_SUBTASKS}, got {subtask!r}")
+    return AgentSpec(learner, n_states, len(Primitive), seed=seed, goal_states=goals,
+                     params=task_params(learner, **params))
+
+
 def make_approach_agent(
     learner: str, *, seed: int, discretiser: Discretiser | None = None, **params: Any
 ) -> Agent:
-    """A learner for ``approach``: one state per id of the discretiser, goals region "A"."""
-    discretiser = discretiser or Discretiser()
-    return make_agent(
-        learner,
-        discretiser.n_states,
-        len(Primitive),
-        seed=seed,
-        goal_states=discretiser.approach_goal_states(),
-        **task_params(learner, **params),
-    )
+    """A fresh learner for ``approach`` (:func:`agent_spec`)."""
+    return agent_spec("approach", learner, seed=seed, discretiser=discretiser, **params).build()
 
 
 def make_turn_agent(learner: str, *, seed: int, **params: Any) -> Agent:
-    """A learner for ``turn``: the 24 states of region "A", goals facing the goal."""
-    return make_agent(
-        learner,
-        N_TURN_STATES,
-        len(Primitive),
-        seed=seed,
-        goal_states=Discretiser.turn_goal_states(),
-        **task_params(learner, **params),
-    )
+    """A fresh learner for ``turn`` (:func:`agent_spec`)."""
+    return agent_spec("turn", learner, seed=seed, **params).build()
