@@ -23,8 +23,7 @@ from controller.recording import task_recording
 from controller.runlog import add_arguments as add_runlog_arguments
 from controller.runlog import from_arguments as open_runlog
 from controller.task import presets
-from interfaces.node import NodeHooks, configure_logging, write_result
-from interfaces.notify import Notifier
+from interfaces.node import configure_logging, supervised, write_result
 from interfaces.options import refuse, writable_dir, writable_parent
 from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.recording import from_arguments as open_recording
@@ -147,22 +146,17 @@ def main(
     except ValueError as error:
         return refuse("sspql controller", error)
     configure_logging(setup.log_level)
-    notifier = Notifier.from_environment()
-    hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
-    with notifier, open_recording(args) as recording, open_runlog(args) as runlog:
+    with open_recording(args) as recording, open_runlog(args) as runlog, \
+            supervised() as hooks:
         observer = None
         if recording.enabled or runlog is not None:
             observer = functools.partial(task_recording, recording, runlog=runlog)
         try:
-            result = run_controller(
-                setup.config, setup.wiring, setup.zenoh, hooks=hooks, status=notifier.status,
-                observer=observer,
-            )
+            result = run_controller(setup.config, setup.wiring, setup.zenoh, hooks=hooks,
+                                    observer=observer)
         except (StateError, JournalError) as error:  # the learned state cannot be used
             print(f"sspql controller: {error}", file=sys.stderr)
             return 1
-        finally:
-            notifier.stopping()
     if args.result:
         write_result(args.result, result)
     return 0

@@ -85,12 +85,9 @@ from interfaces.node import (
     Received,
     Timings,
     open_node,
+    serve,
 )
-from interfaces.notify import reporting
 from interfaces.session import ZenohConfig
-
-POLL_S = 0.05
-"""Longest wait for an event, so staleness, stop requests and watchdog kicks are never late."""
 
 CHECK_PERIOD_S = 0.02
 """How often staleness and liveliness are looked at (well under any staleness limit)."""
@@ -511,7 +508,18 @@ class Controller:
         episode = self.episode.number if self.episode else self.next_episode
         return f"{self.phase} episode {episode} {self.task.subtask}"
 
-    def shutdown(self) -> None:
+    @property
+    def finished(self) -> bool:
+        """Every episode asked for is done."""
+        return self.phase == "finished"
+
+    def work(self, now: float) -> float:
+        """The periodic checks (:meth:`check`); then events are awaited as long as the loop
+        allows."""
+        self.check(now)
+        return math.inf
+
+    def close(self, now: float) -> None:
         """Exit path: motors stopped first, then the state says so."""
         self._stop_motors()
         self.paused, self.reason = True, "shutdown"
@@ -554,7 +562,6 @@ def run_controller(
     zenoh: ZenohConfig,
     *,
     hooks: NodeHooks | None = None,
-    status: Callable[[str], None] | None = None,
     observer: Callable[[BoxPushTask], TaskObserver] | None = None,
     stop: threading.Event | None = None,
 ) -> ControllerResult:
@@ -562,11 +569,10 @@ def run_controller(
 
     The learners are restored (``wiring.state``) and the sonar geometry asked for
     (:func:`fetch_sonar_geometry`) first, so ``hooks.ready`` means "restored, guarded, declared
-    and listening"; ``status`` gets the node's state line (about once a second);
+    and listening" (:func:`interfaces.node.serve` runs the loop);
     ``observer`` builds a recorder for the task (called once the task exists). On the way out
     the motors are stopped, the session closed, then the durable learners snapshotted.
     """
-    hooks = hooks or NodeHooks()
     keys = Keys(wiring.robot)
     started = time.monotonic()
     with (
@@ -584,21 +590,8 @@ def run_controller(
             node.subscribe(key, kind)
         node.subscribe(keys.faults, Fault)
         node.watch_liveliness()
-        hooks.notify_ready()
         cpu = time.process_time()
-        describe = reporting(lambda: controller.state, status)
-        try:
-            while not node.stopping and controller.phase != "finished":
-                hooks.kick()
-                event = node.next_event(POLL_S)
-                now = time.monotonic()
-                if event is not None:
-                    controller.handle(event, now)
-                controller.check(now)
-                node.report(describe, now)
-        finally:
-            controller.shutdown()
-            node.report(lambda: "stopped", time.monotonic(), force=True)
+        serve(node, controller, hooks)
         return ControllerResult(
             episodes=controller.records,
             dropped=node.drops.snapshot(),

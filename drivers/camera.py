@@ -35,7 +35,7 @@ from drivers.runner import (
     driver_arguments,
     load_setup,
     resolve_path,
-    serve,
+    serve_driver,
 )
 from interfaces.camera_model import ObjectShape, column_bearing, range_from_size
 from interfaces.keys import Keys
@@ -357,4 +357,4 @@ def main(argv: list[str]) -> int:
         parser.error(str(error))
     section: CameraDriverConfig = setup.section
     config = section.resolved(setup.base_dir)
-    return serve(lambda keys: CameraDriver(config, keys), setup, NAME)
+    return serve_driver(lambda keys: CameraDriver(config, keys), setup, NAME)

@@ -65,7 +65,7 @@ from drivers.runner import (
     driver_arguments,
     load_setup,
     resolve_path,
-    serve,
+    serve_driver,
 )
 from drivers.slcan import SlcanBus
 from interfaces.keys import Keys
@@ -733,4 +733,4 @@ def main(argv: list[str]) -> int:
         parser.error(str(error))
     section: CanBaseConfig = setup.section
     config = section.resolved(setup.base_dir)
-    return serve(lambda keys: CanBaseDriver(config, keys), setup, NAME)
+    return serve_driver(lambda keys: CanBaseDriver(config, keys), setup, NAME)

@@ -1,16 +1,17 @@
 """The loop every driver node runs: Zenoh node + lifecycle + the driver's read/write cycle.
 
-:func:`run_driver` opens the node (liveliness token, validated inputs, status, signals),
-brings the component through configure and activate, then alternates the component's
-``cycle`` (device I/O, publishing) with the node's events (commands) until a stop is
-requested. A transition or cycle that raises sends the lifecycle to ``error``: the
-component's ``on_error`` makes the device safe, and the loop configures it again after
-``retry_s`` (an unplugged adapter comes back by itself). On the way out the lifecycle is shut
-down (motors idle, device closed) before the session closes.
+:func:`run_driver` opens the node (liveliness token, validated inputs, status, signals) and
+serves it with the nodes' loop (:func:`interfaces.node.serve`): it brings the component
+through configure and activate, then alternates the component's ``cycle`` (device I/O,
+publishing) with the node's events (commands) until a stop is requested. A transition or
+cycle that raises sends the lifecycle to ``error``: the component's ``on_error`` makes the
+device safe, and the loop configures it again after ``retry_s`` (an unplugged adapter comes
+back by itself). On the way out the lifecycle is shut down (motors idle, device closed)
+before the session closes.
 
-:func:`serve` is the tail of every driver's ``main``: the same loop under systemd's notify
-protocol (READY once the node is declared, WATCHDOG from the loop, STATUS with the node's
-state line, STOPPING on the way out). :func:`load_setup` reads a driver's part of a
+:func:`serve_driver` is the tail of every driver's ``main``: the same loop under systemd's
+notify protocol (READY once the node is declared, WATCHDOG from the loop, STATUS with the
+node's state line, STOPPING on the way out). :func:`load_setup` reads a driver's part of a
 deployment file the way :mod:`sspql.config` reads the whole (drivers may not import it).
 """
 
@@ -20,7 +21,6 @@ import argparse
 import logging
 import os
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,8 +30,16 @@ import msgspec
 
 from drivers.lifecycle import Component, Lifecycle, State
 from interfaces.keys import Keys
-from interfaces.node import Event, Node, NodeHooks, configure_logging, open_node
-from interfaces.notify import Notifier, reporting
+from interfaces.node import (
+    POLL_S,
+    Event,
+    Node,
+    NodeHooks,
+    configure_logging,
+    open_node,
+    serve,
+    supervised,
+)
 from interfaces.session import (
     DEFAULT_PORT,
     ZenohConfig,
@@ -42,10 +50,6 @@ from interfaces.session import (
 )
 
 log = logging.getLogger(__name__)
-
-POLL_S = 0.05
-"""Longest wait for an event while nothing else is due."""
-
 
 class DriverComponent(Component, Protocol):
     """A driver the runner can run: lifecycle callbacks plus the node-facing parts."""
@@ -63,6 +67,50 @@ class DriverComponent(Component, Protocol):
         """A one-line summary of counters for the node's status."""
 
 
+class _Driver:
+    """A driver component and its lifecycle as the nodes' loop serves them: configure and
+    activate (again ``retry_s`` after a failure), then the component's cycle."""
+
+    def __init__(self, component: DriverComponent, node: Node, name: str, retry_s: float) -> None:
+        self.component = component
+        self.node = node
+        self.lifecycle = Lifecycle(component, name)
+        self.retry_s = retry_s
+        self.next_attempt = 0.0
+
+    @property
+    def finished(self) -> bool:
+        return self.lifecycle.state is State.FINALIZED
+
+    @property
+    def state(self) -> str:
+        return f"{self.lifecycle.state.value}; {self.component.status()}"
+
+    def work(self, now: float) -> float:
+        """Bring the component up when an attempt is due, or run its cycle while active; how
+        long the loop may wait for events."""
+        lifecycle = self.lifecycle
+        if lifecycle.state is State.UNCONFIGURED and now >= self.next_attempt:
+            try:
+                lifecycle.configure()
+                lifecycle.activate()
+            except Exception:  # the lifecycle logged it and made the device safe
+                self.next_attempt = now + self.retry_s
+        elif lifecycle.state is State.ACTIVE:
+            try:
+                return self.component.cycle(self.node, now)
+            except Exception as error:
+                lifecycle.fail(error)
+                self.next_attempt = now + self.retry_s
+        return POLL_S
+
+    def handle(self, event: Event, now: float) -> None:
+        self.component.handle(event, now)
+
+    def close(self, now: float) -> None:
+        self.lifecycle.shutdown()
+
+
 def run_driver(
     component: DriverComponent,
     zenoh: ZenohConfig,
@@ -71,59 +119,27 @@ def run_driver(
     *,
     stop: threading.Event | None = None,
     hooks: NodeHooks | None = None,
-    status: Callable[[str], None] | None = None,
     retry_s: float = 1.0,
 ) -> State:
     """Run ``component`` as node ``name`` until SIGINT/SIGTERM or ``stop``; the final state.
 
-    ``status`` gets the node's state line (lifecycle state and counters, about once a second).
+    :func:`interfaces.node.serve` runs the loop; the node's state line is the lifecycle state
+    and the component's counters.
     """
-    hooks = hooks or NodeHooks()
     with open_node(zenoh, keys, name, stop=stop) as node:
-        lifecycle = Lifecycle(component, name)
+        driver = _Driver(component, node, name, retry_s)
         component.declare(node)
-        hooks.notify_ready()
-        describe = reporting(lambda: f"{lifecycle.state.value}; {component.status()}", status)
-        next_attempt = 0.0
-        try:
-            while not node.stopping and lifecycle.state is not State.FINALIZED:
-                hooks.kick()
-                now = time.monotonic()
-                wait = POLL_S
-                if lifecycle.state is State.UNCONFIGURED and now >= next_attempt:
-                    try:
-                        lifecycle.configure()
-                        lifecycle.activate()
-                    except Exception:  # the lifecycle logged it and made the device safe
-                        next_attempt = now + retry_s
-                elif lifecycle.state is State.ACTIVE:
-                    try:
-                        wait = component.cycle(node, now)
-                    except Exception as error:
-                        lifecycle.fail(error)
-                        next_attempt = now + retry_s
-                event = node.next_event(max(0.0, min(wait, POLL_S)))
-                if event is not None:
-                    component.handle(event, time.monotonic())
-                node.report(describe, now)
-        finally:
-            lifecycle.shutdown()
-            node.report(lambda: f"stopped; {component.status()}", time.monotonic(), force=True)
-        return lifecycle.state
+        serve(node, driver, hooks)
+        return driver.lifecycle.state
 
 
-def serve(make: Callable[[Keys], DriverComponent], setup: DriverSetup, name: str) -> int:
+def serve_driver(make: Callable[[Keys], DriverComponent], setup: DriverSetup, name: str) -> int:
     """Run the driver ``make`` builds (for the setup's robot) as node ``name``, under
     systemd's notify protocol when systemd started it; the process's exit code."""
     configure_logging(setup.log_level)
     keys = Keys(setup.robot)
-    notifier = Notifier.from_environment()
-    hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
-    with notifier:
-        try:
-            run_driver(make(keys), setup.zenoh, keys, name, hooks=hooks, status=notifier.status)
-        finally:
-            notifier.stopping()
+    with supervised() as hooks:
+        run_driver(make(keys), setup.zenoh, keys, name, hooks=hooks)
     return 0
 
 

@@ -39,7 +39,7 @@ from drivers.runner import (
     driver_arguments,
     load_setup,
     resolve_path,
-    serve,
+    serve_driver,
 )
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, SonarGeometry, SonarScan
@@ -408,4 +408,4 @@ def main(argv: list[str]) -> int:
         parser.error(str(error))
     section: SonarDriverConfig = setup.section
     config = section.resolved(setup.base_dir)
-    return serve(lambda keys: SonarDriver(config, keys), setup, NAME)
+    return serve_driver(lambda keys: SonarDriver(config, keys), setup, NAME)

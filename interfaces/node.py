@@ -36,7 +36,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Generic, TypeVar
+from typing import Generic, Protocol, TypeVar
 
 import msgspec
 import zenoh
@@ -44,6 +44,7 @@ import zenoh
 from interfaces.codec import MAX_PAYLOAD_BYTES, MessageError, decode, encode
 from interfaces.keys import Keys, check_name
 from interfaces.messages import Message, NodeStatus
+from interfaces.notify import Notifier, reporting
 from interfaces.runs import write_atomically
 from interfaces.session import ZenohConfig, open_session
 
@@ -64,6 +65,10 @@ TIMINGS_KEPT = 100_000
 
 OVERFLOW = "inbox overflow"
 """Reason logged for samples dropped because the loop fell behind."""
+
+POLL_S = 0.05
+"""Longest wait of a node's loop for an event, so staleness, stop requests and watchdog kicks
+are never late."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -236,11 +241,13 @@ class Shutdown:
 
 @dataclass(frozen=True, slots=True)
 class NodeHooks:
-    """Optional callbacks for a supervisor (e.g. systemd notify): ``ready`` once the node is
-    declared and serving, ``watchdog`` on every loop iteration (at least every poll period)."""
+    """Optional callbacks for a supervisor (e.g. systemd notify, :func:`supervised`):
+    ``ready`` once the node is declared and serving, ``watchdog`` on every loop iteration (at
+    least every poll period), ``status`` with the node's state line (about once a second)."""
 
     ready: Callable[[], None] | None = None
     watchdog: Callable[[], None] | None = None
+    status: Callable[[str], None] | None = None
 
     def notify_ready(self) -> None:
         """Call ``ready`` if given."""
@@ -515,6 +522,70 @@ def open_node(
             node.close()
             if node.drops.counts:
                 node.log.warning("malformed samples dropped, per key: %s", node.drops.snapshot())
+
+
+class Served(Protocol):
+    """A node's logic as :func:`serve` runs it between its inbox and its loop: no loop of its
+    own, no sleeping. Times are monotonic seconds."""
+
+    @property
+    def finished(self) -> bool:
+        """True once the node has nothing more to do (the loop ends)."""
+        ...
+
+    @property
+    def state(self) -> str:
+        """A one-line state for the node's status."""
+        ...
+
+    def work(self, now: float) -> float:
+        """Do what is due at ``now``; how long the loop may then wait for an event (s)."""
+        ...
+
+    def handle(self, event: Event, now: float) -> None:
+        """Act on one validated event of the node's inbox."""
+        ...
+
+    def close(self, now: float) -> None:
+        """The exit path (motors stopped, device safe), also after an error."""
+        ...
+
+
+def serve(node: Node, served: Served, hooks: NodeHooks | None = None) -> None:
+    """The loop of every node: run ``served`` on ``node`` until it is finished or a stop is
+    requested (SIGINT/SIGTERM, the caller's ``stop``).
+
+    ``hooks.ready`` first (the caller has declared everything), then per iteration: the
+    watchdog kick, the due work, the wait for one event (at most :data:`POLL_S`) and its
+    handling, the node's status (with ``hooks.status``). On the way out ``served.close``, then
+    a last status, ``stopped``."""
+    hooks = hooks or NodeHooks()
+    describe = reporting(lambda: served.state, hooks.status)
+    hooks.notify_ready()
+    try:
+        while not node.stopping and not served.finished:
+            hooks.kick()
+            now = time.monotonic()
+            wait = served.work(now)
+            event = node.next_event(max(0.0, min(wait, POLL_S)))
+            if event is not None:
+                served.handle(event, time.monotonic())
+            node.report(describe, now)
+    finally:
+        served.close(time.monotonic())
+        node.report(lambda: f"stopped; {served.state}", time.monotonic(), force=True)
+
+
+@contextlib.contextmanager
+def supervised() -> Iterator[NodeHooks]:
+    """The hooks of a node's process under systemd's notify protocol when systemd started it
+    (no-ops otherwise): READY once it serves, WATCHDOG from its loop, STATUS with its state
+    line; STOPPING once the block is left (the run over, or failed). For every ``main``."""
+    with Notifier.from_environment() as notifier:
+        try:
+            yield NodeHooks(ready=notifier.ready, watchdog=notifier.kick, status=notifier.status)
+        finally:
+            notifier.stopping()
 
 
 def configure_logging(level: str = "INFO") -> None:

@@ -28,7 +28,7 @@ import argparse
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, Literal, Protocol
 
 import msgspec
@@ -54,9 +54,10 @@ from interfaces.node import (
     Timings,
     configure_logging,
     open_node,
+    serve,
+    supervised,
     write_result,
 )
-from interfaces.notify import Notifier, reporting
 from interfaces.options import refuse, writable_parent
 from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.recording import from_arguments as open_recording
@@ -67,9 +68,6 @@ from sim.recording import SimRecorder
 from sim.scene import SceneConfig, scene
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import World, WorldConfig
-
-POLL_S = 0.05
-"""Longest wait for an event, so stop requests and watchdog kicks are never late."""
 
 SENT_KEPT = 100
 """Real time: ticks whose send time is kept to time their answers (5 s at 20 Hz)."""
@@ -129,7 +127,8 @@ class SimBaseResult(msgspec.Struct):
 
 
 class SimBase:
-    """World, sensors and safety of the base; the loop (:func:`run_sim_base`) feeds it events.
+    """World, sensors and safety of the base; the nodes' loop (:func:`interfaces.node.serve`,
+    from :func:`run_sim_base`) feeds it events.
 
     ``tick`` counts ticks over the whole run (it is never reset, so a command for a tick of an
     earlier episode can never match); published stamps are ``tick * dt``.
@@ -163,6 +162,8 @@ class SimBase:
         self._commanded_at: float | None = None
         self.max_command_gap = 0.0
         self.resend_due = math.inf
+        self._next_tick: float | None = None
+        """Real time: when the next world step is due (None: nothing published yet)."""
         self.start_episode(0)
 
     @property
@@ -287,7 +288,29 @@ class SimBase:
         halted = self.deadman.apply(time.monotonic()).halted
         return f"episode {self.episode} tick {self.tick}" + (f" halted: {halted}" if halted else "")
 
-    def halt(self, now: float) -> None:
+    @property
+    def finished(self) -> bool:
+        """Never: the base serves until it is stopped."""
+        return False
+
+    def work(self, now: float) -> float:
+        """The first tick's samples out (the first call), then what is due: lockstep, a
+        resend while the answer is late; real time, a world step every ``dt``. How long the
+        loop may wait for an event until the next is due."""
+        if self._next_tick is None:
+            self._next_tick = now
+            self.sense(now)
+        if self.lockstep:
+            if now >= self.resend_due:
+                self.resend(now)
+            return self.resend_due - now
+        if now >= self._next_tick:
+            self.step(now)
+            dt = self.config.world.dt
+            self._next_tick = max(self._next_tick + dt, now)  # after a stall, restart the rhythm
+        return self._next_tick - now
+
+    def close(self, now: float) -> None:
         """Exit path: hold zero velocity and tell listeners the base is at rest."""
         self.deadman.shutdown()
         self.node.publish(self.keys.odom, self.odometry(now))
@@ -298,14 +321,12 @@ def run_sim_base(
     zenoh: ZenohConfig,
     *,
     hooks: NodeHooks | None = None,
-    status: Callable[[str], None] | None = None,
     recorder: SimBaseRecorder | None = None,
     stop: threading.Event | None = None,
 ) -> SimBaseResult:
     """Run the simulated base until SIGINT/SIGTERM or ``stop``; returns what it did.
-
-    ``status`` gets the node's state line (episode and tick, about once a second)."""
-    hooks = hooks or NodeHooks()
+    :func:`interfaces.node.serve` runs the loop: the node's state line is the episode and
+    the tick."""
     keys = Keys(config.robot)
     started = time.monotonic()
     with open_node(zenoh, keys, config.name, stop=stop) as node:
@@ -314,14 +335,9 @@ def run_sim_base(
         node.subscribe(keys.estop, EStop)
         node.serve(keys.sim_reset, EpisodeRequest)
         node.serve_constant(keys.sonar_geometry, base.geometry)
-        hooks.notify_ready()
-        cpu = time.process_time()
         node.log.info("%s base %r up (%s)", config.mode, config.robot, zenoh_summary(zenoh))
-        try:
-            _loop(base, node, hooks, reporting(lambda: base.state, status))
-        finally:
-            base.halt(time.monotonic())
-            node.report(lambda: "stopped", time.monotonic(), force=True)
+        cpu = time.process_time()
+        serve(node, base, hooks)
         return SimBaseResult(
             ticks=base.tick,
             episodes=base.episodes_started,
@@ -331,28 +347,6 @@ def run_sim_base(
             max_command_gap_s=base.max_command_gap,
             cpu_s=time.process_time() - cpu,
         )
-
-
-def _loop(base: SimBase, node: Node, hooks: NodeHooks, describe: Callable[[], str]) -> None:
-    """The node's loop: events as they come; resends (lockstep) or the wall-clock tick."""
-    dt = base.config.world.dt
-    next_tick = time.monotonic()
-    base.sense(next_tick)
-    while not node.stopping:
-        hooks.kick()
-        now = time.monotonic()
-        due = base.resend_due if base.lockstep else next_tick
-        event = node.next_event(min(max(due - now, 0.0), POLL_S))
-        now = time.monotonic()
-        if event is not None:
-            base.handle(event, now)
-        if base.lockstep:
-            if now >= base.resend_due:
-                base.resend(now)
-        elif now >= next_tick:
-            base.step(now)
-            next_tick = max(next_tick + dt, now)  # after a stall, restart the rhythm
-        node.report(describe, now)
 
 
 def zenoh_summary(zenoh: ZenohConfig) -> str:
@@ -430,16 +424,9 @@ def main(
         except ValueError as error:
             return refuse("sspql sim-base", error)
     configure_logging(setup.log_level)
-    notifier = Notifier.from_environment()
-    hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
-    with notifier, open_recording(args) as recording:
+    with open_recording(args) as recording, supervised() as hooks:
         recorder = SimRecorder(recording, setup.config.world) if recording.enabled else None
-        try:
-            result = run_sim_base(
-                setup.config, setup.zenoh, hooks=hooks, status=notifier.status, recorder=recorder
-            )
-        finally:
-            notifier.stopping()
+        result = run_sim_base(setup.config, setup.zenoh, hooks=hooks, recorder=recorder)
     if args.result:
         write_result(args.result, result)
     return 0
