@@ -16,9 +16,11 @@ segmentation time, which the node reports in its status.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -31,9 +33,7 @@ from cv2.typing import MatLike
 from drivers.frames import FrameFileSource, FrameSource, Image, OpenCvSource
 from drivers.runner import (
     Device,
-    apply_overrides,
-    driver_arguments,
-    load_setup,
+    DriverSetup,
     resolve_path,
     serve_driver,
 )
@@ -347,14 +347,17 @@ class CameraDriver:
         )
 
 
-def main(argv: list[str]) -> int:
-    """``sspql driver camera [--config FILE] [options]``."""
-    parser = driver_arguments("sspql driver camera", __doc__.split("\n")[0])
-    args = parser.parse_args(argv)
-    try:
-        setup = apply_overrides(load_setup(args.config, "camera", CameraDriverConfig, NAME), args)
-    except ValueError as error:
-        parser.error(str(error))
-    section: CameraDriverConfig = setup.section
-    config = section.resolved(setup.base_dir)
-    return serve_driver(lambda keys: CameraDriver(config, keys), setup, NAME)
+def main(
+    argv: list[str],
+    base: DriverSetup[CameraDriverConfig] | None = None,
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+) -> int:
+    """``sspql driver camera [--config FILE] [options]``: ``base`` is this driver's part of
+    the deployment file (:mod:`sspql.nodes`), its paths resolved; without one, the defaults
+    (paths relative to the working directory)."""
+    return serve_driver(
+        "sspql driver camera", __doc__.split("\n")[0], argv, base,
+        default=lambda: CameraDriverConfig().resolved(Path.cwd()), make=CameraDriver, name=NAME,
+        parents=parents,
+    )

@@ -32,12 +32,13 @@ Safety, whatever the controller does:
 
 from __future__ import annotations
 
+import argparse
 import errno
 import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -61,9 +62,7 @@ from drivers.odrive import (
 )
 from drivers.runner import (
     Device,
-    apply_overrides,
-    driver_arguments,
-    load_setup,
+    DriverSetup,
     resolve_path,
     serve_driver,
 )
@@ -723,14 +722,17 @@ class CanBaseDriver:
             self._node.publish(self.keys.fault(NAME), fault)
 
 
-def main(argv: list[str]) -> int:
-    """``sspql driver can-base [--config FILE] [options]``."""
-    parser = driver_arguments("sspql driver can-base", __doc__.split("\n")[0])
-    args = parser.parse_args(argv)
-    try:
-        setup = apply_overrides(load_setup(args.config, "can_base", CanBaseConfig, NAME), args)
-    except ValueError as error:
-        parser.error(str(error))
-    section: CanBaseConfig = setup.section
-    config = section.resolved(setup.base_dir)
-    return serve_driver(lambda keys: CanBaseDriver(config, keys), setup, NAME)
+def main(
+    argv: list[str],
+    base: DriverSetup[CanBaseConfig] | None = None,
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+) -> int:
+    """``sspql driver can-base [--config FILE] [options]``: ``base`` is this driver's part of
+    the deployment file (:mod:`sspql.nodes`), its paths resolved; without one, the defaults
+    (paths relative to the working directory)."""
+    return serve_driver(
+        "sspql driver can-base", __doc__.split("\n")[0], argv, base,
+        default=lambda: CanBaseConfig().resolved(Path.cwd()), make=CanBaseDriver, name=NAME,
+        parents=parents,
+    )

@@ -11,8 +11,9 @@ before the session closes.
 
 :func:`serve_driver` is the tail of every driver's ``main``: the same loop under systemd's
 notify protocol (READY once the node is declared, WATCHDOG from the loop, STATUS with the
-node's state line, STOPPING on the way out). :func:`load_setup` reads a driver's part of a
-deployment file the way :mod:`sspql.config` reads the whole (drivers may not import it).
+node's state line, STOPPING on the way out); :func:`parse_driver_args` its options, over its
+part of the deployment file that :mod:`sspql.nodes` hands it (drivers may not import that
+layer).
 """
 
 from __future__ import annotations
@@ -21,12 +22,10 @@ import argparse
 import logging
 import os
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
-
-import msgspec
+from typing import Protocol, TypeVar
 
 from drivers.lifecycle import Component, Lifecycle, State
 from interfaces.keys import Keys
@@ -40,14 +39,8 @@ from interfaces.node import (
     serve,
     supervised,
 )
-from interfaces.session import (
-    DEFAULT_PORT,
-    ZenohConfig,
-    add_zenoh_arguments,
-    loopback,
-    session_for,
-    zenoh_from_args,
-)
+from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
+from interfaces.setup import NodeSetup
 
 log = logging.getLogger(__name__)
 
@@ -133,65 +126,69 @@ def run_driver(
         return driver.lifecycle.state
 
 
-def serve_driver(make: Callable[[Keys], DriverComponent], setup: DriverSetup, name: str) -> int:
-    """Run the driver ``make`` builds (for the setup's robot) as node ``name``, under
-    systemd's notify protocol when systemd started it; the process's exit code."""
+C = TypeVar("C")
+
+
+@dataclass(frozen=True)
+class DriverSetup(NodeSetup[C]):
+    """What a driver process runs with: its section of the deployment (its paths resolved),
+    its Zenoh session and log level, and the robot's name in the keys."""
+
+    robot: str = "sim"
+
+
+def parse_driver_args(
+    prog: str,
+    description: str,
+    argv: Sequence[str],
+    base: DriverSetup[C] | None,
+    default: Callable[[], C],
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+    options: Callable[[argparse.ArgumentParser], None] | None = None,
+) -> tuple[DriverSetup[C], argparse.Namespace]:
+    """A driver's setup from its command line: ``--robot``, the Zenoh options and
+    ``--log-level`` over ``base`` (its part of a deployment file, :mod:`sspql.nodes`), or
+    without one over ``default()`` (robot ``sim``, connecting to 127.0.0.1:7447).
+    ``options`` adds the process's own options; ``parents`` those handled by the caller
+    (``--config``)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description, parents=list(parents))
+    parser.add_argument("--robot", help="robot name in the key expressions (default: the file's)")
+    add_zenoh_arguments(parser)
+    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR")
+    if options is not None:
+        options(parser)
+    args = parser.parse_args(argv)
+    config = base.config if base else default()
+    setup = DriverSetup(
+        config,
+        zenoh_from_args(args, listens=False, base=base.zenoh if base else None),
+        args.log_level or (base.log_level if base else "INFO"),
+        robot=args.robot or (base.robot if base else "sim"),
+    )
+    return setup, args
+
+
+def serve_driver(
+    prog: str,
+    description: str,
+    argv: Sequence[str],
+    base: DriverSetup[C] | None,
+    *,
+    default: Callable[[], C],
+    make: Callable[[C, Keys], DriverComponent],
+    name: str,
+    parents: Sequence[argparse.ArgumentParser] = (),
+) -> int:
+    """Every driver's ``main``: its setup from the command line (:func:`parse_driver_args`),
+    then the driver ``make`` builds (from its config, for the setup's robot) run as node
+    ``name`` under systemd's notify protocol when systemd started it; the exit code."""
+    setup, _ = parse_driver_args(prog, description, argv, base, default, parents=parents)
     configure_logging(setup.log_level)
     keys = Keys(setup.robot)
     with supervised() as hooks:
-        run_driver(make(keys), setup.zenoh, keys, name, hooks=hooks)
+        run_driver(make(setup.config, keys), setup.zenoh, keys, name, hooks=hooks)
     return 0
-
-
-S = TypeVar("S", bound=msgspec.Struct)
-
-
-@dataclass(frozen=True, slots=True)
-class DriverSetup:
-    """What a driver node takes from a deployment file."""
-
-    robot: str
-    zenoh: ZenohConfig
-    section: Any
-    log_level: str
-    base_dir: Path
-
-
-def load_setup(path: Path | None, section: str, kind: type[S], node: str) -> DriverSetup:
-    """Read ``robot``, the session of ``node`` (``zenoh.<node>`` or ``zenoh.default``, with
-    its ``zenoh_files.<node>`` credentials file), ``drivers.<section>`` and ``logging.level``
-    from a deployment TOML file; without a file, the defaults (robot ``sim``, connecting to
-    127.0.0.1:7447). The Zenoh file's path is resolved like :mod:`sspql.config` resolves it
-    (``$VAR`` expanded, relative to the file's directory); the driver resolves its own.
-
-    Only these keys are read here (the whole file is validated by ``sspql config check``).
-    Raises ValueError naming the file and the key on a bad value.
-    """
-    if path is None:
-        default = ZenohConfig(connect=[loopback(DEFAULT_PORT)])
-        return DriverSetup("sim", default, kind(), "INFO", Path.cwd())
-    try:
-        data = msgspec.toml.decode(path.read_bytes())
-    except (OSError, msgspec.DecodeError) as error:
-        raise ValueError(f"{path}: {error}") from None
-    where = f"drivers.{section}"
-    try:
-        config = msgspec.convert(data.get("drivers", {}).get(section, {}), kind)
-        where = "zenoh"
-        sessions = msgspec.convert(data.get("zenoh", {}), dict[str, ZenohConfig])
-        where = "zenoh_files"
-        files = msgspec.convert(data.get("zenoh_files", {}), dict[str, str])
-        where = "robot"
-        robot = msgspec.convert(data.get("robot", "sim"), str)
-        where = "logging.level"
-        level = msgspec.convert(data.get("logging", {}).get("level", "INFO"), str)
-    except (msgspec.ValidationError, ValueError) as error:
-        raise ValueError(f"{path}: {where}: {error}") from None
-    zenoh = session_for(sessions, files, node)
-    zenoh = msgspec.structs.replace(
-        zenoh, config_file=resolve_path(zenoh.config_file, path.parent)
-    )
-    return DriverSetup(robot, zenoh, config, level, path.parent)
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,25 +221,3 @@ def resolve_path(value: str, base: Path) -> str:
     if path.name == "..":
         return str(path.resolve())
     return str(path.parent.resolve() / path.name)
-
-
-def driver_arguments(prog: str, description: str) -> argparse.ArgumentParser:
-    """The options every driver node takes."""
-    parser = argparse.ArgumentParser(prog=prog, description=description)
-    parser.add_argument("--config", type=Path, help="deployment TOML file (e.g. config/hil.toml)")
-    parser.add_argument("--robot", help="robot name in the key expressions (default: the file's)")
-    add_zenoh_arguments(parser)
-    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR")
-    return parser
-
-
-def apply_overrides(setup: DriverSetup, args: argparse.Namespace) -> DriverSetup:
-    """The file's setup with ``--robot``, the Zenoh options and ``--log-level`` applied (see
-    :func:`interfaces.session.zenoh_from_args`)."""
-    return DriverSetup(
-        robot=args.robot or setup.robot,
-        zenoh=zenoh_from_args(args, listens=False, base=setup.zenoh),
-        section=setup.section,
-        log_level=args.log_level or setup.log_level,
-        base_dir=setup.base_dir,
-    )

@@ -20,11 +20,12 @@ accepted, also mixed.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import math
 import select
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,9 +36,7 @@ from drivers.devices import device_node
 from drivers.mavlink import mavutil
 from drivers.runner import (
     Device,
-    apply_overrides,
-    driver_arguments,
-    load_setup,
+    DriverSetup,
     resolve_path,
     serve_driver,
 )
@@ -398,14 +397,17 @@ class SonarDriver:
         )
 
 
-def main(argv: list[str]) -> int:
-    """``sspql driver sonar [--config FILE] [options]``."""
-    parser = driver_arguments("sspql driver sonar", __doc__.split("\n")[0])
-    args = parser.parse_args(argv)
-    try:
-        setup = apply_overrides(load_setup(args.config, "sonar", SonarDriverConfig, NAME), args)
-    except ValueError as error:
-        parser.error(str(error))
-    section: SonarDriverConfig = setup.section
-    config = section.resolved(setup.base_dir)
-    return serve_driver(lambda keys: SonarDriver(config, keys), setup, NAME)
+def main(
+    argv: list[str],
+    base: DriverSetup[SonarDriverConfig] | None = None,
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+) -> int:
+    """``sspql driver sonar [--config FILE] [options]``: ``base`` is this driver's part of
+    the deployment file (:mod:`sspql.nodes`), its paths resolved; without one, the defaults
+    (paths relative to the working directory)."""
+    return serve_driver(
+        "sspql driver sonar", __doc__.split("\n")[0], argv, base,
+        default=lambda: SonarDriverConfig().resolved(Path.cwd()), make=SonarDriver, name=NAME,
+        parents=parents,
+    )

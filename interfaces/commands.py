@@ -32,8 +32,16 @@ def resolve(target: str) -> Callable[[list[str]], int]:
     return function
 
 
-def dispatch(prog: str, table: CommandTable, argv: Sequence[str] | None = None) -> int:
-    """Run the subcommand named by the first argument; ``-h`` lists them. Returns an exit code."""
+Call = Callable[[str, Callable[..., int], list[str]], int]
+"""How a subcommand's function is run: ``call(name, function, arguments)``."""
+
+
+def dispatch(
+    prog: str, table: CommandTable, argv: Sequence[str] | None = None, *, call: Call | None = None
+) -> int:
+    """Run the subcommand named by the first argument; ``-h`` lists them. Returns an exit code.
+    ``call`` runs the subcommand's function (default: with its arguments), e.g. with a base
+    setup from a deployment file (:mod:`sspql.nodes`)."""
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help"):
         print(usage(prog, table))
@@ -42,4 +50,5 @@ def dispatch(prog: str, table: CommandTable, argv: Sequence[str] | None = None) 
     if name not in table:
         print(f"{prog}: unknown subcommand {name!r}\n\n{usage(prog, table)}", file=sys.stderr)
         return 2
-    return resolve(table[name][0])(rest)
+    function = resolve(table[name][0])
+    return function(rest) if call is None else call(name, function, rest)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import shutil
 import subprocess
 import sys
@@ -21,10 +20,10 @@ from controller.task.discretiser import N_TURN_STATES, Discretiser
 from drivers.can_base import CanBaseConfig, LimitsConfig
 from drivers.cli import DRIVERS
 from drivers.odrive import DEFAULT_DBC
-from drivers.runner import load_setup
 from drivers.sonar import SonarDriverConfig
 from interfaces.session import ZenohConfig
 from sspql.config import DRIVER_NODES, ConfigError, check, load, main
+from sspql.nodes import driver_main
 
 EXAMPLES = sorted((ROOT / "config").glob("*.toml"))
 
@@ -265,14 +264,16 @@ def test_configs_whose_fields_must_all_be_positive_name_the_field(
     ids=["bitrate", "interface", "baud", "port"],
 )
 def test_values_the_drivers_would_choke_on_are_refused_at_load(
-    tmp_path: Path, text: str, expected: str, driver: tuple[str, type[msgspec.Struct]] | None
+    tmp_path: Path, text: str, expected: str, driver: tuple[str, type[msgspec.Struct]] | None,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     message = _refused(tmp_path, text)
     assert expected in message and "\n" not in message
-    if driver is not None:  # the driver's own loader refuses it too, before opening anything
-        section, kind = driver
-        with pytest.raises(ValueError, match=re.escape(expected.split(": ", 1)[1])):
-            load_setup(tmp_path / "deploy.toml", section, kind, "driver")
+    if driver is not None:  # the driver's process refuses it too, before opening anything
+        section, _ = driver
+        with pytest.raises(SystemExit):
+            driver_main([DRIVER_NODES[section], "--config", str(tmp_path / "deploy.toml")])
+        assert expected in capsys.readouterr().err
 
 
 def test_a_dbc_that_is_missing_or_not_a_dbc_is_refused(tmp_path: Path) -> None:

@@ -34,13 +34,15 @@ from drivers.sonar import SonarDriverConfig, SonarRingReader
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, CmdVel, SonarScan
 from interfaces.session import ZenohConfig, loopback, open_session
-from sim.emulators.hil import HilWorld, load_hardware
+from sim.emulators.hil import HilWorld
 from sim.emulators.odrive import OdrivePair
 from sim.emulators.pty import Pty
 from sim.emulators.slcan import SlcanPty
 from sim.emulators.sonar_ring import SonarRingPty
 from sim.render import FrameRenderer
 from sim.world import Pose, World
+from sspql.config import load
+from sspql.nodes import SECTIONS
 
 ROOT = Path(__file__).resolve().parent.parent
 SCAN = SonarScan(
@@ -226,7 +228,7 @@ def test_hil_world_takes_over_links_a_killed_run_left(tmp_path: Path) -> None:
     live = Pty()  # someone else's pty, named by the stale link: must not be touched
     (run / "can.tty").symlink_to(live.path)
     (run / "sonar.tty").symlink_to("/dev/pts/no-such-pty")
-    hardware, *_ = load_hardware(config)
+    hardware = SECTIONS["hil-world"](load(config)).config
     assert hardware.sonar.port == str(run / "sonar.tty")
     try:
         world = HilWorld(hardware)

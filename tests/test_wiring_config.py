@@ -23,14 +23,14 @@ from controller.learners import (
     agent_specs,
     open_learners,
 )
-from drivers.camera import CameraDriverConfig
-from drivers.runner import apply_overrides, driver_arguments, load_setup
+from drivers.runner import DriverSetup, parse_driver_args
+from drivers.sonar import SonarDriverConfig
 from interfaces.notify import Notifier
 from interfaces.session import ZenohConfig, add_zenoh_arguments, loopback, zenoh_from_args
 from sim.base_node import SimBaseSetup
 from sim.base_node import parse_args as parse_sim_base_args
-from sspql.config import load
-from sspql.nodes import config_option
+from sspql.config import ConfigError, load
+from sspql.nodes import SECTIONS, config_option
 
 ENDPOINT = loopback(7447)
 
@@ -113,31 +113,39 @@ def test_drivers_read_their_credentials_file_with_variables_expanded(
 robot = "r1"
 [zenoh.default]
 connect = ["tcp/127.0.0.1:7447"]
+[zenoh.controller]
+listen = ["tcp/127.0.0.1:7447"]
 [zenoh.sonar]
 connect = ["tcp/127.0.0.1:7448"]
 config_file = "zenoh/peer.json5"
 [zenoh_files]
 can-base = "${CREDENTIALS_DIRECTORY}/zenoh.json5"
 camera = "zenoh/acl/camera.json5"
+[drivers.can_base]
+[drivers.sonar]
 [drivers.camera]
 device = "0"
 """)
-    can = load_setup(path, "can_base", CameraDriverConfig, "can-base")
+    deployment = load(path)
+    can = SECTIONS["can-base"](deployment)
     assert can.zenoh == ZenohConfig(connect=[ENDPOINT],
                                     config_file=str(tmp_path / "credentials" / "zenoh.json5"))
-    camera = load_setup(path, "camera", CameraDriverConfig, "camera")
+    camera = SECTIONS["camera"](deployment)
+    assert isinstance(camera, DriverSetup)
     assert camera.zenoh.config_file == str(tmp_path / "zenoh" / "acl" / "camera.json5")
-    assert camera.section.device == "0" and camera.robot == "r1"
-    sonar = load_setup(path, "sonar", CameraDriverConfig, "sonar")
+    assert camera.config.device == "0" and camera.robot == "r1"
+    sonar = SECTIONS["sonar"](deployment)
+    assert isinstance(sonar, DriverSetup)
     assert sonar.zenoh.config_file == str(tmp_path / "zenoh" / "peer.json5")
     assert sonar.zenoh.connect == ["tcp/127.0.0.1:7448"]
-    flags = driver_arguments("test", "test").parse_args(["--listen", "tcp/127.0.0.1:9000"])
-    moved = apply_overrides(sonar, flags).zenoh
-    assert (moved.listen, moved.connect, moved.config_file) == (
+    moved, _ = parse_driver_args("test", "test", ["--listen", "tcp/127.0.0.1:9000"], sonar,
+                                 SonarDriverConfig)
+    assert (moved.zenoh.listen, moved.zenoh.connect, moved.zenoh.config_file) == (
         ["tcp/127.0.0.1:9000"], [], sonar.zenoh.config_file)
+    assert (moved.robot, moved.config) == ("r1", sonar.config)
     path.write_text(path.read_text() + "[zenoh_files.x]\n")
-    with pytest.raises(ValueError, match=r"robot.toml: zenoh_files: Expected `str`"):
-        load_setup(path, "camera", CameraDriverConfig, "camera")
+    with pytest.raises(ConfigError, match=r"robot.toml: zenoh_files.x: Expected `str`"):
+        load(path)
 
 
 def test_durable_learners_keep_the_episode_count_and_memory_ones_start_at_zero(

@@ -21,26 +21,27 @@ printed and, with ``--ports-file``, written as JSON, so drivers can be started a
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import math
+import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-
-from msgspec.structs import replace
 
 from drivers.camera import CameraDriverConfig
 from drivers.can_base import CanBaseConfig
 from drivers.kinematics import DiffDrive
-from drivers.runner import driver_arguments, load_setup, resolve_path
+from drivers.runner import DriverSetup, parse_driver_args
 from drivers.sonar import SonarDriverConfig
 from interfaces.camera_model import field_of_view
 from interfaces.keys import Keys
 from interfaces.messages import EpisodeRequest, EpisodeStart, SimTruth
 from interfaces.node import Node, Request, configure_logging, open_node
-from interfaces.session import ZenohConfig, zenoh_from_args
+from interfaces.session import ZenohConfig
 from sim.emulators.camera_source import CameraEmulator
 from sim.emulators.odrive import OdriveEmulatorConfig, OdrivePair
 from sim.emulators.slcan import SlcanPty
@@ -64,6 +65,16 @@ class HardwareConfig:
     can_base: CanBaseConfig
     sonar: SonarDriverConfig
     camera: CameraDriverConfig
+
+    def __post_init__(self) -> None:
+        bus = self.can_base.bus
+        if bus.interface != "slcan":
+            raise ValueError(
+                f"drivers.can_base.bus.interface must be 'slcan' for the HIL run "
+                f"(the emulator is an SLCAN adapter), not {bus.interface!r}"
+            )
+        if self.camera.source != "file":
+            raise ValueError("drivers.camera.source must be 'file' for the HIL run")
 
 
 class HilWorld:
@@ -199,54 +210,30 @@ def _serve(hil: HilWorld, node: Node) -> None:
             event.reply(hil.start_episode(event.message.episode))
 
 
-def load_hardware(path: Path | None) -> tuple[HardwareConfig, ZenohConfig, str, str]:
-    """The drivers' sections of a deployment file, with their paths resolved like the
-    drivers resolve them; plus the Zenoh session, robot name and log level."""
-    can = load_setup(path, "can_base", CanBaseConfig, NAME)
-    sonar = load_setup(path, "sonar", SonarDriverConfig, NAME)
-    camera = load_setup(path, "camera", CameraDriverConfig, NAME)
-    base = can.base_dir
-    can_config: CanBaseConfig = can.section
-    bus = can_config.bus
-    if bus.interface != "slcan":
-        raise ValueError(
-            f"{path}: drivers.can_base.bus.interface must be 'slcan' for the HIL run "
-            f"(the emulator is an SLCAN adapter), not {bus.interface!r}"
-        )
-    camera_config: CameraDriverConfig = camera.section
-    if camera_config.source != "file":
-        raise ValueError(f"{path}: drivers.camera.source must be 'file' for the HIL run")
-    hardware = HardwareConfig(
-        can_base=_replace_channel(can_config, resolve_path(bus.channel, base)),
-        sonar=replace(sonar.section, port=resolve_path(sonar.section.port, base)),
-        camera=replace(camera_config, device=resolve_path(camera_config.device, base)),
-    )
-    return hardware, can.zenoh, can.robot, can.log_level
-
-
-def _replace_channel(config: CanBaseConfig, channel: str) -> CanBaseConfig:
-    return replace(config, bus=replace(config.bus, channel=channel))
-
-
-def main(argv: list[str]) -> int:
-    """``sspql emulator hil-world [--config FILE] [--ports-file FILE] [options]``."""
-    parser = driver_arguments("sspql emulator hil-world", __doc__.split("\n")[0])
-    parser.add_argument("--ports-file", type=Path, help="write the pty paths here as JSON")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--scenarios", default="a,b", help="comma-separated, cycled per episode")
-    parser.add_argument("--duration", type=float, help="stop after this many seconds")
-    args = parser.parse_args(argv)
+def main(
+    argv: list[str],
+    base: DriverSetup[HardwareConfig] | None = None,
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+) -> int:
+    """``sspql emulator hil-world [--config FILE] [--ports-file FILE] [options]``: ``base``
+    holds the drivers' sections of the deployment file (:mod:`sspql.nodes`), paths resolved;
+    without one, the drivers' defaults (refused: they are not the emulated hardware)."""
     try:
-        hardware, zenoh, robot, level = load_hardware(args.config)
+        setup, args = parse_driver_args(
+            "sspql emulator hil-world", __doc__.split("\n")[0], argv, base, _default_hardware,
+            parents=parents, options=_options,
+        )
     except ValueError as error:
-        parser.error(str(error))
-    zenoh = zenoh_from_args(args, listens=False, base=zenoh)
-    configure_logging(args.log_level or level)
+        print(f"sspql emulator hil-world: {error}", file=sys.stderr)
+        return 2
+    configure_logging(setup.log_level)
     scenarios = tuple(name for name in args.scenarios.split(",") if name)
     try:
-        hil = HilWorld(hardware, scene=SceneConfig(scenarios=scenarios), seed=args.seed)
+        hil = HilWorld(setup.config, scene=SceneConfig(scenarios=scenarios), seed=args.seed)
     except (ValueError, OSError) as error:  # a bad scenario, a device path it cannot take
-        parser.error(str(error))
+        print(f"sspql emulator hil-world: {error}", file=sys.stderr)
+        return 2
     try:
         ports = hil.ports()
         print(json.dumps(ports), flush=True)
@@ -254,7 +241,23 @@ def main(argv: list[str]) -> int:
             temporary = args.ports_file.with_name(args.ports_file.name + ".tmp")
             temporary.write_text(json.dumps(ports, indent=2))
             temporary.replace(args.ports_file)
-        run_hil_world(hil, zenoh, Keys(args.robot or robot), duration=args.duration)
+        run_hil_world(hil, setup.zenoh, Keys(setup.robot), duration=args.duration)
     finally:
         hil.close()
     return 0
+
+
+def _options(parser: argparse.ArgumentParser) -> None:
+    """The emulator's own options, beside a driver's."""
+    parser.add_argument("--ports-file", type=Path, help="write the pty paths here as JSON")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scenarios", default="a,b", help="comma-separated, cycled per episode")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+
+
+def _default_hardware() -> HardwareConfig:
+    """The drivers' defaults, paths relative to the working directory (a ValueError: they
+    are real hardware, not what the emulators stand in for)."""
+    cwd = Path.cwd()
+    return HardwareConfig(CanBaseConfig().resolved(cwd), SonarDriverConfig().resolved(cwd),
+                          CameraDriverConfig().resolved(cwd))
