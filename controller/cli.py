@@ -27,8 +27,7 @@ from interfaces.node import configure_logging, supervised, write_result
 from interfaces.options import refuse, writable_dir, writable_parent
 from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.recording import from_arguments as open_recording
-from interfaces.session import add_zenoh_arguments, zenoh_from_args
-from interfaces.setup import NodeSetup, given
+from interfaces.setup import NodeSetup, add_node_arguments, given, session_and_level
 
 
 @dataclass(frozen=True)
@@ -53,7 +52,7 @@ def parse_args(
     parser = argparse.ArgumentParser(
         prog="sspql controller", description=__doc__.split("\n")[0], parents=list(parents)
     )
-    parser.add_argument("--robot", help="robot name in the key expressions (default: sim)")
+    add_node_arguments(parser)
     parser.add_argument(
         "--mode", choices=["lockstep", "realtime"], help="default: lockstep, realtime with --no-sim"
     )
@@ -76,8 +75,6 @@ def parse_args(
                         help="seconds before data is stale (0.5)")
     parser.add_argument("--episodes-file", help="append episode records (JSON lines)")
     parser.add_argument("--state-dir", help="keep the learned state here (default: in memory)")
-    add_zenoh_arguments(parser)
-    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
     add_recording_arguments(parser)
     add_runlog_arguments(parser)
     parser.add_argument("--result", default="", help="write the run's result (JSON) here")
@@ -90,8 +87,7 @@ def parse_args(
         wiring = _wiring(given(base.wiring if base else Wiring(), args), args)
     except (ValueError, TypeError) as error:
         parser.error(str(error))
-    zenoh = zenoh_from_args(args, listens=False, base=base.zenoh if base else None)
-    level = args.log_level or (base.log_level if base else "INFO")
+    zenoh, level = session_and_level(args, base, listens=False)
     return ControllerSetup(config, zenoh, level, wiring), args
 
 

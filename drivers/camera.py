@@ -16,11 +16,9 @@ segmentation time, which the node reports in its status.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from collections import deque
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -33,9 +31,8 @@ from cv2.typing import MatLike
 from drivers.frames import FrameFileSource, FrameSource, Image, OpenCvSource
 from drivers.runner import (
     Device,
-    DriverSetup,
+    driver_main,
     resolve_path,
-    serve_driver,
 )
 from interfaces.camera_model import ObjectShape, column_bearing, range_from_size
 from interfaces.keys import Keys
@@ -347,17 +344,5 @@ class CameraDriver:
         )
 
 
-def main(
-    argv: list[str],
-    base: DriverSetup[CameraDriverConfig] | None = None,
-    *,
-    parents: Sequence[argparse.ArgumentParser] = (),
-) -> int:
-    """``sspql driver camera [--config FILE] [options]``: ``base`` is this driver's part of
-    the deployment file (:mod:`sspql.nodes`), its paths resolved; without one, the defaults
-    (paths relative to the working directory)."""
-    return serve_driver(
-        "sspql driver camera", __doc__.split("\n")[0], argv, base,
-        default=lambda: CameraDriverConfig().resolved(Path.cwd()), make=CameraDriver, name=NAME,
-        parents=parents,
-    )
+main = driver_main(NAME, __doc__, CameraDriverConfig, CameraDriver)
+"""``sspql driver camera [--config FILE] [options]`` (:func:`drivers.runner.driver_main`)."""

@@ -32,13 +32,12 @@ Safety, whatever the controller does:
 
 from __future__ import annotations
 
-import argparse
 import errno
 import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -62,9 +61,8 @@ from drivers.odrive import (
 )
 from drivers.runner import (
     Device,
-    DriverSetup,
+    driver_main,
     resolve_path,
-    serve_driver,
 )
 from drivers.slcan import SlcanBus
 from interfaces.keys import Keys
@@ -722,17 +720,5 @@ class CanBaseDriver:
             self._node.publish(self.keys.fault(NAME), fault)
 
 
-def main(
-    argv: list[str],
-    base: DriverSetup[CanBaseConfig] | None = None,
-    *,
-    parents: Sequence[argparse.ArgumentParser] = (),
-) -> int:
-    """``sspql driver can-base [--config FILE] [options]``: ``base`` is this driver's part of
-    the deployment file (:mod:`sspql.nodes`), its paths resolved; without one, the defaults
-    (paths relative to the working directory)."""
-    return serve_driver(
-        "sspql driver can-base", __doc__.split("\n")[0], argv, base,
-        default=lambda: CanBaseConfig().resolved(Path.cwd()), make=CanBaseDriver, name=NAME,
-        parents=parents,
-    )
+main = driver_main(NAME, __doc__, CanBaseConfig, CanBaseDriver)
+"""``sspql driver can-base [--config FILE] [options]`` (:func:`drivers.runner.driver_main`)."""

@@ -9,7 +9,7 @@ device safe, and the loop configures it again after ``retry_s`` (an unplugged ad
 back by itself). On the way out the lifecycle is shut down (motors idle, device closed)
 before the session closes.
 
-:func:`serve_driver` is the tail of every driver's ``main``: the same loop under systemd's
+:func:`driver_main` makes every driver's ``main``: the same loop under systemd's
 notify protocol (READY once the node is declared, WATCHDOG from the loop, STATUS with the
 node's state line, STOPPING on the way out); :func:`parse_driver_args` its options, over its
 part of the deployment file that :mod:`sspql.nodes` hands it (drivers may not import that
@@ -25,7 +25,7 @@ import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol, TypeVar
+from typing import Protocol, Self, TypeVar
 
 from drivers.lifecycle import Component, Lifecycle, State
 from interfaces.keys import Keys
@@ -39,8 +39,8 @@ from interfaces.node import (
     serve,
     supervised,
 )
-from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
-from interfaces.setup import NodeSetup
+from interfaces.session import ZenohConfig
+from interfaces.setup import NodeSetup, add_node_arguments, session_and_level
 
 log = logging.getLogger(__name__)
 
@@ -153,42 +153,51 @@ def parse_driver_args(
     ``options`` adds the process's own options; ``parents`` those handled by the caller
     (``--config``)."""
     parser = argparse.ArgumentParser(prog=prog, description=description, parents=list(parents))
-    parser.add_argument("--robot", help="robot name in the key expressions (default: the file's)")
-    add_zenoh_arguments(parser)
-    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR")
+    add_node_arguments(parser)
     if options is not None:
         options(parser)
     args = parser.parse_args(argv)
-    config = base.config if base else default()
-    setup = DriverSetup(
-        config,
-        zenoh_from_args(args, listens=False, base=base.zenoh if base else None),
-        args.log_level or (base.log_level if base else "INFO"),
-        robot=args.robot or (base.robot if base else "sim"),
-    )
-    return setup, args
+    zenoh, level = session_and_level(args, base, listens=False)
+    robot = args.robot or (base.robot if base else "sim")
+    return DriverSetup(base.config if base else default(), zenoh, level, robot=robot), args
 
 
-def serve_driver(
-    prog: str,
-    description: str,
-    argv: Sequence[str],
-    base: DriverSetup[C] | None,
-    *,
-    default: Callable[[], C],
-    make: Callable[[C, Keys], DriverComponent],
-    name: str,
-    parents: Sequence[argparse.ArgumentParser] = (),
-) -> int:
-    """Every driver's ``main``: its setup from the command line (:func:`parse_driver_args`),
-    then the driver ``make`` builds (from its config, for the setup's robot) run as node
-    ``name`` under systemd's notify protocol when systemd started it; the exit code."""
-    setup, _ = parse_driver_args(prog, description, argv, base, default, parents=parents)
-    configure_logging(setup.log_level)
-    keys = Keys(setup.robot)
-    with supervised() as hooks:
-        run_driver(make(setup.config, keys), setup.zenoh, keys, name, hooks=hooks)
-    return 0
+class DriverConfig(Protocol):
+    """A driver's configuration: its paths can be made relative to a folder."""
+
+    def resolved(self, base: Path) -> Self: ...
+
+
+D = TypeVar("D", bound=DriverConfig)
+
+
+def driver_main(
+    name: str, doc: str | None, kind: type[D], make: Callable[[D, Keys], DriverComponent]
+) -> Callable[..., int]:
+    """The ``main(argv, base=None, *, parents=())`` of driver node ``name`` (``sspql driver
+    <name>``, its help the first line of ``doc``): its setup from the command line
+    (:func:`parse_driver_args`) over ``base``, its part of the deployment file
+    (:mod:`sspql.nodes`, paths resolved), or the defaults of ``kind`` (paths relative to the
+    working directory); then the driver ``make`` builds (from its config, for the setup's
+    robot) run under systemd's notify protocol when systemd started it."""
+    prog = f"sspql driver {name}"
+    description = (doc or prog).split("\n")[0]
+
+    def main(
+        argv: list[str],
+        base: DriverSetup[D] | None = None,
+        *,
+        parents: Sequence[argparse.ArgumentParser] = (),
+    ) -> int:
+        setup, _ = parse_driver_args(prog, description, argv, base,
+                                     lambda: kind().resolved(Path.cwd()), parents=parents)
+        configure_logging(setup.log_level)
+        keys = Keys(setup.robot)
+        with supervised() as hooks:
+            run_driver(make(setup.config, keys), setup.zenoh, keys, name, hooks=hooks)
+        return 0
+
+    return main
 
 
 @dataclass(frozen=True, slots=True)

@@ -20,12 +20,11 @@ accepted, also mixed.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import select
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,9 +35,8 @@ from drivers.devices import device_node
 from drivers.mavlink import mavutil
 from drivers.runner import (
     Device,
-    DriverSetup,
+    driver_main,
     resolve_path,
-    serve_driver,
 )
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, SonarGeometry, SonarScan
@@ -397,17 +395,5 @@ class SonarDriver:
         )
 
 
-def main(
-    argv: list[str],
-    base: DriverSetup[SonarDriverConfig] | None = None,
-    *,
-    parents: Sequence[argparse.ArgumentParser] = (),
-) -> int:
-    """``sspql driver sonar [--config FILE] [options]``: ``base`` is this driver's part of
-    the deployment file (:mod:`sspql.nodes`), its paths resolved; without one, the defaults
-    (paths relative to the working directory)."""
-    return serve_driver(
-        "sspql driver sonar", __doc__.split("\n")[0], argv, base,
-        default=lambda: SonarDriverConfig().resolved(Path.cwd()), make=SonarDriver, name=NAME,
-        parents=parents,
-    )
+main = driver_main(NAME, __doc__, SonarDriverConfig, SonarDriver)
+"""``sspql driver sonar [--config FILE] [options]`` (:func:`drivers.runner.driver_main`)."""

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import msgspec
 
-from interfaces.session import ZenohConfig
+from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
 
 C = TypeVar("C")
 S = TypeVar("S", bound=msgspec.Struct)
@@ -38,3 +38,20 @@ def given(config: S, args: argparse.Namespace) -> S:
         if (value := getattr(args, name, None)) is not None
     }
     return msgspec.structs.replace(config, **changes)
+
+
+def add_node_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options every node takes: ``--robot``, its Zenoh session's, ``--log-level``."""
+    parser.add_argument("--robot", help="robot name in the key expressions (default: the "
+                        "deployment file's, else sim)")
+    add_zenoh_arguments(parser)
+    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
+
+
+def session_and_level(
+    args: argparse.Namespace, base: NodeSetup[Any] | None, *, listens: bool
+) -> tuple[ZenohConfig, str]:
+    """The Zenoh session and log level that the options of :func:`add_node_arguments` give
+    over ``base`` (None: the defaults, see :func:`interfaces.session.zenoh_from_args`)."""
+    zenoh = zenoh_from_args(args, listens=listens, base=base.zenoh if base else None)
+    return zenoh, args.log_level or (base.log_level if base else "INFO")

@@ -29,7 +29,7 @@ import math
 import threading
 import time
 from collections.abc import Sequence
-from typing import Any, Literal, Protocol
+from typing import Literal, Protocol
 
 import msgspec
 
@@ -62,8 +62,8 @@ from interfaces.options import refuse, writable_parent
 from interfaces.recording import add_arguments as add_recording_arguments
 from interfaces.recording import from_arguments as open_recording
 from interfaces.safety import Deadman
-from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
-from interfaces.setup import NodeSetup
+from interfaces.session import ZenohConfig
+from interfaces.setup import NodeSetup, add_node_arguments, given, session_and_level
 from sim.recording import SimRecorder
 from sim.scene import SceneConfig, scene
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
@@ -366,36 +366,28 @@ def parse_args(
 ) -> tuple[SimBaseSetup, argparse.Namespace]:
     """The base's setup from the command line: each option given replaces its value in
     ``base`` (a deployment file's, or the defaults); also the other options (recording,
-    result). ``parents`` add options handled by the caller (``--config``)."""
+    result). ``parents`` add options handled by the caller (``--config``). An option whose
+    ``dest`` is a field of :class:`SimBaseConfig` replaces it (:func:`interfaces.setup.given`)."""
     parser = argparse.ArgumentParser(
         prog="sspql sim-base", description=__doc__.split("\n")[0], parents=list(parents)
     )
-    parser.add_argument("--robot", help="robot name in the key expressions (default: sim)")
+    add_node_arguments(parser)
     parser.add_argument("--mode", choices=["lockstep", "realtime"], help="default: lockstep")
     parser.add_argument("--seed", type=int, help="default: 0")
     parser.add_argument(
         "--scenarios", help="comma-separated scenario names, cycled per episode (default: a,b)"
     )
-    parser.add_argument("--deadman", type=float, help="seconds without cmd_vel (default: 0.5)")
+    parser.add_argument("--deadman", dest="deadman_s", type=float,
+                        help="seconds without cmd_vel (default: 0.5)")
     parser.add_argument(
         "--dt", type=float, help="seconds per tick (default: 0.1; real time: the odometry period)"
     )
-    add_zenoh_arguments(parser)
-    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
     add_recording_arguments(parser)
     parser.add_argument("--result", default="", help="write the run's result (JSON) here")
     args = parser.parse_args(argv)
     config = base.config if base else SimBaseConfig()
-    given: dict[str, Any] = {
-        "robot": args.robot,
-        "mode": args.mode,
-        "seed": args.seed,
-        "deadman_s": args.deadman,
-    }
     try:
-        config = msgspec.structs.replace(
-            config, **{name: value for name, value in given.items() if value is not None}
-        )
+        config = given(config, args)
         if args.dt is not None:
             world = msgspec.structs.replace(config.world, dt=args.dt)
             config = msgspec.structs.replace(config, world=world)
@@ -405,8 +397,7 @@ def parse_args(
             config = msgspec.structs.replace(config, scene=scene_config)
     except ValueError as error:
         parser.error(str(error))
-    zenoh = zenoh_from_args(args, listens=True, base=base.zenoh if base else None)
-    level = args.log_level or (base.log_level if base else "INFO")
+    zenoh, level = session_and_level(args, base, listens=True)
     return SimBaseSetup(config, zenoh, level), args
 
 
