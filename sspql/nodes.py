@@ -29,13 +29,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from controller import cli as controller_cli
 from drivers.cli import DRIVERS
 from drivers.runner import DriverSetup
 from interfaces.commands import dispatch
 from interfaces.setup import NodeSetup
-from sim import base_node
-from sim.emulators import hil
 from sim.emulators.cli import EMULATORS
 from sspql.config import DRIVER_NODES, ConfigError, Deployment, load
 
@@ -52,6 +49,8 @@ def config_option() -> argparse.ArgumentParser:
 
 
 def _controller(deployment: Deployment) -> NodeSetup[Any]:
+    from controller import cli as controller_cli  # each process imports only its own node
+
     config = deployment.controller
     return controller_cli.ControllerSetup(config, deployment.zenoh_for(config.name),
                                           deployment.logging.level, deployment.wiring())
@@ -78,6 +77,8 @@ def _driver(section: str) -> Callable[[Deployment], NodeSetup[Any]]:
 
 
 def _hil_world(deployment: Deployment) -> NodeSetup[Any]:
+    from sim.emulators import hil
+
     drivers = deployment.drivers
     if drivers.can_base is None or drivers.sonar is None or drivers.camera is None:
         raise ValueError("the HIL world emulates the hardware of [drivers.can_base], "
@@ -117,11 +118,15 @@ def run(prog: str, process: str, main: Callable[..., int], argv: list[str]) -> i
 
 def controller_main(argv: list[str]) -> int:
     """``sspql controller [--config FILE] [options]``."""
+    from controller import cli as controller_cli
+
     return run("sspql controller", "controller", controller_cli.main, argv)
 
 
 def sim_base_main(argv: list[str]) -> int:
     """``sspql sim-base [--config FILE] [options]``."""
+    from sim import base_node
+
     return run("sspql sim-base", "sim-base", base_node.main, argv)
 
 
