@@ -23,15 +23,15 @@ when no answer comes within ``geometry_timeout_s`` the controller starts without
 logs a warning and keeps asking every :data:`GEOMETRY_ASK_S`: a sonar driver that comes up
 late guards the drives from its first answer on.
 
-Learning is in memory, or durable with a state directory (``state``): both learners are
-restored before the node reports ready, every transition is journaled before the next action,
-and the episode numbering goes on from the last run (:mod:`controller.learners`).
+Learning is in memory, or durable with a state directory (the wiring's ``state``): both
+learners are restored before the node reports ready, every transition is journaled before the
+next action, and the episode numbering goes on from the last run (:mod:`controller.learners`).
 
-Episodes against a simulator (``sim``): the controller asks the simulator's ``sim/reset``
-queryable to start each episode; an episode ends when the truth says the box is in the goal
-(success), when the task believes it is done (success only if the truth agrees) or after
-``max_episode_ticks``. Without a simulator an episode ends when the task is done. Every
-episode is appended as a JSON line to ``episodes_file`` when one is given.
+Episodes against a simulator (the wiring's ``sim``): the controller asks the simulator's
+``sim/reset`` queryable to start each episode; an episode ends when the truth says the box is
+in the goal (success), when the task believes it is done (success only if the truth agrees)
+or after ``max_episode_ticks``. Without a simulator an episode ends when the task is done.
+Every episode is appended as a JSON line to ``episodes_file`` when one is given.
 """
 
 from __future__ import annotations
