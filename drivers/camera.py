@@ -31,11 +31,8 @@ from cv2.typing import MatLike
 from drivers.frames import FrameFileSource, FrameSource, Image, OpenCvSource
 from drivers.runner import (
     Device,
-    apply_overrides,
-    driver_arguments,
-    load_setup,
+    driver_main,
     resolve_path,
-    serve,
 )
 from interfaces.camera_model import ObjectShape, column_bearing, range_from_size
 from interfaces.keys import Keys
@@ -347,14 +344,5 @@ class CameraDriver:
         )
 
 
-def main(argv: list[str]) -> int:
-    """``sspql driver camera [--config FILE] [options]``."""
-    parser = driver_arguments("sspql driver camera", __doc__.split("\n")[0])
-    args = parser.parse_args(argv)
-    try:
-        setup = apply_overrides(load_setup(args.config, "camera", CameraDriverConfig, NAME), args)
-    except ValueError as error:
-        parser.error(str(error))
-    section: CameraDriverConfig = setup.section
-    config = section.resolved(setup.base_dir)
-    return serve(lambda keys: CameraDriver(config, keys), setup, NAME)
+main = driver_main(NAME, __doc__, CameraDriverConfig, CameraDriver)
+"""``sspql driver camera [--config FILE] [options]`` (:func:`drivers.runner.driver_main`)."""

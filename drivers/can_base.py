@@ -61,11 +61,8 @@ from drivers.odrive import (
 )
 from drivers.runner import (
     Device,
-    apply_overrides,
-    driver_arguments,
-    load_setup,
+    driver_main,
     resolve_path,
-    serve,
 )
 from drivers.slcan import SlcanBus
 from interfaces.keys import Keys
@@ -723,14 +720,5 @@ class CanBaseDriver:
             self._node.publish(self.keys.fault(NAME), fault)
 
 
-def main(argv: list[str]) -> int:
-    """``sspql driver can-base [--config FILE] [options]``."""
-    parser = driver_arguments("sspql driver can-base", __doc__.split("\n")[0])
-    args = parser.parse_args(argv)
-    try:
-        setup = apply_overrides(load_setup(args.config, "can_base", CanBaseConfig, NAME), args)
-    except ValueError as error:
-        parser.error(str(error))
-    section: CanBaseConfig = setup.section
-    config = section.resolved(setup.base_dir)
-    return serve(lambda keys: CanBaseDriver(config, keys), setup, NAME)
+main = driver_main(NAME, __doc__, CanBaseConfig, CanBaseDriver)
+"""``sspql driver can-base [--config FILE] [options]`` (:func:`drivers.runner.driver_main`)."""

@@ -1,17 +1,19 @@
 """The loop every driver node runs: Zenoh node + lifecycle + the driver's read/write cycle.
 
-:func:`run_driver` opens the node (liveliness token, validated inputs, status, signals),
-brings the component through configure and activate, then alternates the component's
-``cycle`` (device I/O, publishing) with the node's events (commands) until a stop is
-requested. A transition or cycle that raises sends the lifecycle to ``error``: the
-component's ``on_error`` makes the device safe, and the loop configures it again after
-``retry_s`` (an unplugged adapter comes back by itself). On the way out the lifecycle is shut
-down (motors idle, device closed) before the session closes.
+:func:`run_driver` opens the node (liveliness token, validated inputs, status, signals) and
+serves it with the nodes' loop (:func:`interfaces.node.serve`): it brings the component
+through configure and activate, then alternates the component's ``cycle`` (device I/O,
+publishing) with the node's events (commands) until a stop is requested. A transition or
+cycle that raises sends the lifecycle to ``error``: the component's ``on_error`` makes the
+device safe, and the loop configures it again after ``retry_s`` (an unplugged adapter comes
+back by itself). On the way out the lifecycle is shut down (motors idle, device closed)
+before the session closes.
 
-:func:`serve` is the tail of every driver's ``main``: the same loop under systemd's notify
-protocol (READY once the node is declared, WATCHDOG from the loop, STATUS with the node's
-state line, STOPPING on the way out). :func:`load_setup` reads a driver's part of a
-deployment file the way :mod:`sspql.config` reads the whole (drivers may not import it).
+:func:`driver_main` makes every driver's ``main``: the same loop under systemd's
+notify protocol (READY once the node is declared, WATCHDOG from the loop, STATUS with the
+node's state line, STOPPING on the way out); :func:`parse_driver_args` its options, over its
+part of the deployment file that :mod:`sspql.nodes` hands it (drivers may not import that
+layer).
 """
 
 from __future__ import annotations
@@ -20,32 +22,27 @@ import argparse
 import logging
 import os
 import threading
-import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
-
-import msgspec
+from typing import Protocol, Self, TypeVar
 
 from drivers.lifecycle import Component, Lifecycle, State
 from interfaces.keys import Keys
-from interfaces.node import Event, Node, NodeHooks, configure_logging, open_node
-from interfaces.notify import Notifier, reporting
-from interfaces.session import (
-    DEFAULT_PORT,
-    ZenohConfig,
-    add_zenoh_arguments,
-    loopback,
-    session_for,
-    zenoh_from_args,
+from interfaces.node import (
+    POLL_S,
+    Event,
+    Node,
+    NodeHooks,
+    configure_logging,
+    open_node,
+    serve,
+    supervised,
 )
+from interfaces.session import ZenohConfig
+from interfaces.setup import NodeSetup, add_node_arguments, session_and_level
 
 log = logging.getLogger(__name__)
-
-POLL_S = 0.05
-"""Longest wait for an event while nothing else is due."""
-
 
 class DriverComponent(Component, Protocol):
     """A driver the runner can run: lifecycle callbacks plus the node-facing parts."""
@@ -63,6 +60,50 @@ class DriverComponent(Component, Protocol):
         """A one-line summary of counters for the node's status."""
 
 
+class _Driver:
+    """A driver component and its lifecycle as the nodes' loop serves them: configure and
+    activate (again ``retry_s`` after a failure), then the component's cycle."""
+
+    def __init__(self, component: DriverComponent, node: Node, name: str, retry_s: float) -> None:
+        self.component = component
+        self.node = node
+        self.lifecycle = Lifecycle(component, name)
+        self.retry_s = retry_s
+        self.next_attempt = 0.0
+
+    @property
+    def finished(self) -> bool:
+        return self.lifecycle.state is State.FINALIZED
+
+    @property
+    def state(self) -> str:
+        return f"{self.lifecycle.state.value}; {self.component.status()}"
+
+    def work(self, now: float) -> float:
+        """Bring the component up when an attempt is due, or run its cycle while active; how
+        long the loop may wait for events."""
+        lifecycle = self.lifecycle
+        if lifecycle.state is State.UNCONFIGURED and now >= self.next_attempt:
+            try:
+                lifecycle.configure()
+                lifecycle.activate()
+            except Exception:  # the lifecycle logged it and made the device safe
+                self.next_attempt = now + self.retry_s
+        elif lifecycle.state is State.ACTIVE:
+            try:
+                return self.component.cycle(self.node, now)
+            except Exception as error:
+                lifecycle.fail(error)
+                self.next_attempt = now + self.retry_s
+        return POLL_S
+
+    def handle(self, event: Event, now: float) -> None:
+        self.component.handle(event, now)
+
+    def close(self, now: float) -> None:
+        self.lifecycle.shutdown()
+
+
 def run_driver(
     component: DriverComponent,
     zenoh: ZenohConfig,
@@ -71,111 +112,92 @@ def run_driver(
     *,
     stop: threading.Event | None = None,
     hooks: NodeHooks | None = None,
-    status: Callable[[str], None] | None = None,
     retry_s: float = 1.0,
 ) -> State:
     """Run ``component`` as node ``name`` until SIGINT/SIGTERM or ``stop``; the final state.
 
-    ``status`` gets the node's state line (lifecycle state and counters, about once a second).
+    :func:`interfaces.node.serve` runs the loop; the node's state line is the lifecycle state
+    and the component's counters.
     """
-    hooks = hooks or NodeHooks()
     with open_node(zenoh, keys, name, stop=stop) as node:
-        lifecycle = Lifecycle(component, name)
+        driver = _Driver(component, node, name, retry_s)
         component.declare(node)
-        hooks.notify_ready()
-        describe = reporting(lambda: f"{lifecycle.state.value}; {component.status()}", status)
-        next_attempt = 0.0
-        try:
-            while not node.stopping and lifecycle.state is not State.FINALIZED:
-                hooks.kick()
-                now = time.monotonic()
-                wait = POLL_S
-                if lifecycle.state is State.UNCONFIGURED and now >= next_attempt:
-                    try:
-                        lifecycle.configure()
-                        lifecycle.activate()
-                    except Exception:  # the lifecycle logged it and made the device safe
-                        next_attempt = now + retry_s
-                elif lifecycle.state is State.ACTIVE:
-                    try:
-                        wait = component.cycle(node, now)
-                    except Exception as error:
-                        lifecycle.fail(error)
-                        next_attempt = now + retry_s
-                event = node.next_event(max(0.0, min(wait, POLL_S)))
-                if event is not None:
-                    component.handle(event, time.monotonic())
-                node.report(describe, now)
-        finally:
-            lifecycle.shutdown()
-            node.report(lambda: f"stopped; {component.status()}", time.monotonic(), force=True)
-        return lifecycle.state
+        serve(node, driver, hooks)
+        return driver.lifecycle.state
 
 
-def serve(make: Callable[[Keys], DriverComponent], setup: DriverSetup, name: str) -> int:
-    """Run the driver ``make`` builds (for the setup's robot) as node ``name``, under
-    systemd's notify protocol when systemd started it; the process's exit code."""
-    configure_logging(setup.log_level)
-    keys = Keys(setup.robot)
-    notifier = Notifier.from_environment()
-    hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick)
-    with notifier:
-        try:
-            run_driver(make(keys), setup.zenoh, keys, name, hooks=hooks, status=notifier.status)
-        finally:
-            notifier.stopping()
-    return 0
+C = TypeVar("C")
 
 
-S = TypeVar("S", bound=msgspec.Struct)
+@dataclass(frozen=True)
+class DriverSetup(NodeSetup[C]):
+    """What a driver process runs with: its section of the deployment (its paths resolved),
+    its Zenoh session and log level, and the robot's name in the keys."""
+
+    robot: str = "sim"
 
 
-@dataclass(frozen=True, slots=True)
-class DriverSetup:
-    """What a driver node takes from a deployment file."""
+def parse_driver_args(
+    prog: str,
+    description: str,
+    argv: Sequence[str],
+    base: DriverSetup[C] | None,
+    default: Callable[[], C],
+    *,
+    parents: Sequence[argparse.ArgumentParser] = (),
+    options: Callable[[argparse.ArgumentParser], None] | None = None,
+) -> tuple[DriverSetup[C], argparse.Namespace]:
+    """A driver's setup from its command line: ``--robot``, the Zenoh options and
+    ``--log-level`` over ``base`` (its part of a deployment file, :mod:`sspql.nodes`), or
+    without one over ``default()`` (robot ``sim``, connecting to 127.0.0.1:7447).
+    ``options`` adds the process's own options; ``parents`` those handled by the caller
+    (``--config``)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description, parents=list(parents))
+    add_node_arguments(parser)
+    if options is not None:
+        options(parser)
+    args = parser.parse_args(argv)
+    zenoh, level = session_and_level(args, base, listens=False)
+    robot = args.robot or (base.robot if base else "sim")
+    return DriverSetup(base.config if base else default(), zenoh, level, robot=robot), args
 
-    robot: str
-    zenoh: ZenohConfig
-    section: Any
-    log_level: str
-    base_dir: Path
+
+class DriverConfig(Protocol):
+    """A driver's configuration: its paths can be made relative to a folder."""
+
+    def resolved(self, base: Path) -> Self: ...
 
 
-def load_setup(path: Path | None, section: str, kind: type[S], node: str) -> DriverSetup:
-    """Read ``robot``, the session of ``node`` (``zenoh.<node>`` or ``zenoh.default``, with
-    its ``zenoh_files.<node>`` credentials file), ``drivers.<section>`` and ``logging.level``
-    from a deployment TOML file; without a file, the defaults (robot ``sim``, connecting to
-    127.0.0.1:7447). The Zenoh file's path is resolved like :mod:`sspql.config` resolves it
-    (``$VAR`` expanded, relative to the file's directory); the driver resolves its own.
+D = TypeVar("D", bound=DriverConfig)
 
-    Only these keys are read here (the whole file is validated by ``sspql config check``).
-    Raises ValueError naming the file and the key on a bad value.
-    """
-    if path is None:
-        default = ZenohConfig(connect=[loopback(DEFAULT_PORT)])
-        return DriverSetup("sim", default, kind(), "INFO", Path.cwd())
-    try:
-        data = msgspec.toml.decode(path.read_bytes())
-    except (OSError, msgspec.DecodeError) as error:
-        raise ValueError(f"{path}: {error}") from None
-    where = f"drivers.{section}"
-    try:
-        config = msgspec.convert(data.get("drivers", {}).get(section, {}), kind)
-        where = "zenoh"
-        sessions = msgspec.convert(data.get("zenoh", {}), dict[str, ZenohConfig])
-        where = "zenoh_files"
-        files = msgspec.convert(data.get("zenoh_files", {}), dict[str, str])
-        where = "robot"
-        robot = msgspec.convert(data.get("robot", "sim"), str)
-        where = "logging.level"
-        level = msgspec.convert(data.get("logging", {}).get("level", "INFO"), str)
-    except (msgspec.ValidationError, ValueError) as error:
-        raise ValueError(f"{path}: {where}: {error}") from None
-    zenoh = session_for(sessions, files, node)
-    zenoh = msgspec.structs.replace(
-        zenoh, config_file=resolve_path(zenoh.config_file, path.parent)
-    )
-    return DriverSetup(robot, zenoh, config, level, path.parent)
+
+def driver_main(
+    name: str, doc: str | None, kind: type[D], make: Callable[[D, Keys], DriverComponent]
+) -> Callable[..., int]:
+    """The ``main(argv, base=None, *, parents=())`` of driver node ``name`` (``sspql driver
+    <name>``, its help the first line of ``doc``): its setup from the command line
+    (:func:`parse_driver_args`) over ``base``, its part of the deployment file
+    (:mod:`sspql.nodes`, paths resolved), or the defaults of ``kind`` (paths relative to the
+    working directory); then the driver ``make`` builds (from its config, for the setup's
+    robot) run under systemd's notify protocol when systemd started it."""
+    prog = f"sspql driver {name}"
+    description = (doc or prog).split("\n")[0]
+
+    def main(
+        argv: list[str],
+        base: DriverSetup[D] | None = None,
+        *,
+        parents: Sequence[argparse.ArgumentParser] = (),
+    ) -> int:
+        setup, _ = parse_driver_args(prog, description, argv, base,
+                                     lambda: kind().resolved(Path.cwd()), parents=parents)
+        configure_logging(setup.log_level)
+        keys = Keys(setup.robot)
+        with supervised() as hooks:
+            run_driver(make(setup.config, keys), setup.zenoh, keys, name, hooks=hooks)
+        return 0
+
+    return main
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,25 +230,3 @@ def resolve_path(value: str, base: Path) -> str:
     if path.name == "..":
         return str(path.resolve())
     return str(path.parent.resolve() / path.name)
-
-
-def driver_arguments(prog: str, description: str) -> argparse.ArgumentParser:
-    """The options every driver node takes."""
-    parser = argparse.ArgumentParser(prog=prog, description=description)
-    parser.add_argument("--config", type=Path, help="deployment TOML file (e.g. config/hil.toml)")
-    parser.add_argument("--robot", help="robot name in the key expressions (default: the file's)")
-    add_zenoh_arguments(parser)
-    parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR")
-    return parser
-
-
-def apply_overrides(setup: DriverSetup, args: argparse.Namespace) -> DriverSetup:
-    """The file's setup with ``--robot``, the Zenoh options and ``--log-level`` applied (see
-    :func:`interfaces.session.zenoh_from_args`)."""
-    return DriverSetup(
-        robot=args.robot or setup.robot,
-        zenoh=zenoh_from_args(args, listens=False, base=setup.zenoh),
-        section=setup.section,
-        log_level=args.log_level or setup.log_level,
-        base_dir=setup.base_dir,
-    )

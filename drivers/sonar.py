@@ -35,11 +35,8 @@ from drivers.devices import device_node
 from drivers.mavlink import mavutil
 from drivers.runner import (
     Device,
-    apply_overrides,
-    driver_arguments,
-    load_setup,
+    driver_main,
     resolve_path,
-    serve,
 )
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, SonarGeometry, SonarScan
@@ -398,14 +395,5 @@ class SonarDriver:
         )
 
 
-def main(argv: list[str]) -> int:
-    """``sspql driver sonar [--config FILE] [options]``."""
-    parser = driver_arguments("sspql driver sonar", __doc__.split("\n")[0])
-    args = parser.parse_args(argv)
-    try:
-        setup = apply_overrides(load_setup(args.config, "sonar", SonarDriverConfig, NAME), args)
-    except ValueError as error:
-        parser.error(str(error))
-    section: SonarDriverConfig = setup.section
-    config = section.resolved(setup.base_dir)
-    return serve(lambda keys: SonarDriver(config, keys), setup, NAME)
+main = driver_main(NAME, __doc__, SonarDriverConfig, SonarDriver)
+"""``sspql driver sonar [--config FILE] [options]`` (:func:`drivers.runner.driver_main`)."""

@@ -10,8 +10,9 @@ import msgspec
 import pytest
 from service_support import node_pair
 
-from controller.learners import open_learners
-from controller.node import Controller, ControllerNodeConfig, agent_specs, make_task
+from controller.config import ControllerConfig, Wiring
+from controller.learners import agent_specs, open_learners
+from controller.node import Controller, make_task
 from interfaces.messages import CmdVel, Message
 from interfaces.node import Node, Presence, Received
 from sim.sensors import Camera, SonarRing, default_sonar_geometry
@@ -50,7 +51,8 @@ def drive(node: Node) -> list[tuple[str, int]]:
     """A real-time controller (no simulator) against an in-process world, fed sample by
     sample until its approach learner has observed two transitions; every command sent and
     every learning call, in the order they happened."""
-    config = ControllerNodeConfig(mode="realtime", sim=False, drivers=("base",))
+    config = ControllerConfig()
+    wiring = Wiring(mode="realtime", sim=False, drivers=("base",))
     events: list[tuple[str, int]] = []
     tick = [0]
     published = node.publish
@@ -69,7 +71,7 @@ def drive(node: Node) -> list[tuple[str, int]]:
         learners.approach = Logged(learners.approach, events, tick)
         learners.turn = Logged(learners.turn, events, tick)
         task = make_task(config, learners, geometry)
-        controller = Controller(config, node, task, learners)
+        controller = Controller(config, wiring, node, task, learners)
         controller.handle(Presence("base", True), 0.0)
         for tick[0] in range(1, MAX_TICKS):
             now = tick[0] * world.config.dt

@@ -13,17 +13,24 @@ import msgspec
 import pytest
 from conftest import ROOT
 
+from controller.cli import ControllerSetup, parse_args
+from controller.config import ControllerConfig
 from controller.durable import StateError
-from controller.learners import COUNTER_NAME, LearnerConfig, StateConfig, open_learners
-from controller.node import ControllerNodeConfig, ControllerSetup, agent_specs, parse_args
-from drivers.camera import CameraDriverConfig
-from drivers.runner import apply_overrides, driver_arguments, load_setup
+from controller.learners import (
+    COUNTER_NAME,
+    LearnerConfig,
+    StateConfig,
+    agent_specs,
+    open_learners,
+)
+from drivers.runner import DriverSetup, parse_driver_args
+from drivers.sonar import SonarDriverConfig
 from interfaces.notify import Notifier
 from interfaces.session import ZenohConfig, add_zenoh_arguments, loopback, zenoh_from_args
 from sim.base_node import SimBaseSetup
 from sim.base_node import parse_args as parse_sim_base_args
-from sspql.config import load
-from sspql.nodes import config_option
+from sspql.config import ConfigError, load
+from sspql.nodes import SECTIONS, config_option
 
 ENDPOINT = loopback(7447)
 
@@ -48,24 +55,24 @@ def test_zenoh_options_over_a_base_session() -> None:
 
 def test_the_controller_gets_every_section_of_its_deployment_and_flags_win() -> None:
     robot = load(ROOT / "config" / "robot.toml")
-    node = robot.controller_node()
+    node, wiring = robot.controller, robot.wiring()
     assert node.primitives.timeout == 6.0  # robot.toml's, not the default
-    assert node.state == robot.state and node.approach == robot.controller.learning.approach
-    assert agent_specs(node)["turn"] == robot.agent_spec("turn")
-    base = ControllerSetup(node, robot.zenoh_for("controller"), "WARNING")
+    assert wiring.state == robot.state
+    base = ControllerSetup(node, robot.zenoh_for("controller"), "WARNING", wiring)
     setup, _ = parse_args(["--episodes", "3", "--seed", "5", "--state-dir", "/tmp/s",
                            "--connect", "tcp/127.0.0.1:9000"], base)
     config = setup.config
     assert (config.episodes, config.approach.seed, config.turn.seed) == (3, 5, 6)
     assert config.approach.params == node.approach.params  # the file's learner parameters
-    assert config.state == StateConfig(dir="/tmp/s", snapshot_every=node.state.snapshot_every)
-    assert (config.primitives, config.drivers, config.mode) == (node.primitives, node.drivers,
-                                                                 "realtime")
+    assert setup.wiring.state == StateConfig(dir="/tmp/s",
+                                             snapshot_every=robot.state.snapshot_every)
+    assert (config.primitives, setup.wiring.drivers, setup.wiring.mode) == (
+        node.primitives, wiring.drivers, "realtime")
     assert setup.zenoh.connect == ["tcp/127.0.0.1:9000"] and setup.zenoh.listen == []
     assert setup.log_level == "WARNING"
     plain, _ = parse_args(["--learner", "qlearning", "--no-sim"])
     assert plain.config.approach == LearnerConfig("qlearning", 0)
-    assert (plain.config.sim, plain.config.mode, plain.config.state) == (False, "realtime", None)
+    assert (plain.wiring.sim, plain.wiring.mode, plain.wiring.state) == (False, "realtime", None)
 
 
 def test_node_options_refuse_bad_values_with_a_usage_error(
@@ -106,54 +113,62 @@ def test_drivers_read_their_credentials_file_with_variables_expanded(
 robot = "r1"
 [zenoh.default]
 connect = ["tcp/127.0.0.1:7447"]
+[zenoh.controller]
+listen = ["tcp/127.0.0.1:7447"]
 [zenoh.sonar]
 connect = ["tcp/127.0.0.1:7448"]
 config_file = "zenoh/peer.json5"
 [zenoh_files]
 can-base = "${CREDENTIALS_DIRECTORY}/zenoh.json5"
 camera = "zenoh/acl/camera.json5"
+[drivers.can_base]
+[drivers.sonar]
 [drivers.camera]
 device = "0"
 """)
-    can = load_setup(path, "can_base", CameraDriverConfig, "can-base")
+    deployment = load(path)
+    can = SECTIONS["can-base"](deployment)
     assert can.zenoh == ZenohConfig(connect=[ENDPOINT],
                                     config_file=str(tmp_path / "credentials" / "zenoh.json5"))
-    camera = load_setup(path, "camera", CameraDriverConfig, "camera")
+    camera = SECTIONS["camera"](deployment)
+    assert isinstance(camera, DriverSetup)
     assert camera.zenoh.config_file == str(tmp_path / "zenoh" / "acl" / "camera.json5")
-    assert camera.section.device == "0" and camera.robot == "r1"
-    sonar = load_setup(path, "sonar", CameraDriverConfig, "sonar")
+    assert camera.config.device == "0" and camera.robot == "r1"
+    sonar = SECTIONS["sonar"](deployment)
+    assert isinstance(sonar, DriverSetup)
     assert sonar.zenoh.config_file == str(tmp_path / "zenoh" / "peer.json5")
     assert sonar.zenoh.connect == ["tcp/127.0.0.1:7448"]
-    flags = driver_arguments("test", "test").parse_args(["--listen", "tcp/127.0.0.1:9000"])
-    moved = apply_overrides(sonar, flags).zenoh
-    assert (moved.listen, moved.connect, moved.config_file) == (
+    moved, _ = parse_driver_args("test", "test", ["--listen", "tcp/127.0.0.1:9000"], sonar,
+                                 SonarDriverConfig)
+    assert (moved.zenoh.listen, moved.zenoh.connect, moved.zenoh.config_file) == (
         ["tcp/127.0.0.1:9000"], [], sonar.zenoh.config_file)
+    assert (moved.robot, moved.config) == ("r1", sonar.config)
     path.write_text(path.read_text() + "[zenoh_files.x]\n")
-    with pytest.raises(ValueError, match=r"robot.toml: zenoh_files: Expected `str`"):
-        load_setup(path, "camera", CameraDriverConfig, "camera")
+    with pytest.raises(ConfigError, match=r"robot.toml: zenoh_files.x: Expected `str`"):
+        load(path)
 
 
 def test_durable_learners_keep_the_episode_count_and_memory_ones_start_at_zero(
     tmp_path: Path,
 ) -> None:
-    config = ControllerNodeConfig(state=StateConfig(dir=str(tmp_path)))
-    with open_learners(agent_specs(config), config.state) as learners:
+    config, state = ControllerConfig(), StateConfig(dir=str(tmp_path))
+    with open_learners(agent_specs(config), state) as learners:
         assert learners.next_episode == 0
         learners.approach.observe(0, 1, 0.0, 1, False)
         learners.episode_started(6)
-    with open_learners(agent_specs(config), config.state) as learners:
+    with open_learners(agent_specs(config), state) as learners:
         assert learners.next_episode == 7
         assert "approach 1 steps / 0 episodes" in learners.describe()
     with open_learners(agent_specs(config), None) as learners:
         assert (learners.next_episode, learners.describe()) == (0, "learning in memory")
     (tmp_path / COUNTER_NAME).write_text("[]")
     with pytest.raises(StateError, match="not an episode counter"), \
-            open_learners(agent_specs(config), config.state):
+            open_learners(agent_specs(config), state):
         pass
     other = msgspec.structs.replace(config, approach=LearnerConfig("qlearning"))
     (tmp_path / COUNTER_NAME).unlink()
     with pytest.raises(StateError, match="holds the experience of learner"), \
-            open_learners(agent_specs(other), other.state):
+            open_learners(agent_specs(other), state):
         pass
 
 
