@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(BIN)/sspql sim --episodes 5 --seed 0 --out runs/demo
 
 lint: $(STAMP)
-	$(BIN)/ruff check interfaces controller drivers sim bench sspql tests
+	$(BIN)/ruff check interfaces runtime controller drivers sim bench sspql tests
 	$(BIN)/mypy
 
 test: lint

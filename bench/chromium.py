@@ -29,7 +29,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from interfaces.processes import stop_child
+from runtime.processes import stop_child
 
 COMMAND_FD, REPLY_FD = 3, 4
 """The child's file descriptors of ``--remote-debugging-pipe``."""

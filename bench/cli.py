@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from interfaces.commands import CommandTable, dispatch
+from runtime.commands import CommandTable, dispatch
 
 BENCHMARKS: CommandTable = {
     "paper": ("bench.paper:main", "Figs. 9-11: SSPQL vs Q-learning on approach a/b and turn"),

@@ -57,8 +57,8 @@ from bench.ground_truth import (
 from bench.report import PART, plot, summarise, write_report
 from bench.stats import fmt
 from controller.learning import LEARNERS, Agent, learner_config, make_agent, train
-from interfaces.options import check_at_least, refuse, writable_dir
-from interfaces.runs import write_atomically
+from runtime.options import check_at_least, refuse, writable_dir
+from runtime.runs import write_atomically
 from sim.progress import ProgressBar
 
 FloatArray = npt.NDArray[np.float64]

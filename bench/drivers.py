@@ -42,8 +42,8 @@ from drivers.sonar import SonarDriverConfig, SonarRingReader
 from interfaces.codec import encode
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, CmdVel, SonarScan
-from interfaces.options import refuse, writable_dir
 from interfaces.session import ZenohConfig, loopback, open_session
+from runtime.options import refuse, writable_dir
 from sim.emulators.odrive import OdrivePair
 from sim.emulators.slcan import SlcanPty
 from sim.emulators.sonar_ring import SonarRingPty

@@ -84,8 +84,8 @@ from interfaces.messages import (
     SimTruth,
     SonarScan,
 )
-from interfaces.processes import free_port
 from interfaces.session import ZenohConfig, loopback, open_session
+from runtime.processes import free_port
 from sim.emulators.odrive import OdrivePair
 from sim.emulators.pty import point_link
 from sim.emulators.slcan import SlcanPty

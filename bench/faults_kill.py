@@ -42,8 +42,8 @@ from controller.learners import LEARNED_SUBTASKS
 from interfaces.codec import MessageError, decode
 from interfaces.keys import Keys
 from interfaces.messages import ControllerState
-from interfaces.processes import free_port
 from interfaces.session import ZenohConfig, loopback, open_session
+from runtime.processes import free_port
 from sim.launch import Child
 
 KILL_WINDOW_S = 2.0

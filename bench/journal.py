@@ -31,7 +31,7 @@ from controller.durable import AgentSpec, DurableLearner
 from controller.durable.journal import Journal
 from controller.task.discretiser import Discretiser
 from controller.task.primitives import Primitive
-from interfaces.options import refuse, writable_dir
+from runtime.options import refuse, writable_dir
 
 EPISODE_STEPS = 50
 

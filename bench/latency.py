@@ -70,11 +70,11 @@ from drivers.can_base import CanBaseConfig
 from interfaces.codec import decode, encode
 from interfaces.keys import Keys
 from interfaces.messages import BlobList, CmdVel, Odometry, SimFrame, SimTruth, SonarScan
-from interfaces.node import Received, open_node
-from interfaces.options import refuse, writable_dir
-from interfaces.processes import free_port
-from interfaces.recording import RunRecording
 from interfaces.session import ZenohConfig, loopback, open_session
+from runtime.node import Received, open_node
+from runtime.options import refuse, writable_dir
+from runtime.processes import free_port
+from runtime.recording.stream import RunRecording
 from sim.base_node import SimBaseConfig, SimBaseResult
 from sim.launch import (
     Child,

@@ -46,8 +46,8 @@ from bench.stats import interval, rate_interval
 from controller.learning import train
 from controller.task import Discretiser, make_approach_agent, make_turn_agent, presets, task_params
 from controller.task.presets import without
-from interfaces.options import check_at_least, refuse, writable_dir
-from interfaces.runs import append_record, count_records
+from runtime.options import check_at_least, refuse, writable_dir
+from runtime.runs import append_record, count_records
 from sim.envs import TaskSimConfig
 from sim.progress import ProgressBar
 

@@ -41,7 +41,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from controller.learning import SSPPlanner, TransitionModel
 from controller.learning.paths import GoalPaths
-from interfaces.options import refuse, writable_dir
+from runtime.options import refuse, writable_dir
 from sim.progress import ProgressBar
 
 N_ACTIONS = 4

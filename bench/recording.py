@@ -36,8 +36,8 @@ from controller.recording import task_recording
 from controller.runlog import RunLogWriter
 from controller.task import BoxPushTask, Discretiser, EpisodeEnd, TaskConfig, Transition
 from interfaces.messages import EpisodeStart
-from interfaces.options import refuse, writable_dir
-from interfaces.recording import APP_ID, Recording, init, new_recording_id
+from runtime.options import refuse, writable_dir
+from runtime.recording.stream import APP_ID, Recording, init, new_recording_id
 from sim.base_node import SimBaseResult
 from sim.launch import SimRunConfig, read_result, result_path, run_sim
 from sim.recording import SimRecorder

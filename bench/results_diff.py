@@ -15,7 +15,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from interfaces.options import refuse
+from runtime.options import refuse
 
 TIMINGS = frozenset({"learning_seconds", "total_seconds", "steps_per_cpu_second"})
 """Keys whose values are wall or CPU time: they differ between any two runs."""

@@ -31,8 +31,8 @@ import cv2
 import numpy as np
 
 from bench.chromium import BrowserError, Chromium, find_chromium, save
-from interfaces.recording import recording_files
-from interfaces.viewer import Stopped, exit_code, port_free, stop_signals
+from runtime.recording.stream import recording_files
+from runtime.recording.viewer import Stopped, exit_code, port_free, stop_signals
 
 SETTLED_FRACTION = 0.002
 """Fraction of pixels two screenshots may differ in and still count as the same picture

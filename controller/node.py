@@ -100,7 +100,8 @@ from interfaces.messages import (
     SonarGeometry,
     SonarScan,
 )
-from interfaces.node import (
+from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
+from runtime.node import (
     Event,
     Freshness,
     Node,
@@ -112,13 +113,12 @@ from interfaces.node import (
     open_node,
     write_result,
 )
-from interfaces.notify import Notifier, reporting
-from interfaces.options import refuse, writable_dir, writable_parent
-from interfaces.recording import add_arguments as add_recording_arguments
-from interfaces.recording import from_arguments as open_recording
-from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
-from interfaces.setup import NodeSetup
-from interfaces.validation import check_positive
+from runtime.notify import Notifier, reporting
+from runtime.options import refuse, writable_dir, writable_parent
+from runtime.recording.stream import add_arguments as add_recording_arguments
+from runtime.recording.stream import from_arguments as open_recording
+from runtime.setup import NodeSetup
+from runtime.validation import check_positive
 
 POLL_S = 0.05
 """Longest wait for an event, so staleness, stop requests and watchdog kicks are never late."""

@@ -34,7 +34,7 @@ import numpy as np
 import numpy.typing as npt
 
 from interfaces.messages import BlobList, CmdVel, Odometry, SonarGeometry, SonarScan
-from interfaces.recording import Stamp
+from runtime.recording.stream import Stamp
 
 log = logging.getLogger(__name__)
 

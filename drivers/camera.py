@@ -8,7 +8,7 @@ horizontal angular extent (rad, left positive), ``size`` that extent (rad), ``ra
 from the size and the object's known width and shape: a face of ``width`` seen face-on for
 the box (centre half a width behind the face), a cylinder of diameter ``width`` for the
 marker. Angles and range come from the pinhole model the simulator shares
-(:mod:`interfaces.camera_model`) with the intrinsics in the configuration (``fx``, ``cx``;
+(:mod:`drivers.camera_model`) with the intrinsics in the configuration (``fx``, ``cx``;
 pixel centres at integer coordinates). Frames come from :mod:`drivers.frames`;
 :class:`CameraPipeline` joins source and segmenter and measures frame rate, drops and
 segmentation time, which the node reports in its status.
@@ -28,6 +28,7 @@ import msgspec
 import numpy as np
 from cv2.typing import MatLike
 
+from drivers.camera_model import ObjectShape, column_bearing, range_from_size
 from drivers.frames import FrameFileSource, FrameSource, Image, OpenCvSource
 from drivers.runner import (
     Device,
@@ -37,10 +38,9 @@ from drivers.runner import (
     resolve_path,
     serve,
 )
-from interfaces.camera_model import ObjectShape, column_bearing, range_from_size
 from interfaces.keys import Keys
 from interfaces.messages import Blob, BlobColour, BlobList
-from interfaces.node import Event, Node
+from runtime.node import Event, Node
 
 log = logging.getLogger(__name__)
 

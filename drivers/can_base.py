@@ -67,12 +67,12 @@ from drivers.runner import (
     resolve_path,
     serve,
 )
+from drivers.safety import Deadman
 from drivers.slcan import SlcanBus
 from interfaces.keys import Keys
 from interfaces.messages import CmdVel, EStop, Fault, Odometry
-from interfaces.node import DropLog, Event, Node, Received
-from interfaces.safety import Deadman
-from interfaces.validation import check_fields_positive, check_range
+from runtime.node import DropLog, Event, Node, Received
+from runtime.validation import check_fields_positive, check_range
 
 log = logging.getLogger(__name__)
 

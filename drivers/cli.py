@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from interfaces.commands import CommandTable, dispatch
+from runtime.commands import CommandTable, dispatch
 
 DRIVERS: CommandTable = {
     "can-base": ("drivers.can_base:main", "two ODrive wheel controllers on a CAN bus"),

@@ -30,8 +30,6 @@ import msgspec
 
 from drivers.lifecycle import Component, Lifecycle, State
 from interfaces.keys import Keys
-from interfaces.node import Event, Node, NodeHooks, configure_logging, open_node
-from interfaces.notify import Notifier, reporting
 from interfaces.session import (
     DEFAULT_PORT,
     ZenohConfig,
@@ -40,6 +38,8 @@ from interfaces.session import (
     session_for,
     zenoh_from_args,
 )
+from runtime.node import Event, Node, NodeHooks, configure_logging, open_node
+from runtime.notify import Notifier, reporting
 
 log = logging.getLogger(__name__)
 

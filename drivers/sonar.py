@@ -43,8 +43,8 @@ from drivers.runner import (
 )
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, SonarGeometry, SonarScan
-from interfaces.node import DropLog, Event, Node
-from interfaces.validation import check_positive
+from runtime.node import DropLog, Event, Node
+from runtime.validation import check_positive
 
 log = logging.getLogger(__name__)
 

@@ -14,7 +14,7 @@ any order), and the simulated clock, and it takes ``cmd_vel``. Two time modes:
   nothing moves.
 - **realtime**: the world steps every ``dt`` of wall time with the latest command.
 
-Safety holds in both (:class:`~interfaces.safety.Deadman`): speeds are clamped; no command
+Safety holds in both (:class:`~drivers.safety.Deadman`): speeds are clamped; no command
 for ``deadman_s``, an e-stop or shutdown gives zero velocity (in lockstep the odometry then
 reports the base at rest while it waits). Episodes: the ``sim/reset`` queryable takes an
 :class:`~interfaces.messages.EpisodeRequest`, reports the truth of the episode just ended and
@@ -33,6 +33,7 @@ from typing import Any, Literal, Protocol
 
 import msgspec
 
+from drivers.safety import Deadman
 from interfaces.keys import Keys
 from interfaces.messages import (
     BlobList,
@@ -45,7 +46,8 @@ from interfaces.messages import (
     SimFrame,
     SonarScan,
 )
-from interfaces.node import (
+from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
+from runtime.node import (
     Event,
     Node,
     NodeHooks,
@@ -56,13 +58,11 @@ from interfaces.node import (
     open_node,
     write_result,
 )
-from interfaces.notify import Notifier, reporting
-from interfaces.options import refuse, writable_parent
-from interfaces.recording import add_arguments as add_recording_arguments
-from interfaces.recording import from_arguments as open_recording
-from interfaces.safety import Deadman
-from interfaces.session import ZenohConfig, add_zenoh_arguments, zenoh_from_args
-from interfaces.setup import NodeSetup
+from runtime.notify import Notifier, reporting
+from runtime.options import refuse, writable_parent
+from runtime.recording.stream import add_arguments as add_recording_arguments
+from runtime.recording.stream import from_arguments as open_recording
+from runtime.setup import NodeSetup
 from sim.recording import SimRecorder
 from sim.scene import SceneConfig, scene
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry

@@ -5,7 +5,7 @@ tick by tick (search, approach, turn, push) until the box is in the goal, then t
 reset to a scenario and the next episode starts; the learners carry over between episodes.
 Prints steps per episode per sub-task (learning steps for approach and turn, control ticks for
 the rule-based search and push). With ``--out DIR`` each run writes into a new numbered folder
-``RUN = DIR/runs/NNN`` (:mod:`interfaces.runs`): ``RUN/episodes.jsonl``, a line appended as
+``RUN = DIR/runs/NNN`` (:mod:`runtime.runs`): ``RUN/episodes.jsonl``, a line appended as
 each episode ends, and ``RUN/summary.json`` at the end, also when the run is interrupted
 (SIGINT, SIGTERM: ``ended`` says so), so no finished episode is ever lost.
 """
@@ -29,8 +29,8 @@ from controller.node import ControllerNodeConfig, agent_specs, make_task
 from controller.outcomes import BELIEVED, GOAL, LIMIT
 from controller.task import EpisodeEnd, PushRule, Subtask, presets
 from controller.task.presets import TASKS, without
-from interfaces.options import check_at_least, refuse, writable_dir
-from interfaces.runs import append_record, new_run, write_atomically
+from runtime.options import check_at_least, refuse, writable_dir
+from runtime.runs import append_record, new_run, write_atomically
 from sim.envs import TaskSimConfig
 from sim.launch import scenario_names
 from sim.progress import ProgressBar

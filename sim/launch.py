@@ -8,7 +8,7 @@ episodes it exits by itself; then the base is stopped. On SIGINT or SIGTERM, a c
 or the timeout, the controller is stopped first (it sends zero velocity, then closes its
 session), then the base; a child that does not exit in time is killed.
 
-Each run writes into a new numbered folder ``RUN = DIR/runs/NNN`` (:mod:`interfaces.runs`), so a
+Each run writes into a new numbered folder ``RUN = DIR/runs/NNN`` (:mod:`runtime.runs`), so a
 rerun keeps the records of the earlier ones: ``RUN/episodes.jsonl`` (a line per finished
 episode, appended by the controller as it ends), ``RUN/summary.json`` (steps per sub-task and
 episode, wall time, lockstep ticks per second; written also when the run is interrupted or
@@ -21,7 +21,7 @@ episodes) where the last one stopped; ``sspql state reset DIR/state --yes`` star
 
 Both nodes record to one Rerun recording (``--rerun``, default ``file``): the launcher hands
 them one recording id, each writes its part, and the parts are merged into
-``RUN/recording.rrd`` once both have exited (:class:`interfaces.recording.RunRecording`).
+``RUN/recording.rrd`` once both have exited (:class:`runtime.recording.stream.RunRecording`).
 The controller also writes its run log, ``RUN/runlog.bin`` (:mod:`controller.runlog`), which
 ``sspql export mcap RUN`` turns into ROS 2 messages; with ``--mcap`` a third process
 (``sspql export mcap --follow``) writes ``RUN/run.mcap`` as the run goes.
@@ -52,19 +52,19 @@ from controller.node import LEARNED, SUBTASKS, ControllerResult, EpisodeRecord
 from controller.ros2.export import MCAP_FILE
 from controller.runlog import RUNLOG_FILE
 from controller.task import presets
-from interfaces.node import Shutdown
-from interfaces.options import (
+from interfaces.session import loopback
+from runtime.node import Shutdown
+from runtime.options import (
     check_at_least,
     check_bindable,
     check_port,
     refuse,
     writable_dir,
 )
-from interfaces.processes import die_with_parent, free_port, stop_child
-from interfaces.recording import RunRecording, parse_sink
-from interfaces.recording import add_arguments as add_recording_arguments
-from interfaces.runs import new_run, write_atomically
-from interfaces.session import loopback
+from runtime.processes import die_with_parent, free_port, stop_child
+from runtime.recording.stream import RunRecording, parse_sink
+from runtime.recording.stream import add_arguments as add_recording_arguments
+from runtime.runs import new_run, write_atomically
 from sim.base_node import SimBaseResult
 from sim.world import SCENARIOS
 
@@ -103,7 +103,7 @@ class SimRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     low_latency: bool = False
     log_level: str = "INFO"
     rerun: str = "file"
-    """Rerun sink of the run (``interfaces.recording.parse_sink``)."""
+    """Rerun sink of the run (``runtime.recording.stream.parse_sink``)."""
     recording_id: str = ""
     """Recording id shared by both nodes ('' : a new one)."""
     mcap: bool = False

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from interfaces.messages import BlobList, EpisodeStart, SonarScan
-from interfaces.recording import Recording, Stamp, circle, planar, yaw_quaternions
+from runtime.recording.stream import Recording, Stamp, circle, planar, yaw_quaternions
 from sim.world import Pose, World, WorldConfig
 
 ROBOT_COLOUR = (150, 150, 150)

@@ -1,6 +1,6 @@
 """Synthetic camera frames of the world, for the camera driver's emulator.
 
-A pinhole camera (:mod:`interfaces.camera_model`, the model the camera driver segments with)
+A pinhole camera (:mod:`drivers.camera_model`, the model the camera driver segments with)
 at the robot centre, ``camera_height`` above the floor, looking level along the robot's
 heading with the field of view of :class:`~sim.sensors.CameraConfig`. Walls and
 floor are flat grey tones; the box and the goal marker are saturated colour rectangles whose
@@ -17,8 +17,8 @@ import math
 import msgspec
 import numpy as np
 
-from interfaces.camera_model import bearing_column, column_bearing, focal_length
-from interfaces.validation import check_positive, check_range
+from drivers.camera_model import bearing_column, column_bearing, focal_length
+from runtime.validation import check_positive, check_range
 from sim.geometry import ray_to_room
 from sim.noise import NormalStream
 from sim.sensors import CameraConfig, ObjectView, camera_view

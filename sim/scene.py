@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import msgspec
 import numpy as np
 
-from interfaces.validation import check_range
+from runtime.validation import check_range
 from sim.world import SCENARIOS, Pose
 
 STREAMS = ("world", "sonar", "camera", "placement")

@@ -16,9 +16,9 @@ from typing import Any, Literal, NamedTuple
 import msgspec
 import numpy as np
 
-from interfaces.camera_model import ObjectShape, range_from_size
+from drivers.camera_model import ObjectShape, range_from_size
 from interfaces.messages import N_SONARS, Blob, BlobList, SonarGeometry, SonarScan
-from interfaces.validation import check_positive, check_range
+from runtime.validation import check_positive, check_range
 from sim.geometry import ray_to_room, ray_to_square, square_angular_extent, wrap_angle
 from sim.noise import NormalStream
 from sim.world import World, WorldConfig
@@ -258,7 +258,7 @@ class Camera:
     gives it) plus noise, its size the interval's width with noise, and its range is computed
     back from that noisy size and the object's known width and shape (so it is noisy, and
     biased when the box is seen corner-on or cut by the image edge): the distance to the
-    object's centre, by :func:`interfaces.camera_model.range_from_size` as the camera driver
+    object's centre, by :func:`drivers.camera_model.range_from_size` as the camera driver
     computes it.
     """
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import msgspec
 
 from interfaces.messages import Odometry, SimTruth
-from interfaces.validation import check_positive, check_range
+from runtime.validation import check_positive, check_range
 from sim.geometry import Square, disc_square_contact, wrap_angle
 from sim.noise import NormalStream
 

@@ -7,7 +7,7 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from interfaces.commands import CommandTable, dispatch
+from runtime.commands import CommandTable, dispatch
 
 SUBCOMMANDS: CommandTable = {
     "inprocess": ("sim.inprocess:main", "run the whole task in one process (no Zenoh)"),
@@ -19,7 +19,7 @@ SUBCOMMANDS: CommandTable = {
     "bench": ("bench.cli:main", "benchmarks that reproduce the paper and measure the service"),
     "config": ("sspql.config:main", "check a deployment configuration file"),
     "state": ("controller.durable.cli:main", "show, export or reset the learned state"),
-    "view": ("interfaces.recording:view_main", "open a run's Rerun recording"),
+    "view": ("runtime.recording.stream:view_main", "open a run's Rerun recording"),
     "export": ("controller.ros2.export:main", "export a run: mcap (ROS 2 messages)"),
 }
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from interfaces.processes import free_port
+from runtime.processes import free_port
 
 __all__ = ["ROOT", "ProcessGroup", "free_port"]
 

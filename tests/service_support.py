@@ -13,8 +13,8 @@ import zenoh
 from interfaces.codec import MessageError, decode
 from interfaces.keys import Keys
 from interfaces.messages import Message
-from interfaces.node import Node
 from interfaces.session import ZenohConfig, loopback, open_session
+from runtime.node import Node
 
 M = TypeVar("M", bound=Message)
 

@@ -232,7 +232,7 @@ def test_config_check_command_exit_codes(tmp_path: Path,
 def test_configs_whose_fields_must_all_be_positive_name_the_field(
     value: float, message: str
 ) -> None:
-    """One check (``interfaces.validation.check_fields_positive``) serves the controller's
+    """One check (``runtime.validation.check_fields_positive``) serves the controller's
     and the drivers' configs whose fields must all be positive."""
     for make, field in ((GuardConfig, "stop_range"), (PerceptionConfig, "gate"),
                         (LimitsConfig, "max_angular")):

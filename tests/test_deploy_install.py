@@ -333,7 +333,7 @@ def test_the_robot_runs_what_the_installer_installs(tmp_path: Path) -> None:
 def _data_files(source: Path) -> list[Path]:
     """Every file of the packages that is not Python or documentation (Markdown, the
     report's figures): what a node may read at run time, so the wheel must hold it."""
-    packages = ("interfaces", "controller", "drivers", "sim", "bench", "sspql")
+    packages = ("interfaces", "runtime", "controller", "drivers", "sim", "bench", "sspql")
     return [path.relative_to(source) for package in packages
             for path in (source / package).rglob("*")
             if path.is_file() and "__pycache__" not in path.parts

@@ -20,8 +20,8 @@ from controller.durable import DirectoryLock, DurableLearner, StateLocked
 from controller.durable.cli import main as state_main
 from controller.durable.lock import LOCK_NAME, holder
 from controller.durable.store import JOURNAL_NAME
-from interfaces.processes import free_port
 from interfaces.session import loopback
+from runtime.processes import free_port
 
 DEADLINE_S = 60.0
 

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from interfaces.node import NodeHooks
-from interfaces.notify import Notifier
 from interfaces.session import ZenohConfig, loopback
+from runtime.node import NodeHooks
+from runtime.notify import Notifier
 from sim.base_node import SimBaseConfig, run_sim_base
 
 
@@ -118,8 +118,8 @@ def test_abstract_namespace_socket() -> None:
 SERVICE = textwrap.dedent(
     """
     import time
-    from interfaces.node import Shutdown
-    from interfaces.notify import Notifier
+    from runtime.node import Shutdown
+    from runtime.notify import Notifier
 
     notifier = Notifier.from_environment()
     shutdown = Shutdown()

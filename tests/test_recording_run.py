@@ -19,7 +19,7 @@ import pytest
 from bench.recording import LockstepRun, lockstep_run
 from controller.recording import cell_outlines
 from controller.task import Discretiser, EpisodeEnd, TaskConfig, Transition
-from interfaces.recording import (
+from runtime.recording.stream import (
     APP_ID,
     EntityInfo,
     Recording,

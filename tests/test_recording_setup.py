@@ -1,4 +1,4 @@
-"""Recording set-up (interfaces.recording): sinks, the disabled fallbacks, parts and viewing."""
+"""Recording set-up (runtime.recording.stream): sinks, the disabled fallbacks, parts and viewing."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from interfaces import recording
-from interfaces.processes import stop_child
-from interfaces.recording import (
+from runtime.processes import stop_child
+from runtime.recording import stream as recording
+from runtime.recording.stream import (
     APP_ID,
     Recording,
     RunRecording,
@@ -33,7 +33,7 @@ from interfaces.recording import (
     viewer_command,
     viewer_url,
 )
-from interfaces.viewer import WebPorts
+from runtime.recording.viewer import WebPorts
 
 
 def verify(path: Path) -> None:
@@ -136,7 +136,7 @@ def test_a_failing_recorder_stops_recording_not_control(
     def broken(rows: list[object]) -> list[tuple[str, object]]:
         raise RuntimeError("a bug in a render function")
 
-    with caplog.at_level(logging.ERROR, logger="interfaces.recording"), init(
+    with caplog.at_level(logging.ERROR, logger="runtime.recording.stream"), init(
         APP_ID, new_recording_id(), "file", out_dir=tmp_path
     ) as rec:
         channel = rec.channel(broken)
@@ -183,7 +183,7 @@ def test_missing_rerun_warns_and_disables(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     monkeypatch.setattr(recording, "_import_rerun", _no_rerun)
-    with caplog.at_level(logging.WARNING, logger="interfaces.recording"):
+    with caplog.at_level(logging.WARNING, logger="runtime.recording.stream"):
         rec = init(APP_ID, new_recording_id(), "file", out_dir=tmp_path)
     assert not rec.enabled
     assert "rerun SDK cannot be imported" in caplog.text
@@ -197,7 +197,7 @@ def test_unwritable_output_warns_and_disables(
 ) -> None:
     blocker = tmp_path / "not-a-directory"
     blocker.write_text("a file where the run directory should be")
-    with caplog.at_level(logging.WARNING, logger="interfaces.recording"):
+    with caplog.at_level(logging.WARNING, logger="runtime.recording.stream"):
         rec = init(APP_ID, new_recording_id(), "file", out_dir=blocker / "run")
     assert not rec.enabled
     assert f"cannot write {blocker / 'run' / 'recording.rrd'}" in caplog.text
@@ -208,7 +208,7 @@ def test_connect_without_viewer_warns_at_once(
     loopback_port: int, caplog: pytest.LogCaptureFixture
 ) -> None:
     started = time.monotonic()
-    with caplog.at_level(logging.WARNING, logger="interfaces.recording"):
+    with caplog.at_level(logging.WARNING, logger="runtime.recording.stream"):
         rec = init(APP_ID, new_recording_id(), f"connect:127.0.0.1:{loopback_port}")
     assert time.monotonic() - started < 2.0  # rerun's own connect would block for 5 s
     assert not rec.enabled
@@ -264,7 +264,7 @@ PART_SCRIPT = """
 import sys
 import numpy as np
 import rerun as rr
-from interfaces.recording import APP_ID, Stamp, init
+from runtime.recording.stream import APP_ID, Stamp, init
 role, rid, path = sys.argv[1:4]
 with init(APP_ID, rid, "file:" + path) as rec:
     channel = rec.channel(
@@ -313,7 +313,7 @@ def test_run_passes_other_sinks_on(tmp_path: Path) -> None:
 
 
 def test_merging_nothing_keeps_going(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
-    with caplog.at_level(logging.WARNING, logger="interfaces.recording"):
+    with caplog.at_level(logging.WARNING, logger="runtime.recording.stream"):
         assert not merge_parts([tmp_path / "recording.controller.rrd"], tmp_path / "out.rrd")
     assert "nothing merged" in caplog.text
 

@@ -16,7 +16,7 @@ import pytest
 from conftest import ROOT
 from rerun.chunk import RrdReader
 
-from interfaces.recording import APP_ID, EntityInfo, rerun_cli, summarise, timeline_values
+from runtime.recording.stream import APP_ID, EntityInfo, rerun_cli, summarise, timeline_values
 
 EPISODES = 2
 EPISODE_TICKS = 400

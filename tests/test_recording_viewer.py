@@ -22,9 +22,9 @@ import rerun.blueprint as rrb
 
 from controller.recording import GRAPH_NODE_RADIUS, graph_positions
 from controller.task import Discretiser
-from interfaces.blueprint import SIM_TIME, TIMELINES, default_blueprint
-from interfaces.recording import APP_ID, init, new_recording_id
-from interfaces.viewer import listening, port_free, source_url, web_url
+from runtime.recording.blueprint import SIM_TIME, TIMELINES, default_blueprint
+from runtime.recording.stream import APP_ID, init, new_recording_id
+from runtime.recording.viewer import listening, port_free, source_url, web_url
 from tests.conftest import ProcessGroup
 
 URL = re.compile(r"http://127\.0\.0\.1:(\d+)/\?url=rerun%2Bhttp%3A%2F%2F127\.0\.0\.1%3A(\d+)%2Fproxy")
@@ -196,7 +196,7 @@ def test_a_killed_viewer_takes_its_child_along(
 
 def test_the_native_viewer_ends_with_sspql_view_too(reap: list[int]) -> None:
     """``run_viewer`` (no --web) holds its child the same way: SIGTERM ends both."""
-    script = ("import sys; from interfaces.viewer import supervise; "
+    script = ("import sys; from runtime.recording.viewer import supervise; "
               "sys.exit(supervise([sys.executable, '-c', 'import time; time.sleep(600)']))")
     parent = subprocess.Popen([sys.executable, "-c", script], start_new_session=True)
     try:

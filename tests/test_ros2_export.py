@@ -41,7 +41,7 @@ from controller.runlog import (
 )
 from controller.task import TaskConfig
 from interfaces.messages import N_SONARS, SonarScan
-from interfaces.recording import Stamp, init
+from runtime.recording.stream import Stamp, init
 
 TASK_EPISODES = 3
 TICKS_PER_EPISODE = 700

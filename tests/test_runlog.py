@@ -22,7 +22,7 @@ from controller.runlog import (
     read_rows,
 )
 from interfaces.messages import Blob, BlobList, CmdVel, Odometry, SonarScan
-from interfaces.recording import Stamp
+from runtime.recording.stream import Stamp
 
 
 def odom(tick: int) -> Odometry:

@@ -22,7 +22,7 @@ from controller.node import (
 )
 from controller.task import GuardConfig
 from interfaces.messages import SonarGeometry
-from interfaces.node import Node
+from runtime.node import Node
 
 GEOMETRY = SonarGeometry(angles=[0.0, 1.5, 3.14159], beam_width=0.2, min_range=0.1,
                          max_range=5.0)

@@ -16,6 +16,7 @@ import zenoh
 from service_support import node_pair
 
 from controller.node import ControllerNodeConfig
+from drivers.safety import Applied, Deadman
 from interfaces.codec import encode
 from interfaces.keys import Keys
 from interfaces.messages import (
@@ -27,9 +28,8 @@ from interfaces.messages import (
     Odometry,
     SonarGeometry,
 )
-from interfaces.node import DropLog, Freshness, Node, Presence, Received, Request, Shutdown
-from interfaces.safety import Applied, Deadman
 from interfaces.session import ZenohConfig, is_loopback, loopback, zenoh_config
+from runtime.node import DropLog, Freshness, Node, Presence, Received, Request, Shutdown
 from sim.base_node import SimBaseConfig
 from sim.scene import SceneConfig
 
@@ -285,7 +285,7 @@ def _routed_and_quiet(node: Node, sender: Node, key: str) -> None:
 
 def test_a_signal_wakes_a_node_waiting_for_events_at_once(two_nodes: tuple[Node, Node]) -> None:
     # A stop must not wait for the loop's poll timeout, and must never depend on one: an
-    # interrupted SimpleQueue.get can lose its timeout (see interfaces.node).
+    # interrupted SimpleQueue.get can lose its timeout (see runtime.node).
     alpha, _ = two_nodes
     with alpha.shutdown.handling_signals():
         timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM))

@@ -13,7 +13,7 @@ from service_support import node_pair
 from controller.learners import open_learners
 from controller.node import Controller, ControllerNodeConfig, agent_specs, make_task
 from interfaces.messages import CmdVel, Message
-from interfaces.node import Node, Presence, Received
+from runtime.node import Node, Presence, Received
 from sim.sensors import Camera, SonarRing, default_sonar_geometry
 from sim.world import SCENARIOS, World
 

@@ -18,8 +18,8 @@ from controller.learners import COUNTER_NAME, LearnerConfig, StateConfig, open_l
 from controller.node import ControllerNodeConfig, ControllerSetup, agent_specs, parse_args
 from drivers.camera import CameraDriverConfig
 from drivers.runner import apply_overrides, driver_arguments, load_setup
-from interfaces.notify import Notifier
 from interfaces.session import ZenohConfig, add_zenoh_arguments, loopback, zenoh_from_args
+from runtime.notify import Notifier
 from sim.base_node import SimBaseSetup
 from sim.base_node import parse_args as parse_sim_base_args
 from sspql.config import load

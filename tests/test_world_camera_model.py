@@ -7,7 +7,7 @@ import math
 import pytest
 
 from drivers.camera import BOX_TARGET, GOAL_TARGET, Intrinsics
-from interfaces.camera_model import (
+from drivers.camera_model import (
     bearing_column,
     column_bearing,
     field_of_view,

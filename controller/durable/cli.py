@@ -42,7 +42,7 @@ from controller.durable.store import (
 )
 from controller.learners import COUNTER_NAME, LEARNED_SUBTASKS, read_counter
 from controller.learning import Agent, TransitionModel
-from interfaces.options import refuse, writable_dir
+from runtime.options import refuse, writable_dir
 
 
 def show(directory: Path) -> tuple[str, bool]:

@@ -30,7 +30,7 @@ from controller.learning.checks import (
 )
 from controller.learning.model import FloatArray
 from controller.learning.state import AgentState, encode_state, write_atomic
-from interfaces.validation import check_range
+from runtime.validation import check_range
 
 
 class QLearningConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

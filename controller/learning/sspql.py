@@ -24,7 +24,7 @@ from controller.learning.model import FloatArray, TransitionModel
 from controller.learning.modelbased import ModelAgent
 from controller.learning.planner import Plan, SSPPlanner
 from controller.learning.state import AgentState
-from interfaces.validation import check_range
+from runtime.validation import check_range
 
 
 class SSPConfig(QLearningConfig, frozen=True, kw_only=True, forbid_unknown_fields=True):

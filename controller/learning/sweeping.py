@@ -20,7 +20,7 @@ import numpy as np
 from controller.learning.base import QLearningConfig
 from controller.learning.modelbased import ModelAgent
 from controller.learning.state import AgentState
-from interfaces.validation import check_range
+from runtime.validation import check_range
 
 
 class PrioritizedSweepingConfig(QLearningConfig, frozen=True, kw_only=True,

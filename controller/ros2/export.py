@@ -21,9 +21,9 @@ from typing import IO
 
 from controller.ros2.convert import Counts, McapExporter
 from controller.runlog import RUNLOG_FILE, End, ReadReport, RowReader, Tick
-from interfaces.commands import CommandTable, dispatch
-from interfaces.node import Shutdown
-from interfaces.runs import run_folder
+from runtime.commands import CommandTable, dispatch
+from runtime.node import Shutdown
+from runtime.runs import run_folder
 
 MCAP_FILE = "run.mcap"
 """File name of a run's MCAP export inside its output directory."""

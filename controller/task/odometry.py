@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import msgspec
 
 from interfaces.messages import Odometry, SonarGeometry, SonarScan
-from interfaces.validation import check_fields_positive
+from runtime.validation import check_fields_positive
 
 
 class StallConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -34,7 +34,7 @@ from controller.task.discretiser import Discretiser
 from controller.task.frame import TaskFrame, wrap_angle
 from controller.task.odometry import StallConfig, TrustedOdometry
 from interfaces.messages import Blob, BlobList, Odometry, SonarGeometry, SonarScan
-from interfaces.validation import check_positive
+from runtime.validation import check_positive
 
 Colour = Literal["box", "goal"]
 

@@ -19,7 +19,7 @@ import msgspec
 
 from controller.task.frame import wrap_angle
 from interfaces.messages import CmdVel, Odometry, SonarGeometry, SonarScan
-from interfaces.validation import check_fields_positive
+from runtime.validation import check_fields_positive
 
 
 class Primitive(IntEnum):

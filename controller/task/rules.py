@@ -25,7 +25,7 @@ from controller.task.frame import wrap_angle
 from controller.task.perception import Estimate, Perception
 from controller.task.primitives import Primitive, PrimitiveExecutor
 from interfaces.messages import CmdVel, Odometry, SonarScan
-from interfaces.validation import check_positive
+from runtime.validation import check_positive
 
 
 def _clamp(value: float, limit: float) -> float:

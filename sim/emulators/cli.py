@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from interfaces.commands import CommandTable, dispatch
+from runtime.commands import CommandTable, dispatch
 
 EMULATORS: CommandTable = {
     "hil-world": ("sim.emulators.hil:main", "the world with ODrive, sonar and camera emulators"),

@@ -32,15 +32,15 @@ from pathlib import Path
 from msgspec.structs import replace
 
 from drivers.camera import CameraDriverConfig
+from drivers.camera_model import field_of_view
 from drivers.can_base import CanBaseConfig
 from drivers.kinematics import DiffDrive
 from drivers.runner import driver_arguments, load_setup, resolve_path
 from drivers.sonar import SonarDriverConfig
-from interfaces.camera_model import field_of_view
 from interfaces.keys import Keys
 from interfaces.messages import EpisodeRequest, EpisodeStart, SimTruth
-from interfaces.node import Node, Request, configure_logging, open_node
 from interfaces.session import ZenohConfig, zenoh_from_args
+from runtime.node import Node, Request, configure_logging, open_node
 from sim.emulators.camera_source import CameraEmulator
 from sim.emulators.odrive import OdriveEmulatorConfig, OdrivePair
 from sim.emulators.slcan import SlcanPty

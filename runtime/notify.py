@@ -23,7 +23,7 @@ Typical use in a node's ``main``::
     notifier.stopping()
     ...deactivate, close...
 
-or, with the nodes' loop of :mod:`interfaces.node`:
+or, with the nodes' loop of :mod:`runtime.node`:
 ``NodeHooks(ready=notifier.ready, watchdog=notifier.kick)``, then ``notifier.stopping()`` once
 the loop returns.
 """
@@ -105,7 +105,7 @@ class Notifier:
     def kick(self) -> None:
         """Call once per control-loop iteration: sends ``WATCHDOG=1`` when half the watchdog
         interval has passed since the last one (the loop must iterate faster than that).
-        Fits :class:`interfaces.node.NodeHooks` as its ``watchdog``."""
+        Fits :class:`runtime.node.NodeHooks` as its ``watchdog``."""
         if self.watchdog_interval is None:
             return
         now = self._clock()

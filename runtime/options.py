@@ -14,7 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from interfaces.validation import check_range
+from runtime.validation import check_range
 
 USAGE_ERROR = 2
 """Exit code of a command refused for its options (as argparse's own errors)."""

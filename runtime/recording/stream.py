@@ -48,8 +48,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from interfaces.runs import run_folder
-from interfaces.viewer import LOOPBACK, WebPorts, serve_web, supervise
+from runtime.recording.viewer import LOOPBACK, WebPorts, serve_web, supervise
+from runtime.runs import run_folder
 
 log = logging.getLogger(__name__)
 
@@ -435,7 +435,7 @@ def _import_rerun() -> Any:
 
 
 def _default_blueprint() -> Any:
-    from interfaces.blueprint import default_blueprint
+    from runtime.recording.blueprint import default_blueprint
 
     return default_blueprint()
 

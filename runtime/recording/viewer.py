@@ -24,7 +24,7 @@ from types import FrameType
 from typing import TextIO
 from urllib.parse import quote
 
-from interfaces.processes import LOOPBACK, die_with_parent, free_port, stop_child
+from runtime.processes import LOOPBACK, die_with_parent, free_port, stop_child
 
 __all__ = ["LOOPBACK", "free_port"]  # LOOPBACK: where the viewer listens (an SSH tunnel else)
 

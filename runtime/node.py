@@ -44,8 +44,8 @@ import zenoh
 from interfaces.codec import MAX_PAYLOAD_BYTES, MessageError, decode, encode
 from interfaces.keys import Keys, check_name
 from interfaces.messages import Message, NodeStatus
-from interfaces.runs import write_atomically
 from interfaces.session import ZenohConfig, open_session
+from runtime.runs import write_atomically
 
 M = TypeVar("M", bound=Message)
 

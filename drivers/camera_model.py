@@ -2,8 +2,8 @@
 
 :mod:`sim.sensors` and :mod:`sim.render` use it for what the simulated camera reports and
 draws, :mod:`drivers.camera` for what the segmenter reports of a real frame, so a simulated
-blob and a segmented frame of the same scene agree by construction (sim and drivers do not
-import each other; both import this).
+blob and a segmented frame of the same scene agree by construction (it lives beside the
+driver, and the simulator, which may import drivers, uses this one model).
 
 - Columns and bearings: a pinhole camera looking along the robot's heading maps image column
   ``u`` (px, increasing to the right) to the bearing ``atan((centre - u) / focal)`` (rad, left

@@ -1,0 +1,1 @@
+"""The Rerun recording every process of a run shares."""
