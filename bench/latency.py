@@ -74,7 +74,7 @@ from interfaces.session import ZenohConfig, loopback, open_session
 from runtime.node import Received, open_node
 from runtime.options import refuse, writable_dir
 from runtime.processes import free_port
-from runtime.recording.stream import RunRecording
+from runtime.recording.parts import RunRecording
 from sim.base_node import SimBaseConfig, SimBaseResult
 from sim.launch import (
     Child,

@@ -27,7 +27,8 @@ from pathlib import Path
 from bench.recording import lockstep_run
 from controller.ros2.export import MCAP_FILE
 from controller.runlog import RUNLOG_FILE, RunLogWriter
-from runtime.recording.stream import APP_ID, RECORDING_FILE, init, new_recording_id
+from runtime.recording.names import APP_ID, RECORDING_FILE
+from runtime.recording.sinks import init, new_recording_id
 
 _WROTE = re.compile(r"wrote .*: ([\d,]+) ticks, ([\d,]+) messages on (\d+) topics in ([\d.]+) s")
 

@@ -37,7 +37,9 @@ from controller.runlog import RunLogWriter
 from controller.task import BoxPushTask, Discretiser, EpisodeEnd, TaskConfig, Transition
 from interfaces.messages import EpisodeStart
 from runtime.options import refuse, writable_dir
-from runtime.recording.stream import APP_ID, Recording, init, new_recording_id
+from runtime.recording.names import APP_ID
+from runtime.recording.sinks import init, new_recording_id
+from runtime.recording.stream import Recording
 from sim.base_node import SimBaseResult
 from sim.launch import SimRunConfig, read_result, result_path, run_sim
 from sim.recording import SimRecorder

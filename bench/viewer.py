@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from bench.chromium import BrowserError, Chromium, find_chromium, save
-from runtime.recording.stream import recording_files
+from runtime.recording.view import recording_files
 from runtime.recording.viewer import Stopped, exit_code, port_free, stop_signals
 
 SETTLED_FRACTION = 0.002

@@ -115,8 +115,8 @@ from runtime.node import (
 )
 from runtime.notify import Notifier, reporting
 from runtime.options import refuse, writable_dir, writable_parent
-from runtime.recording.stream import add_arguments as add_recording_arguments
-from runtime.recording.stream import from_arguments as open_recording
+from runtime.recording.flags import add_arguments as add_recording_arguments
+from runtime.recording.flags import from_arguments as open_recording
 from runtime.setup import NodeSetup
 from runtime.validation import check_positive
 

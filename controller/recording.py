@@ -60,7 +60,8 @@ from controller.task.behaviour import BoxPushTask, EpisodeEnd, Subtask, Transiti
 from controller.task.discretiser import N_HEADINGS, N_SECTORS, REGION_A_SECTORS, Discretiser
 from controller.task.primitives import Primitive
 from interfaces.messages import N_SONARS, BlobList, CmdVel, Odometry, SonarGeometry, SonarScan
-from runtime.recording.stream import Recording, Stamp, planar, yaw_quaternions
+from runtime.recording.draw import planar, yaw_quaternions
+from runtime.recording.stream import Recording, Stamp
 
 ACTION_NAMES = [primitive.name.lower() for primitive in Primitive]
 """Series names of the per-action plots, in action-id order."""

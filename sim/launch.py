@@ -21,7 +21,7 @@ episodes) where the last one stopped; ``sspql state reset DIR/state --yes`` star
 
 Both nodes record to one Rerun recording (``--rerun``, default ``file``): the launcher hands
 them one recording id, each writes its part, and the parts are merged into
-``RUN/recording.rrd`` once both have exited (:class:`runtime.recording.stream.RunRecording`).
+``RUN/recording.rrd`` once both have exited (:class:`runtime.recording.parts.RunRecording`).
 The controller also writes its run log, ``RUN/runlog.bin`` (:mod:`controller.runlog`), which
 ``sspql export mcap RUN`` turns into ROS 2 messages; with ``--mcap`` a third process
 (``sspql export mcap --follow``) writes ``RUN/run.mcap`` as the run goes.
@@ -62,8 +62,9 @@ from runtime.options import (
     writable_dir,
 )
 from runtime.processes import die_with_parent, free_port, stop_child
-from runtime.recording.stream import RunRecording, parse_sink
-from runtime.recording.stream import add_arguments as add_recording_arguments
+from runtime.recording.flags import add_arguments as add_recording_arguments
+from runtime.recording.parts import RunRecording
+from runtime.recording.sinks import parse_sink
 from runtime.runs import new_run, write_atomically
 from sim.base_node import SimBaseResult
 from sim.world import SCENARIOS
@@ -103,7 +104,7 @@ class SimRunConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     low_latency: bool = False
     log_level: str = "INFO"
     rerun: str = "file"
-    """Rerun sink of the run (``runtime.recording.stream.parse_sink``)."""
+    """Rerun sink of the run (``runtime.recording.sinks.parse_sink``)."""
     recording_id: str = ""
     """Recording id shared by both nodes ('' : a new one)."""
     mcap: bool = False

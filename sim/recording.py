@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from interfaces.messages import BlobList, EpisodeStart, SonarScan
-from runtime.recording.stream import Recording, Stamp, circle, planar, yaw_quaternions
+from runtime.recording.draw import circle, planar, yaw_quaternions
+from runtime.recording.stream import Recording, Stamp
 from sim.world import Pose, World, WorldConfig
 
 ROBOT_COLOUR = (150, 150, 150)

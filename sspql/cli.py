@@ -19,7 +19,7 @@ SUBCOMMANDS: CommandTable = {
     "bench": ("bench.cli:main", "benchmarks that reproduce the paper and measure the service"),
     "config": ("sspql.config:main", "check a deployment configuration file"),
     "state": ("controller.durable.cli:main", "show, export or reset the learned state"),
-    "view": ("runtime.recording.stream:view_main", "open a run's Rerun recording"),
+    "view": ("runtime.recording.view:main", "open a run's Rerun recording"),
     "export": ("controller.ros2.export:main", "export a run: mcap (ROS 2 messages)"),
 }
 

@@ -19,16 +19,11 @@ import pytest
 from bench.recording import LockstepRun, lockstep_run
 from controller.recording import cell_outlines
 from controller.task import Discretiser, EpisodeEnd, TaskConfig, Transition
-from runtime.recording.stream import (
-    APP_ID,
-    EntityInfo,
-    Recording,
-    init,
-    new_recording_id,
-    rerun_cli,
-    summarise,
-    timeline_values,
-)
+from runtime.recording.contents import EntityInfo, summarise, timeline_values
+from runtime.recording.names import APP_ID
+from runtime.recording.parts import rerun_cli
+from runtime.recording.sinks import init, new_recording_id
+from runtime.recording.stream import Recording
 
 TASK_EPISODES = 3
 TICKS_PER_EPISODE = 2000

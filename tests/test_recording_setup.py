@@ -1,4 +1,4 @@
-"""Recording set-up (runtime.recording.stream): sinks, the disabled fallbacks, parts and viewing."""
+"""Recording set-up (runtime.recording): sinks, the disabled fallbacks, parts and viewing."""
 
 from __future__ import annotations
 
@@ -14,25 +14,14 @@ import pytest
 import rerun as rr
 
 from runtime.processes import stop_child
-from runtime.recording import stream as recording
-from runtime.recording.stream import (
-    APP_ID,
-    Recording,
-    RunRecording,
-    Sink,
-    Stamp,
-    init,
-    merge_parts,
-    new_recording_id,
-    parse_sink,
-    recording_files,
-    rerun_cli,
-    summarise,
-    timeline_values,
-    view_main,
-    viewer_command,
-    viewer_url,
-)
+from runtime.recording import sinks, stream, view
+from runtime.recording.contents import summarise, timeline_values
+from runtime.recording.names import APP_ID
+from runtime.recording.parts import RunRecording, merge_parts, rerun_cli
+from runtime.recording.sinks import Sink, init, new_recording_id, parse_sink, viewer_url
+from runtime.recording.stream import Recording, Stamp
+from runtime.recording.view import main as view_main
+from runtime.recording.view import recording_files, viewer_command
 from runtime.recording.viewer import WebPorts
 
 
@@ -126,7 +115,7 @@ def test_every_queued_row_reaches_the_file_when_the_recording_closes(tmp_path: P
 def test_sender_thread_shortens_the_gil_switch_interval_while_recording(tmp_path: Path) -> None:
     before = sys.getswitchinterval()
     with init(APP_ID, new_recording_id(), "file", out_dir=tmp_path):
-        assert sys.getswitchinterval() == pytest.approx(min(before, recording.SWITCH_INTERVAL_S))
+        assert sys.getswitchinterval() == pytest.approx(min(before, stream.SWITCH_INTERVAL_S))
     assert sys.getswitchinterval() == before
 
 
@@ -136,7 +125,7 @@ def test_a_failing_recorder_stops_recording_not_control(
     def broken(rows: list[object]) -> list[tuple[str, object]]:
         raise RuntimeError("a bug in a render function")
 
-    with caplog.at_level(logging.ERROR, logger="runtime.recording.stream"), init(
+    with caplog.at_level(logging.ERROR, logger="runtime.recording"), init(
         APP_ID, new_recording_id(), "file", out_dir=tmp_path
     ) as rec:
         channel = rec.channel(broken)
@@ -164,7 +153,7 @@ def test_file_sink_needs_a_path_or_directory() -> None:
 
 
 def test_off_records_nothing_and_needs_no_rerun(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(recording, "_import_rerun", _no_rerun)
+    monkeypatch.setattr(sinks, "_import_rerun", _no_rerun)
     rec = init(APP_ID, new_recording_id(), "off")
     assert not rec.enabled and rec.recording_id is None
     scalars(rec, "plots/x", [1.0])
@@ -182,8 +171,8 @@ def _no_rerun() -> None:
 def test_missing_rerun_warns_and_disables(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    monkeypatch.setattr(recording, "_import_rerun", _no_rerun)
-    with caplog.at_level(logging.WARNING, logger="runtime.recording.stream"):
+    monkeypatch.setattr(sinks, "_import_rerun", _no_rerun)
+    with caplog.at_level(logging.WARNING, logger="runtime.recording"):
         rec = init(APP_ID, new_recording_id(), "file", out_dir=tmp_path)
     assert not rec.enabled
     assert "rerun SDK cannot be imported" in caplog.text
@@ -197,7 +186,7 @@ def test_unwritable_output_warns_and_disables(
 ) -> None:
     blocker = tmp_path / "not-a-directory"
     blocker.write_text("a file where the run directory should be")
-    with caplog.at_level(logging.WARNING, logger="runtime.recording.stream"):
+    with caplog.at_level(logging.WARNING, logger="runtime.recording"):
         rec = init(APP_ID, new_recording_id(), "file", out_dir=blocker / "run")
     assert not rec.enabled
     assert f"cannot write {blocker / 'run' / 'recording.rrd'}" in caplog.text
@@ -208,7 +197,7 @@ def test_connect_without_viewer_warns_at_once(
     loopback_port: int, caplog: pytest.LogCaptureFixture
 ) -> None:
     started = time.monotonic()
-    with caplog.at_level(logging.WARNING, logger="runtime.recording.stream"):
+    with caplog.at_level(logging.WARNING, logger="runtime.recording"):
         rec = init(APP_ID, new_recording_id(), f"connect:127.0.0.1:{loopback_port}")
     assert time.monotonic() - started < 2.0  # rerun's own connect would block for 5 s
     assert not rec.enabled
@@ -264,7 +253,9 @@ PART_SCRIPT = """
 import sys
 import numpy as np
 import rerun as rr
-from runtime.recording.stream import APP_ID, Stamp, init
+from runtime.recording.names import APP_ID
+from runtime.recording.stream import Stamp
+from runtime.recording.sinks import init
 role, rid, path = sys.argv[1:4]
 with init(APP_ID, rid, "file:" + path) as rec:
     channel = rec.channel(
@@ -313,7 +304,7 @@ def test_run_passes_other_sinks_on(tmp_path: Path) -> None:
 
 
 def test_merging_nothing_keeps_going(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
-    with caplog.at_level(logging.WARNING, logger="runtime.recording.stream"):
+    with caplog.at_level(logging.WARNING, logger="runtime.recording"):
         assert not merge_parts([tmp_path / "recording.controller.rrd"], tmp_path / "out.rrd")
     assert "nothing merged" in caplog.text
 
@@ -331,8 +322,8 @@ def run_dir(tmp_path: Path) -> Path:
 def test_view_without_display_says_how(
     run_dir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    monkeypatch.setattr(recording, "has_display", lambda: False)
-    monkeypatch.setattr(recording, "run_viewer", _no_viewer)
+    monkeypatch.setattr(view, "has_display", lambda: False)
+    monkeypatch.setattr(view, "run_viewer", _no_viewer)
     assert view_main([str(run_dir)]) == 0
     out = capsys.readouterr().out
     assert "No display here" in out and str(run_dir / "recording.rrd") in out
@@ -348,8 +339,8 @@ def test_view_with_display_opens_the_recording(
         commands.append((command, Path(command[2]).read_bytes()[:4]))  # while it exists
         return 0
 
-    monkeypatch.setattr(recording, "has_display", lambda: True)
-    monkeypatch.setattr(recording, "run_viewer", viewer)
+    monkeypatch.setattr(view, "has_display", lambda: True)
+    monkeypatch.setattr(view, "run_viewer", viewer)
     assert view_main([str(run_dir)]) == 0
     ((native, layout),) = commands
     assert native[1] == str(run_dir / "recording.rrd")

@@ -16,7 +16,9 @@ import pytest
 from conftest import ROOT
 from rerun.chunk import RrdReader
 
-from runtime.recording.stream import APP_ID, EntityInfo, rerun_cli, summarise, timeline_values
+from runtime.recording.contents import EntityInfo, summarise, timeline_values
+from runtime.recording.names import APP_ID
+from runtime.recording.parts import rerun_cli
 
 EPISODES = 2
 EPISODE_TICKS = 400

@@ -22,8 +22,9 @@ import rerun.blueprint as rrb
 
 from controller.recording import GRAPH_NODE_RADIUS, graph_positions
 from controller.task import Discretiser
-from runtime.recording.blueprint import SIM_TIME, TIMELINES, default_blueprint
-from runtime.recording.stream import APP_ID, init, new_recording_id
+from runtime.recording.blueprint import TIMELINES, default_blueprint
+from runtime.recording.names import APP_ID, SIM_TIME
+from runtime.recording.sinks import init, new_recording_id
 from runtime.recording.viewer import listening, port_free, source_url, web_url
 from tests.conftest import ProcessGroup
 

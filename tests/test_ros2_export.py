@@ -41,7 +41,8 @@ from controller.runlog import (
 )
 from controller.task import TaskConfig
 from interfaces.messages import N_SONARS, SonarScan
-from runtime.recording.stream import Stamp, init
+from runtime.recording.sinks import init
+from runtime.recording.stream import Stamp
 
 TASK_EPISODES = 3
 TICKS_PER_EPISODE = 700

@@ -17,7 +17,7 @@ from bench import compare, drivers, journal, latency, paper, planning, recording
 from controller import node
 from controller.durable import cli as state_cli
 from runtime import options
-from runtime.recording.stream import view_main
+from runtime.recording.view import main as view_main
 from runtime.runs import new_run, run_folder, runs
 from sim import base_node, inprocess, launch
 
@@ -131,11 +131,11 @@ def test_view_opens_the_latest_run_or_the_one_asked(
         (new_run(tmp_path) / "recording.rrd").write_bytes(b"")
     opened: list[list[str]] = []
     monkeypatch.setenv("DISPLAY", ":0")  # as if a window could open
-    monkeypatch.setattr("runtime.recording.stream.run_viewer",
-                        lambda command: opened.append(command) or 0)
+    monkeypatch.setattr("runtime.recording.view.run_viewer", lambda command: opened.append(command)
+                        or 0)
     assert view_main([str(tmp_path)]) == 0
     assert view_main([str(tmp_path), "--run", "1"]) == 0
-    # the recording, then today's layout beside it (runtime.recording.stream.layout_file)
+    # the recording, then today's layout beside it (runtime.recording.view.layout_file)
     assert [c[1] for c in opened] == [str(tmp_path / "runs" / "002" / "recording.rrd"),
                                       str(tmp_path / "runs" / "001" / "recording.rrd")]
     assert all(c[2].endswith("layout.rbl") for c in opened)

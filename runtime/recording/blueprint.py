@@ -29,7 +29,7 @@ from __future__ import annotations
 import rerun.blueprint as rrb
 from rerun.encodings import TimeRangeBoundary
 
-from runtime.recording.stream import EPISODE, SIM_TIME, STEP
+from runtime.recording.names import EPISODE, SIM_TIME, STEP
 
 TIMELINES = (SIM_TIME, STEP, EPISODE)
 """Every timeline a recording has."""
