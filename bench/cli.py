@@ -12,7 +12,7 @@ BENCHMARKS: CommandTable = {
     "latency": ("bench.latency:main", "Zenoh round trip and control-loop latency"),
     "drivers": ("bench.drivers:main", "CAN command-to-wire, sonar scan rate, camera time"),
     "journal": ("bench.journal:main", "journal cost per transition, restart-to-resume time"),
-    "recording": ("bench.recording:main", "Rerun logging overhead and .rrd size"),
+    "recording": ("bench.recording_overhead:main", "Rerun logging overhead and .rrd size"),
     "mcap": ("bench.mcap:main", "ROS 2 export: .mcap size and export time per 1000 ticks"),
     "world": ("bench.world:main", "simulator ticks/s and sonar/camera readings/s"),
     "faults": ("bench.faults:main", "fault injection: controller kills, damaged state"),

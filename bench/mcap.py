@@ -1,8 +1,9 @@
 """``sspql bench mcap``: what the ROS 2 export of a run costs, next to its Rerun recording.
 
-For each run length of ``--ticks`` (in-process lockstep runs, :func:`bench.recording.lockstep_run`,
-the scene reset every ``--episode-ticks``), one run records to ``.rrd`` and to the run log at
-once; then ``sspql export mcap`` converts the log in a process of its own. Reported per 1,000
+For each run length of ``--ticks`` (in-process lockstep runs,
+:func:`bench.recording_overhead.lockstep_run`, the scene reset every ``--episode-ticks``), one run
+records to ``.rrd`` and to the run log at once; then ``sspql export mcap`` converts the log in
+a process of its own. Reported per 1,000
 ticks: the ``.mcap``, run log and ``.rrd`` sizes and the export's wall time (its own count,
 without the interpreter's start-up); and, per length, the exporter's peak resident memory
 (``wait4``), which stays flat when the export streams, and its CPU time; the CPU time per
@@ -24,7 +25,7 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from bench.recording import lockstep_run
+from bench.recording_overhead import lockstep_run
 from controller.ros2.export import MCAP_FILE
 from controller.runlog import RUNLOG_FILE, RunLogWriter
 from runtime.recording.names import APP_ID, RECORDING_FILE

@@ -61,7 +61,7 @@ from controller.learners import (
     agent_spec,
     open_learners,
 )
-from controller.recording import task_recording
+from controller.recorder import task_recording
 from controller.runlog import EpisodeRecord
 from controller.runlog import add_arguments as add_runlog_arguments
 from controller.runlog import from_arguments as open_runlog
@@ -185,7 +185,7 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
 
 
 class TaskObserver(Protocol):
-    """What a recorder (e.g. ``controller.recording.TaskRecording``) gets from the task."""
+    """What a recorder (e.g. ``controller.recorder.TaskRecording``) gets from the task."""
 
     def on_step(self, transition: Transition) -> None: ...
 

@@ -3,7 +3,7 @@
 Rerun's ``.rrd`` holds drawings (float32 geometry, only the sonar rays that saw something, no
 commands), so tools that want the data itself read this instead: ``sspql export mcap`` turns
 it into ROS 2 messages (:mod:`controller.ros2`). The controller writes it from its recording
-hook (:class:`RunRecorder`, fed by ``controller.recording.TaskRecording``), so a run on the
+hook (:class:`RunRecorder`, fed by ``controller.recorder.TaskRecording``), so a run on the
 robot logs the real drivers' samples exactly as a simulated run logs the simulator's.
 
 Format: a sequence of frames, each ``MAGIC | length u32 | crc32 u32 | payload``, little
@@ -275,9 +275,9 @@ class RunLogWriter:
 
 
 class RunRecorder:
-    """The recorder interface of ``controller.recording.ControllerRecorder`` writing rows of
+    """The recorder interface of ``controller.recorder.ControllerRecorder`` writing rows of
     a run log: every value as it was, nothing drawn. ``positions`` (states x 2, m) are the
-    task-frame points standing for each full state id (``controller.recording.state_positions``),
+    task-frame points standing for each full state id (``controller.recorder.state_positions``),
     so readers that know nothing of the discretiser can draw a plan's path; ``mount_radius``
     (m) and ``camera_fov`` (rad) go with the sonar geometry into :class:`Geometry`."""
 

@@ -63,7 +63,7 @@ from runtime.options import refuse, writable_parent
 from runtime.recording.flags import add_arguments as add_recording_arguments
 from runtime.recording.flags import from_arguments as open_recording
 from runtime.setup import NodeSetup
-from sim.recording import SimRecorder
+from sim.recorder import SimRecorder
 from sim.scene import SceneConfig, scene
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import World, WorldConfig

@@ -1,8 +1,8 @@
 """A short in-process run through the controller and simulator recorders, read back.
 
 World, sensors, BoxPushTask and SSPQL agents are the real ones; the lockstep loop of
-``bench.recording`` stands in for the Zenoh nodes (same calls, one process). Short sub-task
-step limits make several sub-task episodes end in a few thousand ticks; the scene is reset
+``bench.recording_overhead`` stands in for the Zenoh nodes (same calls, one process). Short
+sub-task step limits make several sub-task episodes end in a few thousand ticks; the scene is reset
 every ``TICKS_PER_EPISODE`` ticks, so the run spans several task episodes.
 """
 
@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.recording import LockstepRun, lockstep_run
-from controller.recording import cell_outlines
+from bench.recording_overhead import LockstepRun, lockstep_run
+from controller.recorder import cell_outlines
 from controller.task import Discretiser, EpisodeEnd, TaskConfig, Transition
 from runtime.recording.contents import EntityInfo, summarise, timeline_values
 from runtime.recording.names import APP_ID

@@ -20,7 +20,7 @@ import pytest
 import rerun as rr
 import rerun.blueprint as rrb
 
-from controller.recording import GRAPH_NODE_RADIUS, graph_positions
+from controller.recorder import GRAPH_NODE_RADIUS, graph_positions
 from controller.task import Discretiser
 from runtime.recording.blueprint import TIMELINES, default_blueprint
 from runtime.recording.names import APP_ID, SIM_TIME

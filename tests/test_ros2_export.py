@@ -1,9 +1,9 @@
 """A run as ROS 2 messages in MCAP, read back by readers we did not write (rosbags,
 mcap-ros2-support) and checked against what the run did.
 
-The run is the in-process lockstep loop of ``bench.recording`` (the real world, sensors,
-task and SSPQL agents; short sub-task step limits so sub-task episodes end in a few thousand
-ticks), writing its run log through the same recording hook as the controller node; the
+The run is the in-process lockstep loop of ``bench.recording_overhead`` (the real world,
+sensors, task and SSPQL agents; short sub-task step limits so sub-task episodes end in a few
+thousand ticks), writing its run log through the same recording hook as the controller node; the
 end-to-end ``sspql sim --mcap`` run is in ``test_ros2_sim``.
 """
 
@@ -22,8 +22,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from bench.recording import LockstepRun, lockstep_run
-from controller.recording import ACTION_NAMES
+from bench.recording_overhead import LockstepRun, lockstep_run
+from controller.recorder import ACTION_NAMES
 from controller.ros2.convert import McapExporter, sonar_frame, sonar_reading
 from controller.ros2.export import export_mcap, mcap_main
 from controller.ros2.msgdefs import DEFINITIONS, full_text

@@ -42,7 +42,7 @@ import numpy as np
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
-from controller.recording import ACTION_NAMES
+from controller.recorder import ACTION_NAMES
 from controller.ros2.cdr import ENCAPSULATION, CdrWriter, nanoseconds
 from controller.ros2.msgdefs import full_text
 from controller.runlog import (

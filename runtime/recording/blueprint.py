@@ -11,8 +11,8 @@ Rerun's 2D views draw +y downwards (image convention) and cannot be flipped, so 
 the task view are 3D views looked at from above with +z up: the data keep the project's
 frame (x right, y up, theta counter-clockwise) and the view shows it the right way round.
 
-The entity tree it lays out (what the recorders in ``sim.recording`` and
-``controller.recording`` log):
+The entity tree it lays out (what the recorders in ``sim.recorder`` and
+``controller.recorder`` log):
 
 - ``world/truth/...`` (simulator): walls, goal, box, robot; ``world/odometry``,
   ``world/estimate/...``, ``world/sonar``, ``world/camera/...`` (controller).
@@ -20,7 +20,7 @@ The entity tree it lays out (what the recorders in ``sim.recording`` and
   the task frame, the sub-task and the discrete state.
 - ``learning/...``: transitions, Q and Vssp of the current state, the planned stochastic
   shortest path, the learned transition graph (``learning/graph/<subtask>``, with the plan in
-  ``learning/graph/plan``; laid out by ``controller.recording.graph_positions``), the Q tables,
+  ``learning/graph/plan``; laid out by ``controller.recorder.graph_positions``), the Q tables,
   steps per episode.
 """
 

@@ -32,7 +32,7 @@ import msgspec
 
 from controller.learning import make_agent
 from controller.node import ControllerResult
-from controller.recording import task_recording
+from controller.recorder import task_recording
 from controller.runlog import RunLogWriter
 from controller.task import BoxPushTask, Discretiser, EpisodeEnd, TaskConfig, Transition
 from interfaces.messages import EpisodeStart
@@ -42,7 +42,7 @@ from runtime.recording.sinks import init, new_recording_id
 from runtime.recording.stream import Recording
 from sim.base_node import SimBaseResult
 from sim.launch import SimRunConfig, read_result, result_path, run_sim
-from sim.recording import SimRecorder
+from sim.recorder import SimRecorder
 from sim.sensors import Camera, SonarRing
 from sim.world import SCENARIOS, World
 
