@@ -13,7 +13,7 @@ from pathlib import Path
 
 import msgspec
 import pytest
-from conftest import ROOT
+from support.processes import ROOT
 
 from controller.task import SSPQL_PARAMS, GuardConfig, PerceptionConfig, task_params
 from controller.task.discretiser import N_TURN_STATES, Discretiser

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT
-from deploy_kill_child import SPEC, Durable, MemoryLearner, learn
+from support.durable_child import SPEC, Durable, MemoryLearner, learn
+from support.processes import ROOT
 
 from controller.durable import DurableLearner, open_read_only
 from controller.durable.journal import Journal, JournalError

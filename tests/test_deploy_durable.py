@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from deploy_kill_child import SPEC, Durable, MemoryLearner, learn
+from support.durable_child import SPEC, Durable, MemoryLearner, learn
 
 from controller.durable import AgentSpec, DurableLearner, StateError, open_read_only
 from controller.durable.cli import main as state_main

@@ -28,11 +28,13 @@ from pathlib import Path
 from typing import IO
 
 import pytest
-from conftest import ROOT, free_port
-from test_drivers_hil import LEARNING_STEPS, Watch, wait_for
+from support.nodes import LEARNING_STEPS, Watch
+from support.processes import ROOT
+from support.waiting import wait_for
 
 from interfaces.keys import Keys
 from interfaces.session import ZenohConfig, loopback, open_session
+from runtime.processes import free_port
 
 INSTALL = ROOT / "systemd" / "install.sh"
 FIND_PYTHON = ROOT / "systemd" / "find-python.sh"
@@ -293,13 +295,13 @@ def test_the_robot_runs_what_the_installer_installs(tmp_path: Path) -> None:
                        session.declare_subscriber(keys.controller_state, watch.on_state)]
         nodes.start("hil-world", "emulator", "hil-world", "--config", config, "--ports-file",
                     str(devices / "ports.json"))
-        assert wait_for((devices / "ports.json").exists, 30.0), nodes.tails()
+        wait_for((devices / "ports.json").exists, 30.0, nodes.tails, interval=0.1)
         for node in ("can-base", "sonar", "camera", "controller"):
             command = ("driver", node) if node != "controller" else ("controller",)
             nodes.start(node, *command, "--config", config)
-        learned = wait_for(lambda: watch.moved() > 0.1 and watch.steps() >= LEARNING_STEPS,
-                           DEADLINE_S)
-        assert learned, f"moved {watch.moved():.2f} m, {watch.steps()} steps\n{nodes.tails()}"
+        wait_for(lambda: watch.moved() > 0.1 and watch.steps() >= LEARNING_STEPS, DEADLINE_S,
+                 lambda: f"learning: moved {watch.moved():.2f} m, {watch.steps()} steps\n"
+                 f"{nodes.tails()}", interval=0.1)
         for node in ("controller", "can-base", "sonar", "camera"):  # as systemd stops them
             assert nodes.stop(node) == 0, nodes.tails()
             assert "Traceback" not in nodes.log(node), nodes.log(node)

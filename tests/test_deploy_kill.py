@@ -21,13 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from deploy_kill_child import SPEC, MemoryLearner, learn
+from support.durable_child import SPEC, MemoryLearner, learn
 
 from controller.durable import open_read_only
 from controller.durable.journal import Journal, Kind
 from controller.durable.store import JOURNAL_NAME
 
-CHILD = Path(__file__).with_name("deploy_kill_child.py")
+CHILD = Path(__file__).parent / "support" / "durable_child.py"
 KILLS = 20
 TOTAL_STEPS = 1500
 START_DEADLINE_S = 30.0

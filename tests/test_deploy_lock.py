@@ -9,12 +9,12 @@ import json
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
-from conftest import ProcessGroup
-from deploy_kill_child import SPEC
+from support.durable_child import SPEC
+from support.processes import ProcessGroup
+from support.waiting import wait_for
 
 from controller.durable import DirectoryLock, DurableLearner, StateLocked
 from controller.durable.cli import main as state_main
@@ -29,17 +29,17 @@ DEADLINE_S = 60.0
 def _wait_for_holder(directory: Path, child: subprocess.Popen[bytes]) -> dict[str, object]:
     """The identity in ``directory``'s lock file once ``child`` wrote it (deadline-bound)."""
     path = directory / LOCK_NAME
-    deadline = time.monotonic() + DEADLINE_S
-    while True:
-        assert child.poll() is None, f"holder exited with {child.returncode}"
+
+    def identity() -> dict[str, object]:
         try:
-            identity: dict[str, object] = json.loads(path.read_text())
-            if identity.get("pid") == child.pid:
-                return identity
+            written: dict[str, object] = json.loads(path.read_text())
         except (OSError, ValueError):
-            pass
-        assert time.monotonic() < deadline, "the holder never took the lock"
-        time.sleep(0.05)  # polling a file the holder writes: there is nothing to wait on
+            return {}
+        return written
+
+    wait_for(lambda: identity().get("pid") == child.pid, DEADLINE_S, "the holder to take the lock",
+             alive=child)
+    return identity()
 
 
 def _refused(processes: ProcessGroup, *args: str) -> str:
@@ -100,11 +100,8 @@ def test_sim_refuses_a_second_run_on_its_state_without_touching_the_first(
     )
     run = out / "runs" / "001"  # the first run's folder (a refused run makes none)
     records = run / "episodes.jsonl"
-    deadline = time.monotonic() + DEADLINE_S
-    while not (records.exists() and records.read_bytes().count(b"\n") >= 1):
-        assert first.poll() is None, first.communicate()[1].decode()
-        assert time.monotonic() < deadline, "no episode finished in time"
-        time.sleep(0.1)  # polling a file: there is nothing to wait on
+    wait_for(lambda: records.exists() and records.read_bytes().count(b"\n") >= 1, DEADLINE_S,
+             "a finished episode", alive=first, interval=0.1)
     before = records.read_bytes()
     logs = {name: (run / name).stat().st_size for name in ("controller.log", "sim-base.log")}
 
@@ -120,11 +117,8 @@ def test_sim_refuses_a_second_run_on_its_state_without_touching_the_first(
     assert records.read_bytes().startswith(before)
     assert all((run / name).stat().st_size >= size for name, size in logs.items())
     assert sorted(p.name for p in (out / "runs").iterdir()) == ["001"]
-    deadline = time.monotonic() + DEADLINE_S
-    while records.read_bytes().count(b"\n") <= before.count(b"\n"):
-        assert first.poll() is None, first.communicate()[1].decode()
-        assert time.monotonic() < deadline, "the first run stopped learning"
-        time.sleep(0.1)
+    wait_for(lambda: records.read_bytes().count(b"\n") > before.count(b"\n"), DEADLINE_S,
+             "the first run to go on learning", alive=first, interval=0.1)
     first.send_signal(signal.SIGINT)
     _, stderr_bytes = first.communicate(timeout=30)
     assert b"stopped by SIGINT; both nodes shut down" in stderr_bytes, stderr_bytes.decode()

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+from support.processes import ROOT
 
 from drivers.cli import DRIVERS
 from sspql.cli import SUBCOMMANDS

@@ -8,30 +8,25 @@ import shutil
 import subprocess
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import ROOT, free_port
+from support.processes import ROOT
+from support.waiting import wait_for
 
 from interfaces.codec import decode, encode
 from interfaces.keys import Keys
 from interfaces.messages import CmdVel, Odometry, SonarScan
 from interfaces.session import ZenohConfig, is_loopback, loopback, open_session
+from runtime.processes import free_port
 from sim.base_node import SimBaseConfig, run_sim_base
 
 ZENOH = ROOT / "config" / "zenoh"
 KEYS = Keys("robot1")
 DEADLINE_S = 10.0
-
-
-def _wait(condition: Callable[[], bool], what: str) -> None:
-    deadline = time.monotonic() + DEADLINE_S
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.01)
 
 
 @contextmanager
@@ -91,19 +86,21 @@ def _attack(port: int, base: Base, intruder: str) -> None:
     before = base.markers
     with _client(port, intruder) as session:
         marker = session.declare_publisher(KEYS.sonar_ranges)
-        _wait(lambda: marker.matching_status, "the marker route")
+        wait_for(lambda: marker.matching_status, DEADLINE_S, "the marker route", interval=0.01)
         _drive(session, 0.4)
         _marker(session)
-        _wait(lambda: base.markers > before, "the intruder's marker")
+        wait_for(lambda: base.markers > before, DEADLINE_S, "the intruder's marker", interval=0.01)
 
 
 def _controller_drives(port: int, base: Base) -> None:
     with _client(port, "controller") as session:
         publisher = session.declare_publisher(KEYS.cmd_vel)
-        _wait(lambda: publisher.matching_status, "the cmd_vel route to the base")
+        wait_for(lambda: publisher.matching_status,
+                 DEADLINE_S, "the cmd_vel route to the base", interval=0.01)
         for _ in range(3):
             publisher.put(encode(CmdVel(linear=0.1, angular=0.0)))
-        _wait(lambda: base.commands.count(0.1) == 3, "the controller's commands")
+        wait_for(lambda: base.commands.count(0.1) == 3,
+                 DEADLINE_S, "the controller's commands", interval=0.01)
 
 
 def test_acl_only_the_controller_moves_the_base() -> None:
@@ -157,7 +154,7 @@ def test_acl_with_the_simulated_base_only_the_controller_makes_it_move() -> None
             SimBaseConfig(robot=KEYS.robot, mode="realtime"), base_session), kwargs={"stop": stop})
         base.start()
         try:
-            _wait(lambda: len(odometry) >= 3, "the base's odometry")
+            wait_for(lambda: len(odometry) >= 3, DEADLINE_S, "the base's odometry", interval=0.01)
             with _client(port, "sonar") as intruder:  # a genuine node, but not the controller
                 seen = len(odometry)
                 while len(odometry) < seen + 15:  # 1.5 s of base ticks under its commands
@@ -287,9 +284,11 @@ def test_mutual_tls_admits_only_certificates_of_the_deployment_ca(tmp_path: Path
         router.declare_subscriber(KEYS.estop, lambda s: received.append(s.payload.to_bytes()))
         with _tls_client(tmp_path, port, "controller") as controller:
             publisher = controller.declare_publisher(KEYS.estop)
-            _wait(lambda: publisher.matching_status, "the route to the router")
+            wait_for(lambda: publisher.matching_status,
+                     DEADLINE_S, "the route to the router", interval=0.01)
             publisher.put(b"hello")
-            _wait(lambda: received == [b"hello"], "the controller's sample")
+            wait_for(lambda: received == [b"hello"],
+                     DEADLINE_S, "the controller's sample", interval=0.01)
         for identity in (None, "rogue"):
             with pytest.raises(zenoh.ZError, match="Unable to connect"):
                 _tls_client(tmp_path, port, identity)

@@ -15,11 +15,12 @@ import threading
 import time
 import uuid
 from collections.abc import Iterator
-from pathlib import Path
 
 import can
 import cantools
 import pytest
+from support.processes import ROOT
+from support.waiting import wait_for
 
 from drivers.can_base import CanBase, CanBaseConfig, CanBusConfig, LimitsConfig, SafetyConfig
 from drivers.kinematics import DiffDrive, DiffDriveConfig, OdometryIntegrator
@@ -35,7 +36,6 @@ from interfaces.messages import CmdVel, EStop, Fault
 from sim.emulators.odrive import OdrivePair
 from sim.emulators.slcan import SlcanPty
 
-ROOT = Path(__file__).resolve().parent.parent
 REFERENCE_DBC = ROOT.parent / "shared" / "reference" / "odrive-cansimple.dbc"
 PERIOD = 0.01
 
@@ -375,15 +375,6 @@ class EmulatorThread:
         self.device.shutdown()
 
 
-def wait_for(condition: object, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if callable(condition) and condition():
-            return True
-        time.sleep(0.005)
-    return False
-
-
 def test_slcan_pty_carries_frames_both_ways_through_python_cans_slcan() -> None:
     emulator = EmulatorThread()
     config = CanBaseConfig(
@@ -393,7 +384,8 @@ def test_slcan_pty_carries_frames_both_ways_through_python_cans_slcan() -> None:
     )
     bus = config.bus.open()
     try:
-        assert wait_for(lambda: emulator.device.channel_open, 2.0)
+        wait_for(lambda: emulator.device.channel_open, 2.0, "the adapter's channel open",
+                 interval=0.005)
         assert emulator.device.bitrate_command == "S6"  # 500 kbit/s, from the config
         base = CanBase(config, bus)
         base.start(time.monotonic())

@@ -14,7 +14,7 @@ import os
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -22,6 +22,8 @@ import cv2
 import numpy as np
 import pytest
 from can.interfaces.slcan import slcanBus
+from support.processes import ROOT
+from support.waiting import wait_for
 
 import drivers.can_base
 from drivers.camera import BlobSegmenter, CameraPipeline
@@ -42,20 +44,10 @@ from sim.emulators.sonar_ring import SonarRingPty
 from sim.render import FrameRenderer
 from sim.world import Pose, World
 
-ROOT = Path(__file__).resolve().parent.parent
 SCAN = SonarScan(
     ranges=[1.5] * N_SONARS, ages=[0.0] * N_SONARS, valid=[True] * N_SONARS, max_range=5.0,
     stamp=0.0,
 )  # fmt: skip
-
-
-def until(condition: Callable[[], bool], timeout: float, what: str) -> None:
-    """Poll ``condition`` (it does the work: feeding, reading) until true; fail naming ``what``."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s: {what}")
-        time.sleep(0.005)
 
 
 def test_a_configured_link_stays_a_link_and_is_followed_when_opened(tmp_path: Path) -> None:
@@ -93,11 +85,12 @@ def test_sonar_reconnects_to_the_new_node_behind_its_link(tmp_path: Path) -> Non
         return scan is not None and all(scan.valid)
 
     try:
-        until(fresh_scan, 3.0, "scans from the ring")
+        wait_for(fresh_scan, 3.0, "scans from the ring", interval=0.005)
         old = ring.path
         ring.replug()
         assert ring.path != old and os.readlink(link) == ring.path
-        until(lambda: fresh_scan() and reader.stats.reconnects == 2, 5.0, "scans after replug")
+        wait_for(lambda: fresh_scan() and reader.stats.reconnects == 2, 5.0, "scans after replug",
+                 interval=0.005)
         assert reader.stats.io_errors >= 1
     finally:
         reader.close()
@@ -161,17 +154,18 @@ def test_can_driver_reopens_its_adapter_under_a_new_node(
             )
             thread.start()
             try:
-                until(lambda: driver.base is not None and driver.base.stats.frames_in > 20, 10.0,
-                      "encoder frames from the adapter")  # fmt: skip
+                wait_for(lambda: driver.base is not None and driver.base.stats.frames_in > 20, 10.0,
+                         "encoder frames from the adapter", interval=0.005)  # fmt: skip
                 before = driver.base
                 old = adapter.device.path
                 adapter.replug()
                 assert adapter.device.path != old
-                until(
+                wait_for(
                     lambda: driver.base is not None and driver.base is not before
                     and driver.base.stats.frames_in > 20 and adapter.frames > 5,
                     10.0,
                     "frames both ways through the new node",
+                    interval=0.005,
                 )  # fmt: skip
                 assert adapter.device.channel_open
             finally:

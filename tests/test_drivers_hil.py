@@ -10,24 +10,19 @@ controller's state until the robot has moved and learning steps have happened.
 from __future__ import annotations
 
 import json
-import math
-import threading
-import time
 from pathlib import Path
 from typing import IO
 
 import pytest
-import zenoh
-from conftest import ProcessGroup, free_port
+from support.nodes import LEARNING_STEPS, Watch
+from support.processes import ROOT, ProcessGroup
+from support.waiting import wait_for
 
-from interfaces.codec import decode
 from interfaces.keys import Keys
-from interfaces.messages import ControllerState, SimTruth
 from interfaces.session import ZenohConfig, loopback, open_session
+from runtime.processes import free_port
 
-ROOT = Path(__file__).resolve().parent.parent
 DEADLINE_S = 60.0
-LEARNING_STEPS = 3
 
 
 def hil_config(tmp_path: Path) -> Path:
@@ -37,39 +32,6 @@ def hil_config(tmp_path: Path) -> Path:
     path = tmp_path / "hil.toml"
     path.write_text(text.replace("../runs/hil/", f"{tmp_path}/"))
     return path
-
-
-class Watch:
-    """The latest ground truth and controller state, from Zenoh's callback threads."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.first: SimTruth | None = None
-        self.truth: SimTruth | None = None
-        self.state: ControllerState | None = None
-
-    def on_truth(self, sample: zenoh.Sample) -> None:
-        truth = decode(sample.payload.to_bytes(), SimTruth)
-        with self.lock:
-            self.first = self.first or truth
-            self.truth = truth
-
-    def on_state(self, sample: zenoh.Sample) -> None:
-        state = decode(sample.payload.to_bytes(), ControllerState)
-        with self.lock:
-            self.state = state
-
-    def moved(self) -> float:
-        with self.lock:
-            if self.first is None or self.truth is None:
-                return 0.0
-            return math.hypot(
-                self.truth.robot_x - self.first.robot_x, self.truth.robot_y - self.first.robot_y
-            )
-
-    def steps(self) -> int:
-        with self.lock:
-            return self.state.step if self.state is not None else 0
 
 
 @pytest.mark.slow
@@ -104,15 +66,13 @@ def test_controller_learns_through_the_real_drivers(
                 "--connect", observer,
             )  # fmt: skip
             ports = tmp_path / "ports.json"
-            assert wait_for(ports.exists, 20.0), "hil-world did not create its ports"
+            wait_for(ports.exists, 20.0, "hil-world to create its ports", interval=0.1)
             for driver in ("can-base", "sonar", "camera"):
                 start(driver, "driver", driver, "--config", str(config), "--connect", hub)
-            learned = wait_for(
-                lambda: watch.moved() > 0.1 and watch.steps() >= LEARNING_STEPS, DEADLINE_S
-            )
-            assert learned, (
-                f"moved {watch.moved():.2f} m, {watch.steps()} learning steps\n"
-                + tails(tmp_path, logs)
+            wait_for(
+                lambda: watch.moved() > 0.1 and watch.steps() >= LEARNING_STEPS, DEADLINE_S,
+                lambda: f"learning: moved {watch.moved():.2f} m, {watch.steps()} learning steps\n"
+                + tails(tmp_path, logs), interval=0.1,
             )
             links = json.loads(ports.read_text())
             assert Path(links["can_link"]).is_symlink() and Path(links["sonar_link"]).is_symlink()
@@ -126,16 +86,6 @@ def test_controller_learns_through_the_real_drivers(
         text = (tmp_path / f"{driver}.log").read_text()
         assert "Traceback" not in text, text
         assert "inactive -> active" in text
-
-
-def wait_for(condition: object, timeout: float) -> bool:
-    """Poll ``condition`` until it is true or ``timeout`` s pass."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if callable(condition) and condition():
-            return True
-        time.sleep(0.1)
-    return False
 
 
 def tails(tmp_path: Path, logs: dict[str, IO[bytes]]) -> str:

@@ -18,6 +18,7 @@ from typing import TypeVar
 import can
 import pytest
 import zenoh
+from support.waiting import wait_for
 
 from drivers.camera import CameraDriver, CameraDriverConfig
 from drivers.can_base import CanBaseConfig, CanBaseDriver, CanBusConfig
@@ -83,15 +84,6 @@ def collect(session: zenoh.Session, key: str, kind: type[M]) -> queue.Queue[M]:
     return samples
 
 
-def wait_for(condition: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return False
-
-
 def first(samples: queue.Queue[M], match: Callable[[M], bool], timeout: float = 5.0) -> M:
     """The first sample satisfying ``match`` within ``timeout`` s (else the test fails)."""
     deadline = time.monotonic() + timeout
@@ -144,7 +136,7 @@ def test_can_base_node_drives_reports_faults_and_obeys_estop(loopback_port: int)
                 time.sleep(0.02)
                 return not odometry.empty() and odometry.queue[-1].x > 0.05
 
-            assert wait_for(driving)
+            wait_for(driving, 5.0, "the base driving", interval=0.01)
             emulator.odrive.axis(1).silent = True
             fault = first(faults, lambda f: f.active)
             assert "right axis (node 1) silent" in fault.message
@@ -152,11 +144,11 @@ def test_can_base_node_drives_reports_faults_and_obeys_estop(loopback_port: int)
             emulator.odrive.axis(1).silent = False
             first(faults, lambda f: not f.active)
             session.put(KEYS.estop, encode(EStop(engaged=True, reason="test")))
-            assert wait_for(
-                lambda: bool(emulator.odrive.axis(0).error & AXIS_ERROR_ESTOP_REQUESTED)
-            )
+            wait_for(lambda: bool(emulator.odrive.axis(0).error & AXIS_ERROR_ESTOP_REQUESTED), 5.0,
+                     "the e-stop on the axis", interval=0.01)
             session.put(KEYS.estop, encode(EStop(engaged=False)))
-            assert wait_for(driving)  # released: re-armed, driving again
+            # released: re-armed, driving again
+            wait_for(driving, 5.0, "the base driving again", interval=0.01)
     finally:
         emulator.close()
 

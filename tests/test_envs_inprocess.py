@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
-from conftest import ProcessGroup
+from support.processes import ProcessGroup
+from support.waiting import wait_for
 
 from controller import outcomes
 from sim.inprocess import main, run
@@ -70,11 +70,8 @@ def test_a_stopped_run_keeps_every_finished_episode(
         stderr=subprocess.PIPE,
     )
     records = tmp_path / "runs" / "001" / "episodes.jsonl"
-    deadline = time.monotonic() + 60.0
-    while not (records.exists() and records.read_bytes().count(b"\n") >= 2):
-        assert child.poll() is None, child.communicate()[1].decode()
-        assert time.monotonic() < deadline, "no episodes finished in time"
-        time.sleep(0.05)  # polling a file: there is nothing to wait on
+    wait_for(lambda: records.exists() and records.read_bytes().count(b"\n") >= 2, 60.0,
+             "two finished episodes", alive=child)
     child.send_signal(signum)
     _, stderr = child.communicate(timeout=30)
     assert child.returncode == 128 + signum, stderr.decode()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from learning_examples import CHAIN_COSTS, chain_model
+from support.learning import CHAIN_COSTS, chain_model
 
 from bench.compare import greedy_distribution
 from bench.ground_truth import optimal_score, policy_score, tabular_mdp

@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import ProcessGroup
+from support.processes import ProcessGroup
+from support.waiting import wait_for
 
 from bench import compare, planning, report
 from bench.ground_truth import optimal_score, policy_score, score_range, tabular_mdp, target_score
@@ -240,11 +240,7 @@ def test_an_interrupted_comparison_keeps_every_finished_run(
         data = json.loads(saved.read_text()) if saved.exists() else {"learners": {}}
         return list(data["learners"].get("qlearning", {"runs": []})["runs"])
 
-    deadline = time.monotonic() + 60.0
-    while len(finished()) < 2:
-        assert child.poll() is None, child.communicate()[1].decode()
-        assert time.monotonic() < deadline, "no runs finished in time"
-        time.sleep(0.05)  # polling a file: there is nothing to wait on
+    wait_for(lambda: len(finished()) >= 2, 60.0, "two finished runs", alive=child)
     child.send_signal(signal.SIGINT)
     _, stderr = child.communicate(timeout=30)
     assert child.returncode == 130, stderr.decode()

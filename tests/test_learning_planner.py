@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from learning_examples import CHAIN_COSTS, chain_model
+from support.learning import CHAIN_COSTS, chain_model
 
 from controller.learning import SSPPlanner, TransitionModel
 

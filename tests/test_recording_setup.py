@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rerun as rr
+from support.waiting import wait_for
 
 from runtime.processes import stop_child
 from runtime.recording import sinks, stream, view
@@ -131,10 +132,7 @@ def test_a_failing_recorder_stops_recording_not_control(
         channel = rec.channel(broken)
         channel.append(Stamp(0.0, 0, 0), 1.0)
         rec.flush()
-        deadline = time.monotonic() + 10.0
-        while rec.enabled and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert not rec.enabled
+        wait_for(lambda: not rec.enabled, 10.0, "the recording to stop", interval=0.01)
         channel.append(Stamp(0.1, 1, 0), 2.0)  # a no-op now, not an error
     assert "recording stops here, control goes on" in caplog.text
     verify(tmp_path / "recording.rrd")  # closed properly all the same

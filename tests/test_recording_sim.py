@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
 from rerun.chunk import RrdReader
+from support.processes import ROOT
 
 from runtime.recording.contents import EntityInfo, summarise, timeline_values
 from runtime.recording.names import APP_ID

@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 import rerun as rr
 import rerun.blueprint as rrb
+from support.processes import ProcessGroup
+from support.waiting import wait_for
 
 from controller.recorder import GRAPH_NODE_RADIUS, graph_positions
 from controller.task import Discretiser
@@ -26,7 +28,6 @@ from runtime.recording.blueprint import TIMELINES, default_blueprint
 from runtime.recording.names import APP_ID, SIM_TIME
 from runtime.recording.sinks import init, new_recording_id
 from runtime.recording.viewer import listening, port_free, source_url, web_url
-from tests.conftest import ProcessGroup
 
 URL = re.compile(r"http://127\.0\.0\.1:(\d+)/\?url=rerun%2Bhttp%3A%2F%2F127\.0\.0\.1%3A(\d+)%2Fproxy")
 DEADLINE_S = 30.0
@@ -104,13 +105,6 @@ def gone(pid: int) -> bool:
         return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
     except OSError:
         return True
-
-
-def wait_gone(pid: int) -> bool:
-    deadline = time.monotonic() + DEADLINE_S
-    while not gone(pid) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return gone(pid)
 
 
 @pytest.fixture
@@ -192,7 +186,7 @@ def test_a_killed_viewer_takes_its_child_along(
     reap.append(view.child)
     view.process.kill()  # no handler runs: the kernel's parent-death signal ends the child
     view.process.wait(timeout=DEADLINE_S)
-    assert wait_gone(view.child)
+    wait_for(lambda: gone(view.child), DEADLINE_S, "the viewer to exit")
 
 
 def test_the_native_viewer_ends_with_sspql_view_too(reap: list[int]) -> None:
@@ -201,9 +195,7 @@ def test_the_native_viewer_ends_with_sspql_view_too(reap: list[int]) -> None:
               "sys.exit(supervise([sys.executable, '-c', 'import time; time.sleep(600)']))")
     parent = subprocess.Popen([sys.executable, "-c", script], start_new_session=True)
     try:
-        deadline = time.monotonic() + DEADLINE_S
-        while not children(parent.pid) and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_for(lambda: children(parent.pid), DEADLINE_S, "the viewer's child")
         child = only_child(parent.pid)
         reap.append(child)
         parent.send_signal(signal.SIGTERM)

@@ -21,6 +21,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from support.mcap import read_mcap
 
 from bench.recording_overhead import LockstepRun, lockstep_run
 from controller.recorder import ACTION_NAMES
@@ -62,22 +63,6 @@ class Exported:
     types: dict[str, str]
     messages: dict[str, list[tuple[int, Any]]]
     raw: dict[str, list[bytes]]
-
-
-def read_mcap(path: Path) -> tuple[dict[str, str], dict[str, list[tuple[int, Any]]],
-                                   dict[str, list[bytes]]]:
-    """Every topic's type, messages (log time ns, deserialised) and raw data, by rosbags."""
-    types: dict[str, str] = {}
-    messages: dict[str, list[tuple[int, Any]]] = defaultdict(list)
-    raw: dict[str, list[bytes]] = defaultdict(list)
-    with AnyReader([path]) as reader:
-        for connection in reader.connections:
-            types[connection.topic] = connection.msgtype
-        for connection, timestamp, data in reader.messages():
-            messages[connection.topic].append(
-                (timestamp, reader.deserialize(data, connection.msgtype)))
-            raw[connection.topic].append(bytes(data))
-    return types, dict(messages), dict(raw)
 
 
 @pytest.fixture(scope="module")

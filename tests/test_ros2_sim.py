@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
-from test_ros2_export import read_mcap
+from support.mcap import read_mcap
+from support.processes import ROOT
 
 from controller.runlog import RUNLOG_FILE, read_rows
 

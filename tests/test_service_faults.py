@@ -1,7 +1,7 @@
 """Safety in the loop across processes: a base that dies, a controller that dies, garbage.
 
 Each test starts real node processes (``processes`` kills them at the end, pass or fail) and
-watches them with a :class:`~service_support.Probe` of its own, connected to every node
+watches them with a :class:`~support.nodes.Probe` of its own, connected to every node
 directly (multicast and gossip are off, so peers only meet when they connect).
 """
 
@@ -16,8 +16,8 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
-from conftest import ProcessGroup, free_port
-from service_support import KEYS, Probe, node_args
+from support.nodes import KEYS, Probe, node_args
+from support.processes import ProcessGroup
 
 from controller.node import EpisodeRecord
 from interfaces.codec import encode
@@ -36,6 +36,7 @@ from interfaces.messages import (
     SonarScan,
 )
 from interfaces.session import loopback
+from runtime.processes import free_port
 
 pytestmark = pytest.mark.slow
 

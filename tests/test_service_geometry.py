@@ -10,7 +10,7 @@ import time
 from collections.abc import Iterator
 
 import pytest
-from service_support import node_pair
+from support.nodes import node_pair
 
 from controller.learners import open_learners
 from controller.node import (

@@ -13,7 +13,8 @@ from collections.abc import Callable, Iterator
 import msgspec
 import pytest
 import zenoh
-from service_support import node_pair
+from support.nodes import node_pair
+from support.waiting import wait_for
 
 from controller.node import ControllerNodeConfig
 from drivers.safety import Applied, Deadman
@@ -245,9 +246,7 @@ def test_a_full_inbox_counts_what_it_drops_and_keeps_the_rest(
         _routed_and_quiet(slow, beta, keys.cmd_vel)
         for tick in range(1, 6):
             _put(beta, keys.cmd_vel, encode(CmdVel(linear=0.0, angular=0.0, tick=tick)))
-        deadline = time.monotonic() + 5.0
-        while slow.drops.total < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)  # the count has no event to wait on
+        wait_for(lambda: slow.drops.total >= 3, 5.0, "three drops", interval=0.01)
         assert slow.drops.snapshot() == {keys.cmd_vel: 3}
         kept = _events(slow, 2)
         assert [e.message.tick for e in kept if isinstance(e, Received)] == [1, 2]

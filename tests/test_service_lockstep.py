@@ -5,12 +5,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from conftest import ProcessGroup, free_port
-from service_support import KEYS, Probe, node_args
+from support.nodes import KEYS, Probe, node_args
+from support.processes import ProcessGroup
 
 from interfaces.codec import encode
 from interfaces.messages import BlobList, CmdVel, Message, Odometry, SimFrame, SimTruth, SonarScan
 from interfaces.session import loopback
+from runtime.processes import free_port
 
 START_S = 30.0
 """Deadline for the base to start and be seen (imports take seconds on a loaded machine)."""

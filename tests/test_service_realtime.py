@@ -8,7 +8,7 @@ from typing import Any
 
 import msgspec
 import pytest
-from service_support import node_pair
+from support.nodes import node_pair
 
 from controller.learners import open_learners
 from controller.node import Controller, ControllerNodeConfig, agent_specs, make_task

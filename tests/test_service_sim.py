@@ -6,11 +6,11 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
-from conftest import ProcessGroup
+from support.processes import ProcessGroup
+from support.waiting import wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -66,11 +66,8 @@ def test_sim_stops_both_nodes_cleanly_on_a_signal_and_keeps_finished_episodes(
     )
     run = out / "runs" / "001"
     records = run / "episodes.jsonl"
-    deadline = time.monotonic() + 60.0
-    while not (records.exists() and records.read_bytes().count(b"\n") >= 1):
-        assert launcher.poll() is None, launcher.communicate()[1].decode()
-        assert time.monotonic() < deadline, "no episode finished in time"
-        time.sleep(0.1)  # polling a file: there is nothing to wait on
+    wait_for(lambda: records.exists() and records.read_bytes().count(b"\n") >= 1, 60.0,
+             "a finished episode", alive=launcher, interval=0.1)
     launcher.send_signal(signum)
     _, stderr = launcher.communicate(timeout=20)
     assert launcher.returncode == 128 + signum, stderr.decode()

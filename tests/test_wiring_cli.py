@@ -11,9 +11,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+from support.processes import ROOT
 
-from bench import compare, drivers, journal, latency, paper, planning, recording
+from bench import compare, drivers, journal, latency, paper, planning, recording_overhead
 from controller import node
 from controller.durable import cli as state_cli
 from runtime import options
@@ -31,7 +31,7 @@ OUT_COMMANDS: list[tuple[str, Main, list[str]]] = [
     ("bench compare", compare.main, ["--env", "FrozenLake-v1", "--out", "{}"]),
     ("bench planning", planning.main, ["--out", "{}"]),
     ("bench latency", latency.main, ["--out", "{}"]),
-    ("bench recording", recording.main, ["--out", "{}"]),
+    ("bench recording", recording_overhead.main, ["--out", "{}"]),
     ("bench drivers", drivers.main, ["--out", "{}"]),
     ("bench journal", journal.main, ["--out", "{}"]),
     ("state export", state_cli.main, ["export", "{ok}", "--out", "{}"]),

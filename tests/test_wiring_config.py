@@ -11,7 +11,7 @@ from pathlib import Path
 
 import msgspec
 import pytest
-from conftest import ROOT
+from support.processes import ROOT
 
 from controller.durable import StateError
 from controller.learners import COUNTER_NAME, LearnerConfig, StateConfig, open_learners

@@ -20,8 +20,9 @@ from pathlib import Path
 
 import msgspec
 import pytest
-from conftest import ROOT, ProcessGroup, free_port
-from service_support import KEYS, Probe, node_args
+from support.nodes import KEYS, Probe, node_args
+from support.processes import ROOT, ProcessGroup
+from support.waiting import wait_for
 
 from controller.durable import open_read_only
 from controller.learners import COUNTER_NAME
@@ -29,6 +30,7 @@ from controller.node import EpisodeRecord
 from interfaces.codec import encode
 from interfaces.messages import CmdVel, ControllerState, Fault
 from interfaces.session import loopback
+from runtime.processes import free_port
 
 pytestmark = pytest.mark.slow
 
@@ -71,16 +73,6 @@ def records(path: Path) -> list[EpisodeRecord]:
         return []
     lines = path.read_bytes().split(b"\n")[:-1]
     return [msgspec.json.decode(line, type=EpisodeRecord) for line in lines if line]
-
-
-def wait_until(condition: Callable[[], bool], timeout: float, what: str,
-               alive: subprocess.Popen[bytes] | None = None) -> None:
-    """Poll a file-system ``condition`` (nothing to block on) until it holds or ``timeout``."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert alive is None or alive.poll() is None, f"{what}: the process exited"
-        assert time.monotonic() < deadline, f"timed out after {timeout} s waiting for {what}"
-        time.sleep(0.05)
 
 
 @pytest.fixture
@@ -158,7 +150,7 @@ def test_learning_resumes_where_a_killed_controller_stopped(
     state, episodes = tmp_path / "state", tmp_path / "episodes.jsonl"
     processes.start("sim-base", "--config", config, stderr=subprocess.DEVNULL)
     first = processes.start("controller", "--config", config, stderr=subprocess.DEVNULL)
-    wait_until(lambda: len(records(episodes)) >= 3, START_S, "three episodes", first)
+    wait_for(lambda: len(records(episodes)) >= 3, START_S, "three episodes", alive=first)
     first.send_signal(signal.SIGKILL)  # no snapshot on the way out: the journal must do
     first.wait(timeout=10)
     before = {d: open_read_only(state / d).progress for d in ("approach", "turn")}

@@ -1,6 +1,6 @@
 """A learner process for the SIGKILL test: SSPQL on the chain of SPEC Fig. 3, journaled.
 
-``python tests/deploy_kill_child.py DIR STEPS`` learns until ``STEPS`` transitions are in the
+``python tests/support/durable_child.py DIR STEPS`` learns until ``STEPS`` transitions are in the
 journal of ``DIR``, resuming from whatever a killed predecessor left there, then snapshots and
 prints ``done``. It prints ``ready <steps>`` once restored, so the test kills it while it
 learns rather than while Python starts.

@@ -1,7 +1,9 @@
-"""Helpers of the service tests: a test-side Zenoh probe and node command lines."""
+"""Test-side Zenoh peers and node command lines: a probe that records and publishes, a watch
+of the ground truth and the controller's state, two in-process nodes."""
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -12,13 +14,16 @@ import zenoh
 
 from interfaces.codec import MessageError, decode
 from interfaces.keys import Keys
-from interfaces.messages import Message
+from interfaces.messages import ControllerState, Message, SimTruth
 from interfaces.session import ZenohConfig, loopback, open_session
 from runtime.node import Node
 
 M = TypeVar("M", bound=Message)
 
 KEYS = Keys("sim")
+
+LEARNING_STEPS = 3
+"""Learning steps a run through the real drivers must reach (with the robot moved 0.1 m)."""
 
 
 class Probe:
@@ -103,3 +108,36 @@ def node_pair(port: int, listener: str, connector: str) -> Iterator[tuple[Node, 
         finally:
             first.close()
             second.close()
+
+
+class Watch:
+    """The latest ground truth and controller state, from Zenoh's callback threads."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.first: SimTruth | None = None
+        self.truth: SimTruth | None = None
+        self.state: ControllerState | None = None
+
+    def on_truth(self, sample: zenoh.Sample) -> None:
+        truth = decode(sample.payload.to_bytes(), SimTruth)
+        with self.lock:
+            self.first = self.first or truth
+            self.truth = truth
+
+    def on_state(self, sample: zenoh.Sample) -> None:
+        state = decode(sample.payload.to_bytes(), ControllerState)
+        with self.lock:
+            self.state = state
+
+    def moved(self) -> float:
+        with self.lock:
+            if self.first is None or self.truth is None:
+                return 0.0
+            return math.hypot(
+                self.truth.robot_x - self.first.robot_x, self.truth.robot_y - self.first.robot_y
+            )
+
+    def steps(self) -> int:
+        with self.lock:
+            return self.state.step if self.state is not None else 0
