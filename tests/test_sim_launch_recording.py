@@ -4,7 +4,7 @@ processes' data.
 
 Episodes here are too short for an approach episode to end (its step limit is 500), so the
 per-sub-task-episode series (``learning/steps/...``, the graph, the Q tables) are checked by
-``test_recording_run`` with short limits; here the per-task-episode ones are."""
+``test_controller_recorder`` with short limits; here the per-task-episode ones are."""
 
 from __future__ import annotations
 

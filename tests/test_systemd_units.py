@@ -1,5 +1,5 @@
 """The systemd units (verified by systemd-analyze where it exists); the install script is in
-test_deploy_install.py."""
+test_systemd_install.py."""
 
 from __future__ import annotations
 

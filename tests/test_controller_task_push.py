@@ -173,7 +173,7 @@ def test_a_push_that_takes_longer_than_expected_checks() -> None:
 
 def test_a_stalled_robot_stops_pushing_and_checks() -> None:
     perception = scene(goal_x=2.0)
-    perception.odometry.stalled = True  # as the sonars would say (tests/test_task_odometry.py)
+    perception.odometry.stalled = True  # as the sonars would say (test_controller_task_odometry)
     push = PushRule(PrimitiveExecutor(), CONFIG)
     command = push.update(odom_at(0.6, 1.0), perception)
     assert push.stopped == "stalled" and command.linear <= 0.0

@@ -4,7 +4,7 @@ mcap-ros2-support) and checked against what the run did.
 The run is the in-process lockstep loop of ``bench.recording_overhead`` (the real world,
 sensors, task and SSPQL agents; short sub-task step limits so sub-task episodes end in a few
 thousand ticks), writing its run log through the same recording hook as the controller node; the
-end-to-end ``sspql sim --mcap`` run is in ``test_ros2_sim``.
+end-to-end ``sspql sim --mcap`` run is in ``test_sim_launch_mcap``.
 """
 
 from __future__ import annotations
