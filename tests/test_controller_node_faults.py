@@ -104,7 +104,7 @@ def test_base_stops_on_estop_and_by_its_deadman_when_the_controller_dies(
 ) -> None:
     # What stops the base is asserted (its status names the deadman), not how fast in wall
     # time, which a loaded machine stretches; the deadman's timing is tested with explicit
-    # times in test_runtime_node.
+    # times in test_drivers_safety.
     base_ep = loopback(free_port())
     realtime = ("--mode", "realtime")
     processes.start(*node_args("sim-base", base_ep, *realtime, "--deadman", str(DEADMAN_S)))

@@ -1,4 +1,5 @@
-"""Keys, Zenoh set-up, the base's deadman and the node plumbing, in one process."""
+"""The node plumbing (runtime.node) in one process: freshness, drops, shutdown, the inbox,
+queries and signals; and the nodes' configs refusing bad values."""
 
 from __future__ import annotations
 
@@ -17,51 +18,18 @@ from support.nodes import node_pair
 from support.waiting import wait_for
 
 from controller.node import ControllerNodeConfig
-from drivers.safety import Applied, Deadman
 from interfaces.codec import encode
-from interfaces.keys import Keys
 from interfaces.messages import (
     CmdVel,
     EpisodeRequest,
     EpisodeStart,
-    EStop,
     Message,
     Odometry,
     SonarGeometry,
 )
-from interfaces.session import ZenohConfig, is_loopback, loopback, zenoh_config
 from runtime.node import DropLog, Freshness, Node, Presence, Received, Request, Shutdown
 from sim.base_node import SimBaseConfig
 from sim.scene import SceneConfig
-
-
-def test_keys_are_versioned_robot_scoped_and_refuse_bad_names() -> None:
-    keys = Keys("r2")
-    assert keys.cmd_vel == "sspql/@v1/r2/base/cmd_vel"
-    assert keys.sonar_geometry == "sspql/@v1/r2/sonar/geometry"
-    assert keys.alive("sim-base") == "sspql/@v1/r2/alive/sim-base"
-    assert keys.node_of(keys.alive("sim-base")) == "sim-base"
-    assert keys.fault("can-base") == "sspql/@v1/r2/fault/can-base"
-    for bad in ("", "a/b", "*", "**", "$x", "-a", "a b", "@v2"):
-        with pytest.raises(ValueError, match="robot name"):
-            Keys(bad)
-    with pytest.raises(ValueError, match="not a liveliness key"):
-        keys.node_of("sspql/@v1/other/alive/x")
-
-
-def test_zenoh_config_is_loopback_only_unless_allowed() -> None:
-    conf = zenoh_config(ZenohConfig(listen=[loopback(7447)]))
-    assert msgspec.json.decode(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
-    assert msgspec.json.decode(conf.get_json("scouting/multicast/enabled")) is False
-    assert msgspec.json.decode(conf.get_json("scouting/gossip/enabled")) is False
-    assert is_loopback("tcp/[::1]:7447") and is_loopback("tcp/localhost:1")
-    with pytest.raises(ValueError, match="not on loopback"):
-        zenoh_config(ZenohConfig(connect=["tcp/192.168.1.5:7447"]))
-    zenoh_config(ZenohConfig(connect=["tcp/192.168.1.5:7447"], allow_remote=True))
-    with pytest.raises(ValueError, match="host:port"):
-        zenoh_config(ZenohConfig(listen=["tcp/127.0.0.1"]))
-    with pytest.raises(ValueError, match="does not exist"):
-        zenoh_config(ZenohConfig(config_file="/nonexistent/zenoh.json5"))
 
 
 def test_node_configs_refuse_bad_values_by_name() -> None:
@@ -73,25 +41,6 @@ def test_node_configs_refuse_bad_values_by_name() -> None:
         ControllerNodeConfig(sim=False)
     with pytest.raises(msgspec.ValidationError, match="unknown field `bogus`"):
         msgspec.json.decode(b'{"bogus": 1}', type=SimBaseConfig)
-
-
-def test_deadman_clamps_times_out_and_obeys_estop_and_shutdown() -> None:
-    deadman = Deadman(0.5, max_linear=0.3, max_angular=1.0)
-    assert deadman.apply(0.0).halted == "no command yet"
-    deadman.accept(CmdVel(linear=2.0, angular=-5.0), now=10.0)
-    applied = deadman.apply(10.2)
-    assert (applied.linear, applied.angular, applied.halted) == (0.3, -1.0, "")
-    assert deadman.apply(10.6).halted.endswith("(deadman)")
-    assert deadman.apply(10.6).linear == 0.0
-    deadman.accept(CmdVel(linear=0.1, angular=0.0), now=11.0)
-    deadman.estop(EStop(engaged=True, reason="test"))
-    assert deadman.apply(11.1) == Applied(0.0, 0.0, "e-stop: test")
-    deadman.estop(EStop(engaged=False))
-    assert deadman.apply(11.1).linear == 0.1
-    deadman.shutdown()
-    assert deadman.apply(11.1).halted == "shutdown"
-    with pytest.raises(ValueError, match="timeout_s"):
-        Deadman(math.nan, 1.0, 1.0)
 
 
 def test_freshness_reports_never_seen_and_old_keys() -> None:
