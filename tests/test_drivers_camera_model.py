@@ -1,4 +1,4 @@
-"""The camera model shared by the simulated camera and the camera driver (interfaces)."""
+"""The camera model shared by the simulated camera and the camera driver (drivers.camera_model)."""
 
 from __future__ import annotations
 
