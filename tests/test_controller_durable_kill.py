@@ -27,7 +27,8 @@ from controller.durable import open_read_only
 from controller.durable.journal import Journal, Kind
 from controller.durable.store import JOURNAL_NAME
 
-CHILD = Path(__file__).parent / "support" / "durable_child.py"
+TESTS = Path(__file__).parent
+"""Where ``python -m support.durable_child`` finds its module."""
 KILLS = 20
 TOTAL_STEPS = 1500
 START_DEADLINE_S = 30.0
@@ -35,7 +36,8 @@ START_DEADLINE_S = 30.0
 
 def _start(directory: Path) -> subprocess.Popen[str]:
     return subprocess.Popen(  # noqa: S603 - our own test child
-        [sys.executable, str(CHILD), str(directory), str(TOTAL_STEPS)],
+        [sys.executable, "-m", "support.durable_child", str(directory), str(TOTAL_STEPS)],
+        cwd=TESTS,
         stdout=subprocess.PIPE,
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},

@@ -11,7 +11,6 @@ import errno
 import math
 import socket
 import struct
-import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -19,6 +18,7 @@ from collections.abc import Iterator
 import can
 import cantools
 import pytest
+from support.odrive import OdriveAdapter
 from support.processes import ROOT
 from support.waiting import wait_for
 
@@ -34,7 +34,6 @@ from drivers.odrive import (
 )
 from interfaces.messages import CmdVel, EStop, Fault
 from sim.emulators.odrive import OdrivePair
-from sim.emulators.slcan import SlcanPty
 
 REFERENCE_DBC = ROOT.parent / "shared" / "reference" / "odrive-cansimple.dbc"
 PERIOD = 0.01
@@ -344,39 +343,8 @@ def test_config_rejects_bad_values() -> None:
 # -- across processes: SLCAN on a pseudo-terminal ------------------------------------------
 
 
-class EmulatorThread:
-    """The ODrive pair on the adapter side of an SLCAN pty, in real time on its own thread."""
-
-    def __init__(self) -> None:
-        self.device = SlcanPty()
-        self.odrive = OdrivePair(self.device, (0, 1))
-        self._stop = threading.Event()
-        self._lock = threading.Lock()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            with self._lock:
-                frame = self.device.recv(timeout=0.0)
-                while frame is not None:
-                    self.odrive.handle(frame)
-                    frame = self.device.recv(timeout=0.0)
-                self.odrive.advance(time.monotonic())
-            time.sleep(0.001)
-
-    def noise(self, data: bytes) -> None:
-        with self._lock:
-            self.device.write_raw(data)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-        self.device.shutdown()
-
-
 def test_slcan_pty_carries_frames_both_ways_through_python_cans_slcan() -> None:
-    emulator = EmulatorThread()
+    emulator = OdriveAdapter()
     config = CanBaseConfig(
         bus=CanBusConfig(
             interface="slcan", channel=emulator.device.path, options={"sleep_after_open": 0}

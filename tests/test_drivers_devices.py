@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 import pytest
 from can.interfaces.slcan import slcanBus
+from support.odrive import OdriveAdapter
 from support.processes import ROOT
 from support.waiting import wait_for
 
@@ -37,7 +38,6 @@ from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, CmdVel, SonarScan
 from interfaces.session import ZenohConfig, loopback, open_session
 from sim.emulators.hil import HilWorld, load_hardware
-from sim.emulators.odrive import OdrivePair
 from sim.emulators.pty import Pty
 from sim.emulators.slcan import SlcanPty
 from sim.emulators.sonar_ring import SonarRingPty
@@ -98,45 +98,11 @@ def test_sonar_reconnects_to_the_new_node_behind_its_link(tmp_path: Path) -> Non
     assert not link.exists()
 
 
-class Adapter:
-    """The ODrive pair behind an SLCAN pty with a link, served on a thread; replug under lock."""
-
-    def __init__(self, link: Path) -> None:
-        self.device = SlcanPty(link=link)
-        self.odrive = OdrivePair(self.device, (0, 1))
-        self.frames = 0
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            with self._lock:
-                frame = self.device.recv(timeout=0.0)
-                while frame is not None:
-                    self.frames += 1
-                    self.odrive.handle(frame)
-                    frame = self.device.recv(timeout=0.0)
-                self.odrive.advance(time.monotonic())
-            time.sleep(0.001)
-
-    def replug(self) -> None:
-        with self._lock:
-            self.device.replug()
-            self.frames = 0
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-        self.device.shutdown()
-
-
 def test_can_driver_reopens_its_adapter_under_a_new_node(
     tmp_path: Path, loopback_port: int
 ) -> None:
     link = tmp_path / "usb-CANable_1234-if00"
-    adapter = Adapter(link)
+    adapter = OdriveAdapter(link)
     config = CanBaseConfig(
         bus=CanBusConfig(interface="slcan", channel=str(link), options={"sleep_after_open": 0}),
         bus_reset_s=0.3,

@@ -1,9 +1,9 @@
 """A learner process for the SIGKILL test: SSPQL on the chain of SPEC Fig. 3, journaled.
 
-``python tests/support/durable_child.py DIR STEPS`` learns until ``STEPS`` transitions are in the
-journal of ``DIR``, resuming from whatever a killed predecessor left there, then snapshots and
-prints ``done``. It prints ``ready <steps>`` once restored, so the test kills it while it
-learns rather than while Python starts.
+``python -m support.durable_child DIR STEPS`` (in ``tests/``) learns until ``STEPS``
+transitions are in the journal of ``DIR``, resuming from whatever a killed predecessor left
+there, then snapshots and prints ``done``. It prints ``ready <steps>`` once restored, so the
+test kills it while it learns rather than while Python starts.
 
 The chain's randomness for the ``k``-th transition is drawn from a generator seeded with
 ``(SEED, k)``, so a run that was killed and resumed meets exactly the outcomes a run that never
@@ -22,6 +22,7 @@ import numpy as np
 from controller.durable import AgentSpec, DurableLearner
 from controller.durable.journal import Record
 from controller.learning import Agent
+from support.learning import CHAIN_MOVES
 
 SEED = 20070
 N_STATES = 5
@@ -32,8 +33,8 @@ EPISODE_LIMIT = 20
 SPEC = AgentSpec("sspql", N_STATES, 4, seed=11, goal_states=[GOAL],
                  params={"alpha": 0.8, "gamma": 0.8, "epsilon": 0.2})
 
-# SPEC Fig. 3: a1 +1 w.p. 0.9; a2 -1 w.p. 0.9; a3 +2 (0.6) / +1 (0.3); a4 -2 / -1; else stay.
-_MOVES = {0: ((1, 0.9),), 1: ((-1, 0.9),), 2: ((2, 0.6), (1, 0.3)), 3: ((-2, 0.6), (-1, 0.3))}
+_MOVES = {a: tuple((d, n / 10) for d, n in moves if d) for a, moves in CHAIN_MOVES.items()}
+"""SPEC Fig. 3 as probabilities of each move (the chain stays put with what is left)."""
 
 
 def chain_step(s: int, a: int, k: int) -> tuple[int, float, bool]:
