@@ -42,7 +42,6 @@ CONNECT_TIMEOUT_S = 0.5
 """How long :func:`init` waits for a viewer to accept a connection before giving up."""
 
 
-
 @dataclass(frozen=True, slots=True)
 class Sink:
     """A parsed sink: ``kind`` is a key of :data:`SINKS`; ``target`` its argument or ''."""
