@@ -19,15 +19,15 @@ from controller.config import ControllerConfig, Wiring
 from controller.durable import JournalError, StateError
 from controller.learners import LEARNED_SUBTASKS, LearnerConfig, StateConfig
 from controller.node import run_controller
-from controller.recording import task_recording
+from controller.recorder import task_recording
 from controller.runlog import add_arguments as add_runlog_arguments
 from controller.runlog import from_arguments as open_runlog
 from controller.task import presets
-from interfaces.node import configure_logging, supervised, write_result
-from interfaces.options import refuse, writable_dir, writable_parent
-from interfaces.recording import add_arguments as add_recording_arguments
-from interfaces.recording import from_arguments as open_recording
-from interfaces.setup import NodeSetup, add_node_arguments, given, session_and_level
+from runtime.node import configure_logging, supervised, write_result
+from runtime.options import refuse, writable_dir, writable_parent
+from runtime.recording.flags import add_arguments as add_recording_arguments
+from runtime.recording.flags import from_arguments as open_recording
+from runtime.setup import NodeSetup, add_node_arguments, given, session_and_level
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ def parse_args(
     ``base`` (a deployment file's, or the defaults); also the other options (recording,
     result). ``parents`` add options handled by the caller (``--config``). An option whose
     ``dest`` is a field of :class:`ControllerConfig` or :class:`Wiring` replaces that field
-    (:func:`interfaces.setup.given`)."""
+    (:func:`runtime.setup.given`)."""
     parser = argparse.ArgumentParser(
         prog="sspql controller", description=__doc__.split("\n")[0], parents=list(parents)
     )

@@ -19,7 +19,7 @@ from controller.task import (
 )
 from interfaces.keys import Keys, check_name
 from interfaces.messages import BlobList, Message, Odometry, SimFrame, SimTruth, SonarScan
-from interfaces.validation import check_positive
+from runtime.validation import check_positive
 
 
 class ControllerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

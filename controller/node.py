@@ -76,7 +76,8 @@ from interfaces.messages import (
     SonarGeometry,
     SonarScan,
 )
-from interfaces.node import (
+from interfaces.session import ZenohConfig
+from runtime.node import (
     Event,
     Freshness,
     Node,
@@ -87,7 +88,6 @@ from interfaces.node import (
     open_node,
     serve,
 )
-from interfaces.session import ZenohConfig
 
 CHECK_PERIOD_S = 0.02
 """How often staleness and liveliness are looked at (well under any staleness limit)."""
@@ -99,7 +99,7 @@ GEOMETRY_ASK_S = 1.0
 """Period of the asks for the sonar geometry after start-up, while drives are unguarded."""
 
 class TaskObserver(Protocol):
-    """What a recorder (e.g. ``controller.recording.TaskRecording``) gets from the task."""
+    """What a recorder (e.g. ``controller.recorder.TaskRecording``) gets from the task."""
 
     def on_step(self, transition: Transition) -> None: ...
 
@@ -569,7 +569,7 @@ def run_controller(
 
     The learners are restored (``wiring.state``) and the sonar geometry asked for
     (:func:`fetch_sonar_geometry`) first, so ``hooks.ready`` means "restored, guarded, declared
-    and listening" (:func:`interfaces.node.serve` runs the loop);
+    and listening" (:func:`runtime.node.serve` runs the loop);
     ``observer`` builds a recorder for the task (called once the task exists). On the way out
     the motors are stopped, the session closed, then the durable learners snapshotted.
     """

@@ -1,7 +1,7 @@
 """The loop every driver node runs: Zenoh node + lifecycle + the driver's read/write cycle.
 
 :func:`run_driver` opens the node (liveliness token, validated inputs, status, signals) and
-serves it with the nodes' loop (:func:`interfaces.node.serve`): it brings the component
+serves it with the nodes' loop (:func:`runtime.node.serve`): it brings the component
 through configure and activate, then alternates the component's ``cycle`` (device I/O,
 publishing) with the node's events (commands) until a stop is requested. A transition or
 cycle that raises sends the lifecycle to ``error``: the component's ``on_error`` makes the
@@ -29,7 +29,8 @@ from typing import Protocol, Self, TypeVar
 
 from drivers.lifecycle import Component, Lifecycle, State
 from interfaces.keys import Keys
-from interfaces.node import (
+from interfaces.session import ZenohConfig
+from runtime.node import (
     POLL_S,
     Event,
     Node,
@@ -39,8 +40,7 @@ from interfaces.node import (
     serve,
     supervised,
 )
-from interfaces.session import ZenohConfig
-from interfaces.setup import NodeSetup, add_node_arguments, session_and_level
+from runtime.setup import NodeSetup, add_node_arguments, session_and_level
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +116,7 @@ def run_driver(
 ) -> State:
     """Run ``component`` as node ``name`` until SIGINT/SIGTERM or ``stop``; the final state.
 
-    :func:`interfaces.node.serve` runs the loop; the node's state line is the lifecycle state
+    :func:`runtime.node.serve` runs the loop; the node's state line is the lifecycle state
     and the component's counters.
     """
     with open_node(zenoh, keys, name, stop=stop) as node:

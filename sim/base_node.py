@@ -14,7 +14,7 @@ any order), and the simulated clock, and it takes ``cmd_vel``. Two time modes:
   nothing moves.
 - **realtime**: the world steps every ``dt`` of wall time with the latest command.
 
-Safety holds in both (:class:`~interfaces.safety.Deadman`): speeds are clamped; no command
+Safety holds in both (:class:`~drivers.safety.Deadman`): speeds are clamped; no command
 for ``deadman_s``, an e-stop or shutdown gives zero velocity (in lockstep the odometry then
 reports the base at rest while it waits). Episodes: the ``sim/reset`` queryable takes an
 :class:`~interfaces.messages.EpisodeRequest`, reports the truth of the episode just ended and
@@ -33,6 +33,7 @@ from typing import Literal, Protocol
 
 import msgspec
 
+from drivers.safety import Deadman
 from interfaces.keys import Keys
 from interfaces.messages import (
     BlobList,
@@ -45,7 +46,8 @@ from interfaces.messages import (
     SimFrame,
     SonarScan,
 )
-from interfaces.node import (
+from interfaces.session import ZenohConfig
+from runtime.node import (
     Event,
     Node,
     NodeHooks,
@@ -58,13 +60,11 @@ from interfaces.node import (
     supervised,
     write_result,
 )
-from interfaces.options import refuse, writable_parent
-from interfaces.recording import add_arguments as add_recording_arguments
-from interfaces.recording import from_arguments as open_recording
-from interfaces.safety import Deadman
-from interfaces.session import ZenohConfig
-from interfaces.setup import NodeSetup, add_node_arguments, given, session_and_level
-from sim.recording import SimRecorder
+from runtime.options import refuse, writable_parent
+from runtime.recording.flags import add_arguments as add_recording_arguments
+from runtime.recording.flags import from_arguments as open_recording
+from runtime.setup import NodeSetup, add_node_arguments, given, session_and_level
+from sim.recorder import SimRecorder
 from sim.scene import RunClock, SceneConfig, reset_world, scene
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import World, WorldConfig
@@ -127,7 +127,7 @@ class SimBaseResult(msgspec.Struct):
 
 
 class SimBase:
-    """World, sensors and safety of the base; the nodes' loop (:func:`interfaces.node.serve`,
+    """World, sensors and safety of the base; the nodes' loop (:func:`runtime.node.serve`,
     from :func:`run_sim_base`) feeds it events.
 
     ``tick`` counts ticks over the whole run (it is never reset, so a command for a tick of an
@@ -330,7 +330,7 @@ def run_sim_base(
     stop: threading.Event | None = None,
 ) -> SimBaseResult:
     """Run the simulated base until SIGINT/SIGTERM or ``stop``; returns what it did.
-    :func:`interfaces.node.serve` runs the loop: the node's state line is the episode and
+    :func:`runtime.node.serve` runs the loop: the node's state line is the episode and
     the tick."""
     keys = Keys(config.robot)
     started = time.monotonic()
@@ -372,7 +372,7 @@ def parse_args(
     """The base's setup from the command line: each option given replaces its value in
     ``base`` (a deployment file's, or the defaults); also the other options (recording,
     result). ``parents`` add options handled by the caller (``--config``). An option whose
-    ``dest`` is a field of :class:`SimBaseConfig` replaces it (:func:`interfaces.setup.given`)."""
+    ``dest`` is a field of :class:`SimBaseConfig` replaces it (:func:`runtime.setup.given`)."""
     parser = argparse.ArgumentParser(
         prog="sspql sim-base", description=__doc__.split("\n")[0], parents=list(parents)
     )

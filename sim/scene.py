@@ -15,7 +15,7 @@ from typing import TypeVar
 import msgspec
 import numpy as np
 
-from interfaces.validation import check_range
+from runtime.validation import check_range
 from sim.world import SCENARIOS, Pose, World
 
 STREAMS = ("world", "sonar", "camera", "placement")

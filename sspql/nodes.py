@@ -31,8 +31,8 @@ from typing import Any
 
 from drivers.cli import DRIVERS
 from drivers.runner import DriverSetup
-from interfaces.commands import dispatch
-from interfaces.setup import NodeSetup
+from runtime.commands import dispatch
+from runtime.setup import NodeSetup
 from sim.emulators.cli import EMULATORS
 from sspql.config import DRIVER_NODES, ConfigError, Deployment, load
 

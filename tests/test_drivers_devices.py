@@ -14,7 +14,7 @@ import os
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -22,6 +22,9 @@ import cv2
 import numpy as np
 import pytest
 from can.interfaces.slcan import slcanBus
+from support.odrive import OdriveAdapter
+from support.processes import ROOT
+from support.waiting import wait_for
 
 import drivers.can_base
 from drivers.camera import BlobSegmenter, CameraPipeline
@@ -35,7 +38,6 @@ from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, CmdVel, SonarScan
 from interfaces.session import ZenohConfig, loopback, open_session
 from sim.emulators.hil import HilWorld
-from sim.emulators.odrive import OdrivePair
 from sim.emulators.pty import Pty
 from sim.emulators.slcan import SlcanPty
 from sim.emulators.sonar_ring import SonarRingPty
@@ -44,20 +46,10 @@ from sim.world import Pose, World
 from sspql.config import load
 from sspql.nodes import SECTIONS
 
-ROOT = Path(__file__).resolve().parent.parent
 SCAN = SonarScan(
     ranges=[1.5] * N_SONARS, ages=[0.0] * N_SONARS, valid=[True] * N_SONARS, max_range=5.0,
     stamp=0.0,
 )  # fmt: skip
-
-
-def until(condition: Callable[[], bool], timeout: float, what: str) -> None:
-    """Poll ``condition`` (it does the work: feeding, reading) until true; fail naming ``what``."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s: {what}")
-        time.sleep(0.005)
 
 
 def test_a_configured_link_stays_a_link_and_is_followed_when_opened(tmp_path: Path) -> None:
@@ -95,11 +87,12 @@ def test_sonar_reconnects_to_the_new_node_behind_its_link(tmp_path: Path) -> Non
         return scan is not None and all(scan.valid)
 
     try:
-        until(fresh_scan, 3.0, "scans from the ring")
+        wait_for(fresh_scan, 3.0, "scans from the ring", interval=0.005)
         old = ring.path
         ring.replug()
         assert ring.path != old and os.readlink(link) == ring.path
-        until(lambda: fresh_scan() and reader.stats.reconnects == 2, 5.0, "scans after replug")
+        wait_for(lambda: fresh_scan() and reader.stats.reconnects == 2, 5.0, "scans after replug",
+                 interval=0.005)
         assert reader.stats.io_errors >= 1
     finally:
         reader.close()
@@ -107,45 +100,11 @@ def test_sonar_reconnects_to_the_new_node_behind_its_link(tmp_path: Path) -> Non
     assert not link.exists()
 
 
-class Adapter:
-    """The ODrive pair behind an SLCAN pty with a link, served on a thread; replug under lock."""
-
-    def __init__(self, link: Path) -> None:
-        self.device = SlcanPty(link=link)
-        self.odrive = OdrivePair(self.device, (0, 1))
-        self.frames = 0
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            with self._lock:
-                frame = self.device.recv(timeout=0.0)
-                while frame is not None:
-                    self.frames += 1
-                    self.odrive.handle(frame)
-                    frame = self.device.recv(timeout=0.0)
-                self.odrive.advance(time.monotonic())
-            time.sleep(0.001)
-
-    def replug(self) -> None:
-        with self._lock:
-            self.device.replug()
-            self.frames = 0
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-        self.device.shutdown()
-
-
 def test_can_driver_reopens_its_adapter_under_a_new_node(
     tmp_path: Path, loopback_port: int
 ) -> None:
     link = tmp_path / "usb-CANable_1234-if00"
-    adapter = Adapter(link)
+    adapter = OdriveAdapter(link)
     config = CanBaseConfig(
         bus=CanBusConfig(interface="slcan", channel=str(link), options={"sleep_after_open": 0}),
         bus_reset_s=0.3,
@@ -163,17 +122,18 @@ def test_can_driver_reopens_its_adapter_under_a_new_node(
             )
             thread.start()
             try:
-                until(lambda: driver.base is not None and driver.base.stats.frames_in > 20, 10.0,
-                      "encoder frames from the adapter")  # fmt: skip
+                wait_for(lambda: driver.base is not None and driver.base.stats.frames_in > 20, 10.0,
+                         "encoder frames from the adapter", interval=0.005)  # fmt: skip
                 before = driver.base
                 old = adapter.device.path
                 adapter.replug()
                 assert adapter.device.path != old
-                until(
+                wait_for(
                     lambda: driver.base is not None and driver.base is not before
                     and driver.base.stats.frames_in > 20 and adapter.frames > 5,
                     10.0,
                     "frames both ways through the new node",
+                    interval=0.005,
                 )  # fmt: skip
                 assert adapter.device.channel_open
             finally:

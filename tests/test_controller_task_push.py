@@ -1,0 +1,216 @@
+"""PushRule: push along the box-goal line, then back away and look before calling it done."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from controller.task.frame import wrap_angle
+from controller.task.perception import Perception
+from controller.task.primitives import PrimitiveExecutor, SonarGuard
+from controller.task.rules import PushConfig, PushOutcome, PushRule, SearchConfig, SearchRule
+from interfaces.messages import CmdVel, Odometry, SonarScan
+from sim.sensors import SonarRing
+
+CONFIG = PushConfig()
+RING = SonarRing().geometry
+
+
+def odom_at(x: float, stamp: float) -> Odometry:
+    """The robot on the x axis facing +x (towards box and goal)."""
+    return Odometry(x=x, y=0.0, theta=0.0, linear=0.0, angular=0.0, stamp=stamp)
+
+
+def scene(goal_x: float) -> Perception:
+    """Box estimated at (1, 0) and goal at (goal_x, 0), both last seen at t = 0."""
+    perception = Perception()
+    perception.seed("box", 1.0, 0.0, 0.02, 0.0)
+    perception.seed("goal", goal_x, 0.0, 0.02, 0.0)
+    return perception
+
+
+def start_check(
+    perception: Perception, executor: PrimitiveExecutor | None = None
+) -> tuple[PushRule, CmdVel]:
+    """A push whose estimates already put the box in the goal: its first command."""
+    push = PushRule(executor or PrimitiveExecutor(), CONFIG)
+    return push, push.update(odom_at(0.6, 1.0), perception)
+
+
+def scan(behind: float) -> SonarScan:
+    """Every sonar reads 3 m but those looking backwards, which read ``behind`` (m)."""
+    ranges = [behind if abs(abs(wrap_angle(a)) - math.pi) < 0.4 else 3.0 for a in RING.angles]
+    n = len(ranges)
+    return SonarScan(ranges=ranges, ages=[0.0] * n, valid=[True] * n, max_range=5.0, stamp=1.0)
+
+
+def test_a_push_short_of_the_goal_drives_into_the_box() -> None:
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    command = push.update(odom_at(0.6, 1.0), scene(goal_x=2.0))
+    assert push.outcome is PushOutcome.RUNNING
+    assert command.linear > 0.0
+
+
+def test_reaching_the_estimated_goal_backs_away_instead_of_declaring_success() -> None:
+    push, command = start_check(scene(goal_x=1.05))
+    assert push.outcome is PushOutcome.RUNNING
+    assert command.linear < 0.0
+    assert command.angular == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize(
+    ("seen_at", "outcome", "reason"),
+    [
+        (1.12, PushOutcome.SUCCESS, "box in goal (goal seen again)"),
+        (1.5, PushOutcome.FAILED, "box 0.50 m from the goal seen again"),
+    ],
+)
+def test_the_goal_seen_again_decides(seen_at: float, outcome: PushOutcome, reason: str) -> None:
+    perception = scene(goal_x=1.05)
+    push, _ = start_check(perception)
+    perception.seed("goal", seen_at, 0.0, 0.02, 1.05)  # a sighting while backing away
+    command = push.update(odom_at(0.58, 1.1), perception)
+    assert (push.outcome, push.reason) == (outcome, reason)
+    assert (command.linear, command.angular) == (0.0, 0.0)
+
+
+def test_the_push_fails_when_the_goal_stays_hidden_after_backing_away() -> None:
+    perception = scene(goal_x=1.05)
+    push, _ = start_check(perception)
+    x, stamp = 0.6, 1.0
+    while push.outcome is PushOutcome.RUNNING:
+        x, stamp = x - 0.015, stamp + 0.1  # backing away at the commanded speed
+        command = push.update(odom_at(x, stamp), perception)
+        assert stamp < 6.0, "the check never ended"
+    assert push.outcome is PushOutcome.FAILED
+    assert push.reason == "goal still hidden (backed away)"
+    assert 0.6 - x == pytest.approx(CONFIG.check_distance, abs=0.03)
+    assert (command.linear, command.angular) == (0.0, 0.0)
+
+
+def test_the_sonar_guard_stops_the_check_when_something_is_behind() -> None:
+    executor = PrimitiveExecutor(guard=SonarGuard(RING))
+    perception = scene(goal_x=1.05)
+    push, _ = start_check(perception, executor)
+    clear = push.update(odom_at(0.59, 1.1), perception, scan(behind=3.0))
+    assert push.outcome is PushOutcome.RUNNING and clear.linear < 0.0
+    command = push.update(odom_at(0.58, 1.2), perception, scan(behind=0.05))
+    assert (push.outcome, push.reason) == (PushOutcome.FAILED, "goal still hidden (stopped short)")
+    assert (command.linear, command.angular) == (0.0, 0.0)
+    assert executor.done
+
+
+def test_a_push_ending_during_its_check_stops_the_backward_drive() -> None:
+    executor = PrimitiveExecutor()
+    perception = scene(goal_x=1.05)
+    push, _ = start_check(perception, executor)
+    assert not executor.done
+    push.update(odom_at(0.6, 1.0 + CONFIG.time_limit), perception)  # the push's time is up
+    assert (push.outcome, push.reason) == (PushOutcome.FAILED, "time limit")
+    assert executor.done  # the search that follows does not inherit the drive
+
+
+def test_reset_forgets_a_check_in_progress() -> None:
+    perception = scene(goal_x=1.05)
+    push, _ = start_check(perception)
+    push.reset()
+    perception.seed("goal", 2.0, 0.0, 0.02, 2.0)  # the goal now far beyond the box
+    command = push.update(odom_at(0.6, 3.0), perception)
+    assert push.outcome is PushOutcome.RUNNING
+    assert command.linear > 0.0  # pushing again, not backing away
+
+
+def drive(push: PushRule, perception: Perception, xs: list[float], t0: float = 1.0) -> None:
+    """Push ticks 0.1 s apart with the robot at each x, the box estimate kept 0.4 m ahead."""
+    for i, x in enumerate(xs):
+        stamp = t0 + 0.1 * i
+        perception.seed("box", x + 0.4, 0.0, 0.02, stamp)
+        push.update(odom_at(x, stamp), perception)
+        if push.stopped:
+            return
+
+
+def test_a_box_passing_the_goal_stops_the_push_and_checks() -> None:
+    perception = scene(goal_x=1.5)
+    perception.seed("goal", 1.5, 0.2, 0.02, 0.0)  # the box passes 0.2 m beside the goal
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    drive(push, perception, [0.6 + 0.02 * i for i in range(40)])
+    assert push.stopped == "overshoot" and push.outcome is PushOutcome.RUNNING
+    assert push.executor.primitive is not None and not push.executor.done  # backing away
+
+
+def test_growth_far_from_the_goal_is_noise_not_overshoot() -> None:
+    perception = scene(goal_x=3.0)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    push.update(odom_at(0.6, 1.0), perception)
+    perception.seed("box", 0.8, 0.0, 0.02, 1.1)  # the box estimate jumps back 0.2 m
+    command = push.update(odom_at(0.6, 1.1), perception)
+    assert push.stopped == "" and command.linear > 0.0
+
+
+def test_the_paper_push_drives_past_the_goal() -> None:
+    paper = PushConfig(stop_on_overshoot=False, stop_on_stall=False, limit_to_expected=False,
+                       require_fresh_goal=False, goal_tolerance=0.01)
+    push = PushRule(PrimitiveExecutor(), paper)
+    perception = scene(goal_x=1.5)
+    perception.seed("goal", 1.5, 0.2, 0.02, 0.0)
+    drive(push, perception, [0.6 + 0.02 * i for i in range(40)])
+    assert push.stopped == "" and push.outcome is PushOutcome.RUNNING
+
+
+def test_a_push_that_takes_longer_than_expected_checks() -> None:
+    perception = scene(goal_x=2.0)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    push.update(odom_at(0.6, 1.0), perception)
+    expected = (2.0 - 0.6) / CONFIG.speed
+    limit = CONFIG.expected_time_factor * expected + CONFIG.expected_time_slack
+    push.update(odom_at(0.6, 1.0 + limit - 0.1), perception)
+    assert push.stopped == ""
+    push.update(odom_at(0.6, 1.0 + limit), perception)
+    assert push.stopped == "longer than expected"
+
+
+def test_a_stalled_robot_stops_pushing_and_checks() -> None:
+    perception = scene(goal_x=2.0)
+    perception.odometry.stalled = True  # as the sonars would say (test_controller_task_odometry)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    command = push.update(odom_at(0.6, 1.0), perception)
+    assert push.stopped == "stalled" and command.linear <= 0.0
+
+
+def test_no_push_towards_a_stale_goal() -> None:
+    perception = Perception()
+    perception.seed("box", 1.0, 0.0, 0.02, 0.0)
+    perception.seed("goal", 2.0, 0.0, 0.8, 0.0)  # known to 0.8 m only
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    command = push.update(odom_at(0.6, 1.0), perception)
+    assert push.outcome is PushOutcome.FAILED and push.reason.startswith("goal estimate too stale")
+    assert (command.linear, command.angular) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("bounded", [True, False])
+def test_a_look_around_ends_after_one_revolution_even_unlocated(bounded: bool) -> None:
+    """Approach's look (a search asked to return to its heading) that never locates the
+    objects turns once round and back, and ends (``bounded_look``); unbounded it searches on,
+    driving forward after the revolution as the first search does."""
+    config = SearchConfig(bounded_look=bounded)
+    search = SearchRule(PrimitiveExecutor(), config)
+    perception = Perception()  # never sees anything: never located
+    search.reset(return_to=0.0)
+    theta, dt, commands = 0.0, 0.1, []
+    for tick in range(400):
+        odom = Odometry(x=0.0, y=0.0, theta=wrap_angle(theta), linear=0.0, angular=0.0,
+                        stamp=dt * tick, tick=tick)
+        command = search.update(odom, perception)
+        commands.append(command)
+        if search.done:
+            break
+        theta += command.angular * dt
+    revolution_ticks = config.revolution / config.turn_rate / dt
+    if bounded:
+        assert search.done and revolution_ticks < len(commands) < 2 * revolution_ticks
+        assert all(c.linear == 0.0 for c in commands)  # it turned in place, never drove
+        assert abs(wrap_angle(theta)) < math.radians(3.0)  # facing as before
+    else:
+        assert not search.done and any(c.linear > 0.0 for c in commands)
