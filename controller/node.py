@@ -52,6 +52,7 @@ import msgspec
 from controller import outcomes
 from controller.answer_first import answer_first
 from controller.durable import AgentSpec, JournalError, StateError
+from controller.fleet import FleetConfig, join_fleet, load_fleet
 from controller.learners import (
     LEARNED_SUBTASKS,
     LearnedSubtask,
@@ -173,8 +174,12 @@ class ControllerNodeConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tr
     guard: GuardConfig = GuardConfig()
     search: SearchConfig = SearchConfig()
     push: PushConfig = PushConfig()
+    fleet: FleetConfig | None = None
+    """The fleet this controller shares its transitions with (:mod:`controller.fleet`)."""
 
     def __post_init__(self) -> None:
+        if self.fleet is not None:
+            self.fleet.check_member(self.robot)
         for name in ("stale_s", "reset_timeout_s", "geometry_timeout_s"):
             check_positive(f"ControllerNodeConfig.{name}", getattr(self, name))
         for name in ("episodes", "max_episode_ticks"):
@@ -711,8 +716,11 @@ def run_controller(
     with (
         open_learners(agent_specs(config), config.state) as learners,
         open_node(zenoh, keys, config.name, stop=stop) as node,
+        join_fleet(config.fleet, config.robot, node.session, learners,
+                   config.state.dir if config.state else None) as fleet,
     ):
         node.log.info("%s", learners.describe())
+        learners = fleet.learners  # sharing what they journal when in a fleet
         geometry = fetch_sonar_geometry(node, config.geometry_timeout_s)
         task = make_task(config, learners, geometry)
         controller = Controller(config, node, task, learners, observer(task) if observer else None)
@@ -733,6 +741,7 @@ def run_controller(
                 if event is not None:
                     controller.handle(event, now)
                 controller.check(now)
+                fleet.pump(now)
                 node.report(describe, now)
         finally:
             controller.shutdown()
@@ -783,6 +792,7 @@ def parse_args(
     parser.add_argument("--stale", type=float, help="seconds before data is stale (0.5)")
     parser.add_argument("--episodes-file", help="append episode records (JSON lines)")
     parser.add_argument("--state-dir", help="keep the learned state here (default: in memory)")
+    parser.add_argument("--fleet", help="share transitions with the fleet of this TOML/JSON file")
     add_zenoh_arguments(parser)
     parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
     add_recording_arguments(parser)
@@ -824,6 +834,8 @@ def _overrides(config: ControllerNodeConfig, args: argparse.Namespace) -> dict[s
         if args.seed is not None:
             learner = msgspec.structs.replace(learner, seed=args.seed + offset)
         changes[subtask] = learner
+    if args.fleet is not None:
+        changes["fleet"] = load_fleet(args.fleet)
     if args.state_dir is not None:
         state = config.state or StateConfig()
         changes["state"] = msgspec.structs.replace(state, dir=args.state_dir)

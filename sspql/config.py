@@ -38,6 +38,7 @@ from typing import Literal
 import msgspec
 
 from controller.durable import AgentSpec
+from controller.fleet import FleetConfig
 from controller.learners import LearnedSubtask, LearnerConfig, StateConfig, agent_spec
 from controller.node import ControllerNodeConfig
 from controller.task.behaviour import TaskConfig
@@ -133,6 +134,7 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     controller: ControllerSection = ControllerSection()
     sim: SimBaseConfig | None = None
     drivers: DriversSection = DriversSection()
+    fleet: FleetConfig | None = None
 
     def __post_init__(self) -> None:
         check_name("robot", self.robot)
@@ -190,7 +192,7 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             episodes_file=c.episodes_file,
             approach=c.learning.approach, turn=c.learning.turn, state=self.state, task=c.task,
             discretiser=c.discretiser, perception=c.perception, primitives=c.primitives,
-            guard=c.guard, search=c.search, push=c.push,
+            guard=c.guard, search=c.search, push=c.push, fleet=self.fleet,
         )
 
     def agent_spec(self, subtask: LearnedSubtask) -> AgentSpec:
