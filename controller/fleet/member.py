@@ -26,6 +26,7 @@ import contextlib
 import dataclasses
 import logging
 import queue
+import threading
 import time
 from collections import deque
 from collections.abc import Iterable, Iterator
@@ -74,7 +75,7 @@ WAITING_LIMIT = 256
 RECOVER_EVERY_S = 1.0
 """Shortest pause between two snapshot requests made to fill gaps."""
 
-_BATCH, _SNAPSHOT, _QUERY = range(3)
+_BATCH, _SNAPSHOT = range(2)
 
 
 class Learner(Protocol):
@@ -168,6 +169,9 @@ class FleetMember:
         self._waiting: dict[str, dict[int, TransitionBatch]] = {}
         self._recover_due = 0.0
         self._declared: list[Any] = []
+        self._ledger_lock = threading.Lock()
+        """Held while the ledger changes and while a snapshot is read from it (Zenoh's
+        thread answers snapshot queries at once, whatever the control loop is doing)."""
         self._publisher = session.declare_publisher(
             keys.transitions(robot), congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE)
@@ -202,7 +206,7 @@ class FleetMember:
         snapshots = [self._snapshot_of(reply) for reply in replies]
         self._learn_snapshots([s for s in snapshots if s is not None], joining=True)
         self._declared.append(self.session.declare_queryable(
-            keys.snapshot(self.robot), lambda query: self._inbox.put((_QUERY, "", query))))
+            keys.snapshot(self.robot), self._answer))
         held = {origin: high for origin, high in self.ledger.high.items() if high}
         log.info("fleet %s: %s joined holding %s", self.fleet.name, self.robot,
                  held or "nothing yet")
@@ -238,11 +242,9 @@ class FleetMember:
             kind, key, payload = item
             if kind == _BATCH:
                 budget -= self._receive(key, payload)
-            elif kind == _SNAPSHOT:
+            else:
                 self._learn_snapshots([payload], joining=False)
                 budget = 0
-            else:
-                self._answer(payload)
 
     def _next_item(self) -> tuple[int, str, Any] | None:
         if self._backlog:
@@ -261,7 +263,8 @@ class FleetMember:
         while self._own:
             steps, self._own = self._own[:size], self._own[size:]
             first = self.ledger.high.get(self.robot, 0) + 1
-            self.ledger.add(self.robot, first + len(steps) - 1, step_rows(steps))
+            with self._ledger_lock:
+                self.ledger.add(self.robot, first + len(steps) - 1, step_rows(steps))
             payload = encode(TransitionBatch(VERSION, self.fleet.name, self.robot, first, steps))
             self._publisher.put(payload)
             self.stats.sent_batches += 1
@@ -388,7 +391,8 @@ class FleetMember:
         for step in steps:
             journal[step.subtask] += 1
             planned.append(Planned(step.subtask, journal[step.subtask], step))
-        self.ledger.add(origin, high, rows, planned if self.ledger.path else ())
+        with self._ledger_lock:
+            self.ledger.add(origin, high, rows, planned if self.ledger.path else ())
         for step in steps:
             self._apply(step)
         self.stats.absorb_cpu_s += time.process_time() - started
@@ -402,11 +406,12 @@ class FleetMember:
         return None
 
     def _answer(self, query: zenoh.Query) -> None:
-        """Reply with this member's snapshot (own pending transitions sent first)."""
-        self.flush()
-        snapshot = Snapshot(VERSION, self.fleet.name, self.robot, [
-            OriginCounts(origin, high, list(self.ledger.rows(origin)))
-            for origin, high in sorted(self.ledger.high.items())])
+        """Zenoh's thread: reply with this member's snapshot (what its ledger holds now; its
+        own transitions not yet sent follow live, and the asker is subscribed already)."""
+        with self._ledger_lock:
+            origins = [OriginCounts(origin, high, list(self.ledger.rows(origin)))
+                       for origin, high in sorted(self.ledger.high.items())]
+        snapshot = Snapshot(VERSION, self.fleet.name, self.robot, origins)
         with query:
             query.reply(keys.snapshot(self.robot), encode(snapshot))
 
