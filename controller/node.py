@@ -52,7 +52,7 @@ import msgspec
 from controller import outcomes
 from controller.answer_first import answer_first
 from controller.durable import AgentSpec, JournalError, StateError
-from controller.fleet import FleetConfig, join_fleet, load_fleet
+from controller.fleet import FleetConfig, join_fleet
 from controller.learners import (
     LEARNED_SUBTASKS,
     LearnedSubtask,
@@ -792,7 +792,6 @@ def parse_args(
     parser.add_argument("--stale", type=float, help="seconds before data is stale (0.5)")
     parser.add_argument("--episodes-file", help="append episode records (JSON lines)")
     parser.add_argument("--state-dir", help="keep the learned state here (default: in memory)")
-    parser.add_argument("--fleet", help="share transitions with the fleet of this TOML/JSON file")
     add_zenoh_arguments(parser)
     parser.add_argument("--log-level", help="DEBUG, INFO, WARNING or ERROR (default: INFO)")
     add_recording_arguments(parser)
@@ -834,8 +833,6 @@ def _overrides(config: ControllerNodeConfig, args: argparse.Namespace) -> dict[s
         if args.seed is not None:
             learner = msgspec.structs.replace(learner, seed=args.seed + offset)
         changes[subtask] = learner
-    if args.fleet is not None:
-        changes["fleet"] = load_fleet(args.fleet)
     if args.state_dir is not None:
         state = config.state or StateConfig()
         changes["state"] = msgspec.structs.replace(state, dir=args.state_dir)

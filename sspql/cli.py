@@ -12,6 +12,7 @@ from interfaces.commands import CommandTable, dispatch
 SUBCOMMANDS: CommandTable = {
     "inprocess": ("sim.inprocess:main", "run the whole task in one process (no Zenoh)"),
     "sim": ("sim.launch:main", "start controller and simulated base as processes, run episodes"),
+    "fleet": ("sspql.fleet:main", "N robots that learn together: controllers share transitions"),
     "controller": ("sspql.nodes:controller_main", "the controller: perception, task, learners"),
     "sim-base": ("sspql.nodes:sim_base_main", "the loopback simulated base node"),
     "driver": ("drivers.cli:main", "a hardware driver node: can-base, sonar, camera"),

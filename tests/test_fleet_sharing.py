@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import msgspec
@@ -207,23 +208,23 @@ def test_a_crash_between_the_ledger_and_the_journal_loses_nothing(
 ) -> None:
     port = free_port()
     state = tmp_path / "rb"
-    applied = 0
-    original = FleetMember._apply
 
-    def crashing(self: FleetMember, step: SharedStep) -> int | None:
-        nonlocal applied
-        if applied == 5:
-            raise KeyboardInterrupt  # the process dies mid-batch
-        applied += 1
-        return original(self, step)
+    def crashing(self: FleetMember, shared: Sequence[SharedStep]) -> list[int | None]:
+        if shared:
+            raise KeyboardInterrupt  # the process dies: the ledger has counted, no learner has
+        return []
 
     with router(port), member("ra", port) as a:
         learn(a, steps(0, 12))
+        original = FleetMember._apply
         monkeypatch.setattr(FleetMember, "_apply", crashing)
-        with pytest.raises(KeyboardInterrupt), member("rb", port, state) as b:
-            pump_until([b], lambda: False, "the crash")
+        with pytest.raises(KeyboardInterrupt), member("rb", port, state):
+            pass  # joining learns a's 12 from its snapshot: the crash comes first
         monkeypatch.setattr(FleetMember, "_apply", original)
-        with member("rb", port, state) as b:  # the ledger held 12, the journal 5
+        with member("rb", port, state) as b:  # the ledger held 12, the journals none
             assert b.ledger.high == {"ra": 12}
-            assert b.stats.from_snapshots == {}
+            assert b.stats.from_snapshots == {}  # nothing learned twice from the snapshot
+            np.testing.assert_array_equal(visits(a), visits(b))
+            assert b.learners.approach.progress.steps == 12
+        with member("rb", port, state) as b:  # and once more: nothing pending any more
             np.testing.assert_array_equal(visits(a), visits(b))

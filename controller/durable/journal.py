@@ -33,7 +33,7 @@ import sqlite3
 import tempfile
 import time
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -230,6 +230,35 @@ class Journal:
             Kind.STEP, int(state), int(action), float(reward), int(next_state),
             bool(terminated), rng,
         )
+
+    def append_steps(
+        self, steps: Sequence[tuple[int, int, float, int, bool]], rng: str
+    ) -> list[Record]:
+        """Durably record several transitions ``(state, action, reward, next_state,
+        terminated)`` in one transaction (one fsync: all or none survive a crash), each with
+        the RNG state ``rng`` (learning never draws from it), and return their rows."""
+        if self.read_only:
+            raise JournalError(f"{self.path}: opened read-only")
+        now = time.time()
+        records, rows = [], []
+        for offset, (state, action, reward, next_state, terminated) in enumerate(steps, 1):
+            record = Record(self.last_seq + offset, Kind.STEP, int(state), int(action),
+                            float(reward), int(next_state), bool(terminated), rng, now)
+            values = (record.seq, int(Kind.STEP), record.state, record.action, record.reward,
+                      record.next_state, int(bool(terminated)), rng, now)
+            records.append(record)
+            rows.append((*values, checksum(*values)))
+        try:
+            self._db.execute("BEGIN IMMEDIATE")
+            self._db.executemany(_INSERT, rows)
+            self._db.execute("COMMIT")
+        except sqlite3.DatabaseError as error:
+            if self._db.in_transaction:
+                self._db.execute("ROLLBACK")
+            raise JournalError(f"{self.path}: write failed: {error}") from error
+        if records:
+            self.last_seq = records[-1].seq
+        return records
 
     def append_episode_end(self, rng: str) -> Record:
         """Durably record the end of an episode and return its row."""

@@ -48,7 +48,7 @@ import dataclasses
 import json
 import logging
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -357,6 +357,20 @@ class DurableLearner:
         self._episode_steps += 1
         self._last_step = record
         return record.seq
+
+    def record_steps(self, steps: Sequence[tuple[int, int, float, int, bool]]) -> list[int]:
+        """Learn several transitions ``(s, a, r, s_next, terminated)`` in order and journal
+        them in one transaction (one fsync; e.g. a fleet member's, :mod:`controller.fleet`):
+        durable together when this returns. Their sequence numbers."""
+        for s, a, r, s_next, terminated in steps:
+            self.agent.observe(s, a, r, s_next, terminated)
+        self._rng = rng_state(self.agent)
+        records = self._journal.append_steps(steps, self._rng)
+        if records:
+            self._steps += len(records)
+            self._episode_steps += len(records)
+            self._last_step = records[-1]
+        return [record.seq for record in records]
 
     def observe(self, s: int, a: int, r: float, s_next: int, terminated: bool) -> None:
         """:meth:`record_step` under the learners' name, so a DurableLearner is a drop-in

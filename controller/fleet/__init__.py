@@ -10,7 +10,7 @@ knowledge and nothing is counted twice; a member that joins late catches up from
 snapshots of counts. Only members' credentials may publish transitions (:mod:`.acl`).
 """
 
-from controller.fleet.config import FleetConfig, load_fleet
+from controller.fleet.config import FleetConfig
 from controller.fleet.member import FleetMember, FleetStats, join_fleet
 
-__all__ = ["FleetConfig", "FleetMember", "FleetStats", "join_fleet", "load_fleet"]
+__all__ = ["FleetConfig", "FleetMember", "FleetStats", "join_fleet"]

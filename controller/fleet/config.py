@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import msgspec
 
 from interfaces.keys import check_name
@@ -20,7 +18,8 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One fleet. ``members``: the robot names (key chunks) whose controllers share; this
     controller's robot must be one of them, and a transition from any other name is dropped.
     ``batch``: transitions per message at most; ``flush_s``: longest a journaled transition
-    waits before it is sent (s). ``snapshot_timeout_s``: how long a joining member waits for
+    waits before it is sent (s; an episode lasts tens of seconds, and fewer, fuller batches
+    cost fewer bytes and fsyncs). ``snapshot_timeout_s``: how long a joining member waits for
     the others' snapshots of counts. ``subtasks``: which learned sub-tasks are shared.
     ``stats_file``: where the member writes what it sent, absorbed and dropped when it stops
     ('' : nowhere)."""
@@ -28,7 +27,7 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     name: str = "fleet"
     members: tuple[str, ...] = ()
     batch: int = 64
-    flush_s: float = 0.05
+    flush_s: float = 0.5
     snapshot_timeout_s: float = 2.0
     subtasks: tuple[str, ...] = SHARED_SUBTASKS
     stats_file: str = ""
@@ -54,15 +53,3 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"robot {robot!r} is not a member of fleet {self.name!r} "
                              f"(members: {', '.join(self.members) or 'none'})")
 
-
-def load_fleet(path: str | Path) -> FleetConfig:
-    """The fleet of a TOML or JSON file holding a :class:`FleetConfig` table (ValueError with
-    the file and the problem when it is not one)."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-        if path.suffix == ".json":
-            return msgspec.json.decode(data, type=FleetConfig)
-        return msgspec.toml.decode(data, type=FleetConfig)
-    except (OSError, msgspec.DecodeError, msgspec.ValidationError) as error:
-        raise ValueError(f"{path}: {error}") from None

@@ -29,7 +29,7 @@ import queue
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -186,8 +186,8 @@ class FleetMember:
         """Learn what the ledger counted but a crash kept from the learners' journals."""
         journaled = {i: _journal_seq(learner) for i, learner in self._learners.items()}
         pending = self.ledger.pending(journaled)
-        for planned in pending:
-            seq = self._apply(planned.step)
+        seqs = self._apply([planned.step for planned in pending])
+        for planned, seq in zip(pending, seqs, strict=True):
             if seq is not None and seq != planned.jseq:
                 raise StateError(f"{self.ledger.path}: planned journal row {planned.jseq} of "
                                  f"{SHARED_SUBTASKS[planned.subtask]} became row {seq}")
@@ -393,17 +393,25 @@ class FleetMember:
             planned.append(Planned(step.subtask, journal[step.subtask], step))
         with self._ledger_lock:
             self.ledger.add(origin, high, rows, planned if self.ledger.path else ())
-        for step in steps:
-            self._apply(step)
+        self._apply(steps)
         self.stats.absorb_cpu_s += time.process_time() - started
 
-    def _apply(self, step: SharedStep) -> int | None:
-        """Learn one shared step (journaled when durable: its journal row number)."""
-        learner = self._learners[step.subtask]
-        if isinstance(learner, DurableLearner):
-            return learner.record_step(step.s, step.a, step.r, step.s_next, step.terminated)
-        learner.observe(step.s, step.a, step.r, step.s_next, step.terminated)
-        return None
+    def _apply(self, steps: Sequence[SharedStep]) -> list[int | None]:
+        """Learn shared steps through each learner's own update, in order per sub-task;
+        a durable learner journals each sub-task's in one transaction. Per step, its journal
+        row number (None in memory)."""
+        seqs: list[int | None] = [None] * len(steps)
+        for subtask, learner in self._learners.items():
+            mine = [i for i, step in enumerate(steps) if step.subtask == subtask]
+            rows = [(steps[i].s, steps[i].a, steps[i].r, steps[i].s_next, steps[i].terminated)
+                    for i in mine]
+            if isinstance(learner, DurableLearner):
+                for i, seq in zip(mine, learner.record_steps(rows), strict=True):
+                    seqs[i] = seq
+            else:
+                for row in rows:
+                    learner.observe(*row)
+        return seqs
 
     def _answer(self, query: zenoh.Query) -> None:
         """Zenoh's thread: reply with this member's snapshot (what its ledger holds now; its
