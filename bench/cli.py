@@ -17,6 +17,7 @@ BENCHMARKS: CommandTable = {
     "world": ("bench.world:main", "simulator ticks/s and sonar/camera readings/s"),
     "faults": ("bench.faults:main", "fault injection: controller kills, damaged state"),
     "fault-nodes": ("bench.fault_nodes:main", "pauses, kills, unplugs, garbage into every node"),
+    "fleet": ("bench.fleet:main", "robots sharing vs alone: episodes to learn, bytes, rates"),
     "viewer": ("bench.viewer:main", "screenshots of sspql view --web in headless Chromium"),
 }
 

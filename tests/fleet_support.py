@@ -18,7 +18,8 @@ from controller.node import ControllerNodeConfig, agent_specs
 from interfaces.session import ZenohConfig, loopback, open_session
 
 DEADLINE_S = 10.0
-FLEET = FleetConfig(name="test", members=("ra", "rb", "rc"), batch=16, snapshot_timeout_s=2.0)
+FLEET = FleetConfig(name="test", members=("ra", "rb", "rc"), batch=16, snapshot_timeout_s=2.0,
+                    absorb_every_s=0.01)
 
 Step = tuple[int, int, float, int, bool]
 

@@ -20,7 +20,10 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     ``batch``: transitions per message at most; ``flush_s``: longest a journaled transition
     waits before it is sent (s; an episode lasts tens of seconds, and fewer, fuller batches
     cost fewer bytes and fsyncs). ``snapshot_timeout_s``: how long a joining member waits for
-    the others' snapshots of counts. ``subtasks``: which learned sub-tasks are shared.
+    the others' snapshots of counts. Every ``absorb_every_s`` (s) the controller loop learns
+    up to about ``absorb_max`` received transitions at once (one ledger and one journal
+    transaction: the loop pays an fsync and the learner's replans a few times a second, not
+    per transition). ``subtasks``: which learned sub-tasks are shared.
     ``stats_file``: where the member writes what it sent, absorbed and dropped when it stops
     ('' : nowhere)."""
 
@@ -29,6 +32,8 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     batch: int = 64
     flush_s: float = 0.5
     snapshot_timeout_s: float = 2.0
+    absorb_every_s: float = 0.2
+    absorb_max: int = 128
     subtasks: tuple[str, ...] = SHARED_SUBTASKS
     stats_file: str = ""
 
@@ -42,6 +47,9 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"FleetConfig.batch must be in 1..{MAX_BATCH}, got {self.batch}")
         check_positive("FleetConfig.flush_s", self.flush_s)
         check_positive("FleetConfig.snapshot_timeout_s", self.snapshot_timeout_s)
+        check_positive("FleetConfig.absorb_every_s", self.absorb_every_s)
+        if self.absorb_max < 1:
+            raise ValueError(f"FleetConfig.absorb_max must be >= 1, got {self.absorb_max}")
         unknown = [s for s in self.subtasks if s not in SHARED_SUBTASKS]
         if unknown or not self.subtasks:
             raise ValueError(f"FleetConfig.subtasks must name some of {list(SHARED_SUBTASKS)}, "

@@ -17,7 +17,7 @@ like the learners' journals.
 from __future__ import annotations
 
 import sqlite3
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,6 +46,9 @@ ON CONFLICT (origin, subtask, s, a, s_next) DO UPDATE SET
     n = n + excluded.n, reward_sum = reward_sum + excluded.reward_sum,
     terminated = terminated + excluded.terminated
 """
+
+Part = tuple[str, int, Sequence[CountRow]]
+"""Counts of one origin's transitions and the number held of it after them."""
 
 Key = tuple[int, int, int, int]
 """``(sub-task, s, a, s')`` of a count."""
@@ -100,19 +103,18 @@ class Ledger:
                 for subtask, jseq, s, a, r, s_next, term in rows
                 if jseq > journaled.get(subtask, 0)]
 
-    def add(self, origin: str, high: int, rows: Iterable[CountRow],
-            planned: Iterable[Planned] = ()) -> None:
-        """Count ``rows`` for ``origin``, now held up to ``high``, with the learner journal
-        rows they are about to become; one durable transaction (the previous batch's planned
-        rows go: its learner rows are written by now)."""
-        rows = list(rows)
+    def add(self, parts: Sequence[Part], planned: Iterable[Planned] = ()) -> None:
+        """Count each part's rows for its origin, now held up to its ``high``, with the
+        learner journal rows they are about to become; one durable transaction (the previous
+        one's planned rows go: its learner rows are written by now)."""
         try:
             self._db.execute("BEGIN IMMEDIATE")
             self._db.execute("DELETE FROM planned")
-            self._db.executemany(_UPSERT, [(origin, r.subtask, r.s, r.a, r.s_next, r.n,
-                                            r.reward_sum, r.terminated) for r in rows])
-            self._db.execute("INSERT OR REPLACE INTO marks (origin, high) VALUES (?, ?)",
-                             (origin, high))
+            for origin, high, rows in parts:
+                self._db.executemany(_UPSERT, [(origin, r.subtask, r.s, r.a, r.s_next, r.n,
+                                                r.reward_sum, r.terminated) for r in rows])
+                self._db.execute("INSERT OR REPLACE INTO marks (origin, high) VALUES (?, ?)",
+                                 (origin, high))
             self._db.executemany(
                 "INSERT INTO planned (subtask, jseq, s, a, r, s_next, terminated) "
                 "VALUES (?, ?, ?, ?, ?, ?, ?)",
@@ -123,13 +125,14 @@ class Ledger:
             if self._db.in_transaction:
                 self._db.execute("ROLLBACK")
             raise JournalError(f"{self.path}: write failed: {error}") from error
-        self.high[origin] = high
-        counts = self.counts.setdefault(origin, {})
-        for r in rows:
-            count = counts.setdefault((r.subtask, r.s, r.a, r.s_next), Count())
-            count.n += r.n
-            count.reward_sum += r.reward_sum
-            count.terminated += r.terminated
+        for origin, high, rows in parts:
+            self.high[origin] = high
+            counts = self.counts.setdefault(origin, {})
+            for r in rows:
+                count = counts.setdefault((r.subtask, r.s, r.a, r.s_next), Count())
+                count.n += r.n
+                count.reward_sum += r.reward_sum
+                count.terminated += r.terminated
 
     def rows(self, origin: str) -> Iterator[CountRow]:
         """The counts held of ``origin``, in key order."""

@@ -77,6 +77,9 @@ RECOVER_EVERY_S = 1.0
 
 _BATCH, _SNAPSHOT = range(2)
 
+Accepted = tuple[str, int, list[CountRow], list[SharedStep]]
+"""Steps of one origin accepted to be learned: origin, held after them, their counts, them."""
+
 
 class Learner(Protocol):
     """What the member needs of a learner (an agent or a :class:`DurableLearner`)."""
@@ -167,6 +170,9 @@ class FleetMember:
         self._own: list[SharedStep] = []
         self._own_since = 0.0
         self._waiting: dict[str, dict[int, TransitionBatch]] = {}
+        self._accepted: list[Accepted] = []
+        self._pending_high: dict[str, int] = {}
+        self._absorb_due = 0.0
         self._recover_due = 0.0
         self._declared: list[Any] = []
         self._ledger_lock = threading.Lock()
@@ -231,20 +237,35 @@ class FleetMember:
             self.flush()
 
     def pump(self, now: float) -> None:
-        """Send what is due and learn at most about one batch's worth of what arrived."""
+        """Send what is due; every ``absorb_every_s``, learn up to about ``absorb_max`` of
+        the transitions that arrived, in one ledger and one journal transaction per learner
+        (so absorbing touches few control ticks, each by a few milliseconds)."""
         if self._own and now - self._own_since >= self.fleet.flush_s:
             self.flush()
-        budget = self.fleet.batch
-        while budget > 0:
-            item = self._next_item()
-            if item is None:
-                return
+        if now < self._absorb_due:
+            return
+        self._absorb_due = now + self.fleet.absorb_every_s
+        budget = self.fleet.absorb_max
+        while budget > 0 and (item := self._next_item()) is not None:
             kind, key, payload = item
             if kind == _BATCH:
                 budget -= self._receive(key, payload)
             else:
+                self._commit()
                 self._learn_snapshots([payload], joining=False)
                 budget = 0
+        self._commit()
+
+    def _high(self, origin: str) -> int:
+        """Transitions of ``origin`` held, counting those accepted in this pump."""
+        return self._pending_high.get(origin, self.ledger.high.get(origin, 0))
+
+    def _commit(self) -> None:
+        """Learn what this pump accepted."""
+        if self._accepted:
+            self._learn(self._accepted)
+            self._accepted = []
+            self._pending_high.clear()
 
     def _next_item(self) -> tuple[int, str, Any] | None:
         if self._backlog:
@@ -264,7 +285,7 @@ class FleetMember:
             steps, self._own = self._own[:size], self._own[size:]
             first = self.ledger.high.get(self.robot, 0) + 1
             with self._ledger_lock:
-                self.ledger.add(self.robot, first + len(steps) - 1, step_rows(steps))
+                self.ledger.add([(self.robot, first + len(steps) - 1, step_rows(steps))])
             payload = encode(TransitionBatch(VERSION, self.fleet.name, self.robot, first, steps))
             self._publisher.put(payload)
             self.stats.sent_batches += 1
@@ -291,7 +312,7 @@ class FleetMember:
     def _take(self, batch: TransitionBatch) -> int:
         """Learn the steps of ``batch`` not yet held; hold it if a gap comes before it."""
         origin = batch.member
-        high = self.ledger.high.get(origin, 0)
+        high = self._high(origin)
         last = batch.first_seq + len(batch.steps) - 1
         if last <= high:
             self.stats.duplicates += len(batch.steps)
@@ -301,7 +322,8 @@ class FleetMember:
             return 0
         new = batch.steps[high + 1 - batch.first_seq:]
         self.stats.duplicates += len(batch.steps) - len(new)
-        self._learn(origin, last, step_rows(new), new)
+        self._accepted.append((origin, last, step_rows(new), new))
+        self._pending_high[origin] = last
         self.stats.absorbed[origin] = self.stats.absorbed.get(origin, 0) + len(new)
         return len(new) + self._release(origin)
 
@@ -329,7 +351,7 @@ class FleetMember:
         waiting = self._waiting.get(origin, {})
         learned = 0
         while waiting:
-            high = self.ledger.high.get(origin, 0)
+            high = self._high(origin)
             ready = [seq for seq in waiting if seq <= high + 1]
             if not ready:
                 break
@@ -377,22 +399,24 @@ class FleetMember:
                                  "its counts lack transitions already held")
                 continue
             steps = list(replay(extra))
-            self._learn(name, counts.high, extra, steps)
+            self._learn([(name, counts.high, extra, steps)])
             self.stats.from_snapshots[name] = self.stats.from_snapshots.get(name, 0) + len(steps)
             self._release(name)
+            self._commit()
 
-    def _learn(self, origin: str, high: int, rows: list[CountRow],
-               steps: list[SharedStep]) -> None:
-        """Count ``rows`` in the ledger (with the journal rows they become), then learn
-        ``steps`` through each learner's own update."""
+    def _learn(self, accepted: Sequence[Accepted]) -> None:
+        """Count each origin's rows in the ledger (with the journal rows its steps become),
+        then learn the steps through each learner's own update."""
         started = time.process_time()
         journal = {i: _journal_seq(learner) for i, learner in self._learners.items()}
+        steps = [step for *_, part in accepted for step in part]
         planned = []
         for step in steps:
             journal[step.subtask] += 1
             planned.append(Planned(step.subtask, journal[step.subtask], step))
         with self._ledger_lock:
-            self.ledger.add(origin, high, rows, planned if self.ledger.path else ())
+            self.ledger.add([(origin, high, rows) for origin, high, rows, _ in accepted],
+                            planned if self.ledger.path else ())
         self._apply(steps)
         self.stats.absorb_cpu_s += time.process_time() - started
 
