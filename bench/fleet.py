@@ -6,9 +6,9 @@ Three parts, each on loopback Zenoh behind the fleet's ACL router, as ``sspql fl
   seeds, same router), ``--episodes`` whole-task episodes each, in ``--repeats`` alternating
   (sharing, alone) blocks of fresh seeds. Per robot: the episode from which its rolling success
   over ``--window`` episodes reaches 80%, and from which its rolling approach steps are within
-  2x the optimal policy's (``--optimal-steps``; by default the epsilon-greedy optimal policy of
-  the discretised task over the paper's approach configurations a and b, from
-  :func:`bench.paper.optimal` with a small sample budget). A robot that never gets there counts
+  2x the optimal policy's (``--optimal-steps``; by default :data:`OPTIMAL_APPROACH_STEPS`,
+  the epsilon-greedy optimal policy of the discretised task over the paper's approach
+  configurations a and b, from :func:`bench.paper.optimal`). A robot that never gets there counts
   as ``episodes + 1`` (said in ``censored``). Means with 95% intervals over robots, and the
   ratio sharing / alone (goal: <= 0.4).
 - **scaling**: for each fleet size of ``--sizes`` (2, 4, 8), one short run sharing and one
@@ -59,6 +59,12 @@ from sspql.fleet import (
 )
 
 OPTIMAL_TASKS = ("approach_a", "approach_b")
+OPTIMAL_APPROACH_STEPS = 39.3
+"""The optimal policy's mean epsilon-greedy approach steps over configurations a (30.98) and b
+(47.66): :func:`optimal_steps` with ``bench paper``'s budget (16 samples, 50 episodes, 3
+refinements), 2026-12-17, 4.6 min wall at load 5 on 2 cores; ``--optimal-steps -1`` measures
+it again."""
+
 START_S = 10.0
 """Longest start-up of a controller (imports, restore, joining) before its block begins."""
 ZENOH_OVERHEAD_BYTES = 12
@@ -72,11 +78,12 @@ def cpu_children_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def optimal_steps(samples: int, episodes: int) -> float:
-    """Mean epsilon-greedy steps of the optimal approach policy over configurations a and b."""
+def optimal_steps(samples: int = 16, episodes: int = 50, rounds: int = 3) -> float:
+    """Mean epsilon-greedy steps of the optimal approach policy over configurations a and b,
+    with ``bench paper``'s default budget (minutes of CPU)."""
     from bench.paper import optimal  # noqa: PLC0415 - its pool and model sampling are heavy
 
-    results = optimal(list(OPTIMAL_TASKS), samples, episodes, 0, 0.1, 1)
+    results = optimal(list(OPTIMAL_TASKS), samples, episodes, rounds, 0.1, 1)
     return float(np.mean([results[task]["optimal"] for task in OPTIMAL_TASKS]))
 
 
@@ -274,8 +281,9 @@ def absorb(out: Path, rates: Sequence[float], seconds: float, seed: int,
     for index, rate in enumerate([0.0, *[r for x in rates for r in (x, 0.0)]]):
         block = absorb_block(out / f"absorb-{index:02d}-{rate:g}", rate, seconds, seed, batch)
         blocks.append(block)
-        print(f"absorb {rate:g}/s: learned {block['learned_per_s']:.0f}/s, loop p99 "
-              f"{block['loop_p99_us']} us", flush=True)
+        print(f"absorb {rate:g}/s: learned {block['learned_per_s']:.0f}/s, "
+              f"{block['ticks']} ticks, loop p99 {block['loop_p99_us']:.0f} us, load "
+              f"{block['load']:.1f}", flush=True)
     rows, within = [], None
     for i in range(1, len(blocks), 2):
         solo = [b["loop_p99_us"] for b in (blocks[i - 1], blocks[i + 1]) if b["loop_p99_us"]]
@@ -298,12 +306,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--repeats", type=int, default=1, help="blocks of fresh seeds")
     parser.add_argument("--window", type=int, default=3, help="rolling window (episodes)")
     parser.add_argument("--max-episode-ticks", type=int, default=6000)
-    parser.add_argument("--optimal-steps", type=float, default=0.0,
-                        help="the optimal policy's approach steps (0: computed)")
+    parser.add_argument("--optimal-steps", type=float, default=OPTIMAL_APPROACH_STEPS,
+                        help="the optimal policy's approach steps (-1: compute them again)")
     parser.add_argument("--sizes", default="2,4,8", help="fleet sizes of the scaling part")
     parser.add_argument("--scaling-ticks", type=int, default=2000)
-    parser.add_argument("--rates", default="300,1000,3000", help="absorb part: transitions/s")
-    parser.add_argument("--absorb-s", type=float, default=15.0, help="seconds per absorb block")
+    parser.add_argument("--rates", default="200,400,800", help="absorb part: transitions/s")
+    parser.add_argument("--absorb-s", type=float, default=20.0, help="seconds per absorb block")
     parser.add_argument("--parts", default="learning,scaling,absorb")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
@@ -320,7 +328,7 @@ def main(argv: list[str]) -> int:
     path = args.out / "fleet_bench.json"
     started, cpu = time.monotonic(), cpu_children_s()
     if "learning" in parts:
-        optimal = args.optimal_steps or optimal_steps(1, 10)
+        optimal = args.optimal_steps if args.optimal_steps >= 0 else optimal_steps()
         results["learning"] = learning(args.out, args.robots, args.episodes, args.repeats,
                                        args.window, args.max_episode_ticks, optimal, args.seed)
         write_atomically(path, msgspec.json.format(msgspec.json.encode(results)))

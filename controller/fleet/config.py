@@ -21,9 +21,12 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     waits before it is sent (s; an episode lasts tens of seconds, and fewer, fuller batches
     cost fewer bytes and fsyncs). ``snapshot_timeout_s``: how long a joining member waits for
     the others' snapshots of counts. Every ``absorb_every_s`` (s) the controller loop learns
-    up to about ``absorb_max`` received transitions at once (one ledger and one journal
-    transaction: the loop pays an fsync and the learner's replans a few times a second, not
-    per transition). ``subtasks``: which learned sub-tasks are shared.
+    up to about ``absorb_max`` received transitions at once, in one ledger and one journal
+    transaction: absorbing costs about 0.2 ms of CPU per transition (the learner's update and
+    its replans) plus two fsyncs per round, so few rounds touch few control ticks (at 0.5 s,
+    under 1% of lockstep ticks: the loop's p99 stays; the capacity is ``absorb_max /
+    absorb_every_s`` transitions/s). On a real-time robot (10-20 ticks/s) each round delays
+    one sample's command by its length: smaller, more frequent rounds suit it better.
     ``stats_file``: where the member writes what it sent, absorbed and dropped when it stops
     ('' : nowhere)."""
 
@@ -32,8 +35,8 @@ class FleetConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     batch: int = 64
     flush_s: float = 0.5
     snapshot_timeout_s: float = 2.0
-    absorb_every_s: float = 0.2
-    absorb_max: int = 128
+    absorb_every_s: float = 0.5
+    absorb_max: int = 256
     subtasks: tuple[str, ...] = SHARED_SUBTASKS
     stats_file: str = ""
 
