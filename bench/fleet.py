@@ -32,6 +32,7 @@ import contextlib
 import json
 import os
 import resource
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -44,6 +45,7 @@ from bench.stats import interval
 from controller.fleet import FleetConfig, keys
 from controller.fleet.messages import VERSION, SharedStep, TransitionBatch, encode
 from controller.node import ControllerResult
+from interfaces.keys import Keys
 from interfaces.options import refuse, writable_dir
 from interfaces.runs import write_atomically
 from interfaces.session import ZenohConfig, open_session
@@ -62,10 +64,10 @@ OPTIMAL_TASKS = ("approach_a", "approach_b")
 OPTIMAL_APPROACH_STEPS = 39.3
 """The optimal policy's mean epsilon-greedy approach steps over configurations a (30.98) and b
 (47.66): :func:`optimal_steps` with ``bench paper``'s budget (16 samples, 50 episodes, 3
-refinements), 2026-12-17, 4.6 min wall at load 5 on 2 cores; ``--optimal-steps -1`` measures
-it again."""
+refinements), 2026-12-17: 153 CPU-s, 5.4 min wall at load 5 on 2 cores; ``--optimal-steps -1``
+measures it again."""
 
-START_S = 10.0
+START_S = 60.0
 """Longest start-up of a controller (imports, restore, joining) before its block begins."""
 ZENOH_OVERHEAD_BYTES = 12
 """Zenoh's framing per sample on an established TCP session (key id, header, length), an
@@ -197,18 +199,25 @@ def scaling(out: Path, sizes: Sequence[int], ticks: int, seed: int) -> list[dict
     return rows
 
 
+def _wait_running(session: Any) -> None:
+    """Wait (at most :data:`START_S`) until robot1's controller publishes its state: it is
+    restored, has joined the fleet and runs episodes (so every block times the same phase)."""
+    running = threading.Event()
+    subscriber = session.declare_subscriber(Keys("robot1").controller_state,
+                                            lambda _sample: running.set())
+    try:
+        if not running.wait(START_S):
+            raise RuntimeError(f"the controller did not start within {START_S:g} s")
+    finally:
+        subscriber.undeclare()
+
+
 def _publisher(session: Any, rate: float, seconds: float, batch: int, seed: int) -> int:
-    """Publish sound batches as robot2 at ``rate`` transitions/s for ``seconds`` from when the
-    controller subscribes (at most :data:`START_S` after the call); how many were sent."""
+    """Publish sound batches as robot2 at ``rate`` transitions/s for ``seconds``; how many."""
     rng = np.random.default_rng(seed)
     sent, seq = 0, 1
     publisher = session.declare_publisher(keys.transitions("robot2"))
     try:
-        deadline = time.monotonic() + START_S
-        while not getattr(publisher.matching_status, "matching", False):
-            if time.monotonic() > deadline:
-                raise RuntimeError("the controller did not join the fleet in time")
-            time.sleep(0.01)
         started = time.monotonic()
         while (now := time.monotonic()) < started + seconds:
             if int((now - started) * rate) - sent < batch:  # full batches, as a busy member
@@ -242,14 +251,17 @@ def absorb_block(out: Path, rate: float, seconds: float, seed: int, batch: int) 
             for name, args in robot_args(robot, endpoint, file).items():
                 robot.children[name] = Child(name, args, robot.run_dir / f"{name}.log",
                                              lock=robot.lock if name == "controller" else None)
-            sent = 0
-            if rate:
-                with open_session(ZenohConfig(mode="client", connect=[endpoint],
-                                              config_file=str(credentials["robot2-controller"]))
-                                  ) as member:
-                    sent = _publisher(member, rate, seconds, batch, seed)
-            else:
-                time.sleep(START_S + seconds)
+            with open_session(ZenohConfig(mode="client", connect=[endpoint],
+                                          config_file=str(credentials["robot2-controller"]))
+                              ) as member:
+                try:
+                    _wait_running(member)
+                    sent = _publisher(member, rate, seconds, batch, seed) if rate else 0
+                except RuntimeError as error:  # a slow start on a loaded machine
+                    return {"rate": rate, "error": str(error), "learned_per_s": 0.0,
+                            "loop_p99_us": None, "ticks": 0, "load": os.getloadavg()[0]}
+                if not rate:
+                    time.sleep(seconds)
             for role in ("controller", "sim-base"):
                 robot.children[role].stop()
     finally:
@@ -281,9 +293,10 @@ def absorb(out: Path, rates: Sequence[float], seconds: float, seed: int,
     for index, rate in enumerate([0.0, *[r for x in rates for r in (x, 0.0)]]):
         block = absorb_block(out / f"absorb-{index:02d}-{rate:g}", rate, seconds, seed, batch)
         blocks.append(block)
+        write_atomically(out / "absorb_blocks.json", msgspec.json.encode(blocks))
         print(f"absorb {rate:g}/s: learned {block['learned_per_s']:.0f}/s, "
-              f"{block['ticks']} ticks, loop p99 {block['loop_p99_us']:.0f} us, load "
-              f"{block['load']:.1f}", flush=True)
+              f"{block['ticks']} ticks, loop p99 {block['loop_p99_us'] or 0:.0f} us, load "
+              f"{block['load']:.1f} {block.get('error', '')}", flush=True)
     rows, within = [], None
     for i in range(1, len(blocks), 2):
         solo = [b["loop_p99_us"] for b in (blocks[i - 1], blocks[i + 1]) if b["loop_p99_us"]]

@@ -22,6 +22,8 @@ from fleet_support import (
     visits,
 )
 
+from controller.durable import StateError
+from controller.durable.cli import forget_fleet, reset
 from controller.fleet import keys
 from controller.fleet.member import FleetMember
 from controller.fleet.messages import (
@@ -228,3 +230,27 @@ def test_a_crash_between_the_ledger_and_the_journal_loses_nothing(
             assert b.learners.approach.progress.steps == 12
         with member("rb", port, state) as b:  # and once more: nothing pending any more
             np.testing.assert_array_equal(visits(a), visits(b))
+
+
+def test_after_a_state_reset_the_fleet_teaches_it_all_again(tmp_path: Path) -> None:
+    port = free_port()
+    state = tmp_path / "rb"
+    with router(port), member("ra", port) as a:
+        with member("rb", port, state) as b:
+            learn(a, steps(0, 10))
+            learn(b, steps(1, 3))
+            pump_until([a, b], lambda: b.stats.absorbed.get("ra") == 10
+                       and a.stats.absorbed.get("rb") == 3, "sharing")
+        for sub in ("approach", "turn"):
+            reset(state / sub)  # the learners forget; a ledger kept would now lie
+        with pytest.raises(StateError, match="reset without the ledger"), member(
+                "rb", port, state):
+            pass
+        assert (state / "fleet.sqlite") in forget_fleet(state)  # as sspql state reset does
+        assert not (state / "fleet.sqlite").exists()
+        with member("rb", port, state) as b:  # its own 3 come back too: numbering goes on
+            assert b.stats.from_snapshots == {"ra": 10, "rb": 3}
+            np.testing.assert_array_equal(visits(a), visits(b))
+            learn(b, steps(2, 2))
+            pump_until([a, b], lambda: a.stats.absorbed.get("rb") == 5, "b's next two")
+            assert a.stats.duplicates == 10  # a's own echo only: b's new ones were learned

@@ -40,6 +40,7 @@ from controller.durable.store import (
     learner_dirs,
     open_read_only,
 )
+from controller.fleet.ledger import LEDGER_NAME
 from controller.learners import COUNTER_NAME, LEARNED_SUBTASKS, read_counter
 from controller.learning import Agent, TransitionModel
 from interfaces.options import refuse, writable_dir
@@ -170,6 +171,17 @@ def reset(directory: Path) -> list[Path]:
     return files
 
 
+def forget_fleet(directory: Path) -> list[Path]:
+    """Delete a state directory's fleet ledger (:mod:`controller.fleet.ledger`), which counts
+    what its learners learned: after a reset they hold none of it (the next start learns the
+    fleet's knowledge again from the members' snapshots); returns what was deleted."""
+    files = [directory / f"{LEDGER_NAME}{suffix}" for suffix in ("", "-wal", "-shm")]
+    deleted = [path for path in files if path.exists()]
+    for path in deleted:
+        path.unlink()
+    return deleted
+
+
 def _model(agent: Agent) -> TransitionModel | None:
     model = getattr(agent, "model", None)
     return model if isinstance(model, TransitionModel) else None
@@ -236,6 +248,8 @@ def main(argv: list[str]) -> int:
                 for directory in directories:
                     for path in reset(directory):
                         print(f"deleted {path}")
+                for path in forget_fleet(args.dir):  # what the ledger says was learned
+                    print(f"deleted {path}")
     except (StateError, JournalError, ValueError) as error:
         print(f"sspql state {args.command}: {error}", file=sys.stderr)
         return 1

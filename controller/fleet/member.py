@@ -192,6 +192,7 @@ class FleetMember:
         """Learn what the ledger counted but a crash kept from the learners' journals."""
         journaled = {i: _journal_seq(learner) for i, learner in self._learners.items()}
         pending = self.ledger.pending(journaled)
+        self._check_learners_hold_the_ledger(pending)
         seqs = self._apply([planned.step for planned in pending])
         for planned, seq in zip(pending, seqs, strict=True):
             if seq is not None and seq != planned.jseq:
@@ -200,6 +201,26 @@ class FleetMember:
         if pending:
             log.warning("fleet: learned %d shared transitions a crash had left unjournaled",
                         len(pending))
+
+    def _check_learners_hold_the_ledger(self, pending: Sequence[Planned]) -> None:
+        """StateError when the ledger counts more transitions of a sub-task than its learner
+        has journaled or is about to (``pending``): the learners were reset and the ledger
+        kept, which would claim knowledge the learner lacks (the fleet's transitions would
+        never be learned again)."""
+        for subtask, learner in self._learners.items():
+            if not isinstance(learner, DurableLearner):
+                continue
+            counted = sum(count.n for counts in self.ledger.counts.values()
+                          for key, count in counts.items() if key[0] == subtask)
+            due = sum(1 for planned in pending if planned.subtask == subtask)
+            if counted > learner.progress.steps + due or (due and learner.progress.seq
+                                                          < min(p.jseq for p in pending
+                                                                if p.subtask == subtask) - 1):
+                raise StateError(
+                    f"{self.ledger.path} counts {counted} transitions of "
+                    f"{SHARED_SUBTASKS[subtask]} but its learner holds {learner.progress.steps}: "
+                    f"the learners were reset without the ledger; delete {self.ledger.path} "
+                    "(the next start learns the fleet's knowledge again)")
 
     def join(self, timeout_s: float) -> None:
         """Subscribe, serve this member's snapshot, and catch up from the others' (waits for
