@@ -83,7 +83,7 @@ def test_examples_cover_sim_robot_and_hil() -> None:
     [
         ("bogus = 1\n" + MINIMAL,
          "bogus: unknown key (expected one of: robot, zenoh, zenoh_files, state, logging, "
-         "controller, sim, drivers)"),
+         "controller, sim, drivers, fleet)"),
         (MINIMAL + "[controller.primitives]\nmax_linnear = 0.2\n",
          "controller.primitives.max_linnear: unknown key (expected one of: forward_distance,"),
         (MINIMAL + "[zenoh.controller]\nmode = 'peer'\nlisten_on = []\n",
