@@ -77,6 +77,14 @@ def checksum(*values: object) -> int:
     return zlib.crc32(text.encode())
 
 
+def _stored(record: Record) -> RawRow:
+    """A record as its journal row, checksum included."""
+    terminated = None if record.terminated is None else int(record.terminated)
+    values = (record.seq, int(record.kind), record.state, record.action, record.reward,
+              record.next_state, terminated, record.rng, record.wall_time)
+    return (*values, checksum(*values))
+
+
 def verifies(row: RawRow) -> bool:
     """True if a stored row's checksum matches its fields."""
     return row[-1] == checksum(*row[:-1])
@@ -240,14 +248,11 @@ class Journal:
         if self.read_only:
             raise JournalError(f"{self.path}: opened read-only")
         now = time.time()
-        records, rows = [], []
-        for offset, (state, action, reward, next_state, terminated) in enumerate(steps, 1):
-            record = Record(self.last_seq + offset, Kind.STEP, int(state), int(action),
-                            float(reward), int(next_state), bool(terminated), rng, now)
-            values = (record.seq, int(Kind.STEP), record.state, record.action, record.reward,
-                      record.next_state, int(bool(terminated)), rng, now)
-            records.append(record)
-            rows.append((*values, checksum(*values)))
+        records = [Record(self.last_seq + offset, Kind.STEP, int(state), int(action),
+                          float(reward), int(next_state), bool(terminated), rng, now)
+                   for offset, (state, action, reward, next_state, terminated)
+                   in enumerate(steps, 1)]
+        rows = [_stored(record) for record in records]
         try:
             self._db.execute("BEGIN IMMEDIATE")
             self._db.executemany(_INSERT, rows)
@@ -372,9 +377,7 @@ class Journal:
     ) -> Record:
         record = Record(self.last_seq + 1, kind, state, action, reward, next_state,
                         terminated, rng, time.time())
-        values = (record.seq, int(kind), state, action, reward, next_state,
-                  None if terminated is None else int(terminated), rng, record.wall_time)
-        self._write(_INSERT, (*values, checksum(*values)))
+        self._write(_INSERT, _stored(record))
         self.last_seq = record.seq
         return record
 
