@@ -246,8 +246,8 @@ class FleetView:
             return
         rr = self._rr
         for member, stat in stats.items():
-            for origin, count in {**stat.absorbed}.items():
-                total = count + stat.from_snapshots.get(origin, 0)
+            for origin in sorted({*stat.absorbed, *stat.from_snapshots}):
+                total = stat.absorbed.get(origin, 0) + stat.from_snapshots.get(origin, 0)
                 self._stream.log(f"fleet/{member}/learned_from/{origin}", rr.Scalars(total))
         self._stream.flush()
         self._stream.disconnect()
