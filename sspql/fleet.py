@@ -528,7 +528,10 @@ def main(argv: list[str]) -> int:
             share=not args.solo, learner=args.learner, task=args.task,
             max_episode_ticks=args.max_episode_ticks, timeout_s=args.timeout,
             rerun=args.rerun, log_level=args.log_level, batch=args.batch)
-        FleetConfig(batch=config.batch)
+        try:
+            FleetConfig(batch=config.batch)
+        except ValueError as error:
+            raise ValueError(f"--batch: {error}") from None
         writable_dir("--out", config.out)
     except ValueError as error:
         return refuse(parser.prog, error)

@@ -13,6 +13,7 @@ from conftest import ProcessGroup
 from controller.durable import open_read_only
 from interfaces.recording import summarise
 from sspql.config import ConfigError, check
+from sspql.fleet import main as fleet_main
 
 
 def test_two_robots_learn_together_and_every_transition_is_counted_once(
@@ -78,3 +79,16 @@ def test_config_check_takes_a_fleet_section_and_refuses_a_bad_one(tmp_path: Path
     ):
         with pytest.raises(ConfigError, match=expected):
             check(_deployment(tmp_path, fleet))
+
+
+@pytest.mark.parametrize(("args", "expected"), [
+    (["--robots", "0"], "--robots must be >= 1, got 0"),
+    (["--batch", "0"], "--batch: FleetConfig.batch must be in 1..512"),
+    (["--episodes", "0"], "--episodes must be >= 1"),
+])
+def test_bad_options_are_one_line_refusals(tmp_path: Path, args: list[str], expected: str,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    assert fleet_main(["--out", str(tmp_path / "out"), *args]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out" / "fleet.json").exists()
