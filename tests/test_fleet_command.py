@@ -53,7 +53,8 @@ def test_two_robots_learn_together_and_every_transition_is_counted_once(
         assert held == own + learned
         assert (state / "fleet.sqlite").is_file()
         check(out / "fleet" / f"{robot}.toml")  # its deployment file, [fleet] included
-        assert (run / "recording.rrd").is_file()
+        recorded = summarise(run / "recording.rrd")  # its learner seen through the fleet's
+        assert {"/learning/plan/value", "/learning/q"} <= set(recorded)  # wrapper, as alone
     entities = summarise(out / "fleet" / "recording.rrd")
     assert {"/fleet/robot1/shared", "/fleet/robot2/shared", "/fleet/log",
             "/fleet/robot1/learned_from/robot2",

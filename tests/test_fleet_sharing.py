@@ -203,6 +203,9 @@ def test_restart_resumes_from_the_journal_without_counting_twice(tmp_path: Path)
             learn(b, steps(3, 2))  # its numbering goes on: 7, 8 (a learns them, not twice)
             pump_until([a, b], lambda: a.stats.absorbed.get("rb") == 8, "b's new transitions")
             assert visits(a).sum() == visits(b).sum() == 38
+            sharing = b.learners.approach  # what the recorders read through the wrapper
+            assert sharing.q is agent(b).q and sharing.model is agent(b).model
+            assert sharing.progress is not None and sharing.plan is agent(b).plan
 
 
 def test_a_crash_between_the_ledger_and_the_journal_loses_nothing(

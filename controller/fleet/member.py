@@ -136,7 +136,15 @@ class Sharing:
         self.agent.end_episode()
 
     def __getattr__(self, name: str) -> Any:
-        return getattr(self.agent, name)
+        """The learner's attribute, else its bare agent's (a DurableLearner's Q, plan and
+        model, which the recorders read through this wrapper as through the learner)."""
+        try:
+            return getattr(self.agent, name)
+        except AttributeError:
+            inner = getattr(self.agent, "agent", None)
+            if inner is None:
+                raise
+            return getattr(inner, name)
 
 
 class FleetMember:
