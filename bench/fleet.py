@@ -67,6 +67,10 @@ OPTIMAL_APPROACH_STEPS = 39.3
 refinements), 2026-12-17: 153 CPU-s, 5.4 min wall at load 5 on 2 cores; ``--optimal-steps -1``
 measures it again."""
 
+POOL = 1000
+"""Distinct transitions of the synthetic member: about what 4 robots' approach models hold
+after 10 episodes each (1,050 and 1,065 rows in the learning part's sharing run)."""
+
 START_S = 60.0
 """Longest start-up of a controller (imports, restore, joining) before its block begins."""
 ZENOH_OVERHEAD_BYTES = 12
@@ -213,8 +217,12 @@ def _wait_running(session: Any) -> None:
 
 
 def _publisher(session: Any, rate: float, seconds: float, batch: int, seed: int) -> int:
-    """Publish sound batches as robot2 at ``rate`` transitions/s for ``seconds``; how many."""
+    """Publish sound batches as robot2 at ``rate`` transitions/s for ``seconds``; how many.
+    The transitions are drawn from :data:`POOL` distinct ones, so the absorbing learner's
+    model grows as a real fleet's does (uniform random ones would make every replan, its own
+    included, ever slower, which no fleet of robots in one world would)."""
     rng = np.random.default_rng(seed)
+    pool = rng.integers((432, 4, 432), size=(POOL, 3))
     sent, seq = 0, 1
     publisher = session.declare_publisher(keys.transitions("robot2"))
     try:
@@ -224,9 +232,8 @@ def _publisher(session: Any, rate: float, seconds: float, batch: int, seed: int)
                 time.sleep(0.005)
                 continue
             size = batch
-            steps = [SharedStep(0, int(rng.integers(432)), int(rng.integers(4)),
-                                float(rng.normal(0, 0.1)), int(rng.integers(432)), False)
-                     for _ in range(size)]
+            steps = [SharedStep(0, int(s), int(a), float(rng.normal(0, 0.1)), int(s_next), False)
+                     for s, a, s_next in pool[rng.integers(POOL, size=size)]]
             publisher.put(encode(TransitionBatch(VERSION, "sim-fleet", "robot2", seq, steps)))
             seq += size
             sent += size
