@@ -54,6 +54,7 @@ from sim.launch import Child, read_result, result_path
 from sspql.fleet import (
     FleetRunConfig,
     deployment,
+    first_window,
     fleet_router,
     robot_args,
     run_fleet,
@@ -93,14 +94,6 @@ def optimal_steps(samples: int = 16, episodes: int = 50, rounds: int = 3) -> flo
     return float(np.mean([results[task]["optimal"] for task in OPTIMAL_TASKS]))
 
 
-def reached(values: Sequence[float], ok: Any, window: int) -> int | None:
-    """The episode (1-based) from which the rolling mean over ``window`` of ``values`` is ok."""
-    for last in range(window, len(values) + 1):
-        if ok(float(np.mean(values[last - window:last]))):
-            return last
-    return None
-
-
 def _stat(values: Sequence[float]) -> dict[str, Any]:
     mean, low, high = interval(np.asarray(values, dtype=np.float64))
     return {"mean": float(mean), "ci95": [float(low), float(high)], "n": len(values),
@@ -131,8 +124,8 @@ def learning(out: Path, robots: int, episodes: int, repeats: int, window: int,
                 success = [float(s) for s in robot["success"]]
                 steps = [float(s) for s in robot["approach_steps"]]
                 curves[mode].append(robot["success"])
-                hit = reached(success, lambda m: m >= 0.8, window)
-                near = reached(steps, lambda m: m <= 2 * optimal, window)
+                hit = first_window(success, lambda m: m >= 0.8, window)
+                near = first_window(steps, lambda m: m <= 2 * optimal, window)
                 entry = per_mode[mode]
                 entry["success_80"].append(hit or episodes + 1)
                 entry["approach_2x"].append(near or episodes + 1)

@@ -36,7 +36,7 @@ import secrets
 import signal
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -258,11 +258,12 @@ def rolling(success: Sequence[bool], window: int) -> list[float]:
     return [float(np.mean(success[max(0, i + 1 - window):i + 1])) for i in range(len(success))]
 
 
-def episodes_to(values: Sequence[float], target: float, window: int) -> int | None:
-    """The episode (1-based) from which the rolling mean over ``window`` episodes of
-    ``values`` first reaches ``target`` (a full window only); None if never."""
+def first_window(values: Sequence[float], ok: Callable[[float], bool],
+                 window: int) -> int | None:
+    """The episode (1-based) at which the mean of ``values`` over the last ``window``
+    episodes (a full window only) first satisfies ``ok``; None if it never does."""
     for last in range(window, len(values) + 1):
-        if np.mean(values[last - window:last]) >= target:
+        if ok(float(np.mean(values[last - window:last]))):
             return last
     return None
 
@@ -277,7 +278,8 @@ def curves(records: Sequence[EpisodeRecord], window: int) -> dict[str, Any]:
         "approach_steps": [r.steps.get("approach", 0) for r in finished],
         "outcomes": [r.outcome for r in finished],
         "rolling_success": rolling(success, window),
-        "episodes_to_80": episodes_to([float(s) for s in success], 0.8, window),
+        "episodes_to_80": first_window([float(s) for s in success], lambda m: m >= 0.8,
+                                       window),
     }
 
 
