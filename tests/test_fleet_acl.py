@@ -3,6 +3,7 @@ credentials of another node (or another member) is refused by the router's ACL."
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections.abc import Callable
@@ -14,7 +15,7 @@ from conftest import free_port
 from fleet_support import FLEET, client, learn, member, pump_until, router, steps
 
 from controller.fleet import keys
-from controller.fleet.acl import fleet_router_config, write_credentials
+from controller.fleet.acl import ROUTER_ACL, access_control, fleet_router_config, write_credentials
 from controller.fleet.member import FleetMember
 from controller.fleet.messages import VERSION, SharedStep, TransitionBatch, encode
 from interfaces.keys import Keys
@@ -96,3 +97,17 @@ def test_a_fleet_session_without_credentials_is_refused(tmp_path: Path) -> None:
     with router(port, config), pytest.raises(zenoh.ZError, match="Unable to connect"):
         client(port)
     assert oct(files["ra-controller"].stat().st_mode & 0o777) == "0o600"
+
+
+def test_the_shipped_fleet_router_is_what_the_generator_makes() -> None:
+    shipped = zenoh.Config.from_file(str(ROUTER_ACL.parent / "router-fleet.json5"))
+    base = json.loads(zenoh.Config.from_file(str(ROUTER_ACL)).get_json("access_control"))
+    generated = access_control(["robot1", "robot2", "robot3"], base)
+    normalised = zenoh.Config.from_file(str(ROUTER_ACL))  # as Zenoh reads it (defaults filled)
+    normalised.insert_json5("access_control", json.dumps(generated))
+    assert shipped.get_json("access_control") == normalised.get_json("access_control")
+    rules = {rule["id"]: rule for rule in generated["rules"]}
+    assert rules["fleet-robot2-publish"]["key_exprs"] == [keys.transitions("robot2"),
+                                                          keys.snapshot("robot2")]
+    readings = [zenoh.KeyExpr(k) for k in rules["readings-node"]["key_exprs"]]
+    assert not any(r.intersects(zenoh.KeyExpr(keys.TRANSITIONS_ALL)) for r in readings)
