@@ -187,6 +187,8 @@ class FleetView:
 
             self._rr = rr
             self._stream = rr.RecordingStream("sspql-fleet", recording_id=secrets.token_hex(8))
+            self._stream.set_log_tick_enabled(False)  # one timeline: wall_time
+            self._stream.set_log_time_enabled(False)
             self._stream.save(str(path))
             self._stream.set_time("wall_time", duration=0.0)
             for name in names:
