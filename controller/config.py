@@ -7,6 +7,7 @@ from typing import Literal
 
 import msgspec
 
+from controller.fleet.config import FleetConfig
 from controller.learners import LearnerConfig, StateConfig
 from controller.task import (
     DiscretiserConfig,
@@ -66,17 +67,22 @@ class Wiring(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     the ``[controller]`` table, or the command line): the robot's name in the keys, the time
     mode, whether a simulator runs (it resets the episodes and tells the truth), the
     ``drivers`` whose liveliness tokens must be present (and whose faults pause it) to
-    command, and where the learners are kept (``state``; None: in memory)."""
+    command, where the learners are kept (``state``; None: in memory) and the fleet it shares
+    its transitions with (``fleet``; None: it learns alone)."""
 
     robot: str = "sim"
     mode: Literal["lockstep", "realtime"] = "lockstep"
     sim: bool = True
     drivers: tuple[str, ...] = ("sim-base",)
     state: StateConfig | None = None
+    fleet: FleetConfig | None = None
+    """The fleet this controller shares its transitions with (:mod:`controller.fleet`)."""
 
     def __post_init__(self) -> None:
         if self.mode == "lockstep" and not self.sim:
             raise ValueError("Wiring: lockstep needs a simulator (sim = true)")
+        if self.fleet is not None:
+            self.fleet.check_member(self.robot)
 
 
 def sensor_subscriptions(

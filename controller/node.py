@@ -48,6 +48,7 @@ import msgspec
 from controller import outcomes
 from controller.answer_first import answer_first
 from controller.config import ControllerConfig, Wiring, sensor_subscriptions
+from controller.fleet.member import FleetMember, NoFleet, join_fleet
 from controller.learners import TaskLearners, agent_specs, open_learners
 from controller.results import ControllerResult, EpisodeCounts, EpisodeRecord
 from controller.task import (
@@ -146,6 +147,8 @@ class Controller:
         task: BoxPushTask,
         learners: TaskLearners,
         observer: TaskObserver | None = None,
+        *,
+        fleet: FleetMember | NoFleet | None = None,
     ) -> None:
         self.config = config
         self.wiring = wiring
@@ -154,6 +157,8 @@ class Controller:
         self.task = task
         self.learners = learners
         self.observer = observer
+        self.fleet = fleet
+        """The fleet membership whose shared transitions :meth:`work` absorbs (None: alone)."""
         self.lockstep = wiring.mode == "lockstep"
         task.on_step = self._on_step
         task.on_episode = self._on_episode
@@ -514,9 +519,12 @@ class Controller:
         return self.phase == "finished"
 
     def work(self, now: float) -> float:
-        """The periodic checks (:meth:`check`); then events are awaited as long as the loop
-        allows."""
+        """The periodic checks (:meth:`check`) and the fleet's shared transitions taken in
+        (:meth:`controller.fleet.FleetMember.pump`); then events are awaited as long as the
+        loop allows."""
         self.check(now)
+        if self.fleet is not None:
+            self.fleet.pump(now)
         return math.inf
 
     def close(self, now: float) -> None:
@@ -578,12 +586,15 @@ def run_controller(
     with (
         open_learners(agent_specs(config), wiring.state) as learners,
         open_node(zenoh, keys, config.name, stop=stop) as node,
+        join_fleet(wiring.fleet, wiring.robot, node.session, learners,
+                   wiring.state.dir if wiring.state else None) as fleet,
     ):
         node.log.info("%s", learners.describe())
+        learners = fleet.learners  # sharing what they journal when in a fleet
         geometry = fetch_sonar_geometry(node, config.geometry_timeout_s)
         task = make_task(config, learners, geometry)
         controller = Controller(config, wiring, node, task, learners,
-                                observer(task) if observer else None)
+                                observer(task) if observer else None, fleet=fleet)
         if geometry is not None and controller.observer is not None:
             controller.observer.on_geometry(geometry)
         for key, kind in sensor_subscriptions(wiring, keys):

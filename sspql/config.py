@@ -38,6 +38,7 @@ from typing import Literal
 import msgspec
 
 from controller.config import ControllerConfig, Wiring
+from controller.fleet.config import FleetConfig
 from controller.learners import StateConfig
 from drivers.camera import CameraDriverConfig
 from drivers.can_base import CanBaseConfig
@@ -91,6 +92,7 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     controller: ControllerConfig = ControllerConfig()
     sim: SimBaseConfig | None = None
     drivers: DriversSection = DriversSection()
+    fleet: FleetConfig | None = None
 
     def __post_init__(self) -> None:
         check_name("robot", self.robot)
@@ -138,10 +140,10 @@ class Deployment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def wiring(self) -> Wiring:
         """How the controller is wired into this deployment (validated by it): the robot's
         name, the simulator's time mode (real time with the drivers), whether a simulator
-        runs, the nodes serving it and the state directory."""
+        runs, the nodes serving it, the state directory and the fleet it shares with."""
         return Wiring(robot=self.robot, mode=self.sim.mode if self.sim is not None else "realtime",
                       sim=self.sim is not None, drivers=tuple(self.driver_nodes()),
-                      state=self.state)
+                      state=self.state, fleet=self.fleet)
 
     def zenoh_for(self, node: str) -> ZenohConfig:
         """The Zenoh session of ``node``: its own entry or ``default``, with its file."""

@@ -33,7 +33,7 @@ import sqlite3
 import tempfile
 import time
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,6 +75,14 @@ def checksum(*values: object) -> int:
     text = "|".join("~" if v is None else repr(float(v)) if isinstance(v, float) else str(v)
                     for v in values)
     return zlib.crc32(text.encode())
+
+
+def _stored(record: Record) -> RawRow:
+    """A record as its journal row, checksum included."""
+    terminated = None if record.terminated is None else int(record.terminated)
+    values = (record.seq, int(record.kind), record.state, record.action, record.reward,
+              record.next_state, terminated, record.rng, record.wall_time)
+    return (*values, checksum(*values))
 
 
 def verifies(row: RawRow) -> bool:
@@ -231,6 +239,32 @@ class Journal:
             bool(terminated), rng,
         )
 
+    def append_steps(
+        self, steps: Sequence[tuple[int, int, float, int, bool]], rng: str
+    ) -> list[Record]:
+        """Durably record several transitions ``(state, action, reward, next_state,
+        terminated)`` in one transaction (one fsync: all or none survive a crash), each with
+        the RNG state ``rng`` (learning never draws from it), and return their rows."""
+        if self.read_only:
+            raise JournalError(f"{self.path}: opened read-only")
+        now = time.time()
+        records = [Record(self.last_seq + offset, Kind.STEP, int(state), int(action),
+                          float(reward), int(next_state), bool(terminated), rng, now)
+                   for offset, (state, action, reward, next_state, terminated)
+                   in enumerate(steps, 1)]
+        rows = [_stored(record) for record in records]
+        try:
+            self._db.execute("BEGIN IMMEDIATE")
+            self._db.executemany(_INSERT, rows)
+            self._db.execute("COMMIT")
+        except sqlite3.DatabaseError as error:
+            if self._db.in_transaction:
+                self._db.execute("ROLLBACK")
+            raise JournalError(f"{self.path}: write failed: {error}") from error
+        if records:
+            self.last_seq = records[-1].seq
+        return records
+
     def append_episode_end(self, rng: str) -> Record:
         """Durably record the end of an episode and return its row."""
         return self._append(Kind.EPISODE_END, None, None, None, None, None, rng)
@@ -343,9 +377,7 @@ class Journal:
     ) -> Record:
         record = Record(self.last_seq + 1, kind, state, action, reward, next_state,
                         terminated, rng, time.time())
-        values = (record.seq, int(kind), state, action, reward, next_state,
-                  None if terminated is None else int(terminated), rng, record.wall_time)
-        self._write(_INSERT, (*values, checksum(*values)))
+        self._write(_INSERT, _stored(record))
         self.last_seq = record.seq
         return record
 
