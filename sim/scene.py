@@ -15,6 +15,7 @@ from typing import TypeVar
 import msgspec
 import numpy as np
 
+from runtime.seeding import episode_seed
 from runtime.validation import check_range
 from sim.world import SCENARIOS, Pose, World
 
@@ -47,11 +48,11 @@ class SceneConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         check_range("SceneConfig.jitter_heading", self.jitter_heading, 0.0, math.pi)
 
 
-def episode_seed(seed: int, episode: int, stream: str) -> int:
+def stream_seed(seed: int, episode: int, stream: str) -> int:
     """A seed for ``stream`` (one of :data:`STREAMS`) of ``episode`` of a run seeded ``seed``,
-    independent of every other stream and episode."""
-    index = STREAMS.index(stream)
-    return int(np.random.SeedSequence([seed, episode, index]).generate_state(1)[0])
+    independent of every other stream and episode (the learners' episode seeds, with the
+    stream as one more index)."""
+    return episode_seed(seed, episode, STREAMS.index(stream))
 
 
 def jittered(pose: Pose, rng: np.random.Generator, position: float, heading: float) -> Pose:
@@ -80,16 +81,16 @@ def scene(config: SceneConfig, seed: int, episode: int) -> Scene:
         raise ValueError(f"seed and episode must be >= 0, got {seed} and {episode}")
     name = config.scenarios[episode % len(config.scenarios)]
     start = SCENARIOS[name]
-    rng = np.random.default_rng(episode_seed(seed, episode, "placement"))
+    rng = np.random.default_rng(stream_seed(seed, episode, "placement"))
     position, heading = config.jitter_position, config.jitter_heading
     return Scene(
         scenario=name,
         robot=jittered(start.robot, rng, position, heading),
         box=jittered(start.box, rng, position, heading),
         goal=start.goal,
-        world_seed=episode_seed(seed, episode, "world"),
-        sonar_seed=episode_seed(seed, episode, "sonar"),
-        camera_seed=episode_seed(seed, episode, "camera"),
+        world_seed=stream_seed(seed, episode, "world"),
+        sonar_seed=stream_seed(seed, episode, "sonar"),
+        camera_seed=stream_seed(seed, episode, "camera"),
     )
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from sim.scene import SceneConfig, episode_seed, scene
+from sim.scene import SceneConfig, scene, stream_seed
 from sim.sensors import SonarRing
 from sim.world import SCENARIOS, World
 
@@ -27,7 +27,7 @@ def test_start_poses_are_jittered_around_the_scenario() -> None:
 
 
 def test_streams_are_independent() -> None:
-    seeds = {episode_seed(3, 2, stream) for stream in ("world", "sonar", "camera", "placement")}
+    seeds = {stream_seed(3, 2, stream) for stream in ("world", "sonar", "camera", "placement")}
     assert len(seeds) == 4
     with pytest.raises(ValueError, match="unknown scenario"):
         SceneConfig(scenarios=("z",))

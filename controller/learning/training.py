@@ -6,22 +6,13 @@ from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 from controller.learning.base import Agent
 from controller.learning.checks import check_count, check_index
+from runtime.seeding import episode_seed
 
 EpisodeCallback = Callable[[int, int, float], None]
 """Called after each episode with (episode index in this call, steps, total reward)."""
-
-
-def episode_seed(base_seed: int, episode: int) -> int:
-    """The ``reset`` seed of episode number ``episode``: independent streams per episode.
-
-    Seeding every episode from ``(base_seed, episode)`` makes ``train(agent, env, 10)`` twice
-    identical to ``train(agent, env, 20)`` once, and a resumed agent continue the same run.
-    """
-    return int(np.random.SeedSequence([base_seed, episode]).generate_state(1)[0])
 
 
 def train(
