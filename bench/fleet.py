@@ -42,7 +42,8 @@ import msgspec
 import numpy as np
 
 from bench.stats import interval
-from controller.fleet import FleetConfig, keys
+from controller.fleet import keys
+from controller.fleet.config import FleetConfig
 from controller.fleet.messages import VERSION, SharedStep, TransitionBatch, encode
 from controller.results import ControllerResult
 from interfaces.keys import Keys

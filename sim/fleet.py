@@ -47,8 +47,10 @@ import zenoh
 
 from controller import outcomes
 from controller.durable import DirectoryLock, StateError
-from controller.fleet import FleetConfig, FleetStats, keys
+from controller.fleet import keys
 from controller.fleet.acl import fleet_router_config, user, write_credentials
+from controller.fleet.config import FleetConfig
+from controller.fleet.member import FleetStats
 from controller.fleet.messages import TransitionBatch, decode_batch
 from controller.results import ControllerResult, EpisodeRecord
 from interfaces.codec import MessageError, decode

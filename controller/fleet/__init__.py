@@ -8,9 +8,8 @@ counts enter its model and, by that replay, its Q-values (:mod:`.member`). What 
 kept in a ledger beside its learners (:mod:`.ledger`): a restart resumes with the fleet's
 knowledge and nothing is counted twice; a member that joins late catches up from the others'
 snapshots of counts. Only members' credentials may publish transitions (:mod:`.acl`).
+
+Import from the modules (``controller.fleet.config``, ``.member``, ...): the package itself
+imports nothing, so a node that only reads the deployment file (a driver, ``sspql config
+check``) does not pay for the member's imports.
 """
-
-from controller.fleet.config import FleetConfig
-from controller.fleet.member import FleetMember, FleetStats, join_fleet
-
-__all__ = ["FleetConfig", "FleetMember", "FleetStats", "join_fleet"]

@@ -28,7 +28,6 @@ from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import msgspec
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from controller.task.discretiser import Discretiser
 from controller.task.frame import TaskFrame, wrap_angle
@@ -156,6 +155,10 @@ class ObjectFilter:
     """
 
     def __init__(self) -> None:
+        # Imported here: filterpy imports scipy.stats (0.9 s), and every node that reads the
+        # deployment file imports this module for its config structs, filters or not.
+        from filterpy.kalman import KalmanFilter
+
         self.kf = KalmanFilter(dim_x=2, dim_z=2)
         self.kf.F = np.eye(2)
         self.kf.H = np.eye(2)

@@ -13,7 +13,8 @@ import numpy as np
 import zenoh
 
 from controller.config import ControllerConfig
-from controller.fleet import FleetConfig, FleetMember, join_fleet
+from controller.fleet.config import FleetConfig
+from controller.fleet.member import FleetMember, join_fleet
 from controller.learners import StateConfig, agent_specs, open_learners
 from interfaces.session import ZenohConfig, loopback, open_session
 
