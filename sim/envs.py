@@ -162,11 +162,14 @@ class TaskSim:
                 return not executor.timed_out
             self._tick(command.linear, command.angular)
 
+    def odometry(self) -> Odometry:
+        """The pose the perception's estimates are in: the world's odometry, corrected."""
+        return self.perception.odometry.corrected(self.world.odometry())
+
     def state(self, previous: int | None = None) -> int:
         """The robot's state (0..431) from the perception's estimates (``previous``: the last
         ``turn`` state, for region "A"'s hysteresis)."""
-        odom = self.perception.odometry.corrected(self.world.odometry())
-        return self.perception.state(odom, previous)
+        return self.perception.state(self.odometry(), previous)
 
     def true_state(self) -> int:
         """The state the simulator's truth would give (for diagnostics, never for learning)."""
@@ -279,8 +282,8 @@ class BoxPushApproachEnv(_BoxPushEnv):
     def _between_steps(self) -> None:
         """Search again when an estimate went stale, as the whole task's approach does
         (``search.relocalise``, :meth:`controller.task.BoxPushTask`)."""
-        search, odom = self.sim.config.search, self.sim.world.odometry()
-        if search.relocalise and self.sim.perception.stale(odom, search):
+        odom = self.sim.odometry()
+        if self.sim.search_rule.look_needed(odom, self.sim.perception):
             self.sim.search(return_to=odom.theta)
 
     def _local(self, state: int) -> int:

@@ -173,3 +173,32 @@ def test_ticks_echo_the_odometry_stamp() -> None:
         from controller.task import TaskConfig
 
         TaskConfig(approach_max_steps=0)
+
+
+def test_a_blind_approach_looks_around_once_per_learning_step() -> None:
+    """Approach's look (``search.bounded_look``) that sees nothing ends after one revolution,
+    and the next look waits for the next learning step: a camera gone blind mid-approach
+    costs one revolution per step, not every tick after it."""
+    world = World(seed=0)
+    world.reset(robot=Pose(1.0, 2.6, -0.3), box=Pose(2.0, 2.0, 0.0))
+    approach = Scripted(3)  # keep turning right: never reaches "A"
+    task = BoxPushTask(approach, Scripted(3))
+    looks: list[int] = []  # learning steps observed when each look began
+    begin = task.search.reset
+
+    def counting(return_to: float | None = None) -> None:
+        if return_to is not None:
+            looks.append(len(approach.observed))
+        begin(return_to)
+
+    task.search.reset = counting  # type: ignore[method-assign]
+    camera = Camera(seed=1)
+    for _ in range(3000):
+        blind = task.subtask is Subtask.APPROACH
+        command = task.tick(world.odometry(), None if blind else camera.observe(world), None)
+        world.step(command.linear, command.angular)
+        if len(looks) >= 4:
+            break
+    assert len(looks) >= 4, f"looks {looks}, steps {len(approach.observed)}"
+    assert all(later > earlier for earlier, later in zip(looks, looks[1:], strict=False))
+    assert task.subtask is Subtask.APPROACH  # still approaching, never located again

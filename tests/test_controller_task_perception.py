@@ -13,7 +13,8 @@ from bench.optimal import make_env
 from controller.learning import train
 from controller.task import make_approach_agent, make_turn_agent
 from controller.task.perception import Estimate, Perception, PerceptionConfig
-from controller.task.rules import SearchConfig
+from controller.task.primitives import PrimitiveExecutor
+from controller.task.rules import SearchConfig, SearchRule
 from interfaces.messages import Blob, BlobList, Odometry
 from sim.sensors import Camera, CameraConfig
 from sim.world import ActuatorBias, Pose, WheelSlip, World, WorldConfig
@@ -294,18 +295,21 @@ def test_goal_hidden_when_the_box_stands_in_its_line_of_sight(
 def test_approach_looks_only_for_what_a_look_could_see() -> None:
     """With ``bounded_look``: a far box may be proportionally less certain, and a goal the box
     hides is not looked for; without it, any estimate beyond ``relocalise_sigma`` is stale."""
-    bounded, paper = SearchConfig(), SearchConfig(bounded_look=False)
+    bounded = SearchRule(PrimitiveExecutor(), SearchConfig()).look_needed
+    paper = SearchRule(PrimitiveExecutor(), SearchConfig(bounded_look=False)).look_needed
     robot = odom_at(0.0, 0.0, 0.0, 0.0)
     far = Perception()
     far.seed("box", 3.0, 1.0, 0.5, stamp=0.0)  # 3.2 m away, known to 0.5 m
     far.seed("goal", 3.0, 3.0, 0.1, stamp=0.0)
-    assert not far.stale(robot, bounded) and far.stale(robot, paper)
+    assert not bounded(robot, far) and paper(robot, far)
     near = Perception()
     near.seed("box", 1.0, 0.0, 0.5, stamp=0.0)
     near.seed("goal", 3.0, 0.0, 0.1, stamp=0.0)
-    assert near.stale(robot, bounded)
+    assert bounded(robot, near)
     behind = Perception()
     behind.seed("box", 1.0, 0.0, 0.05, stamp=0.0)
     behind.seed("goal", 3.0, 0.0, 1.0, stamp=0.0)  # lost, but behind the box from here
-    assert not behind.stale(robot, bounded) and behind.stale(robot, paper)
-    assert behind.stale(odom_at(1.0, 1.5, 0.0, 0.0), bounded)  # from the side it is in view
+    assert not bounded(robot, behind) and paper(robot, behind)
+    assert bounded(odom_at(1.0, 1.5, 0.0, 0.0), behind)  # from the side it is in view
+    never = SearchRule(PrimitiveExecutor(), SearchConfig(relocalise=False)).look_needed
+    assert not never(robot, near)  # the paper's task: approach never looks

@@ -294,12 +294,10 @@ class BoxPushTask:
 
     def _stale(self, subtask: Subtask, odom: Odometry) -> bool:
         """Whether approach should search again before its next step (``search.relocalise``)."""
-        search = self.search.config
         return (
             subtask is Subtask.APPROACH
-            and search.relocalise
-            and not (search.bounded_look and self._looked)
-            and self.perception.stale(odom, search)
+            and not (self.search.config.bounded_look and self._looked)
+            and self.search.look_needed(odom, self.perception)
         )
 
     def _ending(self, subtask: Subtask, state: int) -> str:

@@ -24,7 +24,7 @@ runs on plain floats that hold to the bit what filterpy's arrays would (see
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Literal, NamedTuple
+from typing import Literal, NamedTuple
 
 import msgspec
 import numpy as np
@@ -34,9 +34,6 @@ from controller.task.frame import TaskFrame, wrap_angle
 from controller.task.odometry import StallConfig, TrustedOdometry
 from interfaces.messages import Blob, BlobList, Odometry, SonarGeometry, SonarScan
 from runtime.validation import check_positive
-
-if TYPE_CHECKING:
-    from controller.task.rules import SearchConfig
 
 Colour = Literal["box", "goal"]
 
@@ -458,23 +455,6 @@ class Perception:
         """Whether an object is unseen or known less well than ``sigma`` (m) along any axis."""
         box, goal = self._filters["box"].sigma(), self._filters["goal"].sigma()
         return box is None or goal is None or max(box, goal) > sigma
-
-    def stale(self, odom: Odometry, search: SearchConfig) -> bool:
-        """Whether approach should look around before its next step (``search.relocalise``):
-        an object unseen or known less well than ``relocalise_sigma`` (m). With
-        ``bounded_look``, only what a look from here could see: the box beyond ``look_range``
-        may be known less well in proportion to its distance from the robot (``odom``), and a
-        goal the box hides from here (:meth:`goal_hidden`) is not looked for."""
-        box, goal = self._filters["box"].sigma(), self._filters["goal"].sigma()
-        if box is None or goal is None:
-            return True
-        if not search.bounded_look:
-            return max(box, goal) > search.relocalise_sigma
-        x, y = self._filters["box"].position
-        scale = max(1.0, math.hypot(x - odom.x, y - odom.y) / search.look_range)
-        if box > search.relocalise_sigma * scale:
-            return True
-        return goal > search.relocalise_sigma and not self.goal_hidden(odom)
 
     def goal_hidden(self, odom: Odometry) -> bool:
         """Whether the estimated box stands between the robot and the estimated goal, so the

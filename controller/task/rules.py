@@ -89,6 +89,25 @@ class SearchRule:
         self._return_to = return_to
         self._returning = False
 
+    def look_needed(self, odom: Odometry, perception: Perception) -> bool:
+        """Whether approach should look around before its next step (``relocalise``): an
+        object unseen or known less well than ``relocalise_sigma`` (m). With ``bounded_look``,
+        only what a look from here could see: the box beyond ``look_range`` may be known less
+        well in proportion to its distance from the robot (``odom``), and a goal the box hides
+        from here (:meth:`Perception.goal_hidden`) is not looked for."""
+        cfg = self.config
+        if not cfg.relocalise:
+            return False
+        if not cfg.bounded_look:
+            return perception.uncertain(cfg.relocalise_sigma)
+        box, goal = perception.box, perception.goal
+        if box is None or goal is None:
+            return True
+        scale = max(1.0, math.hypot(box.x - odom.x, box.y - odom.y) / cfg.look_range)
+        if box.sigma > cfg.relocalise_sigma * scale:
+            return True
+        return goal.sigma > cfg.relocalise_sigma and not perception.goal_hidden(odom)
+
     def update(
         self, odom: Odometry, perception: Perception, sonar: SonarScan | None = None
     ) -> CmdVel:
