@@ -17,8 +17,9 @@ The learner's state is computed from these estimates, never from a simulator's t
 
 filterpy does the measurement update, where its general matrix code earns its cost (and its
 BLAS products set the results' last bits); the per-tick rest (process noise, reads, the gate)
-runs on plain floats that hold to the bit what filterpy's arrays would (see
-:class:`ObjectFilter`, and the test that runs it beside filterpy's general path).
+runs on plain floats, the process noise of the ticks between two measurements added as one
+predict step (see :class:`ObjectFilter`; the test that runs it beside filterpy's general path,
+a predict every tick, finds them equal to 1e-12).
 """
 
 from __future__ import annotations
