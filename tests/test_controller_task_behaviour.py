@@ -78,6 +78,7 @@ NEXT = {
     (Subtask.TURN, "failed"): {Subtask.APPROACH, Subtask.TURN},
     (Subtask.TURN, "truncated"): {Subtask.APPROACH, Subtask.TURN},
     (Subtask.PUSH, "failed"): {Subtask.SEARCH},
+    (Subtask.PUSH, "staged"): {Subtask.SEARCH},
 }
 """Which sub-task may follow each sub-task ending."""
 

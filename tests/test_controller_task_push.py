@@ -75,24 +75,103 @@ def test_the_goal_seen_again_decides(seen_at: float, outcome: PushOutcome, reaso
     assert (command.linear, command.angular) == (0.0, 0.0)
 
 
-def test_the_push_fails_when_the_goal_stays_hidden_after_backing_away() -> None:
-    perception = scene(goal_x=1.05)
-    push, _ = start_check(perception)
-    x, stamp = 0.6, 1.0
+def follow(push: PushRule, perception: Perception, odom: Odometry, seconds: float) -> Odometry:
+    """Run ``push`` on a robot that moves exactly as commanded (0.1 s ticks) until the push
+    ends; the last odometry. Fails if it runs longer than ``seconds``."""
+    dt = 0.1
     while push.outcome is PushOutcome.RUNNING:
-        x, stamp = x - 0.015, stamp + 0.1  # backing away at the commanded speed
-        command = push.update(odom_at(x, stamp), perception)
-        assert stamp < 6.0, "the check never ended"
-    assert push.outcome is PushOutcome.FAILED
-    assert push.reason == "goal still hidden (backed away)"
-    assert 0.6 - x == pytest.approx(CONFIG.check_distance, abs=0.03)
+        command = push.update(odom, perception)
+        assert odom.stamp < seconds, "the check never ended"
+        theta = odom.theta + command.angular * dt
+        odom = Odometry(
+            x=odom.x + command.linear * dt * math.cos(theta),
+            y=odom.y + command.linear * dt * math.sin(theta),
+            theta=wrap_angle(theta), linear=command.linear, angular=command.angular,
+            stamp=odom.stamp + dt,
+        )
     assert (command.linear, command.angular) == (0.0, 0.0)
+    return odom
+
+
+def test_a_push_begun_out_of_line_lines_up_behind_the_box_first() -> None:
+    perception = scene(goal_x=2.0)  # box (1, 0), goal (2, 0): the line is the x axis
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    odom = Odometry(x=0.6, y=0.35, theta=0.0, linear=0.0, angular=0.0, stamp=1.0)
+    path = []
+    for _ in range(300):  # 30 s of a robot that moves exactly as commanded
+        command = push.update(odom, perception)
+        path.append((odom, command))
+        if abs(odom.y) < 0.03 and command.linear > 0.0 and abs(odom.theta) < math.radians(5):
+            break  # on the line, facing the box, driving into it
+        theta = odom.theta + command.angular * 0.1
+        odom = Odometry(
+            x=odom.x + command.linear * 0.1 * math.cos(theta),
+            y=odom.y + command.linear * 0.1 * math.sin(theta),
+            theta=wrap_angle(theta), linear=command.linear, angular=command.angular,
+            stamp=odom.stamp + 0.1,
+        )
+    assert push.outcome is PushOutcome.RUNNING
+    assert abs(odom.y) < 0.03 and odom.x == pytest.approx(1.0 - CONFIG.line_up_distance, abs=0.05)
+    assert max(o.x for o, _ in path) < 1.0 - 0.3  # never drove into the box on the way
+
+
+def test_a_check_that_cannot_see_the_goal_backs_away_then_steps_aside() -> None:
+    perception = scene(goal_x=1.05)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    end = follow(push, perception, odom_at(0.6, 1.0), seconds=40.0)
+    assert push.outcome is PushOutcome.FAILED
+    assert push.reason == "goal still hidden (backed away, stepped aside)"
+    # beside the line of sight, behind the box (1, 0)
+    assert end.x == pytest.approx(1.0 - CONFIG.sidestep_behind, abs=0.05)
+    assert abs(end.y) == pytest.approx(CONFIG.sidestep, abs=0.05)
+    to_goal = math.atan2(0.0 - end.y, 1.05 - end.x)
+    assert abs(wrap_angle(end.theta - to_goal)) < math.radians(3.0)  # facing the goal
+
+
+def test_without_the_sidestep_the_check_fails_once_backed_away() -> None:
+    perception = scene(goal_x=1.05)
+    push = PushRule(PrimitiveExecutor(), PushConfig(sidestep=0.0))
+    end = follow(push, perception, odom_at(0.6, 1.0), seconds=6.0)
+    assert (push.outcome, push.reason) == (PushOutcome.FAILED, "goal still hidden (backed away)")
+    assert 0.6 - end.x == pytest.approx(CONFIG.check_distance, abs=0.03) and end.y == 0.0
+
+
+def test_the_sidestep_goes_to_the_side_the_robot_is_on() -> None:
+    perception = scene(goal_x=1.05)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    start = Odometry(x=0.6, y=-0.05, theta=0.0, linear=0.0, angular=0.0, stamp=1.0)
+    end = follow(push, perception, start, seconds=40.0)
+    assert end.y < -CONFIG.sidestep + 0.05  # right of the box-goal line, as it started
+
+
+def test_a_long_push_stops_part_way_and_its_sighting_stages_it() -> None:
+    perception = scene(goal_x=3.0)  # 2 m from the box: beyond stage_beyond
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    box_to_goal = 3.0 - 1.0
+    steps = int((box_to_goal - CONFIG.stage_distance) / 0.02) + 2
+    drive(push, perception, [0.6 + 0.02 * i for i in range(steps)])
+    assert push.stopped == "stage" and push.outcome is PushOutcome.RUNNING
+    stamp = 1.0 + 0.1 * steps
+    perception.seed("goal", 3.0, 0.0, 0.02, stamp)  # the goal seen again while checking
+    box = perception.box
+    assert box is not None
+    push.update(odom_at(box.x - 0.45, stamp + 0.1), perception)
+    assert push.outcome is PushOutcome.STAGED
+    assert push.reason == f"box {3.0 - box.x:.2f} m from the goal seen again"
+
+
+def test_a_push_begun_near_the_goal_is_not_staged() -> None:
+    perception = scene(goal_x=1.0 + CONFIG.stage_beyond - 0.05)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    drive(push, perception, [0.6 + 0.02 * i for i in range(60)])
+    assert push.stopped != "stage"
 
 
 def test_the_sonar_guard_stops_the_check_when_something_is_behind() -> None:
     executor = PrimitiveExecutor(guard=SonarGuard(RING))
     perception = scene(goal_x=1.05)
-    push, _ = start_check(perception, executor)
+    push = PushRule(executor, PushConfig(sidestep=0.0))
+    push.update(odom_at(0.6, 1.0), perception)
     clear = push.update(odom_at(0.59, 1.1), perception, scan(behind=3.0))
     assert push.outcome is PushOutcome.RUNNING and clear.linear < 0.0
     command = push.update(odom_at(0.58, 1.2), perception, scan(behind=0.05))
@@ -183,10 +262,34 @@ def test_no_push_towards_a_stale_goal() -> None:
     perception = Perception()
     perception.seed("box", 1.0, 0.0, 0.02, 0.0)
     perception.seed("goal", 2.0, 0.0, 0.8, 0.0)  # known to 0.8 m only
-    push = PushRule(PrimitiveExecutor(), CONFIG)
+    push = PushRule(PrimitiveExecutor(), PushConfig(sight_first=False))
     command = push.update(odom_at(0.6, 1.0), perception)
     assert push.outcome is PushOutcome.FAILED and push.reason.startswith("goal estimate too stale")
     assert (command.linear, command.angular) == (0.0, 0.0)
+
+
+def test_a_stale_goal_is_sighted_first_and_refused_if_it_stays_hidden() -> None:
+    perception = Perception()
+    perception.seed("box", 1.0, 0.0, 0.02, 0.0)
+    perception.seed("goal", 2.0, 0.0, 0.8, 0.0)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    first = push.update(odom_at(0.6, 1.0), perception)
+    assert push.outcome is PushOutcome.RUNNING and first.angular > 0.0  # turns to step aside
+    end = follow(push, perception, odom_at(0.6, 1.0), seconds=40.0)
+    assert push.outcome is PushOutcome.FAILED and push.reason.startswith("goal estimate too stale")
+    assert abs(end.y) == pytest.approx(CONFIG.sidestep, abs=0.05)  # it looked from the side
+    assert end.x == pytest.approx(1.0 - CONFIG.sidestep_behind, abs=0.05)
+
+
+def test_a_sighting_of_a_stale_goal_lets_the_push_go_on() -> None:
+    perception = Perception()
+    perception.seed("box", 1.0, 0.0, 0.02, 0.0)
+    perception.seed("goal", 2.0, 0.0, 0.5, 0.0)  # stale, but not refused outright
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    push.update(odom_at(0.6, 1.0), perception)
+    perception.seed("goal", 2.1, 0.0, 0.05, 1.1)  # seen as it turns to step aside
+    command = push.update(odom_at(0.6, 1.2), perception)
+    assert push.outcome is PushOutcome.RUNNING and command.linear > 0.0  # pushing at once
 
 
 @pytest.mark.parametrize("bounded", [True, False])

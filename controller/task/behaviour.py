@@ -64,7 +64,8 @@ class Transition:
 class EpisodeEnd:
     """The end of one sub-task episode.
 
-    ``outcome``: "goal" (reached), "failed" (turn left "A", push lost the box), "truncated"
+    ``outcome``: "goal" (reached), "failed" (turn left "A", push lost the box), "staged" (a
+    long push stopped part-way to sight the goal again), "truncated"
     (step or time limit) or "interrupted" (paused: not a real episode, leave it out of counts).
     ``steps`` counts learning steps (0 for the rule sub-tasks); ``ticks`` control periods.
     """
@@ -278,9 +279,10 @@ class BoxPushTask:
         if self.push.outcome is PushOutcome.SUCCESS:
             self._end_episode("goal", learn=False)
             self._enter(Subtask.DONE)
-        elif self.push.outcome is PushOutcome.FAILED:
-            # The box has moved and the goal was out of sight: localise both again.
-            self._end_episode("failed", learn=False)
+        elif self.push.outcome in (PushOutcome.FAILED, PushOutcome.STAGED):
+            # The box has moved and the goal was out of sight: localise both again (after a
+            # stage both were just seen, so the search ends at once and approach follows).
+            self._end_episode(self.push.outcome.value, learn=False)
             self._enter(Subtask.SEARCH)
         return command
 

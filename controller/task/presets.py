@@ -24,6 +24,10 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
         "push": {"stop_on_overshoot": False, "stop_on_stall": False, "limit_to_expected": False}
     },
     "fresh_goal": {"push": {"require_fresh_goal": False}},
+    "staged_push": {"push": {"staged": False}},
+    "sidestep": {"push": {"sidestep": 0.0}},
+    "sight_first": {"push": {"sight_first": False}},
+    "line_up": {"push": {"line_up": False}},
     "stall_odometry": {"perception": {"stall_aware": False}},
     "relocalise": {"search": {"relocalise": False}},
     "bounded_look": {"search": {"bounded_look": False}},
@@ -38,6 +42,10 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
 - ``step_cost``: every ``approach`` step that does not reach "A" pays -0.02 (not 0);
 - ``push_checks``: the push stops and checks on overshoot, stall and overtime;
 - ``fresh_goal``: the push starts only towards a goal estimate that is still certain;
+- ``staged_push``: a long push stops part-way to sight the goal again;
+- ``sidestep``: the check steps aside to see the goal past the box;
+- ``sight_first``: a push towards an uncertain goal estimate first sights the goal;
+- ``line_up``: a push begun out of line first drives behind the box on the box-goal line;
 - ``stall_odometry``: odometry that the sonars contradict is taken back;
 - ``relocalise``: approach searches again when its estimates have gone stale;
 - ``bounded_look``: such a look ends after one revolution, at most one per learning step.

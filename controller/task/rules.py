@@ -9,14 +9,17 @@ goal's estimate is only as good as the odometry since it was last seen, and push
 the odometry most (wheel slip): in the simulator (8 seeds x 12 whole-task episodes) 39 of
 the 65 pushes that believed the box in the goal had left it truly 0.2-0.6 m short or aside.
 The check backs straight away from the box (a backward drive of the task's executor, so the
-sonar guard watches behind) until the camera sees the goal again: the box counts as in the goal
-only if that fresh sighting says so; otherwise the push fails and the task searches and
-approaches again.
+sonar guard watches behind) and, if the box still hides the goal, steps aside, until the camera
+sees the goal again: the box counts as in the goal only if that fresh sighting says so;
+otherwise the push fails and the task searches and approaches again. A long push is staged:
+it stops part-way, checks the same way, and ends ``STAGED``, so that the rest of it starts
+from a goal seen moments before rather than from odometry that has drifted over metres.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from enum import Enum
 
 import msgspec
@@ -25,7 +28,7 @@ from controller.task.frame import wrap_angle
 from controller.task.perception import Estimate, Perception
 from controller.task.primitives import Primitive, PrimitiveExecutor
 from interfaces.messages import CmdVel, Odometry, SonarScan
-from runtime.validation import check_positive
+from runtime.validation import check_positive, check_range
 
 
 def _clamp(value: float, limit: float) -> float:
@@ -149,6 +152,9 @@ class PushOutcome(Enum):
     RUNNING = "running"
     SUCCESS = "success"
     FAILED = "failed"
+    STAGED = "staged"
+    """A long push stopped part-way and sighted the goal again (``PushConfig.staged``): not
+    a failure; the task approaches and turns from the fresh estimates and pushes on."""
 
 
 class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -182,7 +188,12 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     episodes ended believing the box in the goal when it was not with 0.3; with the push
     checks, which stop more pushes near the goal's edge, 4 of 32 with 0.25.)"""
     lost_distance: float = 0.8
-    """Robot-to-box distance (m) beyond which the push has lost the box."""
+    """Robot-to-box distance (m) beyond which the push has lost the box, once it is also
+    ``lost_growth`` (m) farther than the nearest the robot came to it in this push: a push
+    may begin at the edge of region "A", farther out, and first drives up to the box (with
+    the distance alone, 38 of 402 pushes in the simulator failed as "box too far", many at
+    their first tick)."""
+    lost_growth: float = 0.1
     lost_angle: float = math.radians(70.0)
     """Bearing (rad) of the box off the robot's heading beyond which the push has lost it."""
     time_limit: float = 60.0
@@ -210,12 +221,51 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     behind the box that hides the goal, leaves the goal known to 0.2-0.6 m, and with the
     search's own 0.2 m the task went round search-approach-turn up to 17 times per episode."""
     fresh_goal_sigma: float = 0.6
+    staged: bool = True
+    """A push that starts with the estimated box farther than ``stage_beyond`` (m) from the
+    goal stops when it is ``stage_distance`` (m) from it and checks, and the check's sighting
+    ends the push as ``STAGED``: the task then approaches, turns and pushes the rest from fresh
+    estimates. Over a long push the odometry's heading drifts while the box hides the goal:
+    in the simulator (seeds 0-3) pushes begun 1.5 m out or farther got the box in 19 times of
+    52 (the goal's estimate 0.28 m off at their end, median), those begun nearer 22 of 29."""
+    stage_beyond: float = 1.4
+    stage_distance: float = 0.9
+    sight_first: bool = True
+    """A push whose goal estimate is less certain than ``sight_sigma`` (m) first sights the
+    goal past the box (backs away, steps aside, faces the goal: the check's moves), then
+    lines up and pushes. The turn before a push leaves the goal hidden behind the box and
+    known to 0.2-0.6 m; a push steered by such an estimate stopped at the wrong spot or
+    passed the goal (in the simulator, seeds 0-7, 48 of 144 pushes)."""
+    sight_sigma: float = 0.25
+    line_up: bool = True
+    """A push that begins with robot, box and goal more than ``line_up_angle`` (rad) out of
+    line first drives to ``line_up_distance`` (m) behind the box on the box-goal line and
+    faces the box. ``turn`` ends with the robot anywhere in region "A" facing the goal, up
+    to 0.4 m beside that line; from there a push meets the box at an angle and, over the
+    metre or less a staged push has left, has no room to swing behind it: in the simulator
+    (seeds 0-2) 10 of the 18 final pushes that failed overshot, most begun 0.3 m aside."""
+    line_up_angle: float = math.radians(15.0)
+    line_up_distance: float = 0.45
+    sidestep: float = 0.6
+    """When backing away has not shown the goal, the check steps aside, to this far (m)
+    beside the box-goal line and ``sidestep_behind`` (m) behind the box, and faces the goal:
+    straight behind the box, the line of sight to the goal stays blocked however far the
+    robot backs. The sighting before a push (``sight_first``) is this step alone. 0 turns
+    it off."""
+    sidestep_behind: float = 0.5
 
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:
             value = getattr(self, name)
-            if not isinstance(value, bool):
+            if name == "sidestep":
+                check_range("PushConfig.sidestep", value, 0.0, 2.0)
+            elif not isinstance(value, bool):
                 check_positive(f"PushConfig.{name}", value)
+        if self.stage_distance >= self.stage_beyond:
+            raise ValueError(
+                f"PushConfig.stage_distance ({self.stage_distance}) must be less than "
+                f"stage_beyond ({self.stage_beyond})"
+            )
 
 
 class PushRule:
@@ -234,8 +284,18 @@ class PushRule:
         self._t0: float | None = None
         self._deadline = math.inf
         self._closest = math.inf
+        self._nearest_box = math.inf
+        """Least robot-to-box distance (m) of this push."""
         self._checking_since: float | None = None
         """When the check's backward drive began (s; None: not checking)."""
+        self._stage_at = 0.0
+        """Estimated box-goal distance (m) at which this push stops part-way (0: it does not)."""
+        self._moves: list[tuple[Primitive, _Target]] = []
+        """Set-piece moves still to run: the sighting and line-up before the push, or the
+        check's step aside once backing away has not shown the goal."""
+        self._lining_up = False
+        self._sighting_since: float | None = None
+        """When the sighting before the push began (s; None: not sighting)."""
 
     def reset(self) -> None:
         """Begin a new push."""
@@ -245,7 +305,12 @@ class PushRule:
         self._t0 = None
         self._deadline = math.inf
         self._closest = math.inf
+        self._nearest_box = math.inf
         self._checking_since = None
+        self._stage_at = 0.0
+        self._moves = []
+        self._lining_up = False
+        self._sighting_since = None
 
     def _end(self, outcome: PushOutcome, reason: str, odom: Odometry) -> CmdVel:
         self.outcome, self.reason = outcome, reason
@@ -254,24 +319,49 @@ class PushRule:
             self._checking_since = None
         return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
 
-    def _begin(self, odom: Odometry, perception: Perception, goal: Estimate) -> str:
-        """Start the push's clocks; the reason it must not start ("" if it may)."""
+    def _begin(self, odom: Odometry, box: Estimate, goal: Estimate) -> str:
+        """Start the push's clocks, and its sighting or its plan; the reason it must not
+        start ("" if it may)."""
         cfg = self.config
         self._t0 = odom.stamp
+        if cfg.sight_first and goal.sigma > cfg.sight_sigma:
+            self._sighting_since = odom.stamp
+            self._moves = self._sidestep_moves(odom, box, goal)
+            return ""
+        return self._plan(odom, box, goal)
+
+    def _plan(self, odom: Odometry, box: Estimate, goal: Estimate) -> str:
+        """Decide the push from the estimates it starts with: refuse a stale goal, stage a
+        long push, line up an oblique one; the reason it must not start ("" if it may)."""
+        cfg = self.config
+        self._start_drive(odom, goal)
+        if cfg.require_fresh_goal and goal.sigma > cfg.fresh_goal_sigma:
+            return f"goal estimate too stale to push (known to {goal.sigma:.2f} m)"
+        if cfg.staged and math.hypot(goal.x - box.x, goal.y - box.y) > cfg.stage_beyond:
+            self._stage_at = cfg.stage_distance
+        to_box = math.atan2(box.y - odom.y, box.x - odom.x)
+        box_to_goal = math.atan2(goal.y - box.y, goal.x - box.x)
+        if cfg.line_up and abs(wrap_angle(to_box - box_to_goal)) > cfg.line_up_angle:
+            self._moves = _line_up_moves(box, box_to_goal, cfg.line_up_distance)
+            self._lining_up = True
+        return ""
+
+    def _start_drive(self, odom: Odometry, goal: Estimate) -> None:
+        """Set the deadline of the drive into the box, from its start (``limit_to_expected``)."""
+        cfg = self.config
         if cfg.limit_to_expected:
             expected = math.hypot(goal.x - odom.x, goal.y - odom.y) / cfg.speed
             self._deadline = (
                 odom.stamp + cfg.expected_time_factor * expected + cfg.expected_time_slack
             )
-        if cfg.require_fresh_goal and goal.sigma > cfg.fresh_goal_sigma:
-            return f"goal estimate too stale to push (known to {goal.sigma:.2f} m)"
-        return ""
 
     def _stop_reason(self, odom: Odometry, perception: Perception, distance: float) -> str:
         """Why the drive should stop and check now ("" to drive on)."""
         cfg = self.config
         if distance <= cfg.goal_tolerance:
             return "at the estimated goal"
+        if distance <= self._stage_at:
+            return "stage"
         if (
             cfg.stop_on_overshoot
             and self._closest <= cfg.overshoot_range
@@ -296,24 +386,44 @@ class PushRule:
         if box is None or goal is None:
             return self._end(PushOutcome.FAILED, "box or goal unknown", odom)
         if self._t0 is None:
-            refused = self._begin(odom, perception, goal)
+            refused = self._begin(odom, box, goal)
             if refused:
                 return self._end(PushOutcome.FAILED, refused, odom)
         elif odom.stamp - self._t0 >= cfg.time_limit:
             return self._end(PushOutcome.FAILED, "time limit", odom)
         if self._checking_since is not None:
             return self._check(self._checking_since, odom, box, goal, sonar)
+        if self._sighting_since is not None:
+            moving = None
+            if goal.stamp <= self._sighting_since:  # not seen yet: move on
+                moving = self._next_move(odom, box, goal, sonar)
+            if moving is not None:
+                return moving
+            self.executor.stop()
+            self._sighting_since, self._moves = None, []
+            refused = self._plan(odom, box, goal)
+            if refused:
+                return self._end(PushOutcome.FAILED, refused, odom)
+        if self._lining_up:
+            moving = self._next_move(odom, box, goal, sonar)
+            if moving is not None:
+                return moving
+            self._lining_up = False
+            self._start_drive(odom, goal)
         distance = math.hypot(goal.x - box.x, goal.y - box.y)
         stop = self._stop_reason(odom, perception, distance)
         self._closest = min(self._closest, distance)
         if stop:
             self.stopped = stop
             self._checking_since = odom.stamp
+            self._moves = self._sidestep_moves(odom, box, goal)
             self.executor.start(Primitive.BACKWARD, odom, target=-cfg.check_distance)
             return self._check(odom.stamp, odom, box, goal, sonar)
         to_box = math.atan2(box.y - odom.y, box.x - odom.x)
         box_to_goal = math.atan2(goal.y - box.y, goal.x - box.x)
-        if math.hypot(box.x - odom.x, box.y - odom.y) > cfg.lost_distance:
+        to_box_distance = math.hypot(box.x - odom.x, box.y - odom.y)
+        self._nearest_box = min(self._nearest_box, to_box_distance)
+        if to_box_distance > max(cfg.lost_distance, self._nearest_box + cfg.lost_growth):
             return self._end(PushOutcome.FAILED, "box too far", odom)
         if abs(wrap_angle(to_box - odom.theta)) > cfg.lost_angle:
             return self._end(PushOutcome.FAILED, "box off to the side", odom)
@@ -325,19 +435,100 @@ class PushRule:
         linear = cfg.speed * max(0.0, math.cos(error))
         return CmdVel(linear=linear, angular=angular, tick=odom.tick, stamp=odom.stamp)
 
+    def _sidestep_moves(
+        self, odom: Odometry, box: Estimate, goal: Estimate
+    ) -> list[tuple[Primitive, _Target]]:
+        """The step aside: to the point ``sidestep`` metres beside the box-goal line and
+        ``sidestep_behind`` behind the box, on the side the robot is on (left if on the line),
+        then facing the goal's estimate (the point fixed in odometry when planned; the moves
+        end at the goal's first sighting). Planned from estimates a few tenths off, the spot
+        is sometimes still behind the box: a step twice as far on failing was tried and did
+        no better (seeds 0-7: 69% of driven pushes in, against 72%)."""
+        cfg = self.config
+        if cfg.sidestep <= 0.0:
+            return []
+        ux, uy = goal.x - box.x, goal.y - box.y
+        length = math.hypot(ux, uy) or 1.0
+        ux, uy = ux / length, uy / length
+        cross = ux * (odom.y - box.y) - uy * (odom.x - box.x)
+        side = math.copysign(cfg.sidestep, cross if cross != 0.0 else 1.0)
+        px = box.x - cfg.sidestep_behind * ux - side * uy
+        py = box.y - cfg.sidestep_behind * uy + side * ux
+        return [*_drive_to(px, py), (Primitive.TURN_LEFT, _face_goal)]
+
+    def _next_move(
+        self, odom: Odometry, box: Estimate, goal: Estimate, sonar: SonarScan | None
+    ) -> CmdVel | None:
+        """The command of the running set-piece move, starting the next when one ends; None
+        once all have run."""
+        command = self.executor.update(odom, sonar)
+        if not self.executor.done:
+            return command
+        if not self._moves:
+            return None
+        primitive, target = self._moves.pop(0)
+        self.executor.start(primitive, odom, target=target(odom, box, goal))
+        return self.executor.update(odom, sonar)
+
     def _check(
         self, since: float, odom: Odometry, box: Estimate, goal: Estimate, sonar: SonarScan | None
     ) -> CmdVel:
-        """Back straight away from the box until the goal is seen again, then decide."""
+        """Back straight away from the box, then step aside, until the goal is seen again;
+        then decide (a stage ends ``STAGED`` unless the box is already in the goal)."""
+        staged = self.stopped == "stage"
         if goal.stamp > since:  # corrected by a sighting since the check began
             distance = math.hypot(goal.x - box.x, goal.y - box.y)
             if distance <= self.config.check_tolerance:
                 return self._end(PushOutcome.SUCCESS, "box in goal (goal seen again)", odom)
             return self._end(
-                PushOutcome.FAILED, f"box {distance:.2f} m from the goal seen again", odom
+                PushOutcome.STAGED if staged else PushOutcome.FAILED,
+                f"box {distance:.2f} m from the goal seen again",
+                odom,
             )
-        command = self.executor.update(odom, sonar)
-        if self.executor.done:
+        command = self._next_move(odom, box, goal, sonar)
+        if command is None:
             stopped = "stopped short" if self.executor.timed_out else "backed away"
-            return self._end(PushOutcome.FAILED, f"goal still hidden ({stopped})", odom)
+            if self.config.sidestep > 0.0:
+                stopped += ", stepped aside"
+            return self._end(
+                PushOutcome.STAGED if staged else PushOutcome.FAILED,
+                f"goal still hidden ({stopped})",
+                odom,
+            )
         return command
+
+
+_Target = Callable[[Odometry, Estimate, Estimate], float]
+"""A set-piece move's signed target (m or rad, as :meth:`PrimitiveExecutor.start` takes it),
+computed from the odometry and the box and goal estimates when the move starts."""
+
+
+def _bearing(odom: Odometry, x: float, y: float) -> float:
+    """The turn (rad) that faces the robot towards the point (x, y)."""
+    return wrap_angle(math.atan2(y - odom.y, x - odom.x) - odom.theta)
+
+
+def _face_goal(odom: Odometry, _box: Estimate, goal: Estimate) -> float:
+    return _bearing(odom, goal.x, goal.y)
+
+
+def _face_box(odom: Odometry, box: Estimate, _goal: Estimate) -> float:
+    return _bearing(odom, box.x, box.y)
+
+
+def _drive_to(px: float, py: float) -> list[tuple[Primitive, _Target]]:
+    """Turn towards the point (px, py) (odometry frame) and drive to it."""
+    return [
+        (Primitive.TURN_LEFT, lambda odom, _box, _goal: _bearing(odom, px, py)),
+        (Primitive.FORWARD, lambda odom, _box, _goal: math.hypot(px - odom.x, py - odom.y)),
+    ]
+
+
+def _line_up_moves(
+    box: Estimate, box_to_goal: float, behind: float
+) -> list[tuple[Primitive, _Target]]:
+    """Drive to the point ``behind`` metres behind the box on the box-goal line and face the
+    box (the point fixed in odometry when planned)."""
+    px = box.x - behind * math.cos(box_to_goal)
+    py = box.y - behind * math.sin(box_to_goal)
+    return [*_drive_to(px, py), (Primitive.TURN_LEFT, _face_box)]
