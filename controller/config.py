@@ -9,21 +9,15 @@ import msgspec
 
 from controller.fleet.config import FleetConfig
 from controller.learners import LearnerConfig, StateConfig
-from controller.task import (
-    DiscretiserConfig,
-    GuardConfig,
-    PerceptionConfig,
-    PrimitiveConfig,
-    PushConfig,
-    SearchConfig,
-    TaskConfig,
-)
+from controller.task.behaviour import TaskConfig
+from controller.task.config import TaskSections
+from controller.task.rules import PushConfig
 from interfaces.keys import Keys, check_name
 from interfaces.messages import BlobList, Message, Odometry, SimFrame, SimTruth, SonarScan
 from runtime.validation import check_positive
 
 
-class ControllerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+class ControllerConfig(TaskSections, frozen=True, forbid_unknown_fields=True):
     """The controller, as the deployment file's ``[controller]`` table holds it. Times in
     seconds.
 
@@ -31,9 +25,11 @@ class ControllerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     episodes of this run; 0 runs until stopped. ``max_episode_ticks``: end an episode after
     this many control ticks (0: never). ``approach`` / ``turn``: the learners of the two
     learned sub-tasks. ``geometry_timeout_s``: how long to keep asking for the sonar geometry
-    at start-up before running without the sonar ``guard``. The rest configures the task's
-    parts (step limits, states, perception, primitives, the search and push rules). How it
-    is wired into a deployment (robot, simulator, drivers, state) is :class:`Wiring`.
+    at start-up before running without the sonar ``guard``. ``task`` (step limits) and
+    ``push`` (the push rule) configure the parts of the task only the controller runs; the
+    sections it shares with the simulator come from
+    :class:`~controller.task.config.TaskSections`. How it is wired into a deployment (robot,
+    simulator, drivers, state) is :class:`Wiring`.
     """
 
     name: str = "controller"
@@ -46,11 +42,6 @@ class ControllerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     approach: LearnerConfig = LearnerConfig(seed=0)
     turn: LearnerConfig = LearnerConfig(seed=1)
     task: TaskConfig = TaskConfig()
-    discretiser: DiscretiserConfig = DiscretiserConfig()
-    perception: PerceptionConfig = PerceptionConfig()
-    primitives: PrimitiveConfig = PrimitiveConfig()
-    guard: GuardConfig = GuardConfig()
-    search: SearchConfig = SearchConfig()
     push: PushConfig = PushConfig()
 
     def __post_init__(self) -> None:

@@ -28,35 +28,28 @@ import numpy as np
 from controller.task import (
     N_TURN_STATES,
     Discretiser,
-    DiscretiserConfig,
-    GuardConfig,
     Perception,
-    PerceptionConfig,
     Primitive,
-    PrimitiveConfig,
     PrimitiveExecutor,
-    SearchConfig,
     SearchRule,
     SonarGuard,
     TaskFrame,
 )
+from controller.task.config import TaskSections
 from interfaces.messages import Odometry, SonarScan
 from sim.scene import Scene, SceneConfig, reset_world, scene
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
 from sim.world import SCENARIOS, Pose, World, WorldConfig
 
 
-class TaskSimConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Everything the in-process task loop is made of, and the reset jitter (SI units)."""
+class TaskSimConfig(TaskSections, frozen=True, forbid_unknown_fields=True):
+    """Everything the in-process task loop is made of, and the reset jitter (SI units): the
+    task's sections as the controller has them (:class:`~controller.task.config.TaskSections`)
+    and the simulated world and sensors around them."""
 
     world: WorldConfig = WorldConfig()
     camera: CameraConfig = CameraConfig()
     sonar: SonarConfig = SonarConfig()
-    discretiser: DiscretiserConfig = DiscretiserConfig()
-    perception: PerceptionConfig = PerceptionConfig()
-    primitives: PrimitiveConfig = PrimitiveConfig()
-    guard: GuardConfig = GuardConfig()
-    search: SearchConfig = SearchConfig()
     scene: SceneConfig = SceneConfig()
     """Scenarios and start-pose jitter of whole-task episodes (:mod:`sim.scene`); the
     approach envs start from their one configuration with the same jitter."""

@@ -15,6 +15,7 @@ from controller.task.behaviour import (
     TaskConfig,
     Transition,
 )
+from controller.task.config import TaskSections
 from controller.task.discretiser import (
     N_TURN_STATES,
     Discretiser,
@@ -59,6 +60,7 @@ __all__ = [
     "StateParts",
     "Subtask",
     "TaskConfig",
+    "TaskSections",
     "TaskFrame",
     "Transition",
     "make_approach_agent",

@@ -14,6 +14,8 @@ from typing import Any, TypeVar
 
 import msgspec
 
+from controller.task.config import TaskSections
+
 CHANGES: dict[str, dict[str, dict[str, Any]]] = {
     "rings": {"discretiser": {"ring_bounds": (0.65, 1.2)}},
     "turn_penalty": {"discretiser": {"turn_failure_reward": 0.0}},
@@ -46,7 +48,7 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
 TASKS = ("robot", "paper")
 """The named task configurations: the robot's (every change) and the paper's (none)."""
 
-C = TypeVar("C", bound=msgspec.Struct)
+C = TypeVar("C", bound=TaskSections)
 
 
 def undone(task: str) -> tuple[str, ...]:
@@ -59,8 +61,9 @@ def undone(task: str) -> tuple[str, ...]:
 
 
 def without(config: C, changes: Iterable[str]) -> C:
-    """``config`` (any struct with task sections as fields, e.g. the controller's or the
-    simulator's) with ``changes`` undone; sections it lacks are skipped."""
+    """``config`` (the task's sections, as the controller's or the simulator's configuration
+    extends them) with ``changes`` undone; sections it lacks (the simulator runs no push) are
+    skipped."""
     for name in changes:
         if name not in CHANGES:
             raise ValueError(f"unknown task change {name!r} (known: {', '.join(CHANGES)})")
