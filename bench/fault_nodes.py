@@ -53,12 +53,11 @@ import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import can
 import msgspec
 import numpy as np
-import zenoh
 
 from bench.stats import summary
 from drivers.can_base import CanBase, CanBaseConfig, CanBaseDriver, CanBusConfig
@@ -85,6 +84,7 @@ from interfaces.messages import (
     SonarScan,
 )
 from interfaces.session import ZenohConfig, loopback, open_session
+from runtime.peer import Arrivals, Peer
 from runtime.processes import free_port
 from sim.emulators.odrive import OdrivePair
 from sim.emulators.pty import point_link
@@ -93,10 +93,6 @@ from sim.emulators.sonar_ring import SonarRingPty
 from sim.launch import Child
 from sim.render import FrameRenderer
 from sim.world import Pose, World
-
-M = TypeVar("M", bound=Message)
-Samples = list[tuple[float, M]]
-"""Messages of one key with their arrival times (monotonic s)."""
 
 HIL_CONFIG = Path(__file__).resolve().parent.parent / "config" / "hil.toml"
 START_S = 90.0
@@ -134,60 +130,7 @@ QUICK = Plan(pause_s=1.5, kills=1, unplugs=1, unplugged_s=0.5, garbage_per_key=2
              can_frames=2_000, mavlink_bytes=20_000, hil=False)  # fmt: skip
 
 
-# -- watching and starting nodes -----------------------------------------------------------
-
-
-class Observer:
-    """This process's Zenoh peer: every valid sample of the watched keys with its arrival
-    time (monotonic s); :meth:`wait` blocks on a condition variable until a predicate holds."""
-
-    def __init__(self, *, listen: list[str] | None = None, connect: list[str] | None = None
-                 ) -> None:  # fmt: skip
-        self.session = open_session(ZenohConfig(listen=listen or [], connect=connect or []))
-        self._changed = threading.Condition()
-
-    def __enter__(self) -> Observer:
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self.session.close()
-
-    def watch(self, key: str, kind: type[M]) -> list[tuple[float, M]]:
-        """The live list of ``(arrival, message)`` on ``key``; read it under :meth:`wait`
-        predicates or :meth:`snapshot`."""
-        samples: list[tuple[float, M]] = []
-
-        def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                message = decode(sample.payload.to_bytes(), kind)
-            except MessageError:
-                return
-            with self._changed:
-                samples.append((time.monotonic(), message))
-                self._changed.notify_all()
-
-        self.session.declare_subscriber(key, on_sample)
-        return samples
-
-    def wait(self, predicate: Callable[[], bool], timeout: float) -> bool:
-        """True once ``predicate()`` holds, False after ``timeout`` s."""
-        deadline = time.monotonic() + timeout
-        with self._changed:
-            while not predicate():
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return False
-                self._changed.wait(min(remaining, 0.1))
-            return True
-
-    def snapshot(self, samples: list[tuple[float, M]]) -> list[tuple[float, M]]:
-        """A copy of a watched list."""
-        with self._changed:
-            return list(samples)
-
-    def put(self, key: str, payload: bytes) -> None:
-        """Publish raw bytes; blocks rather than drop when Zenoh's queue is full."""
-        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+# -- starting and watching nodes -----------------------------------------------------------
 
 
 class Nodes:
@@ -233,17 +176,17 @@ class Progress:
     """The controller's state and the simulator's truth, as this bench watches them, and the
     e-stop release that re-arms a base latched by a fault (what an operator would do)."""
 
-    def __init__(self, observer: Observer, keys: Keys) -> None:
+    def __init__(self, observer: Peer, keys: Keys) -> None:
         self.observer = observer
         self.keys = keys
-        self.states = observer.watch(keys.controller_state, ControllerState)
-        self.truths = observer.watch(keys.sim_truth, SimTruth)
+        self.states = observer.arrivals(keys.controller_state, ControllerState)
+        self.truths = observer.arrivals(keys.sim_truth, SimTruth)
         self.spontaneous_rearms = 0
         """Re-arms needed before a fault was injected (a heartbeat late under load)."""
 
     def step(self) -> int:
         """Learning steps so far (0 before the first state)."""
-        states = self.observer.snapshot(self.states)
+        states = self.observer.copy(self.states)
         return states[-1][1].step if states else 0
 
     def first(self, since: float, match: Callable[[ControllerState], bool],
@@ -254,13 +197,13 @@ class Progress:
         def found(states: list[tuple[float, ControllerState]]) -> float | None:
             return next((t - since for t, s in states if since <= t <= until and match(s)), None)
 
-        self.observer.wait(lambda: found(self.states) is not None, timeout)
-        return found(self.observer.snapshot(self.states))
+        self.observer.until(lambda: found(self.states) is not None, timeout)
+        return found(self.observer.copy(self.states))
 
     def learning(self, since: float, timeout: float = LEARN_S) -> float | None:
         """Seconds from ``since`` to the first learning step after it (None within
         ``timeout`` s)."""
-        steps = [s.step for t, s in self.observer.snapshot(self.states) if t < since]
+        steps = [s.step for t, s in self.observer.copy(self.states) if t < since]
         step = steps[-1] if steps else 0
         return self.first(since, lambda s: s.step > step, timeout)
 
@@ -271,7 +214,7 @@ class Progress:
     def ready(self) -> None:
         """Go on once the controller learns (a step in the last :data:`RECENT_S` s, or the
         next one), re-arming the base once if it stalls (counted)."""
-        states = self.observer.snapshot(self.states)
+        states = self.observer.copy(self.states)
         changes = [t for (_, a), (t, b) in zip(states, states[1:], strict=False)
                    if b.step > a.step]  # fmt: skip
         if changes and time.monotonic() - changes[-1] < RECENT_S:
@@ -302,7 +245,7 @@ class Progress:
         and after how long it stood still (no sample :data:`MOVED_M` from the one before) for
         the rest of that window; None without truth meanwhile. The heading is left out of
         "still": on the world's uneven floor it jitters while the motors coast down."""
-        samples = [(t, s) for t, s in self.observer.snapshot(self.truths) if start <= t <= end]
+        samples = [(t, s) for t, s in self.observer.copy(self.truths) if start <= t <= end]
         times, window = [t for t, _ in samples], [s for _, s in samples]
         if len(window) < 2:
             return {"moved_m": None, "turned_rad": None, "still_after_s": None}
@@ -328,7 +271,7 @@ def sim_setup(logs: Path) -> Iterator[tuple[Nodes, Progress, dict[str, str]]]:
                     "--deadman", "0.5")  # fmt: skip
         nodes.start("controller", "controller", "--connect", endpoints["base"], "--listen",
                     endpoints["controller"], "--mode", "realtime")  # fmt: skip
-        with Observer(connect=list(endpoints.values())) as observer:
+        with Peer(ZenohConfig(connect=list(endpoints.values()))) as observer:
             progress = Progress(observer, Keys("sim"))
             if progress.learning(time.monotonic(), START_S) is None:
                 raise RuntimeError(f"the simulated set-up never learned (logs in {logs})")
@@ -349,15 +292,15 @@ def hil_config(directory: Path, devices: str) -> Path:
 
 
 @contextlib.contextmanager
-def hil_setup(out: Path) -> Iterator[tuple[Nodes, Progress, dict[str, Samples[NodeStatus]]]]:
+def hil_setup(out: Path) -> Iterator[tuple[Nodes, Progress, dict[str, Arrivals[NodeStatus]]]]:
     """The HIL deployment (emulator, three drivers, controller), learning; the drivers
     connect to the observer too (their status, the e-stop release)."""
     config = hil_config(out / "hil", "devices")
     hub, observed = loopback(free_port()), loopback(free_port())
     keys = Keys("hil")
-    with Nodes(out / "logs" / "hil") as nodes, Observer(listen=[observed]) as observer:
+    with Nodes(out / "logs" / "hil") as nodes, Peer(ZenohConfig(listen=[observed])) as observer:
         progress = Progress(observer, keys)
-        status = {name: observer.watch(keys.status(name), NodeStatus) for name in DRIVERS}
+        status = {name: observer.arrivals(keys.status(name), NodeStatus) for name in DRIVERS}
         nodes.start("controller", "controller", "--robot", "hil", "--mode", "realtime",
                     "--drivers", ",".join(DRIVERS), "--listen", hub,
                     "--connect", observed)  # fmt: skip
@@ -393,7 +336,7 @@ def pause(nodes: Nodes, progress: Progress, name: str, pause_s: float) -> dict[s
     resumed = progress.resumed(continued)
     until = continued + (resumed["commanding_after_s"] or 0.0)  # a pause it noticed late too
     paused = progress.first(stopped, lambda s: s.paused, 0.0, until)
-    reason = next((s.reason for t, s in progress.observer.snapshot(progress.states)
+    reason = next((s.reason for t, s in progress.observer.copy(progress.states)
                    if stopped <= t <= until and s.paused), "")  # fmt: skip
     return {
         "node": name,
@@ -547,10 +490,13 @@ def unplugging(out: Path, plan: Plan) -> list[dict[str, Any]]:
     devices = Devices(directory / "dev")
     results = []
     try:
-        with Nodes(out / "logs" / "devices") as nodes, Observer(listen=[endpoint]) as observer:
-            scans = observer.watch(keys.sonar_ranges, SonarScan)
-            odometry = observer.watch(keys.odom, Odometry)
-            blobs = observer.watch(keys.camera_blobs, BlobList)
+        with (
+            Nodes(out / "logs" / "devices") as nodes,
+            Peer(ZenohConfig(listen=[endpoint])) as observer,
+        ):
+            scans = observer.arrivals(keys.sonar_ranges, SonarScan)
+            odometry = observer.arrivals(keys.odom, Odometry)
+            blobs = observer.arrivals(keys.camera_blobs, BlobList)
             flowing: dict[str, Callable[[float], bool]] = {
                 "sonar": lambda since: any(t >= since and all(s.valid) for t, s in scans),
                 "can-base": lambda since: _moved_since(odometry, since),
@@ -561,7 +507,7 @@ def unplugging(out: Path, plan: Plan) -> list[dict[str, Any]]:
                             endpoint)  # fmt: skip
             with _driving(observer, keys):
                 for device in DRIVERS:
-                    if not observer.wait(functools.partial(flowing[device], 0.0), START_S):
+                    if not observer.until(functools.partial(flowing[device], 0.0), START_S):
                         raise RuntimeError(f"no data from {device} (logs in {nodes.logs})")
                     results.append({"device": device, "unplugged_s": plan.unplugged_s,
                                     **replugs(devices, device, observer, flowing[device], plan),
@@ -571,7 +517,7 @@ def unplugging(out: Path, plan: Plan) -> list[dict[str, Any]]:
     return results
 
 
-def replugs(devices: Devices, device: str, observer: Observer,
+def replugs(devices: Devices, device: str, observer: Peer,
             flowing: Callable[[float], bool], plan: Plan) -> dict[str, Any]:  # fmt: skip
     """Unplug and replug ``device`` ``plan.unplugs`` times; seconds from each replug until
     ``flowing(replug time)`` (data since then), and the nodes it had."""
@@ -582,7 +528,7 @@ def replugs(devices: Devices, device: str, observer: Observer,
         replugged = time.monotonic()
         devices.replug(device)
         seen.append(devices.node(device))
-        if observer.wait(functools.partial(flowing, replugged), DATA_S):
+        if observer.until(functools.partial(flowing, replugged), DATA_S):
             times.append(time.monotonic() - replugged)
     return {"replug_to_data_s": summary(times, (50,), unit="s") if times else None,
             "recovered": len(times), "replugs": plan.unplugs, "nodes": seen}  # fmt: skip
@@ -597,7 +543,7 @@ def _moved_since(samples: list[tuple[float, Odometry]], since: float) -> bool:
 
 
 @contextlib.contextmanager
-def _driving(observer: Observer, keys: Keys) -> Iterator[None]:
+def _driving(observer: Peer, keys: Keys) -> Iterator[None]:
     """Publish a slow forward ``cmd_vel`` at 20 Hz meanwhile (so odometry moves)."""
     stop = threading.Event()
 
@@ -723,13 +669,13 @@ def garbage(nodes: Nodes, progress: Progress, endpoints: dict[str, str], per_key
     lock_endpoint = loopback(free_port())
     nodes.start("lockstep", "controller", "--robot", lockstep.robot, "--connect",
                 endpoints["base"], "--listen", lock_endpoint)  # fmt: skip
-    with Observer(connect=[lock_endpoint]) as lock_observer:
+    with Peer(ZenohConfig(connect=[lock_endpoint])) as lock_observer:
         statuses = {
-            "sim-base": observer.watch(sim.status("sim-base"), NodeStatus),
-            "controller": observer.watch(sim.status("controller"), NodeStatus),
-            "lockstep": lock_observer.watch(lockstep.status("controller"), NodeStatus),
+            "sim-base": observer.arrivals(sim.status("sim-base"), NodeStatus),
+            "controller": observer.arrivals(sim.status("controller"), NodeStatus),
+            "lockstep": lock_observer.arrivals(lockstep.status("controller"), NodeStatus),
         }
-        if not observer.wait(lambda: all(statuses.values()), START_S):
+        if not observer.until(lambda: all(statuses.values()), START_S):
             raise RuntimeError(f"the lockstep controller did not start (logs in {nodes.logs})")
         baseline = {key: _dropped(statuses[node], key) for key, (node, _) in targets.items()}
         progress.ready()
@@ -754,7 +700,7 @@ def garbage(nodes: Nodes, progress: Progress, endpoints: dict[str, str], per_key
                 return all(_dropped(statuses[node], key) - baseline[key] >= sent[key]
                            for key, (node, _) in targets.items())  # fmt: skip
 
-            if not observer.wait(counted, LEARN_S):
+            if not observer.until(counted, LEARN_S):
                 break  # reported below: fewer dropped than sent
         seconds = time.monotonic() - started
         learned_after = progress.learning(time.monotonic())

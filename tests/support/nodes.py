@@ -5,20 +5,18 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Any, TypeVar
+from typing import Any
 
 import zenoh
 
-from interfaces.codec import MessageError, decode
+from interfaces.codec import decode
 from interfaces.keys import Keys
-from interfaces.messages import ControllerState, Message, SimTruth
+from interfaces.messages import ControllerState, SimTruth
 from interfaces.session import ZenohConfig, loopback, open_session
 from runtime.node import Node
-
-M = TypeVar("M", bound=Message)
+from runtime.peer import Peer
 
 KEYS = Keys("sim")
 
@@ -26,64 +24,28 @@ LEARNING_STEPS = 3
 """Learning steps a run through the real drivers must reach (with the robot moved 0.1 m)."""
 
 
-class Probe:
-    """The test's own Zenoh peer: records what the nodes publish and publishes test input.
+class Probe(Peer):
+    """The test's own Zenoh peer (:class:`runtime.peer.Peer`), connected to ``endpoints``:
+    records what the nodes publish (:meth:`watch`) and publishes test input (:meth:`put`).
 
-    Use in a ``with`` block; :meth:`wait` blocks on a condition variable until a predicate
-    over the recorded samples holds or the deadline passes (never a bare sleep).
+    Use in a ``with`` block; :meth:`wait` blocks until a predicate over the recorded samples
+    holds and fails the test, with what came last, when the deadline passes.
     """
 
     def __init__(self, endpoints: list[str]) -> None:
-        self.session = open_session(ZenohConfig(connect=endpoints))
-        self._samples: dict[str, list[Any]] = {}
-        self._changed = threading.Condition()
-
-    def __enter__(self) -> Probe:
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self.session.close()
-
-    def watch(self, key: str, kind: type[M]) -> list[M]:
-        """Record every valid ``kind`` on ``key``; returns the live list (read it in
-        :meth:`wait` predicates or through :meth:`snapshot`)."""
-        samples: list[M] = []
-        self._samples[key] = samples
-
-        def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                message = decode(sample.payload.to_bytes(), kind)
-            except MessageError:
-                return
-            with self._changed:
-                samples.append(message)
-                self._changed.notify_all()
-
-        self.session.declare_subscriber(key, on_sample)
-        return samples
+        super().__init__(ZenohConfig(connect=endpoints))
 
     def wait(self, predicate: Callable[[], bool], timeout: float, what: str) -> None:
         """Block until ``predicate()`` holds; AssertionError naming ``what`` after ``timeout``."""
-        deadline = time.monotonic() + timeout
-        with self._changed:
-            while not predicate():
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    recent = {key: samples[-3:] for key, samples in self._samples.items()}
-                    raise AssertionError(
-                        f"timed out after {timeout} s waiting for {what}; last seen: {recent}"
-                    )
-                self._changed.wait(min(remaining, 0.1))
+        if not self.until(predicate, timeout):
+            recent = {key: self.copy(samples)[-3:] for key, samples in self.watched.items()}
+            raise AssertionError(
+                f"timed out after {timeout} s waiting for {what}; last seen: {recent}"
+            )
 
     def snapshot(self, key: str) -> list[Any]:
         """A copy of what was recorded on ``key`` so far."""
-        with self._changed:
-            return list(self._samples[key])
-
-    def put(self, key: str, payload: bytes) -> None:
-        """Publish raw bytes on ``key`` (garbage included); blocks rather than drop a sample
-        when Zenoh's queue is full (a burst of large payloads)."""
-        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        return self.copy(self.watched[key])
 
 
 def node_args(node: str, endpoint: str, *extra: str) -> list[str]:
