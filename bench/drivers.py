@@ -38,7 +38,8 @@ from drivers.can_base import CanBase, CanBaseConfig, CanBaseDriver, CanBusConfig
 from drivers.frames import FrameFileSource, FrameFileWriter
 from drivers.odrive import Cmd, split_id
 from drivers.runner import run_driver
-from drivers.sonar import SonarDriverConfig, SonarRingReader
+from drivers.sonar import SonarRingReader
+from drivers.sonar_config import SonarDriverConfig
 from interfaces.codec import encode
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, CmdVel, SonarScan

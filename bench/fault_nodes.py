@@ -65,7 +65,8 @@ from drivers.frames import FrameFileWriter
 from drivers.mavlink import mavlink
 from drivers.odrive import Cmd, arbitration_id
 from drivers.runner import DriverComponent, run_driver
-from drivers.sonar import SonarDriver, SonarDriverConfig
+from drivers.sonar import SonarDriver
+from drivers.sonar_config import SonarDriverConfig
 from interfaces.codec import MAX_PAYLOAD_BYTES, MessageError, decode, encode
 from interfaces.keys import Keys
 from interfaces.messages import (

@@ -16,6 +16,8 @@ accepted, also mixed.
   another node). Nothing here raises into the node.
 - :class:`SonarRingReader` joins the two for the node loop; the emulator on a pseudo-terminal
   (``sim.emulators.sonar_ring``) feeds the same path the real ring does.
+
+Its configuration is :mod:`drivers.sonar_config`.
 """
 
 from __future__ import annotations
@@ -26,83 +28,22 @@ import select
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
-
-import msgspec
 
 from drivers.devices import device_node
 from drivers.mavlink import mavutil
 from drivers.runner import (
-    Device,
     driver_main,
-    resolve_path,
 )
+from drivers.sonar_config import SonarDriverConfig
 from interfaces.keys import Keys
-from interfaces.messages import N_SONARS, SonarGeometry, SonarScan
+from interfaces.messages import N_SONARS, SonarScan
 from runtime.node import DropLog, Event, Node
-from runtime.validation import check_positive
 
 log = logging.getLogger(__name__)
 
 UNKNOWN_DISTANCE = 65535
 """OBSTACLE_DISTANCE bin value for "no information"."""
-
-
-def _default_angles() -> list[float]:
-    return [360.0 * i / N_SONARS for i in range(N_SONARS)]
-
-
-class SonarDriverConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Port, ring geometry (degrees CCW from forward, metres) and timing (s) of the sonar driver.
-
-    ``max_scan_interval`` bounds the time between scans when some sonars are silent;
-    ``reopen_after_silence`` reopens a port that delivered no byte for that long.
-    """
-
-    port: str = "/dev/ttyACM0"
-    baud: int = 115200
-    angles_deg: list[float] = msgspec.field(default_factory=_default_angles)
-    beam_width_deg: float = 15.0
-    min_range: float = 0.1
-    max_range: float = 5.0
-    stale_after: float = 0.5
-    max_scan_interval: float = 0.25
-    reconnect_initial: float = 0.1
-    reconnect_max: float = 2.0
-    reopen_after_silence: float = 3.0
-
-    def __post_init__(self) -> None:
-        if len(self.angles_deg) != N_SONARS:
-            raise ValueError(f"SonarDriverConfig.angles_deg needs {N_SONARS} angles")
-        if not 0 <= self.min_range < self.max_range:
-            raise ValueError("SonarDriverConfig needs 0 <= min_range < max_range")
-        for name in (
-            "baud",
-            "stale_after",
-            "max_scan_interval",
-            "reconnect_initial",
-            "reconnect_max",
-            "reopen_after_silence",
-        ):
-            check_positive(f"SonarDriverConfig.{name}", getattr(self, name))
-
-    def hardware(self) -> Device:
-        """The serial port the ring is on."""
-        return Device(f"sonar serial port {self.port}", self.port)
-
-    def resolved(self, base: Path) -> SonarDriverConfig:
-        """This config with ``port`` relative to ``base``, the deployment file's folder."""
-        return msgspec.structs.replace(self, port=resolve_path(self.port, base))
-
-    def geometry(self) -> SonarGeometry:
-        """The ring as the :class:`SonarGeometry` message (radians)."""
-        return SonarGeometry(
-            angles=[math.radians(a) for a in self.angles_deg],
-            beam_width=math.radians(self.beam_width_deg),
-            min_range=self.min_range,
-            max_range=self.max_range,
-        )
 
 
 @dataclass

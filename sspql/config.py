@@ -40,10 +40,10 @@ import msgspec
 from controller.config import ControllerConfig, Wiring
 from controller.fleet.config import FleetConfig
 from controller.learners import StateConfig
-from drivers.camera import CameraDriverConfig
+from drivers.camera_config import CameraDriverConfig
 from drivers.can_base import CanBaseConfig
 from drivers.runner import Device, resolve_path
-from drivers.sonar import SonarDriverConfig
+from drivers.sonar_config import SonarDriverConfig
 from interfaces.keys import check_name
 from interfaces.session import ZenohConfig, is_loopback, session_for
 from sim.base_node import SimBaseConfig

@@ -33,7 +33,6 @@ from drivers.cli import DRIVERS
 from drivers.runner import DriverSetup
 from runtime.commands import dispatch
 from runtime.setup import NodeSetup
-from sim.emulators.cli import EMULATORS
 from sspql.config import DRIVER_NODES, ConfigError, Deployment, load
 
 
@@ -138,5 +137,7 @@ def driver_main(argv: list[str]) -> int:
 
 def emulator_main(argv: list[str]) -> int:
     """``sspql emulator <name> [--config FILE] [options]``."""
+    from sim.emulators.cli import EMULATORS
+
     return dispatch("sspql emulator", EMULATORS, argv,
                     call=lambda name, main, rest: run(f"sspql emulator {name}", name, main, rest))

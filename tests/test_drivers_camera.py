@@ -9,12 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.camera import (
-    BlobSegmenter,
+from drivers.camera import BlobSegmenter, CameraPipeline, FrameError
+from drivers.camera_config import (
     CameraDriverConfig,
-    CameraPipeline,
     ColourTarget,
-    FrameError,
     HsvRange,
     Intrinsics,
     SegmenterConfig,

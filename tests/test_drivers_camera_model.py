@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from drivers.camera import BOX_TARGET, GOAL_TARGET, Intrinsics
+from drivers.camera_config import BOX_TARGET, GOAL_TARGET, Intrinsics
 from drivers.camera_model import (
     bearing_column,
     column_bearing,

@@ -33,7 +33,8 @@ from drivers.devices import device_node
 from drivers.frames import OpenCvSource
 from drivers.runner import resolve_path, run_driver
 from drivers.slcan import SlcanBus
-from drivers.sonar import SonarDriverConfig, SonarRingReader
+from drivers.sonar import SonarRingReader
+from drivers.sonar_config import SonarDriverConfig
 from interfaces.keys import Keys
 from interfaces.messages import N_SONARS, CmdVel, SonarScan
 from interfaces.session import ZenohConfig, loopback, open_session

@@ -20,12 +20,14 @@ import pytest
 import zenoh
 from support.waiting import wait_for
 
-from drivers.camera import CameraDriver, CameraDriverConfig
+from drivers.camera import CameraDriver
+from drivers.camera_config import CameraDriverConfig
 from drivers.can_base import CanBaseConfig, CanBaseDriver, CanBusConfig
 from drivers.lifecycle import State
 from drivers.odrive import AXIS_ERROR_ESTOP_REQUESTED
 from drivers.runner import DriverComponent, run_driver
-from drivers.sonar import SonarDriver, SonarDriverConfig
+from drivers.sonar import SonarDriver
+from drivers.sonar_config import SonarDriverConfig
 from interfaces.codec import decode, encode
 from interfaces.keys import Keys
 from interfaces.messages import (

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from drivers.mavlink import mavlink
-from drivers.sonar import SonarAssembler, SonarDriverConfig, SonarRingReader
+from drivers.sonar import SonarAssembler, SonarRingReader
+from drivers.sonar_config import SonarDriverConfig
 from interfaces.messages import N_SONARS, SonarScan
 from sim.emulators.sonar_ring import SonarEmulatorConfig, SonarRingPty
 

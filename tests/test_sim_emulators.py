@@ -12,11 +12,12 @@ from pathlib import Path
 import can
 import pytest
 
-from drivers.camera import CameraDriverConfig
+from drivers.camera_config import CameraDriverConfig
 from drivers.can_base import CanBase, CanBaseConfig, CanBusConfig
 from drivers.frames import FrameFileSource
 from drivers.odrive import AXIS_ERROR_ESTOP_REQUESTED, AxisState, CanSimpleCodec, Cmd
-from drivers.sonar import SonarDriverConfig, SonarRingReader
+from drivers.sonar import SonarRingReader
+from drivers.sonar_config import SonarDriverConfig
 from interfaces.messages import CmdVel
 from sim.emulators.hil import HardwareConfig, HilWorld
 from sim.emulators.odrive import AXIS_ERROR_INVALID_STATE, OdriveAxis, OdrivePair

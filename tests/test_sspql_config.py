@@ -20,7 +20,7 @@ from controller.task.discretiser import N_TURN_STATES, Discretiser
 from drivers.can_base import CanBaseConfig, LimitsConfig
 from drivers.cli import DRIVERS
 from drivers.odrive import DEFAULT_DBC
-from drivers.sonar import SonarDriverConfig
+from drivers.sonar_config import SonarDriverConfig
 from interfaces.session import ZenohConfig
 from sspql.config import DRIVER_NODES, ConfigError, check, load, main
 from sspql.nodes import driver_main

@@ -24,7 +24,7 @@ from controller.learners import (
     open_learners,
 )
 from drivers.runner import DriverSetup, parse_driver_args
-from drivers.sonar import SonarDriverConfig
+from drivers.sonar_config import SonarDriverConfig
 from interfaces.session import ZenohConfig, add_zenoh_arguments, loopback, zenoh_from_args
 from runtime.notify import Notifier
 from sim.base_node import SimBaseSetup
@@ -102,6 +102,20 @@ def test_a_refused_deployment_file_stops_the_node_before_it_starts(tmp_path: Pat
     )
     assert result.returncode == 2
     assert f"sspql controller: {bad}: controller.episodez: unknown key" in result.stderr
+
+
+def test_a_driver_starts_without_the_numerical_and_device_libraries_of_other_nodes() -> None:
+    # the loader validates the whole deployment file, so every node's config module is
+    # imported; none may pull what only its node's work needs (scipy for the learners'
+    # planning, OpenCV for the camera, pymavlink for the sonar ring)
+    heavy = ("scipy", "cv2", "pymavlink")
+    probe = (f"import sys, sspql.nodes, drivers.can_base; "
+             f"print(' '.join(m for m in {heavy!r} if m in sys.modules))")
+    result = subprocess.run(  # noqa: S603 - our own modules
+        [sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=60,
+        check=True,
+    )
+    assert result.stdout.split() == []
 
 
 def test_drivers_read_their_credentials_file_with_variables_expanded(

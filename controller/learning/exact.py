@@ -25,12 +25,13 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order
 
 from controller.learning.model import FloatArray, IntArray, TransitionModel, Transitions
 from controller.learning.planner import Plan
 from controller.learning.sspql import Planner, SSPAgent, SSPConfig
+
+# scipy is imported where it is used: a process that only reads the configuration (a driver
+# checking the learners' names and parameters through the registry) does not load it (~0.3 s)
 
 TOLERANCE = 1e-10
 """Convergence threshold of both value iterations, relative to the largest value (>= 1)."""
@@ -102,6 +103,9 @@ def _proper_actions(rows: Transitions, pair: IntArray, tried: npt.NDArray[np.boo
 
 def _reaches(n: int, sources: IntArray, targets: IntArray, roots: IntArray) -> np.ndarray:
     """States reachable from ``roots`` over edges ``sources -> targets`` (one BFS)."""
+    import scipy.sparse as sp  # where used (see the imports above)
+    from scipy.sparse.csgraph import breadth_first_order
+
     virtual = n  # a virtual root joined to every root makes it one single-source BFS
     graph = sp.csr_array((np.ones(sources.size + roots.size),
                           (np.r_[sources, np.full(roots.size, virtual)], np.r_[targets, roots])),

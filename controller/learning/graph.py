@@ -17,11 +17,15 @@ build is the same code with every state changed, so both give identical numbers.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-import scipy.sparse as sp
+
+# scipy is imported where it is used: a process that only reads the configuration (a driver
+# checking the learners' names and parameters through the registry) does not load it (~0.3 s)
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 from controller.learning.model import (
     FloatArray,
@@ -207,11 +211,15 @@ class CostGraph:
     def reversed_matrix(self) -> sp.csr_array:
         """The graph with edges reversed (``[s', s] = cost*(s, s')``) and its spare slots,
         sharing this object's arrays: read it before the next :meth:`sync`."""
+        import scipy.sparse as sp  # where used (see the imports above)
+
         return sp.csr_array((self._costs, self._columns, self._indptr),
                             shape=(self.n_states, self.n_states))
 
     def compact_matrix(self) -> sp.csr_array:
         """The same edges without spare slots (a copy): the graph as Dijkstra alone sees it."""
+        import scipy.sparse as sp  # where used (see the imports above)
+
         used = self._used.astype(np.int64)
         slots = concatenated_ranges(self._indptr[:-1].astype(np.int64), used)
         indptr = np.zeros(self.n_states + 1, dtype=np.int32)

@@ -30,11 +30,14 @@ per edge for scipy, so it gives up and plans cold when it would scan more than
 from __future__ import annotations
 
 import heapq
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
+
+# scipy is imported where it is used: a process that only reads the configuration (a driver
+# checking the learners' names and parameters through the registry) does not load it (~0.3 s)
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 from controller.learning.graph import EdgeChanges
 from controller.learning.model import (
@@ -106,6 +109,8 @@ class GoalPaths:
 
     def _cold(self, matrix: sp.csr_array, graph: PathGraph, model: TransitionModel,
               goals: IntArray) -> None:
+        from scipy.sparse.csgraph import dijkstra  # where used (see the imports above)
+
         distance, predecessor, _ = dijkstra(matrix, directed=True, indices=goals,
                                             min_only=True, return_predecessors=True)
         self.distance = distance

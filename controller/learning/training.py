@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
-
-import gymnasium as gym
+from typing import TYPE_CHECKING, Any
 
 from controller.learning.base import Agent
 from controller.learning.checks import check_count, check_index
 from runtime.seeding import episode_seed
+
+# gymnasium is imported where it is used: the learners themselves do not need it, and a
+# process that only reads the configuration (a driver) does not load it
+if TYPE_CHECKING:
+    import gymnasium as gym
 
 EpisodeCallback = Callable[[int, int, float], None]
 """Called after each episode with (episode index in this call, steps, total reward)."""
@@ -61,6 +64,8 @@ def train(
 
 def _discrete_start(space: gym.Space[Any], what: str, size: int) -> int:
     """The first index of a Discrete ``space`` of ``size`` elements (TypeError/ValueError)."""
+    import gymnasium as gym  # where used (see the imports above)
+
     if not isinstance(space, gym.spaces.Discrete):
         raise TypeError(f"the env's {what} space must be Discrete, got {space}")
     if int(space.n) != size:

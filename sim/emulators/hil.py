@@ -32,12 +32,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from drivers.camera import CameraDriverConfig
+from drivers.camera_config import CameraDriverConfig
 from drivers.camera_model import field_of_view
 from drivers.can_base import CanBaseConfig
 from drivers.kinematics import DiffDrive
 from drivers.runner import DriverSetup, parse_driver_args
-from drivers.sonar import SonarDriverConfig
+from drivers.sonar_config import SonarDriverConfig
 from interfaces.keys import Keys
 from interfaces.messages import EpisodeRequest, EpisodeStart, SimTruth
 from interfaces.session import ZenohConfig
