@@ -46,7 +46,7 @@ import numpy as np
 import zenoh
 
 from controller import outcomes
-from controller.durable import DirectoryLock, StateError
+from controller.durable import DirectoryLock
 from controller.fleet import keys
 from controller.fleet.acl import fleet_router_config, user, write_credentials
 from controller.fleet.config import FleetConfig
@@ -68,6 +68,7 @@ from sim.launch import (
     Interrupted,
     RunFailed,
     SimRunConfig,
+    finish,
     json_text,
     node_args,
     read_records,
@@ -541,14 +542,5 @@ def main(argv: list[str]) -> int:
         writable_dir("--out", config.out)
     except ValueError as error:
         return refuse(parser.prog, error)
-    try:
-        summary = run_fleet(config)
-    except (RunFailed, StateError) as error:
-        print(f"sspql fleet: {error}", file=sys.stderr)
-        return 1
-    except Interrupted as stop:
-        print(f"sspql fleet: {stop}; every node shut down; what finished is in "
-              f"{stop.summary}", file=sys.stderr)
-        return 128 + stop.signum
-    print(format_fleet(summary))
-    return 0
+    return finish("sspql fleet", lambda: run_fleet(config), format_fleet,
+                  "every node shut down; what finished is in")

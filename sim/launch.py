@@ -38,7 +38,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any, Literal, TypeVar
 
@@ -71,6 +71,7 @@ from sim.base_node import SimBaseResult
 from sim.world import SCENARIOS
 
 R = TypeVar("R", bound=msgspec.Struct)
+S = TypeVar("S")
 
 POLL_S = 0.1
 """How often the launcher looks at its children and the episode records."""
@@ -377,6 +378,23 @@ class Interrupted(Exception):
         self.summary = summary
 
 
+def finish(prog: str, run: Callable[[], S], show: Callable[[S], str], stopped: str) -> int:
+    """The exit status of a launched run (``sspql sim``, ``sspql fleet``): 0 with ``show`` of
+    what ``run`` returned printed; 1 with the reason when a node failed or the state was
+    refused; ``128 + signal`` when a signal stopped it, saying ``stopped`` (how the nodes
+    ended) and where what finished is."""
+    try:
+        summary = run()
+    except (RunFailed, StateError) as error:
+        print(f"{prog}: {error}", file=sys.stderr)
+        return 1
+    except Interrupted as stop:
+        print(f"{prog}: {stop}; {stopped} {stop.summary}", file=sys.stderr)
+        return 128 + stop.signum
+    print(show(summary))
+    return 0
+
+
 def run_sim(config: SimRunConfig, *, shutdown: Shutdown | None = None) -> dict[str, Any]:
     """Run the two nodes in a new run folder of ``config.out`` until the controller has its
     episodes; returns the summary (with ``run_dir``), also written to ``RUN/summary.json``.
@@ -546,14 +564,5 @@ def main(argv: list[str]) -> int:
         writable_dir("--state-dir", config.state_dir)
     except ValueError as error:
         return refuse(parser.prog, error)
-    try:
-        summary = run_sim(config)
-    except (RunFailed, StateError) as error:
-        print(f"sspql sim: {error}", file=sys.stderr)
-        return 1
-    except Interrupted as stop:
-        print(f"sspql sim: {stop}; both nodes shut down; every finished episode is in "
-              f"{stop.summary}", file=sys.stderr)
-        return 128 + stop.signum
-    print(format_summary(summary))
-    return 0
+    return finish("sspql sim", lambda: run_sim(config), format_summary,
+                  "both nodes shut down; every finished episode is in")
