@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import msgspec
 
-from controller.config import ControllerConfig, Wiring
+from controller.config import ControllerConfig, LearnerConfig, StateConfig, Wiring
 from controller.durable import JournalError, StateError
-from controller.learners import LEARNED_SUBTASKS, LearnerConfig, StateConfig
+from controller.learners import LEARNED_SUBTASKS
 from controller.node import run_controller
 from controller.recorder import task_recording
 from controller.runlog import add_arguments as add_runlog_arguments

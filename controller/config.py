@@ -1,20 +1,70 @@
 """The controller's configuration: one type, the deployment file's ``[controller]`` table
-(:class:`ControllerConfig`), and the wiring the rest of a deployment gives it (:class:`Wiring`)."""
+(:class:`ControllerConfig`) with its learners (:class:`LearnerConfig`), and the wiring the
+rest of a deployment gives it (:class:`Wiring`) with where the learners are kept
+(:class:`StateConfig`).
+
+Every node reads the whole deployment file, so this module imports no learner's work (the
+learner registry only checks names and parameters; :mod:`controller.learners` builds and
+keeps them)."""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal, Union
 
 import msgspec
 
 from controller.fleet.config import FleetConfig
-from controller.learners import LearnerConfig, StateConfig
+from controller.learning import learner_config
+from controller.task.agents import task_params
 from controller.task.behaviour import TaskConfig
 from controller.task.config import TaskSections
 from controller.task.rules import PushConfig
 from interfaces.keys import Keys, check_name
 from interfaces.messages import BlobList, Message, Odometry, SimFrame, SimTruth, SonarScan
 from runtime.validation import check_positive
+
+LearnerParam = Union[bool, int, float, str, list[int]]  # noqa: UP007 - msgspec needs a union
+
+
+class LearnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One learner: its registry name in :func:`controller.learning.make_agent`, its seed and
+    the keyword parameters (``alpha``, ``gamma``, ``epsilon``, ``w_ssp``, ...) that override
+    the task's tuned ones (:func:`controller.task.task_params`, the same the paper bench
+    runs); the result is validated by the learner registry when the config is made."""
+
+    name: str = "sspql"
+    seed: int = 0
+    params: dict[str, LearnerParam] = {}
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"LearnerConfig.seed must be >= 0, got {self.seed}")
+        learner_config(self.name, **self.effective_params())  # ValueError naming a bad input
+
+    def effective_params(self) -> dict[str, Any]:
+        """The parameters this learner runs with: the task's, then :attr:`params`."""
+        return task_params(self.name, **self.params)
+
+
+class StateConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Where the learned state lives (one sub-directory per learned sub-task) and how often
+    it is snapshotted (every ``snapshot_every`` sub-task episodes; the ``keep_snapshots``
+    newest kept)."""
+
+    dir: str = "/var/lib/sspql"
+    snapshot_every: int = 10
+    keep_snapshots: int = 2
+
+    def __post_init__(self) -> None:
+        if not self.dir:
+            raise ValueError("StateConfig.dir must not be empty")
+        if self.snapshot_every < 1:
+            raise ValueError(f"StateConfig.snapshot_every must be >= 1, got {self.snapshot_every}")
+        if self.keep_snapshots < 2:
+            raise ValueError(
+                f"StateConfig.keep_snapshots must be >= 2 (a previous snapshot to fall back "
+                f"on), got {self.keep_snapshots}"
+            )
 
 
 class ControllerConfig(TaskSections, frozen=True, forbid_unknown_fields=True):

@@ -2,8 +2,8 @@
 
 :func:`open_learners` gives the controller node both learners for one run:
 
-- in memory (no :class:`StateConfig`): fresh learners, gone when the process ends;
-- durable (a :class:`StateConfig`): one :class:`~controller.durable.DurableLearner` per
+- in memory (no :class:`~controller.config.StateConfig`): fresh learners, gone when the process ends;
+- durable (a :class:`~controller.config.StateConfig`): one :class:`~controller.durable.DurableLearner` per
   sub-task in ``<state.dir>/<subtask>``, restored (snapshot + journal replay) on open and
   snapshotted on a clean close, plus the whole-task episode counter in
   ``<state.dir>/controller.json``, so a restarted controller numbers its episodes on from
@@ -21,66 +21,16 @@ import json
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Union
 
-import msgspec
-
+from controller.config import ControllerConfig, LearnerConfig, StateConfig
 from controller.durable import AgentSpec, DirectoryLock, DurableLearner, StateError
-from controller.learning import learner_config
 from controller.learning.state import write_atomic
-from controller.task.agents import LEARNED_SUBTASKS, LearnedSubtask, agent_spec, task_params
+from controller.task.agents import LEARNED_SUBTASKS, LearnedSubtask, agent_spec
 from controller.task.behaviour import Agent
 from controller.task.discretiser import Discretiser
 
-if TYPE_CHECKING:  # controller.config imports this module's configuration structs
-    from controller.config import ControllerConfig
-
 COUNTER_NAME = "controller.json"
 """The episode counter's file name inside the state directory."""
-
-LearnerParam = Union[bool, int, float, str, list[int]]  # noqa: UP007 - msgspec needs a union
-
-
-class LearnerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """One learner: its registry name in :func:`controller.learning.make_agent`, its seed and
-    the keyword parameters (``alpha``, ``gamma``, ``epsilon``, ``w_ssp``, ...) that override
-    the task's tuned ones (:func:`controller.task.task_params`, the same the paper bench
-    runs); the result is validated by the learner registry when the config is made."""
-
-    name: str = "sspql"
-    seed: int = 0
-    params: dict[str, LearnerParam] = {}
-
-    def __post_init__(self) -> None:
-        if self.seed < 0:
-            raise ValueError(f"LearnerConfig.seed must be >= 0, got {self.seed}")
-        learner_config(self.name, **self.effective_params())  # ValueError naming a bad input
-
-    def effective_params(self) -> dict[str, Any]:
-        """The parameters this learner runs with: the task's, then :attr:`params`."""
-        return task_params(self.name, **self.params)
-
-
-class StateConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Where the learned state lives (one sub-directory per learned sub-task) and how often
-    it is snapshotted (every ``snapshot_every`` sub-task episodes; the ``keep_snapshots``
-    newest kept)."""
-
-    dir: str = "/var/lib/sspql"
-    snapshot_every: int = 10
-    keep_snapshots: int = 2
-
-    def __post_init__(self) -> None:
-        if not self.dir:
-            raise ValueError("StateConfig.dir must not be empty")
-        if self.snapshot_every < 1:
-            raise ValueError(f"StateConfig.snapshot_every must be >= 1, got {self.snapshot_every}")
-        if self.keep_snapshots < 2:
-            raise ValueError(
-                f"StateConfig.keep_snapshots must be >= 2 (a previous snapshot to fall back "
-                f"on), got {self.keep_snapshots}"
-            )
-
 
 def agent_specs(config: ControllerConfig) -> dict[LearnedSubtask, AgentSpec]:
     """The learner of each learned sub-task of ``config`` (:func:`controller.task.agents.

@@ -46,8 +46,8 @@ import msgspec
 import numpy as np
 
 from controller import outcomes
+from controller.config import LearnerConfig
 from controller.durable import DirectoryLock, StateError
-from controller.learners import LearnerConfig
 from controller.results import SUBTASKS, ControllerResult, EpisodeRecord
 from controller.ros2.export import MCAP_FILE
 from controller.runlog import RUNLOG_FILE

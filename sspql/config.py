@@ -37,9 +37,8 @@ from typing import Literal
 
 import msgspec
 
-from controller.config import ControllerConfig, Wiring
+from controller.config import ControllerConfig, StateConfig, Wiring
 from controller.fleet.config import FleetConfig
-from controller.learners import StateConfig
 from drivers.camera_config import CameraDriverConfig
 from drivers.can_base import CanBaseConfig
 from drivers.runner import Device, resolve_path

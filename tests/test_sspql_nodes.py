@@ -14,15 +14,9 @@ import pytest
 from support.processes import ROOT
 
 from controller.cli import ControllerSetup, parse_args
-from controller.config import ControllerConfig
+from controller.config import ControllerConfig, LearnerConfig, StateConfig
 from controller.durable import StateError
-from controller.learners import (
-    COUNTER_NAME,
-    LearnerConfig,
-    StateConfig,
-    agent_specs,
-    open_learners,
-)
+from controller.learners import COUNTER_NAME, agent_specs, open_learners
 from drivers.runner import DriverSetup, parse_driver_args
 from drivers.sonar_config import SonarDriverConfig
 from interfaces.session import ZenohConfig, add_zenoh_arguments, loopback, zenoh_from_args

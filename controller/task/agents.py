@@ -5,12 +5,14 @@ learners, made one way for every runner (in-process, the controller node, the be
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from controller.durable import AgentSpec
 from controller.learning import Agent
 from controller.task.discretiser import N_TURN_STATES, Discretiser
 from controller.task.primitives import Primitive
+
+if TYPE_CHECKING:  # imported where built: reading a configuration (task_params) needs no store
+    from controller.durable import AgentSpec
 
 LearnedSubtask = Literal["approach", "turn"]
 
@@ -52,6 +54,8 @@ def agent_spec(
     them, :func:`task_params`) over the sub-task's states and goals: approach, every state of
     ``discretiser`` (default: the robot's), goals region "A"; turn, the 24 states of "A",
     goals facing the goal."""
+    from controller.durable import AgentSpec  # where used (see the imports above)
+
     if subtask == "approach":
         states = discretiser or Discretiser()
         n_states, goals = states.n_states, states.approach_goal_states()

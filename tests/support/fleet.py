@@ -12,10 +12,10 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from controller.config import ControllerConfig
+from controller.config import ControllerConfig, StateConfig
 from controller.fleet.config import FleetConfig
 from controller.fleet.member import FleetMember, join_fleet
-from controller.learners import StateConfig, agent_specs, open_learners
+from controller.learners import agent_specs, open_learners
 from interfaces.session import ZenohConfig, loopback, open_session
 
 DEADLINE_S = 10.0
