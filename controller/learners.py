@@ -1,9 +1,11 @@
-"""The task's two learners (``approach``, ``turn``): how they are configured, built and kept.
+"""The task's two learners (``approach``, ``turn``): how they are built and kept (their
+configuration, :class:`~controller.config.LearnerConfig` and
+:class:`~controller.config.StateConfig`, is part of the controller's).
 
 :func:`open_learners` gives the controller node both learners for one run:
 
-- in memory (no :class:`~controller.config.StateConfig`): fresh learners, gone when the process ends;
-- durable (a :class:`~controller.config.StateConfig`): one :class:`~controller.durable.DurableLearner` per
+- in memory (no ``StateConfig``): fresh learners, gone when the process ends;
+- durable (a ``StateConfig``): one :class:`~controller.durable.DurableLearner` per
   sub-task in ``<state.dir>/<subtask>``, restored (snapshot + journal replay) on open and
   snapshotted on a clean close, plus the whole-task episode counter in
   ``<state.dir>/controller.json``, so a restarted controller numbers its episodes on from

@@ -145,10 +145,6 @@ class CanBusConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             ) from error
 
 
-SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
-"""python-can interfaces whose channel is a serial device path."""
-
-
 def _serial_channel(channel: str) -> str:
     """A serial channel with its device path followed to today's node (python-can's
     ``PATH@BAUD`` form keeps its baud rate)."""

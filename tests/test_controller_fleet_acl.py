@@ -6,12 +6,12 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 import zenoh
 from support.fleet import FLEET, client, learn, member, pump_until, router, steps
+from support.waiting import wait_for
 
 from controller.fleet import keys
 from controller.fleet.acl import ROUTER_ACL, access_control, fleet_router_config, write_credentials
@@ -24,13 +24,6 @@ from runtime.processes import free_port
 DEADLINE_S = 10.0
 FAKE = TransitionBatch(VERSION, FLEET.name, "ra", 1, [SharedStep(0, 5, 1, 9.0, 6, True)] * 8)
 """A sound batch claiming to be ra's first: only the ACL can tell it is not."""
-
-
-def _wait(condition: Callable[[], bool], what: str) -> None:
-    deadline = time.monotonic() + DEADLINE_S
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.005)
 
 
 class Markers:
@@ -53,11 +46,12 @@ def _intrude(port: int, credentials: Path, marker_key: str, victim: FleetMember,
     before = markers.count
     with client(port, str(credentials)) as intruder:
         publisher = intruder.declare_publisher(marker_key)
-        _wait(lambda: bool(getattr(publisher.matching_status, "matching", False)),
-              "the marker's route")
+        wait_for(lambda: bool(getattr(publisher.matching_status, "matching", False)),
+                 DEADLINE_S, "the marker's route", interval=0.005)
         intruder.put(keys.transitions("ra"), encode(FAKE))
         publisher.put(b"marker")
-        _wait(lambda: markers.count > before, "the intruder's marker")
+        wait_for(lambda: markers.count > before, DEADLINE_S, "the intruder's marker",
+                 interval=0.005)
     victim.pump(time.monotonic())
 
 
