@@ -30,8 +30,9 @@ from controller.learning.model import FloatArray, IntArray, TransitionModel, Tra
 from controller.learning.planner import Plan
 from controller.learning.sspql import Planner, SSPAgent, SSPConfig
 
-# scipy is imported where it is used: a process that only reads the configuration (a driver
-# checking the learners' names and parameters through the registry) does not load it (~0.3 s)
+# scipy is imported where it is used (and when a planner is made, so that the first plan,
+# maybe inside a control tick, does not wait for it): a process that only reads the
+# configuration (a driver checking the learners' names and parameters) does not load it
 
 TOLERANCE = 1e-10
 """Convergence threshold of both value iterations, relative to the largest value (>= 1)."""
@@ -45,6 +46,8 @@ class ExactSSPPlanner:
     """Plans by value iteration on the learned model's proper part (see the module doc)."""
 
     def __init__(self, n_states: int, n_actions: int, *, action_costs: npt.ArrayLike) -> None:
+        import scipy.sparse.csgraph  # noqa: F401 - loaded with the planner, not at its first plan
+
         self.n_states = n_states
         self.n_actions = n_actions
         self.action_costs = np.asarray(action_costs, dtype=np.float64)

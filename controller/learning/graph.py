@@ -22,8 +22,9 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-# scipy is imported where it is used: a process that only reads the configuration (a driver
-# checking the learners' names and parameters through the registry) does not load it (~0.3 s)
+# scipy is imported where it is used (and when a planner is made, so that the first plan,
+# maybe inside a control tick, does not wait for it): a process that only reads the
+# configuration (a driver checking the learners' names and parameters) does not load it
 if TYPE_CHECKING:
     import scipy.sparse as sp
 

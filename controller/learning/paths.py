@@ -34,8 +34,9 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-# scipy is imported where it is used: a process that only reads the configuration (a driver
-# checking the learners' names and parameters through the registry) does not load it (~0.3 s)
+# scipy is imported where it is used (and when a planner is made, so that the first plan,
+# maybe inside a control tick, does not wait for it): a process that only reads the
+# configuration (a driver checking the learners' names and parameters) does not load it
 if TYPE_CHECKING:
     import scipy.sparse as sp
 
@@ -82,6 +83,8 @@ class GoalPaths:
     """
 
     def __init__(self, n_states: int) -> None:
+        import scipy.sparse.csgraph  # noqa: F401 - loaded with the planner, not at its first plan
+
         self.distance: FloatArray = np.full(n_states, np.inf)
         self.successor: IntArray = np.full(n_states, -1, dtype=np.int64)
         self.incremental = False
