@@ -25,12 +25,14 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order
 
 from controller.learning.model import FloatArray, IntArray, TransitionModel, Transitions
 from controller.learning.planner import Plan
 from controller.learning.sspql import Planner, SSPAgent, SSPConfig
+
+# scipy is imported where it is used (and when a planner is made, so that the first plan,
+# maybe inside a control tick, does not wait for it): a process that only reads the
+# configuration (a driver checking the learners' names and parameters) does not load it
 
 TOLERANCE = 1e-10
 """Convergence threshold of both value iterations, relative to the largest value (>= 1)."""
@@ -44,6 +46,8 @@ class ExactSSPPlanner:
     """Plans by value iteration on the learned model's proper part (see the module doc)."""
 
     def __init__(self, n_states: int, n_actions: int, *, action_costs: npt.ArrayLike) -> None:
+        import scipy.sparse.csgraph  # noqa: F401 - loaded with the planner, not at its first plan
+
         self.n_states = n_states
         self.n_actions = n_actions
         self.action_costs = np.asarray(action_costs, dtype=np.float64)
@@ -102,6 +106,9 @@ def _proper_actions(rows: Transitions, pair: IntArray, tried: npt.NDArray[np.boo
 
 def _reaches(n: int, sources: IntArray, targets: IntArray, roots: IntArray) -> np.ndarray:
     """States reachable from ``roots`` over edges ``sources -> targets`` (one BFS)."""
+    import scipy.sparse as sp  # where used (see the imports above)
+    from scipy.sparse.csgraph import breadth_first_order
+
     virtual = n  # a virtual root joined to every root makes it one single-source BFS
     graph = sp.csr_array((np.ones(sources.size + roots.size),
                           (np.r_[sources, np.full(roots.size, virtual)], np.r_[targets, roots])),

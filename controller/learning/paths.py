@@ -30,11 +30,15 @@ per edge for scipy, so it gives up and plans cold when it would scan more than
 from __future__ import annotations
 
 import heapq
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
+
+# scipy is imported where it is used (and when a planner is made, so that the first plan,
+# maybe inside a control tick, does not wait for it): a process that only reads the
+# configuration (a driver checking the learners' names and parameters) does not load it
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 from controller.learning.graph import EdgeChanges
 from controller.learning.model import (
@@ -79,6 +83,8 @@ class GoalPaths:
     """
 
     def __init__(self, n_states: int) -> None:
+        import scipy.sparse.csgraph  # noqa: F401 - loaded with the planner, not at its first plan
+
         self.distance: FloatArray = np.full(n_states, np.inf)
         self.successor: IntArray = np.full(n_states, -1, dtype=np.int64)
         self.incremental = False
@@ -106,6 +112,8 @@ class GoalPaths:
 
     def _cold(self, matrix: sp.csr_array, graph: PathGraph, model: TransitionModel,
               goals: IntArray) -> None:
+        from scipy.sparse.csgraph import dijkstra  # where used (see the imports above)
+
         distance, predecessor, _ = dijkstra(matrix, directed=True, indices=goals,
                                             min_only=True, return_predecessors=True)
         self.distance = distance
