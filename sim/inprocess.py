@@ -33,7 +33,7 @@ from controller.task.presets import TASKS, without
 from interfaces.messages import CmdVel, Odometry
 from runtime.options import check_at_least, refuse, writable_dir
 from runtime.runs import append_record, new_run, write_atomically
-from sim.envs import TaskSimConfig
+from sim.base_node import SimBaseConfig
 from sim.launch import scenario_names
 from sim.progress import ProgressBar
 from sim.scene import RunClock, reset_world, scene
@@ -101,7 +101,7 @@ def run(
     undone: tuple[str, ...] = (),
     scenarios: tuple[str, ...] = ("a", "b"),
     max_ticks: int = 30_000,
-    config: TaskSimConfig | None = None,
+    base: SimBaseConfig | None = None,
     progress: bool = True,
     on_report: Callable[[EpisodeReport], None] | None = None,
     on_tick: Callable[[Odometry, CmdVel], None] | None = None,
@@ -112,8 +112,11 @@ def run(
     the last bit of every command). An episode ends when the box is in the goal (the truth:
     ``success``), when the task believes it is (its estimates may be wrong) or after
     ``max_ticks`` control ticks. ``on_report`` gets each finished episode; ``on_tick`` each
-    tick's odometry and the command the task answered it with (to debug a run tick by tick)."""
-    sim = config or TaskSimConfig()
+    tick's odometry and the command the task answered it with (to debug a run tick by tick).
+    ``base``: the world, sensors and scene, as the simulated base node takes them (its
+    ``seed`` and ``scene.scenarios`` are this run's ``seed`` and ``scenarios``); the task is
+    the controller's configuration (:func:`task_setup`), as ``sspql sim`` runs it."""
+    sim = base or SimBaseConfig()
     scene_config = msgspec.structs.replace(sim.scene, scenarios=scenarios)
     setup = task_setup(learner, seed, undone)
     world = World(sim.world)
