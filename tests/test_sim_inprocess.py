@@ -12,7 +12,7 @@ from support.processes import ProcessGroup
 from support.waiting import wait_for
 
 from controller import outcomes
-from sim.inprocess import main, run
+from sim.inprocess import PUSH_OUTCOMES, main, push_summary, run
 
 
 def test_reports_each_episode() -> None:
@@ -24,6 +24,18 @@ def test_reports_each_episode() -> None:
         assert report.search_ticks > 0  # every episode starts by locating box and goal
         assert report.ended in (outcomes.GOAL, outcomes.BELIEVED, outcomes.LIMIT)
         assert report.success == (report.ended == outcomes.GOAL)
+
+
+def test_each_push_is_counted_by_its_outcome() -> None:
+    reports = run(2, seed=0, max_ticks=5000, progress=False)
+    for report in reports:
+        assert len(report.push_outcomes) == len(report.pushes)
+        assert set(report.push_outcomes) <= set(PUSH_OUTCOMES)
+    second = reports[1]  # the box starts 2 m from the goal: the first push is staged
+    assert second.success and second.push_outcomes[0] == "staged"
+    assert second.push_outcomes[-1] == "in goal"  # the push that got it in ended the episode
+    attempts = [o for o in second.push_outcomes if o in ("in goal", "believed", "failed")]
+    assert push_summary(reports).startswith(f"pushes: 1 of {len(attempts)} attempts")
 
 
 def test_main_prints_a_table_and_keeps_each_run(

@@ -281,6 +281,8 @@ class PushRule:
         """Why the push ended (for logs and the controller's state)."""
         self.stopped = ""
         """Why the push stopped driving and checked ("" while driving or never checked)."""
+        self.refused = False
+        """Whether the push failed without driving into the box (a goal estimate too stale)."""
         self._t0: float | None = None
         self._deadline = math.inf
         self._closest = math.inf
@@ -302,6 +304,7 @@ class PushRule:
         self.outcome = PushOutcome.RUNNING
         self.reason = ""
         self.stopped = ""
+        self.refused = False
         self._t0 = None
         self._deadline = math.inf
         self._closest = math.inf
@@ -388,6 +391,7 @@ class PushRule:
         if self._t0 is None:
             refused = self._begin(odom, box, goal)
             if refused:
+                self.refused = True
                 return self._end(PushOutcome.FAILED, refused, odom)
         elif odom.stamp - self._t0 >= cfg.time_limit:
             return self._end(PushOutcome.FAILED, "time limit", odom)
@@ -403,6 +407,7 @@ class PushRule:
             self._sighting_since, self._moves = None, []
             refused = self._plan(odom, box, goal)
             if refused:
+                self.refused = True
                 return self._end(PushOutcome.FAILED, refused, odom)
         if self._lining_up:
             moving = self._next_move(odom, box, goal, sonar)
