@@ -296,6 +296,7 @@ class PushRule:
         """Set-piece moves still to run: the sighting and line-up before the push, or the
         check's step aside once backing away has not shown the goal."""
         self._lining_up = False
+        """Whether the line-up's moves run before the drive."""
         self._sighting_since: float | None = None
         """When the sighting before the push began (s; None: not sighting)."""
 
@@ -317,9 +318,9 @@ class PushRule:
 
     def _end(self, outcome: PushOutcome, reason: str, odom: Odometry) -> CmdVel:
         self.outcome, self.reason = outcome, reason
-        if self._checking_since is not None:
-            self.executor.stop()  # the check's drive, if it still runs
-            self._checking_since = None
+        self.executor.stop()  # a check's, sighting's or line-up's move, if one still runs
+        self._checking_since = self._sighting_since = None
+        self._lining_up, self._moves = False, []
         return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
 
     def _begin(self, odom: Odometry, box: Estimate, goal: Estimate) -> str:
