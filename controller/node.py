@@ -7,7 +7,12 @@ and its :class:`~interfaces.messages.ControllerState`.
 - **lockstep**: a tick is computed when the simulator's :class:`~interfaces.messages.SimFrame`
   of that tick arrives (its odometry, sonar, blobs and truth in one sample); a tick the base
   publishes again (it resends while waiting) gets the same answer again, never a second task
-  tick, so a run is a function of its seeds.
+  tick, so a run is a function of its seeds. Each command tells the simulator whether the
+  next tick's frame needs a sonar scan (:attr:`~interfaces.messages.CmdVel.scan_next`: what
+  :attr:`~controller.task.BoxPushTask.needs_sonar` says once the tick is done, as the
+  in-process runner asks it before the next), so the simulator ray-casts only the scans the
+  task reads. (A sonar geometry that arrives in the middle of an episode may make the task
+  want a scan at a tick the simulator was told to skip: that tick's guard then sees none.)
 - **realtime**: every odometry sample is a tick, with the latest sonar and any new blobs.
 
 Safety: the controller pauses (zero velocity, no learning) while odometry or sonar is older
@@ -220,15 +225,19 @@ class Controller:
             return
         for key, sample in self._samples(event.key, message):
             self.freshness.seen(key, now)
-            self.latest[key] = sample
+            if sample is None:  # a frame scanned only on demand: no scan this tick
+                self.latest.pop(key, None)
+            else:
+                self.latest[key] = sample
         if self.paused:
             self.check(now, force=True)  # fresh data may lift the pause before this tick
         odom = self.latest.get(self.keys.odom)
         if isinstance(odom, Odometry) and event.key == self.trigger:
             self._on_tick(odom, now)
 
-    def _samples(self, key: str, message: Message) -> tuple[tuple[str, Message], ...]:
-        """The sensor samples ``message`` on ``key`` holds, each with its interface's key."""
+    def _samples(self, key: str, message: Message) -> tuple[tuple[str, Message | None], ...]:
+        """The sensor samples ``message`` on ``key`` holds, each with its interface's key (a
+        frame's sonar None: the simulator, alive, skipped a scan nobody asked for)."""
         if not isinstance(message, SimFrame):
             return ((key, message),)
         return (
@@ -419,6 +428,8 @@ class Controller:
         answer = None
         if not done:  # answer first: the observer (recording) then overlaps the base's step
             answer = msgspec.structs.replace(command, tick=odom.tick, stamp=odom.stamp)
+            if self.lockstep:  # the task knows now whether it reads the next tick's sonars
+                answer = msgspec.structs.replace(answer, scan_next=self.task.needs_sonar)
             first = self.answered_tick != odom.tick  # not answered ahead of a learning step
             self._command(answer)
             if first:

@@ -24,13 +24,24 @@ class Message(msgspec.Struct, frozen=True, tag=True, forbid_unknown_fields=True)
     """Base of every message; ``tag=True`` writes the class name into the encoding."""
 
 
-class CmdVel(Message, frozen=True):
-    """Velocity command to the base: forward speed (m/s) and yaw rate (rad/s)."""
+class CmdVel(Message, frozen=True, omit_defaults=True):
+    """Velocity command to the base: forward speed (m/s) and yaw rate (rad/s).
+
+    ``scan_next`` (lockstep only): whether the simulator's sample of the next tick must hold a
+    sonar scan. A lockstep controller knows after answering a tick whether the task reads the
+    sonars at the next one (``BoxPushTask.needs_sonar``); False lets the simulator skip that
+    tick's ray casting (most of its work per tick). Real-time bases and drivers ignore it:
+    real sonars publish at their own rate and the controller uses what it needs. The default,
+    True, is what every command meant before the field existed (a scan every tick), and
+    fields at their default are left off the wire (``omit_defaults``), so a command that
+    does not ask to skip a scan encodes as before and older nodes read it.
+    """
 
     linear: float
     angular: float
     tick: int = 0
     stamp: float = 0.0
+    scan_next: bool = True
 
 
 class Odometry(Message, frozen=True):
@@ -158,11 +169,16 @@ class SimFrame(Message, frozen=True):
     critical path of every tick (as simulators with a lockstep mode do, e.g. PX4's SITL with
     one sensor message per step). Its parts are exactly the samples the base also publishes
     on their own keys (odometry, sonar, blobs, truth).
+
+    ``sonar`` is None when the command that stepped to this tick said the controller will not
+    read it (:attr:`CmdVel.scan_next` False): the simulator scans on demand. A frame from a
+    base that predates the field always holds a scan, and a base sends None only to a
+    controller that asked for it, so both old and new nodes read what they receive.
     """
 
     tick: int
     odom: Odometry
-    sonar: SonarScan
+    sonar: SonarScan | None
     blobs: BlobList
     truth: SimTruth
 

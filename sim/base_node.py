@@ -9,7 +9,11 @@ any order), and the simulated clock, and it takes ``cmd_vel``. Two time modes:
   so a run is a function of its seed, as fast as both processes allow. The tick's samples go
   out first together as one :class:`~interfaces.messages.SimFrame`, what a lockstep
   controller answers (one sample, one hand-over on the critical path), then on their own
-  keys. While it waits, the tick is re-published every ``resend_s`` (a late controller, or a
+  keys. The sonar ring is scanned on demand: only when the command that stepped to the tick
+  asked for it (:attr:`~interfaces.messages.CmdVel.scan_next`, what the task will read), and
+  at every episode's first tick; a frame without a scan carries ``sonar=None`` (the scan is
+  most of the base's work per tick, and its noise depends only on the seed and the tick, so
+  skipping one changes no other reading). While it waits, the tick is re-published every ``resend_s`` (a late controller, or a
   sample lost before the route existed, is caught up this way). Time is frozen meanwhile:
   nothing moves.
 - **realtime**: the world steps every ``dt`` of wall time with the latest command.
@@ -36,7 +40,6 @@ import msgspec
 from drivers.safety import Deadman
 from interfaces.keys import Keys
 from interfaces.messages import (
-    BlobList,
     CmdVel,
     EpisodeRequest,
     EpisodeStart,
@@ -44,7 +47,6 @@ from interfaces.messages import (
     Odometry,
     SimClock,
     SimFrame,
-    SonarScan,
 )
 from interfaces.session import ZenohConfig
 from runtime.node import (
@@ -103,7 +105,7 @@ class SimBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 class SimBaseRecorder(Protocol):
     """What the base reports to an optional recorder (e.g. Rerun), after each tick's step."""
 
-    def on_tick(self, world: World, sonar: SonarScan, blobs: BlobList) -> None: ...
+    def on_tick(self, t: float, world: World) -> None: ...
 
     def on_episode(self, start: EpisodeStart) -> None: ...
 
@@ -154,6 +156,8 @@ class SimBase:
         self._frame: SimFrame
         self._published_at = 0.0
         self._resent = False
+        self._scan_next = True
+        """Lockstep: whether the next tick's sample gets a sonar scan (its command said so)."""
         self._answered = -1
         """The latest tick a command arrived for (real time: a tick's first one is timed)."""
         self._sent_at: dict[int, float] = {}
@@ -182,6 +186,7 @@ class SimBase:
         start = scene(self.config.scene, self.config.seed, episode)
         name = start.scenario
         reset_world(self.world, start)
+        self._scan_next = True  # the new episode's first tick: what the task reads is unknown
         self.sonar = SonarRing(self.geometry, config=self.config.sonar, seed=start.sonar_seed)
         self.camera = Camera(self.config.camera, seed=start.camera_seed)
         self.episode = episode
@@ -199,9 +204,11 @@ class SimBase:
 
     # -- one tick --
     def sense(self, now: float) -> None:
-        """Read every sensor of the current tick and publish it."""
+        """Read the sensors of the current tick (in lockstep the sonars only when asked for)
+        and publish them."""
         clock = self.clock
-        sonar = clock.stamp(self.sonar.scan(self.world))
+        scan = self._scan_next or not self.lockstep
+        sonar = clock.stamp(self.sonar.scan(self.world)) if scan else None
         blobs = clock.stamp(self.camera.observe(self.world))
         truth = clock.stamp(self.world.truth(self.episode, self.time))
         self._frame = SimFrame(
@@ -210,7 +217,7 @@ class SimBase:
         self._publish(now)
         self._resent = False
         if self.recorder is not None:  # after publishing: overlaps the controller's tick
-            self.recorder.on_tick(self.world, sonar, blobs)
+            self.recorder.on_tick(truth.stamp, self.world)
 
     def odometry(self, now: float) -> Odometry:
         """The world's odometry at this tick; at rest while the base is halted."""
@@ -231,9 +238,10 @@ class SimBase:
                 del self._sent_at[next(iter(self._sent_at))]  # the oldest
         if self.lockstep:
             self.node.publish(self.keys.sim_frame, frame)
+        sonar = () if frame.sonar is None else ((self.keys.sonar_ranges, frame.sonar),)
         self.node.publish_together(
             [
-                (self.keys.sonar_ranges, frame.sonar),
+                *sonar,
                 (self.keys.camera_blobs, frame.blobs),
                 (self.keys.sim_truth, frame.truth),
                 (self.keys.sim_clock, SimClock(tick=frame.tick, t=self.time)),
@@ -285,6 +293,7 @@ class SimBase:
         if not self._resent:
             self.latencies.add(now - self._published_at)
         self.deadman.accept(command, now)
+        self._scan_next = command.scan_next
         self.step(now)
 
     @property

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from interfaces.messages import BlobList, EpisodeStart, SonarScan
+from interfaces.messages import EpisodeStart
 from runtime.recording.draw import circle, planar, yaw_quaternions
 from runtime.recording.stream import Recording, Stamp
 from sim.world import Pose, World, WorldConfig
@@ -97,12 +97,12 @@ class SimRecorder:
         """A new episode (the world was just reset): its goal is logged with the next tick."""
         self._goal_due = True
 
-    def on_tick(self, world: World, sonar: SonarScan, blobs: BlobList) -> None:
-        """After a tick: the true poses at the tick's stamp (the base's run-wide time)."""
+    def on_tick(self, t: float, world: World) -> None:
+        """After a tick: the true poses at its stamp ``t`` (s, the base's run-wide time)."""
         if self._goal_due:
             self._goal_due = False
-            self.goal(sonar.stamp, world.goal)
-        self.poses(sonar.stamp, world.robot, world.box)
+            self.goal(t, world.goal)
+        self.poses(t, world.robot, world.box)
 
     def poses(self, t: float, robot: Pose, box: Pose) -> None:
         """The true robot and box poses after the tick ending at simulated time ``t`` (s)."""
