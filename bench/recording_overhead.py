@@ -110,7 +110,7 @@ def lockstep_run(
             odom = msgspec.structs.replace(world.odometry(), **stamp)
             scan = msgspec.structs.replace(sonar.scan(world), **stamp)
             blobs = msgspec.structs.replace(camera.observe(world), **stamp)
-            sim.on_tick(world, scan, blobs)
+            sim.on_tick(tick * dt, world.robot, world.box, world.goal)
             command = task.tick(odom, blobs, scan)
             hooks.tick(odom, blobs, scan, msgspec.structs.replace(command, **stamp))
             world.step(command.linear, command.angular)

@@ -46,6 +46,7 @@ tables, which grow with what was learned, are logged only at episode ends.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any, Protocol
@@ -56,13 +57,20 @@ import numpy.typing as npt
 from controller.answer_first import unwrap
 from controller.durable import DurableLearner
 from controller.results import EpisodeRecord
-from controller.runlog import RunLogWriter, RunRecorder, moments
+from controller.runlog import Moments, RunLogWriter, RunRecorder, moments
 from controller.task.agents import LEARNED_SUBTASKS
 from controller.task.behaviour import BoxPushTask, EpisodeEnd, Subtask, Transition
-from controller.task.discretiser import N_HEADINGS, N_SECTORS, REGION_A_SECTORS, Discretiser
+from controller.task.discretiser import (
+    N_HEADINGS,
+    N_SECTORS,
+    REGION_A_SECTORS,
+    Discretiser,
+    DiscretiserConfig,
+)
 from controller.task.primitives import Primitive
 from interfaces.messages import N_SONARS, BlobList, CmdVel, Odometry, SonarGeometry, SonarScan
 from runtime.recording.draw import planar, yaw_quaternions
+from runtime.recording.process import RecorderProcess, RemoteRecording
 from runtime.recording.stream import Recording, Stamp
 
 ACTION_NAMES = [primitive.name.lower() for primitive in Primitive]
@@ -261,7 +269,12 @@ class ControllerRecorder:
         """The filtered box and goal positions with their covariances (None: not seen yet,
         nothing drawn). Shown until the next call: callers may sample it less than every tick."""
         if self._rec.enabled:
-            self._estimates.append(at, (moments(box), moments(goal)))
+            self.estimate_moments(at, moments(box), moments(goal))
+
+    def estimate_moments(self, at: Stamp, box: Moments | None, goal: Moments | None) -> None:
+        """:meth:`estimates` as :func:`controller.runlog.moments` gives them (what a
+        :class:`ControllerRecorderClient` sends, read when the call was made)."""
+        self._estimates.append(at, (box, goal))
 
     # -- every learning step -----------------------------------------------------------------
 
@@ -881,28 +894,101 @@ class Recorders:
             r.result(at, record)
 
 
+class ControllerRecorderClient:
+    """A :class:`ControllerRecorder` in a recorder process (:mod:`runtime.recording.process`),
+    as :class:`TaskRecording` calls it: each call is queued with arguments that no longer
+    change (the estimates read into their moments, the model copied), and replayed there."""
+
+    enabled = True
+
+    def __init__(self, process: RecorderProcess) -> None:
+        self._call = process.call
+        self._subtask = ""
+
+    def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None,
+             command: CmdVel | None = None) -> None:
+        self._call("tick", at, odom, scan, blobs, command)
+
+    def estimates(self, at: Stamp, box: Any, goal: Any) -> None:
+        self._call("estimate_moments", at, moments(box), moments(goal))
+
+    def subtask(self, at: Stamp, subtask: str) -> None:
+        if subtask != self._subtask:  # called every tick, drawn when it changes
+            self._subtask = subtask
+            self._call("subtask", at, str(subtask))
+
+    def transition(self, at: Stamp, subtask: str, s: int, a: int, r: float, s_next: int,
+                   terminated: bool) -> None:
+        self._call("transition", at, subtask, s, a, r, s_next, terminated)
+
+    def episode_steps(self, at: Stamp, approach: int, turn: int) -> None:
+        self._call("episode_steps", at, approach, turn)
+
+    def task_state(self, at: Stamp, state: int, pose: tuple[float, float, float]) -> None:
+        self._call("task_state", at, state, tuple(pose))
+
+    def task_frame(self, at: Stamp, box: tuple[float, float], goal: tuple[float, float]
+                   ) -> None:
+        self._call("task_frame", at, tuple(box), tuple(goal))
+
+    def values(self, at: Stamp, q: Sequence[float], vssp: Sequence[float]) -> None:
+        self._call("values", at, tuple(q), tuple(vssp))
+
+    def plan(self, at: Stamp, path: Sequence[int], value: float, cost: float) -> None:
+        self._call("plan", at, tuple(path), value, cost)
+
+    def episode_end(self, at: Stamp, subtask: str, steps: int, ticks: int, outcome: str, *,
+                    learned: bool) -> None:
+        self._call("episode_end", at, subtask, steps, ticks, outcome, learned=learned)
+
+    def model(self, at: Stamp, subtask: str, state: npt.ArrayLike, next_state: npt.ArrayLike,
+              q_table: npt.ArrayLike) -> None:
+        self._call("model", at, subtask, np.array(state), np.array(next_state),
+                   np.array(q_table))
+
+    def geometry(self, at: Stamp, geometry: SonarGeometry) -> None:
+        self._call("geometry", at, geometry)
+
+    def result(self, at: Stamp, record: EpisodeRecord) -> None:
+        self._call("result", at, record)
+
+
+def controller_recorder(recording: Recording, *, discretiser: DiscretiserConfig,
+                        **drawing: Any) -> ControllerRecorder:
+    """A :class:`ControllerRecorder` over ``recording`` with the cells of ``discretiser`` and
+    the ``drawing`` options of its constructor (picklable: a recorder process's factory)."""
+    return ControllerRecorder(recording, Discretiser(discretiser), **drawing)
+
+
 def task_recording(
-    recording: Recording,
+    recording: Recording | RemoteRecording,
     task: BoxPushTask,
     *,
     sonar_angles: Sequence[float] | None = None,
     runlog: RunLogWriter | None = None,
 ) -> TaskRecording:
-    """The recorder of a controller running ``task``, into the Rerun ``recording`` and the
-    ``runlog`` (when given): camera view, robot and box sizes from the task's perception
-    model, its discretiser's cells; the default sonar ring unless ``sonar_angles`` (rad, e.g.
-    the base's ``SonarGeometry.angles``) says otherwise, until ``on_geometry`` tells."""
+    """The recorder of a controller running ``task``, into the Rerun ``recording`` (in this
+    process, or a recorder process of a node's :class:`RemoteRecording`) and the ``runlog``
+    (when given): camera view, robot and box sizes from the task's perception model, its
+    discretiser's cells; the default sonar ring unless ``sonar_angles`` (rad, e.g. the base's
+    ``SonarGeometry.angles``) says otherwise, until ``on_geometry`` tells."""
     model = task.perception.config
     recorders: list[Recorder] = []
-    if recording.enabled or runlog is None:
-        recorders.append(ControllerRecorder(
-            recording,
-            task.discretiser,
-            sonar_angles=DEFAULT_SONAR_ANGLES if sonar_angles is None else sonar_angles,
-            camera_fov=model.fov,
-            robot_radius=model.robot_radius,
-            box_side=model.box_side,
-        ))
+    drawing: dict[str, Any] = {
+        "sonar_angles": tuple(DEFAULT_SONAR_ANGLES if sonar_angles is None else sonar_angles),
+        "camera_fov": model.fov,
+        "robot_radius": model.robot_radius,
+        "box_side": model.box_side,
+    }
+    if isinstance(recording, RemoteRecording):
+        if recording.enabled:
+            factory = functools.partial(controller_recorder,
+                                        discretiser=task.discretiser.config, **drawing)
+            recorders.append(ControllerRecorderClient(recording.start(factory)))
+    elif recording.enabled or runlog is None:
+        recorders.append(ControllerRecorder(recording, task.discretiser, **drawing))
+    if not recorders and runlog is None:  # nothing records: a disabled in-process recorder
+        recorders.append(ControllerRecorder(Recording(), task.discretiser, **drawing))
     if runlog is not None:
         recorders.append(RunRecorder(
             runlog, state_positions(task.discretiser), mount_radius=model.robot_radius,

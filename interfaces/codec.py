@@ -74,7 +74,10 @@ def _consistent(message: Message) -> None:
     the sonar scan of a :class:`~interfaces.messages.SimFrame`): the rules of
     :data:`_RULES`, applied where :func:`_ruled` found a ruled type."""
     for get, rule in _ruled(type(message)):
-        part = get(message)
+        try:
+            part = get(message)
+        except AttributeError:  # inside an optional message that is not there
+            continue
         if part is not None:
             rule(part)
 
@@ -93,8 +96,11 @@ _RULES: dict[type, Callable[[Any], None]] = {SonarScan: _sonar_rule, SonarGeomet
 """Consistency rules beyond finiteness, by message type."""
 
 
+_Ruled = tuple[tuple[Callable[[Message], Any], Callable[[Any], None]], ...]
+
+
 @functools.cache
-def _ruled(kind: type[Message]) -> tuple[tuple[Callable[[Message], Any], Callable[[Any], None]], ...]:
+def _ruled(kind: type[Message]) -> _Ruled:
     """Where in a ``kind`` message a ruled type sits (a getter of it, possibly None) and its
     rule: ``kind`` itself, and its message fields at any depth (optional ones included)."""
     found: list[tuple[Callable[[Message], Any], Callable[[Any], None]]] = []
@@ -117,13 +123,11 @@ def _same(message: Message) -> Message:
 
 def _message_type(declared: msgspec.inspect.Type) -> type[Message] | None:
     """The message type of a field declared as a message or an optional one, else None."""
-    if isinstance(declared, msgspec.inspect.StructType):
-        return declared.cls  # type: ignore[no-any-return]
     if isinstance(declared, msgspec.inspect.UnionType):
-        structs = [t for t in declared.types if isinstance(t, msgspec.inspect.StructType)]
         others = [t for t in declared.types if not isinstance(t, msgspec.inspect.NoneType)]
-        if len(structs) == 1 and len(others) == 1:
-            return structs[0].cls  # type: ignore[no-any-return]
+        declared = others[0] if len(others) == 1 else declared
+    if isinstance(declared, msgspec.inspect.StructType) and issubclass(declared.cls, Message):
+        return declared.cls
     return None
 
 
@@ -220,7 +224,7 @@ def _checker(kind: type[Message]) -> Callable[[Message], bool]:
     return plausible
 
 
-def _tuple_getter(names: tuple[str, ...]) -> Callable[[Message], tuple[float, ...]]:
+def _tuple_getter(names: tuple[str, ...]) -> Callable[[Message], tuple[Any, ...]]:
     """A C-level getter of ``names`` that always returns a tuple (``attrgetter`` of a single
     name returns the bare value)."""
     if len(names) > 1:
@@ -231,7 +235,7 @@ def _tuple_getter(names: tuple[str, ...]) -> Callable[[Message], tuple[float, ..
     return _none
 
 
-def _none(_message: Message) -> tuple[float, ...]:
+def _none(_message: Message) -> tuple[Any, ...]:
     """The getter of no field."""
     return ()
 

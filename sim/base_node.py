@@ -13,9 +13,9 @@ any order), and the simulated clock, and it takes ``cmd_vel``. Two time modes:
   asked for it (:attr:`~interfaces.messages.CmdVel.scan_next`, what the task will read), and
   at every episode's first tick; a frame without a scan carries ``sonar=None`` (the scan is
   most of the base's work per tick, and its noise depends only on the seed and the tick, so
-  skipping one changes no other reading). While it waits, the tick is re-published every ``resend_s`` (a late controller, or a
-  sample lost before the route existed, is caught up this way). Time is frozen meanwhile:
-  nothing moves.
+  skipping one changes no other reading). While it waits, the tick is re-published every
+  ``resend_s`` (a late controller, or a sample lost before the route existed, is caught up
+  this way). Time is frozen meanwhile: nothing moves.
 - **realtime**: the world steps every ``dt`` of wall time with the latest command.
 
 Safety holds in both (:class:`~drivers.safety.Deadman`): speeds are clamped; no command
@@ -66,10 +66,10 @@ from runtime.options import refuse, writable_parent
 from runtime.recording.flags import add_arguments as add_recording_arguments
 from runtime.recording.flags import from_arguments as open_recording
 from runtime.setup import NodeSetup, add_node_arguments, given, session_and_level
-from sim.recorder import SimRecorder
+from sim.recorder import sim_recorder
 from sim.scene import RunClock, SceneConfig, reset_world, scene
 from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, default_sonar_geometry
-from sim.world import World, WorldConfig
+from sim.world import Pose, World, WorldConfig
 
 SENT_KEPT = 100
 """Real time: ticks whose send time is kept to time their answers (5 s at 20 Hz)."""
@@ -105,7 +105,7 @@ class SimBaseConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 class SimBaseRecorder(Protocol):
     """What the base reports to an optional recorder (e.g. Rerun), after each tick's step."""
 
-    def on_tick(self, t: float, world: World) -> None: ...
+    def on_tick(self, t: float, robot: Pose, box: Pose, goal: tuple[float, float]) -> None: ...
 
     def on_episode(self, start: EpisodeStart) -> None: ...
 
@@ -217,7 +217,8 @@ class SimBase:
         self._publish(now)
         self._resent = False
         if self.recorder is not None:  # after publishing: overlaps the controller's tick
-            self.recorder.on_tick(truth.stamp, self.world)
+            world = self.world
+            self.recorder.on_tick(truth.stamp, world.robot, world.box, world.goal)
 
     def odometry(self, now: float) -> Odometry:
         """The world's odometry at this tick; at rest while the base is halted."""
@@ -430,7 +431,7 @@ def main(
             return refuse("sspql sim-base", error)
     configure_logging(setup.log_level)
     with open_recording(args) as recording, supervised() as hooks:
-        recorder = SimRecorder(recording, setup.config.world) if recording.enabled else None
+        recorder = sim_recorder(recording, setup.config.world)
         result = run_sim_base(setup.config, setup.zenoh, hooks=hooks, recorder=recorder)
     if args.result:
         write_result(args.result, result)

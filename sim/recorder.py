@@ -5,18 +5,23 @@ Only the simulator knows the truth, so only it logs it; the controller draws wha
 The room's walls and uneven floor never change and are logged once as static data; the
 true robot and box poses are buffered every tick and sent as columns; the goal is logged at
 each reset. The simulator knows no learning steps, so its rows are on ``sim_time`` only.
+
+The simulated base records through :class:`SimRecorderClient`: the recorder itself runs in a
+recorder process (:mod:`runtime.recording.process`), off the base's critical path.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
 
 from interfaces.messages import EpisodeStart
 from runtime.recording.draw import circle, planar, yaw_quaternions
+from runtime.recording.process import RecorderProcess, RemoteRecording
 from runtime.recording.stream import Recording, Stamp
-from sim.world import Pose, World, WorldConfig
+from sim.world import Pose, WorldConfig
 
 ROBOT_COLOUR = (150, 150, 150)
 BOX_COLOUR = (230, 120, 20)
@@ -97,12 +102,13 @@ class SimRecorder:
         """A new episode (the world was just reset): its goal is logged with the next tick."""
         self._goal_due = True
 
-    def on_tick(self, t: float, world: World) -> None:
-        """After a tick: the true poses at its stamp ``t`` (s, the base's run-wide time)."""
+    def on_tick(self, t: float, robot: Pose, box: Pose, goal: tuple[float, float]) -> None:
+        """After a tick: the true poses at its stamp ``t`` (s, the base's run-wide time); the
+        goal (centre, m) is drawn at the first tick of an episode."""
         if self._goal_due:
             self._goal_due = False
-            self.goal(t, world.goal)
-        self.poses(t, world.robot, world.box)
+            self.goal(t, goal)
+        self.poses(t, robot, box)
 
     def poses(self, t: float, robot: Pose, box: Pose) -> None:
         """The true robot and box poses after the tick ending at simulated time ``t`` (s)."""
@@ -125,3 +131,24 @@ class SimRecorder:
                 rr.Boxes3D.columns(centers=planar(bx, by, half), quaternions=yaw_quaternions(bth)),
             ),
         ]
+
+
+class SimRecorderClient:
+    """The hooks of ``sim.base_node.SimBaseRecorder`` as the base calls them, each queued for
+    a :class:`SimRecorder` in a recorder process (the arguments are immutable)."""
+
+    def __init__(self, process: RecorderProcess) -> None:
+        self._process = process
+
+    def on_tick(self, t: float, robot: Pose, box: Pose, goal: tuple[float, float]) -> None:
+        self._process.call("on_tick", t, robot, box, goal)
+
+    def on_episode(self, start: EpisodeStart) -> None:
+        self._process.call("on_episode", start)
+
+
+def sim_recorder(recording: RemoteRecording, config: WorldConfig) -> SimRecorderClient | None:
+    """The base's recorder of the world ``config`` into ``recording`` (None when it is off)."""
+    if not recording.enabled:
+        return None
+    return SimRecorderClient(recording.start(functools.partial(SimRecorder, config=config)))

@@ -1,5 +1,6 @@
 """The command-line flags of recording shared by the nodes and launchers: ``--rerun SINK``
-and ``--recording-id ID``."""
+and ``--recording-id ID``; a node records through recorder processes of its own
+(:mod:`runtime.recording.process`)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,8 @@ import argparse
 from pathlib import Path
 
 from runtime.recording.names import APP_ID
-from runtime.recording.sinks import init, new_recording_id
-from runtime.recording.stream import Recording
+from runtime.recording.process import RecordingSpec, RemoteRecording
+from runtime.recording.sinks import new_recording_id
 
 
 def add_arguments(parser: argparse.ArgumentParser, *, default: str = "off") -> None:
@@ -27,6 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser, *, default: str = "off") -> N
     )
 
 
-def from_arguments(args: argparse.Namespace, *, out_dir: str | Path | None = None) -> Recording:
-    """Open the recording the flags of :func:`add_arguments` ask for."""
-    return init(APP_ID, args.recording_id or new_recording_id(), args.rerun, out_dir=out_dir)
+def from_arguments(
+    args: argparse.Namespace, *, out_dir: str | Path | None = None
+) -> RemoteRecording:
+    """The node's recording the flags of :func:`add_arguments` ask for, drawn by recorder
+    processes (each opens the sink when it starts)."""
+    spec = RecordingSpec(APP_ID, args.recording_id or new_recording_id(), args.rerun,
+                         None if out_dir is None else str(out_dir))
+    return RemoteRecording(spec)
