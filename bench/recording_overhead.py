@@ -9,7 +9,8 @@ other work on a shared machine changes much less than the rates) and the ``.rrd`
 - ``service`` (default): ``sspql sim``, the controller and the simulated base as two
   processes on loopback Zenoh, ``--episodes`` episodes of at most ``--episode-ticks`` ticks;
   ticks per second as the launcher's summary counts them (episode time, no start-up). Each
-  node records after it has answered, while the other computes.
+  node only queues what it records; its recorder process (:mod:`runtime.recording.process`)
+  renders and writes it, and its processor time is counted beside the node's.
 - ``inprocess``: the same World, sensors, BoxPushTask, SSPQL agents and recorders in one
   loop (:func:`lockstep_run`), the scene reset every ``--episode-ticks`` ticks: every
   microsecond of logging is on the critical path, so this is the pessimistic figure.
@@ -146,7 +147,8 @@ def service_round(directory: Path, sink: str, *, episodes: int, episode_ticks: i
 
 
 def _cpu_us_per_tick(run: Path, ticks: int) -> dict[str, float]:
-    """Processor time per tick (us) of each node of the run in ``run``, from its result."""
+    """Processor time per tick (us) of each node of the run in ``run`` and of its recorder
+    process (when it records: rendering and writing happen there), from its result."""
     cpu = {}
     kinds: tuple[tuple[str, type[ControllerResult] | type[SimBaseResult]], ...] = (
         ("controller", ControllerResult), ("sim-base", SimBaseResult))
@@ -155,6 +157,8 @@ def _cpu_us_per_tick(run: Path, ticks: int) -> dict[str, float]:
         if result is None:
             raise RuntimeError(f"{node} wrote no result in {run}")
         cpu[node] = result.cpu_s * 1e6 / ticks
+        if result.recorder_cpu_s:
+            cpu[f"{node} recorder"] = result.recorder_cpu_s * 1e6 / ticks
     return cpu
 
 

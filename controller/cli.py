@@ -153,6 +153,7 @@ def main(
         except (StateError, JournalError) as error:  # the learned state cannot be used
             print(f"sspql controller: {error}", file=sys.stderr)
             return 1
+    result.recorder_cpu_s = recording.cpu_s  # known once the recording has closed
     if args.result:
         write_result(args.result, result)
     return 0

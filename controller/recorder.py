@@ -51,6 +51,7 @@ import math
 from collections.abc import Sequence
 from typing import Any, Protocol
 
+import msgspec
 import numpy as np
 import numpy.typing as npt
 
@@ -68,7 +69,15 @@ from controller.task.discretiser import (
     DiscretiserConfig,
 )
 from controller.task.primitives import Primitive
-from interfaces.messages import N_SONARS, BlobList, CmdVel, Odometry, SonarGeometry, SonarScan
+from interfaces.messages import (
+    N_SONARS,
+    Blob,
+    BlobList,
+    CmdVel,
+    Odometry,
+    SonarGeometry,
+    SonarScan,
+)
 from runtime.recording.draw import planar, yaw_quaternions
 from runtime.recording.process import RecorderProcess, RemoteRecording
 from runtime.recording.stream import Recording, Stamp
@@ -250,6 +259,16 @@ class ControllerRecorder:
         none). The messages themselves are buffered (they are immutable): all the geometry
         is computed, vectorised, at flush."""
         self._ticks.append(at, (odom, scan, blobs, command))
+
+    def tick_values(self, at: Stamp, odom: tuple[Any, ...], scan: tuple[Any, ...] | None,
+                    blobs: tuple[float, int, list[tuple[Any, ...]]] | None,
+                    command: tuple[Any, ...] | None) -> None:
+        """:meth:`tick` with its messages as the field values a
+        :class:`ControllerRecorderClient` sends (:func:`msgspec.structs.astuple`; the blob
+        list as its stamp, tick and blobs)."""
+        self.tick(at, Odometry(*odom), None if scan is None else SonarScan(*scan),
+                  None if blobs is None else BlobList([Blob(*b) for b in blobs[2]], *blobs[:2]),
+                  None if command is None else CmdVel(*command))
 
     def geometry(self, at: Stamp, geometry: SonarGeometry) -> None:
         """The sonar ring as its driver describes it: rays are drawn at its angles from now
@@ -907,7 +926,11 @@ class ControllerRecorderClient:
 
     def tick(self, at: Stamp, odom: Odometry, scan: SonarScan | None, blobs: BlobList | None,
              command: CmdVel | None = None) -> None:
-        self._call("tick", at, odom, scan, blobs, command)
+        astuple = msgspec.structs.astuple  # plain tuples pickle ~3x faster than the messages
+        self._call("tick_values", at, astuple(odom), None if scan is None else astuple(scan),
+                   None if blobs is None else (blobs.stamp, blobs.tick,
+                                               [astuple(b) for b in blobs.blobs]),
+                   None if command is None else astuple(command))
 
     def estimates(self, at: Stamp, box: Any, goal: Any) -> None:
         self._call("estimate_moments", at, moments(box), moments(goal))

@@ -69,4 +69,6 @@ class ControllerResult(msgspec.Struct):
     tick_compute_s: list[float]
     cpu_s: float = 0.0
     """Processor time (s, all threads) of the run once ready (start-up left out)."""
+    recorder_cpu_s: float = 0.0
+    """Processor time (s) of its Rerun recorder process once started (0 without one)."""
 

@@ -126,6 +126,8 @@ class SimBaseResult(msgspec.Struct):
     max_command_gap_s: float = 0.0
     cpu_s: float = 0.0
     """Processor time (s, all threads) of the run once ready (start-up left out)."""
+    recorder_cpu_s: float = 0.0
+    """Processor time (s) of its recorder process once started (0 without recording)."""
 
 
 class SimBase:
@@ -433,6 +435,7 @@ def main(
     with open_recording(args) as recording, supervised() as hooks:
         recorder = sim_recorder(recording, setup.config.world)
         result = run_sim_base(setup.config, setup.zenoh, hooks=hooks, recorder=recorder)
+    result.recorder_cpu_s = recording.cpu_s  # known once the recording has closed
     if args.result:
         write_result(args.result, result)
     return 0

@@ -12,6 +12,7 @@ recorder process (:mod:`runtime.recording.process`), off the base's critical pat
 
 from __future__ import annotations
 
+import copyreg
 import functools
 from typing import Any
 
@@ -131,6 +132,14 @@ class SimRecorder:
                 rr.Boxes3D.columns(centers=planar(bx, by, half), quaternions=yaw_quaternions(bth)),
             ),
         ]
+
+
+def _pose_reduced(pose: Pose) -> tuple[type[Pose], tuple[float, float, float]]:
+    return Pose, (pose.x, pose.y, pose.theta)
+
+
+copyreg.pickle(Pose, _pose_reduced)  # a slotted dataclass pickles ~4x slower by default: two
+# poses go to the recorder process every tick
 
 
 class SimRecorderClient:

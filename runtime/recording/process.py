@@ -83,6 +83,8 @@ class RemoteRecording:
         self.spec = spec
         self.enabled = parse_sink(spec.sink).kind != "off"
         self._recorders: list[RecorderProcess] = []
+        self.cpu_s = 0.0
+        """Processor time (s) of the recorder processes once started, after :meth:`close`."""
 
     def start(self, factory: Factory) -> RecorderProcess:
         """A recorder process built by ``factory``; its :meth:`RecorderProcess.call` is what
@@ -97,6 +99,7 @@ class RemoteRecording:
         """Close every recorder process started (each waits for its child to finish)."""
         for recorder in self._recorders:
             recorder.close()
+            self.cpu_s += recorder.cpu_s
         self._recorders.clear()
 
     def __enter__(self) -> RemoteRecording:
@@ -113,12 +116,17 @@ class RecorderProcess:
     def __init__(self, spec: RecordingSpec, factory: Factory) -> None:
         context = multiprocessing.get_context("spawn")
         receiving, self._conn = context.Pipe(duplex=False)
+        self._report, reporting = context.Pipe(duplex=False)
         self._child = context.Process(
-            target=_serve, args=(receiving, spec, factory, os.nice(0) + NICENESS),
+            target=_serve, args=(receiving, reporting, spec, factory, os.nice(0) + NICENESS),
             name="sspql-recorder", daemon=True,
         )
         self._child.start()
         receiving.close()
+        reporting.close()
+        self.cpu_s = 0.0
+        """Processor time (s) the recorder process took once started (its imports and the
+        sink's opening left out), known after :meth:`close`."""
         self._queue: collections.deque[tuple[str, tuple[Any, ...], dict[str, Any]]] = (
             collections.deque())
         self._wake = threading.Event()
@@ -169,6 +177,10 @@ class RecorderProcess:
         self._forwarder.join()
         with contextlib.suppress(OSError):
             self._conn.close()  # the child reads the end of the pipe and closes its sink
+        with contextlib.suppress(OSError, EOFError):
+            if self._report.poll(CLOSE_TIMEOUT_S):
+                self.cpu_s = float(self._report.recv())
+        self._report.close()
         self._child.join(CLOSE_TIMEOUT_S)
         if self._child.is_alive():
             log.warning("recorder process still writing after %g s: stopped",
@@ -179,10 +191,12 @@ class RecorderProcess:
             log.warning("recorder process fell behind: %d calls dropped", self.dropped)
 
 
-def _serve(conn: Connection, spec: RecordingSpec, factory: Factory, niceness: int) -> None:
+def _serve(conn: Connection, report: Connection, spec: RecordingSpec, factory: Factory,
+           niceness: int) -> None:
     """The recorder process: replay every call received on the recorder ``factory`` builds,
-    until the node closes the pipe, then close the recording. Signals are the node's
-    business (it stops, then closes the pipe): SIGINT and SIGTERM are ignored here."""
+    until the node closes the pipe, then close the recording and ``report`` the processor
+    time that took. Signals are the node's business (it stops, then closes the pipe):
+    SIGINT and SIGTERM are ignored here."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     with contextlib.suppress(OSError):
@@ -191,6 +205,7 @@ def _serve(conn: Connection, spec: RecordingSpec, factory: Factory, niceness: in
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     with spec.open() as recording:
         recorder = factory(recording)
+        started = time.process_time()
         while True:
             try:
                 chunk = conn.recv()
@@ -199,4 +214,6 @@ def _serve(conn: Connection, spec: RecordingSpec, factory: Factory, niceness: in
             for method, args, kwargs in chunk:
                 getattr(recorder, method)(*args, **kwargs)
     conn.close()
+    report.send(time.process_time() - started)
+    report.close()
 

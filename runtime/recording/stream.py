@@ -12,6 +12,7 @@ the three timelines of :class:`Stamp`: simulated time, learning step and episode
 from __future__ import annotations
 
 import collections
+import copyreg
 import logging
 import sys
 import threading
@@ -45,6 +46,14 @@ class Stamp(NamedTuple):
     sim_time: float
     step: int | None = None
     episode: int | None = None
+
+
+def _stamp_reduced(stamp: Stamp) -> tuple[type[Stamp], tuple[float, int | None, int | None]]:
+    return Stamp, (stamp.sim_time, stamp.step, stamp.episode)
+
+
+copyreg.pickle(Stamp, _stamp_reduced)  # a named tuple pickles ~10x slower by default: stamps
+# go to recorder processes with every row (runtime.recording.process)
 
 
 Columns = Iterable[Any]
