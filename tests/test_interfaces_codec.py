@@ -166,3 +166,23 @@ def test_refused_exactly_when_some_value_is_not_finite(
         else:
             with pytest.raises(MessageError, match="is not finite"):
                 decode(payload, type(message))
+
+
+def test_a_frame_without_a_scan_and_commands_that_skip_one_round_trip() -> None:
+    unscanned = msgspec.structs.replace(FRAME, sonar=None)
+    assert decode(encode(unscanned), SimFrame) == unscanned
+    skip = CmdVel(linear=0.1, angular=0.0, tick=4, stamp=0.4, scan_next=False)
+    assert decode(encode(skip), CmdVel) == skip
+
+
+def test_a_command_that_asks_for_every_scan_encodes_as_before_the_field_existed() -> None:
+    class OldCmdVel(Message, frozen=True, tag="CmdVel"):
+        linear: float
+        angular: float
+        tick: int = 0
+        stamp: float = 0.0
+
+    command = CmdVel(linear=0.1, angular=-0.2, tick=4, stamp=0.4)
+    assert msgspec.msgpack.decode(encode(command), type=OldCmdVel) == OldCmdVel(0.1, -0.2, 4, 0.4)
+    assert decode(msgspec.msgpack.encode(OldCmdVel(0.1, -0.2, 4, 0.4)), CmdVel) == command
+    assert command.scan_next

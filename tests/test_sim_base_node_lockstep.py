@@ -53,3 +53,27 @@ def test_lockstep_base_sends_a_tick_as_one_frame_and_on_each_interface(
             # the first of the tick on each key: one publication (resends refresh odometry)
             assert getattr(frame, name) == _of_tick(probe.snapshot(key), tick)[0], name
     assert frame.tick == tick
+
+
+def test_lockstep_base_scans_the_sonars_only_for_ticks_a_command_asked_them_for(
+    processes: ProcessGroup,
+) -> None:
+    endpoint = loopback(free_port())
+    processes.start(*node_args("sim-base", endpoint))
+    with Probe([endpoint]) as probe:
+        probe.watch(KEYS.sim_frame, SimFrame)
+        probe.watch(KEYS.sonar_ranges, SonarScan)
+        probe.wait(lambda: bool(probe.snapshot(KEYS.sim_frame)), START_S, "a (resent) frame")
+        first = probe.snapshot(KEYS.sim_frame)[-1]
+        assert first.sonar is not None  # before any command: what the task reads is unknown
+        tick = first.tick
+        for scan_next in (False, True, False):
+            probe.put(KEYS.cmd_vel, encode(CmdVel(0.1, 0.0, tick=tick, scan_next=scan_next)))
+            tick += 1
+            probe.wait(lambda t=tick: bool(_of_tick(probe.snapshot(KEYS.sim_frame), t)), 5.0,
+                       f"the frame of tick {tick}")
+            frame = _of_tick(probe.snapshot(KEYS.sim_frame), tick)[0]
+            assert (frame.sonar is not None) == scan_next, tick
+            assert frame.odom.tick == frame.blobs.tick == frame.truth.tick == tick
+        scanned = {scan.tick for scan in probe.snapshot(KEYS.sonar_ranges)}
+    assert tick - 1 in scanned and tick not in scanned and tick - 2 not in scanned
