@@ -49,6 +49,10 @@ FORWARD_S = 0.2
 """Longest time a queued call waits before the forwarder sends it (a viewer sees the run
 live; the child batches its own rendering as an in-process recording does)."""
 
+START_TIMEOUT_S = 60.0
+"""Longest wait at start for the recorder process to be ready (its imports, the sink open):
+the node starts serving after that, so the recorder's start-up never competes with the run."""
+
 CLOSE_TIMEOUT_S = 120.0
 """Longest wait at close for the recorder process to render and write what it was sent."""
 
@@ -124,6 +128,9 @@ class RecorderProcess:
         self._child.start()
         receiving.close()
         reporting.close()
+        with contextlib.suppress(OSError, EOFError):  # its start-up is the node's, not the run's
+            if self._report.poll(START_TIMEOUT_S):
+                self._report.recv()
         self.cpu_s = 0.0
         """Processor time (s) the recorder process took once started (its imports and the
         sink's opening left out), known after :meth:`close`."""
@@ -205,6 +212,7 @@ def _serve(conn: Connection, report: Connection, spec: RecordingSpec, factory: F
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     with spec.open() as recording:
         recorder = factory(recording)
+        report.send("ready")
         started = time.process_time()
         while True:
             try:
