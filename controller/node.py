@@ -65,6 +65,7 @@ from controller.task import (
     PushRule,
     SearchRule,
     SonarGuard,
+    Subtask,
     Transition,
 )
 from interfaces.keys import Keys
@@ -365,6 +366,9 @@ class Controller:
 
     def _finish(self, outcome: str, success: bool, now: float) -> None:
         assert self.episode is not None
+        if self.task.subtask is Subtask.PUSH:
+            self.episode.pushes.append("cut")  # the push this end cuts (reset() below ends it)
+        outcomes.settle_pushes(self.episode.pushes, success=success)
         record = self.episode.record(outcome, success, now)
         self.task.reset()  # ends a running sub-task (counted above) and searches anew
         self.episode = None
@@ -513,6 +517,10 @@ class Controller:
             self.observer.on_step(transition)
 
     def _on_episode(self, end: EpisodeEnd) -> None:
+        if self.episode is not None and end.subtask is Subtask.PUSH:
+            self.episode.pushes.append(
+                outcomes.push_outcome(end.outcome, refused=self.task.push.refused)
+            )
         if self.observer is not None:
             self.observer.on_episode(end)
 

@@ -33,6 +33,8 @@ class EpisodeRecord(msgspec.Struct, frozen=True):
     steps: dict[str, int]
     ticks: dict[str, int]
     wall_s: float
+    pushes: list[str] = msgspec.field(default_factory=list)
+    """How each push ended (:data:`controller.outcomes.PUSH_OUTCOMES`)."""
 
 
 class EpisodeCounts:
@@ -44,6 +46,7 @@ class EpisodeCounts:
         self.started = now
         self.steps: Counter[str] = Counter()
         self.ticks: Counter[str] = Counter()
+        self.pushes: list[str] = []
 
     def record(self, outcome: str, success: bool, now: float) -> EpisodeRecord:
         return EpisodeRecord(
@@ -54,6 +57,7 @@ class EpisodeCounts:
             steps={str(s): self.steps[str(s)] for s in SUBTASKS if s in LEARNED_SUBTASKS},
             ticks={str(s): self.ticks[str(s)] for s in SUBTASKS},
             wall_s=now - self.started,
+            pushes=list(self.pushes),
         )
 
 

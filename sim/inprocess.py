@@ -27,7 +27,7 @@ import msgspec
 from controller.config import ControllerConfig
 from controller.learners import LearnerConfig, agent_specs, open_learners
 from controller.node import make_task
-from controller.outcomes import BELIEVED, GOAL, LIMIT
+from controller.outcomes import BELIEVED, GOAL, LIMIT, push_line, push_outcome, settle_pushes
 from controller.task import EpisodeEnd, PushRule, Subtask, presets
 from controller.task.presets import TASKS, without
 from interfaces.messages import CmdVel, Odometry
@@ -63,7 +63,7 @@ class EpisodeReport:
     pushes: list[str] = field(default_factory=list)
     """How each push ended: why it stopped driving, then its verdict."""
     push_outcomes: list[str] = field(default_factory=list)
-    """Each push's outcome, one of :data:`PUSH_OUTCOMES`."""
+    """Each push's outcome, one of :data:`controller.outcomes.PUSH_OUTCOMES`."""
     box_to_wall: float = 0.0
     """Least distance (m) from the box's centre to a wall at the end."""
 
@@ -83,22 +83,8 @@ class EpisodeReport:
         elif end.subtask is Subtask.PUSH:
             stopped = f"{push.stopped}: " if push.stopped else ""
             self.pushes.append(f"{stopped}{push.reason or end.outcome}")
-            self.push_outcomes.append("refused" if push.refused else _PUSH_ENDS[end.outcome])
+            self.push_outcomes.append(push_outcome(end.outcome, refused=push.refused))
 
-
-PUSH_OUTCOMES = {
-    "in goal": "the box truly reached the goal during the push",
-    "believed": "the push's check believed the box in the goal and ended the episode",
-    "failed": "the push drove and failed (overshoot, stall, lost box, goal seen elsewhere)",
-    "staged": "a long push stopped part-way to sight the goal again (not an attempt)",
-    "refused": "the push did not start: the goal's estimate was too stale (not an attempt)",
-    "cut": "the episode's tick limit cut the push",
-}
-"""How a push can end, as ``EpisodeReport.push_outcomes`` counts them. The push success per
-attempt is "in goal" over the pushes that drove towards the goal (all but staged, refused
-and cut)."""
-
-_PUSH_ENDS = {"goal": "believed", "failed": "failed", "staged": "staged", "interrupted": "cut"}
 
 
 def task_setup(learner: str, seed: int, undone: tuple[str, ...] = ()) -> ControllerConfig:
@@ -181,8 +167,7 @@ def _finish(report: EpisodeReport, world: World, *, believed: bool) -> None:
     """Fill in how the episode ended from the world's truth."""
     report.success, report.ticks = world.box_in_goal(), world.tick
     report.ended = GOAL if report.success else BELIEVED if believed else LIMIT
-    if report.success and report.push_outcomes and report.push_outcomes[-1] in ("cut", "believed"):
-        report.push_outcomes[-1] = "in goal"  # the episode ended because the push got it in
+    settle_pushes(report.push_outcomes, success=report.success)
     box, cfg = world.box, world.config
     report.box_to_wall = min(box.x, box.y, cfg.room_width - box.x, cfg.room_height - box.y)
 
@@ -200,21 +185,6 @@ def table(reports: list[EpisodeReport]) -> str:
             f"{len(r.pushes):6d}"
         )
     return "\n".join(lines)
-
-
-def push_summary(reports: list[EpisodeReport]) -> str:
-    """One line: the pushes' outcomes and the success per attempt (see :data:`PUSH_OUTCOMES`)."""
-    counts = {name: 0 for name in PUSH_OUTCOMES}
-    for report in reports:
-        for outcome in report.push_outcomes:
-            counts[outcome] += 1
-    attempts = counts["in goal"] + counts["believed"] + counts["failed"]
-    rate = f"{counts['in goal'] / attempts:.0%}" if attempts else "-"
-    return (
-        f"pushes: {counts['in goal']} of {attempts} attempts got the box in ({rate}); "
-        f"{counts['staged']} staged, {counts['refused']} refused (stale goal), "
-        f"{counts['cut']} cut by the tick limit"
-    )
 
 
 class Records:
@@ -299,7 +269,7 @@ def main(argv: list[str]) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
     print(table(reports))
-    print(push_summary(reports))
+    print(push_line(p for r in reports for p in r.push_outcomes))
     if records is not None:
         print(f"wrote {records.finish('finished')}")
     return 0

@@ -339,6 +339,7 @@ def summarise(
         "episodes": [r.episode for r in finished],
         "ticks": [sum(r.ticks.values()) for r in finished],
         "outcomes": [r.outcome for r in finished],
+        "pushes": [r.pushes for r in finished],
         "success": [r.success for r in finished],
         "scenarios": [r.scenario for r in finished],
         "interrupted": [r.episode for r in records if r.outcome == outcomes.INTERRUPTED],
@@ -493,6 +494,7 @@ def format_summary(summary: dict[str, Any]) -> str:
         "(approach and turn: learning steps; search and push: control ticks)",
         f"box in goal in {successes} of {len(summary['outcomes'])} episodes"
         + (f", {len(summary['interrupted'])} interrupted" if summary["interrupted"] else ""),
+        outcomes.push_line(p for pushes in summary.get("pushes", []) for p in pushes),
         f"wall {summary['wall_s']:.1f} s, {summary['ticks_per_s']:.0f} ticks/s"
         + _latency_text(summary["loop_latency_us"]),
         f"malformed samples dropped: {sum(sum(d.values()) for d in summary['dropped'].values())}"

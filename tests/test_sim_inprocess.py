@@ -12,7 +12,8 @@ from support.processes import ProcessGroup
 from support.waiting import wait_for
 
 from controller import outcomes
-from sim.inprocess import PUSH_OUTCOMES, main, push_summary, run
+from controller.outcomes import PUSH_OUTCOMES, push_line
+from sim.inprocess import main, run
 
 
 def test_reports_each_episode() -> None:
@@ -35,7 +36,7 @@ def test_each_push_is_counted_by_its_outcome() -> None:
     assert second.success and second.push_outcomes[0] == "staged"
     assert second.push_outcomes[-1] == "in goal"  # the push that got it in ended the episode
     attempts = [o for o in second.push_outcomes if o in ("in goal", "believed", "failed")]
-    assert push_summary(reports).startswith(f"pushes: 1 of {len(attempts)} attempts")
+    assert push_line(second.push_outcomes).startswith(f"pushes: 1 of {len(attempts)} attempts")
 
 
 def test_main_prints_a_table_and_keeps_each_run(

@@ -115,6 +115,7 @@ def test_a_service_run_replays_in_one_process(processes: ProcessGroup, tmp_path:
     assert service["steps"]["search"] == [r.search_ticks for r in replay]
     assert service["steps"]["push"] == [r.push_ticks for r in replay]
     assert replay[1].push_ticks > 0  # the push happened: there are estimate-steered commands
+    assert service["pushes"] == [r.push_outcomes for r in replay]  # counted the same way
     rows, _ = read_rows(run_dir / RUNLOG_FILE)
     logged = [(r.odom, r.command) for r in rows if isinstance(r, Tick) and r.command is not None]
     assert len(logged) == len(replayed) > sum(service["ticks"]) - episodes
