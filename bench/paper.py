@@ -23,10 +23,12 @@ import argparse
 import json
 import multiprocessing
 import multiprocessing.pool
+import queue
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections import deque
+from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -196,16 +198,97 @@ def parallel(
         results.append(result)
         if on_result is not None:
             on_result(result)
-        bar.update()
 
-    if workers <= 1:
-        for job in jobs:
-            done(work(job))
-        return results
-    with worker_pool(workers):
-        for result in _shared[workers].imap_unordered(work, jobs):
-            done(result)
+    concurrently([Stage(work, list(jobs), done)], [], workers, bar)
     return results
+
+
+@dataclass
+class Stage:
+    """Jobs that may run in any order, each result passed to ``done`` as it comes."""
+
+    work: Callable[[Any], Any]
+    jobs: list[Any]
+    done: Callable[[Any], None]
+
+
+Plan = Generator[list[Stage], None, None]
+"""A chain of stages (each list of stages yielded once the results of the one before are all
+in): work whose next jobs depend on the last ones' results, e.g. the optimal policy's
+refinements."""
+
+
+def concurrently(first: list[Stage], plans: list[Plan], workers: int, bar: ProgressBar) -> None:
+    """Run every job of the stages ``first`` and of the ``plans`` in ``workers`` processes,
+    a worker taking a plan's ready job before any of ``first`` (a plan's chain is the longest
+    path of the work: it never waits behind independent jobs), else the next of ``first`` in
+    order (give them longest first). With one worker, the plans run first, then ``first``.
+
+    A chain of a few jobs per stage would leave a worker idle on its own; run beside other
+    work, no worker idles while jobs remain."""
+    ready: deque[tuple[Stage, Any]] = deque()
+    waiting: dict[int, tuple[Plan, int]] = {}  # plan id -> (plan, results still to come)
+    stage_of: dict[int, int] = {}  # id of a stage -> its plan id
+
+    def advance(key: int, plan: Plan) -> None:
+        """Queue the plan's next stages (it has ended when there are none)."""
+        for stages in plan:
+            jobs = [(stage, job) for stage in stages for job in stage.jobs]
+            if jobs:
+                for stage in stages:
+                    stage_of[id(stage)] = key
+                ready.extend(jobs)
+                waiting[key] = (plan, len(jobs))
+                return
+        waiting.pop(key, None)
+
+    def finish(stage: Stage, result: Any) -> None:
+        stage.done(result)
+        bar.update()
+        key = stage_of.get(id(stage))
+        if key is None:
+            return
+        plan, left = waiting[key]
+        if left > 1:
+            waiting[key] = (plan, left - 1)
+        else:
+            advance(key, plan)
+
+    for key, plan in enumerate(plans):
+        advance(key, plan)
+    rest = deque((stage, job) for stage in first for job in stage.jobs)
+    if workers <= 1:
+        for jobs in (ready, rest):
+            while jobs:
+                stage, job = jobs.popleft()
+                finish(stage, stage.work(job))
+        return
+    results: queue.SimpleQueue[tuple[Stage, Any, bool]] = queue.SimpleQueue()
+
+    def reply(stage: Stage, ok: bool) -> Callable[[Any], None]:
+        """The pool's callback of a job of ``stage``: its result (or error) to this thread."""
+        return lambda result: results.put((stage, result, ok))
+
+    with worker_pool(workers):
+        pool = _shared[workers]
+        running = 0
+        while True:
+            while running < workers and (ready or rest):
+                stage, job = (ready or rest).popleft()
+                pool.apply_async(
+                    stage.work,
+                    (job,),
+                    callback=reply(stage, True),
+                    error_callback=reply(stage, False),
+                )
+                running += 1
+            if not running:
+                return
+            stage, result, ok = results.get()
+            running -= 1
+            if not ok:
+                raise result
+            finish(stage, result)
 
 
 def _ignore_sigint() -> None:
@@ -230,17 +313,15 @@ def solve(counts: dict[str, np.ndarray]) -> dict[str, tuple[int, ...]]:
     return policies
 
 
-def sampled_counts(
+def model_chunks(
     samples: int,
     seed: int,
-    workers: int,
-    bar: ProgressBar,
     chunks: int,
     undone: tuple[str, ...] = (),
     models: Iterable[str] = ("approach", "turn"),
-) -> dict[str, np.ndarray]:
-    """Counts of the sub-tasks' ``models`` ("approach", "turn") from placements in every cell
-    (:mod:`bench.optimal`)."""
+) -> list[ModelChunk]:
+    """The jobs sampling the sub-tasks' ``models`` ("approach", "turn") from placements in
+    every cell (:mod:`bench.optimal`): the approach states in ``chunks`` slices."""
     n = Discretiser().n_states
     bounds = np.linspace(0, n, chunks + 1).astype(int)
     models = set(models)
@@ -252,10 +333,7 @@ def sampled_counts(
         ]
     if "turn" in models:
         jobs.append(ModelChunk("turn", samples, seed + chunks, 0, n, undone))
-    totals: dict[str, np.ndarray] = {}
-    for chunk, counts in parallel(run_model_chunk, jobs, workers, bar):
-        totals[chunk.task] = totals.get(chunk.task, 0) + counts
-    return totals
+    return jobs
 
 
 def optimal(
@@ -268,43 +346,75 @@ def optimal(
     undone: tuple[str, ...] = (),
 ) -> dict[str, dict[str, Any]]:
     """Per task: the optimal policy's mean steps and success rate run epsilon-greedy
-    ("optimal", "optimal_success") and greedy ("optimal_greedy", ...).
+    ("optimal", "optimal_success") and greedy ("optimal_greedy", ...): :func:`optimal_plan`
+    run on its own."""
+    results: dict[str, dict[str, Any]] = {}
+    bar = ProgressBar(optimal_jobs(tasks, rounds), "optimal policy: sample, refine and run")
+    concurrently([], [optimal_plan(tasks, samples, episodes, rounds, epsilon, undone, results)],
+                 workers, bar)
+    bar.close()
+    return results
+
+
+MODEL_CHUNKS = 8
+"""Slices of the approach model's states sampled as separate jobs."""
+
+
+def optimal_jobs(tasks: list[str], rounds: int) -> int:
+    """How many jobs :func:`optimal_plan` runs (for progress)."""
+    models = {model_name(task) for task in tasks}
+    chunks = MODEL_CHUNKS * ("approach" in models) + ("turn" in models)
+    return chunks + rounds * len(tasks) + 2 * len(tasks)
+
+
+def optimal_plan(
+    tasks: list[str],
+    samples: int,
+    episodes: int,
+    rounds: int,
+    epsilon: float,
+    undone: tuple[str, ...],
+    results: dict[str, dict[str, Any]],
+) -> Plan:
+    """The optimal policies' stages (:data:`Plan`), the results put in ``results`` (per task,
+    see :func:`optimal`).
 
     The model sampled from placements is refined ``rounds`` times with the transitions of
     ``episodes`` epsilon-greedy episodes per task of the current policy, then solved again.
     """
-    chunks = 8
     models = {model_name(task) for task in tasks}
-    chunk_jobs = chunks * ("approach" in models) + ("turn" in models)
-    bar = ProgressBar(chunk_jobs, "sampling the model for the optimal policy")
-    counts = sampled_counts(samples, 10_000, workers, bar, chunks, undone, models)
-    bar.close()
+    counts: dict[str, np.ndarray] = {}
+
+    def add(done: tuple[Any, np.ndarray]) -> None:
+        """Add a job's counts (integers in floats: any order gives the same sums)."""
+        name = model_name(done[0].task)
+        counts[name] = counts.get(name, 0) + done[-1]
+
+    yield [Stage(run_model_chunk, model_chunks(samples, 10_000, MODEL_CHUNKS, undone, models),
+                 add)]
     policies = solve(counts)
-    bar = ProgressBar(rounds * len(tasks) + 2 * len(tasks), "optimal policy: refine and run")
     for index in range(rounds):
-        jobs = [
+        yield [Stage(run_fixed_policy, [
             PolicyRun(
                 task, policies[model_name(task)], episodes, 30_000 + 1000 * index, epsilon, undone
             )
             for task in tasks
-        ]
-        for run, _, _, seen in parallel(run_fixed_policy, jobs, workers, bar):
-            counts[model_name(run.task)] += seen
+        ], add)]
         policies = solve(counts)
-    jobs = [
+    finals: list[tuple[PolicyRun, list[int], list[bool], np.ndarray]] = []
+    yield [Stage(run_fixed_policy, [
         PolicyRun(task, policies[model_name(task)], episodes, 20_000, e, undone)
         for task in tasks
         for e in (epsilon, 0.0)
-    ]
-    results: dict[str, dict[str, Any]] = {task: {} for task in tasks}
-    for run, steps, success, _ in parallel(run_fixed_policy, jobs, workers, bar):
+    ], finals.append)]
+    for task in tasks:
+        results[task] = {}
+    for run, steps, success, _ in sorted(finals, key=lambda final: final[0].epsilon):
         key = "optimal" if run.epsilon > 0.0 else "optimal_greedy"
         results[run.task][key] = float(np.mean(steps))
         results[run.task][f"{key}_steps"] = steps
         results[run.task][f"{key}_success"] = float(np.mean(success))
         results[run.task]["optimal_policy"] = list(run.policy)
-    bar.close()
-    return results
 
 
 def total_ratio(sspql: list[list[int]], qlearning: list[list[int]]) -> float:
@@ -366,8 +476,25 @@ def bench(
         for seed in range(seeds)
     ]
     runs.sort(key=lambda run: (run.task == "turn", run.learner != "qlearning"))  # long first
-    bar = ProgressBar(len(runs), "learning")
-    learned: list[Learned] = parallel(run_learning, runs, workers, bar, on_learning)
+    epsilon = float(task_params("sspql")["epsilon"])
+    best: dict[str, dict[str, Any]] = {}
+    plan = optimal_plan(tasks, samples, optimal_episodes, refine_rounds, epsilon, undone, best)
+    learned: list[Learned] = []
+    learning_time = 0.0
+
+    def keep(done: Learned) -> None:
+        nonlocal learning_time
+        learned.append(done)
+        if on_learning is not None:
+            on_learning(done)
+        if len(learned) == len(runs):
+            learning_time = time.perf_counter() - started
+
+    # The optimal policies' chain beside the learning runs: its stages of a few jobs each
+    # would leave a worker idle if run on their own.
+    bar = ProgressBar(len(runs) + optimal_jobs(tasks, refine_rounds),
+                      "learning and the optimal policy")
+    concurrently([Stage(run_learning, runs, keep)], [plan], workers, bar)
     bar.close()
     results: dict[str, Any] = {
         name: {learner: [[] for _ in range(seeds)] for learner in LEARNERS} for name in tasks
@@ -380,10 +507,6 @@ def bench(
         results[run.task][run.learner][run.seed] = done.steps
         results[run.task]["success"][run.learner][run.seed] = done.success
         cpu[run.task] = cpu.get(run.task, 0.0) + done.cpu_s
-    learning_time = time.perf_counter() - started
-
-    epsilon = float(task_params("sspql")["epsilon"])
-    best = optimal(tasks, samples, optimal_episodes, refine_rounds, epsilon, workers, undone)
     for name in tasks:
         results[name].update(best[name])
 

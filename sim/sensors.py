@@ -222,23 +222,49 @@ def camera_view(world: World, config: CameraConfig) -> list[ObjectView]:
     """
     robot = world.robot
     box = world.box_square
+    half_fov = 0.5 * config.fov
     views: list[ObjectView] = []
     box_distance = math.hypot(box.x - robot.x, box.y - robot.y)
-    in_range = box_distance <= config.max_range
-    extent = square_angular_extent(robot.x, robot.y, box) if in_range else None
-    if extent is not None:
-        right = wrap_angle(extent[0] - robot.theta)
-        views.extend(_clip("box", right, right + extent[1] - extent[0], box_distance, config))
+    if box_distance <= config.max_range and not _surely_outside(
+        box.x - robot.x, box.y - robot.y, robot.theta, box_distance, _SQRT2 * box.half, half_fov
+    ):
+        extent = square_angular_extent(robot.x, robot.y, box)
+        if extent is not None:
+            right = wrap_angle(extent[0] - robot.theta)
+            views.extend(_clip("box", right, right + extent[1] - extent[0], box_distance, config))
     gx, gy = world.goal
     goal_distance = math.hypot(gx - robot.x, gy - robot.y)
     radius = 0.5 * world.config.goal_marker_width
     if radius < goal_distance <= config.max_range:
         dx, dy = (gx - robot.x) / goal_distance, (gy - robot.y) / goal_distance
-        if ray_to_square(robot.x, robot.y, dx, dy, box) >= goal_distance:
-            centre = wrap_angle(math.atan2(dy, dx) - robot.theta)
-            half = math.asin(radius / goal_distance)
-            views.extend(_clip("goal", centre - half, centre + half, goal_distance, config))
+        centre = wrap_angle(math.atan2(dy, dx) - robot.theta)
+        half = math.asin(radius / goal_distance)
+        # The clip first: the occlusion ray cast only for a marker partly in view.
+        seen = _clip("goal", centre - half, centre + half, goal_distance, config)
+        if seen and ray_to_square(robot.x, robot.y, dx, dy, box) >= goal_distance:
+            views.extend(seen)
     return views
+
+
+_SQRT2 = math.sqrt(2.0)
+
+_OUTSIDE_MARGIN = 1e-9
+"""Rad added to the bound of :func:`_surely_outside`: far above the rounding of the angles."""
+
+
+def _surely_outside(
+    dx: float, dy: float, theta: float, distance: float, reach: float, half_fov: float
+) -> bool:
+    """Whether an object whose centre is at (dx, dy) from the camera (``distance`` m away,
+    every point of it within ``reach`` m of its centre) lies wholly outside the field of view
+    of a camera heading ``theta``: its centre's bearing beyond the half-view by more than the
+    widest angle the object can span about it. Only a cheap early answer (False when unsure,
+    e.g. close by): the clipped silhouette of such an object is empty, so skipping it changes
+    no view."""
+    if distance * 0.8 <= reach:  # the bound's angle would exceed ~0.93 rad: not worth it
+        return False
+    bearing = abs(wrap_angle(math.atan2(dy, dx) - theta))
+    return bearing > half_fov + math.asin(reach / distance) + _OUTSIDE_MARGIN
 
 
 def _clip(
