@@ -111,9 +111,10 @@ class SonarRing:
         # float64 (ints beyond int64), rounded, then into uint64; kept, so seeds read as before.
         key = np.zeros(2, dtype=np.uint64)
         key[:] = np.asarray([int(k) for k in entropy])
+        self._counter = np.zeros(4, dtype=np.uint64)  # the setter copies it: one array kept
         self._state = {  # a fresh Philox generator's state with that key; scans set the counter
             "bit_generator": "Philox",
-            "state": {"counter": np.zeros(4, dtype=np.uint64), "key": key},
+            "state": {"counter": self._counter, "key": key},
             "buffer": np.zeros(4, dtype=np.uint64),
             "buffer_pos": 4,
             "has_uint32": 0,
@@ -126,7 +127,7 @@ class SonarRing:
         robot = world.robot
         box = world.box_square
         width, height = world.config.room_width, world.config.room_height
-        self._state["state"]["counter"] = np.array([0, world.tick, 0, 0], dtype=np.uint64)
+        self._counter[1] = world.tick
         self._philox.state = self._state
         rng = self._rng
         n = len(geometry.angles)
@@ -135,14 +136,19 @@ class SonarRing:
         ranges: list[float] = []
         valid: list[bool] = []
         reach2 = 2.0 * box.half * box.half
+        max_range, min_range = geometry.max_range, geometry.min_range
+        mount_radius, dropout_prob = cfg.mount_radius, cfg.dropout_prob
+        range_std, range_std_rel = cfg.range_std, cfg.range_std_rel
+        rx, ry, theta = robot.x, robot.y, robot.theta
+        cos, sin = math.cos, math.sin
         for mount, dropout, normal in zip(geometry.angles, dropouts, noise, strict=True):
-            axis = robot.theta + mount
-            ax, ay = math.cos(axis), math.sin(axis)
-            ox, oy = robot.x + cfg.mount_radius * ax, robot.y + cfg.mount_radius * ay
-            if dropout < cfg.dropout_prob:
-                ranges.append(geometry.max_range)
+            if dropout < dropout_prob:
+                ranges.append(max_range)
                 valid.append(False)
                 continue
+            axis = theta + mount
+            ax, ay = cos(axis), sin(axis)
+            ox, oy = rx + mount_radius * ax, ry + mount_radius * ay
             echo = math.inf
             vx, vy = box.x - ox, box.y - oy
             distance2 = vx * vx + vy * vy
@@ -155,11 +161,11 @@ class SonarRing:
                     echo = min(echo, wall)
                 else:
                     echo = min(echo, wall, ray_to_square(ox, oy, dx, dy, box))
-            if echo > geometry.max_range:
-                reading = geometry.max_range
+            if echo > max_range:
+                reading = max_range
             else:
-                noisy = echo + (cfg.range_std + cfg.range_std_rel * echo) * normal
-                reading = min(max(noisy, geometry.min_range), geometry.max_range)
+                noisy = echo + (range_std + range_std_rel * echo) * normal
+                reading = min(max(noisy, min_range), max_range)
             ranges.append(reading)
             valid.append(True)
         return SonarScan(

@@ -322,7 +322,7 @@ class World:
             self._ry += v_true * h * math.sin(heading)
             self._rth = wrap_angle(self._rth + w_true * h)
             self._keep_robot_in_room()
-            square = self._box_square()
+            square = self._square or self._box_square()
             dx, dy = self._rx - square.x, self._ry - square.y
             if dx * dx + dy * dy <= self._apart2:  # else disc and box are surely apart
                 self._push_box()

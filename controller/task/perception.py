@@ -348,23 +348,24 @@ class Perception:
         if last is None:
             return
         cfg = self.config
-        driven = math.hypot(odom.x - last.x, odom.y - last.y)
+        ox, oy = odom.x, odom.y
+        driven = math.hypot(ox - last.x, oy - last.y)
         turned = abs(wrap_angle(odom.theta - last.theta))
         elapsed = max(odom.stamp - last.stamp, 0.0)
-        for colour, target in self._filters.items():
+        # The terms shared by both objects, evaluated as the sum below always was: left to
+        # right, ``(drift + drive) + turn * distance * distance``.
+        motion = cfg.drift_rate * elapsed + cfg.drive_noise * driven
+        turning = cfg.turn_noise * turned
+        box = self._filters["box"]
+        for target in self._filters.values():
             if not target.initialised:
                 continue
             x, y = target.position
-            distance = math.hypot(x - odom.x, y - odom.y)
-            variance = (
-                cfg.drift_rate * elapsed
-                + cfg.drive_noise * driven
-                + cfg.turn_noise * turned * distance * distance
-            )
-            if colour == "box" and distance < cfg.contact_distance:
+            distance = math.hypot(x - ox, y - oy)
+            variance = motion + turning * distance * distance
+            if target is box and distance < cfg.contact_distance:
                 variance += cfg.box_contact_noise * driven
             target.grow(variance)
-        box = self._filters["box"]
         if odom.stamp - box.seen <= cfg.contact_memory:
             box.keep_away(odom.x, odom.y, cfg.robot_radius + 0.5 * cfg.box_side)
 
