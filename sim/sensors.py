@@ -218,36 +218,116 @@ class ObjectView(NamedTuple):
     distance: float
 
 
-def camera_view(world: World, config: CameraConfig) -> list[ObjectView]:
+class Viewpoint:
+    """What the camera sees from one position, whatever its heading: the box's distance,
+    bearing and silhouette, the goal marker's distance, bearing, angular half-width and
+    whether the box hides it (m, rad, world frame). A robot turning in place (every turn
+    primitive and look around) sees the scene from one position for many ticks: with a
+    viewpoint kept (:meth:`of`), those ticks only turn the heading.
+
+    The parts are worked out when first needed, by the same expressions as ever: a kept
+    viewpoint gives the same floats as one made afresh."""
+
+    __slots__ = (
+        "x", "y", "square", "goal", "box_distance", "box_dx", "box_dy", "_box_bearing",
+        "_box_reach", "_box_bound", "_extent", "goal_distance", "goal_dx", "goal_dy",
+        "goal_bearing", "goal_half", "_goal_clear",
+    )
+
+    def __init__(self, world: World) -> None:
+        robot, box = world.robot, world.box_square
+        self.x, self.y, self.square, self.goal = robot.x, robot.y, box, world.goal
+        self.box_dx, self.box_dy = box.x - robot.x, box.y - robot.y
+        self.box_distance = math.hypot(self.box_dx, self.box_dy)
+        self._box_bearing: float | None = None
+        self._box_reach: float | None = None
+        self._box_bound = 0.0
+        self._extent: tuple[float, float] | None | bool = False  # False: not worked out yet
+        gx, gy = world.goal
+        self.goal_distance = math.hypot(gx - robot.x, gy - robot.y)
+        radius = 0.5 * world.config.goal_marker_width
+        self.goal_dx = self.goal_dy = self.goal_bearing = self.goal_half = math.nan
+        if radius < self.goal_distance:
+            self.goal_dx = (gx - robot.x) / self.goal_distance
+            self.goal_dy = (gy - robot.y) / self.goal_distance
+            self.goal_bearing = math.atan2(self.goal_dy, self.goal_dx)
+            self.goal_half = math.asin(radius / self.goal_distance)
+        self._goal_clear: bool | None = None
+
+    @classmethod
+    def of(cls, world: World, kept: Viewpoint | None) -> Viewpoint:
+        """The viewpoint of ``world`` now: ``kept`` while robot, box and goal are where it was
+        made (the robot's position compares exactly: it never is 0 or NaN, which ``==``
+        would confuse), else a new one."""
+        robot = world.robot
+        if (
+            kept is not None
+            and kept.square is world.box_square
+            and kept.goal is world.goal
+            and kept.x == robot.x
+            and kept.y == robot.y
+        ):
+            return kept
+        return cls(world)
+
+    def box_outside(self, theta: float, half_fov: float) -> bool:
+        """Whether the box surely lies wholly outside the view of a camera heading ``theta``
+        (see :data:`_OUTSIDE_MARGIN`); False when unsure, e.g. close by."""
+        if self._box_reach is None:
+            self._box_reach = _SQRT2 * self.square.half
+        if self.box_distance * 0.8 <= self._box_reach:  # the bound would exceed ~0.93 rad
+            return False
+        if self._box_bearing is None:
+            self._box_bearing = math.atan2(self.box_dy, self.box_dx)
+            self._box_bound = math.asin(self._box_reach / self.box_distance) + _OUTSIDE_MARGIN
+        bearing = abs(wrap_angle(self._box_bearing - theta))
+        return bearing > half_fov + self._box_bound
+
+    def box_extent(self) -> tuple[float, float] | None:
+        """:func:`square_angular_extent` of the box from here."""
+        if self._extent is False:
+            self._extent = square_angular_extent(self.x, self.y, self.square)
+        return self._extent  # type: ignore[return-value]
+
+    def goal_clear(self) -> bool:
+        """Whether the line of sight to the goal's centre misses the box."""
+        if self._goal_clear is None:
+            self._goal_clear = (
+                ray_to_square(self.x, self.y, self.goal_dx, self.goal_dy, self.square)
+                >= self.goal_distance
+            )
+        return self._goal_clear
+
+
+def camera_view(
+    world: World, config: CameraConfig, viewpoint: Viewpoint | None = None
+) -> list[ObjectView]:
     """What the camera sees of ``world``, without noise: box and goal marker when their
     centre is within range, part of them is within the field of view, and (for the goal
     marker) the line of sight to its centre is not blocked by the box.
 
     The box is its square's silhouette; the goal marker is a vertical cylinder of diameter
     ``goal_marker_width`` standing at the goal centre (seen through, not an obstacle).
+    ``viewpoint``: the robot's current :class:`Viewpoint`, if kept by the caller.
     """
-    robot = world.robot
-    box = world.box_square
+    view = viewpoint or Viewpoint(world)
+    theta = world.robot.theta
     half_fov = 0.5 * config.fov
     views: list[ObjectView] = []
-    box_distance = math.hypot(box.x - robot.x, box.y - robot.y)
-    if box_distance <= config.max_range and not _surely_outside(
-        box.x - robot.x, box.y - robot.y, robot.theta, box_distance, _SQRT2 * box.half, half_fov
-    ):
-        extent = square_angular_extent(robot.x, robot.y, box)
+    box_distance = view.box_distance
+    if box_distance <= config.max_range and not view.box_outside(theta, half_fov):
+        extent = view.box_extent()
         if extent is not None:
-            right = wrap_angle(extent[0] - robot.theta)
+            right = wrap_angle(extent[0] - theta)
             views.extend(_clip("box", right, right + extent[1] - extent[0], box_distance, config))
-    gx, gy = world.goal
-    goal_distance = math.hypot(gx - robot.x, gy - robot.y)
+    goal_distance = view.goal_distance
     radius = 0.5 * world.config.goal_marker_width
     if radius < goal_distance <= config.max_range:
-        dx, dy = (gx - robot.x) / goal_distance, (gy - robot.y) / goal_distance
-        centre = wrap_angle(math.atan2(dy, dx) - robot.theta)
-        half = math.asin(radius / goal_distance)
+        centre = wrap_angle(view.goal_bearing - theta)
+        half = view.goal_half
         # The clip first: the occlusion ray cast only for a marker partly in view.
         seen = _clip("goal", centre - half, centre + half, goal_distance, config)
-        if seen and ray_to_square(robot.x, robot.y, dx, dy, box) >= goal_distance:
+        if seen and view.goal_clear():
             views.extend(seen)
     return views
 
@@ -255,22 +335,12 @@ def camera_view(world: World, config: CameraConfig) -> list[ObjectView]:
 _SQRT2 = math.sqrt(2.0)
 
 _OUTSIDE_MARGIN = 1e-9
-"""Rad added to the bound of :func:`_surely_outside`: far above the rounding of the angles."""
+"""Rad added to the bound of :meth:`Viewpoint.box_outside`: far above the angles' rounding.
 
-
-def _surely_outside(
-    dx: float, dy: float, theta: float, distance: float, reach: float, half_fov: float
-) -> bool:
-    """Whether an object whose centre is at (dx, dy) from the camera (``distance`` m away,
-    every point of it within ``reach`` m of its centre) lies wholly outside the field of view
-    of a camera heading ``theta``: its centre's bearing beyond the half-view by more than the
-    widest angle the object can span about it. Only a cheap early answer (False when unsure,
-    e.g. close by): the clipped silhouette of such an object is empty, so skipping it changes
-    no view."""
-    if distance * 0.8 <= reach:  # the bound's angle would exceed ~0.93 rad: not worth it
-        return False
-    bearing = abs(wrap_angle(math.atan2(dy, dx) - theta))
-    return bearing > half_fov + math.asin(reach / distance) + _OUTSIDE_MARGIN
+An object whose centre lies ``distance`` m away, every point of it within ``reach`` m of its
+centre, spans at most ``asin(reach / distance)`` either side of its centre's bearing; beyond
+the half-view by more than that, its clipped silhouette is empty, so skipping it changes no
+view."""
 
 
 def _clip(
@@ -297,13 +367,15 @@ class Camera:
     def __init__(self, config: CameraConfig | None = None, *, seed: int | None = None) -> None:
         self.config = config or CameraConfig()
         self._normal = NormalStream(seed)
+        self._viewpoint: Viewpoint | None = None
 
     def observe(self, world: World) -> BlobList:
         """The blobs of one frame of ``world`` at its current time."""
         cfg = self.config
         rng = self._normal.rng
         blobs: list[Blob] = []
-        for view in camera_view(world, cfg):
+        self._viewpoint = Viewpoint.of(world, self._viewpoint)
+        for view in camera_view(world, cfg, self._viewpoint):
             if rng.random() < cfg.miss_prob:
                 continue
             centre = math.atan(0.5 * (math.tan(view.right) + math.tan(view.left)))
