@@ -111,11 +111,13 @@ class SonarRing:
         # float64 (ints beyond int64), rounded, then into uint64; kept, so seeds read as before.
         key = np.zeros(2, dtype=np.uint64)
         key[:] = np.asarray([int(k) for k in entropy])
-        self._counter = np.zeros(4, dtype=np.uint64)  # the setter copies it: one array kept
-        self._state = {  # a fresh Philox generator's state with that key; scans set the counter
+        # The state as plain ints: the setter reads it word by word, and indexing a list costs
+        # a third of indexing an array (the same uint64 values). Scans set the counter.
+        self._counter = [0, 0, 0, 0]
+        self._state = {  # a fresh Philox generator's state with that key
             "bit_generator": "Philox",
-            "state": {"counter": self._counter, "key": key},
-            "buffer": np.zeros(4, dtype=np.uint64),
+            "state": {"counter": self._counter, "key": key.tolist()},
+            "buffer": [0, 0, 0, 0],
             "buffer_pos": 4,
             "has_uint32": 0,
             "uinteger": 0,

@@ -247,6 +247,7 @@ class World:
         # Caches of what the sensors read several times a tick (None: to be rebuilt).
         self._square: Square | None = None
         self._pose: Pose | None = None
+        self._patch_at: tuple[float, float, FloorPatch | None] | None = None
 
     @property
     def config(self) -> WorldConfig:
@@ -348,13 +349,21 @@ class World:
         v_true = v_b * (1.0 + self._slip_v)
         w_true = w_b * (1.0 + self._slip_w)
         if v_b != 0.0 or w_b != 0.0:
-            for patch in cfg.floor_patches:
-                if patch.contains(self._rx, self._ry):
-                    v_true *= 1.0 + patch.slip_std * self._normal()
-                    w_true = w_true * (1.0 + patch.slip_std * self._normal())
-                    w_true += patch.yaw_std * self._normal()
-                    break
+            patch = self._patch()
+            if patch is not None:
+                v_true *= 1.0 + patch.slip_std * self._normal()
+                w_true = w_true * (1.0 + patch.slip_std * self._normal())
+                w_true += patch.yaw_std * self._normal()
         return v_true, w_true
+
+    def _patch(self) -> FloorPatch | None:
+        """The floor patch under the robot (the first that holds it), kept while the robot
+        stays where it was (turning in place); its position compares exactly (never 0)."""
+        x, y = self._rx, self._ry
+        if self._patch_at is None or self._patch_at[0] != x or self._patch_at[1] != y:
+            found = next((p for p in self._config.floor_patches if p.contains(x, y)), None)
+            self._patch_at = (x, y, found)
+        return self._patch_at[2]
 
     def _keep_robot_in_room(self) -> None:
         """Stop the robot's disc at the walls (it slides along them)."""

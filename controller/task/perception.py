@@ -234,7 +234,7 @@ class ObjectFilter:
                 if self._stale or self._pending > 0.0:
                     kf.x = np.array([self._x, self._y])
                     kf.P = np.array([[a, b], [c, d]])
-                kf.update(z, R=r)
+                kf.update(z, R=r, H=kf.H)  # H given: z is already the (2,) vector it wants
                 self._read_back()
                 self.seen, self._outliers = stamp, 0
                 return
