@@ -3,9 +3,13 @@ policy's, per window, and plotted."""
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
+import pytest
+
 from bench import paper
+from sim.progress import ProgressBar
 
 
 def test_turn_bench_records_success_and_windows(tmp_path: Path) -> None:
@@ -32,3 +36,32 @@ def test_episodes_to_rate_is_the_first_rolling_window_at_the_rate() -> None:
     assert paper.episodes_to_rate([False, False, True, True, True, True], 0.8, 5) == 6
     assert paper.episodes_to_rate([True] * 5, 0.8, 5) == 5
     assert paper.episodes_to_rate([True, False] * 5, 0.8, 5) is None
+
+
+def chain(log: list[tuple[str, int]]) -> paper.Plan:
+    """Three dependent stages: each next stage's jobs are built from the results before."""
+    got: list[int] = []
+
+    def keep(result: int) -> None:
+        got.append(result)
+        log.append(("plan", result))
+
+    yield [paper.Stage(abs, [-1, -2], keep)]
+    yield [paper.Stage(abs, [-10 * sum(got)], keep)]
+    yield [paper.Stage(abs, [], keep), paper.Stage(abs, [-(got[-1] + 1)], keep)]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_plans_stages_run_in_order_beside_the_other_jobs(workers: int) -> None:
+    """Every job runs once; a plan's next stage starts only with all results of the one before
+    (30 = 10 * (1 + 2), then 31); with one worker the plan runs first, then the others."""
+    log: list[tuple[str, int]] = []
+    others = paper.Stage(abs, list(range(-5, 0)), lambda result: log.append(("other", result)))
+    bar = ProgressBar(9, "test", stream=io.StringIO())
+    paper.concurrently([others], [chain(log)], workers, bar)
+    plan = [result for kind, result in log if kind == "plan"]
+    assert sorted(plan[:2]) == [1, 2] and plan[2:] == [30, 31]
+    assert sorted(result for kind, result in log if kind == "other") == [1, 2, 3, 4, 5]
+    if workers == 1:
+        assert [kind for kind, _ in log] == ["plan"] * 4 + ["other"] * 5
+    assert bar.count == 9

@@ -9,8 +9,17 @@ import numpy as np
 import pytest
 
 from interfaces.messages import SonarGeometry, SonarScan
+from sim.geometry import ray_to_square, square_angular_extent, wrap_angle
 from sim.noise import NormalStream
-from sim.sensors import Camera, CameraConfig, SonarConfig, SonarRing, camera_view
+from sim.sensors import (
+    Camera,
+    CameraConfig,
+    ObjectView,
+    SonarConfig,
+    SonarRing,
+    Viewpoint,
+    camera_view,
+)
 from sim.world import Pose, World
 
 BOX = Pose(2.0, 2.0, 0.0)
@@ -191,6 +200,63 @@ def test_a_scan_draws_what_a_fresh_generator_at_its_tick_draws() -> None:
             expected = 5.0 - 1.0 - config.mount_radius + float(rng.standard_normal(1)[0])
             assert ring.scan(world).ranges[0] == pytest.approx(expected, abs=1e-12)
             assert reseeded.scan(world).ranges == ring.scan(world).ranges
+
+
+def reference_view(world: World, config: CameraConfig) -> list[ObjectView]:
+    """The camera's views by the plain geometry: every silhouette worked out and clipped (no
+    early answer, no viewpoint kept)."""
+    robot, box, half_fov = world.robot, world.box_square, 0.5 * config.fov
+    views = []
+
+    def clip(colour: str, right: float, left: float, distance: float) -> None:
+        right, left = max(right, -half_fov), min(left, half_fov)
+        if right < left:
+            views.append(ObjectView(colour, right, left, distance))  # type: ignore[arg-type]
+
+    distance = math.hypot(box.x - robot.x, box.y - robot.y)
+    extent = square_angular_extent(robot.x, robot.y, box)
+    if distance <= config.max_range and extent is not None:
+        right = wrap_angle(extent[0] - robot.theta)
+        clip("box", right, right + extent[1] - extent[0], distance)
+    gx, gy = world.goal
+    distance = math.hypot(gx - robot.x, gy - robot.y)
+    radius = 0.5 * world.config.goal_marker_width
+    if radius < distance <= config.max_range:
+        dx, dy = (gx - robot.x) / distance, (gy - robot.y) / distance
+        if ray_to_square(robot.x, robot.y, dx, dy, box) >= distance:
+            centre = wrap_angle(math.atan2(dy, dx) - robot.theta)
+            half = math.asin(radius / distance)
+            clip("goal", centre - half, centre + half, distance)
+    return views
+
+
+def test_camera_views_are_the_plain_geometrys_to_the_bit_turning_or_not() -> None:
+    """A kept viewpoint (a robot turning in place) and the early answer for a box surely out
+    of view change no view: over random scenes and whole turns, every view equals the plain
+    geometry's, float for float; the viewpoint is kept while the robot only turns."""
+    rng = np.random.default_rng(5)
+    config, seen = CameraConfig(), set[str]()
+    for _ in range(60):
+        x, y, theta = rng.uniform((1.0, 1.0, -math.pi), (4.0, 3.0, math.pi)).tolist()
+        box = Pose(x, y, theta)
+        while True:
+            x, y, theta = rng.uniform((0.3, 0.3, -math.pi), (4.7, 3.7, math.pi)).tolist()
+            robot = Pose(x, y, theta)
+            if math.hypot(robot.x - box.x, robot.y - box.y) > 0.45:
+                break
+        world = world_at(robot, box)
+        kept: Viewpoint | None = None
+        for tick in range(90):  # a little more than a turn at 0.8 rad/s
+            viewpoint = Viewpoint.of(world, kept)
+            assert tick == 0 or viewpoint is kept
+            views = camera_view(world, config, viewpoint)
+            assert views == reference_view(world, config) == camera_view(world, config)
+            seen.update(view.colour for view in views)
+            kept = viewpoint
+            world.step(0.0, 0.8)
+        world.step(0.3, 0.0)
+        assert Viewpoint.of(world, kept) is not kept  # moved: seen afresh
+    assert seen == {"box", "goal"}
 
 
 def test_normal_stream_serves_one_block_in_slices() -> None:
