@@ -661,10 +661,12 @@ def whole_task(
 
 def task_ablation(
     seeds: int, episodes: int, *, workers: int, task_seeds: int, task_episodes: int,
-    max_ticks: int,
+    max_ticks: int, optimal_steps: dict[str, float],
 ) -> dict[str, Any]:
     """Each change of the robot's task undone alone, and all of them (the paper's task): the
-    learned sub-tasks' late success and steps, and the whole task's success with SSPQL."""
+    learned sub-tasks' late success and steps (the last window of :func:`windows`, steps over
+    ``optimal_steps``: the robot's task's optimal policy per sub-task, the yardstick of every
+    variant), and the whole task's success with SSPQL."""
     variants = {"robot": (), "paper": presets.undone("paper")}
     variants.update({f"without {name}": (name,) for name in presets.CHANGES})
     jobs = [
@@ -685,27 +687,27 @@ def task_ablation(
     bar = ProgressBar(len(task_jobs), "task ablation: whole task")
     whole = parallel(run_whole_task, task_jobs, workers, bar)
     bar.close()
-    late = slice(-WINDOW, None)
     rows = []
     for variant, undone in variants.items():
         row: dict[str, Any] = {"variant": variant, "undone": list(undone)}
         for name in TASKS:
             for learner in LEARNERS:
-                mine = [d for d in learned if d.run.undone == undone and d.run.task == name
-                        and d.run.learner == learner]
+                mine = sorted((d for d in learned if d.run.undone == undone and d.run.task == name
+                               and d.run.learner == learner), key=lambda d: d.run.seed)
+                steps = [d.steps for d in mine]
                 row[f"{name}_{learner}_late_steps"] = float(
-                    np.mean([np.mean(d.steps[late]) for d in mine])
+                    np.mean([np.mean(seed[-WINDOW:]) for seed in steps])
                 )
-                row[f"{name}_{learner}_late_success"] = float(
-                    np.mean([np.mean(d.success[late]) for d in mine])
-                )
+                late = windows(steps, [d.success for d in mine], optimal_steps[name])[-1]
+                row[f"{name}_{learner}_late"] = late
+                row[f"{name}_{learner}_late_success"] = late["success"]
         reports = [e for run, episodes_ in whole if run.undone == undone for e in episodes_]
         row["whole_task_success"] = float(np.mean([e["success"] for e in reports]))
         row["whole_task_tick_limit"] = sum(e["ended"] == "tick limit" for e in reports)
         row["whole_task_episodes"] = len(reports)
         rows.append(row)
     return {"seeds": seeds, "episodes": episodes, "task_seeds": task_seeds,
-            "task_episodes": task_episodes, "variants": rows}
+            "task_episodes": task_episodes, "optimal_steps": optimal_steps, "variants": rows}
 
 
 STYLES = {
@@ -926,6 +928,7 @@ def _run(args: argparse.Namespace, keep: Callable[[Learned], None]) -> int:
             task_seeds=args.ablation_task_seeds,
             task_episodes=args.task_episodes,
             max_ticks=args.max_ticks,
+            optimal_steps={name: results[name]["optimal"] for name in TASKS},
         )
         (args.out / "task_ablation.json").write_text(json.dumps(changes, indent=1))
         print(ablation_table(changes))
@@ -941,18 +944,30 @@ def _run(args: argparse.Namespace, keep: Callable[[Learned], None]) -> int:
 
 
 def ablation_table(changes: dict[str, Any]) -> str:
-    """The task ablation as a table: late success and steps per variant, whole-task success."""
-    lines = [
-        "variant                 turn success (S/Q)  approach a steps (S/Q)  approach b steps "
-        "(S/Q)  whole task in goal"
-    ]
+    """The task ablation as a table: per variant and sub-task the late window's success and
+    steps over the optimal policy's, each with its 95% interval over seeds, SSPQL's beside
+    Q-learning's; the whole task's success with SSPQL."""
+    first, last = changes["variants"][0][f"{TASKS[0]}_sspql_late"]["episodes"]
+    lines = [f"episodes {first}-{last}, {changes['seeds']} seeds: success [95%], steps over "
+             "the optimal policy's [95%]"]
+    lines.append(f"{'variant':<24}{'sub-task':<12}{'SSPQL':^36}  {'Q-learning':^36}")
     for row in changes["variants"]:
-        turn = f"{row['turn_sspql_late_success']:.2f} / {row['turn_qlearning_late_success']:.2f}"
-        a = (f"{row['approach_a_sspql_late_steps']:.1f} / "
-             f"{row['approach_a_qlearning_late_steps']:.1f}")
-        b = (f"{row['approach_b_sspql_late_steps']:.1f} / "
-             f"{row['approach_b_qlearning_late_steps']:.1f}")
-        whole = (f"{row['whole_task_success']:.2f} ({row['whole_task_tick_limit']} of "
-                 f"{row['whole_task_episodes']} at the tick limit)")
-        lines.append(f"{row['variant']:<24}{turn:>19}  {a:>22}  {b:>22}  {whole}")
+        for index, name in enumerate(TASKS):
+            cells = []
+            for learner in LEARNERS:
+                late = row[f"{name}_{learner}_late"]
+                cells.append(
+                    f"{late['success']:.2f} {_bracket2(late['success_ci95'])} "
+                    f"{late['steps_over_optimal']:.2f}x "
+                    f"{_bracket2(late['steps_over_optimal_ci95'])}"
+                )
+            variant = row["variant"] if index == 0 else ""
+            lines.append(f"{variant:<24}{name:<12}{cells[0]:<36}  {cells[1]:<36}")
+        lines.append(f"{'':<24}{'whole task':<12}{row['whole_task_success']:.2f} in goal "
+                     f"({row['whole_task_tick_limit']} of {row['whole_task_episodes']} at the "
+                     "tick limit)")
     return "\n".join(lines)
+
+
+def _bracket2(pair: list[float]) -> str:
+    return f"[{pair[0]:.2f}, {pair[1]:.2f}]"

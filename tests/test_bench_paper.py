@@ -65,3 +65,30 @@ def test_a_plans_stages_run_in_order_beside_the_other_jobs(workers: int) -> None
     if workers == 1:
         assert [kind for kind, _ in log] == ["plan"] * 4 + ["other"] * 5
     assert bar.count == 9
+
+
+def test_task_ablation_gives_late_success_and_steps_over_optimal_with_intervals(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """At a tiny size (turn only, two changes): per variant and learner the late window's
+    success and steps over the optimal policy's with 95% intervals, in the table too."""
+    monkeypatch.setattr(paper, "TASKS", ("turn",))
+    kept = {name: paper.presets.CHANGES[name] for name in ("rings", "turn_penalty")}
+    monkeypatch.setattr(paper.presets, "CHANGES", kept)
+    changes = paper.task_ablation(2, 2, workers=1, task_seeds=1, task_episodes=1, max_ticks=50,
+                                  optimal_steps={"turn": 4.0})
+    assert [row["variant"] for row in changes["variants"]] == [
+        "robot", "paper", "without rings", "without turn_penalty"
+    ]
+    for row in changes["variants"]:
+        for learner in ("sspql", "qlearning"):
+            late = row[f"turn_{learner}_late"]
+            assert late["episodes"] == [1, 2]
+            low, high = late["success_ci95"]
+            assert 0.0 <= low <= late["success"] <= high <= 1.0
+            assert late["steps_over_optimal"] == pytest.approx(
+                row[f"turn_{learner}_late_steps"] / 4.0
+            )
+        assert row["whole_task_episodes"] == 1
+    table = paper.ablation_table(changes)
+    assert "without rings" in table and "x [" in table and "whole task" in table
