@@ -12,7 +12,8 @@ a time around the chosen values, to show what the ratio depends on.
 
 Writes ``DIR/results.json`` (``{"approach_a": {"sspql": [[steps per episode] per seed],
 "qlearning": [...], "optimal": mean}, "approach_b": ..., "turn": ..., "ratio": ...}``) and
-``DIR/paper.png``. Seeds run in parallel worker processes; each learning run is appended to
+``DIR/paper.png``. Seeds run in parallel worker processes, the optimal policy's sampling and
+refinements beside them (:func:`concurrently`); each learning run is appended to
 ``DIR/learning.jsonl`` as it finishes (``{"task", "learner", "seed", "steps", "success"}``), so
 an interrupted bench keeps every finished run.
 """
