@@ -12,7 +12,8 @@ a time around the chosen values, to show what the ratio depends on.
 
 Writes ``DIR/results.json`` (``{"approach_a": {"sspql": [[steps per episode] per seed],
 "qlearning": [...], "optimal": mean}, "approach_b": ..., "turn": ..., "ratio": ...}``) and
-``DIR/paper.png``. Seeds run in parallel worker processes; each learning run is appended to
+``DIR/paper.png``. Seeds run in parallel worker processes, the optimal policy's sampling and
+refinements beside them (:func:`concurrently`); each learning run is appended to
 ``DIR/learning.jsonl`` as it finishes (``{"task", "learner", "seed", "steps", "success"}``), so
 an interrupted bench keeps every finished run.
 """
@@ -23,10 +24,12 @@ import argparse
 import json
 import multiprocessing
 import multiprocessing.pool
+import queue
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections import deque
+from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -196,16 +199,97 @@ def parallel(
         results.append(result)
         if on_result is not None:
             on_result(result)
-        bar.update()
 
-    if workers <= 1:
-        for job in jobs:
-            done(work(job))
-        return results
-    with worker_pool(workers):
-        for result in _shared[workers].imap_unordered(work, jobs):
-            done(result)
+    concurrently([Stage(work, list(jobs), done)], [], workers, bar)
     return results
+
+
+@dataclass
+class Stage:
+    """Jobs that may run in any order, each result passed to ``done`` as it comes."""
+
+    work: Callable[[Any], Any]
+    jobs: list[Any]
+    done: Callable[[Any], None]
+
+
+Plan = Generator[list[Stage], None, None]
+"""A chain of stages (each list of stages yielded once the results of the one before are all
+in): work whose next jobs depend on the last ones' results, e.g. the optimal policy's
+refinements."""
+
+
+def concurrently(first: list[Stage], plans: list[Plan], workers: int, bar: ProgressBar) -> None:
+    """Run every job of the stages ``first`` and of the ``plans`` in ``workers`` processes,
+    a worker taking a plan's ready job before any of ``first`` (a plan's chain is the longest
+    path of the work: it never waits behind independent jobs), else the next of ``first`` in
+    order (give them longest first). With one worker, the plans run first, then ``first``.
+
+    A chain of a few jobs per stage would leave a worker idle on its own; run beside other
+    work, no worker idles while jobs remain."""
+    ready: deque[tuple[Stage, Any]] = deque()
+    waiting: dict[int, tuple[Plan, int]] = {}  # plan id -> (plan, results still to come)
+    stage_of: dict[int, int] = {}  # id of a stage -> its plan id
+
+    def advance(key: int, plan: Plan) -> None:
+        """Queue the plan's next stages (it has ended when there are none)."""
+        for stages in plan:
+            jobs = [(stage, job) for stage in stages for job in stage.jobs]
+            if jobs:
+                for stage in stages:
+                    stage_of[id(stage)] = key
+                ready.extend(jobs)
+                waiting[key] = (plan, len(jobs))
+                return
+        waiting.pop(key, None)
+
+    def finish(stage: Stage, result: Any) -> None:
+        stage.done(result)
+        bar.update()
+        key = stage_of.get(id(stage))
+        if key is None:
+            return
+        plan, left = waiting[key]
+        if left > 1:
+            waiting[key] = (plan, left - 1)
+        else:
+            advance(key, plan)
+
+    for key, plan in enumerate(plans):
+        advance(key, plan)
+    rest = deque((stage, job) for stage in first for job in stage.jobs)
+    if workers <= 1:
+        for jobs in (ready, rest):
+            while jobs:
+                stage, job = jobs.popleft()
+                finish(stage, stage.work(job))
+        return
+    results: queue.SimpleQueue[tuple[Stage, Any, bool]] = queue.SimpleQueue()
+
+    def reply(stage: Stage, ok: bool) -> Callable[[Any], None]:
+        """The pool's callback of a job of ``stage``: its result (or error) to this thread."""
+        return lambda result: results.put((stage, result, ok))
+
+    with worker_pool(workers):
+        pool = _shared[workers]
+        running = 0
+        while True:
+            while running < workers and (ready or rest):
+                stage, job = (ready or rest).popleft()
+                pool.apply_async(
+                    stage.work,
+                    (job,),
+                    callback=reply(stage, True),
+                    error_callback=reply(stage, False),
+                )
+                running += 1
+            if not running:
+                return
+            stage, result, ok = results.get()
+            running -= 1
+            if not ok:
+                raise result
+            finish(stage, result)
 
 
 def _ignore_sigint() -> None:
@@ -230,17 +314,15 @@ def solve(counts: dict[str, np.ndarray]) -> dict[str, tuple[int, ...]]:
     return policies
 
 
-def sampled_counts(
+def model_chunks(
     samples: int,
     seed: int,
-    workers: int,
-    bar: ProgressBar,
     chunks: int,
     undone: tuple[str, ...] = (),
     models: Iterable[str] = ("approach", "turn"),
-) -> dict[str, np.ndarray]:
-    """Counts of the sub-tasks' ``models`` ("approach", "turn") from placements in every cell
-    (:mod:`bench.optimal`)."""
+) -> list[ModelChunk]:
+    """The jobs sampling the sub-tasks' ``models`` ("approach", "turn") from placements in
+    every cell (:mod:`bench.optimal`): the approach states in ``chunks`` slices."""
     n = Discretiser().n_states
     bounds = np.linspace(0, n, chunks + 1).astype(int)
     models = set(models)
@@ -252,10 +334,7 @@ def sampled_counts(
         ]
     if "turn" in models:
         jobs.append(ModelChunk("turn", samples, seed + chunks, 0, n, undone))
-    totals: dict[str, np.ndarray] = {}
-    for chunk, counts in parallel(run_model_chunk, jobs, workers, bar):
-        totals[chunk.task] = totals.get(chunk.task, 0) + counts
-    return totals
+    return jobs
 
 
 def optimal(
@@ -268,43 +347,75 @@ def optimal(
     undone: tuple[str, ...] = (),
 ) -> dict[str, dict[str, Any]]:
     """Per task: the optimal policy's mean steps and success rate run epsilon-greedy
-    ("optimal", "optimal_success") and greedy ("optimal_greedy", ...).
+    ("optimal", "optimal_success") and greedy ("optimal_greedy", ...): :func:`optimal_plan`
+    run on its own."""
+    results: dict[str, dict[str, Any]] = {}
+    bar = ProgressBar(optimal_jobs(tasks, rounds), "optimal policy: sample, refine and run")
+    concurrently([], [optimal_plan(tasks, samples, episodes, rounds, epsilon, undone, results)],
+                 workers, bar)
+    bar.close()
+    return results
+
+
+MODEL_CHUNKS = 8
+"""Slices of the approach model's states sampled as separate jobs."""
+
+
+def optimal_jobs(tasks: list[str], rounds: int) -> int:
+    """How many jobs :func:`optimal_plan` runs (for progress)."""
+    models = {model_name(task) for task in tasks}
+    chunks = MODEL_CHUNKS * ("approach" in models) + ("turn" in models)
+    return chunks + rounds * len(tasks) + 2 * len(tasks)
+
+
+def optimal_plan(
+    tasks: list[str],
+    samples: int,
+    episodes: int,
+    rounds: int,
+    epsilon: float,
+    undone: tuple[str, ...],
+    results: dict[str, dict[str, Any]],
+) -> Plan:
+    """The optimal policies' stages (:data:`Plan`), the results put in ``results`` (per task,
+    see :func:`optimal`).
 
     The model sampled from placements is refined ``rounds`` times with the transitions of
     ``episodes`` epsilon-greedy episodes per task of the current policy, then solved again.
     """
-    chunks = 8
     models = {model_name(task) for task in tasks}
-    chunk_jobs = chunks * ("approach" in models) + ("turn" in models)
-    bar = ProgressBar(chunk_jobs, "sampling the model for the optimal policy")
-    counts = sampled_counts(samples, 10_000, workers, bar, chunks, undone, models)
-    bar.close()
+    counts: dict[str, np.ndarray] = {}
+
+    def add(done: tuple[Any, np.ndarray]) -> None:
+        """Add a job's counts (integers in floats: any order gives the same sums)."""
+        name = model_name(done[0].task)
+        counts[name] = counts.get(name, 0) + done[-1]
+
+    yield [Stage(run_model_chunk, model_chunks(samples, 10_000, MODEL_CHUNKS, undone, models),
+                 add)]
     policies = solve(counts)
-    bar = ProgressBar(rounds * len(tasks) + 2 * len(tasks), "optimal policy: refine and run")
     for index in range(rounds):
-        jobs = [
+        yield [Stage(run_fixed_policy, [
             PolicyRun(
                 task, policies[model_name(task)], episodes, 30_000 + 1000 * index, epsilon, undone
             )
             for task in tasks
-        ]
-        for run, _, _, seen in parallel(run_fixed_policy, jobs, workers, bar):
-            counts[model_name(run.task)] += seen
+        ], add)]
         policies = solve(counts)
-    jobs = [
+    finals: list[tuple[PolicyRun, list[int], list[bool], np.ndarray]] = []
+    yield [Stage(run_fixed_policy, [
         PolicyRun(task, policies[model_name(task)], episodes, 20_000, e, undone)
         for task in tasks
         for e in (epsilon, 0.0)
-    ]
-    results: dict[str, dict[str, Any]] = {task: {} for task in tasks}
-    for run, steps, success, _ in parallel(run_fixed_policy, jobs, workers, bar):
+    ], finals.append)]
+    for task in tasks:
+        results[task] = {}
+    for run, steps, success, _ in sorted(finals, key=lambda final: final[0].epsilon):
         key = "optimal" if run.epsilon > 0.0 else "optimal_greedy"
         results[run.task][key] = float(np.mean(steps))
         results[run.task][f"{key}_steps"] = steps
         results[run.task][f"{key}_success"] = float(np.mean(success))
         results[run.task]["optimal_policy"] = list(run.policy)
-    bar.close()
-    return results
 
 
 def total_ratio(sspql: list[list[int]], qlearning: list[list[int]]) -> float:
@@ -366,8 +477,25 @@ def bench(
         for seed in range(seeds)
     ]
     runs.sort(key=lambda run: (run.task == "turn", run.learner != "qlearning"))  # long first
-    bar = ProgressBar(len(runs), "learning")
-    learned: list[Learned] = parallel(run_learning, runs, workers, bar, on_learning)
+    epsilon = float(task_params("sspql")["epsilon"])
+    best: dict[str, dict[str, Any]] = {}
+    plan = optimal_plan(tasks, samples, optimal_episodes, refine_rounds, epsilon, undone, best)
+    learned: list[Learned] = []
+    learning_time = 0.0
+
+    def keep(done: Learned) -> None:
+        nonlocal learning_time
+        learned.append(done)
+        if on_learning is not None:
+            on_learning(done)
+        if len(learned) == len(runs):
+            learning_time = time.perf_counter() - started
+
+    # The optimal policies' chain beside the learning runs: its stages of a few jobs each
+    # would leave a worker idle if run on their own.
+    bar = ProgressBar(len(runs) + optimal_jobs(tasks, refine_rounds),
+                      "learning and the optimal policy")
+    concurrently([Stage(run_learning, runs, keep)], [plan], workers, bar)
     bar.close()
     results: dict[str, Any] = {
         name: {learner: [[] for _ in range(seeds)] for learner in LEARNERS} for name in tasks
@@ -380,10 +508,6 @@ def bench(
         results[run.task][run.learner][run.seed] = done.steps
         results[run.task]["success"][run.learner][run.seed] = done.success
         cpu[run.task] = cpu.get(run.task, 0.0) + done.cpu_s
-    learning_time = time.perf_counter() - started
-
-    epsilon = float(task_params("sspql")["epsilon"])
-    best = optimal(tasks, samples, optimal_episodes, refine_rounds, epsilon, workers, undone)
     for name in tasks:
         results[name].update(best[name])
 
@@ -538,10 +662,12 @@ def whole_task(
 
 def task_ablation(
     seeds: int, episodes: int, *, workers: int, task_seeds: int, task_episodes: int,
-    max_ticks: int,
+    max_ticks: int, optimal_steps: dict[str, float],
 ) -> dict[str, Any]:
     """Each change of the robot's task undone alone, and all of them (the paper's task): the
-    learned sub-tasks' late success and steps, and the whole task's success with SSPQL."""
+    learned sub-tasks' late success and steps (the last window of :func:`windows`, steps over
+    ``optimal_steps``: the robot's task's optimal policy per sub-task, the yardstick of every
+    variant), and the whole task's success with SSPQL."""
     variants = {"robot": (), "paper": presets.undone("paper")}
     variants.update({f"without {name}": (name,) for name in presets.CHANGES})
     jobs = [
@@ -562,27 +688,27 @@ def task_ablation(
     bar = ProgressBar(len(task_jobs), "task ablation: whole task")
     whole = parallel(run_whole_task, task_jobs, workers, bar)
     bar.close()
-    late = slice(-WINDOW, None)
     rows = []
     for variant, undone in variants.items():
         row: dict[str, Any] = {"variant": variant, "undone": list(undone)}
         for name in TASKS:
             for learner in LEARNERS:
-                mine = [d for d in learned if d.run.undone == undone and d.run.task == name
-                        and d.run.learner == learner]
+                mine = sorted((d for d in learned if d.run.undone == undone and d.run.task == name
+                               and d.run.learner == learner), key=lambda d: d.run.seed)
+                steps = [d.steps for d in mine]
                 row[f"{name}_{learner}_late_steps"] = float(
-                    np.mean([np.mean(d.steps[late]) for d in mine])
+                    np.mean([np.mean(seed[-WINDOW:]) for seed in steps])
                 )
-                row[f"{name}_{learner}_late_success"] = float(
-                    np.mean([np.mean(d.success[late]) for d in mine])
-                )
+                late = windows(steps, [d.success for d in mine], optimal_steps[name])[-1]
+                row[f"{name}_{learner}_late"] = late
+                row[f"{name}_{learner}_late_success"] = late["success"]
         reports = [e for run, episodes_ in whole if run.undone == undone for e in episodes_]
         row["whole_task_success"] = float(np.mean([e["success"] for e in reports]))
         row["whole_task_tick_limit"] = sum(e["ended"] == "tick limit" for e in reports)
         row["whole_task_episodes"] = len(reports)
         rows.append(row)
     return {"seeds": seeds, "episodes": episodes, "task_seeds": task_seeds,
-            "task_episodes": task_episodes, "variants": rows}
+            "task_episodes": task_episodes, "optimal_steps": optimal_steps, "variants": rows}
 
 
 STYLES = {
@@ -803,6 +929,7 @@ def _run(args: argparse.Namespace, keep: Callable[[Learned], None]) -> int:
             task_seeds=args.ablation_task_seeds,
             task_episodes=args.task_episodes,
             max_ticks=args.max_ticks,
+            optimal_steps={name: results[name]["optimal"] for name in TASKS},
         )
         (args.out / "task_ablation.json").write_text(json.dumps(changes, indent=1))
         print(ablation_table(changes))
@@ -818,18 +945,30 @@ def _run(args: argparse.Namespace, keep: Callable[[Learned], None]) -> int:
 
 
 def ablation_table(changes: dict[str, Any]) -> str:
-    """The task ablation as a table: late success and steps per variant, whole-task success."""
-    lines = [
-        "variant                 turn success (S/Q)  approach a steps (S/Q)  approach b steps "
-        "(S/Q)  whole task in goal"
-    ]
+    """The task ablation as a table: per variant and sub-task the late window's success and
+    steps over the optimal policy's, each with its 95% interval over seeds, SSPQL's beside
+    Q-learning's; the whole task's success with SSPQL."""
+    first, last = changes["variants"][0][f"{TASKS[0]}_sspql_late"]["episodes"]
+    lines = [f"episodes {first}-{last}, {changes['seeds']} seeds: success [95%], steps over "
+             "the optimal policy's [95%]"]
+    lines.append(f"{'variant':<24}{'sub-task':<12}{'SSPQL':^36}  {'Q-learning':^36}")
     for row in changes["variants"]:
-        turn = f"{row['turn_sspql_late_success']:.2f} / {row['turn_qlearning_late_success']:.2f}"
-        a = (f"{row['approach_a_sspql_late_steps']:.1f} / "
-             f"{row['approach_a_qlearning_late_steps']:.1f}")
-        b = (f"{row['approach_b_sspql_late_steps']:.1f} / "
-             f"{row['approach_b_qlearning_late_steps']:.1f}")
-        whole = (f"{row['whole_task_success']:.2f} ({row['whole_task_tick_limit']} of "
-                 f"{row['whole_task_episodes']} at the tick limit)")
-        lines.append(f"{row['variant']:<24}{turn:>19}  {a:>22}  {b:>22}  {whole}")
+        for index, name in enumerate(TASKS):
+            cells = []
+            for learner in LEARNERS:
+                late = row[f"{name}_{learner}_late"]
+                cells.append(
+                    f"{late['success']:.2f} {_bracket2(late['success_ci95'])} "
+                    f"{late['steps_over_optimal']:.2f}x "
+                    f"{_bracket2(late['steps_over_optimal_ci95'])}"
+                )
+            variant = row["variant"] if index == 0 else ""
+            lines.append(f"{variant:<24}{name:<12}{cells[0]:<36}  {cells[1]:<36}")
+        lines.append(f"{'':<24}{'whole task':<12}{row['whole_task_success']:.2f} in goal "
+                     f"({row['whole_task_tick_limit']} of {row['whole_task_episodes']} at the "
+                     "tick limit)")
     return "\n".join(lines)
+
+
+def _bracket2(pair: list[float]) -> str:
+    return f"[{pair[0]:.2f}, {pair[1]:.2f}]"
