@@ -670,9 +670,12 @@ def task_ablation(
     variant), and the whole task's success with SSPQL."""
     variants = {"robot": (), "paper": presets.undone("paper")}
     variants.update({f"without {name}": (name,) for name in presets.CHANGES})
+    # The learned sub-tasks' environments see only some changes (not the push's): variants
+    # that differ only in the others share one set of learning runs.
+    seen = {undone: _seen_by_envs(undone) for undone in variants.values()}
     jobs = [
         LearningRun(name, learner, seed, episodes, undone=undone)
-        for undone in variants.values()
+        for undone in dict.fromkeys(seen.values())
         for name in TASKS
         for learner in LEARNERS
         for seed in range(seeds)
@@ -693,8 +696,9 @@ def task_ablation(
         row: dict[str, Any] = {"variant": variant, "undone": list(undone)}
         for name in TASKS:
             for learner in LEARNERS:
-                mine = sorted((d for d in learned if d.run.undone == undone and d.run.task == name
-                               and d.run.learner == learner), key=lambda d: d.run.seed)
+                mine = sorted((d for d in learned if d.run.undone == seen[undone]
+                               and d.run.task == name and d.run.learner == learner),
+                              key=lambda d: d.run.seed)
                 steps = [d.steps for d in mine]
                 row[f"{name}_{learner}_late_steps"] = float(
                     np.mean([np.mean(seed[-WINDOW:]) for seed in steps])
@@ -709,6 +713,13 @@ def task_ablation(
         rows.append(row)
     return {"seeds": seeds, "episodes": episodes, "task_seeds": task_seeds,
             "task_episodes": task_episodes, "optimal_steps": optimal_steps, "variants": rows}
+
+
+def _seen_by_envs(undone: tuple[str, ...]) -> tuple[str, ...]:
+    """The changes of ``undone`` that the learned sub-tasks' environments have a section for
+    (the rest, the push's, change nothing in them)."""
+    sections = set(TaskSimConfig.__struct_fields__)
+    return tuple(name for name in undone if sections & set(presets.CHANGES[name]))
 
 
 STYLES = {

@@ -92,3 +92,14 @@ def test_task_ablation_gives_late_success_and_steps_over_optimal_with_intervals(
         assert row["whole_task_episodes"] == 1
     table = paper.ablation_table(changes)
     assert "without rings" in table and "x [" in table and "whole task" in table
+
+
+def test_task_ablation_shares_learning_runs_between_variants_the_envs_cannot_tell_apart() -> None:
+    from bench.paper import _seen_by_envs, sim_config
+    from controller.task import presets
+
+    for name in presets.CHANGES:
+        seen = _seen_by_envs((name,))
+        # a change the envs do not see leaves their configuration as the robot's task has it
+        assert (sim_config((name,)) == sim_config(())) == (seen == ())
+    assert _seen_by_envs(("staged_push", "rings", "line_up")) == ("rings",)
