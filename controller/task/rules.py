@@ -160,9 +160,10 @@ class PushOutcome(Enum):
 class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Speeds, gains and end conditions of ``push`` (SI units).
 
-    The switches (``stop_on_*``, ``limit_to_expected``, ``require_fresh_goal``) are the
-    robot's push checks; all off is the paper's push (:data:`controller.task.presets.PAPER`),
-    which stops only at the estimated goal, on losing the box or after ``time_limit``.
+    The switches (``stop_on_*``, ``limit_to_expected``, ``require_fresh_goal``, ``staged``,
+    ``sight_first``, ``line_up``; ``sidestep`` 0) are the robot's push changes; all off is the
+    paper's push (``--task paper``, :mod:`controller.task.presets`), which stops only at the
+    estimated goal, on losing the box or after ``time_limit``.
     """
 
     speed: float = 0.15
