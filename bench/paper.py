@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing
 import multiprocessing.pool
 import queue
@@ -439,7 +440,7 @@ def windows(
         rates = [float(np.mean(seed[first:last])) for seed in success]
         ratios = [float(np.mean(seed[first:last])) / optimal_steps for seed in steps]
         rate, rate_low, rate_high = rate_interval(rates)
-        ratio, ratio_low, ratio_high = interval(ratios)
+        ratio, ratio_low, ratio_high = interval(ratios, bounds=(0.0, math.inf))  # steps >= 0
         rows.append(
             {
                 "episodes": [first + 1, last],

@@ -103,3 +103,12 @@ def test_task_ablation_shares_learning_runs_between_variants_the_envs_cannot_tel
         # a change the envs do not see leaves their configuration as the robot's task has it
         assert (sim_config((name,)) == sim_config(())) == (seen == ())
     assert _seen_by_envs(("staged_push", "rings", "line_up")) == ("rings",)
+
+
+def test_a_windows_steps_interval_never_goes_below_zero() -> None:
+    from bench.paper import WINDOW, windows
+
+    steps = [[10] * WINDOW, [200] * WINDOW]  # two seeds far apart: a wide t interval
+    row = windows(steps, [[True] * WINDOW] * 2, optimal_steps=10.0)[0]
+    low, high = row["steps_over_optimal_ci95"]
+    assert row["steps_over_optimal"] == 10.5 and low == 0.0 < 10.5 < high
