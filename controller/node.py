@@ -365,12 +365,11 @@ class Controller:
         self.phase = "running"
 
     def _finish(self, outcome: str, success: bool, now: float) -> None:
-        assert self.episode is not None
-        if self.task.subtask is Subtask.PUSH:
-            self.episode.pushes.append("cut")  # the push this end cuts (reset() below ends it)
-        outcomes.settle_pushes(self.episode.pushes, success=success)
-        record = self.episode.record(outcome, success, now)
-        self.task.reset()  # ends a running sub-task (counted above) and searches anew
+        counts = self.episode
+        assert counts is not None
+        self.task.reset()  # ends a running sub-task (a push it cuts counts "cut") and searches
+        outcomes.settle_pushes(counts.pushes, success=success)
+        record = counts.record(outcome, success, now)
         self.episode = None
         self.end_reason = outcome
         self.records.append(record)
