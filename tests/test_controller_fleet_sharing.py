@@ -13,6 +13,7 @@ from support.fleet import (
     FLEET,
     agent,
     client,
+    exchange,
     learn,
     member,
     pump_until,
@@ -137,10 +138,7 @@ def test_a_late_joiner_catches_up_from_snapshots_and_a_leaver_changes_nothing() 
     port = free_port()
     with router(port), member("rb", port) as b:
         with member("ra", port) as a:
-            learn(a, steps(0, 30))
-            learn(b, steps(1, 10))
-            pump_until([a, b], lambda: b.stats.absorbed.get("ra") == 30
-                       and a.stats.absorbed.get("rb") == 10, "sharing")
+            exchange(a, b, 30, 10)
         held = visits(b)  # a has left: b keeps everything
         assert held.sum() == 40
         with member("rc", port) as c:  # joins after a left: b's snapshot holds a's part
@@ -192,10 +190,7 @@ def test_restart_resumes_from_the_journal_without_counting_twice(tmp_path: Path)
     state = tmp_path / "rb"
     with router(port), member("ra", port) as a:
         with member("rb", port, state) as b:
-            learn(a, steps(0, 20))
-            learn(b, steps(1, 6))
-            pump_until([a, b], lambda: b.stats.absorbed.get("ra") == 20
-                       and a.stats.absorbed.get("rb") == 6, "sharing")
+            exchange(a, b, 20, 6)
         learn(a, steps(2, 10))  # while b is down
         with member("rb", port, state) as b:  # restored: 26 from its journal, 10 from a
             assert b.stats.from_snapshots == {"ra": 10}
@@ -241,10 +236,7 @@ def test_after_a_state_reset_the_fleet_teaches_it_all_again(tmp_path: Path) -> N
     state = tmp_path / "rb"
     with router(port), member("ra", port) as a:
         with member("rb", port, state) as b:
-            learn(a, steps(0, 10))
-            learn(b, steps(1, 3))
-            pump_until([a, b], lambda: b.stats.absorbed.get("ra") == 10
-                       and a.stats.absorbed.get("rb") == 3, "sharing")
+            exchange(a, b, 10, 3)
         for sub in ("approach", "turn"):
             reset(state / sub)  # the learners forget; a ledger kept would now lie
         with pytest.raises(StateError, match="reset without the ledger"), member(

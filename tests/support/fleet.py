@@ -89,6 +89,15 @@ def pump_until(members: Sequence[FleetMember], done: Callable[[], bool], what: s
         time.sleep(0.002)
 
 
+def exchange(a: FleetMember, b: FleetMember, from_a: int, from_b: int) -> None:
+    """``a`` and ``b`` each learn their own seeded transitions (``from_a`` of seed 0, ``from_b``
+    of seed 1) and take in each other's: pumped until both counts arrived."""
+    learn(a, steps(0, from_a))
+    learn(b, steps(1, from_b))
+    pump_until([a, b], lambda: b.stats.absorbed.get(a.robot) == from_a
+               and a.stats.absorbed.get(b.robot) == from_b, "sharing")
+
+
 def visits(m: FleetMember) -> np.ndarray:
     """``N(s, a)`` of a member's approach model."""
     return np.array(agent(m).model.visits)
