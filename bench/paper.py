@@ -671,9 +671,7 @@ def task_ablation(
     variant), and the whole task's success with SSPQL."""
     variants = {"robot": (), "paper": presets.undone("paper")}
     variants.update({f"without {name}": (name,) for name in presets.CHANGES})
-    # The learned sub-tasks' environments see only some changes (not the push's): variants
-    # that differ only in the others share one set of learning runs.
-    seen = {undone: _seen_by_envs(undone) for undone in variants.values()}
+    seen = shared_runs(variants.values())
     jobs = [
         LearningRun(name, learner, seed, episodes, undone=undone)
         for undone in dict.fromkeys(seen.values())
@@ -716,11 +714,13 @@ def task_ablation(
             "task_episodes": task_episodes, "optimal_steps": optimal_steps, "variants": rows}
 
 
-def _seen_by_envs(undone: tuple[str, ...]) -> tuple[str, ...]:
-    """The changes of ``undone`` that the learned sub-tasks' environments have a section for
-    (the rest, the push's, change nothing in them)."""
-    sections = set(TaskSimConfig.__struct_fields__)
-    return tuple(name for name in undone if sections & set(presets.CHANGES[name]))
+def shared_runs(variants: Iterable[tuple[str, ...]]) -> dict[tuple[str, ...], tuple[str, ...]]:
+    """Per variant (the changes it undoes), the variant whose learning runs it shares: the
+    first with the same environment configuration (:func:`sim_config`). The learned
+    sub-tasks' environments do not see every change (not the push's), and variants they cannot
+    tell apart would only repeat the same runs."""
+    first: dict[TaskSimConfig, tuple[str, ...]] = {}
+    return {undone: first.setdefault(sim_config(undone), undone) for undone in variants}
 
 
 STYLES = {

@@ -95,14 +95,16 @@ def test_task_ablation_gives_late_success_and_steps_over_optimal_with_intervals(
 
 
 def test_task_ablation_shares_learning_runs_between_variants_the_envs_cannot_tell_apart() -> None:
-    from bench.paper import _seen_by_envs, sim_config
+    from bench.paper import shared_runs, sim_config
     from controller.task import presets
 
-    for name in presets.CHANGES:
-        seen = _seen_by_envs((name,))
-        # a change the envs do not see leaves their configuration as the robot's task has it
-        assert (sim_config((name,)) == sim_config(())) == (seen == ())
-    assert _seen_by_envs(("staged_push", "rings", "line_up")) == ("rings",)
+    variants = [(), *((name,) for name in presets.CHANGES)]
+    shared = shared_runs(variants)
+    for undone in variants:
+        assert sim_config(shared[undone]) == sim_config(undone)  # the same environments
+    assert shared[("staged_push",)] == shared[("line_up",)] == ()  # the push's: the robot's
+    assert shared[("rings",)] == ("rings",)  # a change the envs see runs its own
+    assert len(set(shared.values())) < len(variants)
 
 
 def test_a_windows_steps_interval_never_goes_below_zero() -> None:
