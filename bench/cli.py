@@ -14,6 +14,7 @@ BENCHMARKS: CommandTable = {
     "journal": ("bench.journal:main", "journal cost per transition, restart-to-resume time"),
     "recording": ("bench.recording_overhead:main", "Rerun logging overhead and .rrd size"),
     "mcap": ("bench.mcap:main", "ROS 2 export: .mcap size and export time per 1000 ticks"),
+    "calibrate": ("bench.calibrate:main", "the simulated base's odometry calibration (UMBmark)"),
     "world": ("bench.world:main", "simulator ticks/s and sonar/camera readings/s"),
     "faults": ("bench.faults:main", "fault injection: controller kills, damaged state"),
     "fault-nodes": ("bench.fault_nodes:main", "pauses, kills, unplugs, garbage into every node"),

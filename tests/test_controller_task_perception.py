@@ -68,11 +68,14 @@ def test_box_estimate_is_pushed_ahead_by_a_robot_driving_into_it() -> None:
     perception.seed("box", 0.5, 0.0, 0.05, stamp=0.0)
     perception.seed("goal", 3.0, 0.0, 0.05, stamp=0.0)
     for tick in range(1, 4):
-        perception.update(odom_at(0.1 * tick, 0.0, 0.0, 0.1 * tick))
+        robot = perception.update(odom_at(0.1 * tick, 0.0, 0.0, 0.1 * tick))
     box = perception.box
     assert box is not None
     minimum = perception.config.robot_radius + 0.5 * perception.config.box_side
-    assert box.x == pytest.approx(0.3 + minimum)
+    # From the first pose (0.1 m) on, the odometry's motion is corrected by the calibration.
+    gain = perception.config.calibration.forward_gain
+    assert robot.x == pytest.approx(0.1 + 0.2 * gain, abs=1e-4)
+    assert box.x == pytest.approx(robot.x + minimum, abs=1e-4)  # ahead of the calibrated pose
 
 
 def test_blob_measurement_geometry() -> None:

@@ -86,7 +86,9 @@ def follow(push: PushRule, perception: Perception, odom: Odometry, seconds: floa
         odom = Odometry(
             x=odom.x + command.linear * dt * math.cos(theta),
             y=odom.y + command.linear * dt * math.sin(theta),
-            theta=wrap_angle(theta), linear=command.linear, angular=command.angular,
+            theta=wrap_angle(theta),
+            linear=command.linear,
+            angular=command.angular,
             stamp=odom.stamp + dt,
         )
     assert (command.linear, command.angular) == (0.0, 0.0)
@@ -107,7 +109,9 @@ def test_a_push_begun_out_of_line_lines_up_behind_the_box_first() -> None:
         odom = Odometry(
             x=odom.x + command.linear * 0.1 * math.cos(theta),
             y=odom.y + command.linear * 0.1 * math.sin(theta),
-            theta=wrap_angle(theta), linear=command.linear, angular=command.angular,
+            theta=wrap_angle(theta),
+            linear=command.linear,
+            angular=command.angular,
             stamp=odom.stamp + 0.1,
         )
     assert push.outcome is PushOutcome.RUNNING
@@ -229,8 +233,13 @@ def test_growth_far_from_the_goal_is_noise_not_overshoot() -> None:
 
 
 def test_the_paper_push_drives_past_the_goal() -> None:
-    paper = PushConfig(stop_on_overshoot=False, stop_on_stall=False, limit_to_expected=False,
-                       require_fresh_goal=False, goal_tolerance=0.01)
+    paper = PushConfig(
+        stop_on_overshoot=False,
+        stop_on_stall=False,
+        limit_to_expected=False,
+        require_fresh_goal=False,
+        goal_tolerance=0.01,
+    )
     push = PushRule(PrimitiveExecutor(), paper)
     perception = scene(goal_x=1.5)
     perception.seed("goal", 1.5, 0.2, 0.02, 0.0)
@@ -303,8 +312,15 @@ def test_a_look_around_ends_after_one_revolution_even_unlocated(bounded: bool) -
     search.reset(return_to=0.0)
     theta, dt, commands = 0.0, 0.1, []
     for tick in range(400):
-        odom = Odometry(x=0.0, y=0.0, theta=wrap_angle(theta), linear=0.0, angular=0.0,
-                        stamp=dt * tick, tick=tick)
+        odom = Odometry(
+            x=0.0,
+            y=0.0,
+            theta=wrap_angle(theta),
+            linear=0.0,
+            angular=0.0,
+            stamp=dt * tick,
+            tick=tick,
+        )
         command = search.update(odom, perception)
         commands.append(command)
         if search.done:
@@ -317,3 +333,78 @@ def test_a_look_around_ends_after_one_revolution_even_unlocated(bounded: bool) -
         assert abs(wrap_angle(theta)) < math.radians(3.0)  # facing as before
     else:
         assert not search.done and any(c.linear > 0.0 for c in commands)
+
+
+def drive_search(perception: Perception, ticks: int, theta: float = 0.0) -> list[float]:
+    """Run a full search (no heading to return to) that never locates; the headings (rad)
+    at which it drove its forward steps."""
+    search = SearchRule(PrimitiveExecutor(), SearchConfig())
+    search.reset()
+    x = y = 0.0
+    dt, steps, driving = 0.1, [], False
+    for tick in range(ticks):
+        odom = Odometry(
+            x=x, y=y, theta=wrap_angle(theta), linear=0.0, angular=0.0, stamp=dt * tick, tick=tick
+        )
+        command = search.update(odom, perception)
+        if command.linear > 0.0 and not driving:
+            steps.append(wrap_angle(theta))
+        driving = command.linear > 0.0
+        x += command.linear * dt * math.cos(theta)
+        y += command.linear * dt * math.sin(theta)
+        theta += command.angular * dt
+    assert not search.done
+    return steps
+
+
+def test_a_search_steps_towards_a_far_box_it_has_not_located() -> None:
+    perception = Perception()
+    perception.seed("box", 0.0, -3.0, 0.5, 0.0)  # known too roughly to count as located
+    steps = drive_search(perception, 200, theta=1.0)
+    assert steps and steps[0] == pytest.approx(-math.pi / 2, abs=math.radians(3.0))
+
+
+def test_a_search_that_finds_nothing_steps_a_new_way_each_revolution() -> None:
+    """A full revolution returns to the heading it began with; stepping on along it drove
+    the robot into the same wall again and again."""
+    steps = drive_search(Perception(), 500)
+    assert len(steps) >= 3
+    for a, b in zip(steps, steps[1:], strict=False):
+        assert abs(wrap_angle(b - a)) > 1.0  # about the golden angle, 2.4 rad, apart
+
+
+def run_look(config: SearchConfig, perception: Perception, ticks: int = 400) -> list[float]:
+    """Approach's look from heading 0 at the origin; the heading (rad, unwrapped) per tick
+    until it is done."""
+    search = SearchRule(PrimitiveExecutor(), config)
+    search.reset(return_to=0.0)
+    theta, dt, headings = 0.0, 0.1, []
+    for tick in range(ticks):
+        odom = Odometry(
+            x=0.0,
+            y=0.0,
+            theta=wrap_angle(theta),
+            linear=0.0,
+            angular=0.0,
+            stamp=dt * tick,
+            tick=tick,
+        )
+        command = search.update(odom, perception)
+        if search.done:
+            return headings
+        assert command.linear == 0.0  # a look never drives
+        theta += command.angular * dt
+        headings.append(theta)
+    raise AssertionError("the look never ended")
+
+
+def test_a_look_glances_at_the_uncertain_estimate_and_turns_back() -> None:
+    perception = Perception()
+    perception.seed("box", 0.0, 1.0, 0.3, 0.0)  # to the left, uncertain
+    perception.seed("goal", 2.0, 0.0, 0.05, 0.0)  # ahead, located
+    glance = run_look(SearchConfig(), perception)
+    assert max(glance) == pytest.approx(math.pi / 2, abs=math.radians(5.0))  # faced the box
+    assert abs(glance[-1]) < math.radians(3.0)  # and back to the heading it had
+    sweep = run_look(SearchConfig(glance=False), perception)
+    assert max(sweep) > 2.0 * math.pi - 0.1  # the paper's look turns right round
+    assert len(glance) < 0.6 * len(sweep)  # a quarter turn there and back, and the dwell

@@ -92,8 +92,8 @@ def test_turn_starts_in_region_a_and_ends_on_success_or_leaving() -> None:
             assert observation == disc.turn_index(info["state"])
             assert observation not in disc.turn_goal_states()
             previous = info["state"]
-            for _ in range(30):
-                observation, reward, terminated, _, info = env.step(2)  # keep turning left
+            for _ in range(60):  # more than a full turn left
+                observation, reward, terminated, _, info = env.step(2)
                 outcome = disc.turn_outcome(info["state"], previous)
                 assert (reward, terminated) == tuple(outcome)
                 previous = info["state"]

@@ -86,13 +86,13 @@ def test_a_service_run_replays_in_one_process(processes: ProcessGroup, tmp_path:
     """``sspql sim`` and ``sspql inprocess`` with one seed and tick limit give the same
     episodes (one scene, one run clock, sensors read on the same ticks with the same noise),
     down to the last bit of every tick's command, although only the service run records (its
-    run log reads the estimates every few ticks). Seed 1's second episode pushes the box in:
-    its commands steer by the filtered estimates, where a read that moved a result would show."""
+    run log reads the estimates every few ticks). Seed 8's second episode begins a push: its
+    commands steer by the filtered estimates, where a read that moved a result would show."""
     from controller.runlog import RUNLOG_FILE, Tick, read_rows
     from interfaces.messages import CmdVel, Odometry
     from sim.inprocess import run
 
-    episodes, ticks, seed = 2, 1500, 1
+    episodes, ticks, seed = 2, 1500, 8
     child = processes.start(
         "sim",
         *("--episodes", str(episodes), "--seed", str(seed), "--out", str(tmp_path)),

@@ -30,6 +30,7 @@ from typing import Literal, NamedTuple
 import msgspec
 import numpy as np
 
+from controller.task.calibration import SIMULATED_BASE, CalibratedOdometry, OdometryCalibration
 from controller.task.discretiser import Discretiser
 from controller.task.frame import TaskFrame, wrap_angle
 from controller.task.odometry import StallConfig, TrustedOdometry
@@ -94,6 +95,9 @@ class PerceptionConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     a robot pinned against a wall keeps its estimates where they were. The paper's task has
     no such check (False)."""
     stall: StallConfig = StallConfig()
+    calibration: OdometryCalibration = SIMULATED_BASE
+    """The base's odometry calibration (:mod:`controller.task.calibration`): the simulated
+    base's by default; the paper's task (and an uncalibrated base) uses the identity."""
 
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:
@@ -298,6 +302,8 @@ class Perception:
         self.discretiser = discretiser or Discretiser()
         self._filters = {"box": ObjectFilter(), "goal": ObjectFilter()}
         self._last: Odometry | None = None
+        self.calibrated = CalibratedOdometry(self.config.calibration)
+        """The odometry corrected by the base's calibration (first, every tick)."""
         self.odometry = TrustedOdometry(self.config.stall)
         """The stall check of the odometry (used when ``stall_aware``)."""
         self.reset()
@@ -307,6 +313,7 @@ class Perception:
         for target in self._filters.values():
             target.reset()
         self._last = None
+        self.calibrated.reset()
         self.odometry.reset()
 
     @property
@@ -324,10 +331,12 @@ class Perception:
         """Grow the uncertainty by the motion since the last call, then fuse ``blobs`` (seen
         from the pose in ``odom``), at most one per object every ``fuse_interval``.
 
-        Returns the odometry to act on: ``odom`` itself, or (``stall_aware``) with the motion
-        the sonars contradict taken back (``sonar`` read by a ring of ``geometry``). The
+        Returns the odometry to act on: ``odom`` corrected by the base's calibration and
+        (``stall_aware``) with the motion the sonars contradict taken back (``sonar`` read by
+        a ring of ``geometry``). The
         estimates live in that corrected frame, so every later use of this tick's pose (the
         task state, the primitives, the push) must take the returned one."""
+        odom = self.calibrated.update(odom)
         if self.config.stall_aware:
             odom = self.odometry.update(odom, sonar, geometry)
         self._predict(odom)

@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 
 import msgspec
 
+from controller.task.calibration import OdometryCalibration
 from controller.task.config import TaskSections
 
 CHANGES: dict[str, dict[str, dict[str, Any]]] = {
@@ -31,8 +32,10 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
     "sight_first": {"push": {"sight_first": False}},
     "line_up": {"push": {"line_up": False}},
     "stall_odometry": {"perception": {"stall_aware": False}},
+    "calibration": {"perception": {"calibration": OdometryCalibration()}},
     "relocalise": {"search": {"relocalise": False}},
     "bounded_look": {"search": {"bounded_look": False}},
+    "glance": {"search": {"glance": False}},
 }
 """Per change of the robot's task: section -> field -> the paper's value.
 
@@ -49,8 +52,10 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
 - ``sight_first``: a push towards an uncertain goal estimate first sights the goal;
 - ``line_up``: a push begun out of line first drives behind the box on the box-goal line;
 - ``stall_odometry``: odometry that the sonars contradict is taken back;
+- ``calibration``: odometry is corrected by the base's measured calibration (not raw);
 - ``relocalise``: approach searches again when its estimates have gone stale;
-- ``bounded_look``: such a look ends after one revolution, at most one per learning step.
+- ``bounded_look``: such a look ends after one revolution, at most one per learning step;
+- ``glance``: such a look turns straight to the estimates it needs, not right round.
 """
 
 TASKS = ("robot", "paper")

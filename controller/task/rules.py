@@ -30,6 +30,9 @@ from controller.task.primitives import Primitive, PrimitiveExecutor
 from interfaces.messages import CmdVel, Odometry, SonarScan
 from runtime.validation import check_positive, check_range
 
+GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+"""2.40 rad: headings turned by it one after another never repeat and spread evenly."""
+
 
 def _clamp(value: float, limit: float) -> float:
     return max(-limit, min(limit, value))
@@ -60,9 +63,31 @@ class SearchConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     looks went on for 600-1,700 ticks each, and looks one after another used up 25,000 of an
     episode's 30,000 ticks (the tick-limit episodes)."""
     look_range: float = 1.4
+    move_near: float = 1.0
+    """After a revolution that located neither, or not both, the search drives one forward
+    step: towards the box's estimate while it is farther than this (m; the camera's range
+    gets better as the box gets nearer), else turned by the golden angle from the heading it
+    has, so successive steps never head the same way. (Driving on along the heading a full
+    revolution returns to, the robot met the same wall again and again: in the simulator one
+    search went on for 27,000 ticks pinned against a wall, its odometry drifting.)"""
+
+    glance: bool = True
+    """A relocalising look turns straight to each estimate it needs (known less well than
+    ``PerceptionConfig.located_sigma``, nearest bearing first), faces it for up to
+    ``glance_dwell`` s or until it is located, then turns back: no revolution. An object with
+    no estimate at all is searched for by the revolution. (Revolutions at ``turn_rate`` took
+    20,000 of the 30,000 ticks of a first episode, whose learner starts from nothing.)"""
+    glance_dwell: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("turn_rate", "revolution", "relocalise_sigma", "look_range"):
+        for name in (
+            "turn_rate",
+            "revolution",
+            "relocalise_sigma",
+            "look_range",
+            "move_near",
+            "glance_dwell",
+        ):
             check_positive(f"SearchConfig.{name}", getattr(self, name))
 
 
@@ -82,6 +107,13 @@ class SearchRule:
         self._last_theta: float | None = None
         self._return_to: float | None = None
         self._returning = False
+        self._step_next = False
+        self._glances: list[str] | None = None
+        """The objects a look still glances at (None: not yet chosen)."""
+        self._facing = False
+        self._facing_since = 0.0
+        self._sweep = True
+        """Whether this search turns round (a search, or a look with nothing to glance at)."""
 
     def reset(self, return_to: float | None = None) -> None:
         """Start searching afresh; ``return_to``: the odometry heading (rad) to face again
@@ -91,6 +123,9 @@ class SearchRule:
         self._last_theta = None
         self._return_to = return_to
         self._returning = False
+        self._step_next = False
+        self._glances = None
+        self._facing = False
 
     def look_needed(self, odom: Odometry, perception: Perception) -> bool:
         """Whether approach should look around before its next step (``relocalise``): an
@@ -121,6 +156,17 @@ class SearchRule:
             return self._finish(odom, sonar)
         if not self.executor.done:
             return self.executor.update(odom, sonar)
+        if self._glances is None:
+            cfg = self.config
+            glancing = self._return_to is not None and cfg.glance and cfg.bounded_look
+            self._glances = self._glance_order(odom, perception) if glancing else []
+            self._sweep = not self._glances
+        if not self._sweep:
+            return self._glance(odom, perception, sonar)
+        if self._step_next:  # faced the way to move: one step
+            self._step_next = False
+            self.executor.start(Primitive.FORWARD, odom)
+            return self.executor.update(odom, sonar)
         if self._last_theta is not None:
             self._turned += abs(wrap_angle(odom.theta - self._last_theta))
         self._last_theta = odom.theta
@@ -129,9 +175,55 @@ class SearchRule:
                 return self._finish(odom, sonar)  # a look around, not a search: it ends
             self._turned = 0.0
             self._last_theta = None
-            self.executor.start(Primitive.FORWARD, odom)
+            self._step_next = True
+            turn = wrap_angle(self._step_heading(odom, perception) - odom.theta)
+            self.executor.start(Primitive.TURN_LEFT, odom, target=turn)
             return self.executor.update(odom, sonar)
         return CmdVel(linear=0.0, angular=self.config.turn_rate, tick=odom.tick, stamp=odom.stamp)
+
+    def _glance_order(self, odom: Odometry, perception: Perception) -> list[str]:
+        """The objects a look glances at, nearest bearing first; empty when one has no
+        estimate (the revolution looks for it)."""
+        located = perception.config.located_sigma
+        estimates = {"box": perception.box, "goal": perception.goal}
+        if any(estimate is None for estimate in estimates.values()):
+            return []
+        needed = [name for name, e in estimates.items() if e is not None and e.sigma > located]
+        return sorted(needed, key=lambda name: abs(self._bearing(odom, estimates[name])))
+
+    @staticmethod
+    def _bearing(odom: Odometry, estimate: Estimate | None) -> float:
+        assert estimate is not None
+        heading = math.atan2(estimate.y - odom.y, estimate.x - odom.x)
+        return wrap_angle(heading - odom.theta)
+
+    def _glance(self, odom: Odometry, perception: Perception, sonar: SonarScan | None) -> CmdVel:
+        """Turn to the next object of the glance, then face it until it is located or
+        ``glance_dwell`` passes; after the last, turn back (done)."""
+        assert self._glances
+        name = self._glances[0]
+        estimate = perception.box if name == "box" else perception.goal
+        if not self._facing:
+            self._facing = True
+            self.executor.start(Primitive.TURN_LEFT, odom, target=self._bearing(odom, estimate))
+            self._facing_since = math.inf  # from the end of the turn
+            return self.executor.update(odom, sonar)
+        self._facing_since = min(self._facing_since, odom.stamp)
+        located = estimate is not None and estimate.sigma <= perception.config.located_sigma
+        if not located and odom.stamp - self._facing_since < self.config.glance_dwell:
+            return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
+        self._glances.pop(0)
+        self._facing = False
+        if self._glances:
+            return self._glance(odom, perception, sonar)
+        return self._finish(odom, sonar)
+
+    def _step_heading(self, odom: Odometry, perception: Perception) -> float:
+        """The heading (rad, odometry frame) of the step after a fruitless revolution."""
+        box = perception.box
+        if box is not None and math.hypot(box.x - odom.x, box.y - odom.y) > self.config.move_near:
+            return math.atan2(box.y - odom.y, box.x - odom.x)
+        return odom.theta + GOLDEN_ANGLE
 
     def _finish(self, odom: Odometry, sonar: SonarScan | None) -> CmdVel:
         """Located: turn back to the heading asked for, then done."""
