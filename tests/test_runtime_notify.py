@@ -10,11 +10,15 @@ import sys
 import textwrap
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from support.nodes import KEYS, Probe
 
+from interfaces.codec import decode, encode
+from interfaces.messages import EpisodeRequest, EpisodeStart, SimClock
 from interfaces.session import ZenohConfig, loopback
 from runtime.node import NodeHooks
 from runtime.notify import Notifier
@@ -36,6 +40,36 @@ def notify_socket(tmp_path: Path) -> Iterator[tuple[str, socket.socket]]:
 
 def _receive(server: socket.socket) -> str:
     return server.recv(4096).decode()
+
+
+@contextmanager
+def filled(path: str) -> Iterator[int]:
+    """The supervisor's queue at ``path`` filled (``net.unix.max_dgram_qlen`` datagrams, 10
+    by default) by a sender of the test's own, as when systemd falls behind or a test stops
+    reading: yields how many datagrams it queued."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_NONBLOCK) as sender:
+        queued = 0
+        while True:
+            try:
+                sender.sendto(b"FILLER=1", path)
+            except BlockingIOError:
+                break
+            queued += 1
+        yield queued
+
+
+def _drain(server: socket.socket, count: int) -> None:
+    """Read ``count`` filler datagrams off ``server``."""
+    assert [_receive(server) for _ in range(count)] == ["FILLER=1"] * count
+
+
+def _returns(calls: Callable[[], None], timeout: float = 5.0) -> bool:
+    """Whether ``calls()`` returns within ``timeout`` s (it runs on a daemon thread, which a
+    blocked ``sendto`` leaves when the test closes the socket)."""
+    worker = threading.Thread(target=calls, daemon=True)
+    worker.start()
+    worker.join(timeout)
+    return not worker.is_alive()
 
 
 class FakeClock:
@@ -85,6 +119,40 @@ def test_watchdog_cadence_is_half_of_watchdog_usec(
             except BlockingIOError:
                 sent.append("")
         assert sent == ([""] * 7 + ["WATCHDOG=1"]) * 4  # once per second, not once per tick
+
+
+def test_a_full_notify_socket_defers_messages_instead_of_blocking(
+    notify_socket: tuple[str, socket.socket], caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A supervisor that does not read must not stall the loop that notifies it (a blocking
+    sendto hung the simulated base): every call returns at once, and what could not be sent
+    goes out, in order, once the queue has room again."""
+    path, server = notify_socket
+    clock = FakeClock()
+    with Notifier(path, 2_000_000, clock=clock) as notifier:
+        with filled(path) as queued:
+
+            def calls() -> None:
+                notifier.ready("up")
+                for _ in range(3):  # three pings due, none can go
+                    clock.now += 1.0
+                    notifier.kick()
+                notifier.status("episode 1")
+
+            assert _returns(calls), "a notifier call blocked on the full socket"
+            _drain(server, queued)
+            server.setblocking(False)
+            with pytest.raises(BlockingIOError):
+                _receive(server)  # nothing of the notifier's slipped in
+            server.setblocking(True)
+            notifier.kick()
+            notifier.status("episode 1")
+            assert [_receive(server) for _ in range(3)] == [
+                "READY=1\nSTATUS=up", "WATCHDOG=1", "STATUS=episode 1"]  # READY first
+        with filled(path) as queued:
+            assert _returns(notifier.stopping)
+    assert "notify socket is full" in caplog.text
+    assert "['STOPPING=1'] not sent: the notify socket stayed full" in caplog.text
 
 
 def test_watchdog_for_another_pid_is_ignored_and_bad_values_refused() -> None:
@@ -202,4 +270,41 @@ def test_a_real_node_loop_drives_ready_and_the_watchdog(
         stop.set()
         node.join(timeout=10)
         notifier.close()
+    assert not node.is_alive()
+
+
+def test_a_node_loop_serves_while_its_supervisor_reads_nothing(
+    notify_socket: tuple[str, socket.socket], loopback_port: int
+) -> None:
+    """The simulated base under a supervisor whose queue is full from the start: its loop
+    runs (ticks published) and answers ``sim/reset``, and READY reaches the supervisor once it
+    reads again. With a blocking ``sendto`` the loop hung at READY, and a base whose notify
+    socket filled while running stopped answering resets the same way."""
+    path, server = notify_socket
+    notifier = Notifier(path, 400_000)
+    hooks = NodeHooks(ready=notifier.ready, watchdog=notifier.kick, status=notifier.status)
+    endpoint = loopback(loopback_port)
+    stop = threading.Event()
+    with filled(path) as queued:
+        node = threading.Thread(target=run_sim_base, args=(
+            SimBaseConfig(), ZenohConfig(listen=[endpoint])),
+            kwargs={"hooks": hooks, "stop": stop}, daemon=True)
+        node.start()
+        try:
+            with Probe([endpoint]) as probe:
+                clocks = probe.watch(KEYS.sim_clock, SimClock)
+                probe.wait(lambda: bool(clocks), 20.0, "the base's first tick")
+                request = EpisodeRequest(episode=1, reason="start")
+                replies = list(probe.session.get(KEYS.sim_reset, payload=encode(request),
+                                                 timeout=5.0))
+                assert len(replies) == 1 and replies[0].ok is not None, replies
+                started = decode(replies[0].ok.payload.to_bytes(), EpisodeStart)
+                assert (started.episode, started.tick) == (1, 1)
+            _drain(server, queued)
+            assert _receive(server).startswith("READY=1")  # deferred, not lost
+        finally:
+            stop.set()
+            server.close()  # wakes a sendto that blocked, should one have
+            node.join(timeout=10)
+            notifier.close()
     assert not node.is_alive()

@@ -75,6 +75,13 @@ def records(path: Path) -> list[EpisodeRecord]:
     return [msgspec.json.decode(line, type=EpisodeRecord) for line in lines if line]
 
 
+def running_past(episode: int, message: str) -> bool:
+    """Whether ``message`` is a controller's status line running task episode ``episode`` or
+    a later one (each episode began with a reset the base answered)."""
+    match = re.match(r"STATUS=running episode (\d+) \w+", message)
+    return match is not None and int(match.group(1)) >= episode
+
+
 @pytest.fixture
 def notify_sockets(tmp_path: Path) -> Iterator[Callable[[str], tuple[str, socket.socket]]]:
     """Unix datagram sockets standing in for systemd's, one per node."""
@@ -130,16 +137,17 @@ def test_nodes_from_a_deployment_file_speak_the_notify_protocol(
         for name, (_, server) in started.items():
             messages = receive_until(server, served, START_S)
             assert messages[0] == "READY=1", (name, messages)  # nothing before activation
+        # From here on nobody reads the base's socket (a supervisor fallen behind): its queue
+        # fills within seconds, and the base must go on answering resets (it hung there once).
         controller, server = started["controller"]
-        status = receive_until(
-            server, lambda m: any(re.match(r"STATUS=running episode \d+ \w+", x) for x in m),
-            10.0)
+        status = receive_until(server, lambda m: any(running_past(3, x) for x in m), 10.0)
         assert all(m == "WATCHDOG=1" or m.startswith("STATUS=") for m in status), status
         controller.send_signal(signal.SIGTERM)
         receive_until(server, lambda m: bool(m) and m[-1] == "STOPPING=1", 10.0)
         assert controller.wait(timeout=20) == 0
-    text = (tmp_path / "controller.log").read_text()
-    assert "Traceback" not in text, text
+    for name in started:
+        text = (tmp_path / f"{name}.log").read_text()
+        assert "Traceback" not in text, text
     assert open_read_only(tmp_path / "state" / "approach").spec.n_states == 432  # durable
 
 
