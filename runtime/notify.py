@@ -80,7 +80,7 @@ class Notifier:
         """One-off messages (``READY=1``, ``STOPPING=1``, with their status) that found the
         supervisor's queue full, oldest first: sent before anything else."""
         self._deferred = 0
-        """Messages deferred since the last one that went out (for the log)."""
+        """Sends deferred since the last one that went out (for the log)."""
 
     @classmethod
     def from_environment(cls, environ: Mapping[str, str] | None = None) -> Notifier:
@@ -181,7 +181,7 @@ class Notifier:
         except BlockingIOError:
             if not self._deferred:
                 log.warning("sd_notify %r deferred: the notify socket is full (the supervisor "
-                            "is not reading)", lines)
+                            "is not reading it)", lines)
             self._deferred += 1
             return False
         except OSError as error:
