@@ -364,6 +364,14 @@ def test_a_search_steps_towards_a_far_box_it_has_not_located() -> None:
     assert steps and steps[0] == pytest.approx(-math.pi / 2, abs=math.radians(3.0))
 
 
+def test_a_search_beside_the_box_steps_round_it() -> None:
+    """Near the box, a goal it hides comes into view only from another side."""
+    perception = Perception()
+    perception.seed("box", 0.6, 0.0, 0.05, 0.0)  # just ahead; no goal seen
+    steps = drive_search(perception, 200)
+    assert steps and steps[0] == pytest.approx(math.pi / 2, abs=math.radians(3.0))
+
+
 def test_a_search_that_finds_nothing_steps_a_new_way_each_revolution() -> None:
     """A full revolution returns to the heading it began with; stepping on along it drove
     the robot into the same wall again and again."""

@@ -66,10 +66,12 @@ class SearchConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     move_near: float = 1.0
     """After a revolution that located neither, or not both, the search drives one forward
     step: towards the box's estimate while it is farther than this (m; the camera's range
-    gets better as the box gets nearer), else turned by the golden angle from the heading it
-    has, so successive steps never head the same way. (Driving on along the heading a full
-    revolution returns to, the robot met the same wall again and again: in the simulator one
-    search went on for 27,000 ticks pinned against a wall, its odometry drifting.)"""
+    gets better as the box gets nearer); nearer, square to it (counter-clockwise round the
+    box, so the goal it hides comes into view); with no box estimate, turned by the golden
+    angle from the heading it has, so successive steps never head the same way. (Driving on
+    along the heading a full revolution returns to, the robot met the same wall again and
+    again: in the simulator one search went on for 27,000 ticks pinned against a wall, and one
+    behind the box, the goal hidden, for 28,000.)"""
 
     glance: bool = True
     """A relocalising look turns straight to each estimate it needs (known less well than
@@ -221,9 +223,12 @@ class SearchRule:
     def _step_heading(self, odom: Odometry, perception: Perception) -> float:
         """The heading (rad, odometry frame) of the step after a fruitless revolution."""
         box = perception.box
-        if box is not None and math.hypot(box.x - odom.x, box.y - odom.y) > self.config.move_near:
-            return math.atan2(box.y - odom.y, box.x - odom.x)
-        return odom.theta + GOLDEN_ANGLE
+        if box is None:
+            return odom.theta + GOLDEN_ANGLE
+        bearing = math.atan2(box.y - odom.y, box.x - odom.x)
+        if math.hypot(box.x - odom.x, box.y - odom.y) > self.config.move_near:
+            return bearing
+        return bearing + 0.5 * math.pi  # round the box: past it, the goal it hides
 
     def _finish(self, odom: Odometry, sonar: SonarScan | None) -> CmdVel:
         """Located: turn back to the heading asked for, then done."""
