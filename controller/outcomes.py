@@ -33,7 +33,8 @@ PUSH_OUTCOMES = {
     "believed": "the push's check believed the box in the goal and ended the episode",
     "failed": "the push drove and failed (overshoot, stall, lost box, goal seen elsewhere)",
     "staged": "a long push stopped part-way to sight the goal again (not an attempt)",
-    "refused": "the push did not start: the goal's estimate was too stale (not an attempt)",
+    "refused": "the push did not start: the goal's estimate was too stale, or the robot was "
+    "not behind the box (not an attempt)",
     "cut": "the episode's end cut the push (the tick limit, a pause)",
 }
 """How a push can end. The push success per attempt is "in goal" over the pushes that drove
@@ -62,6 +63,7 @@ def push_line(pushes: Iterable[str]) -> str:
     rate = f" ({counts['in goal'] / attempts:.0%})" if attempts else ""
     return (
         f"pushes: {counts['in goal']} of {attempts} attempts got the box in{rate}; "
-        f"{counts['staged']} staged, {counts['refused']} refused (stale goal), "
+        f"{counts['staged']} staged, {counts['refused']} refused (a stale goal, or the robot "
+        "not behind the box), "
         f"{counts['cut']} cut by the episode's end"
     )

@@ -416,3 +416,18 @@ def test_a_look_glances_at_the_uncertain_estimate_and_turns_back() -> None:
     sweep = run_look(SearchConfig(glance=False), perception)
     assert max(sweep) > 2.0 * math.pi - 0.1  # the paper's look turns right round
     assert len(glance) < 0.6 * len(sweep)  # a quarter turn there and back, and the dwell
+
+
+def test_a_push_from_the_goal_side_of_the_box_is_refused() -> None:
+    """Lining up from past the box would drive through it, pushing it away from the goal."""
+    perception = Perception()
+    perception.seed("box", 1.0, 0.0, 0.02, 0.0)
+    perception.seed("goal", 2.5, 0.0, 0.05, 0.0)
+    push = PushRule(PrimitiveExecutor(), CONFIG)
+    past = Odometry(x=1.5, y=0.0, theta=math.pi, linear=0.0, angular=0.0, stamp=1.0)
+    command = push.update(past, perception)
+    assert push.outcome is PushOutcome.FAILED and push.refused
+    assert "not behind the box" in push.reason and command.linear == 0.0
+    behind = PushRule(PrimitiveExecutor(), CONFIG)  # from behind, the same push goes ahead
+    behind.update(odom_at(0.6, 1.0), perception)
+    assert behind.outcome is PushOutcome.RUNNING and not behind.refused

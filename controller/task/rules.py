@@ -344,6 +344,11 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     (seeds 0-2) 10 of the 18 final pushes that failed overshot, most begun 0.3 m aside."""
     line_up_angle: float = math.radians(15.0)
     line_up_distance: float = 0.45
+    line_up_limit: float = math.radians(80.0)
+    """With ``line_up``, a push that begins more than this (rad) out of line is refused: the
+    robot is beside the box or past it (on the goal's side, by its estimates) and the way to
+    the spot behind the box runs through the box. Lining up from there pushed the box away
+    from the goal and into a wall (in the simulator, unseen seed 405)."""
     sidestep: float = 0.6
     """When backing away has not shown the goal, the check steps aside, to this far (m)
     beside the box-goal line and ``sidestep_behind`` (m) behind the box, and faces the goal:
@@ -443,7 +448,10 @@ class PushRule:
             self._stage_at = cfg.stage_distance
         to_box = math.atan2(box.y - odom.y, box.x - odom.x)
         box_to_goal = math.atan2(goal.y - box.y, goal.x - box.x)
-        if cfg.line_up and abs(wrap_angle(to_box - box_to_goal)) > cfg.line_up_angle:
+        out_of_line = abs(wrap_angle(to_box - box_to_goal))
+        if cfg.line_up and out_of_line > cfg.line_up_limit:
+            return f"robot not behind the box ({math.degrees(out_of_line):.0f} degrees out of line)"
+        if cfg.line_up and out_of_line > cfg.line_up_angle:
             self._moves = _line_up_moves(box, box_to_goal, cfg.line_up_distance)
             self._lining_up = True
         return ""
