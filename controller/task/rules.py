@@ -315,10 +315,12 @@ class PushConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Push only towards a goal estimate known to ``fresh_goal_sigma`` (m): pushing hides the
     goal, so the push steers by the estimate it starts with (0.6 m off at 2 m is a push 17
     degrees astray). A staler one fails the push at once (the task searches, which sights
-    both again, then approaches and turns). Not tighter: the turn before a push, in place
-    behind the box that hides the goal, leaves the goal known to 0.2-0.6 m, and with the
-    search's own 0.2 m the task went round search-approach-turn up to 17 times per episode."""
-    fresh_goal_sigma: float = 0.6
+    both again, then approaches and turns). With ``sight_first`` the push first sights the
+    goal, so this bounds what the sighting must reach: 0.35 m (seeds 0-15: no box left by a
+    wall and 3 episodes at the tick limit, against 2 and 5 with 0.6, for 27% more ticks per
+    episode, median). Not as tight as the search's own 0.2 m: the task then went round
+    search-approach-turn up to 17 times per episode."""
+    fresh_goal_sigma: float = 0.35
     staged: bool = True
     """A push that starts with the estimated box farther than ``stage_beyond`` (m) from the
     goal stops when it is ``stage_distance`` (m) from it and checks, and the check's sighting
