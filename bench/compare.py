@@ -70,6 +70,13 @@ FINAL_FRACTION = 0.1
 """The final score of a run is the mean of its last 10% of evaluations (at least one)."""
 
 
+AlphaSchedule = tuple[tuple[int, float], ...]
+"""``((episode, alpha), ...)``, episodes increasing: from that many finished episodes on, the
+learner's ``alpha`` is that value (its configured alpha before the first). A constant step
+size leaves Q fluctuating around its fixed point in a stochastic env, with the greedy policy
+changing with it; smaller steps late average that out without slowing the early learning."""
+
+
 @dataclass(frozen=True)
 class EnvSettings:
     """The default budget and learner parameters of one env's comparison, and why."""
@@ -82,6 +89,8 @@ class EnvSettings:
     why: str
     budgets: dict[str, int] = field(default_factory=dict)
     """Learners that run fewer episodes than ``episodes`` (their curves flat long before)."""
+    alpha_schedule: AlphaSchedule = ()
+    """Step-size steps of every learner (see :data:`AlphaSchedule`); empty: constant alpha."""
 
 
 GAMMA = "gamma=0.99"
@@ -110,7 +119,7 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
         episodes=10000,
         eval_every=50,
         max_steps=None,
-        params=(GAMMA, "alpha=0.1"),
+        params=("gamma=0.995", "alpha=0.1"),
         budgets={"dyna_q": 1000, "prioritized_sweeping": 1000},
         why="slippery like FrozenLake-v1, so its alpha (chosen by FrozenLake-v1's `alpha0.8` "
         "variant); the goal is 14 steps away, so a budget of 10,000 episodes, for a drift "
@@ -218,6 +227,8 @@ class Setting:
 
     first_seed: int = 0
     """Seeds ``first_seed .. first_seed + seeds - 1`` (parts of one comparison split by seed)."""
+    alpha_schedule: AlphaSchedule = ()
+    """Every learner's step-size steps (:data:`AlphaSchedule`)."""
 
     def episodes_of(self, learner: str) -> int:
         """The episode budget of ``learner``."""
@@ -258,22 +269,27 @@ def run_one(
     episodes = setting.episodes_of(learner)
     while agent.episodes < episodes:
         chunk = min(setting.eval_every, episodes - agent.episodes)
+        end = agent.episodes + chunk
         start = time.perf_counter()
-        episode_steps += train(
-            agent,
-            env,
-            chunk,
-            max_steps=setting.max_steps,
-            on_episode=lambda _i, _n, ret: episode_returns.append(ret),
-        )
+        while agent.episodes < end:  # in pieces where the step-size schedule steps
+            alpha, change = scheduled_alpha(setting.alpha_schedule, agent.episodes)
+            if alpha is not None:
+                agent.config = msgspec.structs.replace(agent.config, alpha=alpha)
+            episode_steps += train(
+                agent,
+                env,
+                int(min(end, change)) - agent.episodes,
+                max_steps=setting.max_steps,
+                on_episode=lambda _i, _n, ret: episode_returns.append(ret),
+            )
         train_seconds += time.perf_counter() - start
         eval_episodes.append(agent.episodes)
         eval_steps.append(agent.steps)
         scores.append(score(agent))
         progress.update(chunk, f"{learner} seed {seed} score {scores[-1]:.3g}")
     optimum = optimal_score(mdp) if mdp is not None else setting.optimal
-    reached, held = _first_reach(scores, optimum), _holds_from(scores, optimum)
     window = final_window(len(scores))
+    reached, held = _first_reach(scores, optimum), holds_from(scores, optimum, window)
     final = float(np.mean(scores[-window:]))
     before = scores[-2 * window : -window] if len(scores) > 2 * window else []
     drift = final - float(np.mean(before)) if before else None
@@ -294,6 +310,47 @@ def run_one(
         "agent_us_per_step": 1e6 * (train_seconds - env.seconds) / max(agent.steps, 1),
         "env_us_per_step": 1e6 * env.seconds / max(agent.steps, 1),
     }
+
+
+def scheduled_alpha(schedule: AlphaSchedule, episodes: int) -> tuple[float | None, float]:
+    """The step size after ``episodes`` finished episodes (None: the configured one, before
+    the schedule's first step) and the episode count of the schedule's next step (inf if
+    none)."""
+    alpha = None
+    for start, value in schedule:
+        if start > episodes:
+            return alpha, start
+        alpha = value
+    return alpha, math.inf
+
+
+def parse_alpha_schedule(text: str) -> AlphaSchedule:
+    """``"3000:0.03,6000:0.01"`` (or ``"none"``: constant alpha), ``ValueError`` naming
+    ``--alpha-schedule`` unless episodes increase from 1 and each alpha is in (0, 1]."""
+    if text.strip() == "none":
+        return ()
+    steps = []
+    for item in text.split(","):
+        episode, _, alpha = item.partition(":")
+        try:
+            steps.append((int(episode), float(alpha)))
+        except ValueError:
+            raise ValueError(
+                f"--alpha-schedule: {item!r} is not EPISODE:ALPHA (or give 'none')"
+            ) from None
+    check_alpha_schedule(tuple(steps))
+    return tuple(steps)
+
+
+def check_alpha_schedule(schedule: AlphaSchedule) -> None:
+    """``ValueError`` unless the episodes increase from 1 and every alpha is in (0, 1]."""
+    episodes = [episode for episode, _ in schedule]
+    if episodes and (episodes[0] < 1 or episodes != sorted(set(episodes))):
+        raise ValueError(f"--alpha-schedule: episodes must increase from 1, got {episodes}")
+    for episode, alpha in schedule:
+        if not 0.0 < alpha <= 1.0:
+            raise ValueError(f"--alpha-schedule: alpha must be in (0, 1], got {alpha} at "
+                             f"episode {episode}")
 
 
 def final_window(evaluations: int) -> int:
@@ -319,14 +376,20 @@ def _first_reach(scores: list[float], optimum: float | None) -> int | None:
     return next((i for i, value in enumerate(scores) if value >= target - 1e-12), None)
 
 
-def _holds_from(scores: list[float], optimum: float | None) -> int | None:
-    """The first evaluation from which every later one is at or above the target."""
+def holds_from(scores: list[float], optimum: float | None, window: int = 1) -> int | None:
+    """The first evaluation from which every later one is at or above the target, if at
+    least the last ``window`` evaluations (those of the final score) are; else None.
+
+    A learner that keeps changing its greedy policy crosses the target now and then: without
+    the window, a seed whose last evaluation or two happened to be above it would count as
+    holding it.
+    """
     if optimum is None:
         return None
     target = target_score(optimum)
     below = [i for i, value in enumerate(scores) if value < target - 1e-12]
     start = below[-1] + 1 if below else 0
-    return start if start < len(scores) else None
+    return start if len(scores) - start >= window else None
 
 
 def learner_params(
@@ -416,6 +479,7 @@ def compare(
         "target": None if optimum is None else target_score(optimum),
         "score_range": None if bounds is None else [bounds[0], bounds[1]],
         "final_fraction": FINAL_FRACTION,
+        "alpha_schedule": [list(step) for step in setting.alpha_schedule],
         "settings_note": setting.note,
         "learners": learners,
         "complete": False,
@@ -519,6 +583,13 @@ def main(argv: list[str]) -> int:
         "learner:key=value; repeatable; applied after the env's ENV_SETTINGS parameters",
     )
     parser.add_argument(
+        "--alpha-schedule",
+        default=None,
+        help="step-size steps of every learner, EPISODE:ALPHA,... (from that many episodes "
+        "on, alpha is ALPHA), or 'none' for a constant alpha (default: the env's "
+        "ENV_SETTINGS, else none)",
+    )
+    parser.add_argument(
         "--tag", default="", help="suffix of the result files, to keep variants of one env apart"
     )
     parser.add_argument(
@@ -557,7 +628,12 @@ def main(argv: list[str]) -> int:
         check_at_least("--first-seed", args.first_seed, 0)
         defaults = None if env_kwargs else ENV_SETTINGS.get(args.env or "")
         params = learner_params(agents, args.param, defaults.params if defaults else ())
-        setting = _setting(args, env_kwargs, defaults)
+        schedule = (
+            parse_alpha_schedule(args.alpha_schedule)
+            if args.alpha_schedule is not None
+            else (defaults.alpha_schedule if defaults else ())
+        )
+        setting = _setting(args, env_kwargs, defaults, schedule)
         if args.env is not None:
             check_env(setting)
         writable_dir("--out", args.out)
@@ -604,16 +680,21 @@ def saved_runs(path: Path) -> int:
 
 
 def _setting(
-    args: argparse.Namespace, env_kwargs: dict[str, Any], defaults: EnvSettings | None
+    args: argparse.Namespace,
+    env_kwargs: dict[str, Any],
+    defaults: EnvSettings | None,
+    alpha_schedule: AlphaSchedule,
 ) -> Setting:
     """The run's setting: the command line's values, else the env's defaults (ValueError).
 
     ``--episodes`` replaces the env's whole budget (every learner runs that many, evaluated
     every hundredth unless ``--eval-every`` says otherwise). The env's reason (``why``) is
-    kept only for a run with the env's whole budget.
+    kept only for a run with the env's whole budget and step-size schedule.
     """
     budgets: dict[str, int]
-    overridden = any(v is not None for v in (args.episodes, args.eval_every, args.max_steps))
+    overridden = any(
+        v is not None for v in (args.episodes, args.eval_every, args.max_steps, args.alpha_schedule)
+    )
     if defaults is not None and args.episodes is None:
         episodes, budgets, every = defaults.episodes, defaults.budgets, defaults.eval_every
     else:
@@ -632,6 +713,7 @@ def _setting(
         defaults.why if defaults and not overridden else "",
         budgets,
         args.first_seed,
+        alpha_schedule,
     )
 
 

@@ -134,3 +134,25 @@ def target_score(optimum: float, fraction: float = 0.95) -> float:
     CliffWalking's -13) it allows 5% more cost, ``optimum - 0.05 * |optimum|``.
     """
     return optimum - (1.0 - fraction) * abs(optimum)
+
+
+def discounted_optimal_policy(mdp: TabularMDP, gamma: float) -> FloatArray:
+    """The greedy policy of the optimal discounted Q (value iteration to a change of at most
+    1e-12, no horizon), as ``policy[s, a]`` with tied best actions (within 1e-9) as a
+    uniform mixture.
+
+    A learner with discount ``gamma`` converges at best to this policy, so its
+    :func:`policy_score` is the score the learner can hold: on FrozenLake8x8-v1 gamma 0.99's
+    scores below 95% of the (undiscounted) optimum, gamma 0.995's above. ``gamma`` in [0, 1).
+    """
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"gamma must be in [0, 1), got {gamma}")
+    value = np.zeros(mdp.n_states)
+    while True:
+        q = (mdp.reward + gamma * (mdp.continuation @ value)).reshape(mdp.n_states, mdp.n_actions)
+        new = q.max(axis=1)
+        if np.max(np.abs(new - value)) <= 1e-12:
+            break
+        value = new
+    best = q >= q.max(axis=1, keepdims=True) - 1e-9
+    return best / best.sum(axis=1, keepdims=True)

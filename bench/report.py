@@ -12,15 +12,18 @@ such a report, copied there.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from bench import planning
+from bench.ground_truth import discounted_optimal_policy, policy_score, tabular_mdp
 from bench.stats import difference, fmt, interval, wilson
 
 LEARNER_NOTES = {
@@ -122,6 +125,7 @@ SHARED = (
     "optimal",
     "score_range",
     "final_fraction",
+    "alpha_schedule",
     "settings_note",
 )
 """What the parts of one comparison must agree on."""
@@ -215,16 +219,23 @@ def _header(results: list[Result]) -> list[str]:
         "*holds from* the first one after which every evaluation stays there (a noisy "
         "learner can touch the target once by luck); *reached* and *held* count the seeds "
         "that do so within the budget (episode and step statistics are over those seeds "
-        "only).",
+        "only); a seed counts as holding it only if it stays there through at least the "
+        "evaluations of its final score, so one whose last evaluation or two happen to lie "
+        "above the target is not counted.",
+        "- *Best at its gamma*: the score of the greedy policy of the optimal discounted Q "
+        "for the learners' gamma (value iteration on `env.unwrapped.P`, "
+        "`discounted_optimal_policy`): a learner whose Q converges holds this score, so if it "
+        "is below the target no learner with that gamma can hold the target, whatever its "
+        "step size and budget.",
         "- Intervals: 95% Student-t over seeds, clipped to the range the figure can take: "
         "a score to the env's worst and optimal score (both by dynamic programming, so no "
         "interval claims a score above optimal), episodes to the budget. Counts of seeds "
         "(*reached*, *held*) have 95% Wilson score intervals. A difference between two "
         "learners is the 95% Welch interval of the difference of their means over seeds; "
         "the report calls a difference shown only when that interval excludes 0.",
-        "- Budgets and parameters per env: the next section; every learner of an env runs "
-        "the same parameters, and the default ones (the paper's gamma 0.8, alpha 0.8, "
-        "epsilon 0.1, w_ssp 1.5) where the table lists no change.",
+        "- Budgets and parameters per env: the next section; the learners of an env run "
+        "the same parameters except where the table names a learner, and the default ones "
+        "(the paper's gamma 0.8, alpha 0.8, epsilon 0.1, w_ssp 1.5) where it lists no change.",
         "- *us/step* is the learner's own compute per environment step (training wall time "
         "minus the time inside the env); wall time grows with the machine's load, and these "
         "runs share 2 cores with other work: compare within a table, by order of magnitude.",
@@ -248,16 +259,51 @@ def _settings(results: list[Result]) -> list[str]:
         "a variant: `--agents qlearning,sspql --param alpha=0.8 "
         "--tag alpha0.8`; then `sspql bench compare --report --out DIR`.",
         "",
-        "| env | seeds | episodes per run | evaluated every | step cap | parameters | why |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| env | seeds | episodes per run | evaluated every | step cap | parameters | "
+        "target | best at its gamma | why |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for data in base:
+        target = "-" if data["target"] is None else f"{data['target']:.4g}"
         lines.append(
             f"| {_title(data)} | {_seeds(data)} | {_budgets(data)} | "
             f"{data['eval_every']:,} episodes | {data['max_steps'] or 'env limit'} | "
-            f"{_shared_params(data) or 'defaults'} | {data['settings_note'] or '-'} |"
+            f"{_shared_params(data) or 'defaults'} | {target} | {_converged_text(data)} | "
+            f"{data['settings_note'] or '-'} |"
         )
     return [*lines, ""]
+
+
+def converged_scores(data: Result) -> dict[str, float]:
+    """Per learner, the score of the optimal discounted policy at its gamma (see
+    ``discounted_optimal_policy``): what it holds once its Q converges. Empty for an env
+    without exact ground truth."""
+    if not str(data.get("ground_truth") or "").startswith("exact DP"):
+        return {}
+    return {
+        name: _converged_score(
+            data["env"], json.dumps(data["env_kwargs"]), data["horizon"], entry["config"]["gamma"]
+        )
+        for name, entry in data["learners"].items()
+    }
+
+
+@functools.cache
+def _converged_score(env_id: str, env_kwargs: str, horizon: int, gamma: float) -> float:
+    mdp = tabular_mdp(gym.make(env_id, **json.loads(env_kwargs)), horizon)
+    assert mdp is not None  # ground truth "exact DP" means the env publishes P
+    return policy_score(mdp, discounted_optimal_policy(mdp, gamma))
+
+
+def _converged_text(data: Result) -> str:
+    """``0.8936``, or per learner where their gammas differ; ``-`` without ground truth."""
+    scores = converged_scores(data)
+    texts = {name: f"{score:.4g}" for name, score in scores.items()}
+    if not texts:
+        return "-"
+    if len(set(texts.values())) == 1:
+        return next(iter(texts.values()))
+    return "; ".join(f"`{name}`: {text}" for name, text in texts.items())
 
 
 def _budgets(data: Result) -> str:
@@ -442,10 +488,11 @@ def _comparison(data: Result, image: str) -> list[str]:
             else ""
         )
         + (
-            f", worst score {data['score_range'][0]:.4g}."
+            f", worst score {data['score_range'][0]:.4g}"
             if data["optimal"] is not None and data["score_range"] is not None
-            else "."
+            else ""
         )
+        + (f", best at its gamma {_converged_text(data)}." if converged_scores(data) else ".")
         + (f" Parameters changed from the defaults: {shared}." if shared else ""),
         "",
         "| learner | episodes | reached | episodes to 95% | env steps to 95% | held | holds "
@@ -475,10 +522,34 @@ def _share(summary: dict[str, Any], which: str) -> str:
 
 
 def _shared_params(data: Result) -> str:
-    items = sorted(
-        {(k, json.dumps(v)) for e in data["learners"].values() for k, v in e["params"].items()}
+    """The changed parameters: ``k=v`` when every learner that sets ``k`` sets ``v``, else
+    the most common value and then the learners with another one in parentheses."""
+    values: dict[str, dict[str, list[str]]] = {}
+    for name, entry in data["learners"].items():
+        for key, value in entry["params"].items():
+            values.setdefault(key, {}).setdefault(json.dumps(value), []).append(name)
+    texts = []
+    for key, by_value in sorted(values.items()):
+        main = max(by_value, key=lambda v: (len(by_value[v]), v))
+        others = "; ".join(
+            f"{', '.join(f'`{n}`' for n in names)}: `{key}={value}`"
+            for value, names in sorted(by_value.items())
+            if value != main
+        )
+        texts.append(f"`{key}={main}`" + (f" ({others})" if others else ""))
+    schedule = _schedule_text(data)
+    return ", ".join([*texts, schedule] if schedule else texts)
+
+
+def _schedule_text(data: Result) -> str:
+    """``alpha 0.03 from episode 3,000, 0.01 from 6,000`` (every learner), or ``""``."""
+    steps = data.get("alpha_schedule") or []
+    if not steps:
+        return ""
+    return "alpha " + ", ".join(
+        f"{alpha:g} from {'episode ' if i == 0 else ''}{episode:,}"
+        for i, (episode, alpha) in enumerate(steps)
     )
-    return ", ".join(f"`{k}={v}`" for k, v in items)
 
 
 def _findings(data: Result) -> list[str]:
@@ -564,15 +635,20 @@ def _variants(results: list[Result]) -> list[str]:
             continue
         for name, entry in data["learners"].items():
             base = reference["learners"].get(name)
-            if base is None or (entry["params"], entry["episodes"]) == (
+            schedules = [_schedule_text(d) or "constant alpha" for d in (data, reference)]
+            if base is None or (entry["params"], entry["episodes"], schedules[0]) == (
                 base["params"],
                 base["episodes"],
+                schedules[1],
             ):
                 continue
             changed = ", ".join(
-                f"`{key}={json.dumps(value)}`"
-                for key, value in sorted(entry["params"].items())
-                if base["params"].get(key) != value
+                [
+                    f"`{key}={json.dumps(value)}`"
+                    for key, value in sorted(entry["params"].items())
+                    if base["params"].get(key) != value
+                ]
+                + ([schedules[0]] if schedules[0] != schedules[1] else [])
             )
             a, b = entry["summary"], base["summary"]
             delta = _difference(entry, base)
