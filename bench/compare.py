@@ -105,10 +105,11 @@ MODEL_BASED_BUDGET = (
 
 ENV_SETTINGS: dict[str, EnvSettings] = {
     "FrozenLake-v1": EnvSettings(
-        episodes=3000,
+        episodes=5000,
         eval_every=15,
         max_steps=None,
         params=(GAMMA, "alpha=0.1"),
+        alpha_schedule=((1500, 0.03), (3000, 0.01)),
         budgets={"dyna_q": 1000, "prioritized_sweeping": 1000},
         why="slippery: with the paper's alpha 0.8 each update follows one random slip and "
         "the greedy policy keeps changing (the `alpha0.8` variant's seeds' range and holds); "
@@ -120,7 +121,8 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
         eval_every=50,
         max_steps=None,
         params=("gamma=0.995", "alpha=0.1"),
-        budgets={"dyna_q": 1000, "prioritized_sweeping": 1000},
+        alpha_schedule=((3000, 0.03), (6000, 0.01)),
+        budgets={"dyna_q": 3000, "prioritized_sweeping": 3000},
         why="slippery like FrozenLake-v1, so its alpha (chosen by FrozenLake-v1's `alpha0.8` "
         "variant); the goal is 14 steps away, so a budget of 10,000 episodes, for a drift "
         "of about 0 (few seeds hold the target within it: *held*); the model-based learners run "

@@ -130,6 +130,9 @@ SHARED = (
 )
 """What the parts of one comparison must agree on."""
 
+UNSET = {"alpha_schedule": []}
+"""What a result written before a key existed meant by it (constant alpha)."""
+
 
 def merge_parts(comparisons: Iterable[tuple[Path, Result]]) -> list[tuple[str, Result]]:
     """Results named by file stem, with the parts of one comparison (same env, env arguments
@@ -143,7 +146,11 @@ def merge_parts(comparisons: Iterable[tuple[Path, Result]]) -> list[tuple[str, R
         (first_path, first), others = parts[0], parts[1:]
         learners = dict(first["learners"])
         for path, data in others:
-            differ = [key for key in SHARED if data.get(key) != first.get(key)]
+            differ = [
+                key
+                for key in SHARED
+                if data.get(key, UNSET.get(key)) != first.get(key, UNSET.get(key))
+            ]
             if differ:
                 raise ValueError(
                     f"{path.name} and {first_path.name} are parts of one "
@@ -218,10 +225,10 @@ def _header(results: list[Result]) -> list[str]:
         "(`target_score`); *episodes / steps to 95%* is the first evaluation at or above it, "
         "*holds from* the first one after which every evaluation stays there (a noisy "
         "learner can touch the target once by luck); *reached* and *held* count the seeds "
-        "that do so within the budget (episode and step statistics are over those seeds "
-        "only); a seed counts as holding it only if it stays there through at least the "
-        "evaluations of its final score, so one whose last evaluation or two happen to lie "
-        "above the target is not counted.",
+        "that do so within the budget, *held* only those that stay there through at least "
+        "the evaluations of their final score (a seed whose last evaluation or two happen "
+        "to lie above the target is not counted); episode and step statistics are over "
+        "those seeds only.",
         "- *Best at its gamma*: the score of the greedy policy of the optimal discounted Q "
         "for the learners' gamma (value iteration on `env.unwrapped.P`, "
         "`discounted_optimal_policy`): a learner whose Q converges holds this score, so if it "
@@ -256,8 +263,10 @@ def _settings(results: list[Result]) -> list[str]:
         "parameter variants further down are the measurements behind them. One env: "
         "`sspql bench compare --env ENV --seeds 10 --out DIR` (or one process per learner: "
         "`--agents L --part L`, or per few seeds: `--first-seed S --seeds N --part L-S`), "
-        "a variant: `--agents qlearning,sspql --param alpha=0.8 "
-        "--tag alpha0.8`; then `sspql bench compare --report --out DIR`.",
+        "a variant: `--agents qlearning,sspql --param alpha=0.8 --alpha-schedule none "
+        "--tag alpha0.8`; then `sspql bench compare --report --out DIR`. *alpha 0.03 from "
+        "episode 1,500* is a step-size schedule (`--alpha-schedule 1500:0.03`): every "
+        "learner's alpha from that many episodes on.",
         "",
         "| env | seeds | episodes per run | evaluated every | step cap | parameters | "
         "target | best at its gamma | why |",
