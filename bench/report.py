@@ -130,7 +130,7 @@ SHARED = (
 )
 """What the parts of one comparison must agree on."""
 
-UNSET = {"alpha_schedule": []}
+UNSET: dict[str, Any] = {"alpha_schedule": []}
 """What a result written before a key existed meant by it (constant alpha)."""
 
 

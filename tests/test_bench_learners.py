@@ -114,8 +114,8 @@ def test_final_score_is_the_mean_of_the_last_tenth_of_evaluations() -> None:
 def test_env_settings_set_defaults_that_the_command_line_overrides(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(compare.ENV_SETTINGS, "FrozenLake-v1", compare.EnvSettings(
-        episodes=6, eval_every=3, max_steps=50, params=("gamma=0.9", 'goal_rule="terminal"'),
-        why="a test", budgets={"qlearning": 3}))
+        episodes=6, eval_every=3, max_steps=50, params=("gamma=0.8", 'goal_rule="terminal"'),
+        why="a test", budgets={"qlearning": 3}, alpha_schedule=((3, 0.5),)))
     assert compare.main(["--env", "FrozenLake-v1", "--agents", "qlearning,sspql", "--seeds", "2",
                          "--param", "sspql:gamma=0.95", "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "FrozenLake-v1.json").read_text())
@@ -124,21 +124,27 @@ def test_env_settings_set_defaults_that_the_command_line_overrides(
         50, 3, "a test")
     assert q["episodes"] == 3 and q["runs"][0]["eval_episodes"] == [0, 3]
     assert sspql["episodes"] == 6 and sspql["runs"][0]["eval_episodes"] == [0, 3, 6]
-    assert q["params"] == {"gamma": 0.9}  # goal_rule only for the learners that have it
+    assert q["params"] == {"gamma": 0.8}  # goal_rule only for the learners that have it
     assert sspql["params"] == {"gamma": 0.95, "goal_rule": "terminal"}
     text = write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
     assert "| FrozenLake-v1 | 2 | 6 (`qlearning`: 3) | 3 episodes | 50 |" in text
-    assert "a test |" in text
+    assert "a test |" in text and result["alpha_schedule"] == [[3, 0.5]]
+    assert "`gamma=0.95` (`qlearning`: `gamma=0.8`)" in text  # the learner apart named
+    assert ", alpha 0.5 from episode 3 |" in text  # the schedule, with the parameters
+    best = report.converged_scores(result)  # each learner's gamma's optimal policy, scored
+    mdp = tabular_mdp(gym.make("FrozenLake-v1"), 50)
+    assert mdp is not None and best["qlearning"] < best["sspql"] <= optimal_score(mdp)
+    assert f"| `qlearning`: {best['qlearning']:.4g}; `sspql`: {best['sspql']:.4g} |" in text
     # --episodes replaces the whole budget; a variant's tag puts it beside the settings' run
     assert compare.main(["--env", "FrozenLake-v1", "--agents", "qlearning", "--seeds", "2",
-                         "--episodes", "4", "--param", "alpha=0.5", "--tag", "alpha0.5",
-                         "--out", str(tmp_path)]) == 0
+                         "--episodes", "4", "--param", "alpha=0.5", "--alpha-schedule", "none",
+                         "--tag", "alpha0.5", "--out", str(tmp_path)]) == 0
     variant = json.loads((tmp_path / "FrozenLake-v1_alpha0.5.json").read_text())
     assert variant["learners"]["qlearning"]["episodes"] == 4 and variant["eval_every"] == 1
     assert variant["settings_note"] == ""  # the env's reason is not this budget's
     text = write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
     assert "## Parameter variants against the settings" in text
-    assert "| FrozenLake-v1 | `qlearning` | `alpha=0.5` | 4 vs 3 |" in text
+    assert "| FrozenLake-v1 | `qlearning` | `alpha=0.5`, constant alpha | 4 vs 3 |" in text
 
 
 def test_compare_hands_out_its_result_after_every_seed() -> None:
