@@ -98,9 +98,9 @@ GAMMA = "gamma=0.99"
 optimum is another, riskier policy than the one scored."""
 
 MODEL_BASED_BUDGET = (
-    "the model-based learners (expected backups on the learned model) run fewer episodes: "
-    "their curves are flat long before (their holds-from and drift), and they cost many "
-    "times the compute per step (us/step)"
+    "the model-based learners (expected backups on the learned model) run fewer episodes, "
+    "all before the schedule's first step: their curves are flat long before (their "
+    "holds-from and drift), and they cost many times the compute per step (us/step)"
 )
 
 ENV_SETTINGS: dict[str, EnvSettings] = {
@@ -111,10 +111,11 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
         params=(GAMMA, "alpha=0.1"),
         alpha_schedule=((1500, 0.03), (3000, 0.01)),
         budgets={"dyna_q": 1000, "prioritized_sweeping": 1000},
-        why="slippery: with the paper's alpha 0.8 each update follows one random slip and "
-        "the greedy policy keeps changing (the `alpha0.8` variant's seeds' range and holds); "
-        "alpha 0.1 averages over slips; 3,000 episodes leave the sample-based learners' "
-        "drift at about 0; " + MODEL_BASED_BUDGET,
+        why="slippery: with a constant alpha each update follows one random slip and the "
+        "greedy policy keeps changing (the `alpha0.8` variant, the paper's alpha: no seed "
+        "holds the target); alpha 0.1 learns fast, then 0.03 from episode 1,500 and 0.01 "
+        "from 3,000 average the slips out, so the greedy policy settles (*held*, a drift of "
+        "about 0); " + MODEL_BASED_BUDGET,
     ),
     "FrozenLake8x8-v1": EnvSettings(
         episodes=10000,
@@ -123,10 +124,11 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
         params=("gamma=0.995", "alpha=0.1"),
         alpha_schedule=((3000, 0.03), (6000, 0.01)),
         budgets={"dyna_q": 3000, "prioritized_sweeping": 3000},
-        why="slippery like FrozenLake-v1, so its alpha (chosen by FrozenLake-v1's `alpha0.8` "
-        "variant); the goal is 14 steps away, so a budget of 10,000 episodes, for a drift "
-        "of about 0 (few seeds hold the target within it: *held*); the model-based learners run "
-        "fewer episodes: they cost many times the compute per step (us/step)",
+        why="slippery like FrozenLake-v1, and the goal 14 steps away: at gamma 0.99 even the "
+        "optimal discounted policy scores below the target (*best at its gamma* of the "
+        "`gamma0.99` variant, the previous settings with a constant alpha 0.1: no seed holds "
+        "the target), at 0.995 above it; alpha 0.1, then 0.03 from episode 3,000 and 0.01 "
+        "from 6,000, as on FrozenLake-v1; " + MODEL_BASED_BUDGET,
     ),
     "Taxi-v4": EnvSettings(
         episodes=3000,
