@@ -114,8 +114,9 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
         why="slippery: with a constant alpha each update follows one random slip and the "
         "greedy policy keeps changing (the `alpha0.8` variant, the paper's alpha: no seed "
         "holds the target); alpha 0.1 learns fast, then 0.03 from episode 1,500 and 0.01 "
-        "from 3,000 average the slips out, so the greedy policy settles (*held*, a drift of "
-        "about 0); " + MODEL_BASED_BUDGET,
+        "from 3,000 average the slips out, so the greedy policy settles (a drift of about "
+        "0; *held*: one `sspql` seed settled below the target, its seeds' range); "
+        + MODEL_BASED_BUDGET,
     ),
     "FrozenLake8x8-v1": EnvSettings(
         episodes=10000,
@@ -128,7 +129,12 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
         "optimal discounted policy scores below the target (*best at its gamma* of the "
         "`gamma0.99` variant, the previous settings with a constant alpha 0.1: no seed holds "
         "the target), at 0.995 above it; alpha 0.1, then 0.03 from episode 3,000 and 0.01 "
-        "from 6,000, as on FrozenLake-v1; " + MODEL_BASED_BUDGET,
+        "from 6,000 is not yet enough: 4 of 5 seeds reach the target, only 1 (`qlearning`) "
+        "and 2 (`sspql`) hold it, one `qlearning` seed ends far below (*reached*, *held*, "
+        "seeds' range); the `alpha0.003` variant adds a step to 0.003 from episode 8,000 and "
+        "holds it on one of the seeds that does not hold it here (one seed run); dyna_q runs "
+        "3,000 episodes, all at alpha 0.1 (one seed run: it costs many times the compute "
+        "per step, us/step)",
     ),
     "Taxi-v4": EnvSettings(
         episodes=3000,

@@ -481,7 +481,7 @@ def _comparison(data: Result, image: str) -> list[str]:
     lines = [
         f"## {title}",
         "",
-        f"{_seeds(data)} seeds x {_budgets(data)} episodes"
+        f"{_seeds(data)} seed{'' if _seeds(data) == '1' else 's'} x {_budgets(data)} episodes"
         + (f", at most {data['max_steps']} steps each" if data["max_steps"] else "")
         + f"; greedy policy scored every {data['eval_every']} episodes, final score over the "
         + f"last {100 * data['final_fraction']:g}% of the evaluations. Ground truth: "
@@ -584,7 +584,12 @@ def _findings(data: Result) -> list[str]:
                 + ", ".join(f"`{n}`" for n in missing)
                 + "."
             )
-    rising = [n for n, e in entries.items() if (e["summary"]["drift"]["low"] or 0.0) > 0.0]
+    rising = [  # an interval needs two seeds: one seed's drift shows no trend
+        n
+        for n, e in entries.items()
+        if len([r for r in e["runs"] if r["drift"] is not None]) > 1
+        and (e["summary"]["drift"]["low"] or 0.0) > 0.0
+    ]
     if rising:
         lines.append(
             "- Still improving at the end of the budget (drift interval above 0): "
@@ -601,10 +606,11 @@ def _findings(data: Result) -> list[str]:
     cost = {n: e["summary"]["agent_us_per_step"]["mean"] for n, e in entries.items()}
     cheapest = min(cost, key=lambda n: cost[n])
     dearest = max(cost, key=lambda n: cost[n])
-    lines.append(
-        f"- Compute per step ranges from {cost[cheapest]:.3g} us (`{cheapest}`) to "
-        f"{cost[dearest]:.3g} us (`{dearest}`)."
-    )
+    if len(cost) > 1:
+        lines.append(
+            f"- Compute per step ranges from {cost[cheapest]:.3g} us (`{cheapest}`) to "
+            f"{cost[dearest]:.3g} us (`{dearest}`)."
+        )
     return [*lines, ""]
 
 
@@ -662,7 +668,8 @@ def _variants(results: list[Result]) -> list[str]:
             a, b = entry["summary"], base["summary"]
             delta = _difference(entry, base)
             rows.append(
-                f"| {data['env']} | `{name}` | {changed or '-'} | {entry['episodes']:,} vs "
+                f"| {data['env']} | `{name}` | {changed or '-'} | "
+                f"{_seed_span(entry)} vs {_seed_span(base)} | {entry['episodes']:,} vs "
                 f"{base['episodes']:,} | {fmt(a['final_score'])} | {fmt(b['final_score'])} | "
                 f"{fmt(delta) if delta else '-'} | {a['final_score']['min']:.3g} to "
                 f"{a['final_score']['max']:.3g} | {_reach(a, 'hold')} | {_reach(b, 'hold')} |"
@@ -672,18 +679,29 @@ def _variants(results: list[Result]) -> list[str]:
     return [
         "## Parameter variants against the settings",
         "",
-        "Each tagged run above against the same env's run with the settings of the table "
-        "(seeds counted from 0 in both); *difference* is the variant's final score minus "
-        "the settings', "
-        "with its Welch interval.",
+        "Each tagged run above against the same env's run with the settings of the table, "
+        "each over the seeds it ran; *difference* is the variant's final score minus "
+        "the settings', with its Welch interval (two or more seeds a side).",
         "",
-        "| env | learner | variant | episodes (variant vs settings) | variant final | "
-        "settings final | difference | variant seeds' range | variant holds from | "
-        "settings hold from |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| env | learner | variant | seeds (variant vs settings) | episodes (variant vs "
+        "settings) | variant final | settings final | difference | variant seeds' range | "
+        "variant holds from | settings hold from |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         *rows,
         "",
     ]
+
+
+def _seed_span(entry: dict[str, Any]) -> str:
+    """A learner's seeds: ``0-9``, ``1`` or ``0-2, 5``."""
+    seeds = sorted(run["seed"] for run in entry["runs"])
+    spans: list[list[int]] = []
+    for seed in seeds:
+        if spans and seed == spans[-1][1] + 1:
+            spans[-1][1] = seed
+        else:
+            spans.append([seed, seed])
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in spans)
 
 
 def _planning(results: list[dict[str, Any]]) -> list[str]:

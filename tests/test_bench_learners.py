@@ -144,7 +144,8 @@ def test_env_settings_set_defaults_that_the_command_line_overrides(
     assert variant["settings_note"] == ""  # the env's reason is not this budget's
     text = write_report(tmp_path, tmp_path / "out" / "REPORT.md").read_text()
     assert "## Parameter variants against the settings" in text
-    assert "| FrozenLake-v1 | `qlearning` | `alpha=0.5`, constant alpha | 4 vs 3 |" in text
+    assert ("| FrozenLake-v1 | `qlearning` | `alpha=0.5`, constant alpha | 0-1 vs 0-1 | "
+            "4 vs 3 |") in text
 
 
 def test_compare_hands_out_its_result_after_every_seed() -> None:
