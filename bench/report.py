@@ -12,15 +12,18 @@ such a report, copied there.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from bench import planning
+from bench.ground_truth import discounted_optimal_policy, policy_score, tabular_mdp
 from bench.stats import difference, fmt, interval, wilson
 
 LEARNER_NOTES = {
@@ -122,9 +125,13 @@ SHARED = (
     "optimal",
     "score_range",
     "final_fraction",
+    "alpha_schedule",
     "settings_note",
 )
 """What the parts of one comparison must agree on."""
+
+UNSET: dict[str, Any] = {"alpha_schedule": []}
+"""What a result written before a key existed meant by it (constant alpha)."""
 
 
 def merge_parts(comparisons: Iterable[tuple[Path, Result]]) -> list[tuple[str, Result]]:
@@ -139,7 +146,11 @@ def merge_parts(comparisons: Iterable[tuple[Path, Result]]) -> list[tuple[str, R
         (first_path, first), others = parts[0], parts[1:]
         learners = dict(first["learners"])
         for path, data in others:
-            differ = [key for key in SHARED if data.get(key) != first.get(key)]
+            differ = [
+                key
+                for key in SHARED
+                if data.get(key, UNSET.get(key)) != first.get(key, UNSET.get(key))
+            ]
             if differ:
                 raise ValueError(
                     f"{path.name} and {first_path.name} are parts of one "
@@ -214,17 +225,24 @@ def _header(results: list[Result]) -> list[str]:
         "(`target_score`); *episodes / steps to 95%* is the first evaluation at or above it, "
         "*holds from* the first one after which every evaluation stays there (a noisy "
         "learner can touch the target once by luck); *reached* and *held* count the seeds "
-        "that do so within the budget (episode and step statistics are over those seeds "
-        "only).",
+        "that do so within the budget, *held* only those that stay there through at least "
+        "the evaluations of their final score (a seed whose last evaluation or two happen "
+        "to lie above the target is not counted); episode and step statistics are over "
+        "those seeds only.",
+        "- *Best at its gamma*: the score of the greedy policy of the optimal discounted Q "
+        "for the learners' gamma (value iteration on `env.unwrapped.P`, "
+        "`discounted_optimal_policy`): a learner whose Q converges holds this score, so if it "
+        "is below the target no learner with that gamma can hold the target, whatever its "
+        "step size and budget.",
         "- Intervals: 95% Student-t over seeds, clipped to the range the figure can take: "
         "a score to the env's worst and optimal score (both by dynamic programming, so no "
         "interval claims a score above optimal), episodes to the budget. Counts of seeds "
         "(*reached*, *held*) have 95% Wilson score intervals. A difference between two "
         "learners is the 95% Welch interval of the difference of their means over seeds; "
         "the report calls a difference shown only when that interval excludes 0.",
-        "- Budgets and parameters per env: the next section; every learner of an env runs "
-        "the same parameters, and the default ones (the paper's gamma 0.8, alpha 0.8, "
-        "epsilon 0.1, w_ssp 1.5) where the table lists no change.",
+        "- Budgets and parameters per env: the next section; the learners of an env run "
+        "the same parameters except where the table names a learner, and the default ones "
+        "(the paper's gamma 0.8, alpha 0.8, epsilon 0.1, w_ssp 1.5) where it lists no change.",
         "- *us/step* is the learner's own compute per environment step (training wall time "
         "minus the time inside the env); wall time grows with the machine's load, and these "
         "runs share 2 cores with other work: compare within a table, by order of magnitude.",
@@ -245,19 +263,56 @@ def _settings(results: list[Result]) -> list[str]:
         "parameter variants further down are the measurements behind them. One env: "
         "`sspql bench compare --env ENV --seeds 10 --out DIR` (or one process per learner: "
         "`--agents L --part L`, or per few seeds: `--first-seed S --seeds N --part L-S`), "
-        "a variant: `--agents qlearning,sspql --param alpha=0.8 "
-        "--tag alpha0.8`; then `sspql bench compare --report --out DIR`.",
+        "a variant: `--agents qlearning,sspql --param alpha=0.8 --alpha-schedule none "
+        "--tag alpha0.8`; then `sspql bench compare --report --out DIR`. *alpha 0.03 from "
+        "episode 1,500* is a step-size schedule (`--alpha-schedule 1500:0.03`): every "
+        "learner's alpha from that many episodes on.",
         "",
-        "| env | seeds | episodes per run | evaluated every | step cap | parameters | why |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| env | seeds | episodes per run | evaluated every | step cap | parameters | "
+        "target | best at its gamma | why |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for data in base:
+        target = "-" if data["target"] is None else f"{data['target']:.4g}"
         lines.append(
             f"| {_title(data)} | {_seeds(data)} | {_budgets(data)} | "
             f"{data['eval_every']:,} episodes | {data['max_steps'] or 'env limit'} | "
-            f"{_shared_params(data) or 'defaults'} | {data['settings_note'] or '-'} |"
+            f"{_shared_params(data) or 'defaults'} | {target} | {_converged_text(data)} | "
+            f"{data['settings_note'] or '-'} |"
         )
     return [*lines, ""]
+
+
+def converged_scores(data: Result) -> dict[str, float]:
+    """Per learner, the score of the optimal discounted policy at its gamma (see
+    ``discounted_optimal_policy``): what it holds once its Q converges. Empty for an env
+    without exact ground truth."""
+    if not str(data.get("ground_truth") or "").startswith("exact DP"):
+        return {}
+    return {
+        name: _converged_score(
+            data["env"], json.dumps(data["env_kwargs"]), data["horizon"], entry["config"]["gamma"]
+        )
+        for name, entry in data["learners"].items()
+    }
+
+
+@functools.cache
+def _converged_score(env_id: str, env_kwargs: str, horizon: int, gamma: float) -> float:
+    mdp = tabular_mdp(gym.make(env_id, **json.loads(env_kwargs)), horizon)
+    assert mdp is not None  # ground truth "exact DP" means the env publishes P
+    return policy_score(mdp, discounted_optimal_policy(mdp, gamma))
+
+
+def _converged_text(data: Result) -> str:
+    """``0.8936``, or per learner where their gammas differ; ``-`` without ground truth."""
+    scores = converged_scores(data)
+    texts = {name: f"{score:.4g}" for name, score in scores.items()}
+    if not texts:
+        return "-"
+    if len(set(texts.values())) == 1:
+        return next(iter(texts.values()))
+    return "; ".join(f"`{name}`: {text}" for name, text in texts.items())
 
 
 def _budgets(data: Result) -> str:
@@ -426,7 +481,7 @@ def _comparison(data: Result, image: str) -> list[str]:
     lines = [
         f"## {title}",
         "",
-        f"{_seeds(data)} seeds x {_budgets(data)} episodes"
+        f"{_seeds(data)} seed{'' if _seeds(data) == '1' else 's'} x {_budgets(data)} episodes"
         + (f", at most {data['max_steps']} steps each" if data["max_steps"] else "")
         + f"; greedy policy scored every {data['eval_every']} episodes, final score over the "
         + f"last {100 * data['final_fraction']:g}% of the evaluations. Ground truth: "
@@ -442,10 +497,11 @@ def _comparison(data: Result, image: str) -> list[str]:
             else ""
         )
         + (
-            f", worst score {data['score_range'][0]:.4g}."
+            f", worst score {data['score_range'][0]:.4g}"
             if data["optimal"] is not None and data["score_range"] is not None
-            else "."
+            else ""
         )
+        + (f", best at its gamma {_converged_text(data)}." if converged_scores(data) else ".")
         + (f" Parameters changed from the defaults: {shared}." if shared else ""),
         "",
         "| learner | episodes | reached | episodes to 95% | env steps to 95% | held | holds "
@@ -475,10 +531,34 @@ def _share(summary: dict[str, Any], which: str) -> str:
 
 
 def _shared_params(data: Result) -> str:
-    items = sorted(
-        {(k, json.dumps(v)) for e in data["learners"].values() for k, v in e["params"].items()}
+    """The changed parameters: ``k=v`` when every learner that sets ``k`` sets ``v``, else
+    the most common value and then the learners with another one in parentheses."""
+    values: dict[str, dict[str, list[str]]] = {}
+    for name, entry in data["learners"].items():
+        for key, value in entry["params"].items():
+            values.setdefault(key, {}).setdefault(json.dumps(value), []).append(name)
+    texts = []
+    for key, by_value in sorted(values.items()):
+        main = max(by_value, key=lambda v: (len(by_value[v]), v))
+        others = "; ".join(
+            f"{', '.join(f'`{n}`' for n in names)}: `{key}={value}`"
+            for value, names in sorted(by_value.items())
+            if value != main
+        )
+        texts.append(f"`{key}={main}`" + (f" ({others})" if others else ""))
+    schedule = _schedule_text(data)
+    return ", ".join([*texts, schedule] if schedule else texts)
+
+
+def _schedule_text(data: Result) -> str:
+    """``alpha 0.03 from episode 3,000, 0.01 from 6,000`` (every learner), or ``""``."""
+    steps = data.get("alpha_schedule") or []
+    if not steps:
+        return ""
+    return "alpha " + ", ".join(
+        f"{alpha:g} from {'episode ' if i == 0 else ''}{episode:,}"
+        for i, (episode, alpha) in enumerate(steps)
     )
-    return ", ".join(f"`{k}={v}`" for k, v in items)
 
 
 def _findings(data: Result) -> list[str]:
@@ -504,7 +584,12 @@ def _findings(data: Result) -> list[str]:
                 + ", ".join(f"`{n}`" for n in missing)
                 + "."
             )
-    rising = [n for n, e in entries.items() if (e["summary"]["drift"]["low"] or 0.0) > 0.0]
+    rising = [  # an interval needs two seeds: one seed's drift shows no trend
+        n
+        for n, e in entries.items()
+        if len([r for r in e["runs"] if r["drift"] is not None]) > 1
+        and (e["summary"]["drift"]["low"] or 0.0) > 0.0
+    ]
     if rising:
         lines.append(
             "- Still improving at the end of the budget (drift interval above 0): "
@@ -521,10 +606,11 @@ def _findings(data: Result) -> list[str]:
     cost = {n: e["summary"]["agent_us_per_step"]["mean"] for n, e in entries.items()}
     cheapest = min(cost, key=lambda n: cost[n])
     dearest = max(cost, key=lambda n: cost[n])
-    lines.append(
-        f"- Compute per step ranges from {cost[cheapest]:.3g} us (`{cheapest}`) to "
-        f"{cost[dearest]:.3g} us (`{dearest}`)."
-    )
+    if len(cost) > 1:
+        lines.append(
+            f"- Compute per step ranges from {cost[cheapest]:.3g} us (`{cheapest}`) to "
+            f"{cost[dearest]:.3g} us (`{dearest}`)."
+        )
     return [*lines, ""]
 
 
@@ -564,20 +650,26 @@ def _variants(results: list[Result]) -> list[str]:
             continue
         for name, entry in data["learners"].items():
             base = reference["learners"].get(name)
-            if base is None or (entry["params"], entry["episodes"]) == (
+            schedules = [_schedule_text(d) or "constant alpha" for d in (data, reference)]
+            if base is None or (entry["params"], entry["episodes"], schedules[0]) == (
                 base["params"],
                 base["episodes"],
+                schedules[1],
             ):
                 continue
             changed = ", ".join(
-                f"`{key}={json.dumps(value)}`"
-                for key, value in sorted(entry["params"].items())
-                if base["params"].get(key) != value
+                [
+                    f"`{key}={json.dumps(value)}`"
+                    for key, value in sorted(entry["params"].items())
+                    if base["params"].get(key) != value
+                ]
+                + ([schedules[0]] if schedules[0] != schedules[1] else [])
             )
             a, b = entry["summary"], base["summary"]
             delta = _difference(entry, base)
             rows.append(
-                f"| {data['env']} | `{name}` | {changed or '-'} | {entry['episodes']:,} vs "
+                f"| {data['env']} | `{name}` | {changed or '-'} | "
+                f"{_seed_span(entry)} vs {_seed_span(base)} | {entry['episodes']:,} vs "
                 f"{base['episodes']:,} | {fmt(a['final_score'])} | {fmt(b['final_score'])} | "
                 f"{fmt(delta) if delta else '-'} | {a['final_score']['min']:.3g} to "
                 f"{a['final_score']['max']:.3g} | {_reach(a, 'hold')} | {_reach(b, 'hold')} |"
@@ -587,18 +679,29 @@ def _variants(results: list[Result]) -> list[str]:
     return [
         "## Parameter variants against the settings",
         "",
-        "Each tagged run above against the same env's run with the settings of the table "
-        "(seeds counted from 0 in both); *difference* is the variant's final score minus "
-        "the settings', "
-        "with its Welch interval.",
+        "Each tagged run above against the same env's run with the settings of the table, "
+        "each over the seeds it ran; *difference* is the variant's final score minus "
+        "the settings', with its Welch interval (two or more seeds a side).",
         "",
-        "| env | learner | variant | episodes (variant vs settings) | variant final | "
-        "settings final | difference | variant seeds' range | variant holds from | "
-        "settings hold from |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| env | learner | variant | seeds (variant vs settings) | episodes (variant vs "
+        "settings) | variant final | settings final | difference | variant seeds' range | "
+        "variant holds from | settings hold from |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         *rows,
         "",
     ]
+
+
+def _seed_span(entry: dict[str, Any]) -> str:
+    """A learner's seeds: ``0-9``, ``1`` or ``0-2, 5``."""
+    seeds = sorted(run["seed"] for run in entry["runs"])
+    spans: list[list[int]] = []
+    for seed in seeds:
+        if spans and seed == spans[-1][1] + 1:
+            spans[-1][1] = seed
+        else:
+            spans.append([seed, seed])
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in spans)
 
 
 def _planning(results: list[dict[str, Any]]) -> list[str]:
