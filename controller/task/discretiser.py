@@ -61,6 +61,18 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     ``phi(s) = -(ring + bearing sectors to "A")`` (0 in "A"): a gradient over the whole
     approach. 0: the paper's reward alone (1 on entering "A", 0 otherwise), whose values 18
     steps out are 0.8^18 = 0.02 with gamma 0.8."""
+    approach_heading_shaping: float = 0.05
+    """Weight of a second potential of ``approach``: ``phi(s) = -(heading sectors between the
+    state's heading and its cell's course)``, the course being the direction of the shortest
+    way from the cell's centre around the box (a disc of ``course_radius``) to the middle of
+    region "A" (:meth:`Discretiser.course`). Turns change no cell, so the cell potential
+    says nothing about them: every turn pays the step cost alone, and a left turn undone by
+    a right one costs as little as a turn towards the way to "A". 0: no such term (the
+    paper's reward)."""
+    course_radius: float = 0.5
+    """Radius (m) of the disc around the box centre that the course of
+    ``approach_heading_shaping`` goes around: the robot's centre stays 0.39 m from the box's
+    (its 0.18 m radius and the box's 0.21 m half-diagonal), and 0.1 m more."""
     approach_step_reward: float = -0.02
     """Reward of every ``approach`` step that does not reach "A" (the paper: 0). With 0, a
     primitive that changes nothing (stopped by a wall, or turning back and forth on one spot)
@@ -80,6 +92,11 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     Turning in place on the edge of "A" moves the estimated position only by estimate noise
     (a camera fix of the box at 0.4 m moves it by centimetres), and without a margin that
     noise alone ended turn episodes as failures. 0: the paper's sharp boundary."""
+    box_heading: bool = False
+    """Outside region "A" the heading sector is measured from the direction to the box
+    (sector 0: facing the box), not from the task frame's +x axis (facing the goal
+    direction); inside "A", and for every ``turn`` step, it stays the task frame's, which
+    ``turn``'s goal is stated in. False: the paper's task-frame heading everywhere."""
     shaping_gamma: float = 1.0
     """The discount of the shaping terms. 1: a pure progress reward, whose sum along any path
     is the potential's difference between its ends, so it only says which way is closer (with
@@ -100,7 +117,11 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
                 f"DiscretiserConfig.approach_step_reward must be finite and <= 0, got "
                 f"{self.approach_step_reward}"
             )
-        for name in ("approach_shaping", "turn_shaping"):
+        if not (math.isfinite(self.course_radius) and self.course_radius > 0.0):
+            raise ValueError(
+                f"DiscretiserConfig.course_radius must be finite and > 0, got {self.course_radius}"
+            )
+        for name in ("approach_shaping", "approach_heading_shaping", "turn_shaping"):
             weight = getattr(self, name)
             if not (math.isfinite(weight) and weight >= 0.0):
                 raise ValueError(f"DiscretiserConfig.{name} must be finite and >= 0, got {weight}")
@@ -145,6 +166,11 @@ class Discretiser:
         self.n_rings = len(self.config.ring_bounds) + 1
         self.n_cells = self.n_rings * N_SECTORS
         self.n_states = self.n_cells * N_HEADINGS
+        self._course_sectors = [
+            self.heading_sector(self.course(ring, sector))
+            for ring in range(self.n_rings)
+            for sector in range(N_SECTORS)
+        ]
 
     # -- pose -> state -------------------------------------------------------------------------
 
@@ -174,24 +200,35 @@ class Discretiser:
         """The state id of a task-frame pose (m, m, rad).
 
         With ``previous`` in region "A" (a ``turn`` step) a position within
-        ``region_a_margin`` of "A" is still given the nearest "A" cell (hysteresis).
+        ``region_a_margin`` of "A" is still given the nearest "A" cell (hysteresis), and the
+        heading is the task frame's (see ``box_heading``).
         """
         _check_finite("x", x)
         _check_finite("y", y)
-        heading_sector = self.heading_sector(heading)
-        state = self.compose(
-            self.ring(math.hypot(x, y)), self.sector(math.atan2(y, x)), heading_sector
-        )
+        turn = previous is not None and self.in_region_a(previous)
+        ring, sector = self.ring(math.hypot(x, y)), self.sector(math.atan2(y, x))
+        origin = self.heading_origin(ring, sector, x, y, turn=turn)
+        state = self.compose(ring, sector, self.heading_sector(heading - origin))
         held = (
-            previous is not None
+            turn
             and not self.in_region_a(state)
-            and self.in_region_a(previous)
             and self.distance_to_region_a(x, y) < self.config.region_a_margin  # 0: never
         )
         if not held:
             return state
         nearest = REGION_A_SECTORS[0] if y >= 0.0 else REGION_A_SECTORS[1]
-        return self.compose(0, nearest, heading_sector)
+        return self.compose(0, nearest, self.heading_sector(heading))
+
+    def heading_origin(
+        self, ring: int, sector: int, x: float, y: float, *, turn: bool = False
+    ) -> float:
+        """The task-frame heading (rad) that heading sector 0 is centred on for a robot at
+        task-frame (x, y) in cell (``ring``, ``sector``): the direction to the box with
+        ``box_heading`` outside region "A" and not in a ``turn`` step, else 0 (the goal
+        direction)."""
+        if turn or not self.config.box_heading or (ring == 0 and sector in REGION_A_SECTORS):
+            return 0.0
+        return math.atan2(-y, -x)
 
     def state_in(self, frame: TaskFrame, x: float, y: float, theta: float) -> int:
         """The state id of a robot pose (m, m, rad) given in the frame ``frame`` was built in."""
@@ -267,6 +304,35 @@ class Discretiser:
         offset, heading = divmod(int(index), N_HEADINGS)
         return self.compose(0, REGION_A_SECTORS[0] + offset, heading)
 
+    def course(self, ring: int, sector: int) -> float:
+        """The task-frame heading (rad) of the shortest way from the centre of cell (``ring``,
+        ``sector``) to the middle of region "A" (bearing 180 degrees, halfway between
+        ``course_radius`` and ring 0's bound) that keeps out of the disc of ``course_radius``
+        around the box: straight at it when the line clears the disc, else along the tangent
+        to the disc on the side the way round is shorter (the box's goal side, bearing 0,
+        goes round by +y)."""
+        radius, inner = self.config.course_radius, self.config.ring_bounds[0]
+        bounds = (radius, *self.config.ring_bounds)
+        centre = (bounds[ring] + bounds[ring + 1]) / 2.0 if ring + 1 < len(bounds) else (
+            bounds[-1] + 0.5)
+        bearing = (sector + 0.5) * SECTOR_WIDTH
+        x, y = centre * math.cos(bearing), centre * math.sin(bearing)
+        target_x = -(radius + inner) / 2.0
+        if _clears(x, y, target_x, 0.0, radius):
+            return math.atan2(-y, target_x - x)
+        side = 1.0 if math.sin(bearing) >= 0.0 else -1.0  # round the box by +y or by -y
+        if centre <= radius:
+            return bearing + side * math.pi / 2.0
+        touch = bearing + side * math.acos(radius / centre)
+        return math.atan2(radius * math.sin(touch) - y, radius * math.cos(touch) - x)
+
+    def headings_off_course(self, state: int) -> int:
+        """How many heading sectors the robot's heading is from its cell's :meth:`course`
+        (0 to 6)."""
+        ring, sector, heading = self.parts(state)
+        offset = (heading - self._course_sectors[ring * N_SECTORS + sector]) % N_HEADINGS
+        return min(offset, N_HEADINGS - offset)
+
     def cells_to_region_a(self, state: int) -> int:
         """How many cells the robot's cell is from region "A": its ring plus the bearing
         sectors to the nearer "A" sector (0 in "A", at most ``n_rings - 1 + 5``)."""
@@ -287,6 +353,11 @@ class Discretiser:
                 self.config.approach_shaping,
                 -self.cells_to_region_a(previous),
                 0.0 if reached else -self.cells_to_region_a(state),
+            )
+            reward += self._shaping(
+                self.config.approach_heading_shaping,
+                -self.headings_off_course(previous),
+                0.0 if reached else -self.headings_off_course(state),
             )
         return Outcome(reward, reached)
 
@@ -326,6 +397,14 @@ class Discretiser:
             raise TypeError(f"state must be an int, got {type(state).__name__}")
         if not 0 <= state < self.n_states:
             raise ValueError(f"state must be in 0..{self.n_states - 1}, got {state}")
+
+
+def _clears(x: float, y: float, to_x: float, to_y: float, radius: float) -> bool:
+    """Whether the segment from (x, y) to (to_x, to_y) keeps at least ``radius`` from the
+    origin."""
+    dx, dy = to_x - x, to_y - y
+    along = min(max(-(x * dx + y * dy) / (dx * dx + dy * dy), 0.0), 1.0)
+    return math.hypot(x + along * dx, y + along * dy) >= radius
 
 
 def _check_finite(name: str, value: float) -> None:
