@@ -137,7 +137,8 @@ def test_cells_to_region_a_count_rings_and_sectors_around_the_box(disc: Discreti
     assert disc.cells_to_region_a(disc.compose(1, 7, 0)) == 1 + 1
 
 
-def test_approach_shaping_rewards_progress_and_keeps_the_goal_best(disc: Discretiser) -> None:
+def test_approach_shaping_rewards_progress_and_keeps_the_goal_best() -> None:
+    disc = Discretiser(DiscretiserConfig(approach_heading_shaping=0.0))  # the cells' term alone
     weight, gamma = disc.config.approach_shaping, disc.config.shaping_gamma
     far, nearer = disc.compose(2, 1, 0), disc.compose(1, 2, 0)  # 6 cells out, then 4
     reward, terminated = disc.approach_outcome(nearer, far)
@@ -147,8 +148,57 @@ def test_approach_shaping_rewards_progress_and_keeps_the_goal_best(disc: Discret
     assert back < 0.0 < reward  # moving away costs, moving closer pays
     entering, done = disc.approach_outcome(disc.compose(0, 6, 0), disc.compose(1, 6, 0))
     assert done and entering == pytest.approx(1.0 + weight * 1)
-    paper = Discretiser(DiscretiserConfig(approach_shaping=0.0, approach_step_reward=0.0))
+    paper = Discretiser(
+        DiscretiserConfig(
+            approach_shaping=0.0, approach_heading_shaping=0.0, approach_step_reward=0.0
+        )
+    )
     assert paper.approach_outcome(nearer, far) == (0.0, False)
+
+
+def test_the_course_leads_round_the_box_to_region_a(disc: Discretiser) -> None:
+    radius = disc.config.course_radius
+    target = (-(radius + disc.config.ring_bounds[0]) / 2.0, 0.0)  # the middle of "A"
+    centres = {0: 0.65, 1: 1.1, 2: 1.9}
+    for ring, centre in centres.items():
+        for sector in range(12):
+            if disc.in_region_a(disc.compose(ring, sector, 0)):
+                continue
+            bearing = math.radians(30.0 * sector + 15.0)
+            x, y = centre * math.cos(bearing), centre * math.sin(bearing)
+            course = disc.course(ring, sector)
+            step_x, step_y = x + 0.3 * math.cos(course), y + 0.3 * math.sin(course)
+            # a forward step along the course gets nearer the middle of "A"...
+            before = math.hypot(x - target[0], y - target[1])
+            assert math.hypot(step_x - target[0], step_y - target[1]) < before
+            # ...without cutting through the box, and mirrored below the box-goal line
+            assert math.hypot(step_x, step_y) >= radius - 1e-9
+            mirrored = disc.course(ring, 11 - sector)
+            assert math.remainder(mirrored + course, 2.0 * math.pi) == pytest.approx(0.0)
+    assert math.sin(disc.course(1, 0)) > 0.0  # from the goal side, round by +y
+    assert abs(math.remainder(disc.course(2, 5), 2.0 * math.pi)) < math.radians(30.0)
+
+
+def test_heading_shaping_rewards_turning_onto_the_course(disc: Discretiser) -> None:
+    step, weight = disc.config.approach_step_reward, disc.config.approach_heading_shaping
+    assert weight > 0.0
+    ring, sector = 1, 0  # the goal side: the course is about 170 degrees
+    on = disc.heading_sector(disc.course(ring, sector))
+    assert disc.headings_off_course(disc.compose(ring, sector, on)) == 0
+    assert disc.headings_off_course(disc.compose(ring, sector, (on + 6) % 12)) == 6
+    away = disc.compose(ring, sector, (on + 3) % 12)
+    nearer = disc.compose(ring, sector, (on + 2) % 12)
+    towards, _ = disc.approach_outcome(nearer, away)
+    back, _ = disc.approach_outcome(away, nearer)
+    assert towards == pytest.approx(step + weight) and back == pytest.approx(step - weight)
+    # potential-based: a turn undone by the opposite turn pays the step costs alone
+    assert towards + back == pytest.approx(2.0 * step)
+    paper = Discretiser(DiscretiserConfig(approach_heading_shaping=0.0))
+    assert paper.approach_outcome(nearer, away) == (step, False)
+    with pytest.raises(ValueError, match="approach_heading_shaping"):
+        DiscretiserConfig(approach_heading_shaping=-0.1)
+    with pytest.raises(ValueError, match="course_radius"):
+        DiscretiserConfig(course_radius=0.0)
 
 
 def test_turn_outcome(disc: Discretiser) -> None:

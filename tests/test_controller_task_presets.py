@@ -17,6 +17,7 @@ def test_the_paper_task_undoes_every_change_of_the_robot_task() -> None:
     assert paper.discretiser.region_a_margin == 0.0
     assert paper.discretiser.approach_step_reward == 0.0
     assert paper.discretiser.approach_shaping == paper.discretiser.turn_shaping == 0.0
+    assert paper.discretiser.approach_heading_shaping == 0.0
     assert not (paper.push.stop_on_overshoot or paper.push.stop_on_stall)
     assert not (paper.push.limit_to_expected or paper.push.require_fresh_goal)
     assert not paper.perception.stall_aware and not paper.search.relocalise

@@ -22,6 +22,7 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
     "hysteresis": {"discretiser": {"region_a_margin": 0.0}},
     "shaping": {"discretiser": {"approach_shaping": 0.0, "turn_shaping": 0.0}},
     "step_cost": {"discretiser": {"approach_step_reward": 0.0}},
+    "heading_shaping": {"discretiser": {"approach_heading_shaping": 0.0}},
     "push_checks": {
         "push": {"stop_on_overshoot": False, "stop_on_stall": False, "limit_to_expected": False}
     },
@@ -42,6 +43,8 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
 - ``shaping``: potential-based shaping of ``approach`` and ``turn`` (a gradient over the
   distance to region "A" and over the heading to the goal);
 - ``step_cost``: every ``approach`` step that does not reach "A" pays -0.02 (not 0);
+- ``heading_shaping``: a second potential of ``approach``, over the heading sectors between
+  the robot's heading and the way round the box to "A" (turns get a gradient too);
 - ``push_checks``: the push stops and checks on overshoot, stall and overtime;
 - ``fresh_goal``: the push starts only towards a goal estimate that is still certain;
 - ``staged_push``: a long push stops part-way to sight the goal again;
