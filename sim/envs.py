@@ -145,9 +145,12 @@ class TaskSim:
 
     def run(self, primitive: Primitive | int, *, target: float | None = None) -> bool:
         """Run one primitive to completion (see :meth:`PrimitiveExecutor.start`); True unless
-        it timed out or was stopped by the sonar guard."""
+        it timed out or was stopped by the sonar guard. It is measured in the odometry the
+        perception corrects (:meth:`odometry`), as every tick of it is and as the whole task
+        starts it: from the raw odometry, the motion a stall took back (the wheels slipping
+        against a wall) shifted every later target, and a forward step could end at once."""
         executor = self.executor
-        executor.start(primitive, self.world.odometry(), target=target)
+        executor.start(primitive, self.odometry(), target=target)
         while True:
             odom, sonar = self._sense()
             command = executor.update(odom, sonar)

@@ -12,7 +12,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import sim  # noqa: F401 - registers the envs
-from controller.task import Discretiser
+from controller.task import Discretiser, Primitive
 from controller.task.frame import TaskFrame
 from sim.envs import TaskSim
 from sim.scene import scene
@@ -132,3 +132,26 @@ def test_bad_arguments_are_refused() -> None:
             env.unwrapped.step(4)
     finally:
         env.close()
+
+
+
+@pytest.mark.parametrize("along", [0.31, -0.31, 0.0])
+def test_a_primitive_is_measured_in_the_odometry_the_perception_corrects(along: float) -> None:
+    """Pinned against a wall, the wheels slip and the stall-aware odometry takes the counted
+    motion back (a correction of the raw odometry that stays). A primitive started from the
+    raw odometry but driven by the corrected one found a forward target 0.31 m "behind" it
+    already reached and ended at once (the robot stayed pinned for hundreds of steps), or
+    drove twice as far. Here such a correction (``along`` the heading, m) is set directly;
+    the drive must still cover its 0.3 m."""
+    task_sim = TaskSim()
+    start = scene(task_sim.config.scene, 0, 0)
+    task_sim.place(start)  # configuration "a": facing the open room
+    task_sim.perceive_truth(np.random.default_rng(0), 0.05)
+    theta = start.robot.theta
+    # what a stall's taken-back motion leaves behind
+    task_sim.perception.odometry._shift(along * math.cos(theta), along * math.sin(theta))
+    world = task_sim.world
+    before = (world.robot.x, world.robot.y)
+    assert task_sim.run(Primitive.FORWARD)
+    moved = math.hypot(world.robot.x - before[0], world.robot.y - before[1])
+    assert moved == pytest.approx(0.3, abs=0.03)
