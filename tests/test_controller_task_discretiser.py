@@ -159,11 +159,8 @@ def test_approach_shaping_rewards_progress_and_keeps_the_goal_best() -> None:
 def test_the_course_leads_round_the_box_to_region_a(disc: Discretiser) -> None:
     radius = disc.config.course_radius
     target = (-(radius + disc.config.ring_bounds[0]) / 2.0, 0.0)  # the middle of "A"
-    centres = {0: 0.65, 1: 1.1, 2: 1.9}
-    for ring, centre in centres.items():
+    for ring, centre in {1: 1.1, 2: 1.9}.items():
         for sector in range(12):
-            if disc.in_region_a(disc.compose(ring, sector, 0)):
-                continue
             bearing = math.radians(30.0 * sector + 15.0)
             x, y = centre * math.cos(bearing), centre * math.sin(bearing)
             course = disc.course(ring, sector)
@@ -171,10 +168,19 @@ def test_the_course_leads_round_the_box_to_region_a(disc: Discretiser) -> None:
             # a forward step along the course gets nearer the middle of "A"...
             before = math.hypot(x - target[0], y - target[1])
             assert math.hypot(step_x - target[0], step_y - target[1]) < before
-            # ...without cutting through the box, and mirrored below the box-goal line
+            # ...without cutting through the box
             assert math.hypot(step_x, step_y) >= radius - 1e-9
-            mirrored = disc.course(ring, 11 - sector)
+    for sector in range(12):  # ring 0: round the box, 15 degrees in from the tangent
+        bearing = 30.0 * sector + 15.0
+        turn = 105.0 if sector < 6 else -105.0  # by +y above the box-goal line, -y below
+        expected = math.radians(bearing + turn)
+        assert math.remainder(disc.course(0, sector) - expected, 2 * math.pi) == pytest.approx(0.0)
+    for ring in range(3):  # mirrored below the box-goal line, never on a sector's edge
+        for sector in range(12):
+            course, mirrored = disc.course(ring, sector), disc.course(ring, 11 - sector)
             assert math.remainder(mirrored + course, 2.0 * math.pi) == pytest.approx(0.0)
+            on = disc.heading_sector(course)
+            assert disc.heading_sector(mirrored) == (12 - on) % 12
     assert math.sin(disc.course(1, 0)) > 0.0  # from the goal side, round by +y
     assert abs(math.remainder(disc.course(2, 5), 2.0 * math.pi)) < math.radians(30.0)
 

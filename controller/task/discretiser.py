@@ -305,24 +305,26 @@ class Discretiser:
         return self.compose(0, REGION_A_SECTORS[0] + offset, heading)
 
     def course(self, ring: int, sector: int) -> float:
-        """The task-frame heading (rad) of the shortest way from the centre of cell (``ring``,
-        ``sector``) to the middle of region "A" (bearing 180 degrees, halfway between
-        ``course_radius`` and ring 0's bound) that keeps out of the disc of ``course_radius``
-        around the box: straight at it when the line clears the disc, else along the tangent
-        to the disc on the side the way round is shorter (the box's goal side, bearing 0,
-        goes round by +y)."""
+        """The task-frame heading (rad) of the way from cell (``ring``, ``sector``) round the
+        box to the middle of region "A" (bearing 180 degrees, halfway between
+        ``course_radius`` and ring 0's bound). In ring 0 it is the tangent round the box,
+        turned 15 degrees in towards it (the robot is as near the box as "A" is, and a
+        straight line at "A" meets the box's corner). Farther out it is the shortest way from the cell's centre that keeps out of
+        the disc of ``course_radius``: straight at "A" when that line clears the disc, else
+        along the tangent to the disc. The way round is on the cell's side of the box-goal
+        line (the goal side, bearing 0, goes round by +y)."""
         radius, inner = self.config.course_radius, self.config.ring_bounds[0]
-        bounds = (radius, *self.config.ring_bounds)
-        centre = (bounds[ring] + bounds[ring + 1]) / 2.0 if ring + 1 < len(bounds) else (
-            bounds[-1] + 0.5)
         bearing = (sector + 0.5) * SECTOR_WIDTH
+        side = 1.0 if math.sin(bearing) >= 0.0 else -1.0  # round the box by +y or by -y
+        if ring == 0:  # a straight tangent drifts outwards: half a heading sector in
+            return bearing + side * (math.pi / 2.0 + HEADING_WIDTH / 2.0)
+        bounds = self.config.ring_bounds
+        centre = (bounds[ring - 1] + bounds[ring]) / 2.0 if ring < len(bounds) else (
+            bounds[-1] + 0.5)
         x, y = centre * math.cos(bearing), centre * math.sin(bearing)
         target_x = -(radius + inner) / 2.0
         if _clears(x, y, target_x, 0.0, radius):
             return math.atan2(-y, target_x - x)
-        side = 1.0 if math.sin(bearing) >= 0.0 else -1.0  # round the box by +y or by -y
-        if centre <= radius:
-            return bearing + side * math.pi / 2.0
         touch = bearing + side * math.acos(radius / centre)
         return math.atan2(radius * math.sin(touch) - y, radius * math.cos(touch) - x)
 
