@@ -67,9 +67,8 @@ def cells(discretiser: Discretiser, *, turn: bool) -> Iterator[Cell]:
 def sample_pose(
     sim: TaskSim, frame: TaskFrame, cell: Cell, heading: int, rng: np.random.Generator
 ) -> Pose | None:
-    """A robot pose inside ``cell`` with its heading in sector ``heading`` (as the
-    discretiser measures it: :meth:`Discretiser.heading_origin`), inside the room and clear
-    of the box; None if 200 draws found no such place."""
+    """A robot pose inside ``cell`` with its task-frame heading in sector ``heading``, inside
+    the room and clear of the box; None if 200 draws found no such place."""
     world = sim.config.world
     radius = world.robot_radius
     clearance = radius + world.box_side / math.sqrt(2.0)
@@ -78,11 +77,9 @@ def sample_pose(
         if distance < clearance:
             continue
         bearing = (cell.sector + rng.uniform()) * SECTOR_WIDTH
-        tx, ty = distance * math.cos(bearing), distance * math.sin(bearing)
-        x, y = frame.inverse_point(tx, ty)
+        x, y = frame.inverse_point(distance * math.cos(bearing), distance * math.sin(bearing))
         if radius <= x <= world.room_width - radius and radius <= y <= world.room_height - radius:
-            origin = sim.discretiser.heading_origin(cell.ring, cell.sector, tx, ty)
-            theta = origin + math.radians(30.0 * heading + rng.uniform(-15.0, 15.0))
+            theta = math.radians(30.0 * heading + rng.uniform(-15.0, 15.0))
             return Pose(x, y, frame.inverse_heading(theta))
     return None
 

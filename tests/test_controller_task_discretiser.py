@@ -205,6 +205,8 @@ def test_heading_shaping_rewards_turning_onto_the_course(disc: Discretiser) -> N
         DiscretiserConfig(approach_heading_shaping=-0.1)
     with pytest.raises(ValueError, match="course_radius"):
         DiscretiserConfig(course_radius=0.0)
+    with pytest.raises(ValueError, match="course_radius"):
+        DiscretiserConfig(course_radius=0.9)  # beyond ring 0
 
 
 def test_turn_outcome(disc: Discretiser) -> None:

@@ -92,11 +92,6 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     Turning in place on the edge of "A" moves the estimated position only by estimate noise
     (a camera fix of the box at 0.4 m moves it by centimetres), and without a margin that
     noise alone ended turn episodes as failures. 0: the paper's sharp boundary."""
-    box_heading: bool = False
-    """Outside region "A" the heading sector is measured from the direction to the box
-    (sector 0: facing the box), not from the task frame's +x axis (facing the goal
-    direction); inside "A", and for every ``turn`` step, it stays the task frame's, which
-    ``turn``'s goal is stated in. False: the paper's task-frame heading everywhere."""
     shaping_gamma: float = 1.0
     """The discount of the shaping terms. 1: a pure progress reward, whose sum along any path
     is the potential's difference between its ends, so it only says which way is closer (with
@@ -116,10 +111,6 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
             raise ValueError(
                 f"DiscretiserConfig.approach_step_reward must be finite and <= 0, got "
                 f"{self.approach_step_reward}"
-            )
-        if not (math.isfinite(self.course_radius) and self.course_radius > 0.0):
-            raise ValueError(
-                f"DiscretiserConfig.course_radius must be finite and > 0, got {self.course_radius}"
             )
         for name in ("approach_shaping", "approach_heading_shaping", "turn_shaping"):
             weight = getattr(self, name)
@@ -141,6 +132,11 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
             raise ValueError(f"DiscretiserConfig.ring_bounds must be finite and > 0: {bounds}")
         if any(b2 <= b1 for b1, b2 in zip(bounds, bounds[1:], strict=False)):
             raise ValueError(f"DiscretiserConfig.ring_bounds must increase strictly: {bounds}")
+        if not 0.0 < self.course_radius < bounds[0]:
+            raise ValueError(
+                f"DiscretiserConfig.course_radius must be > 0 and below ring 0's bound, got "
+                f"{self.course_radius}"
+            )
 
 
 class StateParts(NamedTuple):
@@ -200,35 +196,24 @@ class Discretiser:
         """The state id of a task-frame pose (m, m, rad).
 
         With ``previous`` in region "A" (a ``turn`` step) a position within
-        ``region_a_margin`` of "A" is still given the nearest "A" cell (hysteresis), and the
-        heading is the task frame's (see ``box_heading``).
+        ``region_a_margin`` of "A" is still given the nearest "A" cell (hysteresis).
         """
         _check_finite("x", x)
         _check_finite("y", y)
-        turn = previous is not None and self.in_region_a(previous)
-        ring, sector = self.ring(math.hypot(x, y)), self.sector(math.atan2(y, x))
-        origin = self.heading_origin(ring, sector, x, y, turn=turn)
-        state = self.compose(ring, sector, self.heading_sector(heading - origin))
+        heading_sector = self.heading_sector(heading)
+        state = self.compose(
+            self.ring(math.hypot(x, y)), self.sector(math.atan2(y, x)), heading_sector
+        )
         held = (
-            turn
+            previous is not None
             and not self.in_region_a(state)
+            and self.in_region_a(previous)
             and self.distance_to_region_a(x, y) < self.config.region_a_margin  # 0: never
         )
         if not held:
             return state
         nearest = REGION_A_SECTORS[0] if y >= 0.0 else REGION_A_SECTORS[1]
-        return self.compose(0, nearest, self.heading_sector(heading))
-
-    def heading_origin(
-        self, ring: int, sector: int, x: float, y: float, *, turn: bool = False
-    ) -> float:
-        """The task-frame heading (rad) that heading sector 0 is centred on for a robot at
-        task-frame (x, y) in cell (``ring``, ``sector``): the direction to the box with
-        ``box_heading`` outside region "A" and not in a ``turn`` step, else 0 (the goal
-        direction)."""
-        if turn or not self.config.box_heading or (ring == 0 and sector in REGION_A_SECTORS):
-            return 0.0
-        return math.atan2(-y, -x)
+        return self.compose(0, nearest, heading_sector)
 
     def state_in(self, frame: TaskFrame, x: float, y: float, theta: float) -> int:
         """The state id of a robot pose (m, m, rad) given in the frame ``frame`` was built in."""
@@ -309,10 +294,11 @@ class Discretiser:
         box to the middle of region "A" (bearing 180 degrees, halfway between
         ``course_radius`` and ring 0's bound). In ring 0 it is the tangent round the box,
         turned 15 degrees in towards it (the robot is as near the box as "A" is, and a
-        straight line at "A" meets the box's corner). Farther out it is the shortest way from the cell's centre that keeps out of
-        the disc of ``course_radius``: straight at "A" when that line clears the disc, else
-        along the tangent to the disc. The way round is on the cell's side of the box-goal
-        line (the goal side, bearing 0, goes round by +y)."""
+        straight line at "A" meets the box's corner). Farther out it is the shortest way from
+        the cell's centre that keeps out of the disc of ``course_radius``: straight at "A"
+        when that line clears the disc, else along the tangent to the disc. The way round is
+        on the cell's side of the box-goal line (the goal side, bearing 0, goes round by
+        +y)."""
         radius, inner = self.config.course_radius, self.config.ring_bounds[0]
         bearing = (sector + 0.5) * SECTOR_WIDTH
         side = 1.0 if math.sin(bearing) >= 0.0 else -1.0  # round the box by +y or by -y
