@@ -244,6 +244,6 @@ def test_config_validation_and_custom_rings() -> None:
         DiscretiserConfig(region_a_margin=-0.1)
     with pytest.raises(msgspec.ValidationError, match="increase strictly"):
         msgspec.json.decode(b'{"ring_bounds": [2.0, 1.0]}', type=DiscretiserConfig)
-    custom = Discretiser(DiscretiserConfig(ring_bounds=(0.5, 1.0, 2.0)))
+    custom = Discretiser(DiscretiserConfig(ring_bounds=(0.5, 1.0, 2.0), course_radius=0.45))
     assert custom.n_states == 4 * 12 * 12
     assert custom.ring(1.5) == 2
