@@ -61,6 +61,18 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     ``phi(s) = -(ring + bearing sectors to "A")`` (0 in "A"): a gradient over the whole
     approach. 0: the paper's reward alone (1 on entering "A", 0 otherwise), whose values 18
     steps out are 0.8^18 = 0.02 with gamma 0.8."""
+    approach_heading_shaping: float = 0.05
+    """Weight of a second potential of ``approach``: ``phi(s) = -(heading sectors between the
+    state's heading and its cell's course)``, the course being the direction of the shortest
+    way from the cell's centre around the box (a disc of ``course_radius``) to the middle of
+    region "A" (:meth:`Discretiser.course`). Turns change no cell, so the cell potential
+    says nothing about them: every turn pays the step cost alone, and a left turn undone by
+    a right one costs as little as a turn towards the way to "A". 0: no such term (the
+    paper's reward)."""
+    course_radius: float = 0.5
+    """Radius (m) of the disc around the box centre that the course of
+    ``approach_heading_shaping`` goes around: the robot's centre stays 0.39 m from the box's
+    (its 0.18 m radius and the box's 0.21 m half-diagonal), and 0.1 m more."""
     approach_step_reward: float = -0.02
     """Reward of every ``approach`` step that does not reach "A" (the paper: 0). With 0, a
     primitive that changes nothing (stopped by a wall, or turning back and forth on one spot)
@@ -100,7 +112,7 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
                 f"DiscretiserConfig.approach_step_reward must be finite and <= 0, got "
                 f"{self.approach_step_reward}"
             )
-        for name in ("approach_shaping", "turn_shaping"):
+        for name in ("approach_shaping", "approach_heading_shaping", "turn_shaping"):
             weight = getattr(self, name)
             if not (math.isfinite(weight) and weight >= 0.0):
                 raise ValueError(f"DiscretiserConfig.{name} must be finite and >= 0, got {weight}")
@@ -120,6 +132,11 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
             raise ValueError(f"DiscretiserConfig.ring_bounds must be finite and > 0: {bounds}")
         if any(b2 <= b1 for b1, b2 in zip(bounds, bounds[1:], strict=False)):
             raise ValueError(f"DiscretiserConfig.ring_bounds must increase strictly: {bounds}")
+        if not 0.0 < self.course_radius < bounds[0]:
+            raise ValueError(
+                f"DiscretiserConfig.course_radius must be > 0 and below ring 0's bound, got "
+                f"{self.course_radius}"
+            )
 
 
 class StateParts(NamedTuple):
@@ -145,6 +162,11 @@ class Discretiser:
         self.n_rings = len(self.config.ring_bounds) + 1
         self.n_cells = self.n_rings * N_SECTORS
         self.n_states = self.n_cells * N_HEADINGS
+        self._course_sectors = [
+            self.heading_sector(self.course(ring, sector))
+            for ring in range(self.n_rings)
+            for sector in range(N_SECTORS)
+        ]
 
     # -- pose -> state -------------------------------------------------------------------------
 
@@ -267,6 +289,38 @@ class Discretiser:
         offset, heading = divmod(int(index), N_HEADINGS)
         return self.compose(0, REGION_A_SECTORS[0] + offset, heading)
 
+    def course(self, ring: int, sector: int) -> float:
+        """The task-frame heading (rad) of the way from cell (``ring``, ``sector``) round the
+        box to the middle of region "A" (bearing 180 degrees, halfway between
+        ``course_radius`` and ring 0's bound). In ring 0 it is the tangent round the box,
+        turned 15 degrees in towards it (the robot is as near the box as "A" is, and a
+        straight line at "A" meets the box's corner). Farther out it is the shortest way from
+        the cell's centre that keeps out of the disc of ``course_radius``: straight at "A"
+        when that line clears the disc, else along the tangent to the disc. The way round is
+        on the cell's side of the box-goal line (the goal side, bearing 0, goes round by
+        +y)."""
+        radius, inner = self.config.course_radius, self.config.ring_bounds[0]
+        bearing = (sector + 0.5) * SECTOR_WIDTH
+        side = 1.0 if math.sin(bearing) >= 0.0 else -1.0  # round the box by +y or by -y
+        if ring == 0:  # a straight tangent drifts outwards: half a heading sector in
+            return bearing + side * (math.pi / 2.0 + HEADING_WIDTH / 2.0)
+        bounds = self.config.ring_bounds
+        centre = (bounds[ring - 1] + bounds[ring]) / 2.0 if ring < len(bounds) else (
+            bounds[-1] + 0.5)
+        x, y = centre * math.cos(bearing), centre * math.sin(bearing)
+        target_x = -(radius + inner) / 2.0
+        if _clears(x, y, target_x, 0.0, radius):
+            return math.atan2(-y, target_x - x)
+        touch = bearing + side * math.acos(radius / centre)
+        return math.atan2(radius * math.sin(touch) - y, radius * math.cos(touch) - x)
+
+    def headings_off_course(self, state: int) -> int:
+        """How many heading sectors the robot's heading is from its cell's :meth:`course`
+        (0 to 6)."""
+        ring, sector, heading = self.parts(state)
+        offset = (heading - self._course_sectors[ring * N_SECTORS + sector]) % N_HEADINGS
+        return min(offset, N_HEADINGS - offset)
+
     def cells_to_region_a(self, state: int) -> int:
         """How many cells the robot's cell is from region "A": its ring plus the bearing
         sectors to the nearer "A" sector (0 in "A", at most ``n_rings - 1 + 5``)."""
@@ -287,6 +341,11 @@ class Discretiser:
                 self.config.approach_shaping,
                 -self.cells_to_region_a(previous),
                 0.0 if reached else -self.cells_to_region_a(state),
+            )
+            reward += self._shaping(
+                self.config.approach_heading_shaping,
+                -self.headings_off_course(previous),
+                0.0 if reached else -self.headings_off_course(state),
             )
         return Outcome(reward, reached)
 
@@ -326,6 +385,14 @@ class Discretiser:
             raise TypeError(f"state must be an int, got {type(state).__name__}")
         if not 0 <= state < self.n_states:
             raise ValueError(f"state must be in 0..{self.n_states - 1}, got {state}")
+
+
+def _clears(x: float, y: float, to_x: float, to_y: float, radius: float) -> bool:
+    """Whether the segment from (x, y) to (to_x, to_y) keeps at least ``radius`` from the
+    origin."""
+    dx, dy = to_x - x, to_y - y
+    along = min(max(-(x * dx + y * dy) / (dx * dx + dy * dy), 0.0), 1.0)
+    return math.hypot(x + along * dx, y + along * dy) >= radius
 
 
 def _check_finite(name: str, value: float) -> None:
