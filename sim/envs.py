@@ -160,7 +160,7 @@ class TaskSim:
 
     def odometry(self) -> Odometry:
         """The pose the perception's estimates are in: the world's odometry, corrected."""
-        return self.perception.odometry.corrected(self.world.odometry())
+        return self.perception.corrected(self.world.odometry())
 
     def state(self, previous: int | None = None) -> int:
         """The robot's state (0..431) from the perception's estimates (``previous``: the last

@@ -93,3 +93,14 @@ def test_bench_calibrate_checks_the_default_against_the_simulated_base(tmp_path:
     assert written["fields"]["turn_gain_ccw"]["mean"] == pytest.approx(1.05, abs=0.03)
     # A base the default does not fit fails the check.
     assert calibrate.main(["--runs", "6", "--tolerance", "0.0001"]) == 1
+
+
+def test_a_pose_between_updates_is_corrected_as_the_next_update_will_be() -> None:
+    """Where a primitive starts (the learned sub-tasks' envs ask between two updates) is in
+    the estimates' frame: calibrated as the next update will calibrate it."""
+    perception = Perception()
+    perception.update(Odometry(x=0.0, y=0.0, theta=0.0, linear=0.1, angular=0.2, stamp=0.0))
+    ahead = Odometry(x=0.5, y=0.1, theta=0.4, linear=0.1, angular=0.2, stamp=5.0)
+    peeked = perception.corrected(ahead)
+    assert (peeked.x, peeked.y) != (ahead.x, ahead.y)
+    assert peeked == perception.update(ahead)

@@ -83,13 +83,23 @@ class CalibratedOdometry:
         self._raw = None
 
     def update(self, odom: Odometry) -> Odometry:
-        """The calibrated pose of ``odom`` (velocities corrected alike)."""
+        """The calibrated pose of ``odom`` (velocities corrected alike); the next increment
+        is measured from it."""
+        if self.calibration.identity:
+            return odom
+        calibrated = self.corrected(odom)
+        self._raw, self._pose = odom, (calibrated.x, calibrated.y, calibrated.theta)
+        return calibrated
+
+    def corrected(self, odom: Odometry) -> Odometry:
+        """The calibrated pose of ``odom`` from the last :meth:`update` on, without taking it
+        in (what a caller between two updates needs: where a primitive starts)."""
         cal = self.calibration
         if cal.identity:
             return odom
-        last, self._raw = self._raw, odom
+        last = self._raw
         if last is None:
-            self._pose = (odom.x, odom.y, odom.theta)
+            x, y, theta = odom.x, odom.y, odom.theta
         else:
             turned = math.remainder(odom.theta - last.theta, 2.0 * math.pi)
             heading = last.theta + 0.5 * turned
@@ -99,12 +109,8 @@ class CalibratedOdometry:
             turned += cal.yaw_per_metre * driven
             x, y, theta = self._pose
             mid = theta + 0.5 * turned
-            self._pose = (
-                x + driven * math.cos(mid),
-                y + driven * math.sin(mid),
-                math.remainder(theta + turned, 2.0 * math.pi),
-            )
-        x, y, theta = self._pose
+            x, y = x + driven * math.cos(mid), y + driven * math.sin(mid)
+            theta = math.remainder(theta + turned, 2.0 * math.pi)
         linear = odom.linear * (cal.forward_gain if odom.linear >= 0.0 else cal.backward_gain)
         angular = odom.angular * (cal.turn_gain_ccw if odom.angular >= 0.0 else cal.turn_gain_cw)
         return msgspec.structs.replace(

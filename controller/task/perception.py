@@ -351,6 +351,13 @@ class Perception:
                 target.correct(z, r, odom.stamp, cfg.gate, cfg.restart_after)
         return odom
 
+    def corrected(self, odom: Odometry) -> Odometry:
+        """The pose ``odom`` is at in the estimates' frame (calibrated, and with the motion
+        the sonars contradicted taken back), without updating anything: for a caller between
+        two updates, such as where a primitive starts."""
+        odom = self.calibrated.corrected(odom)
+        return self.odometry.corrected(odom) if self.config.stall_aware else odom
+
     def _predict(self, odom: Odometry) -> None:
         """Process noise for the odometry motion (and time) since the previous update."""
         last, self._last = self._last, odom
