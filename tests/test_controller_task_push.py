@@ -301,6 +301,37 @@ def test_a_sighting_of_a_stale_goal_lets_the_push_go_on() -> None:
     assert push.outcome is PushOutcome.RUNNING and command.linear > 0.0  # pushing at once
 
 
+TICK = 0.1
+"""Control period (s) of the searches below."""
+
+
+def step_search(
+    search: SearchRule, perception: Perception, ticks: int, theta: float = 0.0
+) -> list[tuple[float, CmdVel]]:
+    """Run ``search`` from the origin on an ideal base for up to ``ticks`` ticks, until it is
+    done: per tick the heading (rad, unwrapped) it began at and the command it gave."""
+    x = y = 0.0
+    trace = []
+    for tick in range(ticks):
+        odom = Odometry(
+            x=x,
+            y=y,
+            theta=wrap_angle(theta),
+            linear=0.0,
+            angular=0.0,
+            stamp=TICK * tick,
+            tick=tick,
+        )
+        command = search.update(odom, perception)
+        trace.append((theta, command))
+        if search.done:
+            break
+        x += command.linear * TICK * math.cos(theta)
+        y += command.linear * TICK * math.sin(theta)
+        theta += command.angular * TICK
+    return trace
+
+
 @pytest.mark.parametrize("bounded", [True, False])
 def test_a_look_around_ends_after_one_revolution_even_unlocated(bounded: bool) -> None:
     """Approach's look (a search asked to return to its heading) that never locates the
@@ -310,22 +341,9 @@ def test_a_look_around_ends_after_one_revolution_even_unlocated(bounded: bool) -
     search = SearchRule(PrimitiveExecutor(), config)
     perception = Perception()  # never sees anything: never located
     search.reset(return_to=0.0)
-    theta, dt, commands = 0.0, 0.1, []
-    for tick in range(400):
-        odom = Odometry(
-            x=0.0,
-            y=0.0,
-            theta=wrap_angle(theta),
-            linear=0.0,
-            angular=0.0,
-            stamp=dt * tick,
-            tick=tick,
-        )
-        command = search.update(odom, perception)
-        commands.append(command)
-        if search.done:
-            break
-        theta += command.angular * dt
+    trace = step_search(search, perception, 400)
+    commands = [command for _, command in trace]
+    theta, dt = trace[-1][0], TICK
     revolution_ticks = config.revolution / config.turn_rate / dt
     if bounded:
         assert search.done and revolution_ticks < len(commands) < 2 * revolution_ticks
@@ -340,21 +358,13 @@ def drive_search(perception: Perception, ticks: int, theta: float = 0.0) -> list
     at which it drove its forward steps."""
     search = SearchRule(PrimitiveExecutor(), SearchConfig())
     search.reset()
-    x = y = 0.0
-    dt, steps, driving = 0.1, [], False
-    for tick in range(ticks):
-        odom = Odometry(
-            x=x, y=y, theta=wrap_angle(theta), linear=0.0, angular=0.0, stamp=dt * tick, tick=tick
-        )
-        command = search.update(odom, perception)
-        if command.linear > 0.0 and not driving:
-            steps.append(wrap_angle(theta))
-        driving = command.linear > 0.0
-        x += command.linear * dt * math.cos(theta)
-        y += command.linear * dt * math.sin(theta)
-        theta += command.angular * dt
+    trace = step_search(search, perception, ticks, theta)
     assert not search.done
-    return steps
+    return [
+        wrap_angle(heading)
+        for (_, before), (heading, command) in zip(trace, trace[1:], strict=False)
+        if command.linear > 0.0 and not before.linear > 0.0
+    ]
 
 
 def test_a_search_steps_towards_a_far_box_it_has_not_located() -> None:
@@ -386,24 +396,10 @@ def run_look(config: SearchConfig, perception: Perception, ticks: int = 400) -> 
     until it is done."""
     search = SearchRule(PrimitiveExecutor(), config)
     search.reset(return_to=0.0)
-    theta, dt, headings = 0.0, 0.1, []
-    for tick in range(ticks):
-        odom = Odometry(
-            x=0.0,
-            y=0.0,
-            theta=wrap_angle(theta),
-            linear=0.0,
-            angular=0.0,
-            stamp=dt * tick,
-            tick=tick,
-        )
-        command = search.update(odom, perception)
-        if search.done:
-            return headings
-        assert command.linear == 0.0  # a look never drives
-        theta += command.angular * dt
-        headings.append(theta)
-    raise AssertionError("the look never ended")
+    trace = step_search(search, perception, ticks)
+    assert search.done, "the look never ended"
+    assert all(command.linear == 0.0 for _, command in trace)  # a look never drives
+    return [heading for heading, _ in trace]
 
 
 def test_a_look_glances_at_the_uncertain_estimate_and_turns_back() -> None:
