@@ -138,7 +138,8 @@ def test_cells_to_region_a_count_rings_and_sectors_around_the_box(disc: Discreti
 
 
 def test_approach_shaping_rewards_progress_and_keeps_the_goal_best() -> None:
-    disc = Discretiser(DiscretiserConfig(approach_heading_shaping=0.0))  # the cells' term alone
+    # the cells' term alone (off in both tasks: an option for experiments)
+    disc = Discretiser(DiscretiserConfig(approach_shaping=0.1, approach_heading_shaping=0.0))
     weight, gamma = disc.config.approach_shaping, disc.config.shaping_gamma
     far, nearer = disc.compose(2, 1, 0), disc.compose(1, 2, 0)  # 6 cells out, then 4
     reward, terminated = disc.approach_outcome(nearer, far)

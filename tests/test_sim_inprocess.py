@@ -28,7 +28,7 @@ def test_reports_each_episode() -> None:
 
 
 def test_each_push_is_counted_by_its_outcome() -> None:
-    reports = run(2, seed=0, max_ticks=8000, progress=False)
+    reports = run(2, seed=8, max_ticks=8000, progress=False)
     for report in reports:
         assert len(report.push_outcomes) == len(report.pushes)
         assert set(report.push_outcomes) <= set(PUSH_OUTCOMES)

@@ -55,20 +55,22 @@ class DiscretiserConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     turn_failure_reward: float = -1.0
     """Reward of the ``turn`` step that leaves region "A" (the paper: 0, like any step, so a
     learner starting from Q = 0 learns nothing from leaving)."""
-    approach_shaping: float = 0.1
-    """Weight of the potential-based shaping of ``approach`` (Ng, Harada and Russell 1999):
-    each step also pays ``approach_shaping * (shaping_gamma * phi(s') - phi(s))`` with
-    ``phi(s) = -(ring + bearing sectors to "A")`` (0 in "A"): a gradient over the whole
-    approach. 0: the paper's reward alone (1 on entering "A", 0 otherwise), whose values 18
-    steps out are 0.8^18 = 0.02 with gamma 0.8."""
+    approach_shaping: float = 0.0
+    """Weight of a potential-based shaping of ``approach`` (Ng, Harada and Russell 1999): each
+    step also pays ``approach_shaping * (shaping_gamma * phi(s') - phi(s))`` with
+    ``phi(s) = -(ring + bearing sectors to "A")`` (0 in "A"): a gradient over the cells. Off in
+    both tasks: it tells the learner the map it should learn, so Q-learning learns approach as
+    fast as SSPQL (0.03 already: SSPQL/Q total steps 1.03 and 1.21, seeds 0-5) and the task no
+    longer shows what the learned model buys (without it 0.27 and 0.30, SSPQL's late steps
+    1.5x and 1.4x the optimal policy's). Kept for experiments: ``controller/task/README.md``."""
     approach_heading_shaping: float = 0.05
-    """Weight of a second potential of ``approach``: ``phi(s) = -(heading sectors between the
-    state's heading and its cell's course)``, the course being the direction of the shortest
-    way from the cell's centre around the box (a disc of ``course_radius``) to the middle of
-    region "A" (:meth:`Discretiser.course`). Turns change no cell, so the cell potential
-    says nothing about them: every turn pays the step cost alone, and a left turn undone by
-    a right one costs as little as a turn towards the way to "A". 0: no such term (the
-    paper's reward)."""
+    """Weight of a potential of ``approach``: ``phi(s) = -(heading sectors between the state's
+    heading and its cell's course)``, the course being the direction of the shortest way from
+    the cell's centre around the box (a disc of ``course_radius``) to the middle of region "A"
+    (:meth:`Discretiser.course`). Without it every turn pays the step cost alone, and a left
+    turn undone by a right one costs as little as a turn towards the way to "A". It says which
+    way to face, not which cells lead to "A": that map is left to the learner. 0: no such term
+    (the paper's reward)."""
     course_radius: float = 0.5
     """Radius (m) of the disc around the box centre that the course of
     ``approach_heading_shaping`` goes around: the robot's centre stays 0.39 m from the box's

@@ -21,7 +21,7 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
     "rings": {"discretiser": {"ring_bounds": (0.65, 1.2)}},
     "turn_penalty": {"discretiser": {"turn_failure_reward": 0.0}},
     "hysteresis": {"discretiser": {"region_a_margin": 0.0}},
-    "shaping": {"discretiser": {"approach_shaping": 0.0, "turn_shaping": 0.0}},
+    "turn_shaping": {"discretiser": {"turn_shaping": 0.0}},
     "step_cost": {"discretiser": {"approach_step_reward": 0.0}},
     "heading_shaping": {"discretiser": {"approach_heading_shaping": 0.0}},
     "push_checks": {
@@ -43,11 +43,11 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
 - ``rings``: ring 0 of 0.8 m (not 0.65), so one forward step need not leave region "A";
 - ``turn_penalty``: leaving "A" during ``turn`` pays -1 (not 0);
 - ``hysteresis``: during ``turn`` "A" is left only 0.15 m beyond its edge (not at it);
-- ``shaping``: potential-based shaping of ``approach`` and ``turn`` (a gradient over the
-  distance to region "A" and over the heading to the goal);
+- ``turn_shaping``: potential-based shaping of ``turn`` (a gradient over the heading to the
+  goal);
 - ``step_cost``: every ``approach`` step that does not reach "A" pays -0.02 (not 0);
-- ``heading_shaping``: a second potential of ``approach``, over the heading sectors between
-  the robot's heading and the way round the box to "A" (turns get a gradient too);
+- ``heading_shaping``: a potential of ``approach`` over the heading sectors between the
+  robot's heading and the way round the box to "A" (turns get a gradient);
 - ``push_checks``: the push stops and checks on overshoot, stall and overtime;
 - ``fresh_goal``: the push starts only towards a goal estimate that is still certain;
 - ``staged_push``: a long push stops part-way to sight the goal again;
