@@ -27,6 +27,7 @@ import numpy as np
 from bench.stats import interval
 from controller.task.calibration import OdometryCalibration
 from controller.task.perception import PerceptionConfig
+from interfaces.messages import Odometry
 from sim.world import Pose, World, WorldConfig
 
 SPEED = 0.15
@@ -67,13 +68,12 @@ def drive(world: World, move: Move, seed: int) -> tuple[float, float, float, flo
         true_turned += math.remainder(now.theta - before.theta, 2.0 * math.pi)
         odom_turned += math.remainder(counted.theta - odom.theta, 2.0 * math.pi)
         before, odom = now, counted
-    true_driven = (world.robot.x - centre.x) * math.cos(centre.theta) + (
-        world.robot.y - centre.y
-    ) * math.sin(centre.theta)
-    odom_driven = (odom.x - centre.x) * math.cos(centre.theta) + (odom.y - centre.y) * math.sin(
-        centre.theta
-    )
-    return true_driven, odom_driven, true_turned, odom_turned
+    return _along(centre, world.robot), _along(centre, odom), true_turned, odom_turned
+
+
+def _along(start: Pose, end: Pose | Odometry) -> float:
+    """How far ``end`` lies from ``start`` along the start heading (m)."""
+    return (end.x - start.x) * math.cos(start.theta) + (end.y - start.y) * math.sin(start.theta)
 
 
 def measure(

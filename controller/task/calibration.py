@@ -48,8 +48,11 @@ class OdometryCalibration(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
     @property
     def identity(self) -> bool:
         """Whether this calibration changes nothing."""
-        return self == OdometryCalibration()
+        return self == IDENTITY
 
+
+IDENTITY = OdometryCalibration()
+"""The calibration of an uncalibrated base: every gain 1, no yaw per metre."""
 
 SIMULATED_BASE = OdometryCalibration(
     forward_gain=0.972,
@@ -74,7 +77,7 @@ class CalibratedOdometry:
     """
 
     def __init__(self, calibration: OdometryCalibration | None = None) -> None:
-        self.calibration = calibration or OdometryCalibration()
+        self.calibration = calibration or IDENTITY
         self._raw: Odometry | None = None
         self._pose = (0.0, 0.0, 0.0)
 

@@ -14,7 +14,7 @@ from typing import Any, TypeVar
 
 import msgspec
 
-from controller.task.calibration import OdometryCalibration
+from controller.task.calibration import IDENTITY
 from controller.task.config import TaskSections
 
 CHANGES: dict[str, dict[str, dict[str, Any]]] = {
@@ -33,7 +33,7 @@ CHANGES: dict[str, dict[str, dict[str, Any]]] = {
     "sight_first": {"push": {"sight_first": False}},
     "line_up": {"push": {"line_up": False}},
     "stall_odometry": {"perception": {"stall_aware": False}},
-    "calibration": {"perception": {"calibration": OdometryCalibration()}},
+    "calibration": {"perception": {"calibration": IDENTITY}},
     "relocalise": {"search": {"relocalise": False}},
     "bounded_look": {"search": {"bounded_look": False}},
     "glance": {"search": {"glance": False}},

@@ -113,7 +113,8 @@ class SearchRule:
         self._glances: list[str] | None = None
         """The objects a look still glances at (None: not yet chosen)."""
         self._facing = False
-        self._facing_since = 0.0
+        self._facing_since: float | None = None
+        """When the turn to the glanced-at object ended (None: still turning)."""
         self._sweep = True
         """Whether this search turns round (a search, or a look with nothing to glance at)."""
 
@@ -208,9 +209,10 @@ class SearchRule:
         if not self._facing:
             self._facing = True
             self.executor.start(Primitive.TURN_LEFT, odom, target=self._bearing(odom, estimate))
-            self._facing_since = math.inf  # from the end of the turn
+            self._facing_since = None
             return self.executor.update(odom, sonar)
-        self._facing_since = min(self._facing_since, odom.stamp)
+        if self._facing_since is None:  # the first tick after the turn: the dwell starts
+            self._facing_since = odom.stamp
         located = estimate is not None and estimate.sigma <= perception.config.located_sigma
         if not located and odom.stamp - self._facing_since < self.config.glance_dwell:
             return CmdVel(linear=0.0, angular=0.0, tick=odom.tick, stamp=odom.stamp)
