@@ -63,6 +63,7 @@ def test_lockstep_base_scans_the_sonars_only_for_ticks_a_command_asked_them_for(
     with Probe([endpoint]) as probe:
         probe.watch(KEYS.sim_frame, SimFrame)
         probe.watch(KEYS.sonar_ranges, SonarScan)
+        probe.watch(KEYS.odom, Odometry)
         probe.wait(lambda: bool(probe.snapshot(KEYS.sim_frame)), START_S, "a (resent) frame")
         first = probe.snapshot(KEYS.sim_frame)[-1]
         assert first.sonar is not None  # before any command: what the task reads is unknown
@@ -70,8 +71,14 @@ def test_lockstep_base_scans_the_sonars_only_for_ticks_a_command_asked_them_for(
         for scan_next in (False, True, False):
             probe.put(KEYS.cmd_vel, encode(CmdVel(0.1, 0.0, tick=tick, scan_next=scan_next)))
             tick += 1
-            probe.wait(lambda t=tick: bool(_of_tick(probe.snapshot(KEYS.sim_frame), t)), 5.0,
-                       f"the frame of tick {tick}")
+            # A tick's odometry is published after its frame and its sonar scan (if any):
+            # once it is here, so is the scan.
+            probe.wait(
+                lambda t=tick: all(_of_tick(probe.snapshot(key), t)
+                                   for key in (KEYS.sim_frame, KEYS.odom)),
+                5.0,
+                f"the frame and the odometry of tick {tick}",
+            )
             frame = _of_tick(probe.snapshot(KEYS.sim_frame), tick)[0]
             assert (frame.sonar is not None) == scan_next, tick
             assert frame.odom.tick == frame.blobs.tick == frame.truth.tick == tick
